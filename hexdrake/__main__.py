@@ -1,0 +1,5 @@
+import sys
+
+from hexdrake.cli import main
+
+sys.exit(main())

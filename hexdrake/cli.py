@@ -1,0 +1,81 @@
+"""The `hexdrake` command: one subcommand per job, each implemented in `hexdrake/commands/`.
+
+Each command module defines `add_arguments(parser)` and `main(args) -> int`, and imports its
+heavy dependencies (pydrake, OpenCV) inside `main`, so `hexdrake --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help). Order is the order shown by --help.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "walk": ("hexdrake.commands.walk", "walk the hexapod with a constant velocity command"),
+    "explore": ("hexdrake.commands.explore", "autonomous frontier exploration of a scenario"),
+    "localization-trial": (
+        "hexdrake.commands.localization_trial",
+        "the thesis's localization experiment (5.4, Table 6): vo, vo_fused, tracking",
+    ),
+    "evaluate-trajectory": (
+        "hexdrake.commands.evaluate_trajectory",
+        "ATE/RPE of an estimated TUM trajectory against a reference",
+    ),
+    "diagram": ("hexdrake.commands.diagram", "draw the Drake diagram of a scenario as SVG"),
+}
+
+BENCHES: dict[str, tuple[str, str]] = {
+    "walk": ("hexdrake.commands.bench_walk", "real-time factor of the dynamic walking simulation"),
+    "mapping": (
+        "hexdrake.commands.bench_mapping",
+        "elevation map update, cache and memory vs OctoMap",
+    ),
+    "planning": ("hexdrake.commands.bench_planning", "A* and goal selection vs scikit-image"),
+    "explore": ("hexdrake.commands.bench_explore", "per-module time breakdown (thesis Table 4)"),
+}
+
+
+def _add(sub: argparse._SubParsersAction, name: str, module: str, help_: str) -> None:
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:  # a command whose module is not there yet
+        if e.name != module:
+            raise
+        return
+    p = sub.add_parser(name, help=help_, description=(mod.__doc__ or help_).strip())
+    mod.add_arguments(p)
+    p.set_defaults(_main=mod.main)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hexdrake",
+        description="Hexapod autonomous exploration of rough terrain, simulated in Drake.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_) in COMMANDS.items():
+        _add(sub, name, module, help_)
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks that print a table and JSON: " + ", ".join(BENCHES),
+        description="Benchmarks: each prints a table, and with --json one JSON line.",
+    )
+    bench_sub = bench.add_subparsers(dest="bench", metavar="BENCH")
+    for name, (module, help_) in BENCHES.items():
+        _add(bench_sub, name, module, help_)
+    bench.set_defaults(_main=lambda args: (bench.print_help(), 2)[1])
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "_main"):
+        parser.print_help()
+        return 2
+    return int(args._main(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

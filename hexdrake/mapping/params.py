@@ -1,0 +1,24 @@
+"""Parameters of the elevation map (thesis 4.3, Table 7), one dataclass, loadable from a scenario."""
+
+from dataclasses import dataclass
+
+
+@dataclass
+class MapParams:
+    resolution: float = 0.075  # m, cell size (thesis Table 7: 75 mm for the hexapod)
+    window_size: float = 20.0  # m, side of the robot-centred cache window (QPTRmatrix, 4.3.1)
+    sensor_range: float = 3.0  # m, points farther than this from the sensor are dropped (Table 7)
+    max_step: float = 0.08  # m, g_max of eq. (24) (Table 7: 80 mm, 120 mm on grass)
+    robot_radius: float = 0.25  # m, radius for growing untraversable cells (4.3.2)
+    d: float = 0.07  # cost decrease per cell of distance (Algorithm 1, Fig. 15, at 10 cm)
+    d_obs: float = 0.7  # cost of untraversable/unknown cells (Algorithm 1, Fig. 15)
+    c_radius: float = 0.5  # m, cluster radius of Algorithm 2 (ERRATA 6)
+    c_min: int = 5  # cells, smallest cluster kept (ERRATA 6)
+    visited_radius: float = 0.25  # m, frontier rule 4 (ERRATA 5: default the robot radius)
+    # Height standard deviation of the D435 model of ERRATA 3: sigma = a + b (d - c)^2 + lateral d.
+    noise_a: float = 0.000611  # m
+    noise_b: float = 0.003587  # 1/m
+    noise_c: float = 0.3515  # m
+    noise_lateral: float = 0.01576  # m per m of depth
+    body_radius: float = 0.2  # m, points within this horizontal radius of the robot and below
+    body_height: float = 0.25  # m, above the ground under it are its own body (dropped)

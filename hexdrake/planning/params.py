@@ -1,0 +1,27 @@
+"""Parameters of goal selection, A* planning and path following (thesis 4.1, 4.3.5, 4.4)."""
+
+from dataclasses import dataclass
+
+
+@dataclass
+class PlannerParams:
+    max_expansions: int = 20000  # a_max of 4.3.5: more expansions -> unreachable
+    n_candidates: int = 5  # waypoints costed by A* after the Euclidean presort (4.1)
+    smoothing_window: int = 9  # cells, sliding-average window of 4.3.5 (shrunk until valid)
+    replan_period_s: float = 8.0  # s, periodic replanning (4.1)
+    map_period_s: float = 0.2  # s, map update / feasibility check rate (5 Hz, 4.1)
+    blacklist_expiry_s: float = 60.0  # s, how long a failed waypoint stays out of selection
+    progress_timeout_s: float = 30.0  # s, no progress towards the goal for this long -> blacklist
+
+
+@dataclass
+class FollowerParams:
+    period_s: float = 0.05  # s, 20 Hz control
+    alpha_t_deg: float = 15.0  # heading error above which forward speed is zero (4.4)
+    beta_reach: float = 0.02  # m, waypoint reached radius (4.4)
+    k_w: float = 1.0  # 1/s, angular P gain
+    k_v: float = 1.0  # 1/s, forward P gain
+    v_max: float = 0.1  # m/s (teleoperated speed of the PhantomX, 5.3)
+    w_max: float = 0.4  # rad/s
+    a_max: float = 0.2  # m/s^2, forward acceleration limit
+    dw_max: float = 1.0  # rad/s^2, angular acceleration limit

@@ -1,0 +1,179 @@
+"""Scenario schema and loading: one typed dataclass describes a whole run (world, robot, stages).
+
+Loaded with `pydrake.common.yaml.yaml_load_typed`, after a validation pass of our own so that an
+unknown or misspelled key, or a value of the wrong type, fails with the key's full path and the
+file it came from. Every section takes its defaults when absent.
+"""
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hexdrake.localization.params import LocalizationConfig, SensorsConfig
+from hexdrake.locomotion.params import GaitParams
+from hexdrake.mapping.params import MapParams
+from hexdrake.planning.params import FollowerParams, PlannerParams
+from hexdrake.terrain.config import TerrainConfig
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "models" / "scenarios"
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be loaded: names the file, the key and the expected form."""
+
+
+@dataclass
+class RobotConfig:
+    start: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # x [m], y [m], yaw [rad]
+    gait: GaitParams = field(default_factory=GaitParams)
+
+
+@dataclass
+class SimulationConfig:
+    fidelity: str = "dynamic"  # dynamic (contact dynamics) | kinematic (body moved by command)
+    time_step: float = 0.002  # s, discrete MultibodyPlant step
+    realtime_rate: float = 0.0  # 0 = as fast as possible
+
+
+@dataclass
+class Scenario:
+    name: str = "unnamed"
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    mapping: MapParams = field(default_factory=MapParams)
+    planning: PlannerParams = field(default_factory=PlannerParams)
+    follower: FollowerParams = field(default_factory=FollowerParams)
+    time_limit_s: float = 600.0  # s of simulated time
+    # Folder that relative paths in the file (e.g. terrain.heightfield) are resolved against.
+    base_dir: str = ""
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _check(schema, data, path: str, source: str) -> None:
+    """Walks YAML data against a dataclass schema; raises ScenarioError naming key and file."""
+    hints = typing.get_type_hints(schema)
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: '{path or 'top level'}' must be a mapping of keys")
+    names = {f.name for f in dataclasses.fields(schema)}
+    for key, value in data.items():
+        full = f"{path}.{key}" if path else str(key)
+        if key not in names:
+            raise ScenarioError(
+                f"{source}: unknown key '{full}'; known keys here: {', '.join(sorted(names))}"
+            )
+        _check_value(hints[key], value, full, source)
+
+
+def _check_value(tp, value, full: str, source: str) -> None:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if value is None and type(None) in args:
+            return
+        tp = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if dataclasses.is_dataclass(tp):
+        _check(tp, value, full, source)
+    elif origin is list:
+        if not isinstance(value, list):
+            raise ScenarioError(f"{source}: '{full}' must be a list, got {value!r}")
+        for k, v in enumerate(value):
+            _check_value(args[0], v, f"{full}[{k}]", source)
+    elif origin is dict:
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{source}: '{full}' must be a mapping, got {value!r}")
+    elif tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"{source}: '{full}' must be a number, got {value!r}")
+    elif tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{source}: '{full}' must be an integer, got {value!r}")
+    elif tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{source}: '{full}' must be true or false, got {value!r}")
+    elif tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{source}: '{full}' must be a string, got {value!r}")
+    else:  # pragma: no cover - a schema type this checker does not know
+        raise ScenarioError(f"{source}: '{full}' has unsupported type {_type_name(tp)}")
+
+
+def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") -> Scenario:
+    import yaml  # PyYAML ships with drake's dependencies
+
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{source}: not valid YAML: {e}") from None
+    if data is None:
+        data = {}
+    _check(Scenario, data, "", source)
+    from pydrake.common.yaml import yaml_load_typed
+
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text)
+    except (RuntimeError, ValueError) as e:  # anything our checker let through
+        raise ScenarioError(f"{source}: {e}") from None
+    if not scenario.base_dir:
+        scenario.base_dir = base_dir
+    validate(scenario, source)
+    return scenario
+
+
+def validate(s: Scenario, source: str) -> None:
+    """Semantic checks that types alone cannot express."""
+    if len(s.robot.start) != 3:
+        raise ScenarioError(f"{source}: 'robot.start' must be [x, y, yaw], got {s.robot.start}")
+    if s.simulation.fidelity not in ("dynamic", "kinematic"):
+        raise ScenarioError(
+            f"{source}: 'simulation.fidelity' must be dynamic or kinematic, "
+            f"got {s.simulation.fidelity!r}"
+        )
+    if s.localization.source not in ("truth", "tracking", "vo", "vo_fused"):
+        raise ScenarioError(
+            f"{source}: 'localization.source' must be truth, tracking, vo or vo_fused, "
+            f"got {s.localization.source!r}"
+        )
+    if len(s.terrain.origin) != 2:
+        raise ScenarioError(f"{source}: 'terrain.origin' must be [x, y], got {s.terrain.origin}")
+    if s.terrain.heightfield:
+        hf = Path(s.terrain.heightfield)
+        if not hf.is_absolute():
+            hf = Path(s.base_dir) / hf
+        if not hf.is_file():
+            raise ScenarioError(f"{source}: 'terrain.heightfield' file not found: {hf}")
+    if s.time_limit_s <= 0:
+        raise ScenarioError(f"{source}: 'time_limit_s' must be positive, got {s.time_limit_s}")
+
+
+def builtin_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """Loads a built-in scenario by name (models/scenarios/NAME.yaml) or a YAML file by path."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = SCENARIO_DIR / f"{name_or_path}.yaml"
+        if not path.is_file():
+            raise ScenarioError(
+                f"no scenario named '{name_or_path}'; built in: {', '.join(builtin_scenarios())}"
+            )
+    if not path.is_file():
+        raise ScenarioError(f"scenario file not found: {path}")
+    return load_scenario_text(
+        path.read_text(), source=str(path), base_dir=str(path.resolve().parent)
+    )
+
+
+def resolve_path(s: Scenario, p: str) -> Path:
+    """A path from the scenario file, relative to the file's folder."""
+    q = Path(p)
+    return q if q.is_absolute() else Path(s.base_dir or ".") / q

@@ -1,0 +1,11 @@
+import shutil
+
+import pytest
+
+
+def pytest_collection_modifyitems(config, items):
+    if shutil.which("dot") is None:
+        skip = pytest.mark.skip(reason="Graphviz 'dot' is not installed")
+        for item in items:
+            if "needs_graphviz" in item.keywords:
+                item.add_marker(skip)

@@ -1,0 +1,53 @@
+import pytest
+
+from hexdrake.scenarios import ScenarioError, builtin_scenarios, load_scenario, load_scenario_text
+
+
+def test_builtin_scenarios_load():
+    names = builtin_scenarios()
+    assert "flat" in names
+    for name in names:
+        s = load_scenario(name)
+        assert s.name == name
+
+
+def test_defaults_fill_missing_sections():
+    s = load_scenario_text("name: x\n")
+    assert s.mapping.resolution == pytest.approx(0.075)
+    assert s.planning.max_expansions == 20000
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("robot:\n  strat: [1, 2, 3]\n", "robot.strat"),
+        ("mapping:\n  max_step: big\n", "mapping.max_step"),
+        ("mappign:\n  max_step: 0.1\n", "mappign"),
+        ("planning:\n  max_expansions: 1.5\n", "planning.max_expansions"),
+        ("robot:\n  start: [1, 2]\n", "robot.start"),
+        ("simulation:\n  fidelity: fast\n", "simulation.fidelity"),
+        ("terrain: {kind: flat\n", "not valid YAML"),
+    ],
+)
+def test_bad_scenario_names_key_and_file(text, needle):
+    with pytest.raises(ScenarioError) as e:
+        load_scenario_text(text, source="bad.yaml")
+    assert needle in str(e.value)
+    assert "bad.yaml" in str(e.value)
+
+
+def test_unknown_builtin_name():
+    with pytest.raises(ScenarioError, match="no scenario named"):
+        load_scenario("no-such-scenario")
+
+
+def test_heightfield_relative_to_file(tmp_path):
+    import numpy as np
+
+    np.save(tmp_path / "heights.npy", np.zeros((4, 4)))
+    (tmp_path / "s.yaml").write_text("terrain:\n  heightfield: heights.npy\n")
+    s = load_scenario(str(tmp_path / "s.yaml"))
+    assert s.terrain.heightfield == "heights.npy"
+    (tmp_path / "t.yaml").write_text("terrain:\n  heightfield: missing.npy\n")
+    with pytest.raises(ScenarioError, match="missing.npy"):
+        load_scenario(str(tmp_path / "t.yaml"))
