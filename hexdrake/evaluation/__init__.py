@@ -1,0 +1,1 @@
+"""Evaluation of an exploration run against the simulator's ground truth (coverage, map error)."""

@@ -1,0 +1,138 @@
+"""Ground-truth metrics of an exploration run (issue "honest metrics", thesis 5.5).
+
+The truth is the simulated terrain itself: it is resampled onto the map lattice (the highest
+surface point per cell, as the map keeps the highest point of each cloud), classified with the
+same eq. (24) and robot radius as the map, and compared with what the robot built.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from hexdrake.mapping.layers import CellClass, DenseLayers
+
+
+@dataclass
+class TruthGrid:
+    """True heights and classes on a rectangle of the map lattice (DenseLayers indexing)."""
+
+    heights: np.ndarray  # (I, J) m, highest terrain point in each cell
+    traversable: np.ndarray  # (I, J) bool, eq. (24) with g_max on the true heights
+    origin: np.ndarray  # (2,) m, multiple of the resolution
+    resolution: float  # m
+
+
+def lattice_bounds(extent, resolution: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """Origin (a multiple of the resolution) and shape of the lattice cells inside an extent."""
+    xmin, ymin, xmax, ymax = extent
+    lo = np.ceil(np.array([xmin, ymin]) / resolution - 1e-9).astype(np.int64)
+    hi = np.floor(np.array([xmax, ymax]) / resolution + 1e-9).astype(np.int64)
+    return lo * resolution, (int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+
+
+def step_traversable(heights: np.ndarray, g_max: float) -> np.ndarray:
+    """Thesis eq. (24): the largest 4-neighbour height difference must not exceed g_max.
+    Neighbours outside the array or NaN are ignored."""
+    h = np.asarray(heights, dtype=float)
+    g = np.zeros_like(h)
+    for axis in (0, 1):
+        diff = np.abs(np.diff(h, axis=axis))
+        diff = np.where(np.isnan(diff), 0.0, diff)
+        lo = [slice(None)] * 2
+        hi = [slice(None)] * 2
+        lo[axis] = slice(0, -1)
+        hi[axis] = slice(1, None)
+        g[tuple(lo)] = np.maximum(g[tuple(lo)], diff)
+        g[tuple(hi)] = np.maximum(g[tuple(hi)], diff)
+    return (g <= g_max) & np.isfinite(h)
+
+
+def truth_grid(
+    heightfield, resolution: float, g_max: float, samples_per_cell: int = 4
+) -> TruthGrid:
+    """Resamples a heightfield (anything with `extent` and vectorised `height_at`) onto the map
+    lattice, taking the highest of samples_per_cell^2 points in each cell."""
+    origin, (ni, nj) = lattice_bounds(heightfield.extent, resolution)
+    s = samples_per_cell
+    off = (np.arange(s) + 0.5) / s * resolution
+    xs = origin[0] + (np.arange(ni)[:, None] * resolution + off[None, :]).ravel()
+    ys = origin[1] + (np.arange(nj)[:, None] * resolution + off[None, :]).ravel()
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    z = np.asarray(heightfield.height_at(X, Y), dtype=float).reshape(ni, s, nj, s)
+    heights = z.max(axis=(1, 3))
+    return TruthGrid(heights, step_traversable(heights, g_max), origin, resolution)
+
+
+def reachable_cells(truth: TruthGrid, start_W, robot_radius: float) -> np.ndarray:
+    """Cells the robot centre can truly reach: traversable, farther than robot_radius from any
+    untraversable cell, and 8-connected to the start cell through such cells."""
+    clear = ndimage.distance_transform_edt(truth.traversable) * truth.resolution > robot_radius
+    labels, _ = ndimage.label(clear, structure=np.ones((3, 3), dtype=bool))
+    ij = np.floor((np.asarray(start_W, dtype=float)[:2] - truth.origin) / truth.resolution)
+    i, j = ij.astype(int)
+    if not (0 <= i < clear.shape[0] and 0 <= j < clear.shape[1]) or labels[i, j] == 0:
+        # Start on a cell the rule calls unsafe (e.g. beside a wall): take the nearest component.
+        if labels.max() == 0:
+            return np.zeros_like(clear)
+        ii, jj = np.nonzero(labels)
+        k = np.argmin((ii - i) ** 2 + (jj - j) ** 2)
+        return labels == labels[ii[k], jj[k]]
+    return labels == labels[i, j]
+
+
+def _overlap(layers: DenseLayers, truth: TruthGrid):
+    """Index slices of the common lattice rectangle of a map and the truth."""
+    res = truth.resolution
+    if abs(layers.resolution - res) > 1e-9:
+        raise ValueError(f"map resolution {layers.resolution} differs from truth {res}")
+    a0 = np.rint(layers.origin / res).astype(int)
+    b0 = np.rint(truth.origin / res).astype(int)
+    lo = np.maximum(a0, b0)
+    hi = np.minimum(a0 + layers.shape, b0 + truth.heights.shape)
+    if np.any(hi <= lo):
+        return None
+    sa = (slice(lo[0] - a0[0], hi[0] - a0[0]), slice(lo[1] - a0[1], hi[1] - a0[1]))
+    sb = (slice(lo[0] - b0[0], hi[0] - b0[0]), slice(lo[1] - b0[1], hi[1] - b0[1]))
+    return sa, sb
+
+
+@dataclass
+class MapScores:
+    explored_area_m2: float
+    coverage: float  # explored reachable cells / truly reachable cells
+    map_rmse_m: float  # map height vs true height on known cells
+    misclassified_fraction: float  # known cells whose eq. (24) class disagrees with the truth
+
+
+def score_map(layers: DenseLayers, truth: TruthGrid, reachable: np.ndarray) -> MapScores:
+    known_map = layers.cell_class != CellClass.UNKNOWN
+    explored_area = float(known_map.sum()) * layers.resolution**2
+    ov = _overlap(layers, truth)
+    n_reach = int(reachable.sum())
+    if ov is None:
+        return MapScores(explored_area, 0.0, float("nan"), float("nan"))
+    sa, sb = ov
+    known = known_map[sa]
+    cov = float((known & reachable[sb]).sum()) / n_reach if n_reach else 0.0
+    err = layers.elevation[sa][known] - truth.heights[sb][known]
+    rmse = float(np.sqrt(np.mean(err**2))) if err.size else float("nan")
+    map_untrav = layers.cell_class[sa] == CellClass.UNTRAVERSABLE
+    true_untrav = ~truth.traversable[sb]
+    mis = (map_untrav != true_untrav)[known]
+    return MapScores(explored_area, cov, rmse, float(mis.mean()) if mis.size else float("nan"))
+
+
+def untraversable_entries(truth: TruthGrid, p_W: np.ndarray) -> int:
+    """Times a trajectory of (N, 2+) true centre positions entered a truly untraversable cell."""
+    p = np.asarray(p_W, dtype=float)[:, :2]
+    ij = np.floor((p - truth.origin) / truth.resolution).astype(int)
+    inside = (
+        (ij[:, 0] >= 0)
+        & (ij[:, 0] < truth.heights.shape[0])
+        & (ij[:, 1] >= 0)
+        & (ij[:, 1] < truth.heights.shape[1])
+    )
+    bad = np.zeros(len(p), dtype=bool)
+    bad[inside] = ~truth.traversable[ij[inside, 0], ij[inside, 1]]
+    return int(np.count_nonzero(bad[1:] & ~bad[:-1]) + (1 if len(bad) and bad[0] else 0))

@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from hexdrake.evaluation.exploration import (
+    reachable_cells,
+    score_map,
+    step_traversable,
+    truth_grid,
+    untraversable_entries,
+)
+from hexdrake.mapping.layers import CellClass, DenseLayers
+
+
+class BoxWorld:
+    """4 x 3 m flat floor with a 0.5 m tall wall across x = 2.0 .. 2.2 for y < 2.0."""
+
+    extent = (0.0, 0.0, 4.0, 3.0)
+
+    def height_at(self, x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        return np.where((x >= 2.0) & (x < 2.2) & (y < 2.0), 0.5, 0.0)
+
+
+def test_step_traversable_hand_built():
+    h = np.zeros((4, 4))
+    h[1, 1] = 0.1
+    t = step_traversable(h, 0.08)
+    expected = np.ones((4, 4), bool)
+    expected[1, 1] = expected[0, 1] = expected[2, 1] = expected[1, 0] = expected[1, 2] = False
+    assert np.array_equal(t, expected)
+    assert step_traversable(h, 0.1).all()
+
+
+def test_truth_grid_and_reachable_area():
+    w = BoxWorld()
+    t = truth_grid(w, 0.1, g_max=0.08)
+    assert t.heights.shape == (40, 30)
+    assert t.heights[20, 5] == pytest.approx(0.5) and t.heights[10, 5] == 0.0
+    # The wall cells and their 4-neighbours are untraversable.
+    assert not t.traversable[20, 5] and not t.traversable[19, 5] and t.traversable[17, 5]
+    r = reachable_cells(t, [1.0, 1.0], robot_radius=0.25)
+    # Reachable: everything except cells within 0.25 m of an untraversable cell (brute force).
+    ii, jj = np.meshgrid(np.arange(40), np.arange(30), indexing="ij")
+    bad = np.argwhere(~t.traversable)
+    d = np.min(np.hypot(ii[..., None] - bad[:, 0], jj[..., None] - bad[:, 1]), axis=-1) * 0.1
+    assert np.array_equal(r, d > 0.25)  # all one component: the wall leaves a gap at y >= 2
+    assert r[5, 5] and r[35, 5]
+
+
+def test_score_map_coverage_rmse_misclassification():
+    w = BoxWorld()
+    t = truth_grid(w, 0.1, g_max=0.08)
+    r = reachable_cells(t, [1.0, 1.0], robot_radius=0.25)
+    cls = np.full((40, 30), CellClass.UNKNOWN, np.uint8)
+    elev = np.full((40, 30), np.nan)
+    cls[:20, :] = CellClass.TRAVERSABLE  # the robot mapped x < 2.0 ...
+    elev[:20, :] = 0.01  # ... 1 cm too high
+    cls[19, :20] = CellClass.TRAVERSABLE  # and missed that cells at x=1.9 are untraversable
+    layers = DenseLayers(elev, np.ones((40, 30)), cls, np.zeros((40, 30)), [0.0, 0.0], 0.1)
+    s = score_map(layers, t, r)
+    assert s.explored_area_m2 == pytest.approx(20 * 30 * 0.01)
+    assert s.coverage == pytest.approx((r[:20].sum()) / r.sum())
+    assert s.map_rmse_m == pytest.approx(0.01)
+    assert s.misclassified_fraction == pytest.approx(20 / 600)
+
+
+def test_untraversable_entries_counts_entries_not_samples():
+    t = truth_grid(BoxWorld(), 0.1, g_max=0.08)
+    xs = np.concatenate([np.linspace(1.0, 2.1, 50), np.linspace(2.1, 1.0, 50), [2.1, 2.1]])
+    p = np.stack([xs, np.full_like(xs, 1.0)], axis=1)
+    assert untraversable_entries(t, p) == 2
+    assert untraversable_entries(t, p[:10]) == 0
