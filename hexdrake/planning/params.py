@@ -12,6 +12,15 @@ class PlannerParams:
     map_period_s: float = 0.2  # s, map update / feasibility check rate (5 Hz, 4.1)
     blacklist_expiry_s: float = 60.0  # s, how long a failed waypoint stays out of selection
     progress_timeout_s: float = 30.0  # s, no progress towards the goal for this long -> blacklist
+    # The values below are not in the thesis; they make the 4.1 policy robust (docs/planning.md).
+    progress_min: float = 0.1  # m, getting this much closer to the goal counts as progress
+    blacklist_radius: float = 0.3  # m, a waypoint within this of a failed one is the same one
+    max_failures: int = 3  # failures of one waypoint after which it is blacklisted for good
+    max_goal_attempts: int = 20  # A* runs at most per goal selection (unreachable ones included)
+    goal_reached_radius: float = 0.1  # m, robot this close to the goal -> select the next goal
+    goal_gone_radius: float = 0.3  # m, goal with no current waypoint this close -> reselect
+    clear_radius: float = 0.3  # m, radius of the cells cleared under the robot (4.3.6)
+    done_confirm_s: float = 2.0  # s, no reachable waypoint for this long -> exploration done
 
 
 @dataclass
@@ -25,3 +34,8 @@ class FollowerParams:
     w_max: float = 0.4  # rad/s
     a_max: float = 0.2  # m/s^2, forward acceleration limit
     dw_max: float = 1.0  # rad/s^2, angular acceleration limit
+    # Slowing down near obstacles: v is scaled by 1 - slow_gain * cost / slow_cost_ref
+    # (never below slow_min) with the distance cost of the cell under the robot.
+    slow_gain: float = 0.5  # 0 disables the slow-down
+    slow_cost_ref: float = 0.7  # d_obs of Fig. 15, the largest distance cost
+    slow_min: float = 0.3  # smallest speed factor
