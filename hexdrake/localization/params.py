@@ -1,6 +1,65 @@
-"""Sensor and localization parameters (thesis 4.2, 5.3.1): one home for every noise figure."""
+"""Sensor and localization parameters (thesis 4.2, 5.3.1): one home for every noise figure.
 
-from dataclasses import dataclass
+Units are SI; noise densities are continuous-time (per sqrt(Hz)), so a white noise sampled at rate
+f has standard deviation density * sqrt(f), and a random walk grows by density * sqrt(dt).
+"""
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class ImuParams:
+    """BMI055-class IMU (5.3.1), 200 Hz: white noise plus a bias random walk per axis."""
+
+    rate_hz: float = 200.0  # Hz
+    gyro_noise_density: float = 1e-4  # rad/s/sqrt(Hz)
+    gyro_bias_walk: float = 1e-6  # rad/s^2/sqrt(Hz)
+    gyro_bias_initial: float = 0.0  # rad/s, 1-sigma turn-on bias per axis
+    accel_noise_density: float = 1.5e-3  # m/s^2/sqrt(Hz)
+    accel_bias_walk: float = 1e-5  # m/s^3/sqrt(Hz)
+    accel_bias_initial: float = 0.0  # m/s^2, 1-sigma turn-on bias per axis
+    seed: int = 11
+
+
+@dataclass
+class GnssParams:
+    """GNSS receiver (2.2): white noise, a first-order Gauss-Markov bias, dropouts, outliers."""
+
+    enabled: bool = False  # the thesis's localization trial is indoors
+    rate_hz: float = 2.0  # Hz, 1-5 Hz receivers
+    noise_sigma: float = 0.3  # m, white noise per horizontal axis
+    vertical_noise_sigma: float = 0.6  # m, white noise on z
+    bias_sigma: float = 0.5  # m, stationary 1-sigma of the slowly varying bias per axis
+    bias_time_constant: float = 120.0  # s, correlation time of the bias
+    dropout_rate: float = 0.01  # 1/s, rate at which a dropout starts
+    dropout_mean_s: float = 5.0  # s, mean dropout duration (exponential)
+    outlier_probability: float = 0.01  # chance that a fix is an outlier
+    outlier_sigma: float = 10.0  # m, spread of an outlier fix
+    seed: int = 12
+
+
+@dataclass
+class TrackingCameraParams:
+    """T265-like tracking camera (4.2.3): drift growing with distance, small noise, no loss."""
+
+    rate_hz: float = 200.0  # Hz, pose output
+    scale_error_sigma: float = 0.01  # 1-sigma odometry scale error (about 1 % of distance)
+    position_walk: float = 0.005  # m/sqrt(m), random-walk position drift per travelled distance
+    yaw_drift_sigma: float = 0.005  # rad/m, 1-sigma systematic heading drift per metre
+    yaw_walk: float = 0.003  # rad/sqrt(m), random-walk heading drift
+    position_noise_sigma: float = 0.002  # m, white noise per axis
+    angle_noise_sigma: float = 0.002  # rad, white noise per axis
+    seed: int = 13
+
+
+@dataclass
+class ReferenceParams:
+    """The thesis's overhead AprilTag camera (5.4): true pose with about 1 cm noise at 20 Hz."""
+
+    rate_hz: float = 20.0  # Hz
+    position_noise_sigma: float = 0.01  # m per axis
+    angle_noise_sigma: float = 0.01  # rad per axis
+    seed: int = 14
 
 
 @dataclass
@@ -11,8 +70,68 @@ class SensorsConfig:
     rgbd_range: list[float] | None = None  # [near, far] m, D435: 0.2-10 m
     mapping_rate_hz: float = 5.0  # depth images for the elevation map
     vo_rate_hz: float = 15.0  # colour + depth for the visual odometry
+    imu: ImuParams = field(default_factory=ImuParams)
+    gnss: GnssParams = field(default_factory=GnssParams)
+    tracking: TrackingCameraParams = field(default_factory=TrackingCameraParams)
+    reference: ReferenceParams = field(default_factory=ReferenceParams)
+
+
+@dataclass
+class VisualOdometryParams:
+    """RGB-D visual odometry (the ORB-SLAM2 role of 4.2.1): ORB, PnP-RANSAC, keyframes."""
+
+    n_features: int = 800  # ORB keypoints per frame
+    scale_factor: float = 1.2  # ORB pyramid scale
+    n_levels: int = 4  # ORB pyramid levels
+    fast_threshold: int = 12  # FAST corner threshold (0-255 intensity)
+    min_depth: float = 0.2  # m, D435 minimum range
+    max_depth: float = 6.0  # m, landmarks farther than this are not used (far features, 4.2.1)
+    max_hamming: int = 64  # bits, descriptor match acceptance
+    ratio: float = 0.8  # Lowe ratio test between the best two matches
+    ransac_reprojection_px: float = 2.5  # px, PnP-RANSAC inlier threshold
+    ransac_iterations: int = 150  # PnP-RANSAC iterations
+    min_inliers: int = 20  # fewer PnP inliers: the frame is not tracked
+    lost_after_frames: int = 3  # consecutive untracked frames before the track is declared lost
+    keyframe_min_tracked: float = 0.6  # keyframe when fewer than this fraction of its matches hold
+    keyframe_translation: float = 0.15  # m, or after this much motion since the last keyframe
+    keyframe_rotation_deg: float = 12.0  # deg, or this much rotation
+    local_keyframes: int = 4  # keyframes whose landmarks form the local map
+    max_keyframes: int = 300  # keyframes kept for relocalization
+    reloc_min_inliers: int = 30  # PnP inliers needed to accept a relocalization
+    reloc_candidates: int = 8  # stored keyframes tried per relocalization attempt
+    max_speed: float = 1.0  # m/s, a larger apparent jump between frames is rejected
+    position_sigma: float = 0.005  # m, 1-sigma of a frame-to-frame position difference
+    angle_sigma: float = 0.01  # rad, 1-sigma of the orientation while tracking
+
+
+@dataclass
+class FusionParams:
+    """Kalman position fusion over [p, dr] (eq. 16-18) and the quaternion EKF (eq. 19-21)."""
+
+    step_s: float = 1.0 / 15.0  # s, t_s of eq. (18): the visual odometry period
+    motion_model: str = "command"  # constant_velocity (f = 0) | command (force from gait command)
+    robot_mass: float = 2.75  # kg, m of eq. (16), PhantomX with sensors (5.3)
+    command_time_constant: float = 0.5  # s, how fast the body follows the gait command
+    position_process_sigma: float = 0.002  # m/sqrt(s), process noise of p
+    dr_process_sigma: float = 0.004  # m/sqrt(s), process noise of dr (per t_s step of motion)
+    initial_position_sigma: float = 0.01  # m
+    initial_angle_sigma: float = 0.01  # rad
+    orientation: str = "ekf"  # ekf (gyro + visual orientation [+ gravity]) | ahrs (gyro + gravity)
+    use_accelerometer: bool = True  # gravity corrects roll and pitch (the AHRS of 4.2.2)
+    gravity_sigma: float = 0.05  # rad, 1-sigma of the tilt seen in one accelerometer sample
+    gravity_max_deviation: float = 0.5  # m/s^2, skip gravity when |a| - g is larger
+    gravity_rate_hz: float = 20.0  # Hz, accelerometer corrections applied at most this often
+    gyro_bias_sigma: float = 0.002  # rad/s, prior 1-sigma of the gyro bias (estimated)
+    gate_chi2_p: float = 16.27  # chi-square gate, 3 dof at 99.9 %
+    gate_max_position_sigma: float = 0.3  # m, prior spread cap used inside the position gate
+    gate_max_angle_sigma: float = 0.15  # rad, prior spread cap used inside the orientation gate
+    gate_consensus: int = 5  # consecutive mutually consistent rejected fixes re-anchor the filter
+    gate_consensus_radius: float = 1.0  # m, how close those fixes must agree (after motion)
+    ok_position_sigma: float = 0.5  # m, localization_ok while the position 1-sigma is below this
 
 
 @dataclass
 class LocalizationConfig:
     source: str = "tracking"  # truth | tracking | vo | vo_fused (thesis Table 6 picks tracking)
+    vo: VisualOdometryParams = field(default_factory=VisualOdometryParams)
+    fusion: FusionParams = field(default_factory=FusionParams)
