@@ -20,5 +20,8 @@ class MapParams:
     noise_b: float = 0.003587  # 1/m
     noise_c: float = 0.3515  # m
     noise_lateral: float = 0.01576  # m per m of depth
-    body_radius: float = 0.2  # m, points within this horizontal radius of the robot and below
-    body_height: float = 0.25  # m, above the ground under it are its own body (dropped)
+    # Self-filter: points within body_radius (horizontally) of the robot centre and higher than
+    # body_height below the sensor are the robot's own body and legs (dropped).
+    body_radius: float = 0.2  # m
+    body_height: float = 0.25  # m, below the sensor origin
+    tile_cells: int = 8  # cells per side of a quadtree leaf tile (docs/mapping.md: benchmark)

@@ -1,0 +1,424 @@
+"""The elevation map: quadtree storage, robot-centred cache window and the five map operations
+(thesis 4.3: insertion eq. (22)-(23), traversability eq. (24), growing, distance cost, frontiers
+and clustering by Algorithm 2), plus clearing under the robot and map expansion (4.3.6).
+"""
+
+import math
+
+import numpy as np
+
+from hexdrake.mapping import fusion, traversability
+from hexdrake.mapping.frontiers import cluster_frontiers, cluster_waypoints, frontier_mask
+from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
+from hexdrake.mapping.params import MapParams
+from hexdrake.mapping.quadtree import TileQuadtree
+
+
+def validate_params(p: MapParams) -> None:
+    """Raise ValueError naming the first MapParams field out of its domain."""
+    positive = ("resolution", "window_size", "sensor_range", "max_step", "d", "c_radius")
+    for name in positive:
+        v = getattr(p, name)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ValueError(f"MapParams.{name} must be a finite number > 0, got {v!r}")
+    non_negative = ("robot_radius", "d_obs", "visited_radius", "body_radius", "body_height")
+    non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral")
+    for name in non_negative:
+        v = getattr(p, name)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"MapParams.{name} must be a finite number >= 0, got {v!r}")
+    for name in ("c_min", "tile_cells"):
+        v = getattr(p, name)
+        if not (isinstance(v, int) and v >= 1):
+            raise ValueError(f"MapParams.{name} must be an integer >= 1, got {v!r}")
+    margin = 2 * (math.ceil(p.robot_radius / p.resolution) + 2) * p.resolution
+    if p.window_size <= margin:
+        raise ValueError(
+            f"MapParams.window_size ({p.window_size} m) must exceed twice the consistency margin "
+            f"(robot_radius + 2 cells on each side = {margin:.3f} m)"
+        )
+
+
+def _as_point(value, name: str, sizes=(2, 3)) -> np.ndarray:
+    try:
+        p = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name} must be a numeric array of shape {sizes_text(sizes)}") from e
+    if p.size not in sizes or np.ndim(value) > 1:
+        raise ValueError(f"{name} must have shape {sizes_text(sizes)}, got {np.shape(value)}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} must be finite, got {p}")
+    return p
+
+
+def sizes_text(sizes) -> str:
+    return " or ".join(f"({s},)" for s in sizes)
+
+
+class ElevationMap:
+    """A 2.5D elevation map on a lattice anchored at the world origin (global cell k spans
+    [k res, (k + 1) res) on each axis), stored as a quadtree of T x T tiles that grows as data
+    arrive, so no bounds are ever set.
+
+    `insert` fuses clouds; `process` runs traversability, growing, distance cost, frontier
+    detection and clustering on the cache window around the robot, writes the classes back, and
+    marks the cells within `visited_radius` of the robot as visited (frontier rule 4) — so
+    `mark_visited` is only needed for positions never passed to `process`.
+    """
+
+    FILE_VERSION = 1
+
+    def __init__(self, params: MapParams | None = None):
+        self.params = MapParams() if params is None else params
+        validate_params(self.params)
+        self._tree = TileQuadtree(self.params.tile_cells)
+        self._waypoints = np.zeros((0, 2))
+        self.time = 0.0  # s, time of the last process() that was given one
+        self._version = 0  # bumped by every change of the stored map
+        self._window: DenseLayers | None = None
+        self._window_key: tuple | None = None  # (t0i, t0j, n, version) of self._window
+
+    # -- lattice helpers ------------------------------------------------------------------------
+    @property
+    def resolution(self) -> float:
+        return self.params.resolution
+
+    @property
+    def margin_cells(self) -> int:
+        """Cells at the window border whose classes are not written back (reset area, 4.3.3):
+        a class depends on heights at most ceil(robot_radius / res) + 2 cells away."""
+        return math.ceil(self.params.robot_radius / self.params.resolution) + 2
+
+    def _cost_pad(self) -> int:
+        return math.ceil(self.params.d_obs / self.params.d) + 1
+
+    def _window_tiles(self, center_W) -> tuple[int, int, int]:
+        p = _as_point(center_W, "center_W")
+        tile_m = self._tree.T * self.params.resolution
+        n = max(1, math.ceil(self.params.window_size / tile_m - 1e-9))
+        ct = np.floor(p[:2] / tile_m).astype(np.int64)
+        return int(ct[0] - n // 2), int(ct[1] - n // 2), n
+
+    def window_bounds(self, center_W, inner: bool = False) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax), m, of the cache window centred near center_W: whole tiles
+        of the lattice, at least window_size wide. With inner=True, the part whose classes
+        process() writes back (the window less margin_cells on each side)."""
+        t0i, t0j, n = self._window_tiles(center_W)
+        T, res = self._tree.T, self.params.resolution
+        m = self.margin_cells if inner else 0
+        return (
+            (t0i * T + m) * res,
+            (t0j * T + m) * res,
+            ((t0i + n) * T - m) * res,
+            ((t0j + n) * T - m) * res,
+        )
+
+    def _gather(self, t0i: int, t0j: int, ni: int, nj: int, names) -> tuple[np.ndarray, ...]:
+        """Dense (ni T, nj T) copies of the named tile layers over a rectangle of tiles, through
+        the QPTRmatrix of tile ids (absent tiles read as the unknown tile 0)."""
+        ids = self._tree.lookup_grid(t0i, t0j, ni, nj)
+        T = self._tree.T
+        out = []
+        for name in names:
+            pool = getattr(self._tree, name)
+            out.append(pool[ids].transpose(0, 2, 1, 3).reshape(ni * T, nj * T))
+        return (ids, *out)
+
+    def _cells_to_flat(self, i: np.ndarray, j: np.ndarray, allocate: bool) -> np.ndarray:
+        """Flat indices into the tile pools of global cells (i, j); tile 0 where absent."""
+        T = self._tree.T
+        ti = i // T
+        tj = j // T
+        if allocate and ti.size:
+            si = ti - ti.min()
+            sj = tj - tj.min()
+            key = si * (int(sj.max()) + 1) + sj
+            ukey, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+            ids = self._tree.ensure_tiles(ti[first], tj[first])[inverse]
+        else:
+            ids = self._tree.lookup(ti, tj)
+        return ids.astype(np.int64) * (T * T) + (i - ti * T) * T + (j - tj * T)
+
+    def _disc_cells(self, center, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Global cells whose centres lie within `radius` of center (x, y)."""
+        res = self.params.resolution
+        lo = np.floor((center[:2] - radius) / res).astype(np.int64)
+        hi = np.floor((center[:2] + radius) / res).astype(np.int64)
+        i, j = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), indexing="ij")
+        inside = ((i + 0.5) * res - center[0]) ** 2 + ((j + 0.5) * res - center[1]) ** 2
+        inside = inside <= radius * radius + 1e-12
+        return i[inside], j[inside]
+
+    # -- the five operations ----------------------------------------------------------------------
+    def insert(self, points_W, sensor_origin_W, R_WC=None, *, robot_position_W=None) -> int:
+        """Fuse a cloud (N, 3) of world points seen from sensor_origin_W (3,) into the map.
+
+        Drops non-finite points, points beyond sensor_range, and points on the robot body (within
+        body_radius of robot_position_W, default the sensor, and above sensor z - body_height);
+        keeps the highest point per cell and fuses it by eq. (22)-(23). The measurement noise
+        (ERRATA 3) uses the depth along the camera's optical axis (+z of C) when R_WC (3, 3) is
+        given, else the range. Returns the number of cells updated.
+        """
+        pts = np.asarray(points_W)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"points_W must be an (N, 3) array of world points, got {pts.shape}")
+        if not (np.issubdtype(pts.dtype, np.floating) or np.issubdtype(pts.dtype, np.integer)):
+            raise ValueError(f"points_W must be numeric (N, 3), got dtype {pts.dtype}")
+        p_WS = _as_point(sensor_origin_W, "sensor_origin_W", (3,))
+        axis = None
+        if R_WC is not None:
+            R = R_WC.matrix() if hasattr(R_WC, "matrix") else R_WC
+            R = np.asarray(R, dtype=float)
+            if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+                raise ValueError(f"R_WC must be a finite (3, 3) rotation matrix, got {R.shape}")
+            if not np.allclose(R.T @ R, np.eye(3), atol=1e-4):
+                raise ValueError("R_WC must be a rotation matrix (R^T R = I)")
+            axis = R[:, 2]
+        p_WR = None
+        if robot_position_W is not None:
+            p_WR = _as_point(robot_position_W, "robot_position_W")
+        if pts.shape[0] == 0:
+            return 0
+        p = self.params
+        i, j, z, depth, _ = fusion.highest_per_cell(
+            pts,
+            p_WS,
+            p.resolution,
+            p.sensor_range,
+            optical_axis_W=axis,
+            p_WR=p_WR,
+            body_radius=p.body_radius,
+            body_height=p.body_height,
+        )
+        if i.size == 0:
+            return 0
+        depth = np.maximum(depth, 0.0)
+        sigma = fusion.height_sigma(depth, p.noise_a, p.noise_b, p.noise_c, p.noise_lateral)
+        var_z = np.maximum(sigma * sigma, 1e-12)
+        flat = self._cells_to_flat(i, j, allocate=True)
+        elev = self._tree.elevation.reshape(-1)
+        var = self._tree.variance.reshape(-1)
+        h, v = fusion.fuse(elev[flat], var[flat], z, var_z)
+        elev[flat] = h
+        var[flat] = v
+        self._version += 1
+        return int(i.size)
+
+    def process(self, robot_position_W, time: float | None = None) -> None:
+        """Run traversability, growing, distance cost, frontier detection and clustering on the
+        cache window centred at the robot ((2,) or (3,) world position), write the classes of the
+        window's inner part back, and update the map-wide waypoints."""
+        p_W = _as_point(robot_position_W, "robot_position_W")
+        if time is not None:
+            self.time = float(time)
+        self.mark_visited(p_W)
+        prm = self.params
+        T, res = self._tree.T, prm.resolution
+        t0i, t0j, n = self._window_tiles(p_W)
+        ids, elev, var, stored, visited = self._gather(
+            t0i, t0j, n, n, ("elevation", "variance", "cell_class", "visited")
+        )
+        cls = traversability.classify(elev, prm.max_step, prm.robot_radius / res)
+        frontier = frontier_mask(cls, visited)
+        cls[frontier] = CellClass.FRONTIER
+        m = self.margin_cells
+        inner = (slice(m, n * T - m), slice(m, n * T - m))
+        stored[inner] = cls[inner]  # reset-area rule: only the inner part is written back
+        valid = ids > 0
+        tiles = stored.reshape(n, T, n, T).transpose(0, 2, 1, 3)
+        self._tree.cell_class[ids[valid]] = tiles[valid]
+        cost = traversability.distance_cost(stored, prm.d, prm.d_obs)
+
+        fi, fj = np.nonzero(frontier[inner])  # row-major: the deterministic order of ERRATA 6
+        base_i, base_j = t0i * T + m, t0j * T + m
+        f_ij = np.stack([fi + base_i, fj + base_j], axis=1)
+        label = cluster_frontiers(f_ij, prm.c_radius / res, prm.c_min)
+        new_wp = (cluster_waypoints(f_ij, label) + 0.5) * res
+        old = self._waypoints
+        if old.shape[0]:
+            c = np.floor(old / res).astype(np.int64)
+            in_inner = (
+                (c[:, 0] >= base_i)
+                & (c[:, 0] < (t0i + n) * T - m)
+                & (c[:, 1] >= base_j)
+                & (c[:, 1] < (t0j + n) * T - m)
+            )
+            still = self._tree.cell_class.reshape(-1)[self._cells_to_flat(c[:, 0], c[:, 1], False)]
+            old = old[~in_inner & (still == CellClass.FRONTIER)]
+        self._waypoints = np.concatenate([old, new_wp], axis=0)
+        self._version += 1
+        origin = np.array([t0i * T * res, t0j * T * res])
+        self._window = DenseLayers(elev, var, stored, cost, origin, res)
+        self._window_key = (t0i, t0j, n, self._version)
+
+    # -- exploration helpers -------------------------------------------------------------------
+    def mark_visited(self, position_W) -> None:
+        """Record that the robot centre was at position_W: cells within visited_radius can no
+        longer be frontiers (rule 4, ERRATA 5). process() does this itself."""
+        p = _as_point(position_W, "position_W")
+        i, j = self._disc_cells(p, self.params.visited_radius)
+        if i.size == 0:
+            return
+        flat = self._cells_to_flat(i, j, allocate=True)
+        self._tree.visited.reshape(-1)[flat] = 1
+        self._version += 1
+
+    def clear_untraversable(self, center_W, radius: float) -> int:
+        """Temporarily mark UNTRAVERSABLE and GROWN cells within `radius` of center_W as
+        TRAVERSABLE (4.3.6) so a path out can be planned; the next process() covering them
+        classifies them again. Returns the number of cells cleared."""
+        p = _as_point(center_W, "center_W")
+        if not (math.isfinite(radius) and radius >= 0):
+            raise ValueError(f"radius must be a finite number >= 0 m, got {radius!r}")
+        i, j = self._disc_cells(p, float(radius))
+        flat = self._cells_to_flat(i, j, allocate=False)
+        flat = flat[flat >= self._tree.T * self._tree.T]  # never write the unknown tile 0
+        cls = self._tree.cell_class.reshape(-1)
+        hit = flat[(cls[flat] == CellClass.UNTRAVERSABLE) | (cls[flat] == CellClass.GROWN)]
+        cls[hit] = CellClass.TRAVERSABLE
+        if hit.size:
+            self._version += 1
+            if self._window is not None:
+                t0i, t0j, n, _ = self._window_key
+                _, stored = self._gather(t0i, t0j, n, n, ("cell_class",))
+                w = self._window
+                cost = traversability.distance_cost(stored, self.params.d, self.params.d_obs)
+                self._window = DenseLayers(
+                    w.elevation, w.variance, stored, cost, w.origin, w.resolution
+                )
+                self._window_key = (t0i, t0j, n, self._version)
+        return int(hit.size)
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        """(K, 2) world positions, m: one waypoint per frontier cluster over the whole map."""
+        return self._waypoints.copy()
+
+    def snapshot(self, center_W=None, time: float | None = None) -> MapSnapshot:
+        """An immutable copy of the cache window around center_W (default: the last processed
+        window) with the waypoints and the time of the last update."""
+        t = self.time if time is None else float(time)
+        if center_W is None:
+            if self._window is None:
+                raise ValueError("snapshot() needs center_W before the first process()")
+            t0i, t0j, n, _ = self._window_key
+        else:
+            t0i, t0j, n = self._window_tiles(center_W)
+        if self._window is not None and self._window_key == (t0i, t0j, n, self._version):
+            w = self._window
+            layers = DenseLayers(
+                w.elevation.copy(),
+                w.variance.copy(),
+                w.cell_class.copy(),
+                w.cost.copy(),
+                w.origin.copy(),
+                w.resolution,
+            )
+        else:
+            T, res = self._tree.T, self.params.resolution
+            layers = self.dense(
+                t0i * T * res, t0j * T * res, (t0i + n) * T * res, (t0j + n) * T * res
+            )
+        return MapSnapshot(layers=layers, waypoints=self.waypoints, time=t)
+
+    # -- dense access --------------------------------------------------------------------------
+    def _cell_range(self, lo: float, hi: float) -> tuple[int, int]:
+        res = self.params.resolution
+        a = math.floor(lo / res + 1e-9)
+        b = math.ceil(hi / res - 1e-9)
+        return a, max(b, a + 1)
+
+    def dense(self, xmin=None, ymin=None, xmax=None, ymax=None) -> DenseLayers:
+        """DenseLayers over the lattice cells covering [xmin, xmax) x [ymin, ymax) (m); the origin
+        is a multiple of the resolution. The cost is computed from the stored classes with a
+        margin, so it is exact inside. With no arguments, the whole known area (dense_all)."""
+        if xmin is None and ymin is None and xmax is None and ymax is None:
+            return self.dense_all()
+        b = np.array([xmin, ymin, xmax, ymax], dtype=float)
+        if not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:
+            raise ValueError(f"dense() needs finite xmin < xmax and ymin < ymax, got {b}")
+        i0, i1 = self._cell_range(b[0], b[2])
+        j0, j1 = self._cell_range(b[1], b[3])
+        pad = self._cost_pad()
+        T = self._tree.T
+        ti0, tj0 = (i0 - pad) // T, (j0 - pad) // T
+        ti1, tj1 = (i1 + pad - 1) // T + 1, (j1 + pad - 1) // T + 1
+        _, elev, var, cls = self._gather(
+            ti0, tj0, ti1 - ti0, tj1 - tj0, ("elevation", "variance", "cell_class")
+        )
+        cost = traversability.distance_cost(cls, self.params.d, self.params.d_obs)
+        s = (slice(i0 - ti0 * T, i1 - ti0 * T), slice(j0 - tj0 * T, j1 - tj0 * T))
+        res = self.params.resolution
+        return DenseLayers(
+            np.ascontiguousarray(elev[s]),
+            np.ascontiguousarray(var[s]),
+            np.ascontiguousarray(cls[s]),
+            np.ascontiguousarray(cost[s]),
+            np.array([i0 * res, j0 * res]),
+            res,
+        )
+
+    def known_bounds(self) -> tuple[float, float, float, float] | None:
+        """(xmin, ymin, xmax, ymax), m, of the tiles holding data; None for an empty map."""
+        tr = self._tree
+        if tr.n_tiles <= 1:
+            return None
+        c = tr.tile_coords[1 : tr.n_tiles].astype(np.int64)
+        step = tr.T * self.params.resolution
+        lo, hi = c.min(axis=0), c.max(axis=0) + 1
+        return (lo[0] * step, lo[1] * step, hi[0] * step, hi[1] * step)
+
+    def dense_all(self) -> DenseLayers:
+        """DenseLayers over every tile holding data (one unknown cell for an empty map)."""
+        b = self.known_bounds()
+        if b is None:
+            res = self.params.resolution
+            return self.dense(0.0, 0.0, res, res)
+        return self.dense(*b)
+
+    # -- size, files, pictures -----------------------------------------------------------------
+    def memory_bytes(self) -> int:
+        """Bytes held by the quadtree's node table and tile pools (allocated capacity) and the
+        waypoints; the cache window is a transient and not counted."""
+        return self._tree.memory_bytes() + int(self._waypoints.nbytes)
+
+    def shrink_to_fit(self) -> None:
+        """Release the spare capacity of the pools."""
+        self._tree.shrink_to_fit()
+
+    @property
+    def tile_count(self) -> int:
+        return self._tree.n_tiles - 1
+
+    @property
+    def node_count(self) -> int:
+        return self._tree.n_nodes - 1
+
+    def save(self, path) -> None:
+        """Write the map to `path` (an .npz archive, versioned) atomically."""
+        from hexdrake.mapping.mapfile import save_map
+
+        save_map(self, path)
+
+    @classmethod
+    def load(cls, path) -> "ElevationMap":
+        """Read a map written by save(); raises MapFileError (a ValueError) for a truncated,
+        corrupted, foreign or wrong-version file. Never unpickles."""
+        from hexdrake.mapping.mapfile import load_map
+
+        return load_map(path)
+
+    def to_image(self, layers: DenseLayers | None = None, **overlays) -> np.ndarray:
+        """RGB picture (Fig. 4 colours) of `layers` (default: the whole known map) with the
+        waypoints; see hexdrake.mapping.image.to_image for the overlays."""
+        from hexdrake.mapping.image import to_image
+
+        overlays.setdefault("waypoints", self._waypoints)
+        return to_image(self.dense_all() if layers is None else layers, **overlays)
+
+    def write_png(self, path, layers: DenseLayers | None = None, **overlays) -> None:
+        """Write to_image() as a PNG (matplotlib)."""
+        from hexdrake.mapping.image import write_png
+
+        overlays.setdefault("waypoints", self._waypoints)
+        write_png(path, self.dense_all() if layers is None else layers, **overlays)

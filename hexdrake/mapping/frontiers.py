@@ -1,0 +1,103 @@
+"""Frontier cells (thesis 4.3.4, four rules on the 4-neighbourhood) and their clustering by
+Algorithm 2 (ERRATA 6: deterministic row-major order, c_radius 0.5 m, c_min 5 cells), with one
+waypoint per cluster: the frontier cell closest to the cluster mean.
+"""
+
+import numba
+import numpy as np
+
+from hexdrake.mapping.layers import CellClass
+
+_OUTSIDE = 255  # class of the virtual cells beyond the array edge: matches no rule
+
+
+def _neighbours(cell_class: np.ndarray) -> list[np.ndarray]:
+    p = np.pad(cell_class, 1, constant_values=_OUTSIDE)
+    return [p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:]]
+
+
+def frontier_mask(cell_class: np.ndarray, visited: np.ndarray) -> np.ndarray:
+    """Frontier cells of a class array without FRONTIER entries (4.3.4):
+
+    1. the cell is TRAVERSABLE and at least one 4-neighbour is TRAVERSABLE;
+    2. at least one 4-neighbour is UNKNOWN;
+    3. no 4-neighbour is UNTRAVERSABLE or GROWN (a grown cell is untraversable for the centre);
+    4. the robot centre has not been close to the cell (`visited` is False; ERRATA 5).
+    Cells beyond the array edge count as none of these classes.
+    """
+    trav = CellClass.TRAVERSABLE
+    nbs = _neighbours(cell_class)
+    any_trav = np.zeros(cell_class.shape, dtype=bool)
+    any_unknown = np.zeros(cell_class.shape, dtype=bool)
+    any_bad = np.zeros(cell_class.shape, dtype=bool)
+    for n in nbs:
+        any_trav |= n == trav
+        any_unknown |= n == CellClass.UNKNOWN
+        any_bad |= (n == CellClass.UNTRAVERSABLE) | (n == CellClass.GROWN)
+    return (cell_class == trav) & any_trav & any_unknown & ~any_bad & ~visited.astype(bool)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cluster(ij, radius2, c_min):  # pragma: no cover - compiled
+    n = ij.shape[0]
+    label = np.full(n, -1, np.int64)
+    first = np.empty(n, np.int64)  # index of the first cell of each cluster
+    k = 0
+    for f in range(n):
+        best = -1
+        best_d2 = radius2
+        for c in range(k):  # compare with the first cell of each cluster (Algorithm 2, line 3)
+            di = ij[f, 0] - ij[first[c], 0]
+            dj = ij[f, 1] - ij[first[c], 1]
+            d2 = di * di + dj * dj
+            if d2 <= best_d2 and (best < 0 or d2 < best_d2):
+                best = c
+                best_d2 = d2
+        if best < 0:
+            first[k] = f
+            label[f] = k
+            k += 1
+        else:
+            label[f] = best
+    size = np.zeros(k, np.int64)
+    for f in range(n):
+        size[label[f]] += 1
+    new_id = np.full(k, -1, np.int64)
+    m = 0
+    for c in range(k):  # drop clusters smaller than c_min (Algorithm 2, lines 8-10)
+        if size[c] >= c_min:
+            new_id[c] = m
+            m += 1
+    for f in range(n):
+        label[f] = new_id[label[f]]
+    return label, m
+
+
+def cluster_frontiers(ij: np.ndarray, radius_cells: float, c_min: int) -> np.ndarray:
+    """Algorithm 2 on frontier cells `ij` (F, 2) in the given order: each cell joins the cluster
+    whose first cell is nearest and within `radius_cells` (so a cluster spans at most 2 c_radius),
+    else starts one; clusters under `c_min` cells are dropped. Returns (F,) labels, -1 dropped."""
+    ij = np.ascontiguousarray(ij, dtype=np.float64).reshape(-1, 2)
+    label, _ = _cluster(ij, float(radius_cells) ** 2 + 1e-9, int(c_min))
+    return label
+
+
+def cluster_waypoints(ij: np.ndarray, label: np.ndarray) -> np.ndarray:
+    """(K, 2) cell indices (float) of the waypoint of each cluster: its cell closest to the mean
+    (first such cell on ties)."""
+    ij = np.asarray(ij, dtype=np.float64).reshape(-1, 2)
+    k = int(label.max()) + 1 if label.size else 0
+    if k == 0:
+        return np.zeros((0, 2))
+    keep = label >= 0
+    lab = label[keep]
+    pts = ij[keep]
+    count = np.bincount(lab, minlength=k)
+    mean = np.stack(
+        [np.bincount(lab, pts[:, 0], k) / count, np.bincount(lab, pts[:, 1], k) / count], axis=1
+    )
+    d2 = ((pts - mean[lab]) ** 2).sum(axis=1)
+    order = np.lexsort((np.arange(lab.size), d2, lab))  # by cluster, then distance, then order
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = lab[order][1:] != lab[order][:-1]
+    return pts[order[first]]

@@ -1,0 +1,143 @@
+"""Point-cloud preprocessing and Kalman height fusion (thesis 4.3, eq. (22)-(23), ERRATA 3).
+
+A cloud is filtered (non-finite, beyond range, on the robot body), reduced to its highest point per
+map cell in one compiled pass, and each such point is fused into its cell with the D435 noise
+model sigma = a + b (d - c)^2 + lateral d of the ETH elevation mapping.
+"""
+
+import numba
+import numpy as np
+
+
+def height_sigma(depth, a: float, b: float, c: float, lateral: float):
+    """Standard deviation (m) of a height measured at depth `depth` (m): ERRATA 3."""
+    depth = np.asarray(depth)
+    return a + b * (depth - c) ** 2 + lateral * depth
+
+
+def fuse(h_prior, var_prior, z, var_z):
+    """Eq. (22)-(23): fuse measurements z (variance var_z) into priors (h, var); unknown priors
+    (var inf or h NaN) take the measurement. Returns (h, var) as new arrays."""
+    h_prior = np.asarray(h_prior)
+    var_prior = np.asarray(var_prior)
+    known = np.isfinite(var_prior) & np.isfinite(h_prior)
+    vp = np.where(known, var_prior, 0.0)
+    hp = np.where(known, h_prior, 0.0)
+    s = var_z + vp
+    h = np.where(known, (var_z * hp + vp * z) / s, z)  # eq. (22)
+    var = np.where(known, var_z * vp / s, var_z)  # eq. (23)
+    return h, var
+
+
+@numba.njit(cache=True, nogil=True)
+def _highest_per_cell(
+    points, origin, axis, use_axis, range2, body_xy, body_r2, body_zmin, inv_res
+):  # pragma: no cover - compiled
+    n = points.shape[0]
+    ci = np.empty(n, np.int64)
+    cj = np.empty(n, np.int64)
+    keep = np.zeros(n, np.bool_)
+    imin = jmin = 1 << 62
+    imax = jmax = -(1 << 62)
+    for k in range(n):
+        x = points[k, 0]
+        y = points[k, 1]
+        z = points[k, 2]
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+            continue
+        dx = x - origin[0]
+        dy = y - origin[1]
+        dz = z - origin[2]
+        if dx * dx + dy * dy + dz * dz > range2:
+            continue
+        bx = x - body_xy[0]
+        by = y - body_xy[1]
+        if bx * bx + by * by < body_r2 and z > body_zmin:
+            continue
+        i = np.int64(np.floor(x * inv_res))
+        j = np.int64(np.floor(y * inv_res))
+        ci[k] = i
+        cj[k] = j
+        keep[k] = True
+        imin = min(imin, i)
+        imax = max(imax, i)
+        jmin = min(jmin, j)
+        jmax = max(jmax, j)
+    if imax < imin:
+        e = np.empty(0, np.int64)
+        return e, e.copy(), np.empty(0, np.float64), np.empty(0, np.float64), 0
+    ni = imax - imin + 1
+    nj = jmax - jmin + 1
+    best = np.full(ni * nj, -1, np.int64)
+    n_kept = 0
+    for k in range(n):
+        if not keep[k]:
+            continue
+        n_kept += 1
+        key = (ci[k] - imin) * nj + (cj[k] - jmin)
+        b = best[key]
+        if b < 0 or points[k, 2] > points[b, 2]:
+            best[key] = k
+    m = 0
+    for key in range(ni * nj):
+        if best[key] >= 0:
+            m += 1
+    out_i = np.empty(m, np.int64)
+    out_j = np.empty(m, np.int64)
+    out_z = np.empty(m, np.float64)
+    out_d = np.empty(m, np.float64)
+    m = 0
+    for key in range(ni * nj):
+        k = best[key]
+        if k < 0:
+            continue
+        out_i[m] = ci[k]
+        out_j[m] = cj[k]
+        out_z[m] = points[k, 2]
+        dx = points[k, 0] - origin[0]
+        dy = points[k, 1] - origin[1]
+        dz = points[k, 2] - origin[2]
+        if use_axis:
+            out_d[m] = dx * axis[0] + dy * axis[1] + dz * axis[2]
+        else:
+            out_d[m] = np.sqrt(dx * dx + dy * dy + dz * dz)
+        m += 1
+    return out_i, out_j, out_z, out_d, n_kept
+
+
+def highest_per_cell(
+    points_W: np.ndarray,
+    p_WS: np.ndarray,
+    resolution: float,
+    sensor_range: float,
+    *,
+    optical_axis_W: np.ndarray | None = None,
+    p_WR: np.ndarray | None = None,
+    body_radius: float = 0.0,
+    body_height: float = 0.0,
+):
+    """Filter a cloud and keep its highest point per cell.
+
+    Drops non-finite points, points farther than `sensor_range` from the sensor p_WS, and points
+    within `body_radius` (horizontally) of the robot p_WR (default: the sensor) that are higher
+    than `body_height` below the sensor. Returns (i, j, z, depth, n_kept): global cell indices,
+    the height of the highest point per touched cell (row-major order of (i, j)) and its depth,
+    along `optical_axis_W` if given, else the range.
+    """
+    p_WS = np.asarray(p_WS, dtype=np.float64)
+    body_xy = p_WS[:2] if p_WR is None else np.asarray(p_WR, dtype=np.float64)[:2]
+    use_axis = optical_axis_W is not None
+    axis = np.zeros(3) if optical_axis_W is None else np.asarray(optical_axis_W, dtype=np.float64)
+    if points_W.dtype not in (np.float32, np.float64):
+        points_W = points_W.astype(np.float64)
+    return _highest_per_cell(
+        points_W,
+        p_WS,
+        axis,
+        use_axis,
+        float(sensor_range) ** 2,
+        np.ascontiguousarray(body_xy),
+        float(body_radius) ** 2,
+        float(p_WS[2] - body_height),
+        1.0 / float(resolution),
+    )

@@ -1,0 +1,169 @@
+"""Quadtree of dense tiles holding the elevation map cells (thesis 4.3.1, Table 3, Fig. 11).
+
+Leaves are small square tiles of T x T cells kept in pooled numpy arrays; internal nodes are rows of
+a (n, 4) child table. The tree grows by adding a new root when data arrive beyond its edge (4.3.6),
+and a whole rectangle of tiles is looked up at once, one vectorised step per level (the QPTRmatrix).
+"""
+
+import numpy as np
+
+_GROWTH = 1.25  # capacity growth factor of the pools: keeps the slack (and memory_bytes) small
+
+
+def _grow(array: np.ndarray, needed: int, fill) -> np.ndarray:
+    """Return `array` with at least `needed` rows, the new rows set to `fill`."""
+    cap = array.shape[0]
+    if needed <= cap:
+        return array
+    new_cap = max(needed, int(cap * _GROWTH) + 16)
+    out = np.empty((new_cap,) + array.shape[1:], dtype=array.dtype)
+    out[:cap] = array
+    out[cap:] = fill
+    return out
+
+
+class TileQuadtree:
+    """Quadtree whose leaves are T x T tiles of per-cell layers, anchored at tile (0, 0).
+
+    Tile (ti, tj) holds the global cells [ti T, (ti + 1) T) x [tj T, (tj + 1) T). Tile id 0 and node
+    id 0 are reserved: node 0 is a null node whose children are all 0, and tile 0 is a read-only
+    "unknown" tile, so a lookup of an absent tile descends into the null node and yields tile 0
+    without any masking. A level-l node covers 2^l x 2^l tiles; level-1 children are tile ids.
+    """
+
+    def __init__(self, tile_cells: int):
+        if tile_cells < 1:
+            raise ValueError(f"tile_cells must be a positive integer, got {tile_cells}")
+        self.T = int(tile_cells)
+        t = self.T
+        self.children = np.zeros((16, 4), dtype=np.int32)
+        self.n_nodes = 1  # node 0: the null node
+        self.elevation = np.full((16, t, t), np.nan, dtype=np.float32)  # m
+        self.variance = np.full((16, t, t), np.inf, dtype=np.float32)  # m^2
+        self.cell_class = np.zeros((16, t, t), dtype=np.uint8)  # CellClass values
+        self.visited = np.zeros((16, t, t), dtype=np.uint8)  # 1: robot centre has been close
+        self.tile_coords = np.zeros((16, 2), dtype=np.int32)  # (ti, tj) of each tile
+        self.n_tiles = 1  # tile 0: the unknown tile
+        self.root = 0  # no root until the first tile
+        self.root_level = 0
+        self.root_origin = np.zeros(2, dtype=np.int64)  # tile coordinates of the root's corner
+
+    # ---------------------------------------------------------------------------------------
+    def covers(self, ti: np.ndarray, tj: np.ndarray) -> np.ndarray:
+        if self.root == 0:
+            return np.zeros(np.shape(ti), dtype=bool)
+        n = 1 << self.root_level
+        u = np.asarray(ti) - self.root_origin[0]
+        v = np.asarray(tj) - self.root_origin[1]
+        return (u >= 0) & (u < n) & (v >= 0) & (v < n)
+
+    def lookup(self, ti: np.ndarray, tj: np.ndarray) -> np.ndarray:
+        """Tile ids of tiles (ti, tj) (any equal shapes); 0 where the tile does not exist."""
+        ti = np.asarray(ti, dtype=np.int64)
+        tj = np.asarray(tj, dtype=np.int64)
+        if self.root == 0:
+            return np.zeros(ti.shape, dtype=np.int32)
+        inside = self.covers(ti, tj)
+        u = np.where(inside, ti - self.root_origin[0], 0)
+        v = np.where(inside, tj - self.root_origin[1], 0)
+        node = np.where(inside, self.root, 0).astype(np.int32)
+        for level in range(self.root_level, 0, -1):
+            bit = level - 1
+            quadrant = ((u >> bit) & 1) * 2 + ((v >> bit) & 1)
+            node = self.children[node, quadrant]
+        return node
+
+    def lookup_grid(self, ti0: int, tj0: int, ni: int, nj: int) -> np.ndarray:
+        """(ni, nj) tile ids of the rectangle of tiles starting at (ti0, tj0): the QPTRmatrix."""
+        ti = np.arange(ti0, ti0 + ni, dtype=np.int64)[:, None]
+        tj = np.arange(tj0, tj0 + nj, dtype=np.int64)[None, :]
+        ti, tj = np.broadcast_arrays(ti, tj)
+        return self.lookup(ti, tj)
+
+    # ---------------------------------------------------------------------------------------
+    def _new_node(self) -> int:
+        self.children = _grow(self.children, self.n_nodes + 1, 0)
+        self.n_nodes += 1
+        return self.n_nodes - 1
+
+    def _new_tile(self, ti: int, tj: int) -> int:
+        n = self.n_tiles + 1
+        self.elevation = _grow(self.elevation, n, np.nan)
+        self.variance = _grow(self.variance, n, np.inf)
+        self.cell_class = _grow(self.cell_class, n, 0)
+        self.visited = _grow(self.visited, n, 0)
+        self.tile_coords = _grow(self.tile_coords, n, 0)
+        self.tile_coords[self.n_tiles] = (ti, tj)
+        self.n_tiles = n
+        return n - 1
+
+    def _expand_to(self, ti: int, tj: int) -> None:
+        """Add new roots, the old root becoming a child, until tile (ti, tj) is covered (4.3.6)."""
+        if self.root == 0:
+            self.root = self._new_node()
+            self.root_level = 1
+            self.root_origin = np.array([ti - (ti & 1), tj - (tj & 1)], dtype=np.int64)
+        while not self.covers(np.array(ti), np.array(tj)):
+            n = 1 << self.root_level
+            qi = 1 if ti < self.root_origin[0] else 0  # the old root sits on the far side
+            qj = 1 if tj < self.root_origin[1] else 0
+            new_root = self._new_node()
+            self.children[new_root, qi * 2 + qj] = self.root
+            self.root = new_root
+            self.root_origin = self.root_origin - n * np.array([qi, qj], dtype=np.int64)
+            self.root_level += 1
+
+    def ensure_tiles(self, ti: np.ndarray, tj: np.ndarray) -> np.ndarray:
+        """Tile ids of tiles (ti, tj) (1-D), allocating the missing ones (unknown cells)."""
+        ti = np.asarray(ti, dtype=np.int64).ravel()
+        tj = np.asarray(tj, dtype=np.int64).ravel()
+        if ti.size == 0:
+            return np.zeros(0, dtype=np.int32)
+        ids = self.lookup(ti, tj)
+        missing = np.flatnonzero(ids == 0)
+        if missing.size:
+            self._expand_to(int(ti[missing].min()), int(tj[missing].min()))
+            self._expand_to(int(ti[missing].max()), int(tj[missing].max()))
+            for k in missing:  # new tiles are few per cloud; each costs one descent
+                ids[k] = self._insert_tile(int(ti[k]), int(tj[k]))
+        return ids
+
+    def _insert_tile(self, ti: int, tj: int) -> int:
+        u = ti - int(self.root_origin[0])
+        v = tj - int(self.root_origin[1])
+        node = self.root
+        for level in range(self.root_level, 1, -1):
+            bit = level - 1
+            q = ((u >> bit) & 1) * 2 + ((v >> bit) & 1)
+            child = int(self.children[node, q])
+            if child == 0:
+                child = self._new_node()
+                self.children[node, q] = child
+            node = child
+        q = (u & 1) * 2 + (v & 1)
+        tile = int(self.children[node, q])
+        if tile == 0:  # the same tile may appear twice in one request
+            tile = self._new_tile(ti, tj)
+            self.children[node, q] = tile
+        return tile
+
+    # ---------------------------------------------------------------------------------------
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "children": self.children,
+            "elevation": self.elevation,
+            "variance": self.variance,
+            "cell_class": self.cell_class,
+            "visited": self.visited,
+            "tile_coords": self.tile_coords,
+        }
+
+    def memory_bytes(self) -> int:
+        """Bytes held by the node table and the tile pools (allocated capacity)."""
+        return int(sum(a.nbytes for a in self.arrays().values()))
+
+    def shrink_to_fit(self) -> None:
+        """Drop the spare capacity of the pools."""
+        self.children = self.children[: self.n_nodes].copy()
+        for name in ("elevation", "variance", "cell_class", "visited", "tile_coords"):
+            setattr(self, name, getattr(self, name)[: self.n_tiles].copy())
