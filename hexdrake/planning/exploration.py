@@ -1,0 +1,152 @@
+"""The exploration policy of thesis 4.1 as a pure mode machine (the ExplorationSystem runs it).
+
+At each map update (5 Hz) the current path is checked for feasibility and the goal replanned at
+once when it is not; otherwise it is replanned every replan_period_s. A robot centre on an
+untraversable cell asks the map to clear the cells under it (4.3.6). Exploration is done when no
+waypoint has been reachable for done_confirm_s.
+"""
+
+import copy
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from hexdrake.mapping.layers import CellClass, MapSnapshot
+from hexdrake.planning.astar import enterable_codes
+from hexdrake.planning.goals import Blacklist, select_goal
+from hexdrake.planning.params import PlannerParams
+from hexdrake.planning.smoothing import path_is_valid
+
+
+class ExplorationMode(IntEnum):
+    WAITING_FOR_MAP = 0  # no map (or an empty one) has arrived yet
+    SELECTING = 1  # no goal: select one at each map update
+    FOLLOWING = 2  # a goal and a feasible path
+    CLEARING = 3  # the robot centre is on an untraversable cell: clearing requested
+    DONE = 4  # no reachable waypoint left (absorbing)
+
+
+def _empty_path() -> np.ndarray:
+    return np.zeros((0, 2))
+
+
+@dataclass
+class ExplorationState:
+    mode: ExplorationMode = ExplorationMode.WAITING_FOR_MAP
+    goal: np.ndarray | None = None  # (2,) world m
+    path: np.ndarray = field(default_factory=_empty_path)  # (K, 2) smoothed path, world m
+    plan_time: float = -np.inf  # s, when the path was last planned
+    best_to_go: float = np.inf  # m, least remaining path length to the goal seen so far
+    progress_time: float = 0.0  # s, when best_to_go last improved by progress_min
+    no_goal_since: float | None = None  # s, start of the current run of failed selections
+    clear_request: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [] or [x, y, r]
+    blacklist: Blacklist = field(default_factory=Blacklist)
+    event: str = ""  # what the last update did ('periodic replan', 'path infeasible', ...)
+    n_plans: int = 0  # successful goal selections
+
+
+def remaining_length(path: np.ndarray, p_W: np.ndarray) -> tuple[float, int]:
+    """Length still to go along a path from its vertex nearest to p_W, and that vertex."""
+    if len(path) == 0:
+        return 0.0, 0
+    k = int(np.argmin(np.linalg.norm(path - p_W, axis=1)))
+    rest = np.sum(np.linalg.norm(np.diff(path[k:], axis=0), axis=1))
+    return float(np.linalg.norm(path[k] - p_W) + rest), k
+
+
+class Explorer:
+    """step(state, snapshot, p_WB, now) -> new state; the input state is not modified."""
+
+    def __init__(self, params: PlannerParams | None = None):
+        self.params = params or PlannerParams()
+
+    def initial_state(self) -> ExplorationState:
+        return ExplorationState(blacklist=Blacklist.from_params(self.params))
+
+    def step(
+        self, state: ExplorationState, snapshot: MapSnapshot | None, p_WB, now: float
+    ) -> ExplorationState:
+        s = copy.deepcopy(state)
+        s.clear_request = np.zeros(0)
+        s.event = ""
+        if s.mode == ExplorationMode.DONE:
+            return s
+        if snapshot is None or snapshot.layers is None or 0 in snapshot.layers.shape:
+            s.mode, s.event = ExplorationMode.WAITING_FOR_MAP, "no map"
+            return s
+        prm = self.params
+        layers = snapshot.layers
+        p = np.asarray(p_WB, dtype=float).reshape(-1)[:2]
+        ij = layers.world_to_index(p)
+        if not layers.contains_index(ij):
+            s.mode, s.event = ExplorationMode.SELECTING, "robot outside map"
+            s.path, s.goal = _empty_path(), None
+            return s
+        if layers.cell_class[ij[0], ij[1]] in (CellClass.UNTRAVERSABLE, CellClass.GROWN):
+            s.mode, s.event = ExplorationMode.CLEARING, "robot on untraversable cell"
+            s.clear_request = np.array([p[0], p[1], prm.clear_radius])
+            return s  # keep the path: the robot walks on while the map is cleared (4.3.6)
+
+        wps = np.asarray(snapshot.waypoints, dtype=float).reshape(-1, 2)
+        reason = ""
+        if s.mode != ExplorationMode.FOLLOWING or s.goal is None:
+            reason = "select"
+        else:
+            to_go, k = remaining_length(s.path, p)
+            codes = enterable_codes(layers.cell_class, ij)
+            if np.linalg.norm(p - s.goal) <= prm.goal_reached_radius:
+                # kept out for a while in case the map still lists it as a waypoint
+                s.blacklist.add(s.goal, "reached", now)
+                reason = "goal reached"
+            elif len(wps) == 0 or np.min(np.linalg.norm(wps - s.goal, axis=1)) > (
+                prm.goal_gone_radius
+            ):
+                reason = "goal gone"
+            elif not path_is_valid(layers, np.vstack([p, s.path[k:]]), codes):
+                reason = "path infeasible"
+            elif to_go < s.best_to_go - prm.progress_min:
+                s.best_to_go, s.progress_time = to_go, now
+            elif now - s.progress_time >= prm.progress_timeout_s:
+                s.blacklist.add(s.goal, "no progress", now)
+                reason = "no progress"
+            if not reason and now - s.plan_time >= prm.replan_period_s:
+                reason = "periodic replan"
+        if reason:
+            if reason in ("goal reached", "no progress"):
+                s.goal = None  # a retry of the same waypoint is a new attempt
+            self._plan(s, snapshot, p, wps, now)
+            s.event = reason if not s.event else f"{reason}: {s.event}"
+        return s
+
+    def _plan(self, s: ExplorationState, snapshot: MapSnapshot, p, wps, now: float) -> None:
+        prm = self.params
+        layers = snapshot.layers
+        failures: list = []
+        mask = s.blacklist.mask(wps, now)
+        choice = select_goal(layers, p, wps, prm, exclude=mask, failures=failures)
+        for w, why in failures:
+            s.blacklist.add(w, why, now)
+        if choice is None and np.any(mask):
+            # Nothing else is left: retry the waypoints that are out only for a while rather
+            # than give up early (their failures are not counted again).
+            permanent = s.blacklist.mask(wps, now, permanent_only=True)
+            choice = select_goal(layers, p, wps, prm, exclude=permanent)
+        if choice is None:
+            s.goal, s.path = None, _empty_path()
+            known = np.any(layers.cell_class != CellClass.UNKNOWN)
+            if s.no_goal_since is None:
+                s.no_goal_since = now
+            if known and now - s.no_goal_since >= prm.done_confirm_s:
+                s.mode, s.event = ExplorationMode.DONE, "no reachable waypoint"
+            else:
+                s.mode, s.event = ExplorationMode.SELECTING, "no goal"
+            return
+        same_goal = s.goal is not None and np.linalg.norm(choice.goal - s.goal) <= (
+            prm.blacklist_radius
+        )
+        s.goal, s.path, s.plan_time = choice.goal, choice.path, now
+        s.mode, s.no_goal_since = ExplorationMode.FOLLOWING, None
+        s.n_plans += 1
+        if not same_goal:
+            s.best_to_go, s.progress_time = remaining_length(s.path, p)[0], now

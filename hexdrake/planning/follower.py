@@ -1,0 +1,132 @@
+"""Path following by two proportional laws (thesis 4.4).
+
+Waypoints are popped in order: one is done when the robot is within beta_reach of it, or when
+the robot has passed it along the path (it is behind the robot). The angular velocity is
+proportional to the heading error; the forward velocity is zero while that error exceeds
+alpha_t, else proportional to the distance still to go along the path. Velocity and
+acceleration limits apply, and the speed drops near obstacles (distance cost under the robot).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hexdrake.planning.params import FollowerParams
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def advance_index(path: np.ndarray, index: int, p_W: np.ndarray, beta_reach: float) -> int:
+    """First waypoint index at or after `index` that is neither reached nor behind the robot.
+
+    Waypoint k is behind the robot when the robot lies past the line through it perpendicular
+    to the next path segment (it skipped it, e.g. after a late pose update, 4.4). The last
+    waypoint is done only when it is reached.
+    """
+    k = int(index)
+    n = len(path)
+    while k < n:
+        d = path[k] - p_W
+        if d @ d < beta_reach * beta_reach:
+            k += 1
+            continue
+        if k < n - 1 and (p_W - path[k]) @ (path[k + 1] - path[k]) > 0.0:
+            k += 1
+            continue
+        break
+    return k
+
+
+def p_law(
+    target_W: np.ndarray, p_W: np.ndarray, yaw: float, dist_to_go: float, params: FollowerParams
+) -> tuple[float, float]:
+    """The two proportional laws of 4.4 without limits on acceleration: (v, w)."""
+    d = target_W - p_W
+    err = float(wrap_angle(np.arctan2(d[1], d[0]) - yaw))
+    w = float(np.clip(params.k_w * err, -params.w_max, params.w_max))
+    if abs(err) > np.deg2rad(params.alpha_t_deg):
+        return 0.0, w
+    return float(min(params.v_max, params.k_v * dist_to_go)), w
+
+
+def limit_rates(
+    v: float, w: float, v_prev: float, w_prev: float, dt: float, params: FollowerParams
+) -> tuple[float, float]:
+    """Clip a command to the acceleration limits around the previous command."""
+    dv = params.a_max * dt
+    dw = params.dw_max * dt
+    return (
+        float(np.clip(v, v_prev - dv, v_prev + dv)),
+        float(np.clip(w, w_prev - dw, w_prev + dw)),
+    )
+
+
+def speed_factor(cost: float, params: FollowerParams) -> float:
+    """Speed scale from the distance cost of the cell under the robot (1 far from obstacles)."""
+    if not np.isfinite(cost) or params.slow_cost_ref <= 0:
+        return params.slow_min if params.slow_gain > 0 else 1.0
+    return float(max(params.slow_min, 1.0 - params.slow_gain * cost / params.slow_cost_ref))
+
+
+@dataclass
+class PathFollower:
+    """Stateful follower: set_path, then update at each control period."""
+
+    params: FollowerParams = field(default_factory=FollowerParams)
+    path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    index: int = 0
+    v: float = 0.0
+    w: float = 0.0
+
+    def set_path(self, path_W) -> bool:
+        """Take a path; a different path restarts waypoint popping. Returns True if new."""
+        path = np.asarray(path_W, dtype=float).reshape(-1, 2)
+        if path.shape == self.path.shape and np.array_equal(path, self.path):
+            return False
+        if not np.all(np.isfinite(path)):
+            raise ValueError("path must be a (K, 2) array of finite world points")
+        self.path = path.copy()
+        self.index = 0
+        return True
+
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.path)
+
+    def update(self, p_W, yaw: float, dt: float | None = None, cost: float = 0.0):
+        """One control step from the robot pose (x, y, yaw): returns the command (v, w)."""
+        dt = self.params.period_s if dt is None else dt
+        self.v, self.w, self.index = follow_step(
+            self.path, self.index, p_W, yaw, self.v, self.w, dt, self.params, cost
+        )
+        return self.v, self.w
+
+
+def follow_step(
+    path: np.ndarray,
+    index: int,
+    p_W,
+    yaw: float,
+    v_prev: float,
+    w_prev: float,
+    dt: float,
+    params: FollowerParams,
+    cost: float = 0.0,
+) -> tuple[float, float, int]:
+    """Pure step of the follower: (v, w, new index) from the path and the pose."""
+    p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
+    k = advance_index(path, index, p, params.beta_reach)
+    if k >= len(path):
+        v, w = 0.0, 0.0  # no waypoints left: stop (4.4)
+    else:
+        rest = (
+            np.sum(np.linalg.norm(np.diff(path[k:], axis=0), axis=1)) if k < len(path) - 1 else 0.0
+        )
+        dist_to_go = float(np.linalg.norm(path[k] - p) + rest)
+        v, w = p_law(path[k], p, yaw, dist_to_go, params)
+        v = min(v, params.v_max * speed_factor(cost, params))
+    v, w = limit_rates(v, w, v_prev, w_prev, dt, params)
+    return max(0.0, v), w, k

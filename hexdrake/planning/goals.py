@@ -1,0 +1,137 @@
+"""Next-goal selection among the frontier waypoints, with a blacklist (thesis 4.1).
+
+Waypoints are presorted by Euclidean distance; the closest ones are costed by A* and the least
+path cost wins. Waypoints that failed (unreachable, no progress) are kept out for a while, with
+an expiry that doubles on each repeated failure and becomes permanent after max_failures.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hexdrake.mapping.layers import DenseLayers
+from hexdrake.planning.astar import PlanResult, plan_path
+from hexdrake.planning.params import PlannerParams
+
+
+@dataclass
+class BlacklistEntry:
+    p_W: np.ndarray  # (2,) world position of the failed waypoint, m
+    reason: str  # 'unreachable', 'expansion limit', 'goal blocked', 'no progress', ...
+    time_added: float  # s, when it (last) failed
+    expires: float  # s, when it may be tried again (inf: never)
+    failures: int = 1  # how many times it failed
+
+
+@dataclass
+class Blacklist:
+    """Failed waypoints with a reason and an expiry; `radius` matches re-detected waypoints."""
+
+    radius: float = 0.3  # m
+    expiry_s: float = 60.0  # s, after the first failure; doubles with each further failure
+    max_failures: int = 3  # after this many failures the waypoint is out for good
+    entries: list[BlacklistEntry] = field(default_factory=list)
+
+    @classmethod
+    def from_params(cls, params: PlannerParams) -> "Blacklist":
+        return cls(params.blacklist_radius, params.blacklist_expiry_s, params.max_failures)
+
+    def add(self, p_W, reason: str, now: float) -> BlacklistEntry:
+        p = np.asarray(p_W, dtype=float).reshape(2)
+        for e in self.entries:
+            if np.hypot(*(e.p_W - p)) <= self.radius:
+                e.failures += 1
+                e.reason, e.time_added = reason, now
+                break
+        else:
+            e = BlacklistEntry(p.copy(), reason, now, now)
+            self.entries.append(e)
+        if e.failures >= self.max_failures:
+            e.expires = float("inf")
+        else:
+            e.expires = now + self.expiry_s * 2.0 ** (e.failures - 1)
+        return e
+
+    def active(self, now: float, *, permanent_only: bool = False) -> list[BlacklistEntry]:
+        return [
+            e
+            for e in self.entries
+            if e.expires > now and (e.expires == np.inf or not permanent_only)
+        ]
+
+    def mask(self, points_W, now: float, *, permanent_only: bool = False) -> np.ndarray:
+        """(K,) bool: which of the (K, 2) points are blacklisted at time now."""
+        pts = np.asarray(points_W, dtype=float).reshape(-1, 2)
+        act = self.active(now, permanent_only=permanent_only)
+        if not act or len(pts) == 0:
+            return np.zeros(len(pts), dtype=bool)
+        centres = np.array([e.p_W for e in act])
+        d = np.linalg.norm(pts[:, None, :] - centres[None, :, :], axis=2)
+        return np.any(d <= self.radius, axis=1)
+
+    def purge(self, now: float) -> None:
+        """Forget expired entries whose failure count no longer matters (kept: permanent ones
+        and expired ones, so a repeated failure still doubles the expiry)."""
+        self.entries = [e for e in self.entries if e.expires > now - 10 * self.expiry_s]
+
+
+@dataclass
+class GoalChoice:
+    goal: np.ndarray  # (2,) the chosen waypoint, world m
+    path: np.ndarray  # (K, 2) the smoothed path to it, world m
+    cost: float  # A* path cost (ERRATA 7 model)
+    index: int = -1  # index of the goal in the waypoints given
+    result: PlanResult | None = None  # the full A* result
+    failures: list[tuple[np.ndarray, str]] = field(default_factory=list)  # (waypoint, reason)
+
+
+def select_goal(
+    layers: DenseLayers,
+    robot_W,
+    waypoints_W,
+    params: PlannerParams | None = None,
+    *,
+    exclude: np.ndarray | None = None,
+    failures: list | None = None,
+) -> GoalChoice | None:
+    """The waypoint of least A* path cost among the n_candidates closest reachable ones (4.1).
+
+    exclude: (K,) bool of waypoints not to consider (e.g. Blacklist.mask). Waypoints that
+    cannot be reached are skipped, and reported in GoalChoice.failures (and appended to the
+    `failures` list when given, which also reports them when None is returned). At most
+    params.max_goal_attempts A* searches are run.
+    """
+    params = params or PlannerParams()
+    wps = np.asarray(waypoints_W, dtype=float)
+    if wps.size == 0:
+        return None
+    if wps.ndim != 2 or wps.shape[1] < 2:
+        raise ValueError(f"waypoints_W must be a (K, 2) array of world points, got {wps.shape}")
+    wps = wps[:, :2]
+    p = np.asarray(robot_W, dtype=float).reshape(-1)[:2]
+    order = np.argsort(np.linalg.norm(wps - p, axis=1), kind="stable")
+    if exclude is not None:
+        exclude = np.asarray(exclude, dtype=bool).reshape(-1)
+        if exclude.shape[0] != wps.shape[0]:
+            raise ValueError(f"exclude must have one flag per waypoint ({wps.shape[0]})")
+        order = order[~exclude[order]]
+    failed: list[tuple[np.ndarray, str]] = []
+    best: GoalChoice | None = None
+    reachable = 0
+    for attempt, k in enumerate(order):
+        if reachable >= params.n_candidates or attempt >= params.max_goal_attempts:
+            break
+        r = plan_path(layers, p, wps[k], params)
+        if r.reason.startswith("start"):  # the robot's cell, not the waypoint, is at fault
+            break
+        if not r.ok:
+            failed.append((wps[k].copy(), r.reason))
+            continue
+        reachable += 1
+        if best is None or r.cost < best.cost:
+            best = GoalChoice(wps[k].copy(), r.smoothed, r.cost, int(k), r)
+    if failures is not None:
+        failures.extend(failed)
+    if best is not None:
+        best.failures = failed
+    return best

@@ -1,0 +1,333 @@
+"""Smoothing, goal selection, blacklist, the follower law and the exploration policy."""
+
+import numpy as np
+import pytest
+
+from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
+from hexdrake.planning import (
+    Blacklist,
+    ExplorationMode,
+    Explorer,
+    FollowerParams,
+    PathFollower,
+    PlannerParams,
+    plan_path,
+    select_goal,
+    smooth_path,
+    wrap_angle,
+)
+from hexdrake.planning.astar import enterable_codes
+from hexdrake.planning.follower import advance_index
+from hexdrake.planning.smoothing import polyline_cells, sliding_average
+
+RES = 0.1
+T, U, G, N = CellClass.TRAVERSABLE, CellClass.UNTRAVERSABLE, CellClass.GROWN, CellClass.UNKNOWN
+
+
+def make_layers(cls, cost=None):
+    cls = np.asarray(cls, dtype=np.uint8)
+    cost = np.zeros(cls.shape) if cost is None else cost
+    z = np.zeros(cls.shape)
+    return DenseLayers(z, z, cls, cost, np.zeros(2), RES)
+
+
+def c(layers, i, j):
+    return layers.index_to_world(np.array([i, j]))
+
+
+# --- smoothing -------------------------------------------------------------------------------
+
+
+def test_sliding_average_keeps_ends_and_straight_lines():
+    line = np.c_[np.arange(10.0), 2.0 * np.arange(10.0)]
+    np.testing.assert_allclose(sliding_average(line, 5), line)  # a line is a fixed point
+    zig = np.array([[0, 0], [1, 1], [2, 0], [3, 1], [4, 0]], dtype=float)
+    out = sliding_average(zig, 3)
+    np.testing.assert_allclose(out[[0, -1]], zig[[0, -1]])
+    np.testing.assert_allclose(out[2], [2.0, 2.0 / 3.0])
+
+
+def test_smoothing_stays_on_passable_cells():
+    # An L-shaped corridor one cell wider than the path: a wide window would cut the corner.
+    cls = np.full((20, 20), U)
+    cls[1:4, 1:19] = T  # along j
+    cls[1:19, 16:19] = T  # then along i
+    layers = make_layers(cls)
+    r = plan_path(layers, c(layers, 2, 2), c(layers, 17, 17), PlannerParams(smoothing_window=19))
+    assert r.ok and 1 <= r.window < 19
+    codes = enterable_codes(cls, (2, 2))
+    ij = polyline_cells(layers, r.smoothed)
+    assert np.all(codes[ij[:, 0], ij[:, 1]] != 0)
+    np.testing.assert_allclose(r.smoothed[[0, -1]], r.path[[0, -1]])
+    # In open space the full window is kept.
+    open_layers = make_layers(np.full((30, 30), T))
+    r = plan_path(open_layers, c(open_layers, 0, 0), c(open_layers, 29, 10))
+    assert r.window == PlannerParams().smoothing_window
+
+
+def test_smooth_path_window_one_is_identity_and_bad_window_raises():
+    layers = make_layers(np.full((5, 5), T))
+    path = layers.index_to_world(np.array([[0, 0], [1, 1], [2, 1]]))
+    out, w = smooth_path(layers, path, 1)
+    assert w == 1 and np.array_equal(out, path)
+    with pytest.raises(ValueError, match="window"):
+        smooth_path(layers, path, 0)
+
+
+# --- goal selection and blacklist ------------------------------------------------------------
+
+
+def u_wall_layers():
+    """A U-shaped wall opening away from the robot: the waypoint inside the U is nearer in
+    Euclidean distance but far by path."""
+    cls = np.full((30, 30), T)
+    cls[10:20, 12] = U  # bottom of the U, facing the robot at j < 12
+    cls[10, 12:20] = U
+    cls[19, 12:20] = U
+    return make_layers(cls)
+
+
+def test_select_goal_prefers_lower_path_cost_over_nearer_point():
+    layers = u_wall_layers()
+    robot = c(layers, 15, 5)
+    inside = c(layers, 15, 14)  # 0.9 m away, behind the wall
+    outside = c(layers, 15, 2) + np.array([0.0, -0.1])  # 0.4 m away on the robot's side
+    far_open = c(layers, 2, 5)  # 1.3 m away, in the open
+    wps = np.array([inside, far_open])
+    choice = select_goal(layers, robot, wps, PlannerParams())
+    assert choice.index == 1 and np.allclose(choice.goal, far_open)
+    r_inside = plan_path(layers, robot, inside)
+    assert r_inside.cost > choice.cost
+    # With a nearer open waypoint, the nearest wins.
+    choice = select_goal(layers, robot, np.array([inside, outside]), PlannerParams())
+    assert np.allclose(choice.goal, outside)
+
+
+def test_select_goal_skips_unreachable_and_respects_limits():
+    cls = np.full((20, 20), T)
+    cls[10, :] = U  # a wall: everything at i > 10 is unreachable
+    layers = make_layers(cls)
+    robot = c(layers, 2, 2)
+    blocked = c(layers, 12, 2)
+    ok = c(layers, 2, 15)
+    failures = []
+    choice = select_goal(layers, robot, np.array([blocked, ok]), failures=failures)
+    assert np.allclose(choice.goal, ok)
+    assert len(failures) == 1 and failures[0][1] == "unreachable"
+    assert choice.failures[0][1] == "unreachable"
+    assert select_goal(layers, robot, np.array([blocked])) is None
+    assert select_goal(layers, robot, np.zeros((0, 2))) is None
+    # only the n_candidates closest reachable are costed: the cheaper 6th is never seen
+    wps = np.array([c(layers, 2, 4 + k) for k in range(5)] + [c(layers, 2, 3)])
+    wps = wps[[0, 1, 2, 3, 4, 5]]
+    choice = select_goal(layers, robot, wps, PlannerParams(n_candidates=1))
+    assert np.allclose(choice.goal, c(layers, 2, 3))  # the nearest by Euclidean distance
+    excl = np.array([False] * 5 + [True])
+    choice = select_goal(layers, robot, wps, PlannerParams(n_candidates=1), exclude=excl)
+    assert np.allclose(choice.goal, c(layers, 2, 4))
+
+
+def test_blacklist_expiry_doubles_and_becomes_permanent():
+    bl = Blacklist(radius=0.3, expiry_s=10.0, max_failures=3)
+    e = bl.add([1.0, 1.0], "unreachable", now=0.0)
+    assert e.expires == 10.0
+    pts = np.array([[1.1, 1.0], [2.0, 2.0]])
+    assert bl.mask(pts, 5.0).tolist() == [True, False]
+    assert bl.mask(pts, 10.5).tolist() == [False, False]
+    e = bl.add([1.05, 1.0], "no progress", now=11.0)  # same waypoint, re-detected nearby
+    assert len(bl.entries) == 1 and e.failures == 2 and e.expires == 31.0
+    assert e.reason == "no progress"
+    assert not bl.mask(pts, 20.0, permanent_only=True).any()
+    bl.add([1.0, 1.0], "unreachable", now=40.0)
+    assert bl.mask(pts, 1e9).tolist() == [True, False]
+    assert bl.mask(pts, 1e9, permanent_only=True).tolist() == [True, False]
+
+
+# --- follower law ----------------------------------------------------------------------------
+
+
+def simulate_unicycle(follower, p, yaw, t_end, dt):
+    for _ in range(int(round(t_end / dt))):
+        v, w = follower.update(p, yaw, dt)
+        p = p + dt * v * np.array([np.cos(yaw), np.sin(yaw)])
+        yaw = float(wrap_angle(yaw + dt * w))
+    return p, yaw
+
+
+def test_follower_drives_unicycle_along_l_path_to_within_beta_reach():
+    prm = FollowerParams()
+    leg1 = np.c_[np.arange(0.0, 1.0, 0.075), np.zeros(14)]
+    leg2 = np.c_[np.full(14, 1.0), np.arange(0.0, 1.0, 0.075)]
+    path = np.vstack([leg1, leg2, [[1.0, 1.0]]])
+    f = PathFollower(prm)
+    f.set_path(path)
+    p, yaw = np.array([0.0, 0.01]), 0.0
+    trace = []
+    for _ in range(int(60 / prm.period_s)):
+        v, w = f.update(p, yaw)
+        assert 0.0 <= v <= prm.v_max + 1e-12 and abs(w) <= prm.w_max + 1e-12
+        trace.append(p.copy())
+        p = p + prm.period_s * v * np.array([np.cos(yaw), np.sin(yaw)])
+        yaw = float(wrap_angle(yaw + prm.period_s * w))
+    assert f.done
+    assert np.linalg.norm(p - path[-1]) < prm.beta_reach
+    trace = np.array(trace)
+    # it stays near the L: never more than a few cm from either leg
+    d = np.minimum(np.abs(trace[:, 1]) + np.maximum(trace[:, 0] - 1.0, 0), np.abs(trace[:, 0] - 1))
+    assert d.max() < 0.05
+
+
+def test_follower_acceleration_limits_and_heading_threshold():
+    prm = FollowerParams()
+    f = PathFollower(prm)
+    f.set_path(np.array([[1.0, 0.0]]))
+    v, w = f.update(np.zeros(2), 0.0)
+    assert v == pytest.approx(prm.a_max * prm.period_s)  # from rest, limited by a_max
+    f = PathFollower(prm)
+    f.set_path(np.array([[0.0, 1.0]]))  # 90 deg to the left: turn in place
+    for _ in range(5):
+        v, w = f.update(np.zeros(2), 0.0)
+        assert v == 0.0 and w > 0
+    assert w == pytest.approx(5 * prm.dw_max * prm.period_s)
+
+
+def test_follower_drops_waypoints_behind_and_restarts_on_new_path():
+    path = np.c_[np.linspace(0.0, 1.0, 11), np.zeros(11)]
+    assert advance_index(path, 0, np.array([0.43, 0.05]), 0.02) == 5  # 0..4 are behind
+    f = PathFollower(FollowerParams())
+    f.set_path(path)
+    f.update(np.array([0.43, 0.0]), 0.0)
+    assert f.index == 5
+    assert not f.set_path(path.copy())  # same content: nothing restarts
+    assert f.index == 5
+    assert f.set_path(path[::-1])
+    assert f.index == 0
+    f.update(np.array([1.5, 0.0]), 0.0)
+    assert f.done is False and f.index == 0  # behind-the-robot rule needs the next segment
+
+
+def test_follower_slows_down_on_costly_cells():
+    prm = FollowerParams(a_max=100.0)
+    f = PathFollower(prm)
+    f.set_path(np.array([[2.0, 0.0]]))
+    v_free, _ = f.update(np.zeros(2), 0.0, cost=0.0)
+    f2 = PathFollower(prm)
+    f2.set_path(np.array([[2.0, 0.0]]))
+    v_near, _ = f2.update(np.zeros(2), 0.0, cost=prm.slow_cost_ref)
+    assert v_free == pytest.approx(prm.v_max)
+    assert v_near == pytest.approx(prm.v_max * (1 - prm.slow_gain))
+
+
+# --- exploration policy ----------------------------------------------------------------------
+
+
+def snapshot(layers, wps, t=0.0):
+    return MapSnapshot(layers, np.asarray(wps, dtype=float).reshape(-1, 2), t)
+
+
+def test_explorer_waits_for_map_then_follows():
+    ex = Explorer(PlannerParams())
+    s = ex.step(ex.initial_state(), None, [0.5, 0.5], 0.0)
+    assert s.mode == ExplorationMode.WAITING_FOR_MAP and len(s.path) == 0
+    layers = make_layers(np.full((20, 20), T))
+    s = ex.step(s, snapshot(layers, [c(layers, 15, 15)]), c(layers, 2, 2), 0.2)
+    assert s.mode == ExplorationMode.FOLLOWING and np.allclose(s.goal, c(layers, 15, 15))
+    assert np.allclose(s.path[-1], s.goal) and s.n_plans == 1
+
+
+def test_explorer_replans_when_path_becomes_infeasible_and_periodically():
+    prm = PlannerParams()
+    ex = Explorer(prm)
+    cls = np.full((20, 20), T)
+    layers = make_layers(cls)
+    goal = c(layers, 2, 17)
+    robot = c(layers, 2, 2)
+    s = ex.step(ex.initial_state(), snapshot(layers, [goal]), robot, 0.0)
+    assert s.n_plans == 1
+    s = ex.step(s, snapshot(layers, [goal]), robot, 0.2)
+    assert s.n_plans == 1 and s.event == ""  # feasible and not yet 8 s: nothing happens
+    cls2 = cls.copy()
+    cls2[0:6, 9] = U  # a new obstacle across the planned straight path
+    s = ex.step(s, snapshot(make_layers(cls2), [goal]), robot, 0.4)
+    assert s.n_plans == 2 and s.event.startswith("path infeasible")
+    codes = enterable_codes(cls2, (2, 2))
+    ij = make_layers(cls2).world_to_index(s.path)
+    assert np.all(codes[ij[:, 0], ij[:, 1]] != 0)
+    t = 0.4
+    while t < 0.4 + prm.replan_period_s - 0.3:
+        t += 0.2
+        s = ex.step(s, snapshot(make_layers(cls2), [goal]), robot + [0, 1e-3 * t], t)
+        assert s.n_plans == 2
+    t += 0.4
+    s = ex.step(s, snapshot(make_layers(cls2), [goal]), robot, t)
+    assert s.n_plans == 3 and s.event.startswith("periodic replan")
+
+
+def test_explorer_done_on_map_without_waypoints_after_confirmation():
+    prm = PlannerParams()
+    ex = Explorer(prm)
+    layers = make_layers(np.full((10, 10), T))
+    s = ex.initial_state()
+    t = 0.0
+    while t < prm.done_confirm_s - 1e-9:
+        s = ex.step(s, snapshot(layers, []), c(layers, 5, 5), t)
+        assert s.mode == ExplorationMode.SELECTING
+        t += 0.2
+    s = ex.step(s, snapshot(layers, []), c(layers, 5, 5), t + 0.2)
+    assert s.mode == ExplorationMode.DONE
+    # an all-unknown map (nothing sensed yet) never ends exploration
+    s = ex.initial_state()
+    for k in range(30):
+        s = ex.step(s, snapshot(make_layers(np.full((10, 10), N)), []), c(layers, 5, 5), 0.2 * k)
+    assert s.mode == ExplorationMode.SELECTING
+
+
+def test_explorer_requests_clearing_on_untraversable_cell():
+    ex = Explorer(PlannerParams())
+    cls = np.full((10, 10), T)
+    cls[4:7, 4:7] = G
+    layers = make_layers(cls)
+    s = ex.step(ex.initial_state(), snapshot(layers, [c(layers, 1, 1)]), c(layers, 5, 5), 0.0)
+    assert s.mode == ExplorationMode.CLEARING
+    np.testing.assert_allclose(s.clear_request, [0.55, 0.55, PlannerParams().clear_radius])
+    cls[4:7, 4:7] = T  # the mapper cleared the cells
+    s = ex.step(s, snapshot(make_layers(cls), [c(layers, 1, 1)]), c(layers, 5, 5), 0.2)
+    assert s.mode == ExplorationMode.FOLLOWING and s.clear_request.size == 0
+
+
+def test_explorer_blacklists_goal_without_progress_and_picks_another():
+    prm = PlannerParams(progress_timeout_s=2.0)
+    ex = Explorer(prm)
+    layers = make_layers(np.full((30, 30), T))
+    a, b = c(layers, 2, 20), c(layers, 25, 2)
+    robot = c(layers, 2, 2)
+    s = ex.step(ex.initial_state(), snapshot(layers, [a, b]), robot, 0.0)
+    assert np.allclose(s.goal, a)
+    t = 0.0
+    while np.allclose(s.goal, a) and t < 5.0:  # the robot is stuck
+        t += 0.2
+        s = ex.step(s, snapshot(layers, [a, b]), robot, t)
+    assert np.allclose(s.goal, b) and s.event.startswith("no progress")
+    assert 2.0 - 1e-9 <= t <= 2.2 + 1e-9
+    assert s.blacklist.entries[0].reason == "no progress"
+
+
+def test_explorer_retries_blacklisted_waypoint_before_giving_up():
+    prm = PlannerParams(progress_timeout_s=2.0, done_confirm_s=1.0)
+    ex = Explorer(prm)
+    layers = make_layers(np.full((30, 30), T))
+    a = c(layers, 2, 20)
+    robot = c(layers, 2, 2)  # the robot never moves: every attempt fails for no progress
+    s = ex.initial_state()
+    t, done_at = 0.0, None
+    for k in range(150):
+        t = 0.2 * k
+        s = ex.step(s, snapshot(layers, [a]), robot, t)
+        if s.mode == ExplorationMode.DONE:
+            done_at = t
+            break
+    # the only waypoint was retried (not given up after one failure) until it failed
+    # max_failures times, then exploration ended
+    assert s.blacklist.entries[0].failures == prm.max_failures
+    assert s.n_plans == prm.max_failures
+    assert done_at >= prm.max_failures * prm.progress_timeout_s + prm.done_confirm_s - 1e-9
