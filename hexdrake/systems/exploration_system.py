@@ -1,0 +1,83 @@
+"""ExplorationSystem: the exploration policy of thesis 4.1 (goal selection, A* path, feasibility
+check at each 5 Hz map update, replanning every 8 s, done) and the clearing request of 4.3.6.
+
+A thin LeafSystem around hexdrake.planning.Explorer: the mode machine lives in one abstract
+state advanced by a periodic unrestricted update (the model is the clutter-clearing planner of
+the `manipulation` course).
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Context, LeafSystem, State
+
+from hexdrake.mapping.layers import DenseLayers, MapSnapshot
+from hexdrake.planning import ExplorationMode, ExplorationState, Explorer, PlannerParams, warmup
+
+
+def empty_snapshot() -> MapSnapshot:
+    """The model value of a `map` port: a snapshot with no cells (a map not yet arrived)."""
+    z = np.zeros((0, 0))
+    return MapSnapshot(DenseLayers(z, z, np.zeros((0, 0), np.uint8), z, np.zeros(2), 1.0))
+
+
+class ExplorationSystem(LeafSystem):
+    """Inputs `map` (MapSnapshot), `pose_estimate` (RigidTransform X_WB). Outputs `path`
+    ((K, 2) array, (0, 2) when none), `goal` (2-vector, NaN when none), `done` (1-vector) and
+    `clear_request` ((3,) [x, y, radius] when the robot centre is on an untraversable cell,
+    else an empty array)."""
+
+    def __init__(self, params: PlannerParams | None = None):
+        super().__init__()
+        self._params = params or PlannerParams()
+        if not self._params.map_period_s > 0:
+            raise ValueError(
+                f"PlannerParams.map_period_s must be positive, got {self._params.map_period_s}"
+            )
+        self._explorer = Explorer(self._params)
+        warmup()  # load the compiled A* now, not at the first map update
+        self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(empty_snapshot()))
+        self._pose = self.DeclareAbstractInputPort(
+            "pose_estimate", AbstractValue.Make(RigidTransform())
+        )
+        self._state = self.DeclareAbstractState(AbstractValue.Make(self._explorer.initial_state()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._params.map_period_s, 0.0, self._update)
+        deps = {self.abstract_state_ticket(self._state)}
+        self.DeclareAbstractOutputPort(
+            "path", lambda: AbstractValue.Make(np.zeros((0, 2))), self._calc_path, deps
+        )
+        self.DeclareVectorOutputPort("goal", 2, self._calc_goal, deps)
+        self.DeclareVectorOutputPort("done", 1, self._calc_done, deps)
+        self.DeclareAbstractOutputPort(
+            "clear_request", lambda: AbstractValue.Make(np.zeros(0)), self._calc_clear, deps
+        )
+
+    def exploration_state(self, context: Context) -> ExplorationState:
+        """The mode machine's state (mode, goal, blacklist, last event), for logs and tests."""
+        return context.get_abstract_state(self._state).get_value()
+
+    def _update(self, context: Context, state: State) -> None:
+        snapshot = self._map.Eval(context) if self._map.HasValue(context) else None
+        if not self._pose.HasValue(context):
+            snapshot = None  # without a pose there is nothing to plan from
+            p_WB = np.zeros(2)
+        else:
+            p_WB = self._pose.Eval(context).translation()[:2]
+        new = self._explorer.step(
+            self.exploration_state(context), snapshot, p_WB, context.get_time()
+        )
+        state.get_mutable_abstract_state(self._state).set_value(new)
+
+    def _calc_path(self, context: Context, output) -> None:
+        output.set_value(np.array(self.exploration_state(context).path, dtype=float))
+
+    def _calc_goal(self, context: Context, output) -> None:
+        goal = self.exploration_state(context).goal
+        output.SetFromVector(np.full(2, np.nan) if goal is None else goal)
+
+    def _calc_done(self, context: Context, output) -> None:
+        done = self.exploration_state(context).mode == ExplorationMode.DONE
+        output.SetFromVector([1.0 if done else 0.0])
+
+    def _calc_clear(self, context: Context, output) -> None:
+        output.set_value(np.array(self.exploration_state(context).clear_request, dtype=float))

@@ -1,0 +1,85 @@
+"""PathFollowerSystem: the path-following P-laws of thesis 4.4 at 20 Hz.
+
+A thin LeafSystem around hexdrake.planning.follower: the command [v, w] is discrete state, the
+follower (path and waypoint index) abstract state, both set by one periodic unrestricted update.
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Context, LeafSystem, State
+
+from hexdrake.mapping.layers import DenseLayers
+from hexdrake.planning import FollowerParams, PathFollower
+from hexdrake.planning.follower import limit_rates
+from hexdrake.systems.exploration_system import empty_snapshot
+
+
+def yaw_of(X_WB: RigidTransform) -> float:
+    """Heading of the body x axis projected on the world xy plane (robust to roll/pitch)."""
+    R = X_WB.rotation().matrix()
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+class PathFollowerSystem(LeafSystem):
+    """Inputs `path` ((K, 2) array, world m), `pose_estimate` (RigidTransform X_WB) and the
+    optional `map` (MapSnapshot, for slowing down near obstacles). Output `velocity_command`
+    [v_forward, w_yaw]. A path that differs from the last one restarts waypoint popping.
+
+    layers_cost: a fixed DenseLayers whose `cost` slows the robot when `map` is not connected.
+    """
+
+    def __init__(
+        self, params: FollowerParams | None = None, layers_cost: DenseLayers | None = None
+    ):
+        super().__init__()
+        self._params = params or FollowerParams()
+        if not self._params.period_s > 0:
+            raise ValueError(
+                f"FollowerParams.period_s must be positive, got {self._params.period_s}"
+            )
+        if layers_cost is not None and not isinstance(layers_cost, DenseLayers):
+            raise ValueError(f"layers_cost must be a DenseLayers or None, got {type(layers_cost)}")
+        self._layers_cost = layers_cost
+        self._path = self.DeclareAbstractInputPort("path", AbstractValue.Make(np.zeros((0, 2))))
+        self._pose = self.DeclareAbstractInputPort(
+            "pose_estimate", AbstractValue.Make(RigidTransform())
+        )
+        self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(empty_snapshot()))
+        self._command = self.DeclareDiscreteState(2)
+        self._follower = self.DeclareAbstractState(AbstractValue.Make(PathFollower(self._params)))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._params.period_s, 0.0, self._update)
+        self.DeclareStateOutputPort("velocity_command", self._command)
+
+    def follower(self, context: Context) -> PathFollower:
+        """The follower state (path, waypoint index), for logs and tests."""
+        return context.get_abstract_state(self._follower).get_value()
+
+    def _cost_at(self, context: Context, p_W: np.ndarray) -> float:
+        layers = self._layers_cost
+        if self._map.HasValue(context):
+            snap = self._map.Eval(context)
+            if 0 not in snap.layers.shape:
+                layers = snap.layers
+        if layers is None:
+            return 0.0
+        ij = layers.world_to_index(p_W)
+        return float(layers.cost[ij[0], ij[1]]) if layers.contains_index(ij) else 0.0
+
+    def _update(self, context: Context, state: State) -> None:
+        follower = PathFollower(**vars(self.follower(context)))  # a copy, not the context's
+        follower.path = follower.path.copy()
+        if self._path.HasValue(context):
+            follower.set_path(self._path.Eval(context))
+        else:
+            follower.set_path(np.zeros((0, 2)))
+        if self._pose.HasValue(context):
+            X_WB = self._pose.Eval(context)
+            p_W = X_WB.translation()[:2]
+            follower.update(p_W, yaw_of(X_WB), self._params.period_s, self._cost_at(context, p_W))
+        else:  # no pose: brake within the acceleration limits
+            follower.v, follower.w = limit_rates(
+                0.0, 0.0, follower.v, follower.w, self._params.period_s, self._params
+            )
+        state.get_mutable_abstract_state(self._follower).set_value(follower)
+        state.get_mutable_discrete_state(self._command).SetFromVector([follower.v, follower.w])

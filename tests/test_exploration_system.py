@@ -1,0 +1,108 @@
+"""ExplorationSystem through its ports (FixValue, Simulator, CalcOutput), without a plant."""
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+
+from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
+from hexdrake.planning import ExplorationMode, PlannerParams
+from hexdrake.systems.exploration_system import ExplorationSystem
+
+RES = 0.1
+T, U, G = CellClass.TRAVERSABLE, CellClass.UNTRAVERSABLE, CellClass.GROWN
+
+
+def snap(cls, wps, t=0.0):
+    cls = np.asarray(cls, dtype=np.uint8)
+    z = np.zeros(cls.shape)
+    layers = DenseLayers(z, z, cls, z.copy(), np.zeros(2), RES)
+    return MapSnapshot(layers, np.asarray(wps, dtype=float).reshape(-1, 2), t)
+
+
+def centre(i, j):
+    return np.array([(i + 0.5) * RES, (j + 0.5) * RES])
+
+
+def make(params=None):
+    sys = ExplorationSystem(params or PlannerParams())
+    ctx = sys.CreateDefaultContext()
+    return sys, ctx, Simulator(sys, ctx)
+
+
+def outputs(sys, ctx):
+    return (
+        sys.GetOutputPort("path").Eval(ctx),
+        sys.GetOutputPort("goal").Eval(ctx),
+        sys.GetOutputPort("done").Eval(ctx)[0],
+        sys.GetOutputPort("clear_request").Eval(ctx),
+    )
+
+
+def test_port_names_and_map_not_arrived():
+    sys, ctx, sim = make()
+    names_in = {sys.get_input_port(i).get_name() for i in range(sys.num_input_ports())}
+    names_out = {sys.get_output_port(i).get_name() for i in range(sys.num_output_ports())}
+    assert names_in == {"map", "pose_estimate"}
+    assert names_out == {"path", "goal", "done", "clear_request"}
+    sim.AdvanceTo(1.0)  # nothing connected: waits
+    path, goal, done, clear = outputs(sys, ctx)
+    assert path.shape == (0, 2) and np.all(np.isnan(goal)) and done == 0.0 and clear.size == 0
+    assert sys.exploration_state(ctx).mode == ExplorationMode.WAITING_FOR_MAP
+
+
+def test_plans_to_waypoint_and_replans_on_infeasible_path_and_every_period():
+    prm = PlannerParams()
+    sys, ctx, sim = make(prm)
+    cls = np.full((20, 20), T)
+    goal = centre(2, 17)
+    sys.GetInputPort("map").FixValue(ctx, snap(cls, [goal]))
+    sys.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([*centre(2, 2), 0.15]))
+    sim.AdvanceTo(0.1)
+    path, g, done, _ = outputs(sys, ctx)
+    np.testing.assert_allclose(g, goal)
+    np.testing.assert_allclose(path[[0, -1]], [centre(2, 2), goal])
+    assert done == 0.0 and sys.exploration_state(ctx).n_plans == 1
+    sim.AdvanceTo(1.0)
+    assert sys.exploration_state(ctx).n_plans == 1  # feasible: no replanning before 8 s
+    blocked = cls.copy()
+    blocked[0:6, 9] = U  # a wall appears across the planned path
+    sys.GetInputPort("map").FixValue(ctx, snap(blocked, [goal]))
+    # AdvanceTo(1.0) left the update due at t = 1.0 pending: it runs now, on the new map
+    sim.AdvanceTo(1.1)
+    st = sys.exploration_state(ctx)
+    assert st.n_plans == 2 and st.event.startswith("path infeasible")
+    path = sys.GetOutputPort("path").Eval(ctx)
+    ij = np.floor(path / RES).astype(int)
+    assert np.all(blocked[ij[:, 0], ij[:, 1]] == T)
+    sim.AdvanceTo(1.0 + prm.replan_period_s - 0.1)
+    assert sys.exploration_state(ctx).n_plans == 2
+    sim.AdvanceTo(1.0 + prm.replan_period_s + 0.1)
+    st = sys.exploration_state(ctx)
+    assert st.n_plans == 3 and st.event.startswith("periodic replan")
+
+
+def test_done_on_map_without_waypoints():
+    prm = PlannerParams()
+    sys, ctx, sim = make(prm)
+    sys.GetInputPort("map").FixValue(ctx, snap(np.full((10, 10), T), []))
+    sys.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([0.5, 0.5, 0.15]))
+    sim.AdvanceTo(prm.done_confirm_s - 0.1)
+    assert outputs(sys, ctx)[2] == 0.0
+    sim.AdvanceTo(prm.done_confirm_s + 0.1)
+    path, goal, done, _ = outputs(sys, ctx)
+    assert done == 1.0 and path.shape == (0, 2) and np.all(np.isnan(goal))
+
+
+def test_clear_request_when_robot_centre_is_on_untraversable_cell():
+    sys, ctx, sim = make()
+    cls = np.full((10, 10), T)
+    cls[3:8, 3:8] = G
+    sys.GetInputPort("map").FixValue(ctx, snap(cls, [centre(0, 9)]))
+    sys.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([0.52, 0.48, 0.15]))
+    sim.AdvanceTo(0.1)
+    np.testing.assert_allclose(outputs(sys, ctx)[3], [0.52, 0.48, PlannerParams().clear_radius])
+    assert sys.exploration_state(ctx).mode == ExplorationMode.CLEARING
+    sys.GetInputPort("map").FixValue(ctx, snap(np.full((10, 10), T), [centre(0, 9)]))
+    sim.AdvanceTo(0.3)
+    path, goal, done, clear = outputs(sys, ctx)
+    assert clear.size == 0 and len(path) > 0 and done == 0.0
