@@ -1,0 +1,145 @@
+"""Insertion into the elevation map: filtering, highest point per cell, eq. (22)-(23) fusion with
+the ERRATA 3 noise model, unknown cells and bad inputs."""
+
+import numpy as np
+import pytest
+
+from hexdrake.mapping import CellClass, ElevationMap, MapParams
+from hexdrake.mapping.fusion import fuse, height_sigma
+
+P = MapParams(resolution=0.1, body_radius=0.0)
+DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # camera looking straight down
+
+
+def sigma(depth, p=P):
+    return p.noise_a + p.noise_b * (depth - p.noise_c) ** 2 + p.noise_lateral * depth
+
+
+def cell(m, x, y):
+    L = m.dense(x - 0.01, y - 0.01, x + 0.01, y + 0.01)
+    assert L.shape == (1, 1)
+    return L.elevation[0, 0], L.variance[0, 0], L.cell_class[0, 0]
+
+
+def test_noise_model_is_errata_3():
+    d = np.array([0.3515, 1.0, 2.5])
+    expect = 0.000611 + 0.003587 * (d - 0.3515) ** 2 + 0.01576 * d
+    np.testing.assert_allclose(height_sigma(d, 0.000611, 0.003587, 0.3515, 0.01576), expect)
+
+
+def test_fuse_closed_form_and_unknown_prior():
+    h, v = fuse(np.array([np.nan, 1.0]), np.array([np.inf, 0.04]), np.array([2.0, 2.0]), 0.01)
+    np.testing.assert_allclose(h, [2.0, (0.01 * 1.0 + 0.04 * 2.0) / 0.05])  # eq. (22)
+    np.testing.assert_allclose(v, [0.01, 0.01 * 0.04 / 0.05])  # eq. (23)
+
+
+@pytest.mark.parametrize("with_rotation", [True, False])
+def test_repeated_measurements_match_inverse_variance_mean(with_rotation):
+    m = ElevationMap(P)
+    rng = np.random.default_rng(1)
+    zs, ws = [], []
+    for k in range(6):
+        o = np.array([0.0, 0.0, 1.0 + 0.3 * k])
+        z = 0.05 * rng.standard_normal()
+        p = np.array([[0.55, 0.25, z]])
+        m.insert(p, o, DOWN if with_rotation else None)
+        depth = (o[2] - z) if with_rotation else np.linalg.norm(p[0] - o)
+        zs.append(z)
+        ws.append(1.0 / sigma(depth) ** 2)
+    h, var, _ = cell(m, 0.55, 0.25)
+    zs, ws = np.array(zs), np.array(ws)
+    assert h == pytest.approx((ws * zs).sum() / ws.sum(), rel=1e-5, abs=1e-7)
+    assert var == pytest.approx(1.0 / ws.sum(), rel=1e-5)
+
+
+def test_highest_point_per_cell_against_brute_force():
+    rng = np.random.default_rng(2)
+    pts = np.column_stack([rng.uniform(-1, 1, (4000, 2)), rng.uniform(0, 0.3, 4000)])
+    m = ElevationMap(P)
+    m.insert(pts, [0.0, 0.0, 1.5], DOWN)
+    L = m.dense(-1.0, -1.0, 1.0, 1.0)
+    ij = np.floor(pts[:, :2] / 0.1).astype(int) + 10
+    best = np.full((20, 20), np.nan)
+    for (i, j), z in zip(ij, pts[:, 2], strict=True):
+        best[i, j] = z if np.isnan(best[i, j]) else max(best[i, j], z)
+    np.testing.assert_allclose(L.elevation, best, rtol=1e-6)
+    assert np.array_equal(np.isfinite(L.variance), np.isfinite(best))
+
+
+def test_unknown_cells_stay_unknown_and_lattice_is_anchored():
+    m = ElevationMap(P)
+    m.insert(np.array([[0.33, 0.47, 0.1]]), [0.0, 0.0, 1.0])
+    m.process([0.0, 0.0])
+    L = m.dense(0.0, 0.0, 1.0, 1.0)
+    assert np.allclose(L.origin, [0.0, 0.0])
+    measured = np.zeros(L.shape, bool)
+    measured[3, 4] = True
+    assert np.all(np.isnan(L.elevation[~measured]))
+    assert np.all(np.isinf(L.variance[~measured]))
+    assert np.all(L.cell_class[~measured] == CellClass.UNKNOWN)
+    assert L.elevation[3, 4] == pytest.approx(0.1)
+    # origins of dense windows are multiples of the resolution
+    L2 = m.dense(0.234, -0.151, 0.5, 0.2)
+    np.testing.assert_allclose(L2.origin, [0.2, -0.2])
+
+
+def test_filters_non_finite_far_and_body_points():
+    m = ElevationMap(MapParams(resolution=0.1, sensor_range=2.0, body_radius=0.3))
+    o = np.array([0.0, 0.0, 0.5])
+    pts = np.array(
+        [
+            [np.nan, 0.5, 0.0],
+            [0.55, np.inf, 0.0],
+            [2.5, 0.05, 0.0],  # beyond the 2 m range
+            [0.05, 0.05, 0.4],  # on the body: within 0.3 m and above 0.5 - 0.25
+            [0.05, 0.15, 0.0],  # ground under the robot: kept
+            [1.05, 1.05, 0.1],  # kept
+        ]
+    )
+    assert m.insert(pts, o) == 2
+    L = m.dense(-1.0, -1.0, 3.0, 2.0)
+    assert np.isfinite(L.elevation).sum() == 2
+    assert np.all(np.isfinite(L.elevation) == np.isfinite(L.variance))
+    assert cell(m, 0.05, 0.15)[0] == pytest.approx(0.0)
+    assert cell(m, 1.05, 1.05)[0] == pytest.approx(0.1)
+
+
+def test_all_nan_and_empty_clouds_are_no_ops():
+    m = ElevationMap(P)
+    before = m.memory_bytes()
+    assert m.insert(np.zeros((0, 3)), [0, 0, 1]) == 0
+    assert m.insert(np.full((10, 3), np.nan), [0, 0, 1]) == 0
+    assert m.tile_count == 0 and m.memory_bytes() == before
+
+
+def test_float32_and_transposed_clouds():
+    pts = np.array([[0.15, 0.25, 0.2], [0.35, 0.25, 0.1]], dtype=np.float32)
+    m = ElevationMap(P)
+    m.insert(np.asfortranarray(pts), [0, 0, 1])
+    assert cell(m, 0.15, 0.25)[0] == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize(
+    "points, origin, R, match",
+    [
+        (np.zeros((5, 2)), [0, 0, 1], None, r"\(N, 3\)"),
+        (np.zeros(3), [0, 0, 1], None, r"\(N, 3\)"),
+        (np.zeros((2, 3, 1)), [0, 0, 1], None, r"\(N, 3\)"),
+        (np.array([["a", "b", "c"]]), [0, 0, 1], None, "numeric"),
+        (np.zeros((5, 3)), [0, 0], None, r"sensor_origin_W.*\(3,\)"),
+        (np.zeros((5, 3)), [0, np.nan, 1], None, "finite"),
+        (np.zeros((5, 3)), [0, 0, 1], np.eye(2), r"\(3, 3\)"),
+        (np.zeros((5, 3)), [0, 0, 1], 2 * np.eye(3), "rotation"),
+    ],
+)
+def test_bad_insert_inputs(points, origin, R, match):
+    with pytest.raises(ValueError, match=match):
+        ElevationMap(P).insert(points, origin, R)
+
+
+@pytest.mark.parametrize(
+    "field, value", [("resolution", 0.0), ("c_min", 0), ("sensor_range", float("nan"))]
+)
+def test_bad_params_name_the_field(field, value):
+    with pytest.raises(ValueError, match=f"MapParams.{field}"):
+        ElevationMap(MapParams(**{field: value}))

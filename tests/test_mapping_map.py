@@ -1,0 +1,231 @@
+"""The quadtree map as a whole: expansion (4.3.6), the cache window and its reset-area rule
+(4.3.3), waypoints, visited cells, clearing under the robot, snapshots and memory."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from hexdrake.mapping import CellClass, DenseLayers, ElevationMap, MapParams, MapSnapshot
+from hexdrake.mapping.frontiers import frontier_mask
+from hexdrake.mapping.quadtree import TileQuadtree
+from hexdrake.mapping.synthetic import rough_height
+from hexdrake.mapping.traversability import classify
+
+RES = 0.1
+
+
+def params(**kw) -> MapParams:
+    base = dict(resolution=RES, sensor_range=1e3, body_radius=0.0, window_size=3.0)
+    base.update(kw)
+    return MapParams(**base)
+
+
+def cell_points(x0, y0, x1, y1, height=rough_height, hole=None) -> np.ndarray:
+    """One point at the centre of each cell of [x0, x1) x [y0, y1), minus a disc `hole`."""
+    i, j = np.meshgrid(
+        np.arange(round(x0 / RES), round(x1 / RES)),
+        np.arange(round(y0 / RES), round(y1 / RES)),
+        indexing="ij",
+    )
+    x, y = (i.ravel() + 0.5) * RES, (j.ravel() + 0.5) * RES
+    keep = np.ones(x.size, bool)
+    if hole is not None:
+        keep = (x - hole[0]) ** 2 + (y - hole[1]) ** 2 > hole[2] ** 2
+    return np.column_stack([x, y, height(x, y)])[keep]
+
+
+def test_quadtree_lookup_matches_a_dictionary():
+    rng = np.random.default_rng(0)
+    tree = TileQuadtree(4)
+    coords = rng.integers(-300, 300, size=(400, 2))
+    ids = tree.ensure_tiles(coords[:, 0], coords[:, 1])
+    ref = {}
+    for (a, b), k in zip(coords.tolist(), ids.tolist(), strict=True):
+        assert ref.setdefault((a, b), k) == k  # duplicates map to the same tile
+    probe = np.concatenate([coords, rng.integers(-400, 400, size=(400, 2))])
+    got = tree.lookup(probe[:, 0], probe[:, 1])
+    want = [ref.get((a, b), 0) for a, b in probe.tolist()]
+    np.testing.assert_array_equal(got, want)
+    assert np.array_equal(tree.tile_coords[ids], coords)
+
+
+def test_expansion_keeps_content():
+    m = ElevationMap(params())
+    m.insert(cell_points(0.0, 0.0, 2.0, 2.0), [1.0, 1.0, 2.0])
+    m.process([1.0, 1.0])
+    before = m.dense(0.0, 0.0, 2.0, 2.0)
+    level0 = m._tree.root_level
+    for far in ([-60.0, 35.0], [45.0, -70.0], [200.0, 210.0]):
+        pts = cell_points(far[0], far[1], far[0] + 0.5, far[1] + 0.5)
+        m.insert(pts, [far[0], far[1], 2.0])
+    assert m._tree.root_level > level0 + 5
+    after = m.dense(0.0, 0.0, 2.0, 2.0)
+    for name in ("elevation", "variance", "cell_class"):
+        np.testing.assert_array_equal(getattr(after, name), getattr(before, name))
+    far = m.dense(200.0, 210.0, 200.5, 210.5)
+    np.testing.assert_allclose(far.elevation.ravel(), cell_points(200, 210, 200.5, 210.5)[:, 2],
+                               rtol=1e-6)  # fmt: skip
+
+
+def reference_classes(p: MapParams, pts, visited_at) -> DenseLayers:
+    """Classes computed on one big dense array (no windows at all)."""
+    m = ElevationMap(p)
+    m.insert(pts, [0.0, 0.0, 5.0])
+    for c in visited_at:
+        m.mark_visited(c)
+    _, elev, visited = m._gather(-40, -40, 80, 80, ("elevation", "visited"))
+    cls = classify(elev, p.max_step, p.robot_radius / p.resolution)
+    cls[frontier_mask(cls, visited)] = CellClass.FRONTIER
+    T = p.tile_cells
+    return DenseLayers(elev, elev, cls, elev, [-40 * T * RES, -40 * T * RES], RES)
+
+
+def test_two_overlapping_windows_equal_one_large_window():
+    pts = cell_points(-1.5, -1.0, 5.0, 4.5, hole=(2.2, 1.5, 0.6))
+    centres = [np.array([1.0, 1.2]), np.array([2.0, 1.2]), np.array([1.6, 1.6])]
+    small = ElevationMap(params(window_size=3.0))
+    large = ElevationMap(params(window_size=6.0))
+    for m in (small, large):
+        m.insert(pts, [0.0, 0.0, 5.0])
+        for c in centres:
+            m.mark_visited(c)
+    small.process(centres[0])
+    small.process(centres[1])
+    large.process(centres[2])
+    ref = reference_classes(params(), pts, centres)
+    box = large.window_bounds(centres[2], inner=True)
+    L_small, L_large = small.dense(*box), large.dense(*box)
+    ij = ref.world_to_index(L_small.index_to_world(np.indices(L_small.shape).transpose(1, 2, 0)))
+    ref_cls = ref.cell_class[ij[..., 0], ij[..., 1]]
+    np.testing.assert_array_equal(L_large.cell_class, ref_cls)
+    xy = L_small.index_to_world(np.indices(L_small.shape).transpose(1, 2, 0))
+    covered = np.zeros(L_small.shape, bool)
+    for c in centres[:2]:
+        b = small.window_bounds(c, inner=True)
+        covered |= (
+            (xy[..., 0] > b[0]) & (xy[..., 0] < b[2]) & (xy[..., 1] > b[1]) & (xy[..., 1] < b[3])
+        )
+    assert covered.sum() == 30 * 22  # the two inner parts: x in [-0.3, 2.7), y in [-0.3, 1.9)
+    np.testing.assert_array_equal(L_small.cell_class[covered], ref_cls[covered])
+    classes = set(np.unique(ref_cls[covered]).tolist())
+    assert {CellClass.UNTRAVERSABLE, CellClass.GROWN, CellClass.FRONTIER} <= classes
+
+
+def test_waypoints_are_frontier_cells_and_are_dropped_when_explored():
+    m = ElevationMap(params(window_size=4.0))
+    hole = (1.5, 1.5, 0.7)
+    flat = lambda x, y: 0.0 * x  # noqa: E731
+    m.insert(cell_points(0.0, 0.0, 3.0, 3.0, height=flat, hole=hole), [0.0, 0.0, 5.0])
+    m.process([0.4, 0.4])
+    wp = m.waypoints
+    assert wp.shape[0] >= 2 and wp.shape[1] == 2
+    L = m.dense(0.0, 0.0, 3.0, 3.0)
+    ij = L.world_to_index(wp)
+    assert np.all(L.cell_class[ij[:, 0], ij[:, 1]] == CellClass.FRONTIER)
+    r = np.linalg.norm(wp - hole[:2], axis=1)
+    edge = np.min(np.abs(np.concatenate([wp, 3.0 - wp], axis=1)), axis=1)
+    assert np.all(((r > 0.6) & (r < 0.9)) | (edge < 0.2))  # on the rim of the hole or the edge
+    assert np.sum(r < 0.9) >= 2
+    # a far window does not touch them ...
+    m.insert(cell_points(30.0, 30.0, 31.0, 31.0, height=flat), [30.0, 30.0, 5.0])
+    m.process([30.5, 30.5])
+    assert all(np.any(np.all(np.isclose(m.waypoints, w), axis=1)) for w in wp)
+    # ... filling the hole removes them
+    m.insert(cell_points(0.0, 0.0, 3.0, 3.0, height=flat), [0.0, 0.0, 5.0])
+    m.process([0.4, 0.4])
+    assert np.all(np.linalg.norm(m.waypoints - hole[:2], axis=1) > 0.9)
+
+
+def test_process_marks_visited_and_visited_cells_are_no_frontier():
+    m = ElevationMap(params(window_size=4.0))
+    flat = lambda x, y: 0.0 * x  # noqa: E731
+    m.insert(cell_points(0.0, 0.0, 2.0, 2.0, height=flat), [1.0, 1.0, 5.0])
+    m.process([1.0, 1.95])  # robot at the upper edge of the known square
+    L = m.dense(0.0, 0.0, 2.0, 2.0)
+    near = np.linalg.norm(L.index_to_world(np.indices(L.shape).transpose(1, 2, 0))
+                          - [1.0, 1.95], axis=-1) <= 0.25  # fmt: skip
+    assert not np.any(L.cell_class[near] == CellClass.FRONTIER)
+    assert np.any(L.cell_class[:, -1] == CellClass.FRONTIER)
+
+
+def test_clear_untraversable_under_the_robot():
+    m = ElevationMap(params(window_size=4.0))
+    step = lambda x, y: 0.2 * (x > 1.0)  # noqa: E731
+    m.insert(cell_points(0.0, 0.0, 2.0, 2.0, height=step), [1.0, 1.0, 5.0])
+    m.process([1.0, 1.0])
+    s0 = m.snapshot()
+    ij = s0.layers.world_to_index([1.02, 1.0])
+    assert s0.layers.cell_class[ij[0], ij[1]] == CellClass.UNTRAVERSABLE
+    n = m.clear_untraversable([1.0, 1.0], 0.3)
+    assert n > 0
+    s1 = m.snapshot()
+    L = m.dense(0.0, 0.0, 2.0, 2.0)
+    p = L.index_to_world(np.indices(L.shape).transpose(1, 2, 0))
+    near = np.linalg.norm(p - [1.0, 1.0], axis=-1) <= 0.3
+    bad = (L.cell_class == CellClass.UNTRAVERSABLE) | (L.cell_class == CellClass.GROWN)
+    assert not np.any(bad & near) and np.any(bad & ~near)
+    assert s1.layers.cell_class[ij[0], ij[1]] == CellClass.TRAVERSABLE
+    assert s1.layers.cost[ij[0], ij[1]] < s0.layers.cost[ij[0], ij[1]]
+    m.process([1.0, 1.0])  # temporary: the next update classifies them again
+    assert m.snapshot().layers.cell_class[ij[0], ij[1]] == CellClass.UNTRAVERSABLE
+
+
+def test_snapshot_is_a_copy_with_waypoints_and_time():
+    m = ElevationMap(params(window_size=4.0))
+    m.insert(cell_points(0.0, 0.0, 2.0, 2.0), [1.0, 1.0, 5.0])
+    m.process([1.0, 1.0, 0.3], time=2.5)
+    s = m.snapshot()
+    assert isinstance(s, MapSnapshot) and s.time == 2.5
+    b = m.window_bounds([1.0, 1.0])
+    assert np.allclose(s.layers.origin, b[:2])
+    assert s.layers.shape == (round((b[2] - b[0]) / RES), round((b[3] - b[1]) / RES))
+    assert (b[2] - b[0]) >= 4.0 and np.allclose(np.array(b) / RES, np.round(np.array(b) / RES))
+    np.testing.assert_array_equal(s.waypoints, m.waypoints)
+    s.layers.cell_class[:] = CellClass.UNTRAVERSABLE
+    s2 = m.snapshot([1.0, 1.0])
+    assert not np.all(s2.layers.cell_class == CellClass.UNTRAVERSABLE)
+    # the cost of the cached window equals the cost of dense() in the inner part
+    d = m.dense(*m.window_bounds([1.0, 1.0]))
+    k = m.margin_cells + 11
+    np.testing.assert_allclose(s2.layers.cost[k:-k, k:-k], d.cost[k:-k, k:-k], atol=1e-6)
+    with pytest.raises(ValueError, match="center_W"):
+        ElevationMap(params()).snapshot()
+
+
+def test_dense_all_covers_the_known_area():
+    m = ElevationMap(params())
+    assert m.dense_all().shape == (1, 1)
+    m.insert(cell_points(-3.0, 1.0, -2.0, 2.5), [-2.5, 1.5, 5.0])
+    L = m.dense()
+    assert np.isfinite(L.elevation).sum() == 10 * 15
+    x0, y0 = L.origin
+    assert x0 <= -3.0 and y0 <= 1.0
+    assert x0 + L.shape[0] * RES >= -2.0 and y0 + L.shape[1] * RES >= 2.5
+
+
+@pytest.mark.parametrize("bad", [[1.0], [1.0, 2.0, 3.0, 4.0], [[1.0, 2.0]], [np.nan, 0.0]])
+def test_bad_process_inputs(bad):
+    with pytest.raises(ValueError, match="robot_position_W"):
+        ElevationMap(params()).process(bad)
+
+
+def test_bad_dense_bounds():
+    with pytest.raises(ValueError, match="xmin < xmax"):
+        ElevationMap(params()).dense(1.0, 0.0, 0.0, 1.0)
+
+
+def test_memory_bytes_matches_tracemalloc():
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        m = ElevationMap(params())
+        for k in range(10):
+            m.insert(cell_points(4.0 * k, 0.0, 4.0 * k + 4.0, 4.0), [4.0 * k, 2.0, 5.0])
+        used = tracemalloc.get_traced_memory()[0] - base
+    finally:
+        tracemalloc.stop()
+    assert m.memory_bytes() == pytest.approx(used, rel=0.1)
+    m.shrink_to_fit()
+    per_cell = 4 + 4 + 1 + 1
+    assert m.memory_bytes() < 1.1 * m.tile_count * 64 * per_cell + m.node_count * 16 + 2000
