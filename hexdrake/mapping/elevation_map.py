@@ -218,16 +218,38 @@ class ElevationMap:
         ids, elev, var, stored, visited = self._gather(
             t0i, t0j, n, n, ("elevation", "variance", "cell_class", "visited")
         )
-        cls = traversability.classify(elev, prm.max_step, prm.robot_radius / res)
-        frontier = frontier_mask(cls, visited)
-        cls[frontier] = CellClass.FRONTIER
+        # Only the known part (plus one unknown cell around it) needs the array code: beyond it
+        # every cell is UNKNOWN with cost d_obs, so the results are those of the whole window.
+        known = np.isfinite(elev)
+        rows = np.flatnonzero(known.any(axis=1))
+        cols = np.flatnonzero(known.any(axis=0))
+        cls = np.zeros(elev.shape, dtype=np.uint8)
+        frontier = np.zeros(elev.shape, dtype=bool)
+        if rows.size:
+            sub = (
+                slice(max(rows[0] - 1, 0), rows[-1] + 2),
+                slice(max(cols[0] - 1, 0), cols[-1] + 2),
+            )
+            c = traversability.classify(elev[sub], prm.max_step, prm.robot_radius / res)
+            f = frontier_mask(c, visited[sub])
+            c[f] = CellClass.FRONTIER
+            cls[sub] = c
+            frontier[sub] = f
         m = self.margin_cells
         inner = (slice(m, n * T - m), slice(m, n * T - m))
         stored[inner] = cls[inner]  # reset-area rule: only the inner part is written back
         valid = ids > 0
         tiles = stored.reshape(n, T, n, T).transpose(0, 2, 1, 3)
         self._tree.cell_class[ids[valid]] = tiles[valid]
-        cost = traversability.distance_cost(stored, prm.d, prm.d_obs)
+        cost = np.full(elev.shape, prm.d_obs, dtype=np.float32)
+        rows = np.flatnonzero((stored != CellClass.UNKNOWN).any(axis=1))
+        cols = np.flatnonzero((stored != CellClass.UNKNOWN).any(axis=0))
+        if rows.size:
+            sub = (
+                slice(max(rows[0] - 1, 0), rows[-1] + 2),
+                slice(max(cols[0] - 1, 0), cols[-1] + 2),
+            )
+            cost[sub] = traversability.distance_cost(stored[sub], prm.d, prm.d_obs)
 
         fi, fj = np.nonzero(frontier[inner])  # row-major: the deterministic order of ERRATA 6
         base_i, base_j = t0i * T + m, t0j * T + m
