@@ -331,3 +331,13 @@ def test_explorer_retries_blacklisted_waypoint_before_giving_up():
     assert s.blacklist.entries[0].failures == prm.max_failures
     assert s.n_plans == prm.max_failures
     assert done_at >= prm.max_failures * prm.progress_timeout_s + prm.done_confirm_s - 1e-9
+
+
+def test_params_validate_names_the_field():
+    assert PlannerParams().validate() == PlannerParams()
+    with pytest.raises(ValueError, match="PlannerParams.map_period_s"):
+        PlannerParams(map_period_s=0.0).validate()
+    with pytest.raises(ValueError, match="FollowerParams.v_max"):
+        FollowerParams(v_max=-1.0).validate()
+    with pytest.raises(ValueError, match="n_candidates"):
+        Explorer(PlannerParams(n_candidates=0))

@@ -59,7 +59,7 @@ class Explorer:
     """step(state, snapshot, p_WB, now) -> new state; the input state is not modified."""
 
     def __init__(self, params: PlannerParams | None = None):
-        self.params = params or PlannerParams()
+        self.params = (params or PlannerParams()).validate()
 
     def initial_state(self) -> ExplorationState:
         return ExplorationState(blacklist=Blacklist.from_params(self.params))

@@ -22,6 +22,15 @@ class PlannerParams:
     clear_radius: float = 0.3  # m, radius of the cells cleared under the robot (4.3.6)
     done_confirm_s: float = 2.0  # s, no reachable waypoint for this long -> exploration done
 
+    def validate(self) -> "PlannerParams":
+        """Raise ValueError naming the first field out of its range; returns self."""
+        _positive(self, "max_expansions", "n_candidates", "smoothing_window", "max_goal_attempts")
+        _positive(self, "replan_period_s", "map_period_s", "max_failures")
+        _non_negative(self, "blacklist_expiry_s", "progress_timeout_s", "progress_min")
+        _non_negative(self, "blacklist_radius", "goal_reached_radius", "goal_gone_radius")
+        _non_negative(self, "clear_radius", "done_confirm_s")
+        return self
+
 
 @dataclass
 class FollowerParams:
@@ -39,3 +48,23 @@ class FollowerParams:
     slow_gain: float = 0.5  # 0 disables the slow-down
     slow_cost_ref: float = 0.7  # d_obs of Fig. 15, the largest distance cost
     slow_min: float = 0.3  # smallest speed factor
+
+    def validate(self) -> "FollowerParams":
+        """Raise ValueError naming the first field out of its range; returns self."""
+        _positive(self, "period_s", "beta_reach", "v_max", "w_max", "a_max", "dw_max")
+        _non_negative(self, "alpha_t_deg", "k_w", "k_v", "slow_gain", "slow_cost_ref", "slow_min")
+        return self
+
+
+def _positive(params, *names: str) -> None:
+    for name in names:
+        value = getattr(params, name)
+        if not value > 0:
+            raise ValueError(f"{type(params).__name__}.{name} must be > 0, got {value!r}")
+
+
+def _non_negative(params, *names: str) -> None:
+    for name in names:
+        value = getattr(params, name)
+        if not value >= 0:
+            raise ValueError(f"{type(params).__name__}.{name} must be >= 0, got {value!r}")

@@ -29,11 +29,7 @@ class ExplorationSystem(LeafSystem):
 
     def __init__(self, params: PlannerParams | None = None):
         super().__init__()
-        self._params = params or PlannerParams()
-        if not self._params.map_period_s > 0:
-            raise ValueError(
-                f"PlannerParams.map_period_s must be positive, got {self._params.map_period_s}"
-            )
+        self._params = (params or PlannerParams()).validate()
         self._explorer = Explorer(self._params)
         warmup()  # load the compiled A* now, not at the first map update
         self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(empty_snapshot()))

@@ -33,11 +33,7 @@ class PathFollowerSystem(LeafSystem):
         self, params: FollowerParams | None = None, layers_cost: DenseLayers | None = None
     ):
         super().__init__()
-        self._params = params or FollowerParams()
-        if not self._params.period_s > 0:
-            raise ValueError(
-                f"FollowerParams.period_s must be positive, got {self._params.period_s}"
-            )
+        self._params = (params or FollowerParams()).validate()
         if layers_cost is not None and not isinstance(layers_cost, DenseLayers):
             raise ValueError(f"layers_cost must be a DenseLayers or None, got {type(layers_cost)}")
         self._layers_cost = layers_cost
