@@ -1,0 +1,124 @@
+"""LocalizationSystem: the robot's pose estimate from the scenario's source (thesis 4.2, 5.4).
+
+Sources: `truth` (X_WB_true), `tracking` (the T265-like camera), `vo` (the visual odometry alone,
+held while lost), `vo_fused` (visual odometry + IMU [+ GNSS] through
+hexdrake.localization.fusion.PoseFusion, updated at the IMU rate). Outputs `pose_estimate`
+(RigidTransform), `pose_covariance` (6x6 over [p, rotation] row-major, 36-vector) and
+`localization_ok`. Only the inputs the source needs have to be connected.
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from hexdrake.localization.fusion import PoseFusion
+from hexdrake.localization.params import LocalizationConfig, SensorsConfig
+from hexdrake.systems.reference_localization import pose_to_pq, pq_to_pose
+
+SOURCES = ("truth", "tracking", "vo", "vo_fused")
+
+
+class LocalizationSystem(LeafSystem):
+    def __init__(self, config: LocalizationConfig, sensors: SensorsConfig, X_WB0: RigidTransform,
+                 source: str | None = None):  # fmt: skip
+        super().__init__()
+        self.source = source or config.source
+        if self.source not in SOURCES:
+            raise ValueError(
+                f"localization.source must be one of {', '.join(SOURCES)}, got {self.source!r}"
+            )
+        self.config, self.sensors, self._X_WB0 = config, sensors, X_WB0
+        pose = AbstractValue.Make(RigidTransform())
+        self._in = {
+            name: self.DeclareAbstractInputPort(name, pose)
+            for name in ("X_WB_true", "X_WB_tracking", "X_WB_vo")
+        }
+        for name, n in (("vo_tracked", 1), ("vo_stamp", 1), ("angular_velocity", 3),
+                        ("linear_acceleration", 3), ("gnss_position", 3), ("gnss_valid", 1),
+                        ("gnss_stamp", 1), ("velocity_command", 2)):  # fmt: skip
+            self._in[name] = self.DeclareVectorInputPort(name, n)
+        self.fusion: PoseFusion | None = None
+        deps = {self.all_input_ports_ticket()}
+        if self.source == "vo_fused":
+            p0, q0 = pose_to_pq(X_WB0)
+            # [p (3), q (4), cov (36), ok, last vo stamp, last gnss stamp]
+            x0 = np.r_[p0, q0, np.zeros(36), 1.0, -1.0, -1.0]
+            self._state = self.DeclareDiscreteState(BasicVector(x0))
+            rate = sensors.imu.rate_hz
+            self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate, 0.0, self._update)
+            deps = {self.discrete_state_ticket(self._state)}
+            self.reset()
+        self.DeclareAbstractOutputPort(
+            "pose_estimate", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
+            prerequisites_of_calc=deps,
+        )  # fmt: skip
+        self.DeclareVectorOutputPort(
+            "pose_covariance", 36, self._calc_cov, prerequisites_of_calc=deps
+        )
+        self.DeclareVectorOutputPort(
+            "localization_ok", 1, self._calc_ok, prerequisites_of_calc=deps
+        )
+
+    def reset(self) -> None:
+        """A fresh fusion filter at the start pose (call before reusing in a new simulation)."""
+        if self.source == "vo_fused":
+            p0, q0 = pose_to_pq(self._X_WB0)
+            f = self.config.fusion
+            self.fusion = PoseFusion(f, self.sensors.imu, self.config.vo, p0, q0)
+
+    # -- fused source --------------------------------------------------------------------------
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._state).get_value().copy()
+        t = context.get_time()
+        fz = self.fusion
+        cmd = self._in["velocity_command"]
+        if cmd.HasValue(context):
+            fz.set_command(cmd.Eval(context))
+        fz.on_imu(t, self._in["angular_velocity"].Eval(context),
+                  self._in["linear_acceleration"].Eval(context))  # fmt: skip
+        stamp = float(self._in["vo_stamp"].Eval(context)[0])
+        if stamp > x[44]:
+            x[44] = stamp
+            if self._in["vo_tracked"].Eval(context)[0] > 0.5:
+                p, q = pose_to_pq(self._in["X_WB_vo"].Eval(context))
+                fz.on_vo(stamp, p, q)
+            else:
+                fz.on_vo_lost(stamp)
+        gnss = self._in["gnss_stamp"]
+        if self.sensors.gnss.enabled and gnss.HasValue(context):
+            g_stamp = float(gnss.Eval(context)[0])
+            if g_stamp > x[45] and self._in["gnss_valid"].Eval(context)[0] > 0.5:
+                x[45] = g_stamp
+                fz.on_position_fix(g_stamp, self._in["gnss_position"].Eval(context),
+                                   self.sensors.gnss.noise_sigma)  # fmt: skip
+        p, q, cov = fz.estimate(t)
+        x[0:3], x[3:7], x[7:43], x[43] = p, q, cov.ravel(), float(fz.ok())
+        discrete_state.get_mutable_vector(self._state).set_value(x)
+
+    # -- outputs -------------------------------------------------------------------------------
+    def _calc_pose(self, context, output):
+        if self.source == "vo_fused":
+            x = context.get_discrete_state(self._state).get_value()
+            output.set_value(pq_to_pose(x[0:3], x[3:7]))
+        else:
+            port = {"truth": "X_WB_true", "tracking": "X_WB_tracking", "vo": "X_WB_vo"}
+            output.set_value(self._in[port[self.source]].Eval(context))
+
+    def _calc_cov(self, context, output):
+        if self.source == "vo_fused":
+            output.SetFromVector(context.get_discrete_state(self._state).get_value()[7:43])
+        else:
+            vo = self.config.vo
+            sig = {"truth": (0.0, 0.0), "tracking": (0.01, 0.01),
+                   "vo": (vo.position_sigma, vo.angle_sigma)}[self.source]  # fmt: skip
+            output.SetFromVector(np.diag([sig[0] ** 2] * 3 + [sig[1] ** 2] * 3).ravel())
+
+    def _calc_ok(self, context, output):
+        if self.source == "vo_fused":
+            ok = context.get_discrete_state(self._state).GetAtIndex(43)
+        elif self.source == "vo":
+            ok = float(self._in["vo_tracked"].Eval(context)[0] > 0.5)
+        else:
+            ok = 1.0
+        output.SetAtIndex(0, ok)
