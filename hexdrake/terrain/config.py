@@ -12,7 +12,7 @@ class BlocksParams:
     height_max: float = 0.06  # m, highest block top above the floor
     size_min: float = 0.08  # m, shortest block side
     size_max: float = 0.25  # m, longest block side
-    coverage: float = 0.6  # fraction of the trail area covered by blocks
+    coverage: float = 0.5  # fraction of the trail area covered by blocks
     margin: float = 0.5  # m, flat floor left along the terrain border
 
 
@@ -45,6 +45,7 @@ class ChimneyParams:
     crack_width: float = 0.025  # m
     crack_depth: float = 0.03  # m
     crack_shift: float = 0.02  # m, height misalignment across a crack (max, uniform)
+    crack_step_fraction: float = 0.15  # fraction of cracks misaligned by a step in step_height
     chimney_radius: float = 0.6  # m, the chimney's base (0 = none)
     chimney_height: float = 2.0  # m
 
@@ -55,7 +56,9 @@ class YardParams:
 
     amplitude: float = 0.03  # m, standard deviation of the grass unevenness
     wavelength: float = 0.8  # m, typical bump size of the unevenness
-    tufts: float = 0.008  # m, standard deviation of the small-scale grass roughness
+    tufts: float = 0.006  # m, standard deviation of the small-scale grass roughness
+    tuft_size: float = 0.1  # m, correlation length of the small-scale roughness
+    quantum: float = 0.01  # m, grass heights are rounded to this step (fewer mesh triangles)
     structure_size: list[float] = field(default_factory=lambda: [2.0, 1.4])  # m, wooden deck
     structure_height: float = 0.35  # m, deck top above the grass
     rocks_per_m2: float = 0.02  # stones lying in the grass
@@ -68,9 +71,12 @@ class TunnelParams:
 
     width: list[float] = field(default_factory=lambda: [1.6, 2.6])  # m, range along the tunnel
     segment: float = 1.5  # m, length of one straight piece of the centreline
+    area_fraction: float = 0.35  # main tunnel length ~ this fraction of the area / mean width
     turn_std: float = 0.35  # rad, heading change between pieces
     drifts: int = 2  # side branches
     roughness: float = 0.012  # m, standard deviation of the rough floor
+    roughness_size: float = 0.3  # m, correlation length of the floor roughness
+    quantum: float = 0.005  # m, floor heights are rounded to this step (fewer mesh triangles)
     rubble_per_m2: float = 0.04  # rocks on the floor
     rubble_size: list[float] = field(default_factory=lambda: [0.1, 0.35])  # m
 
@@ -86,6 +92,7 @@ class TerrainConfig:
     seed: int = 0  # generator seed
     file_surface: str = "rock"  # surface kind (texture) of a heightfield file's samples
     wall_height: float = 0.8  # m, walls and the border wall around closed worlds
+    start_clear: float = 0.6  # m, radius kept free of obstacles around the start hint
     border_wall: float = 0.15  # m, thickness of the border wall (corridor/chimney/yard/tunnel)
     height_quantum: float = 0.0  # m, round generated heights to this step (0 = exact); merges
     # flat regions of smooth terrains into fewer mesh triangles

@@ -42,10 +42,14 @@ def make_terrain(config: TerrainConfig, base_dir: str = "") -> Heightfield:
             "use a coarser resolution"
         )
     rng = np.random.default_rng(config.seed)
-    heights, surface = _GENERATORS[kind](config, shape, rng)
+    heights, surface, start = _GENERATORS[kind](config, shape, rng)
     if config.height_quantum > 0:
         heights = np.round(heights / config.height_quantum) * config.height_quantum
-    return Heightfield(heights, config.resolution, config.origin, surface.astype(np.uint8))
+    x0, y0 = float(config.origin[0]), float(config.origin[1])
+    start_hint = (x0 + float(start[0]), y0 + float(start[1]), float(start[2]))
+    return Heightfield(
+        heights, config.resolution, config.origin, surface.astype(np.uint8), start_hint
+    )
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -113,23 +117,28 @@ def _border_wall(heights, surface, cfg: TerrainConfig):
 # ----------------------------------------------------------------------------- generators
 
 
+def _centre(cfg, shape):
+    return (shape[0] * cfg.resolution / 2, shape[1] * cfg.resolution / 2, 0.0)
+
+
 def _flat(cfg: TerrainConfig, shape, rng):
-    return np.zeros(shape), np.full(shape, Surface.FLOOR, dtype=np.uint8)
+    return np.zeros(shape), np.full(shape, Surface.FLOOR, dtype=np.uint8), _centre(cfg, shape)
 
 
 def _blocks(cfg: TerrainConfig, shape, rng):
     """Irregular wooden blocks of height_min..height_max on a flat floor (thesis Fig. 30b). A new
-    block overlapping older ones replaces them where it lies, so tops stay within the range."""
+    block overlapping older ones replaces them where it lies, so tops stay within the range. The
+    start hint is the terrain centre, in a flat clearing of radius start_clear."""
     p = cfg.blocks
     if not 0 < p.height_min <= p.height_max:
         raise ValueError(f"terrain.blocks heights need 0 < height_min <= height_max, got {p}")
     res = cfg.resolution
-    heights, surface = _flat(cfg, shape, rng)
+    heights, surface, start = _flat(cfg, shape, rng)
     ext = np.array(shape) * res
     lo = np.full(2, p.margin) + p.size_max / 2
     hi = ext - p.margin - p.size_max / 2
     if np.any(hi <= lo) or p.coverage <= 0:
-        return heights, surface
+        return heights, surface, start
     m = max(0, int(round(p.margin / res)))
     trail = np.zeros(shape, dtype=bool)
     trail[m : shape[0] - m, m : shape[1] - m] = True
@@ -146,12 +155,301 @@ def _blocks(cfg: TerrainConfig, shape, rng):
         covered = np.count_nonzero(heights[trail] > 0) / max(1, np.count_nonzero(trail))
         if covered >= p.coverage:
             break
-    heights[~trail] = 0.0
-    surface[~trail] = Surface.FLOOR
-    return heights, surface
+    keep_flat = ~trail | _disc_mask(shape, res, start, cfg.start_clear)
+    heights[keep_flat] = 0.0
+    surface[keep_flat] = Surface.FLOOR
+    return heights, surface, start
+
+
+def _disc_mask(shape, res, centre, radius):
+    X, Y = _grid(shape, res)
+    return (X - centre[0]) ** 2 + (Y - centre[1]) ** 2 <= radius**2
+
+
+def _corridor(cfg: TerrainConfig, shape, rng):
+    """A maze of corridors (random spanning tree of a grid of cells plus a few loops) between
+    walls; obstacles stand against the walls, some in pairs that narrow the passage to
+    min_passage. The start hint is the centre of maze cell (0, 0), facing +x."""
+    p = cfg.corridor
+    res = cfg.resolution
+    if not 0 < p.width < p.pitch:
+        raise ValueError(f"terrain.corridor needs 0 < width < pitch, got {p.width}, {p.pitch}")
+    if p.min_passage > p.width:
+        raise ValueError(f"terrain.corridor.min_passage {p.min_passage} exceeds width {p.width}")
+    ext = np.array(shape) * res
+    n = np.maximum(1, np.floor((ext - 2 * cfg.border_wall) / p.pitch).astype(int))
+    off = (ext - n * p.pitch) / 2
+    heights = np.full(shape, cfg.wall_height)
+    surface = np.full(shape, Surface.WALL, dtype=np.uint8)
+
+    def centre(c):
+        return off + (np.asarray(c) + 0.5) * p.pitch
+
+    def carve(a, b):  # axis-aligned floor rectangle [a, b] in m
+        lo = np.clip(np.floor(np.minimum(a, b) / res + 0.5).astype(int), 0, shape)
+        hi = np.clip(np.floor(np.maximum(a, b) / res + 0.5).astype(int), 0, shape)
+        heights[lo[0] : hi[0], lo[1] : hi[1]] = 0.0
+        surface[lo[0] : hi[0], lo[1] : hi[1]] = Surface.FLOOR
+
+    # Randomised Kruskal over the cell grid, then a few extra edges for loops.
+    cells = [(i, j) for i in range(n[0]) for j in range(n[1])]
+    edges = [((i, j), (i + 1, j)) for i in range(n[0] - 1) for j in range(n[1])]
+    edges += [((i, j), (i, j + 1)) for i in range(n[0]) for j in range(n[1] - 1)]
+    order = rng.permutation(len(edges))
+    parent = {c: c for c in cells}
+
+    def root(c):
+        while parent[c] != c:
+            parent[c] = parent[parent[c]]
+            c = parent[c]
+        return c
+
+    tree, rest = [], []
+    for k in order:
+        a, b = edges[k]
+        ra, rb = root(a), root(b)
+        if ra != rb:
+            parent[ra] = rb
+            tree.append(edges[k])
+        else:
+            rest.append(edges[k])
+    chosen = tree + rest[: int(round(p.loop_fraction * len(rest)))]
+    half = p.width / 2
+    for c in cells:
+        carve(centre(c) - half, centre(c) + half)
+    for a, b in chosen:
+        carve(centre(a) - half, centre(b) + half)
+
+    # Obstacles: in slots along each corridor piece, clear of the junction squares.
+    slot = 0.6
+    h_lo, h_hi = p.obstacle_height
+    s_lo, s_hi = p.obstacle_size
+    budget = p.width - p.min_passage  # m of the corridor width obstacles may take
+    start = (*centre((0, 0)), 0.0)
+    for a, b in chosen:
+        ca, cb = centre(a), centre(b)
+        axis = 0 if a[0] != b[0] else 1
+        length = p.pitch - p.width
+        n_slots = int(length // slot)
+        if n_slots <= 0 or budget <= 0.05:
+            continue
+        k = min(n_slots, rng.poisson(p.obstacles_per_m * p.pitch))
+        for s_idx in rng.choice(n_slots, size=k, replace=False):
+            along0 = ca[axis] + half + (length - n_slots * slot) / 2 + s_idx * slot
+            ln = rng.uniform(s_lo, min(s_hi, slot - 0.05))
+            a0 = along0 + rng.uniform(0, slot - ln)
+            sides = [rng.integers(2)] if rng.random() < 0.7 else [0, 1]  # pair = narrowing
+            for side in sides:
+                depth = rng.uniform(min(s_lo, budget / len(sides)), budget / len(sides))
+                other = 1 - axis
+                w0 = ca[other] - half if side == 0 else ca[other] + half - depth
+                lo, hi = np.zeros(2), np.zeros(2)
+                lo[axis], hi[axis] = a0, a0 + ln
+                lo[other], hi[other] = w0, w0 + depth
+                i_lo = np.clip(np.floor(lo / res + 0.5).astype(int), 0, shape)
+                i_hi = np.clip(np.floor(hi / res + 0.5).astype(int), 0, shape)
+                win = (slice(i_lo[0], i_hi[0]), slice(i_lo[1], i_hi[1]))
+                heights[win] = rng.uniform(h_lo, h_hi)
+                surface[win] = Surface.WOOD if rng.random() < 0.6 else Surface.CONCRETE
+        del cb
+    _border_wall(heights, surface, cfg)
+    return heights, surface, start
+
+
+def _chimney(cfg: TerrainConfig, shape, rng):
+    """Concrete panels (thesis Fig. 32): per-panel height misalignment, joints, cracks (some with
+    an untraversable step across them), whole panels raised or sunk by a step, the chimney, and a
+    border wall. The start hint (1 m, 1 m) keeps its panel and neighbours level."""
+    p = cfg.chimney
+    res = cfg.resolution
+    ext = np.array(shape) * res
+    X, Y = _grid(shape, res)
+    start = (min(1.0, ext[0] / 2), min(1.0, ext[1] / 2), 0.0)
+    pi = np.floor(X / p.panel_size).astype(int)
+    pj = np.floor(Y / p.panel_size).astype(int)
+    npi, npj = pi.max() + 1, pj.max() + 1
+    offset = rng.normal(0.0, p.offset_std, (npi, npj))
+    step = rng.random((npi, npj)) < p.step_fraction
+    step_h = rng.uniform(*p.step_height, (npi, npj)) * rng.choice([-1.0, 1.0], (npi, npj))
+    si, sj = int(start[0] // p.panel_size), int(start[1] // p.panel_size)
+    step[max(0, si - 1) : si + 2, max(0, sj - 1) : sj + 2] = False
+    offset = offset + np.where(step, step_h, 0.0)
+    heights = offset[pi, pj]
+    surface = np.full(shape, Surface.CONCRETE, dtype=np.uint8)
+    # Cracks: wiggly lines through a panel, lowered, with the part on one side shifted.
+    near_start = _disc_mask(shape, res, start, cfg.start_clear)
+    for a in range(npi):
+        for b in range(npj):
+            for _ in range(rng.poisson(p.cracks_per_panel)):
+                c = (np.array([a, b]) + rng.uniform(0.2, 0.8, 2)) * p.panel_size
+                t = rng.uniform(0, np.pi)
+                nrm = np.array([-np.sin(t), np.cos(t)])
+                panel = (pi == a) & (pj == b)
+                along = (X - c[0]) * np.cos(t) + (Y - c[1]) * np.sin(t)
+                wiggle = 0.04 * np.sin(along * rng.uniform(3, 8) + rng.uniform(0, 6))
+                wiggle += 0.02 * np.sin(along * rng.uniform(10, 20))
+                dist = (X - c[0]) * nrm[0] + (Y - c[1]) * nrm[1] - wiggle
+                big = rng.random() < p.crack_step_fraction and not (si == a and sj == b)
+                shift = rng.uniform(*p.step_height) if big else rng.uniform(-1, 1) * p.crack_shift
+                side = panel & (dist > 0) & ~near_start
+                heights[side] += shift
+                crack = panel & (np.abs(dist) < p.crack_width / 2) & ~near_start
+                heights[crack] -= p.crack_depth
+    # Joints between panels.
+    jx = np.abs(X - np.round(X / p.panel_size) * p.panel_size) < p.joint_width / 2
+    jy = np.abs(Y - np.round(Y / p.panel_size) * p.panel_size) < p.joint_width / 2
+    joint = jx | jy
+    heights[joint] = heights[joint] - p.joint_depth
+    heights -= np.median(heights)
+    if p.chimney_radius > 0:
+        c = ext * np.array([0.68, 0.62])
+        m = _disc_mask(shape, res, c, p.chimney_radius)
+        heights[m] = p.chimney_height
+        surface[m] = Surface.WALL
+    _border_wall(heights, surface, cfg)
+    return heights, surface, start
+
+
+def _yard(cfg: TerrainConfig, shape, rng):
+    """Uneven grass (smooth random field plus small tufts, rounded to `quantum`), stones, a
+    wooden deck with corner posts in the middle, and a border fence (thesis 5.5.3)."""
+    p = cfg.yard
+    res = cfg.resolution
+    ext = np.array(shape) * res
+    start = (min(1.0, ext[0] / 2), min(1.0, ext[1] / 2), 0.0)
+    heights = p.amplitude * _smooth_noise(shape, res, p.wavelength, rng)
+    heights += p.tufts * _smooth_noise(shape, res, p.tuft_size, rng)
+    if p.quantum > 0:
+        heights = np.round(heights / p.quantum) * p.quantum
+    surface = np.full(shape, Surface.GRASS, dtype=np.uint8)
+    clear = _disc_mask(shape, res, start, cfg.start_clear)
+    n_rocks = rng.poisson(p.rocks_per_m2 * ext[0] * ext[1])
+    for _ in range(n_rocks):
+        c = rng.uniform(0, ext)
+        if np.hypot(*(c - start[:2])) < cfg.start_clear + p.rock_size[1]:
+            continue
+        quad = _irregular_quad(rng, c, p.rock_size, jitter=0.35)
+        g = heights[tuple(np.clip((c / res).astype(int), 0, np.array(shape) - 1))]
+        _stamp_polygon(
+            heights,
+            surface,
+            res,
+            quad,
+            g + rng.uniform(0.3, 0.6) * p.rock_size[1],
+            Surface.ROCK,
+            "max",
+        )
+    # The wooden structure: a deck in the middle with four corner posts.
+    half = np.minimum(np.array(p.structure_size), ext / 3) / 2
+    c = ext / 2
+    deck = np.array(
+        [c + [-half[0], -half[1]], c + [half[0], -half[1]], c + half, c + [-half[0], half[1]]]
+    )
+    top = heights[tuple((c / res).astype(int))] + p.structure_height
+    _stamp_polygon(heights, surface, res, deck, top, Surface.WOOD)
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            pc = c + np.array([sx, sy]) * (half - 0.08)
+            post = np.array(
+                [pc + [-0.06, -0.06], pc + [0.06, -0.06], pc + [0.06, 0.06], pc + [-0.06, 0.06]]
+            )
+            _stamp_polygon(heights, surface, res, post, top + 0.6, Surface.WOOD)
+    heights[clear & (surface == Surface.GRASS)] = np.median(heights[clear])
+    _border_wall(heights, surface, cfg)
+    return heights, surface, start
+
+
+def _polyline_distance(X, Y, pts):
+    """Distance from every sample to a polyline (K, 2) and the fraction along it (0..K-1)."""
+    best = np.full(X.shape, np.inf)
+    frac = np.zeros(X.shape)
+    for k in range(len(pts) - 1):
+        a, b = pts[k], pts[k + 1]
+        d = b - a
+        t = np.clip(((X - a[0]) * d[0] + (Y - a[1]) * d[1]) / max(d @ d, 1e-12), 0, 1)
+        dist = np.hypot(X - a[0] - t * d[0], Y - a[1] - t * d[1])
+        closer = dist < best
+        best = np.where(closer, dist, best)
+        frac = np.where(closer, k + t, frac)
+    return best, frac
+
+
+def _tunnel_walk(rng, p0, heading, n_seg, seg, turn_std, lo, hi):
+    pts = [np.asarray(p0, dtype=float)]
+    for _ in range(n_seg):
+        for _try in range(20):
+            h = heading + rng.normal(0, turn_std)
+            q = pts[-1] + seg * np.array([np.cos(h), np.sin(h)])
+            if np.all(q >= lo) and np.all(q <= hi):
+                heading = h
+                break
+            heading += rng.choice([-1, 1]) * np.pi / 4  # turn away from the boundary
+        else:
+            break
+        pts.append(q)
+    return np.array(pts)
+
+
+def _tunnel(cfg: TerrainConfig, shape, rng):
+    """A winding mine tunnel (random walk of straight pieces) with side drifts, a rough rock floor
+    and rubble, cut through rock walls of wall_height. Start hint: the tunnel mouth, facing in."""
+    p = cfg.tunnel
+    res = cfg.resolution
+    ext = np.array(shape) * res
+    X, Y = _grid(shape, res)
+    margin = cfg.border_wall + p.width[1] / 2 + 0.05
+    lo, hi = np.full(2, margin), ext - margin
+    if np.any(hi <= lo):
+        raise ValueError(f"terrain.size {cfg.size} is too small for a tunnel of width {p.width}")
+    p0 = np.array([lo[0], ext[1] / 2])
+    length = max(p.segment, p.area_fraction * ext[0] * ext[1] / np.mean(p.width))
+    main = _tunnel_walk(rng, p0, 0.0, int(length / p.segment), p.segment, p.turn_std, lo, hi)
+    lines = [main]
+    for _ in range(p.drifts):
+        k = rng.integers(1, max(2, len(main) - 1))
+        d = main[min(k + 1, len(main) - 1)] - main[k - 1]
+        h = np.arctan2(d[1], d[0]) + rng.choice([-1, 1]) * np.pi / 2
+        n_seg = max(1, int(length / 3 / p.segment))
+        lines.append(_tunnel_walk(rng, main[k], h, n_seg, p.segment, p.turn_std, lo, hi))
+    floor = np.zeros(shape, dtype=bool)
+    for pts in lines:
+        dist, frac = _polyline_distance(X, Y, pts)
+        widths = rng.uniform(*p.width, len(pts))
+        w = np.interp(frac, np.arange(len(pts)), widths)
+        floor |= dist <= w / 2
+    heights = np.full(shape, cfg.wall_height)
+    rough = p.roughness * _smooth_noise(shape, res, p.roughness_size, rng)
+    if p.quantum > 0:
+        rough = np.round(rough / p.quantum) * p.quantum
+    heights[floor] = rough[floor]
+    surface = np.full(shape, Surface.ROCK, dtype=np.uint8)
+    start = (float(p0[0]), float(p0[1]), 0.0)
+    floor_idx = np.argwhere(floor)
+    n_rub = rng.poisson(p.rubble_per_m2 * len(floor_idx) * res * res)
+    for _ in range(n_rub):
+        c = (floor_idx[rng.integers(len(floor_idx))] + 0.5) * res
+        if np.hypot(*(c - p0)) < cfg.start_clear + p.rubble_size[1]:
+            continue
+        quad = _irregular_quad(rng, c, p.rubble_size, jitter=0.35)
+        _stamp_polygon(
+            heights,
+            surface,
+            res,
+            quad,
+            rng.uniform(0.3, 0.6) * p.rubble_size[1],
+            Surface.ROCK,
+            "max",
+        )
+    _border_wall(heights, surface, cfg)
+    surface[:] = Surface.ROCK
+    return heights, surface, start
 
 
 _GENERATORS = {
     "flat": _flat,
     "blocks": _blocks,
+    "corridor": _corridor,
+    "chimney": _chimney,
+    "yard": _yard,
+    "tunnel": _tunnel,
 }

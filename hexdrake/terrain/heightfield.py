@@ -36,17 +36,17 @@ def surface_from_name(name: str) -> Surface:
 class Heightfield:
     """Heights [i, j] in m on a regular lattice; see the module docstring for the geometry."""
 
-    heights: np.ndarray  # (n_i, n_j) float, m
+    heights: np.ndarray  # (I, J) float, m
     resolution: float  # m, side of one sample
     origin: np.ndarray = field(default_factory=lambda: np.zeros(2))  # (2,) world (x, y), m
-    surface: np.ndarray | None = None  # (n_i, n_j) uint8 Surface values; None -> all FLOOR
+    surface: np.ndarray | None = None  # (I, J) uint8 Surface values; None -> all FLOOR
+    # World (x, y, yaw) of a start pose the generator keeps on free, level ground, or None.
+    start_hint: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         h = np.asarray(self.heights)
         if h.ndim != 2:
-            raise ValueError(
-                f"Heightfield.heights must be a 2-D (n_i, n_j) array, got shape {h.shape}"
-            )
+            raise ValueError(f"Heightfield.heights must be a 2-D (I, J) array, got shape {h.shape}")
         if not np.issubdtype(h.dtype, np.floating):
             raise ValueError(
                 f"Heightfield.heights must be floating-point heights in metres, got dtype {h.dtype}"
@@ -54,9 +54,9 @@ class Heightfield:
         if min(h.shape) < 2:
             raise ValueError(f"Heightfield.heights needs at least 2 x 2 samples, got {h.shape}")
         if not np.all(np.isfinite(h)):
-            bad = np.argwhere(~np.isfinite(h))[0]
+            bad = tuple(int(k) for k in np.argwhere(~np.isfinite(h))[0])
             raise ValueError(
-                f"Heightfield.heights must be finite everywhere; sample {tuple(bad)} is {h[tuple(bad)]}"
+                f"Heightfield.heights must be finite everywhere; sample {bad} is {h[bad]}"
             )
         self.heights = np.ascontiguousarray(h, dtype=np.float64)
         if not (np.isfinite(self.resolution) and self.resolution > 0):
@@ -107,7 +107,7 @@ class Heightfield:
             raise ValueError(f"{p}: holds {type(h).__name__}, expected one 2-D float array (.npy)")
         if h.ndim != 2:
             raise ValueError(
-                f"{p}: heights must be a 2-D (n_i, n_j) array, got {h.ndim}-D shape {h.shape}"
+                f"{p}: heights must be a 2-D (I, J) array, got {h.ndim}-D shape {h.shape}"
             )
         if not np.issubdtype(h.dtype, np.floating):
             raise ValueError(f"{p}: heights must be float (metres), got dtype {h.dtype}")

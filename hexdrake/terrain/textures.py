@@ -163,8 +163,8 @@ def _wall(px, rng):
     paint = np.array([0.82, 0.8, 0.72]) + rng.uniform(-0.05, 0.05, 3)
     img = paint * (0.9 + 0.1 * _fbm(px, rng, 6, 6))[..., None]
     # Posters, signs, sockets and scuffs: many random rectangles of random colour and detail.
-    for _ in range(int(px * px / 3000)):
-        h, w = rng.integers(4, px // 10, 2)
+    for _ in range(int(px * px / 1200)):
+        h, w = rng.integers(4, px // 12, 2)
         r, c = rng.integers(0, px - h), rng.integers(0, px - w)
         col = rng.uniform(0.05, 0.95, 3)
         img[r : r + h, c : c + w] = col

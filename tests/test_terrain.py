@@ -1,0 +1,389 @@
+"""Pure tests of hexdrake.terrain: the Heightfield type, .npy loading, the generators' feature
+sizes and reproducibility, and the meshes (triangle heights equal height_at, normals, caching)."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from hexdrake.terrain.config import TerrainConfig
+from hexdrake.terrain.generators import KINDS, make_terrain
+from hexdrake.terrain.heightfield import Heightfield, Surface
+from hexdrake.terrain.mesh import MeshParams, export_terrain, merge_rectangles, tile_mesh
+from hexdrake.terrain.textures import make_texture, read_png, write_png
+
+# ----------------------------------------------------------------------------- Heightfield
+
+
+def test_height_at_is_piecewise_constant_with_half_open_samples():
+    H = np.array([[0.0, 0.1, 0.2], [0.3, 0.4, 0.5]])
+    hf = Heightfield(H, 0.5, [1.0, -1.0])
+    assert hf.extent == (1.0, -1.0, 2.0, 0.5)
+    # Sample [i, j] covers [1 + 0.5 i, 1 + 0.5 (i + 1)) x [-1 + 0.5 j, ...).
+    assert hf.height_at(1.0, -1.0) == 0.0
+    assert hf.height_at(1.49, -0.51) == 0.0
+    assert hf.height_at(1.5, -1.0) == 0.3  # the boundary belongs to the higher index
+    assert hf.height_at(1.0, -0.5) == 0.1
+    assert hf.height_at(1.99, 0.49) == 0.5
+    x = np.array([[1.1, 1.6], [1.2, 1.7]])
+    y = np.array([[-0.9, -0.4], [0.1, 0.2]])
+    np.testing.assert_array_equal(hf.height_at(x, y), [[0.0, 0.4], [0.2, 0.5]])
+    assert np.isnan(hf.height_at(0.9, 0.0))
+    assert hf.height_at(0.9, -0.4, fill=None) == 0.1  # clamped to the edge sample
+    assert hf.height_at(5.0, 5.0, fill=-1.0) == -1.0
+    assert hf.surface.dtype == np.uint8 and np.all(hf.surface == Surface.FLOOR)
+
+
+@pytest.mark.parametrize(
+    "heights, match",
+    [
+        (np.zeros(5), "2-D"),
+        (np.zeros((3, 3, 3)), "2-D"),
+        (np.zeros((3, 3), dtype=int), "floating-point"),
+        (np.array([[0.0, np.nan], [0.0, 0.0]]), r"finite.*\(0, 1\)"),
+        (np.zeros((1, 5)), "at least 2 x 2"),
+    ],
+)
+def test_heightfield_rejects_bad_arrays(heights, match):
+    with pytest.raises(ValueError, match=match):
+        Heightfield(heights, 0.1)
+
+
+def test_heightfield_rejects_bad_resolution_origin_surface():
+    with pytest.raises(ValueError, match="resolution"):
+        Heightfield(np.zeros((3, 3)), 0.0)
+    with pytest.raises(ValueError, match="origin"):
+        Heightfield(np.zeros((3, 3)), 0.1, [0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="surface has shape"):
+        Heightfield(np.zeros((3, 3)), 0.1, surface=np.zeros((2, 3), np.uint8))
+    with pytest.raises(ValueError, match="Surface kinds"):
+        Heightfield(np.zeros((3, 3)), 0.1, surface=np.full((3, 3), 99))
+
+
+def test_from_npy_loads_and_names_bad_files(tmp_path):
+    good = tmp_path / "good.npy"
+    H = np.random.default_rng(0).random((7, 5)) * 0.1
+    np.save(good, H)
+    hf = Heightfield.from_npy(good, 0.05, [1.0, 2.0], surface="grass")
+    np.testing.assert_array_equal(hf.heights, H)
+    assert np.all(hf.surface == Surface.GRASS)
+    assert hf.height_at(1.0 + 6 * 0.05 + 0.01, 2.0 + 4 * 0.05 + 0.01) == H[6, 4]
+
+    cases = {
+        "three_d.npy": (np.zeros((3, 3, 2)), "2-D.*3-D"),
+        "nan.npy": (np.where(np.eye(4) > 0, np.nan, 0.0), r"NaN.*\(0, 0\)"),
+        "ints.npy": (np.zeros((4, 4), dtype=np.int32), "float.*int32"),
+        "bools.npy": (np.zeros((4, 4), dtype=bool), "float.*bool"),
+        "objects.npy": (np.array([[None, 1.0], [2.0, 3.0]], dtype=object), "not a plain"),
+    }
+    for name, (arr, match) in cases.items():
+        p = tmp_path / name
+        np.save(p, arr, allow_pickle=True)
+        with pytest.raises(ValueError, match=match) as e:
+            Heightfield.from_npy(p, 0.05)
+        assert name in str(e.value)
+    junk = tmp_path / "junk.npy"
+    junk.write_text("not numpy at all")
+    with pytest.raises(ValueError, match="junk.npy"):
+        Heightfield.from_npy(junk, 0.05)
+    with pytest.raises(ValueError, match="not found"):
+        Heightfield.from_npy(tmp_path / "missing.npy", 0.05)
+    with pytest.raises(ValueError, match="unknown surface kind 'lava'"):
+        Heightfield.from_npy(good, 0.05, surface="lava")
+
+
+def test_make_terrain_from_file_resolves_relative_to_base_dir(tmp_path):
+    np.save(tmp_path / "heights.npy", np.full((10, 8), 0.2))
+    cfg = TerrainConfig(kind="", heightfield="heights.npy", resolution=0.1, origin=[-1.0, 0.0])
+    hf = make_terrain(cfg, base_dir=str(tmp_path))
+    assert hf.shape == (10, 8) and hf.extent == (-1.0, 0.0, 0.0, 0.8)
+    assert np.all(hf.surface == Surface.ROCK)
+    with pytest.raises(ValueError, match="terrain.kind must be one of"):
+        make_terrain(TerrainConfig(kind="moon"))
+
+
+# ----------------------------------------------------------------------------- generators
+
+SMALL = [6.0, 6.0]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_generators_are_reproducible_by_seed(kind):
+    a = make_terrain(TerrainConfig(kind=kind, size=SMALL, seed=3, origin=[-3.0, -3.0]))
+    b = make_terrain(TerrainConfig(kind=kind, size=SMALL, seed=3, origin=[-3.0, -3.0]))
+    c = make_terrain(TerrainConfig(kind=kind, size=SMALL, seed=4, origin=[-3.0, -3.0]))
+    np.testing.assert_array_equal(a.heights, b.heights)
+    np.testing.assert_array_equal(a.surface, b.surface)
+    assert a.start_hint == b.start_hint
+    assert a.shape == (240, 240) and a.extent == (-3.0, -3.0, 3.0, 3.0)
+    if kind != "flat":
+        assert not np.array_equal(a.heights, c.heights)
+    # The start hint lies on level, free ground: no step above 3 cm within 0.3 m.
+    x, y, _ = a.start_hint
+    xs, ys = np.meshgrid(np.linspace(-0.3, 0.3, 25), np.linspace(-0.3, 0.3, 25))
+    inside = xs**2 + ys**2 <= 0.09
+    z = a.height_at(x + xs[inside], y + ys[inside])
+    assert np.all(np.isfinite(z)) and z.max() - z.min() <= 0.03, kind
+
+
+def test_blocks_have_the_thesis_heights_on_a_flat_floor():
+    cfg = TerrainConfig(kind="blocks", size=SMALL, seed=0)
+    hf = make_terrain(cfg)
+    p = cfg.blocks
+    h, s = hf.heights, hf.surface
+    block = h > 0
+    assert np.all(h[~block] == 0.0) and np.all(s[~block] == Surface.FLOOR)
+    assert np.all(s[block] == Surface.WOOD)
+    assert h[block].min() >= p.height_min and h[block].max() <= p.height_max
+    assert len(np.unique(h[block])) > 50  # irregular: many different block heights
+    assert h[block].max() - h[block].min() > 0.8 * (p.height_max - p.height_min)
+    m = int(round(p.margin / cfg.resolution))
+    trail = np.zeros_like(block)
+    trail[m:-m, m:-m] = True
+    assert not np.any(block & ~trail)  # the margin is flat floor
+    cover = block[trail].mean()
+    assert p.coverage - 0.05 <= cover <= p.coverage + 0.15
+    labels, n = ndimage.label(block)
+    assert n > 20
+
+
+def test_corridor_is_one_connected_maze_passable_at_min_passage():
+    cfg = TerrainConfig(kind="corridor", size=[12.0, 8.0], seed=2)
+    cfg.corridor.obstacles_per_m = 0.6  # many obstacles for the test
+    hf = make_terrain(cfg)
+    res, p = cfg.resolution, cfg.corridor
+    floor = hf.heights == 0.0
+    assert np.all(hf.surface[floor] == Surface.FLOOR)
+    walls = hf.surface == Surface.WALL
+    assert np.all(hf.heights[walls] == cfg.wall_height)
+    assert walls[0].all() and walls[-1].all() and walls[:, 0].all() and walls[:, -1].all()
+    obstacles = ~floor & ~walls
+    assert obstacles.any()
+    oh = hf.heights[obstacles]
+    assert oh.min() >= p.obstacle_height[0] and oh.max() <= p.obstacle_height[1]
+    # Corridors are `width` wide: the commonest run of floor across a row or column.
+    runs = []
+    for f in (floor, floor.T):
+        edges = np.diff(np.pad(f, ((0, 0), (1, 1))).astype(int), axis=1)
+        runs += list(np.nonzero(edges == -1)[1] - np.nonzero(edges == 1)[1])
+    assert abs(np.bincount(runs).argmax() * res - p.width) <= res
+    # A disc of diameter min_passage can reach all the floor's corridors from the start.
+    r = int(np.floor((p.min_passage / 2) / res)) - 1
+    eroded = ndimage.binary_erosion(floor, structure=_disk(r))
+    labels, n = ndimage.label(eroded)
+    assert n == 1
+    i, j, _ = hf.index_of(*hf.start_hint[:2])
+    assert labels[i, j] == 1
+
+
+def _disk(r):
+    y, x = np.mgrid[-r : r + 1, -r : r + 1]
+    return x * x + y * y <= r * r
+
+
+def test_chimney_panels_have_joints_cracks_and_untraversable_misalignments():
+    cfg = TerrainConfig(kind="chimney", size=[10.0, 10.0], seed=1)
+    hf = make_terrain(cfg)
+    p = cfg.chimney
+    concrete = hf.surface == Surface.CONCRETE
+    h = hf.heights
+    assert np.all(hf.heights[hf.surface == Surface.WALL] >= cfg.wall_height - 1e-9)
+    # Steps between neighbouring concrete samples: mostly none, some small (misalignment,
+    # joints, cracks), a few above g_max = 8 cm (the panels the robot must avoid, thesis 5.5.2).
+    dh = np.abs(np.diff(h, axis=0))[concrete[1:] & concrete[:-1]]
+    assert np.mean(dh == 0) > 0.9
+    small = (dh > 0) & (dh < 0.08)
+    assert small.sum() > 100
+    assert np.any(dh >= p.step_height[0])
+    assert np.all(dh <= p.step_height[1] * 2 + p.crack_depth + p.joint_depth + 4 * p.offset_std)
+    # The chimney: a disc of radius chimney_radius, chimney_height tall.
+    tall = h >= p.chimney_height - 1e-6
+    area = tall.sum() * cfg.resolution**2
+    assert abs(area - np.pi * p.chimney_radius**2) < 0.1 * np.pi * p.chimney_radius**2
+
+
+def test_yard_grass_unevenness_and_wooden_structure():
+    cfg = TerrainConfig(kind="yard", size=[8.0, 8.0], seed=0)
+    hf = make_terrain(cfg)
+    p = cfg.yard
+    grass = hf.surface == Surface.GRASS
+    assert 0.5 * p.amplitude < hf.heights[grass].std() < 1.5 * p.amplitude
+    q = hf.heights[grass] / p.quantum
+    np.testing.assert_allclose(q, np.round(q), atol=1e-6)  # rounded to the quantum
+    wood = hf.surface == Surface.WOOD
+    area = wood.sum() * cfg.resolution**2
+    assert abs(area - np.prod(p.structure_size)) < 0.15 * np.prod(p.structure_size)
+    centre = hf.height_at(4.0, 4.0)
+    assert centre - np.median(hf.heights[grass]) > 0.5 * p.structure_height
+    assert np.all(hf.heights[hf.surface == Surface.WALL] == cfg.wall_height)
+
+
+def test_tunnel_floor_is_connected_and_enclosed_by_rock():
+    cfg = TerrainConfig(kind="tunnel", size=[12.0, 8.0], seed=5)
+    hf = make_terrain(cfg)
+    p = cfg.tunnel
+    assert np.all(hf.surface == Surface.ROCK)
+    wall = hf.heights >= cfg.wall_height - 1e-9
+    floor = np.abs(hf.heights) <= 4 * p.roughness
+    labels, n = ndimage.label(floor)
+    i, j, _ = hf.index_of(*hf.start_hint[:2])
+    main = labels == labels[i, j]
+    assert main.sum() > 0.9 * floor.sum()
+    assert 0.15 < floor.mean() < 0.7
+    assert wall[0].all() and wall[-1].all() and wall[:, 0].all() and wall[:, -1].all()
+    d = ndimage.distance_transform_edt(~wall) * cfg.resolution
+    assert d.max() >= p.width[0] / 2 - 2 * cfg.resolution
+
+
+# ----------------------------------------------------------------------------- meshes
+
+
+def _random_hf(seed=0, shape=(13, 11), levels=4, res=0.1):
+    rng = np.random.default_rng(seed)
+    H = rng.integers(0, levels, shape) * 0.03
+    S = rng.integers(0, 3, shape).astype(np.uint8)
+    return Heightfield(H, res, [-0.4, 0.7], S)
+
+
+def _areas(v, tri):
+    a = v[tri]
+    return 0.5 * np.linalg.norm(np.cross(a[:, 1] - a[:, 0], a[:, 2] - a[:, 0]), axis=1)
+
+
+def test_merge_rectangles_covers_each_sample_once_with_its_label():
+    labels = np.random.default_rng(1).integers(0, 3, (17, 9))
+    labels[3:9, 2:7] = 5
+    rects = merge_rectangles(labels)
+    count = np.zeros(labels.shape, int)
+    for i0, j0, i1, j1 in rects:
+        block = labels[i0:i1, j0:j1]
+        assert np.all(block == block[0, 0])
+        count[i0:i1, j0:j1] += 1
+    assert np.all(count == 1)
+    assert len(merge_rectangles(np.zeros((80, 80), int))) == 1
+
+
+@pytest.mark.parametrize("by_surface", [True, False])
+def test_mesh_tops_are_exactly_height_at(by_surface):
+    hf = _random_hf()
+    n_i, n_j = hf.shape
+    m = tile_mesh(hf, 0, n_i, 0, n_j, by_surface=by_surface)
+    # Every triangle is wound counter-clockwise about its vertex normal.
+    vn = m.normals[m.triangles].mean(axis=1)
+    np.testing.assert_allclose(m.face_normals, vn, atol=1e-9)
+    top = m.face_normals[:, 2] > 0.5
+    assert np.all(m.face_normals[top] == [0.0, 0.0, 1.0])
+    # Brute force: the top triangle over each sample centre carries that sample's height.
+    xc, yc = hf.sample_centres()
+    # Probe points near the sample centres, off the rectangles' diagonals.
+    X, Y = np.meshgrid(xc + 0.1234 * hf.resolution, yc + 0.0567 * hf.resolution, indexing="ij")
+    tri = m.vertices[m.triangles[top]]
+    found = np.full(hf.shape, np.nan)
+    hits = np.zeros(hf.shape, int)
+    for t in tri:
+        a, b, c = t[:, :2]
+
+        def side(p, q, X=X, Y=Y):
+            return (q[0] - p[0]) * (Y - p[1]) - (q[1] - p[1]) * (X - p[0])
+
+        inside = (side(a, b) > 0) & (side(b, c) > 0) & (side(c, a) > 0)
+        found[inside] = t[0, 2]
+        hits += inside
+        assert np.all(t[:, 2] == t[0, 2])
+    assert np.all(hits == 1)
+    np.testing.assert_array_equal(found, hf.heights)
+    np.testing.assert_array_equal(hf.height_at(X, Y), found)
+    # The tops tile the extent exactly (no holes, no overlaps).
+    assert np.isclose(_areas(m.vertices, m.triangles[top]).sum(), n_i * n_j * hf.resolution**2)
+    # The vertical faces have the area of all height jumps, the skirt included.
+    base = hf.heights.min() - 0.1
+    Hp = np.pad(hf.heights, 1, constant_values=base)
+    jumps = np.abs(np.diff(Hp[:, 1:-1], axis=0)).sum() + np.abs(np.diff(Hp[1:-1], axis=1)).sum()
+    side_area = _areas(m.vertices, m.triangles[~top]).sum()
+    assert np.isclose(side_area, jumps * hf.resolution)
+    assert np.all(np.abs(m.face_normals[~top, 2]) < 1e-12)
+
+
+def test_flat_tile_is_two_triangles_with_up_normals():
+    hf = make_terrain(TerrainConfig(kind="flat", size=[6.0, 6.0]))
+    m = tile_mesh(hf, 80, 160, 80, 160)  # an interior 2 m tile
+    assert len(m.triangles) == 2
+    np.testing.assert_array_equal(m.normals, np.tile([0.0, 0.0, 1.0], (4, 1)))
+    np.testing.assert_array_equal(m.face_normals, [[0.0, 0.0, 1.0]] * 2)
+    assert np.all((m.uv >= 0) & (m.uv <= 1))
+
+
+def test_export_writes_textured_obj_tiles_and_reuses_the_cache(tmp_path):
+    hf = _random_hf(shape=(30, 25))
+    params = MeshParams(tile_size=1.0, texture_px=128)
+    files = export_terrain(hf, tmp_path, params)
+    assert len(files.tiles) == 3 * 3 and len(files.visual) == len(files.collision) == 9
+    mtl = (files.folder / "terrain.mtl").read_text()
+    total_tris = 0
+    for vis, col in zip(files.visual, files.collision, strict=True):
+        text = vis.read_text().splitlines()
+        nv = sum(line.startswith("v ") for line in text)
+        assert nv == sum(line.startswith("vn ") for line in text)
+        assert nv == sum(line.startswith("vt ") for line in text)
+        faces = [line for line in text if line.startswith("f ")]
+        total_tris += len(faces)
+        idx = np.array([[int(k) for k in f.replace("/", " ").split()[1:]] for f in faces])
+        assert idx.min() >= 1 and idx.max() <= nv
+        for line in text:
+            if line.startswith("usemtl "):
+                assert f"newmtl {line.split()[1]}" in mtl
+        uv = np.array([[float(k) for k in line.split()[1:]] for line in text if line[:3] == "vt "])
+        assert uv.min() >= 0 and uv.max() <= 1
+        assert col.read_text().count("\nf ") > 0
+    assert total_tris == files.triangles_visual
+    for name in ("floor", "grass", "concrete"):
+        img = read_png(files.folder / f"{name}.png")
+        assert img.shape == (128, 128, 3)
+    manifest = json.loads((files.folder / "manifest.json").read_text())
+    assert manifest["triangles_collision"] == files.triangles_collision
+    stamp = files.visual[0].stat().st_mtime_ns
+    again = export_terrain(hf, tmp_path, params)
+    assert again.folder == files.folder and again.visual[0].stat().st_mtime_ns == stamp
+    other = Heightfield(hf.heights + 0.01, hf.resolution, hf.origin, hf.surface)
+    assert export_terrain(other, tmp_path, params).folder != files.folder
+
+
+def test_collision_mesh_merges_flat_regions():
+    hf = make_terrain(TerrainConfig(kind="corridor", size=[8.0, 8.0], seed=0))
+    m_col = tile_mesh(hf, 0, 80, 0, 80, by_surface=False)
+    # Far fewer triangles than samples: the flat floor and walls merge into big rectangles.
+    assert len(m_col.triangles) < 0.01 * 80 * 80
+
+
+# ----------------------------------------------------------------------------- textures
+
+
+def test_png_round_trip(tmp_path):
+    img = np.random.default_rng(0).integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    write_png(tmp_path / "x.png", img)
+    np.testing.assert_array_equal(read_png(tmp_path / "x.png"), img)
+    cv2 = pytest.importorskip("cv2")
+    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "x.png"))[:, :, ::-1], img)
+
+
+@pytest.mark.parametrize("kind", list(Surface))
+def test_textures_have_orb_features_that_do_not_repeat(kind):
+    cv2 = pytest.importorskip("cv2")
+    img = make_texture(kind, 512)
+    np.testing.assert_array_equal(img, make_texture(kind, 512))
+    gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    orb = cv2.ORB_create(500)
+    a, b = gray[:256, :256], gray[256:, 256:]
+    ka, da = orb.detectAndCompute(a, None)
+    kb, db = orb.detectAndCompute(b, None)
+    assert len(ka) >= 200 and len(kb) >= 200, kind
+    # Two different patches of one texture must not look alike to a matcher (ratio test) ...
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+    good = [m for m, n in bf.knnMatch(da, db, k=2) if m.distance < 0.7 * n.distance]
+    assert len(good) < 0.05 * len(ka), kind
+    # ... while a patch matches a shifted copy of itself.
+    a2 = gray[8:264, 5:261]
+    k2, d2 = orb.detectAndCompute(a2, None)
+    good_self = [m for m, n in bf.knnMatch(da, d2, k=2) if m.distance < 0.7 * n.distance]
+    assert len(good_self) > 0.3 * len(ka), kind
