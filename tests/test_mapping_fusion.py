@@ -143,3 +143,21 @@ def test_bad_insert_inputs(points, origin, R, match):
 def test_bad_params_name_the_field(field, value):
     with pytest.raises(ValueError, match=f"MapParams.{field}"):
         ElevationMap(MapParams(**{field: value}))
+
+
+def test_sparse_cloud_over_a_huge_extent_takes_the_sorting_path():
+    from hexdrake.mapping.fusion import highest_per_cell
+
+    rng = np.random.default_rng(7)
+    cells = rng.integers(-5000, 5000, size=(300, 2))
+    cells = np.repeat(cells, 3, axis=0)  # three points per cell, the highest must win
+    z = rng.uniform(0, 1, len(cells))
+    pts = np.column_stack([(cells + 0.5) * 0.1, z])
+    i, j, zz, _, n = highest_per_cell(pts, np.zeros(3), 0.1, 1e4)
+    assert n == len(pts)
+    ref = {}
+    for (a, b), h in zip(cells.tolist(), z, strict=True):
+        ref[(a, b)] = max(ref.get((a, b), -1.0), h)
+    keys = sorted(ref)
+    assert list(zip(i.tolist(), j.tolist(), strict=True)) == keys
+    np.testing.assert_allclose(zz, [ref[k] for k in keys])

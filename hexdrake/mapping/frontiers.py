@@ -8,12 +8,34 @@ import numpy as np
 
 from hexdrake.mapping.layers import CellClass
 
-_OUTSIDE = 255  # class of the virtual cells beyond the array edge: matches no rule
+_UNKNOWN = np.uint8(CellClass.UNKNOWN)
+_TRAV = np.uint8(CellClass.TRAVERSABLE)
+_UNTRAV = np.uint8(CellClass.UNTRAVERSABLE)
+_GROWN = np.uint8(CellClass.GROWN)
 
 
-def _neighbours(cell_class: np.ndarray) -> list[np.ndarray]:
-    p = np.pad(cell_class, 1, constant_values=_OUTSIDE)
-    return [p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:]]
+@numba.njit(cache=True, nogil=True)
+def _frontier_mask(cls, visited):  # pragma: no cover - compiled
+    ni, nj = cls.shape
+    out = np.zeros((ni, nj), np.bool_)
+    for i in range(ni):
+        for j in range(nj):
+            if cls[i, j] != _TRAV or visited[i, j]:
+                continue
+            any_trav = False
+            any_unknown = False
+            any_bad = False
+            for k in range(4):
+                a = i + (k == 0) - (k == 1)
+                b = j + (k == 2) - (k == 3)
+                if a < 0 or a >= ni or b < 0 or b >= nj:
+                    continue  # beyond the edge: none of the classes
+                c = cls[a, b]
+                any_trav |= c == _TRAV
+                any_unknown |= c == _UNKNOWN
+                any_bad |= (c == _UNTRAV) | (c == _GROWN)
+            out[i, j] = any_trav and any_unknown and not any_bad
+    return out
 
 
 def frontier_mask(cell_class: np.ndarray, visited: np.ndarray) -> np.ndarray:
@@ -25,16 +47,11 @@ def frontier_mask(cell_class: np.ndarray, visited: np.ndarray) -> np.ndarray:
     4. the robot centre has not been close to the cell (`visited` is False; ERRATA 5).
     Cells beyond the array edge count as none of these classes.
     """
-    trav = CellClass.TRAVERSABLE
-    nbs = _neighbours(cell_class)
-    any_trav = np.zeros(cell_class.shape, dtype=bool)
-    any_unknown = np.zeros(cell_class.shape, dtype=bool)
-    any_bad = np.zeros(cell_class.shape, dtype=bool)
-    for n in nbs:
-        any_trav |= n == trav
-        any_unknown |= n == CellClass.UNKNOWN
-        any_bad |= (n == CellClass.UNTRAVERSABLE) | (n == CellClass.GROWN)
-    return (cell_class == trav) & any_trav & any_unknown & ~any_bad & ~visited.astype(bool)
+    cls = np.ascontiguousarray(cell_class, dtype=np.uint8)
+    vis = np.ascontiguousarray(visited, dtype=np.bool_)
+    if cls.shape != vis.shape:
+        raise ValueError(f"visited has shape {vis.shape}, expected {cls.shape} like cell_class")
+    return _frontier_mask(cls, vis)
 
 
 @numba.njit(cache=True, nogil=True)

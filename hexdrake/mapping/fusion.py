@@ -68,29 +68,46 @@ def _highest_per_cell(
         return e, e.copy(), np.empty(0, np.float64), np.empty(0, np.float64), 0
     ni = imax - imin + 1
     nj = jmax - jmin + 1
-    best = np.full(ni * nj, -1, np.int64)
     n_kept = 0
     for k in range(n):
-        if not keep[k]:
-            continue
-        n_kept += 1
-        key = (ci[k] - imin) * nj + (cj[k] - jmin)
-        b = best[key]
-        if b < 0 or points[k, 2] > points[b, 2]:
-            best[key] = k
-    m = 0
-    for key in range(ni * nj):
-        if best[key] >= 0:
+        if keep[k]:
+            n_kept += 1
+    if ni * nj <= max(8 * n_kept, 1 << 20):  # a dense scratch grid over the cloud's extent
+        best = np.full(ni * nj, -1, np.int64)
+        for k in range(n):
+            if not keep[k]:
+                continue
+            key = (ci[k] - imin) * nj + (cj[k] - jmin)
+            b = best[key]
+            if b < 0 or points[k, 2] > points[b, 2]:
+                best[key] = k
+        winners = best[best >= 0]
+    else:  # a sparse cloud over a huge extent: sort the kept points by cell instead
+        idx = np.flatnonzero(keep)
+        keys = (ci[idx] - imin) * nj + (cj[idx] - jmin)
+        order = np.argsort(keys, kind="mergesort")
+        winners = np.empty(idx.size, np.int64)
+        m = 0
+        start = 0
+        while start < idx.size:
+            stop = start
+            top = idx[order[start]]
+            while stop < idx.size and keys[order[stop]] == keys[order[start]]:
+                k = idx[order[stop]]
+                if points[k, 2] > points[top, 2]:
+                    top = k
+                stop += 1
+            winners[m] = top
             m += 1
+            start = stop
+        winners = winners[:m]
+    m = winners.size
     out_i = np.empty(m, np.int64)
     out_j = np.empty(m, np.int64)
     out_z = np.empty(m, np.float64)
     out_d = np.empty(m, np.float64)
-    m = 0
-    for key in range(ni * nj):
-        k = best[key]
-        if k < 0:
-            continue
+    for m in range(winners.size):
+        k = winners[m]
         out_i[m] = ci[k]
         out_j[m] = cj[k]
         out_z[m] = points[k, 2]
@@ -101,7 +118,6 @@ def _highest_per_cell(
             out_d[m] = dx * axis[0] + dy * axis[1] + dz * axis[2]
         else:
             out_d[m] = np.sqrt(dx * dx + dy * dy + dz * dz)
-        m += 1
     return out_i, out_j, out_z, out_d, n_kept
 
 

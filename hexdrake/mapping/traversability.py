@@ -39,26 +39,23 @@ def _edt_1d(f, d, v, z, n):  # pragma: no cover - compiled
 def _edt_sq(feature):  # pragma: no cover - compiled
     ni, nj = feature.shape
     g = np.empty((ni, nj), np.float64)
-    for j in range(nj):  # exact 1-D distances along each column
-        dist = _INF
-        for i in range(ni):
-            if feature[i, j]:
-                dist = 0.0
-            elif dist < _INF:
-                dist += 1.0
-            g[i, j] = dist
-        dist = _INF
-        for i in range(ni - 1, -1, -1):
-            if feature[i, j]:
-                dist = 0.0
-            elif dist < _INF:
-                dist += 1.0
-            if dist < g[i, j]:
-                g[i, j] = dist
-    for i in range(ni):
+    dist = np.full(nj, _INF)
+    for i in range(ni):  # exact 1-D distances along each column, swept row by row (cache)
         for j in range(nj):
-            if g[i, j] < _INF:
-                g[i, j] = g[i, j] * g[i, j]
+            if feature[i, j]:
+                dist[j] = 0.0
+            elif dist[j] < _INF:
+                dist[j] += 1.0
+            g[i, j] = dist[j]
+    dist[:] = _INF
+    for i in range(ni - 1, -1, -1):
+        for j in range(nj):
+            if feature[i, j]:
+                dist[j] = 0.0
+            elif dist[j] < _INF:
+                dist[j] += 1.0
+            best = min(dist[j], g[i, j])
+            g[i, j] = best * best if best < _INF else _INF
     out = np.empty((ni, nj), np.float64)
     n = max(ni, nj)
     f = np.empty(n, np.float64)
