@@ -341,3 +341,19 @@ def test_params_validate_names_the_field():
         FollowerParams(v_max=-1.0).validate()
     with pytest.raises(ValueError, match="n_candidates"):
         Explorer(PlannerParams(n_candidates=0))
+
+
+def test_diagonal_step_between_two_blocked_cells_stays_feasible():
+    # The 8-neighbour model allows a diagonal step past two blocked corner cells; the
+    # validity check must not flag the A* path itself (which would replan forever).
+    cls = np.full((6, 6), U)
+    cls[0:3, 0:3] = T
+    cls[3:6, 3:6] = T
+    layers = make_layers(cls)
+    r = plan_path(layers, c(layers, 0, 0), c(layers, 5, 5))
+    assert r.ok and r.window >= 1
+    codes = enterable_codes(cls, (0, 0))
+    from hexdrake.planning import path_is_valid
+
+    assert path_is_valid(layers, r.path, codes)
+    assert path_is_valid(layers, r.smoothed, codes)

@@ -24,20 +24,22 @@ def sliding_average(path: np.ndarray, window: int) -> np.ndarray:
 
 
 def polyline_cells(layers: DenseLayers, points: np.ndarray, step_fraction: float = 0.25):
-    """Cell indices (M, 2) visited by a polyline sampled every step_fraction * resolution."""
+    """Cell indices (M, 2) visited by a polyline: its vertices, and samples at most
+    step_fraction * resolution apart. Each segment gets an even number of samples at the
+    middles of equal parts, so the midpoint of a diagonal step between two cell centres (the
+    corner shared with the two cells beside the step) is never sampled."""
     points = np.asarray(points, dtype=float)
     if len(points) < 2:
         return layers.world_to_index(points)
     seg = np.diff(points, axis=0)
-    n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / (step_fraction * layers.resolution)))
+    length = np.linalg.norm(seg, axis=1)
+    n = 2 * np.maximum(1, np.ceil(length / (2 * step_fraction * layers.resolution)))
     n = n.astype(np.int64)
     seg_id = np.repeat(np.arange(len(seg)), n)
-    # fraction along each segment: 0, 1/n, ..., (n-1)/n
     starts = np.cumsum(n) - n
-    frac = (np.arange(n.sum()) - np.repeat(starts, n)) / np.repeat(n, n)
+    frac = (np.arange(n.sum()) - np.repeat(starts, n) + 0.5) / np.repeat(n, n)
     samples = points[seg_id] + frac[:, None] * seg[seg_id]
-    samples = np.vstack([samples, points[-1:]])
-    return layers.world_to_index(samples)
+    return layers.world_to_index(np.vstack([points, samples]))
 
 
 def path_is_valid(layers: DenseLayers, points: np.ndarray, codes: np.ndarray) -> bool:
