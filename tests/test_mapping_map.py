@@ -229,3 +229,15 @@ def test_memory_bytes_matches_tracemalloc():
     m.shrink_to_fit()
     per_cell = 4 + 4 + 1 + 1
     assert m.memory_bytes() < 1.1 * m.tile_count * 64 * per_cell + m.node_count * 16 + 2000
+
+
+def test_bad_helper_inputs():
+    m = ElevationMap(params())
+    with pytest.raises(ValueError, match="radius"):
+        m.clear_untraversable([0.0, 0.0], -1.0)
+    with pytest.raises(ValueError, match="center_W"):
+        m.clear_untraversable([0.0], 1.0)
+    with pytest.raises(ValueError, match="position_W"):
+        m.mark_visited([[0.0, 1.0, 2.0]])
+    with pytest.raises(ValueError, match="center_W"):
+        m.window_bounds("here")

@@ -43,15 +43,15 @@ def _as_point(value, name: str, sizes=(2, 3)) -> np.ndarray:
     try:
         p = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{name} must be a numeric array of shape {sizes_text(sizes)}") from e
+        raise ValueError(f"{name} must be a numeric array of shape {_sizes_text(sizes)}") from e
     if p.size not in sizes or np.ndim(value) > 1:
-        raise ValueError(f"{name} must have shape {sizes_text(sizes)}, got {np.shape(value)}")
+        raise ValueError(f"{name} must have shape {_sizes_text(sizes)}, got {np.shape(value)}")
     if not np.all(np.isfinite(p)):
         raise ValueError(f"{name} must be finite, got {p}")
     return p
 
 
-def sizes_text(sizes) -> str:
+def _sizes_text(sizes) -> str:
     return " or ".join(f"({s},)" for s in sizes)
 
 

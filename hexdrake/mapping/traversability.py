@@ -78,8 +78,8 @@ def squared_distance(feature: np.ndarray) -> np.ndarray:
 
 
 def max_height_difference(elevation: np.ndarray) -> np.ndarray:
-    """Eq. (24): g_h(i, j), the largest |h(i, j) - h(n)| over the known 4-neighbours n (0 when no
-    neighbour is known; NaN cells stay NaN-free at 0)."""
+    """Eq. (24): g_h(i, j), the largest |h(i, j) - h(n)| over the known 4-neighbours n; 0 for a
+    cell with no known neighbour and for unknown cells."""
     h = elevation
     g = np.zeros(h.shape, dtype=h.dtype)
     with np.errstate(invalid="ignore"):
