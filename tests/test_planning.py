@@ -11,6 +11,7 @@ from hexdrake.planning import (
     FollowerParams,
     PathFollower,
     PlannerParams,
+    path_is_valid,
     plan_path,
     select_goal,
     smooth_path,
@@ -353,7 +354,5 @@ def test_diagonal_step_between_two_blocked_cells_stays_feasible():
     r = plan_path(layers, c(layers, 0, 0), c(layers, 5, 5))
     assert r.ok and r.window >= 1
     codes = enterable_codes(cls, (0, 0))
-    from hexdrake.planning import path_is_valid
-
     assert path_is_valid(layers, r.path, codes)
     assert path_is_valid(layers, r.smoothed, codes)
