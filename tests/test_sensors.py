@@ -14,7 +14,12 @@ from hexdrake.localization.params import (
     ReferenceParams,
     TrackingCameraParams,
 )
-from hexdrake.localization.sensor_models import imu_step, tracking_constants
+from hexdrake.localization.sensor_models import (
+    imu_step,
+    reference_initial_error,
+    reference_step,
+    tracking_constants,
+)
 from hexdrake.systems.gnss import GnssSensor
 from hexdrake.systems.imu import ImuNoise
 from hexdrake.systems.reference_localization import ReferenceLocalization, TruePose, pose_to_pq
@@ -34,7 +39,7 @@ def run():
                         outlier_probability=0.05, outlier_sigma=20.0)  # fmt: skip
     trk_p = TrackingCameraParams(scale_error_sigma=0.05, position_walk=0.0, yaw_drift_sigma=0.0,
                                  yaw_walk=0.0, position_noise_sigma=0.0)  # fmt: skip
-    ref_p = ReferenceParams()
+    ref_p = ReferenceParams(error_time_constant=0.0)  # white, for a short run
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.005), builder)
     body = plant.AddRigidBody(
@@ -176,5 +181,20 @@ def test_reference_noise_about_1cm(run):
     ref = logs["reference"]
     assert len(ref) == pytest.approx(DURATION * 20, abs=2)
     err = ref[:, 1:4] - ref[:, 8:11]
-    assert _within(err.std(), prm["reference"].position_noise_sigma, 0.12)
+    p = prm["reference"]
+    assert _within(err.std(), np.hypot(p.position_error_sigma, p.position_noise_sigma), 0.12)
     assert np.abs(err.mean(0)).max() < 0.003
+
+
+def test_reference_error_is_slowly_varying():
+    p = ReferenceParams()
+    e = reference_initial_error(p)
+    errs = []
+    for k in range(20000):
+        _, _, e = reference_step(p, e, np.zeros(3), np.array([0, 0, 0, 1.0]), k)
+        errs.append(e)
+    errs = np.array(errs)
+    assert _within(errs.std(), p.position_error_sigma, 0.15)
+    phi = np.exp(-1 / (p.rate_hz * p.error_time_constant))
+    lag1 = np.mean([np.corrcoef(errs[:-1, i], errs[1:, i])[0, 1] for i in range(3)])
+    assert lag1 == pytest.approx(phi, abs=0.02)

@@ -57,8 +57,12 @@ class ReferenceParams:
     """The thesis's overhead AprilTag camera (5.4): true pose with about 1 cm noise at 20 Hz."""
 
     rate_hz: float = 20.0  # Hz
-    position_noise_sigma: float = 0.01  # m per axis
-    angle_noise_sigma: float = 0.01  # rad per axis
+    # A tag tracked from a fixed camera errs mostly slowly (calibration, tag pose): a Gauss-Markov
+    # error of 6 mm per axis (about 1 cm in 3D) plus 1 mm of white noise per frame.
+    position_error_sigma: float = 0.006  # m per axis, slowly varying part
+    error_time_constant: float = 2.0  # s, its correlation time
+    position_noise_sigma: float = 0.001  # m per axis, white part
+    angle_noise_sigma: float = 0.005  # rad per axis
     seed: int = 14
 
 

@@ -115,8 +115,15 @@ def tracking_step(p: TrackingCameraParams, state: np.ndarray, p_true, q_true, k:
 
 
 # -- reference -------------------------------------------------------------------------------------
-def reference_sample(p: ReferenceParams, p_true, q_true, k: int):
+def reference_initial_error(p: ReferenceParams) -> np.ndarray:
+    return sample_rng(p.seed, -1).normal(0, p.position_error_sigma, 3)
+
+
+def reference_step(p: ReferenceParams, error: np.ndarray, p_true, q_true, k: int):
+    """One reference pose k: (p, q, new slowly varying error)."""
     rng = sample_rng(p.seed, k)
-    n = rng.standard_normal(6)
-    q = qt.normalize(qt.multiply(q_true, qt.rotvec_to_quat(p.angle_noise_sigma * n[3:])))
-    return np.asarray(p_true, float) + p.position_noise_sigma * n[:3], q
+    n = rng.standard_normal(9)
+    phi = np.exp(-1.0 / (p.rate_hz * p.error_time_constant)) if p.error_time_constant > 0 else 0.0
+    error = phi * np.asarray(error, float) + p.position_error_sigma * np.sqrt(1 - phi * phi) * n[6:]
+    q = qt.normalize(qt.multiply(q_true, qt.rotvec_to_quat(p.angle_noise_sigma * n[3:6])))
+    return np.asarray(p_true, float) + error + p.position_noise_sigma * n[:3], q, error

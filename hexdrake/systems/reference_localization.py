@@ -1,7 +1,7 @@
 """The true body pose and the reference localization (thesis 5.4: an overhead AprilTag camera).
 
 `TruePose` picks X_WB_true of one body out of the plant's body poses. `ReferenceLocalization`
-samples it at 20 Hz with about 1 cm of white noise (sensor_models.reference_sample). Also home of
+samples it at 20 Hz with about 1 cm of error (sensor_models.reference_step). Also home of
 the RigidTransform <-> (p, q [qx qy qz qw]) conversion used by the localization systems (ERRATA 2).
 """
 
@@ -13,7 +13,12 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from hexdrake.localization import quaternion as qt
 from hexdrake.localization.params import ReferenceParams
-from hexdrake.localization.sensor_models import check_rate, reference_sample, sample_index
+from hexdrake.localization.sensor_models import (
+    check_rate,
+    reference_initial_error,
+    reference_step,
+    sample_index,
+)
 
 
 def pose_to_pq(X: RigidTransform) -> tuple[np.ndarray, np.ndarray]:
@@ -91,12 +96,14 @@ class PoseSampler(LeafSystem):
 
 
 class ReferenceLocalization(PoseSampler):
-    """X_WB_true -> X_WB_reference (20 Hz, about 1 cm noise) and reference_stamp [s]."""
+    """X_WB_true -> X_WB_reference (20 Hz, about 1 cm error) and reference_stamp [s]."""
 
     def __init__(self, params: ReferenceParams):
         self.params = params
-        super().__init__("reference", params.rate_hz, [], "X_WB_reference", "reference_stamp")
+        super().__init__(
+            "reference", params.rate_hz, reference_initial_error(params), "X_WB_reference",
+            "reference_stamp",
+        )  # fmt: skip
 
     def _sample(self, k, p, q, extra, first):
-        p_m, q_m = reference_sample(self.params, p, q, k)
-        return p_m, q_m, extra
+        return reference_step(self.params, extra, p, q, k)

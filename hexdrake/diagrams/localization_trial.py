@@ -1,0 +1,175 @@
+"""The thesis's localization experiment (5.4, Table 6) as a Drake diagram and a run function.
+
+The hexapod is teleoperated by a script of velocity commands around closed rectangular trails
+(straight legs, turns on the spot at the corners) over the scenario's terrain (flat floor partly
+covered by irregular wooden blocks), several trails without reset. The reference localization,
+the visual odometry (`vo`), its fusion with the IMU (`vo_fused`) and the tracking camera
+(`tracking`) all run at once; their trajectories are recorded as the TUM files of the trial.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from hexdrake.diagrams.hexapod import add_hexapod_station
+from hexdrake.diagrams.sensors import add_localization, add_localization_sensors
+from hexdrake.localization.trajectory import Trajectory
+from hexdrake.scenarios import Scenario
+from hexdrake.systems.reference_localization import pose_to_pq
+
+TRIAL_SOURCES = ("vo", "vo_fused", "tracking")
+
+
+@dataclass
+class TrailParams:
+    """One closed trail: a length x width rectangle walked counter-clockwise (thesis Fig. 30b)."""
+
+    length: float = 1.2  # m, first and third leg (along the start heading)
+    width: float = 0.8  # m, second and fourth leg
+    speed: float = 0.1  # m/s, teleoperated walking speed of the thesis's hexapod (5.3)
+    turn_rate: float = 0.3  # rad/s, turns on the spot at the corners
+    pause: float = 0.5  # s, standing still between a leg and a turn
+
+
+def teleoperation_script(n_trails: int, trail: TrailParams) -> tuple[np.ndarray, np.ndarray]:
+    """Times (K,) and commands (2, K) [v, w] of n_trails closed trails, zero-order hold.
+
+    Ends with a short stop. The commanded path is closed; the walked one is only nearly so.
+    """
+    if n_trails < 1:
+        raise ValueError(f"a trial needs at least one trail, got {n_trails}")
+    if min(trail.length, trail.width, trail.speed, trail.turn_rate) <= 0:
+        raise ValueError(f"trail length, width, speed and turn_rate must be positive: {trail}")
+    t, times, cmds = 0.0, [], []
+
+    def seg(duration, v, w):
+        nonlocal t
+        times.append(t)
+        cmds.append((v, w))
+        t += duration
+
+    seg(1.0, 0.0, 0.0)  # stand still first
+    for _ in range(n_trails):
+        for leg in (trail.length, trail.width, trail.length, trail.width):
+            seg(leg / trail.speed, trail.speed, 0.0)
+            seg(trail.pause, 0.0, 0.0)
+            seg((np.pi / 2) / trail.turn_rate, 0.0, trail.turn_rate)
+            seg(trail.pause, 0.0, 0.0)
+    seg(1.0, 0.0, 0.0)
+    times.append(t)
+    cmds.append((0.0, 0.0))
+    return np.array(times), np.array(cmds).T
+
+
+@dataclass
+class TrialRun:
+    """What one trial recorded: TUM-ready trajectories and timing."""
+
+    reference: Trajectory
+    truth: Trajectory
+    estimates: dict = field(default_factory=dict)  # source -> Trajectory
+    vo_frame_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    vo_frames: int = 0
+    vo_lost_frames: int = 0
+    sim_time: float = 0.0  # s simulated
+    wall_time: float = 0.0  # s
+
+
+def build_localization_trial(scenario: Scenario, n_trails: int, trail: TrailParams,
+                             meshcat=None):  # fmt: skip
+    """(diagram, handles) of the trial: station, sensors, a LocalizationSystem per source."""
+    builder = DiagramBuilder()
+    station = add_hexapod_station(builder, scenario, meshcat, renderer=True)
+    sensors = add_localization_sensors(builder, station, scenario)
+    times, cmds = teleoperation_script(n_trails, trail)
+    script = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(times, cmds)))
+    script.set_name("teleoperation")
+    builder.Connect(script.get_output_port(), station.gait.GetInputPort("velocity_command"))
+    locs = {}
+    for source in TRIAL_SOURCES:
+        loc = add_localization(builder, station, scenario, sensors, source)
+        builder.Connect(script.get_output_port(), loc.GetInputPort("velocity_command"))
+        locs[source] = loc
+    diagram = builder.Build()
+    diagram.set_name("localization_trial")
+    return diagram, dict(station=station, sensors=sensors, locs=locs, duration=float(times[-1]))
+
+
+class _Recorder:
+    def __init__(self):
+        self.rows: list[np.ndarray] = []
+        self.last = -np.inf
+
+    def add(self, t: float, X) -> None:
+        if t > self.last + 1e-9:
+            p, q = pose_to_pq(X)
+            self.rows.append(np.r_[t, p, q])
+            self.last = t
+
+    def trajectory(self) -> Trajectory:
+        if not self.rows:
+            return Trajectory.empty()
+        a = np.array(self.rows)
+        return Trajectory(a[:, 0], a[:, 1:4], a[:, 4:8])
+
+
+def run_localization_trial(scenario: Scenario, n_trails: int, trail: TrailParams | None = None,
+                           progress=None, meshcat=None) -> TrialRun:  # fmt: skip
+    """Builds and simulates one trial; `progress(t, duration)` is called about once a second."""
+    trail = trail or TrailParams()
+    wall0 = time.perf_counter()
+    diagram, h = build_localization_trial(scenario, n_trails, trail, meshcat)
+    sensors, locs = h["sensors"], h["locs"]
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    sim.Initialize()
+
+    def ctx_of(sys):
+        return sys.GetMyContextFromRoot(ctx)
+
+    rec = {k: _Recorder() for k in ("reference", "truth", *TRIAL_SOURCES)}
+    dt = 1.0 / 60.0  # lcm of the 20 Hz reference and 15 Hz odometry; tracking logged at 30 Hz
+    n = int(np.ceil(h["duration"] / dt))
+    vo_sys = sensors.vo
+    vo_frames = vo_lost = 0
+    last_vo = -1.0
+    for k in range(1, n + 1):
+        t = k * dt
+        sim.AdvanceTo(t)
+        sim.AdvancePendingEvents()  # the periodic updates due at t, so outputs are those of t
+        rc = ctx_of(sensors.reference)
+        t_ref = sensors.reference.GetOutputPort("reference_stamp").Eval(rc)[0]
+        rec["reference"].add(t_ref, sensors.reference.GetOutputPort("X_WB_reference").Eval(rc))
+        tc = ctx_of(sensors.true_pose)
+        if k % 2 == 0:
+            rec["truth"].add(t, sensors.true_pose.GetOutputPort("X_WB_true").Eval(tc))
+            lc = ctx_of(locs["tracking"])
+            rec["tracking"].add(t, locs["tracking"].GetOutputPort("pose_estimate").Eval(lc))
+        vc = ctx_of(vo_sys)
+        t_vo = vo_sys.GetOutputPort("vo_stamp").Eval(vc)[0]
+        if t_vo > last_vo:
+            last_vo = t_vo
+            vo_frames += 1
+            if vo_sys.GetOutputPort("vo_tracked").Eval(vc)[0] > 0.5:
+                rec["vo"].add(t_vo, vo_sys.GetOutputPort("X_WB_vo").Eval(vc))
+            else:
+                vo_lost += 1
+            fc = ctx_of(locs["vo_fused"])
+            rec["vo_fused"].add(t, locs["vo_fused"].GetOutputPort("pose_estimate").Eval(fc))
+        if progress is not None and k % 60 == 0:
+            progress(t, h["duration"])
+    return TrialRun(
+        reference=rec["reference"].trajectory(),
+        truth=rec["truth"].trajectory(),
+        estimates={s: rec[s].trajectory() for s in TRIAL_SOURCES},
+        vo_frame_ms=np.array(vo_sys.frame_ms),
+        vo_frames=vo_frames,
+        vo_lost_frames=vo_lost,
+        sim_time=float(sim.get_context().get_time()),
+        wall_time=time.perf_counter() - wall0,
+    )
