@@ -1,12 +1,15 @@
 """ExplorationSystem through its ports (FixValue, Simulator, CalcOutput), without a plant."""
 
 import numpy as np
-from pydrake.math import RigidTransform
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
-from hexdrake.planning import ExplorationMode, PlannerParams
+from hexdrake.planning import ExplorationMode, FollowerParams, PlannerParams
 from hexdrake.systems.exploration_system import ExplorationSystem
+from hexdrake.systems.path_follower_system import PathFollowerSystem
 
 RES = 0.1
 T, U, G = CellClass.TRAVERSABLE, CellClass.UNTRAVERSABLE, CellClass.GROWN
@@ -106,3 +109,66 @@ def test_clear_request_when_robot_centre_is_on_untraversable_cell():
     sim.AdvanceTo(0.3)
     path, goal, done, clear = outputs(sys, ctx)
     assert clear.size == 0 and len(path) > 0 and done == 0.0
+
+
+class Unicycle(LeafSystem):
+    """x' = v cos(th), y' = v sin(th), th' = w; outputs X_WB (abstract RigidTransform)."""
+
+    def __init__(self, x0):
+        super().__init__()
+        self.DeclareVectorInputPort("velocity_command", 2)
+        self.DeclareContinuousState(3)
+        self._x0 = np.asarray(x0, dtype=float)
+        self.DeclareAbstractOutputPort(
+            "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose
+        )
+
+    def SetDefaultState(self, context, state):
+        state.get_mutable_continuous_state().SetFromVector(self._x0)
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        _, _, th = context.get_continuous_state_vector().CopyToVector()
+        v, w = self.get_input_port(0).Eval(context)
+        derivatives.get_mutable_vector().SetFromVector([v * np.cos(th), v * np.sin(th), w])
+
+    def _calc_pose(self, context, output):
+        x, y, th = context.get_continuous_state_vector().CopyToVector()
+        output.set_value(RigidTransform(RotationMatrix.MakeZRotation(th), [x, y, 0.15]))
+
+
+def test_closed_loop_visits_waypoints_around_a_wall_then_done():
+    """Explorer + follower + unicycle on a fixed map: the robot goes to the waypoint cheaper by
+    path, then round a wall to the other one, and exploration ends (the map never changes, so a
+    reached waypoint stays listed; it is blacklisted as 'reached' until out for good)."""
+    cls = np.full((24, 24), T)
+    cls[6:18, 12] = U  # a wall between the robot and the far waypoint
+    wps = [centre(12, 14), centre(3, 3)]  # 0.8 m behind the wall, 0.95 m in the open
+    builder = DiagramBuilder()
+    explorer = builder.AddSystem(ExplorationSystem(PlannerParams()))
+    follower = builder.AddSystem(PathFollowerSystem(FollowerParams(v_max=0.2)))
+    robot = builder.AddSystem(Unicycle([*centre(12, 6), 0.0]))
+    builder.Connect(explorer.GetOutputPort("path"), follower.GetInputPort("path"))
+    builder.Connect(follower.GetOutputPort("velocity_command"), robot.get_input_port(0))
+    builder.Connect(robot.GetOutputPort("X_WB"), follower.GetInputPort("pose_estimate"))
+    builder.Connect(robot.GetOutputPort("X_WB"), explorer.GetInputPort("pose_estimate"))
+    builder.ExportInput(explorer.GetInputPort("map"), "map")
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    diagram.GetInputPort("map").FixValue(ctx, snap(cls, wps))
+    ectx = explorer.GetMyContextFromRoot(ctx)
+    sim = Simulator(diagram, ctx)
+    visited, trace = [], []
+    t = 0.0
+    while t < 120.0 and explorer.GetOutputPort("done").Eval(ectx)[0] == 0.0:
+        t += 1.0
+        sim.AdvanceTo(t)
+        p = robot.GetOutputPort("X_WB").Eval(robot.GetMyContextFromRoot(ctx)).translation()[:2]
+        trace.append(p)
+        for k, w in enumerate(wps):
+            if np.linalg.norm(p - w) < 0.1 and k not in visited:
+                visited.append(k)
+    assert explorer.GetOutputPort("done").Eval(ectx)[0] == 1.0
+    assert visited == [1, 0]  # the cheaper by path first, not the nearer in a straight line
+    trace = np.array(trace)
+    ij = np.floor(trace / RES).astype(int)
+    assert np.all(cls[ij[:, 0], ij[:, 1]] == T)  # never through the wall
