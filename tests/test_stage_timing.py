@@ -1,0 +1,34 @@
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from hexdrake.systems.stage_timing import stage_summary, timed
+
+
+class Counter(LeafSystem):
+    def __init__(self, period):
+        super().__init__()
+        self._x = self.DeclareDiscreteState(BasicVector([0.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._x).get_value()
+        discrete_state.get_mutable_vector(self._x).set_value(x + 1.0)
+
+
+def test_timed_subclass_records_every_update_and_keeps_behaviour():
+    system = timed(Counter)(0.1)
+    assert isinstance(system, Counter)
+    sim = Simulator(system)
+    sim.AdvanceTo(1.0)
+    n = sim.get_context().get_discrete_state(0).get_value()[0]
+    assert n == 10  # t = 0, 0.1, ..., 0.9 (the event at t = 1.0 runs in the next step)
+    assert len(system.stage_times_ms) == 10
+    assert timed(Counter) is timed(Counter)
+
+
+def test_stage_summary():
+    s = stage_summary([1.0, 3.0], sim_time_s=2.0, wall_time_s=0.008)
+    assert s["rate_hz"] == 1.0 and s["mean_ms"] == 2.0 and s["max_ms"] == 3.0
+    assert np.isclose(s["wall_share"], 0.5)
+    assert stage_summary([], 1.0, 1.0)["updates"] == 0
