@@ -241,3 +241,29 @@ def test_bad_helper_inputs():
         m.mark_visited([[0.0, 1.0, 2.0]])
     with pytest.raises(ValueError, match="center_W"):
         m.window_bounds("here")
+
+
+def test_incremental_process_equals_full_recomputation():
+    from hexdrake.mapping.synthetic import camera_rotation, depth_cloud
+
+    p = MapParams(resolution=0.05, window_size=4.0)
+    inc, full = ElevationMap(p), ElevationMap(p)
+    for k in range(14):
+        yaw = 0.35 * k
+        xy = np.array([0.15 * k, 0.05 * k * (k % 3)])
+        o = np.array([xy[0], xy[1], rough_height(*xy) + 0.3])
+        R = camera_rotation(yaw, np.radians(30))
+        pts = depth_cloud(o, R, n_points=15_000, noise=0.002, seed=k)
+        for m in (inc, full):
+            m.insert(pts, o, R)
+        if k == 7:
+            for m in (inc, full):
+                m.clear_untraversable(o, 0.4)
+        inc.process(o)
+        full.process(o, full=True)
+        a, b = inc.snapshot(), full.snapshot()
+        np.testing.assert_array_equal(a.layers.cell_class, b.layers.cell_class)
+        np.testing.assert_allclose(a.layers.cost, b.layers.cost, atol=1e-6)
+        np.testing.assert_array_equal(a.waypoints, b.waypoints)
+    np.testing.assert_array_equal(inc.dense_all().cell_class, full.dense_all().cell_class)
+    assert CellClass.FRONTIER in a.layers.cell_class and CellClass.GROWN in a.layers.cell_class

@@ -201,13 +201,20 @@ class ElevationMap:
         h, v = fusion.fuse(elev[flat], var[flat], z, var_z)
         elev[flat] = h
         var[flat] = v
+        # classes within margin_cells of a changed height must be recomputed (process)
+        self._tree.mark_dirty(
+            flat // (self._tree.T**2), math.ceil(self.margin_cells / self._tree.T)
+        )
         self._version += 1
         return int(i.size)
 
-    def process(self, robot_position_W, time: float | None = None) -> None:
+    def process(self, robot_position_W, time: float | None = None, full: bool = False) -> None:
         """Run traversability, growing, distance cost, frontier detection and clustering on the
         cache window centred at the robot ((2,) or (3,) world position), write the classes of the
-        window's inner part back, and update the map-wide waypoints."""
+        window's inner part back, and update the map-wide waypoints.
+
+        Only the tiles changed since they were last processed (and their neighbourhood) are
+        recomputed, which gives the same classes as recomputing the whole window (full=True)."""
         p_W = _as_point(robot_position_W, "robot_position_W")
         if time is not None:
             self.time = float(time)
@@ -218,38 +225,40 @@ class ElevationMap:
         ids, elev, var, stored, visited = self._gather(
             t0i, t0j, n, n, ("elevation", "variance", "cell_class", "visited")
         )
-        # Only the known part (plus one unknown cell around it) needs the array code: beyond it
-        # every cell is UNKNOWN with cost d_obs, so the results are those of the whole window.
-        known = np.isfinite(elev)
-        rows = np.flatnonzero(known.any(axis=1))
-        cols = np.flatnonzero(known.any(axis=0))
-        cls = np.zeros(elev.shape, dtype=np.uint8)
-        frontier = np.zeros(elev.shape, dtype=bool)
-        if rows.size:
-            sub = (
-                slice(max(rows[0] - 1, 0), rows[-1] + 2),
-                slice(max(cols[0] - 1, 0), cols[-1] + 2),
-            )
-            c = traversability.classify(elev[sub], prm.max_step, prm.robot_radius / res)
-            f = frontier_mask(c, visited[sub])
-            c[f] = CellClass.FRONTIER
-            cls[sub] = c
-            frontier[sub] = f
-        m = self.margin_cells
-        inner = (slice(m, n * T - m), slice(m, n * T - m))
-        stored[inner] = cls[inner]  # reset-area rule: only the inner part is written back
+        N, m = n * T, self.margin_cells
         valid = ids > 0
-        tiles = stored.reshape(n, T, n, T).transpose(0, 2, 1, 3)
-        self._tree.cell_class[ids[valid]] = tiles[valid]
-        cost = np.full(elev.shape, prm.d_obs, dtype=np.float32)
-        rows = np.flatnonzero((stored != CellClass.UNKNOWN).any(axis=1))
-        cols = np.flatnonzero((stored != CellClass.UNKNOWN).any(axis=0))
-        if rows.size:
-            sub = (
-                slice(max(rows[0] - 1, 0), rows[-1] + 2),
-                slice(max(cols[0] - 1, 0), cols[-1] + 2),
+        # tile flags: 1 = heights/visits changed since the last process(), 2 = only its cells in
+        # the last window's margin are stale (they matter once the window has moved)
+        flags = self._tree.dirty[ids]
+        moved = self._window_key is None or self._window_key[:3] != (t0i, t0j, n)
+        if full:
+            dirty = valid
+        else:
+            dirty = valid & ((flags != 0) if moved else (flags == 1))
+        changed = None  # cell rectangle (r0, r1, c0, c1) of the window whose classes were redone
+        if dirty.any():
+            rows = np.flatnonzero(dirty.any(axis=1))
+            cols = np.flatnonzero(dirty.any(axis=0))
+            rect = (
+                max(rows[0] * T, m),
+                min((rows[-1] + 1) * T, N - m),
+                max(cols[0] * T, m),
+                min((cols[-1] + 1) * T, N - m),
             )
-            cost[sub] = traversability.distance_cost(stored[sub], prm.d, prm.d_obs)
+            if rect[0] < rect[1] and rect[2] < rect[3]:
+                changed = rect
+                stored[rect[0] : rect[1], rect[2] : rect[3]] = self._classes(elev, visited, rect, m)
+            kt = math.ceil(m / T)  # tiles wholly inside the inner part are now up to date
+            done = np.zeros_like(dirty)
+            done[kt : n - kt, kt : n - kt] = dirty[kt : n - kt, kt : n - kt]
+            self._tree.dirty[ids[dirty & ~done]] = 2
+            self._tree.dirty[ids[done]] = 0
+        if changed is not None:
+            tiles = stored.reshape(n, T, n, T).transpose(0, 2, 1, 3)
+            self._tree.cell_class[ids[valid]] = tiles[valid]
+        cost = self._window_cost(stored, (t0i, t0j, n), changed, full)
+        inner = (slice(m, N - m), slice(m, N - m))
+        frontier = stored == CellClass.FRONTIER
 
         fi, fj = np.nonzero(frontier[inner])  # row-major: the deterministic order of ERRATA 6
         base_i, base_j = t0i * T + m, t0j * T + m
@@ -273,6 +282,62 @@ class ElevationMap:
         self._window = DenseLayers(elev, var, stored, cost, origin, res)
         self._window_key = (t0i, t0j, n, self._version)
 
+    def _classes(self, elev, visited, rect, m) -> np.ndarray:
+        """Classes of the window cells rect = (r0, r1, c0, c1), computed from the heights within
+        m cells of it (clipped to the window and to the known part plus one unknown cell, beyond
+        which every cell is UNKNOWN)."""
+        prm = self.params
+        r0, r1, c0, c1 = rect
+        out = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        s0, s1 = max(r0 - m, 0), min(r1 + m, elev.shape[0])
+        q0, q1 = max(c0 - m, 0), min(c1 + m, elev.shape[1])
+        known = np.isfinite(elev[s0:s1, q0:q1])
+        rows = np.flatnonzero(known.any(axis=1))
+        if rows.size == 0:
+            return out
+        cols = np.flatnonzero(known.any(axis=0))
+        s0, s1 = max(s0 + rows[0] - 1, s0), min(s0 + rows[-1] + 2, s1)
+        q0, q1 = max(q0 + cols[0] - 1, q0), min(q0 + cols[-1] + 2, q1)
+        c = traversability.classify(
+            elev[s0:s1, q0:q1], prm.max_step, prm.robot_radius / prm.resolution
+        )
+        c[frontier_mask(c, visited[s0:s1, q0:q1])] = CellClass.FRONTIER
+        a0, a1 = max(r0, s0), min(r1, s1)
+        b0, b1 = max(c0, q0), min(c1, q1)
+        if a0 < a1 and b0 < b1:
+            out[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0] = c[a0 - s0 : a1 - s0, b0 - q0 : b1 - q0]
+        return out
+
+    def _window_cost(self, stored, key, changed, full) -> np.ndarray:
+        """Distance cost of the window: recomputed around the changed rectangle when the window
+        is the one processed last, else over its known part (unknown cells cost d_obs)."""
+        prm = self.params
+        same = self._window is not None and self._window_key[:3] == key and not full
+        if same:
+            cost = self._window.cost
+            if changed is None:
+                return cost
+            k = self._cost_pad()
+            r0, r1, c0, c1 = changed
+            a0, a1 = max(r0 - k, 0), min(r1 + k, stored.shape[0])  # cost that may change
+            b0, b1 = max(c0 - k, 0), min(c1 + k, stored.shape[1])
+            s0, s1 = max(a0 - k, 0), min(a1 + k, stored.shape[0])  # classes it depends on
+            q0, q1 = max(b0 - k, 0), min(b1 + k, stored.shape[1])
+            sub = traversability.distance_cost(stored[s0:s1, q0:q1], prm.d, prm.d_obs)
+            cost[a0:a1, b0:b1] = sub[a0 - s0 : a1 - s0, b0 - q0 : b1 - q0]
+            return cost
+        cost = np.full(stored.shape, prm.d_obs, dtype=np.float32)
+        known = stored != CellClass.UNKNOWN
+        rows = np.flatnonzero(known.any(axis=1))
+        if rows.size:
+            cols = np.flatnonzero(known.any(axis=0))
+            sub = (
+                slice(max(rows[0] - 1, 0), rows[-1] + 2),
+                slice(max(cols[0] - 1, 0), cols[-1] + 2),
+            )
+            cost[sub] = traversability.distance_cost(stored[sub], prm.d, prm.d_obs)
+        return cost
+
     # -- exploration helpers -------------------------------------------------------------------
     def mark_visited(self, position_W) -> None:
         """Record that the robot centre was at position_W: cells within visited_radius can no
@@ -283,6 +348,7 @@ class ElevationMap:
             return
         flat = self._cells_to_flat(i, j, allocate=True)
         self._tree.visited.reshape(-1)[flat] = 1
+        self._tree.mark_dirty(flat // (self._tree.T**2))  # rule 4 depends on the cell only
         self._version += 1
 
     def clear_untraversable(self, center_W, radius: float) -> int:
@@ -299,6 +365,7 @@ class ElevationMap:
         hit = flat[(cls[flat] == CellClass.UNTRAVERSABLE) | (cls[flat] == CellClass.GROWN)]
         cls[hit] = CellClass.TRAVERSABLE
         if hit.size:
+            self._tree.mark_dirty(hit // (self._tree.T**2))  # the next process() undoes it
             self._version += 1
             if self._window is not None:
                 t0i, t0j, n, _ = self._window_key

@@ -43,6 +43,7 @@ class TileQuadtree:
         self.cell_class = np.zeros((16, t, t), dtype=np.uint8)  # CellClass values
         self.visited = np.zeros((16, t, t), dtype=np.uint8)  # 1: robot centre has been close
         self.tile_coords = np.zeros((16, 2), dtype=np.int32)  # (ti, tj) of each tile
+        self.dirty = np.zeros(16, dtype=np.uint8)  # 1: classes of the tile need recomputing
         self.n_tiles = 1  # tile 0: the unknown tile
         self.root = 0  # no root until the first tile
         self.root_level = 0
@@ -81,6 +82,21 @@ class TileQuadtree:
         return self.lookup(ti, tj)
 
     # ---------------------------------------------------------------------------------------
+    def mark_dirty(self, ids: np.ndarray, ring: int = 0) -> None:
+        """Flag tiles `ids` and the existing tiles within `ring` tiles of them for recomputing."""
+        ids = np.unique(np.asarray(ids, dtype=np.int64).ravel())
+        ids = ids[ids > 0]
+        if ids.size == 0:
+            return
+        if ring > 0:
+            c = self.tile_coords[ids].astype(np.int64)
+            off = np.arange(-ring, ring + 1)
+            ti = (c[:, 0, None, None] + off[None, :, None]).repeat(off.size, axis=2)
+            tj = (c[:, 1, None, None] + off[None, None, :]).repeat(off.size, axis=1)
+            ids = self.lookup(ti, tj).ravel()
+        self.dirty[ids] = 1
+        self.dirty[0] = 0
+
     def _new_node(self) -> int:
         self.children = _grow(self.children, self.n_nodes + 1, 0)
         self.n_nodes += 1
@@ -93,7 +109,9 @@ class TileQuadtree:
         self.cell_class = _grow(self.cell_class, n, 0)
         self.visited = _grow(self.visited, n, 0)
         self.tile_coords = _grow(self.tile_coords, n, 0)
+        self.dirty = _grow(self.dirty, n, 0)
         self.tile_coords[self.n_tiles] = (ti, tj)
+        self.dirty[self.n_tiles] = 1
         self.n_tiles = n
         return n - 1
 
@@ -156,6 +174,7 @@ class TileQuadtree:
             "cell_class": self.cell_class,
             "visited": self.visited,
             "tile_coords": self.tile_coords,
+            "dirty": self.dirty,
         }
 
     def memory_bytes(self) -> int:
@@ -165,5 +184,5 @@ class TileQuadtree:
     def shrink_to_fit(self) -> None:
         """Drop the spare capacity of the pools."""
         self.children = self.children[: self.n_nodes].copy()
-        for name in ("elevation", "variance", "cell_class", "visited", "tile_coords"):
+        for name in ("elevation", "variance", "cell_class", "visited", "tile_coords", "dirty"):
             setattr(self, name, getattr(self, name)[: self.n_tiles].copy())
