@@ -63,7 +63,7 @@ def check_path(layers, result, start_ij, goal_ij):
     assert result.cost == pytest.approx(path_cost(cells, layers.cost, RES), rel=1e-12)
 
 
-@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("seed", range(16))
 def test_astar_cost_equals_brute_force_dijkstra(seed):
     rng = np.random.default_rng(seed)
     shape = (rng.integers(8, 25), rng.integers(8, 25))
@@ -73,6 +73,8 @@ def test_astar_cost_equals_brute_force_dijkstra(seed):
     else:
         cls[0, 0] = T
     cost = rng.random(shape) * 0.5
+    if seed >= 12:  # no cheap cell anywhere: the heuristic is scaled up by kappa > 1
+        cost += 0.3
     layers = make_layers(cls, cost)
     ref = brute_force_costs(layers, (0, 0))
     codes = enterable_codes(cls, (0, 0))

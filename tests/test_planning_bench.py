@@ -15,6 +15,6 @@ def test_bench_planning_small_json(capsys):
     out = capsys.readouterr().out.strip().splitlines()
     data = json.loads(out[-1])
     assert data["bench"] == "planning" and data["size"] == 160
-    assert [r["map"] for r in data["astar"]] == ["open", "cluttered", "maze"]
+    assert [r["map"] for r in data["astar"]] == ["open", "cluttered", "maze", "tunnel"]
     for r in data["astar"]:
         assert r["path_cells"] > 0 and r["skimage_path_cells"] > 0

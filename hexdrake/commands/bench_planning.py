@@ -1,5 +1,5 @@
 """Benchmark the planner (thesis 4.1, 4.3.5): hexdrake's compiled A* across 400 x 400 windows
-(open, cluttered, maze-like) against scikit-image's route_through_array on the same maps in the
+(open, cluttered, maze-like, and a tunnel) against scikit-image's route_through_array on the same maps in the
 same run, and select_goal on a map with 50 waypoints. Prints a table; with --json, one JSON line.
 """
 
@@ -39,6 +39,13 @@ def make_bench_layers(kind: str, n: int, res: float, rng: np.random.Generator):
             blocked[w : w + 3, :] = True
             gap = slice(n - n // 5, n) if k % 2 == 0 else slice(0, n // 5)
             blocked[w : w + 3, gap] = False
+    elif kind == "tunnel":  # a serpentine tunnel 1.5 m wide: no cell is far from a wall
+        blocked[:] = True
+        lane = max(n // 20, 6)
+        for k, i0 in enumerate(range(0, n, 2 * lane)):
+            blocked[i0 : i0 + lane, :] = False
+            ends = slice(n - lane, n) if k % 2 == 0 else slice(0, lane)
+            blocked[i0 : i0 + 2 * lane, ends] = False
     margin = max(n // 15, 8)
     blocked[:margin, :margin] = False
     blocked[-margin:, -margin:] = False
@@ -73,7 +80,7 @@ def main(args: argparse.Namespace) -> int:
     n, res = args.size, args.resolution
     unlimited = n * n + 1
     rows = []
-    for kind in ("open", "cluttered", "maze"):
+    for kind in ("open", "cluttered", "maze", "tunnel"):
         layers = make_bench_layers(kind, n, res, rng)
         s_ij, g_ij = (3, 3), (n - 4, n - 4)
         s_W, g_W = layers.index_to_world(np.array(s_ij)), layers.index_to_world(np.array(g_ij))

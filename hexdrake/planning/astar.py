@@ -48,7 +48,9 @@ def enterable_codes(cell_class: np.ndarray, start_ij) -> np.ndarray:
     has left it (4.3.5).
     """
     cls = np.asarray(cell_class)
-    codes = ((cls == CellClass.TRAVERSABLE) | (cls == CellClass.FRONTIER)).astype(np.uint8)
+    codes = np.ascontiguousarray(
+        (cls == CellClass.TRAVERSABLE) | (cls == CellClass.FRONTIER), dtype=np.uint8
+    )
     i, j = int(start_ij[0]), int(start_ij[1])
     if cls[i, j] == CellClass.UNKNOWN:
         codes[cls == CellClass.UNKNOWN] = UNKNOWN_OK
@@ -99,11 +101,13 @@ def _heap_pop(heap, size):
 
 
 @numba.njit(cache=True, nogil=True)
-def _astar_kernel(codes, cost, si, sj, gi, gj, res, max_expansions):
+def _astar_kernel(codes, cost, si, sj, gi, gj, res, max_expansions, kappa):
     """Returns (status, expansions, total cost, path cell indices (K, 2) from start to goal).
 
-    status 0 found, 1 open list exhausted, 2 expansion limit reached. The grid is copied into
-    a flat array with a blocked one-cell border, so the inner loop needs no bounds checks.
+    kappa >= 1 scales the Euclidean heuristic (admissible when every step costs at least kappa
+    times its length). status 0 found, 1 open list exhausted, 2 expansion limit reached. The
+    grid is copied into a flat array with a blocked one-cell border, so the inner loop needs no
+    bounds checks.
     """
     n_i, n_j = codes.shape
     w = n_j + 2
@@ -130,7 +134,7 @@ def _astar_kernel(codes, cost, si, sj, gi, gj, res, max_expansions):
     goal_i = gi + 1
     goal_j = gj + 1
     g[start] = 0.0
-    size = _heap_push(heap, 0, res * np.hypot(si - gi, sj - gj), start)
+    size = _heap_push(heap, 0, kappa * res * np.hypot(si - gi, sj - gj), start)
     expansions = 0
     status = 1
     while size > 0:
@@ -158,7 +162,7 @@ def _astar_kernel(codes, cost, si, sj, gi, gj, res, max_expansions):
                 parent[v] = u
                 vi = v // w
                 vj = v - vi * w
-                h = res * np.sqrt((vi - goal_i) ** 2 + (vj - goal_j) ** 2)
+                h = kappa * res * np.sqrt((vi - goal_i) ** 2 + (vj - goal_j) ** 2)
                 size = _heap_push(heap, size, gv + h, v)
     if status != 0:
         return status, expansions, np.inf, np.empty((0, 2), dtype=np.int64)
@@ -245,8 +249,14 @@ def plan_path(
             f"has {cost[i, j]}"
         )
     limit = params.max_expansions if max_expansions is None else max_expansions
+    res = float(layers.resolution)
+    # Every step costs at least its length plus the least distance cost c_min of the cells
+    # that can be entered, i.e. at least kappa = 1 + c_min / (res sqrt 2) times its length
+    # (the diagonal is the worst case): kappa * Euclidean distance is still admissible and
+    # consistent, and much stronger in narrow corridors where no cell is far from a wall.
+    kappa = 1.0 + float(cost[codes != BLOCKED].min()) / (res * _SQRT2)
     status, expansions, total, cells = _astar_kernel(
-        codes, cost, int(s[0]), int(s[1]), int(t[0]), int(t[1]), float(layers.resolution), limit
+        codes, cost, int(s[0]), int(s[1]), int(t[0]), int(t[1]), res, limit, kappa
     )
     if status != 0:
         return PlanResult(None, None, float("inf"), int(expansions), _STATUS_REASON[status])
@@ -263,5 +273,5 @@ def warmup() -> float:
     """Compile (or load from numba's on-disk cache) the A* kernel; returns the seconds taken."""
     t0 = time.perf_counter()
     codes = np.ones((3, 3), dtype=np.uint8)
-    _astar_kernel(codes, np.zeros((3, 3)), 0, 0, 2, 2, 0.1, 100)
+    _astar_kernel(codes, np.zeros((3, 3)), 0, 0, 2, 2, 0.1, 100, 1.0)
     return time.perf_counter() - t0
