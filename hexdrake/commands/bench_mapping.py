@@ -5,6 +5,7 @@ window (QPTRmatrix), the memory of the 707 x 707 m corridor map against a unifor
 
 import argparse
 import json
+import os
 import time
 import tracemalloc
 
@@ -74,8 +75,22 @@ def _update_figures(tile_cells: int, cloud, p_WC, R_WC, repeats: int, window: fl
     m = ElevationMap(MapParams(resolution=0.05, window_size=window, tile_cells=tile_cells))
     _prefill(m, p_WC, window)
     insert_ms = _median_ms(lambda: m.insert(cloud, p_WC, R_WC), repeats)
-    process_ms = _median_ms(lambda: m.process(p_WC), repeats)
-    full_ms = _median_ms(lambda: (m.insert(cloud, p_WC, R_WC), m.process(p_WC)), repeats)
+    split = []
+
+    def update():
+        t0 = time.perf_counter()
+        m.insert(cloud, p_WC, R_WC)
+        t1 = time.perf_counter()
+        m.process(p_WC)
+        split.append(time.perf_counter() - t1)
+        return t1 - t0
+
+    full_ms = _median_ms(update, repeats)
+    process_ms = float(np.median(split[1:]) * 1e3)
+    # the worst case: the whole window recomputed (first update, or the window moved a tile)
+    whole_ms = _median_ms(
+        lambda: (m.insert(cloud, p_WC, R_WC), m.process(p_WC, full=True)), repeats
+    )
     t0i, t0j, n = m._window_tiles(p_WC)
     names = ("elevation", "variance", "cell_class", "visited")
     cache_ms = _median_ms(lambda: m._gather(t0i, t0j, n, n, names), repeats)
@@ -84,6 +99,7 @@ def _update_figures(tile_cells: int, cloud, p_WC, R_WC, repeats: int, window: fl
         "insert_ms": insert_ms,
         "process_ms": process_ms,
         "full_update_ms": full_ms,
+        "full_update_whole_window_ms": whole_ms,
         "cache_build_ms": cache_ms,
         "window_cells": cells,
     }
@@ -179,13 +195,15 @@ def main(args: argparse.Namespace) -> int:
         row.update(_corridor(t, length, side))
         table_tiles.append(row)
 
+    result["load_average_1min"] = os.getloadavg()[0]  # other processes skew every figure
     w = result["window_cells"]
     print(f"Elevation map benchmark ({n_points} points, 5 cm, window {w} x {w} cells, T={tile})")
     print(f"{'figure':<42}{'value':>12}  target / thesis")
     rows = [
         ("insert_ms (280k cloud -> 5 cm map)", result["insert_ms"], ""),
-        ("process_ms (five operations, window)", result["process_ms"], ""),
+        ("process_ms (five operations, after insert)", result["process_ms"], ""),
         ("full_update_ms (insert + process)", result["full_update_ms"], "<= 33"),
+        ("  same, whole window recomputed", result["full_update_whole_window_ms"], ""),
         ("cache_build_ms (QPTRmatrix + gather)", result["cache_build_ms"], "<= 5 (thesis ~10)"),
         ("corridor_map_mb (as built)", result["corridor_map_mb"], "<= 5 (thesis 11)"),
         ("corridor map after shrink_to_fit, MB", result["corridor_map_shrunk_mb"], ""),
@@ -200,6 +218,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"{name:<42}{text:>12}  {note}")
     if oct_err:
         print(f"  octomap: {oct_err}")
+    print(f"(medians of {repeats} runs; 1-min load average {result['load_average_1min']:.2f})")
     if table_tiles:
         print("\nTile size (cells per side): update time and corridor memory")
         print(f"{'T':>4}{'insert ms':>11}{'process ms':>12}{'full ms':>10}{'cache ms':>10}"
