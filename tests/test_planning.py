@@ -356,3 +356,40 @@ def test_diagonal_step_between_two_blocked_cells_stays_feasible():
     codes = enterable_codes(cls, (0, 0))
     assert path_is_valid(layers, r.path, codes)
     assert path_is_valid(layers, r.smoothed, codes)
+
+
+def test_explorer_blacklists_unreachable_waypoints_and_ends_when_none_is_reachable():
+    prm = PlannerParams()
+    ex = Explorer(prm)
+    cls = np.full((20, 20), T)
+    cls[10, :] = U  # everything beyond row 10 is walled off
+    layers = make_layers(cls)
+    robot = c(layers, 2, 2)
+    behind, ok = c(layers, 15, 15), c(layers, 2, 15)
+    s = ex.step(ex.initial_state(), snapshot(layers, [behind, ok]), robot, 0.0)
+    assert np.allclose(s.goal, ok)
+    (entry,) = s.blacklist.entries
+    assert entry.reason == "unreachable" and np.allclose(entry.p_W, behind)
+    assert entry.expires == prm.blacklist_expiry_s
+    # the reachable one disappears (explored): only the walled-off one is left
+    t = 0.0
+    while s.mode != ExplorationMode.DONE and t < 10.0:
+        t += 0.2
+        s = ex.step(s, snapshot(layers, [behind]), robot, t)
+    assert s.mode == ExplorationMode.DONE
+    assert prm.done_confirm_s <= t <= prm.done_confirm_s + 0.4 + 1e-9
+    assert s.blacklist.entries[0].failures == 1  # retries while confirming are not counted
+
+
+def test_explorer_reselects_when_goal_is_gone_or_reached():
+    ex = Explorer(PlannerParams())
+    layers = make_layers(np.full((20, 20), T))
+    a, b = c(layers, 2, 15), c(layers, 15, 2)
+    robot = c(layers, 2, 2)
+    s = ex.step(ex.initial_state(), snapshot(layers, [a, b]), robot, 0.0)
+    assert np.allclose(s.goal, a)
+    s = ex.step(s, snapshot(layers, [b]), robot, 0.2)
+    assert s.event.startswith("goal gone") and np.allclose(s.goal, b)
+    s = ex.step(s, snapshot(layers, [a, b]), b + [0.05, 0.0], 0.4)
+    assert s.event.startswith("goal reached") and np.allclose(s.goal, a)
+    assert s.blacklist.entries[-1].reason == "reached"
