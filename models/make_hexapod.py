@@ -46,7 +46,7 @@ SHELL_MODULUS = 1.0e6  # Pa, body and leg links (so a fall or belly landing is r
 DISSIPATION = 2.0  # s/m, Hunt-Crossley
 RELAXATION_TIME = 0.01  # s, SAP's linear dissipation model
 MU = 0.9  # rubber on wood / concrete
-FOOT_RESOLUTION = 0.006  # m, hydroelastic mesh resolution hint of the foot sphere
+FOOT_RESOLUTION = 0.015  # m, hydroelastic mesh resolution hint of the foot sphere
 
 # --- actuators (AX-12A) ---
 KP = 25.0  # N m/rad: saturates at the 1.5 N m stall torque after ~3.4 deg of error
@@ -127,7 +127,7 @@ def d435_pitch(stance_height: float) -> float:
 
 
 def _f(x: float) -> str:
-    return f"{x:.6g}"
+    return f"{x:.10g}"
 
 
 def _pose(p, rpy=(0.0, 0.0, 0.0)) -> str:

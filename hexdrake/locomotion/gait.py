@@ -203,21 +203,21 @@ class TripodGait:
         v, w = cmd
         td = self.touchdown_xy(cmd)
         z0 = self.stance_z
-        for k in range(len(LEG_NAMES)):
-            if now_stance[k]:
-                if not was_stance[k]:  # touchdown during this step
-                    feet[k, :2] = td[k]
-                else:
-                    feet[k, :2] = ground_point_in_body(feet[k, :2], v, w, dt)
-                feet[k, 2] = z0
-            else:
-                if was_stance[k]:  # lift-off during this step
-                    liftoff[k] = feet[k]
-                s = swing_progress_xy(sigma[k])
-                feet[k, :2] = liftoff[k, :2] + (td[k] - liftoff[k, :2]) * s
-                feet[k, 2] = z0 + swing_height(sigma[k], p.step_height)
+        # Stance feet stay on the ground: they move opposite to the body's twist.
+        keep = was_stance & now_stance
+        feet[keep, :2] = ground_point_in_body(feet[keep, :2], v, w, dt)
+        down = ~was_stance & now_stance  # touchdown during this step
+        feet[down, :2] = td[down]
+        feet[now_stance, 2] = z0
+        # Swing feet: lift, move to the foothold that is neutral at mid-stance, land.
+        up = was_stance & ~now_stance
+        liftoff[up] = feet[up]
+        swing = ~now_stance
+        s_xy = swing_progress_xy(sigma[swing])[:, None]
+        feet[swing, :2] = liftoff[swing, :2] + (td[swing] - liftoff[swing, :2]) * s_xy
+        feet[swing, 2] = z0 + swing_height(sigma[swing], p.step_height)
         if at_boundary:
-            err = np.max(np.linalg.norm(feet - self.neutral_B, axis=1))
+            err = np.max(np.linalg.norm(feet[:, :2] - self.neutral_B[:, :2], axis=1))
             walking = bool(err > p.stop_tolerance)
         return GaitState(phase_next, walking, cmd, feet, liftoff)
 

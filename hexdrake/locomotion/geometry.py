@@ -60,8 +60,8 @@ class HexapodGeometry:
     mounts: tuple[LegMount, ...] = field(default_factory=_default_mounts)
     # AX-12A travel is 300 deg about the servo's neutral; the frame's stops narrow it to these.
     coxa_limits: tuple[float, float] = (-1.30, 1.30)  # rad
-    femur_limits: tuple[float, float] = (-1.60, 1.60)  # rad
-    tibia_limits: tuple[float, float] = (-2.60, 0.30)  # rad
+    femur_limits: tuple[float, float] = (-2.00, 2.00)  # rad
+    tibia_limits: tuple[float, float] = (-2.75, 0.30)  # rad
     servo_effort: float = 1.5  # N m, AX-12A stall torque at 12 V
     servo_speed: float = 59.0 * 2.0 * np.pi / 60.0  # rad/s, AX-12A no-load speed (59 rpm)
     total_mass: float = 2.75  # kg, robot with the sensor rig (thesis 5.3)
