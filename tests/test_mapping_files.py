@@ -96,6 +96,9 @@ def rewrite(src, dst, **changes):
         ({"cell_class": np.full((1, 2, 2), 9, np.uint8)}, "cell_class"),
         ({"waypoints": np.array([[np.nan, 0.0]])}, "waypoints"),
         ({"tile_coords": np.zeros((3,), np.int32)}, "tile_coords"),
+        ({"time": np.array("noon")}, "time|invalid"),
+        ({"version": np.array("1")}, "version"),
+        ({"params": np.array("[1, 2]")}, "MapParams"),
     ],
 )
 def test_bad_contents(built_map, tmp_path, changes, match):

@@ -64,7 +64,15 @@ def _read(path) -> dict[str, np.ndarray]:
         raise
     except FileNotFoundError:
         raise
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as e:
+    except (
+        OSError,
+        ValueError,
+        EOFError,
+        KeyError,
+        MemoryError,
+        zipfile.BadZipFile,
+        zlib.error,
+    ) as e:
         raise MapFileError(f"{path}: truncated, corrupted or not a hexdrake map file ({e})") from e
 
 
@@ -74,9 +82,18 @@ def _check(cond: bool, path, what: str) -> None:
 
 
 def load_map(path):
+    a = _read(path)
+    try:
+        return _build(path, a)
+    except MapFileError:
+        raise
+    except (TypeError, ValueError, IndexError, OverflowError, AttributeError) as e:
+        raise MapFileError(f"{path}: invalid map file ({e!r})") from e
+
+
+def _build(path, a: dict[str, np.ndarray]):
     from hexdrake.mapping.elevation_map import ElevationMap
 
-    a = _read(path)
     need = ("magic", "version", "params", "time", "tile_coords", "elevation", "variance")
     need += ("cell_class", "visited", "waypoints")
     missing = [k for k in need if k not in a]
@@ -102,6 +119,7 @@ def load_map(path):
     T = params.tile_cells
     c = a["tile_coords"]
     _check(c.ndim == 2 and c.shape[1] == 2 and c.dtype.kind == "i", path, "tile_coords (n, 2)")
+    _check(c.size == 0 or int(np.abs(c).max()) < 2**30, path, "tile_coords out of range")
     n = c.shape[0]
     layers = {"elevation": "f", "variance": "f", "cell_class": "u", "visited": "u"}
     for name, kind in layers.items():
