@@ -393,3 +393,14 @@ def test_explorer_reselects_when_goal_is_gone_or_reached():
     s = ex.step(s, snapshot(layers, [a, b]), b + [0.05, 0.0], 0.4)
     assert s.event.startswith("goal reached") and np.allclose(s.goal, a)
     assert s.blacklist.entries[-1].reason == "reached"
+
+
+def test_blacklist_purge_keeps_permanent_and_recent_entries():
+    bl = Blacklist(radius=0.3, expiry_s=10.0, max_failures=2)
+    bl.add([0.0, 0.0], "unreachable", now=0.0)  # expires at 10
+    bl.add([5.0, 5.0], "unreachable", now=0.0)
+    bl.add([5.0, 5.0], "unreachable", now=1.0)  # second failure: permanent
+    bl.purge(50.0)
+    assert len(bl.entries) == 2
+    bl.purge(200.0)
+    assert [e.expires for e in bl.entries] == [np.inf]

@@ -123,6 +123,7 @@ class Explorer:
         prm = self.params
         layers = snapshot.layers
         failures: list = []
+        s.blacklist.purge(now)
         mask = s.blacklist.mask(wps, now)
         choice = select_goal(layers, p, wps, prm, exclude=mask, failures=failures)
         for w, why in failures:

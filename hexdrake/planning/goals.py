@@ -70,8 +70,8 @@ class Blacklist:
         return np.any(d <= self.radius, axis=1)
 
     def purge(self, now: float) -> None:
-        """Forget expired entries whose failure count no longer matters (kept: permanent ones
-        and expired ones, so a repeated failure still doubles the expiry)."""
+        """Forget entries that expired more than 10 expiry periods ago (permanent ones stay;
+        recently expired ones stay so that a repeated failure still doubles the expiry)."""
         self.entries = [e for e in self.entries if e.expires > now - 10 * self.expiry_s]
 
 
