@@ -60,7 +60,12 @@ def test_score_map_coverage_rmse_misclassification():
     s = score_map(layers, t, r)
     assert s.explored_area_m2 == pytest.approx(20 * 30 * 0.01)
     assert s.coverage == pytest.approx((r[:20].sum()) / r.sum())
+    assert s.map_rmse_m == pytest.approx(0.01)  # x = 1.9 is truly untraversable: not counted
+    assert s.map_rmse_all_m == pytest.approx(0.01)
+    elev[19, :20] = 0.5  # a wall-face reading on the untraversable row counts in _all only
+    s = score_map(layers, t, r)
     assert s.map_rmse_m == pytest.approx(0.01)
+    assert s.map_rmse_all_m == pytest.approx(np.sqrt((580 * 0.01**2 + 20 * 0.5**2) / 600))
     assert s.misclassified_fraction == pytest.approx(20 / 600)
 
 
@@ -70,3 +75,18 @@ def test_untraversable_entries_counts_entries_not_samples():
     p = np.stack([xs, np.full_like(xs, 1.0)], axis=1)
     assert untraversable_entries(t, p) == 2
     assert untraversable_entries(t, p[:10]) == 0
+
+
+def test_ground_cells_exclude_flat_wall_tops():
+    class ThickWall(BoxWorld):
+        def height_at(self, x, y):
+            x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+            return np.where((x >= 2.0) & (x < 2.6), 0.5, 0.0)  # 6 cells thick, full width
+
+    from hexdrake.evaluation.exploration import ground_cells
+
+    t = truth_grid(ThickWall(), 0.1, g_max=0.08)
+    assert t.traversable[23, 5]  # eq. (24) calls a flat wall top traversable ...
+    g = ground_cells(t, reachable_cells(t, [1.0, 1.0], robot_radius=0.25))
+    assert not g[21:25].any()  # ... but it is not ground the robot walks on
+    assert g[:19].all() and not g[30:].any()  # the far side is cut off by the wall

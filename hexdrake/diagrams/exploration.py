@@ -45,6 +45,7 @@ class ExplorationDiagram:
     est_logger: PoseLogger
     meshcat: Meshcat | None = None
     visualizer: object | None = None  # MapVisualizer
+    robot_visualizer: object | None = None  # MeshcatVisualizer (records the replay)
     # Stage name -> the timed systems whose updates make up that stage (thesis Table 4).
     stages: dict = field(default_factory=dict)
 
@@ -58,12 +59,14 @@ def build_exploration_diagram(
     mapper_system: type | None = None,
     explorer_system: type | None = None,
     follower_system: type | None = None,
+    meshcat_period_s: float = 0.1,
 ) -> ExplorationDiagram:
     """Builds the whole exploration loop of a scenario.
 
     `source` and `fidelity` override the scenario's localization.source and
     simulation.fidelity. `*_system` replace a stage by a user's LeafSystem class with the same
-    constructor and ports (see examples/custom_stage.py).
+    constructor and ports (see examples/custom_stage.py). With a Meshcat, the robot is drawn
+    every meshcat_period_s and the map layers at the map rate.
     """
     source = source or scenario.localization.source
     fidelity = fidelity or scenario.simulation.fidelity
@@ -88,7 +91,7 @@ def build_exploration_diagram(
         from hexdrake.diagrams.hexapod import add_hexapod_station
         from hexdrake.diagrams.sensors import add_localization, add_localization_sensors
 
-        station = add_hexapod_station(builder, scenario, meshcat, renderer=True)
+        station = add_hexapod_station(builder, scenario, None, renderer=True)
         loc_sensors = add_localization_sensors(builder, station, scenario, vo=use_vo)
         localization = add_localization(builder, station, scenario, loc_sensors, source)
         X_WB_true = loc_sensors.true_pose.GetOutputPort("X_WB_true")
@@ -100,7 +103,7 @@ def build_exploration_diagram(
     else:
         from hexdrake.diagrams.kinematic import add_kinematic_station
 
-        station = add_kinematic_station(builder, scenario, meshcat, renderer=True)
+        station = add_kinematic_station(builder, scenario, None, renderer=True)
         X_WB_true = station.X_WB_true_output
         velocity_input = station.velocity_command_input
         localization, camera, vo = _add_kinematic_localization(
@@ -152,9 +155,20 @@ def build_exploration_diagram(
     builder.Connect(X_WB_true, true_logger.get_input_port(0))
     builder.Connect(pose, est_logger.get_input_port(0))
 
-    visualizer = None
+    visualizer = robot_visualizer = None
     if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+
         from hexdrake.systems.map_visualizer import MapVisualizer
+
+        robot_visualizer = MeshcatVisualizer.AddToBuilder(
+            builder,
+            station.scene_graph,
+            meshcat,
+            MeshcatVisualizerParams(
+                role=Role.kIllustration, prefix="visual", publish_period=meshcat_period_s
+            ),
+        )
 
         visualizer = builder.AddSystem(
             MapVisualizer(meshcat, period_s=scenario.planning.map_period_s)
@@ -188,6 +202,7 @@ def build_exploration_diagram(
         est_logger=est_logger,
         meshcat=meshcat,
         visualizer=visualizer,
+        robot_visualizer=robot_visualizer,
         stages=stages,
     )
 

@@ -28,6 +28,7 @@ from hexdrake.locomotion.kinematic_walker import KinematicWalker
 from hexdrake.scenarios import Scenario
 from hexdrake.systems.gait_controller import GaitController
 from hexdrake.systems.kinematic_hexapod import KinematicHexapod
+from hexdrake.systems.stage_timing import timed
 
 KINEMATIC_PERIOD_S = 0.02  # s, 50 Hz body and leg update
 
@@ -76,7 +77,9 @@ def add_kinematic_station(
     _set_start_pose(plant, model, body, gait_system, scenario, terrain)
     walker = KinematicWalker(gait_system.gait, terrain.height_at)
     robot = builder.AddSystem(
-        KinematicHexapod(walker, plant, model, body, scenario.robot.start, KINEMATIC_PERIOD_S)
+        timed(KinematicHexapod)(
+            walker, plant, model, body, scenario.robot.start, KINEMATIC_PERIOD_S
+        )
     )
     robot.set_name("kinematic_hexapod")
     to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))

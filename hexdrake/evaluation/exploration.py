@@ -81,6 +81,14 @@ def reachable_cells(truth: TruthGrid, start_W, robot_radius: float) -> np.ndarra
     return labels == labels[i, j]
 
 
+def ground_cells(truth: TruthGrid, reachable: np.ndarray) -> np.ndarray:
+    """The walkable ground: the 8-connected components of truly traversable cells that the
+    reachable area lies in (floors up to the foot of the walls, but not flat wall tops)."""
+    labels, _ = ndimage.label(truth.traversable, structure=np.ones((3, 3), dtype=bool))
+    keep = np.unique(labels[reachable & (labels > 0)])
+    return np.isin(labels, keep)
+
+
 def _overlap(layers: DenseLayers, truth: TruthGrid):
     """Index slices of the common lattice rectangle of a map and the truth."""
     res = truth.resolution
@@ -101,7 +109,8 @@ def _overlap(layers: DenseLayers, truth: TruthGrid):
 class MapScores:
     explored_area_m2: float
     coverage: float  # explored reachable cells / truly reachable cells
-    map_rmse_m: float  # map height vs true height on known cells
+    map_rmse_m: float  # map vs true height on known cells of the walkable ground (ground_cells)
+    map_rmse_all_m: float  # the same on every known cell, walls and step edges included
     misclassified_fraction: float  # known cells whose eq. (24) class disagrees with the truth
 
 
@@ -111,16 +120,25 @@ def score_map(layers: DenseLayers, truth: TruthGrid, reachable: np.ndarray) -> M
     ov = _overlap(layers, truth)
     n_reach = int(reachable.sum())
     if ov is None:
-        return MapScores(explored_area, 0.0, float("nan"), float("nan"))
+        return MapScores(explored_area, 0.0, float("nan"), float("nan"), float("nan"))
     sa, sb = ov
     known = known_map[sa]
     cov = float((known & reachable[sb]).sum()) / n_reach if n_reach else 0.0
-    err = layers.elevation[sa][known] - truth.heights[sb][known]
-    rmse = float(np.sqrt(np.mean(err**2))) if err.size else float("nan")
+    # A 2.5D cell on a vertical face has no single true height (the sensor sees part of the
+    # face, rarely the top), so the headline error is over the ground the robot can walk on.
+    err = layers.elevation[sa] - truth.heights[sb]
+    rmse = _rms(err[known & ground_cells(truth, reachable)[sb]])
+    rmse_all = _rms(err[known])
     map_untrav = layers.cell_class[sa] == CellClass.UNTRAVERSABLE
     true_untrav = ~truth.traversable[sb]
     mis = (map_untrav != true_untrav)[known]
-    return MapScores(explored_area, cov, rmse, float(mis.mean()) if mis.size else float("nan"))
+    return MapScores(
+        explored_area, cov, rmse, rmse_all, float(mis.mean()) if mis.size else float("nan")
+    )
+
+
+def _rms(e: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
 
 
 def untraversable_entries(truth: TruthGrid, p_W: np.ndarray) -> int:
