@@ -318,23 +318,33 @@ def test_export_writes_textured_obj_tiles_and_reuses_the_cache(tmp_path):
     hf = _random_hf(shape=(30, 25))
     params = MeshParams(tile_size=1.0, texture_px=128)
     files = export_terrain(hf, tmp_path, params)
-    assert len(files.tiles) == 3 * 3 and len(files.visual) == len(files.collision) == 9
+    assert len(files.tiles) == 3 * 3 and len(files.collision) == 9 and len(files.visual) == 1
     mtl = (files.folder / "terrain.mtl").read_text()
     total_tris = 0
-    for vis, col in zip(files.visual, files.collision, strict=True):
+    for vis in files.visual:
         text = vis.read_text().splitlines()
         nv = sum(line.startswith("v ") for line in text)
-        assert nv == sum(line.startswith("vn ") for line in text)
-        assert nv == sum(line.startswith("vt ") for line in text)
+        normals = [line.split()[1:] for line in text if line.startswith("vn ")]
+        assert len(normals) <= 6  # axis directions only: up and the four sides (skirt down)
+        nt = sum(line.startswith("vt ") for line in text)
         faces = [line for line in text if line.startswith("f ")]
         total_tris += len(faces)
         idx = np.array([[int(k) for k in f.replace("/", " ").split()[1:]] for f in faces])
-        assert idx.min() >= 1 and idx.max() <= nv
+        assert idx.min() >= 1 and idx[:, [0, 3, 6]].max() == nv  # every position is used
+        assert idx[:, [1, 4, 7]].max() == nt and idx[:, [2, 5, 8]].max() == len(normals)
+        # Parsed back, the tops carry exactly the heights of the samples under them.
+        v = np.array([[float(k) for k in line.split()[1:]] for line in text if line[:2] == "v "])
+        vn = np.array([[float(k) for k in nrm] for nrm in normals])
+        tri = v[idx[:, [0, 3, 6]] - 1]
+        up = vn[idx[:, 2] - 1, 2] > 0.5
+        c = tri[up].mean(axis=1)
+        np.testing.assert_allclose(c[:, 2], hf.height_at(c[:, 0], c[:, 1]), atol=1e-6)
         for line in text:
             if line.startswith("usemtl "):
                 assert f"newmtl {line.split()[1]}" in mtl
         uv = np.array([[float(k) for k in line.split()[1:]] for line in text if line[:3] == "vt "])
         assert uv.min() >= 0 and uv.max() <= 1
+    for col in files.collision:
         assert col.read_text().count("\nf ") > 0
     assert total_tris == files.triangles_visual
     for name in ("floor", "grass", "concrete"):

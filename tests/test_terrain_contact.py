@@ -127,8 +127,8 @@ def test_terrain_roles_friction_and_large_terrain_tiling(tmp_path):
         assert props.HasProperty("hydroelastic", "compliance_type")
         friction = props.GetProperty("material", "coulomb_friction")
         assert friction.static_friction() == pytest.approx(0.8)
-    assert len(inspector.GetGeometries(frame, Role.kIllustration)) == 6
-    assert len(inspector.GetGeometries(frame, Role.kPerception)) == 6
+    assert len(inspector.GetGeometries(frame, Role.kIllustration)) == 1
+    assert len(inspector.GetGeometries(frame, Role.kPerception)) == 1
 
 
 def test_depth_and_colour_render_of_the_terrain(tmp_path):

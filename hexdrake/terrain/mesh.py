@@ -3,9 +3,9 @@
 The surface is piecewise constant (hexdrake/terrain/heightfield.py): every sample is a flat square
 top, joined to its neighbours by vertical faces, and the outer border drops to a skirt. Equal
 neighbouring samples are merged into maximal rectangles (greedy meshing, compiled with numba), so
-a flat 2 m tile is 2 triangles. The terrain is cut into square tiles; each tile gets a textured
-render mesh (one material per surface kind, vertex normals, UVs) and a collision mesh merged on
-height alone. Files go to a cache folder named by a hash of the content, so reruns reuse them.
+a flat 2 m tile is 2 triangles. The terrain is cut into square tiles, each with a collision mesh
+merged on height alone; one textured render mesh (one material per surface kind, vertex normals,
+UVs) covers the whole terrain. Files go to a cache folder named by a hash of the content, so reruns reuse them.
 """
 
 import hashlib
@@ -21,7 +21,7 @@ import numpy as np
 
 from hexdrake.terrain.heightfield import Heightfield, Surface
 
-MESH_VERSION = 1  # bump when the file layout or geometry changes (invalidates caches)
+MESH_VERSION = 4  # bump when the file layout or geometry changes (invalidates caches)
 SKIRT_DEPTH = 0.1  # m, how far the outer border face drops below the lowest sample
 
 
@@ -52,7 +52,7 @@ class TriMesh:
 @dataclass
 class TerrainMeshFiles:
     folder: Path
-    visual: list[Path] = field(default_factory=list)  # textured OBJ per tile
+    visual: list[Path] = field(default_factory=list)  # textured OBJ (one, whole terrain)
     collision: list[Path] = field(default_factory=list)  # untextured OBJ per tile
     tiles: list[tuple[int, int, int, int]] = field(default_factory=list)  # (i0, i1, j0, j1)
     triangles_visual: int = 0
@@ -241,6 +241,21 @@ def tile_mesh(hf: Heightfield, i0, i1, j0, j1, *, by_surface=True, params=None, 
     return TriMesh(v, n, uv, tri[order], mat[order])
 
 
+def concatenate(meshes: list[TriMesh]) -> TriMesh:
+    """One TriMesh of several, triangles grouped by material."""
+    offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+    tri = np.concatenate([m.triangles + o for m, o in zip(meshes, offsets, strict=True)])
+    mat = np.concatenate([m.material for m in meshes])
+    order = np.argsort(mat, kind="stable")
+    return TriMesh(
+        np.concatenate([m.vertices for m in meshes]),
+        np.concatenate([m.normals for m in meshes]),
+        np.concatenate([m.uv for m in meshes]),
+        tri[order],
+        mat[order],
+    )
+
+
 # ----------------------------------------------------------------------------- files
 
 
@@ -251,23 +266,32 @@ def _fmt(arr: np.ndarray, line: str) -> str:
 
 
 def write_obj(path: Path, mesh: TriMesh, mtl_name: str | None) -> None:
-    """OBJ with vertex normals; with mtl_name also UVs and one `usemtl` group per surface kind."""
-    parts = [f"# hexdrake terrain tile, {len(mesh.triangles)} triangles\n"]
+    """OBJ with vertex normals; with mtl_name also UVs and one `usemtl` group per surface kind.
+    Positions, UVs and normals (axis directions) are each written once and indexed separately."""
+    parts = [f"# hexdrake terrain, {len(mesh.triangles)} triangles\n"]
     if mtl_name:
         parts.append(f"mtllib {mtl_name}\n")
-    parts.append(_fmt(mesh.vertices, "v %.6f %.6f %.6f"))
-    parts.append(_fmt(mesh.normals, "vn %.4f %.4f %.4f"))
+
+    def unique(a, decimals):
+        u, inv = np.unique(np.round(a, decimals), axis=0, return_inverse=True)
+        return u, inv.ravel()[mesh.triangles] + 1
+
+    v, tv = unique(mesh.vertices, 6)
+    n, tn = unique(mesh.normals, 6)
+    parts.append(_fmt(v, "v %.6f %.6f %.6f"))
+    parts.append(_fmt(n, "vn %g %g %g"))
     if mtl_name:
-        parts.append(_fmt(mesh.uv, "vt %.6f %.6f"))
-    t = mesh.triangles + 1
+        uv, tt = unique(mesh.uv, 6)
+        parts.append(_fmt(uv, "vt %.6f %.6f"))
     for kind in np.unique(mesh.material):
-        sel = t[mesh.material == kind]
+        sel = mesh.material == kind
         if mtl_name:
             parts.append(f"usemtl {Surface(kind).name.lower()}\n")
-            idx = np.repeat(sel, 3, axis=1)
+            idx = np.stack([tv[sel], tt[sel], tn[sel]], axis=2).reshape(-1, 9)
             parts.append(_fmt(idx, "f %d/%d/%d %d/%d/%d %d/%d/%d"))
         else:
-            parts.append(_fmt(np.repeat(sel, 2, axis=1), "f %d//%d %d//%d %d//%d"))
+            idx = np.stack([tv[sel], tn[sel]], axis=2).reshape(-1, 6)
+            parts.append(_fmt(idx, "f %d//%d %d//%d %d//%d"))
     path.write_text("".join(parts))
 
 
@@ -351,6 +375,7 @@ def export_terrain(
         )
     tiles = tile_ranges(hf, params.tile_size)
     files = TerrainMeshFiles(folder, tiles=tiles)
+    parts = []
     span = n_tile * hf.resolution / params.texture_period
     z_span = (hf.heights.max() - hf.heights.min() + SKIRT_DEPTH) / params.texture_period
     for i0, i1, j0, j1 in tiles:
@@ -361,12 +386,15 @@ def export_terrain(
         name = f"tile_{i0:05d}_{j0:05d}"
         vis = tile_mesh(hf, i0, i1, j0, j1, by_surface=True, params=params, uv_offset=off)
         col = tile_mesh(hf, i0, i1, j0, j1, by_surface=False, params=params)
-        write_obj(tmp / f"{name}.obj", vis, "terrain.mtl")
+        parts.append(vis)
         write_obj(tmp / f"{name}_collision.obj", col, None)
-        files.visual.append(folder / f"{name}.obj")
         files.collision.append(folder / f"{name}_collision.obj")
-        files.triangles_visual += len(vis.triangles)
         files.triangles_collision += len(col.triangles)
+    # One render mesh for the whole terrain: viewers (Meshcat) then load each texture once.
+    vis = concatenate(parts)
+    write_obj(tmp / "terrain.obj", vis, "terrain.mtl")
+    files.visual.append(folder / "terrain.obj")
+    files.triangles_visual = len(vis.triangles)
     (tmp / "manifest.json").write_text(
         json.dumps(
             {

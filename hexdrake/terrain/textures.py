@@ -13,7 +13,7 @@ from scipy import ndimage
 
 from hexdrake.terrain.heightfield import Surface
 
-TEXTURE_VERSION = 1  # bump when a texture recipe changes (invalidates caches)
+TEXTURE_VERSION = 2  # bump when a texture recipe changes (invalidates caches)
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -59,7 +59,7 @@ def _fbm(px: int, rng, base: int = 4, octaves: int = 6, gain: float = 0.55) -> n
     amp, n, total = 1.0, base, 0.0
     for _ in range(octaves):
         g = rng.random((n + 3, n + 3))
-        z = ndimage.zoom(g, (px + 2 * px / n) / (n + 3), order=3)[:px, :px]
+        z = ndimage.zoom(g, (px + 2 * px / n) / (n + 3), order=1, prefilter=False)[:px, :px]
         out += amp * z[: out.shape[0], : out.shape[1]]
         total += amp
         amp *= gain
