@@ -9,6 +9,7 @@ from hexdrake.locomotion.gait import (
     unicycle_displacement,
 )
 from hexdrake.locomotion.geometry import LEG_NAMES, PHANTOMX, TRIPOD_A, TRIPOD_B
+from hexdrake.locomotion.kinematics import body_to_leg, leg_ik_unchecked
 from hexdrake.locomotion.params import GaitParams
 
 DT = 0.01
@@ -128,13 +129,26 @@ def test_turning_in_place_rotates_feet_about_the_centre():
         np.testing.assert_allclose(r, np.linalg.norm(gait.neutral_B[stance, :2], axis=1))
 
 
-def test_joint_speeds_within_servo_speed_at_full_command():
+@pytest.mark.parametrize("command", [[0.1, 0.0], [0.0, 0.3], [0.12, 0.0], [0.0, -0.5]])
+def test_joint_speeds_within_servo_speed(command):
+    """Nominal and full single-axis commands stay within the AX-12A's 59 rpm."""
     p = GaitParams()
     gait = TripodGait(p)
-    states = _run(gait, [p.max_forward_speed, 0.0], 3.0)
+    states = _run(gait, command, 3.0)
     q = np.array([gait.joint_targets(s) for s in states])
     assert np.abs(np.diff(q, axis=0)).max() / DT < PHANTOMX.servo_speed
-    assert np.all(q >= PHANTOMX.lower_limits - 1e-9) and np.all(q <= PHANTOMX.upper_limits + 1e-9)
+
+
+def test_feet_stay_reachable_at_full_command():
+    p = GaitParams()
+    gait = TripodGait(p)
+    for command in ([p.max_forward_speed, p.max_yaw_rate], [-p.max_forward_speed, -p.max_yaw_rate]):
+        for s in _run(gait, command, 3.0):
+            _, ok = leg_ik_unchecked(body_to_leg(s.feet_B))
+            assert ok.all()
+        q = np.array([gait.joint_targets(s) for s in _run(gait, command, 3.0)])
+        assert np.all(q >= PHANTOMX.lower_limits - 1e-9)
+        assert np.all(q <= PHANTOMX.upper_limits + 1e-9)
 
 
 def test_state_vector_round_trip_and_bad_input():
@@ -149,4 +163,4 @@ def test_state_vector_round_trip_and_bad_input():
     with pytest.raises(ValueError, match="out of reach"):
         TripodGait(GaitParams(stance_width=0.5))
     # Commands are clipped to the gait's range.
-    np.testing.assert_allclose(gait.clip_command([1.0, -5.0]), [0.15, -0.6])
+    np.testing.assert_allclose(gait.clip_command([1.0, -5.0]), [0.12, -0.5])

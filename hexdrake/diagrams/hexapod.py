@@ -34,7 +34,7 @@ from pydrake.multibody.plant import (
 )
 from pydrake.multibody.tree import ModelInstanceIndex, RigidBody
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
 from hexdrake.locomotion.geometry import PHANTOMX, joint_names
 from hexdrake.scenarios import Scenario
@@ -140,6 +140,15 @@ def add_hexapod_station(
         gait.GetOutputPort("desired_state"),
         plant.get_desired_state_input_port(model),
     )
+    # Attitude feedback of the driver: the body's orientation quaternion from the plant state
+    # (the IMU's attitude; an estimator may be wired here instead).
+    q_start = body.floating_positions_start()
+    selector = np.zeros((4, plant.num_multibody_states()))
+    selector[np.arange(4), q_start + np.arange(4)] = 1.0
+    attitude = builder.AddSystem(MatrixGain(selector))
+    attitude.set_name("body_attitude")
+    builder.Connect(plant.get_state_output_port(), attitude.get_input_port())
+    builder.Connect(attitude.get_output_port(), gait.GetInputPort("body_quaternion"))
     _set_start_pose(plant, model, body, gait, scenario, terrain)
 
     visualizer = None

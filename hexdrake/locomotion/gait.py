@@ -10,7 +10,7 @@ lands; the command is rate-limited (ramp_time) for smooth starts and stops, and 
 stepping once the command is zero and all feet are back at their neutral footholds.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -18,9 +18,7 @@ from hexdrake.locomotion.geometry import LEG_NAMES, PHANTOMX, TRIPOD_A, HexapodG
 from hexdrake.locomotion.kinematics import body_ik_clipped
 from hexdrake.locomotion.params import GaitParams
 
-# Fraction of the swing spent lifting (and lowering) before the foot moves horizontally, so the
-# foot leaves and meets the ground nearly vertically.
-_LIFT_FRACTION = 0.15
+_LIFT_FRACTION = 0.25  # default GaitParams.swing_lift_fraction
 _EPS_CMD = 1e-4  # m/s or rad/s below which a smoothed command counts as zero
 
 
@@ -30,15 +28,23 @@ def _smoothstep5(s: np.ndarray) -> np.ndarray:
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
 
-def swing_height(sigma: np.ndarray, step_height: float) -> np.ndarray:
-    """Foot height above the stance line over the swing progress sigma in [0, 1]."""
+def swing_height(sigma: np.ndarray, step_height: float, rise: float = 0.5) -> np.ndarray:
+    """Foot height above the stance line over the swing progress sigma in [0, 1].
+
+    The foot rises during the first `rise` of the swing and comes down during the last `rise`
+    (a sine bell for rise = 0.5; smaller values hold the apex, to clear block edges).
+    """
     sigma = np.clip(sigma, 0.0, 1.0)
-    return step_height * np.sin(np.pi * sigma)
+    if rise >= 0.5:
+        return step_height * np.sin(np.pi * sigma)
+    up = np.sin(0.5 * np.pi * np.clip(sigma / rise, 0.0, 1.0))
+    down = np.sin(0.5 * np.pi * np.clip((1.0 - sigma) / rise, 0.0, 1.0))
+    return step_height * np.minimum(up, down)
 
 
-def swing_progress_xy(sigma: np.ndarray) -> np.ndarray:
+def swing_progress_xy(sigma: np.ndarray, lift: float = _LIFT_FRACTION) -> np.ndarray:
     """Horizontal progress 0->1 of a swing foot from lift-off to touchdown."""
-    return _smoothstep5((np.asarray(sigma) - _LIFT_FRACTION) / (1.0 - 2.0 * _LIFT_FRACTION))
+    return _smoothstep5((np.asarray(sigma) - lift) / (1.0 - 2.0 * lift))
 
 
 def unicycle_displacement(v: float, w: float, tau: np.ndarray | float) -> np.ndarray:
@@ -67,8 +73,11 @@ class GaitState:
     command: np.ndarray  # (2,) rate-limited [v_forward m/s, w_yaw rad/s]
     feet_B: np.ndarray  # (6, 3) foot-sphere centre targets in the body frame, m
     liftoff_B: np.ndarray  # (6, 3) where each swing started, m
+    tilt: np.ndarray = field(default_factory=lambda: np.zeros(2))  # foot-height slopes dz/dx, dz/dy
+    yaw_ref: float = 0.0  # rad, heading the yaw-rate command has integrated to
+    yaw_ref_valid: bool = False  # yaw_ref has been set from a measured heading
 
-    SIZE = 4 + 18 + 18
+    SIZE = 4 + 18 + 18 + 4
 
     def to_vector(self) -> np.ndarray:
         return np.concatenate(
@@ -77,6 +86,8 @@ class GaitState:
                 self.command,
                 self.feet_B.reshape(-1),
                 self.liftoff_B.reshape(-1),
+                self.tilt,
+                [self.yaw_ref, float(self.yaw_ref_valid)],
             ]
         )
 
@@ -91,6 +102,9 @@ class GaitState:
             command=x[2:4].copy(),
             feet_B=x[4:22].reshape(6, 3).copy(),
             liftoff_B=x[22:40].reshape(6, 3).copy(),
+            tilt=x[40:42].copy(),
+            yaw_ref=float(x[42]),
+            yaw_ref_valid=bool(x[43] > 0.5),
         )
 
 
@@ -172,8 +186,16 @@ class TripodGait:
         v, w = command
         return ground_point_in_body(self.neutral_B[:, :2], v, w, -0.5 * self.stance_duration)
 
-    def step(self, state: GaitState, command, dt: float) -> GaitState:
-        """Advances the gait by dt under the (raw) velocity command."""
+    def step(
+        self, state: GaitState, command, dt: float, attitude: np.ndarray | None = None
+    ) -> GaitState:
+        """Advances the gait by dt under the (raw) velocity command.
+
+        attitude = measured body [roll, pitch, yaw] (rad, e.g. from the IMU) turns on the two
+        feedback loops of the driver (each off when its gain is 0): levelling, which tilts the
+        plane of the foot heights against the body's roll and pitch, and heading hold, which
+        closes the yaw-rate command on the measured heading. Without it the gait is open loop.
+        """
         p = self.params
         target = self.clip_command(command)
         cmd = state.command.copy()
@@ -200,26 +222,41 @@ class TripodGait:
         sigma = self.swing_sigma(phase_next)
         feet = state.feet_B.copy()
         liftoff = state.liftoff_B.copy()
+        tilt = state.tilt.copy()
+        yaw_ref, yaw_ref_valid = state.yaw_ref, state.yaw_ref_valid
         v, w = cmd
-        td = self.touchdown_xy(cmd)
-        z0 = self.stance_z
+        if attitude is not None:
+            roll, pitch, yaw = (float(a) for a in np.asarray(attitude).reshape(3))
+            # Levelling: nose down (pitch > 0) extends the front legs, left side up (roll > 0)
+            # shortens the left legs.
+            tilt += p.level_gain * dt * np.array([-pitch, roll])
+            tilt = np.clip(tilt, -p.max_level_slope, p.max_level_slope)
+            if p.heading_gain > 0:
+                if not (walking and yaw_ref_valid):
+                    yaw_ref, yaw_ref_valid = yaw, True
+                error = np.angle(np.exp(1j * (yaw_ref - yaw)))
+                w = float(np.clip(w + p.heading_gain * error, -p.max_yaw_rate, p.max_yaw_rate))
+                yaw_ref += cmd[1] * dt
+        td = self.touchdown_xy(np.array([v, w]))
+        z0 = self.stance_z + tilt[0] * self.neutral_B[:, 0] + tilt[1] * self.neutral_B[:, 1]
         # Stance feet stay on the ground: they move opposite to the body's twist.
         keep = was_stance & now_stance
         feet[keep, :2] = ground_point_in_body(feet[keep, :2], v, w, dt)
         down = ~was_stance & now_stance  # touchdown during this step
         feet[down, :2] = td[down]
-        feet[now_stance, 2] = z0
+        feet[now_stance, 2] = z0[now_stance]
         # Swing feet: lift, move to the foothold that is neutral at mid-stance, land.
         up = was_stance & ~now_stance
         liftoff[up] = feet[up]
         swing = ~now_stance
-        s_xy = swing_progress_xy(sigma[swing])[:, None]
+        s_xy = swing_progress_xy(sigma[swing], p.swing_lift_fraction)[:, None]
         feet[swing, :2] = liftoff[swing, :2] + (td[swing] - liftoff[swing, :2]) * s_xy
-        feet[swing, 2] = z0 + swing_height(sigma[swing], p.step_height)
+        rise = p.swing_rise_fraction
+        feet[swing, 2] = z0[swing] + swing_height(sigma[swing], p.step_height, rise)
         if at_boundary:
             err = np.max(np.linalg.norm(feet[:, :2] - self.neutral_B[:, :2], axis=1))
             walking = bool(err > p.stop_tolerance)
-        return GaitState(phase_next, walking, cmd, feet, liftoff)
+        return GaitState(phase_next, walking, cmd, feet, liftoff, tilt, yaw_ref, yaw_ref_valid)
 
     def joint_targets(self, state: GaitState) -> np.ndarray:
         """The 18 servo targets (joint_names order) for the state's foot targets.

@@ -7,6 +7,8 @@ input, where the AX-12A position servos (PdControllerGains) track it.
 """
 
 import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RollPitchYaw
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from hexdrake.locomotion.gait import GaitState, TripodGait
@@ -17,7 +19,9 @@ _NQ = 3 * len(LEG_NAMES)
 
 
 class GaitController(LeafSystem):
-    """Input `velocity_command` [v_forward m/s, w_yaw rad/s]; outputs `desired_state` (36,),
+    """Input `velocity_command` [v_forward m/s, w_yaw rad/s] and optional `body_quaternion`
+    [w, x, y, z] of R_WB (the IMU attitude; connected: levelling and heading hold, open: open
+    loop); outputs `desired_state` (36,),
     `foot_targets_B` (18,) foot-sphere centres in the body frame, `stance` (6,) 1 for legs on
     the ground by the gait's schedule, and `gait_phase` (1,)."""
 
@@ -33,6 +37,7 @@ class GaitController(LeafSystem):
         x0 = np.concatenate([s0.to_vector(), q0, np.zeros(_NQ)])
         self._xd = self.DeclareDiscreteState(BasicVector(x0))
         self._cmd = self.DeclareVectorInputPort("velocity_command", 2)
+        self._quat = self.DeclareVectorInputPort("body_quaternion", 4)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         deps = {self.xd_ticket()}
         self.DeclareVectorOutputPort(
@@ -59,7 +64,12 @@ class GaitController(LeafSystem):
         state = GaitState.from_vector(x[: self._n_gait])
         q_prev = x[self._n_gait : self._n_gait + _NQ]
         command = self._cmd.Eval(context)
-        new = self.gait.step(state, command, self.period)
+        attitude = None
+        if self._quat.HasValue(context):
+            w, x, y, z = self._quat.Eval(context)
+            rpy = RollPitchYaw(Quaternion(np.array([w, x, y, z]) / np.linalg.norm([w, x, y, z])))
+            attitude = rpy.vector()
+        new = self.gait.step(state, command, self.period, attitude)
         q = self.gait.joint_targets(new)
         v = (q - q_prev) / self.period  # velocity feed-forward of the servo targets
         discrete_state.get_mutable_vector(self._xd).set_value(

@@ -1,0 +1,83 @@
+"""Benchmark the dynamic walking simulation (no rendering): real-time factor, speed, drift and
+falls of the PhantomX tripod gait on flat ground and on 1-6 cm blocks, and turning in place.
+
+Prints a table; with --json the last line is one JSON object {"cases": [...]}.
+"""
+
+import argparse
+import json
+
+CASES = (  # name, scenario, [v m/s, w rad/s]
+    ("flat", "flat", (0.1, 0.0)),
+    ("turn", "flat", (0.0, 0.3)),
+    ("blocks", "blocks", (0.1, 0.0)),
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated s per case")
+    parser.add_argument(
+        "--seeds", type=int, default=1, help="blocks terrains to walk (seeds 0..N-1)"
+    )
+    parser.add_argument(
+        "--cases", default="flat,turn,blocks", help="comma-separated subset of flat,turn,blocks"
+    )
+    parser.add_argument("--json", action="store_true", help="end with one JSON line")
+
+
+def main(args: argparse.Namespace) -> int:
+    from hexdrake.diagrams.hexapod import simulate_walk
+    from hexdrake.scenarios import load_scenario
+
+    wanted = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = set(wanted) - {c[0] for c in CASES}
+    if unknown:
+        raise SystemExit(f"hexdrake bench walk: unknown cases {sorted(unknown)}")
+    rows = []
+    for name, scenario_name, cmd in CASES:
+        if name not in wanted:
+            continue
+        seeds = range(args.seeds) if scenario_name == "blocks" else [0]
+        for seed in seeds:
+            scenario = load_scenario(scenario_name)
+            scenario.terrain.seed = seed
+            scenario.simulation.realtime_rate = 0.0
+            m, _ = simulate_walk(scenario, list(cmd), args.duration)
+            rows.append(
+                {
+                    "case": name,
+                    "seed": seed,
+                    "vx_cmd": cmd[0],
+                    "wz_cmd": cmd[1],
+                    **{
+                        k: m[k]
+                        for k in (
+                            "sim_time_s",
+                            "wall_time_s",
+                            "real_time_factor",
+                            "mean_speed_mps",
+                            "lateral_drift_m",
+                            "distance_m",
+                            "yaw_rate_radps",
+                            "max_tilt_deg",
+                            "min_body_clearance_m",
+                            "fell",
+                        )
+                    },
+                }
+            )
+    header = (
+        f"{'case':<7} {'seed':>4} {'sim s':>6} {'wall s':>7} {'RTF':>5} {'speed':>6} "
+        f"{'drift':>7} {'yaw/s':>6} {'tilt':>5} {'clear':>6} fell"
+    )
+    print(header)
+    for r in rows:
+        print(
+            f"{r['case']:<7} {r['seed']:>4} {r['sim_time_s']:>6.1f} {r['wall_time_s']:>7.2f} "
+            f"{r['real_time_factor']:>5.2f} {r['mean_speed_mps']:>6.3f} "
+            f"{r['lateral_drift_m']:>7.3f} {r['yaw_rate_radps']:>6.3f} {r['max_tilt_deg']:>5.1f} "
+            f"{r['min_body_clearance_m']:>6.3f} {r['fell']}"
+        )
+    if args.json:
+        print(json.dumps({"cases": rows}))
+    return 0

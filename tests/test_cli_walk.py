@@ -1,0 +1,77 @@
+import json
+
+import pytest
+
+from hexdrake.cli import main
+
+WALK_KEYS = {
+    "sim_time_s",
+    "wall_time_s",
+    "real_time_factor",
+    "distance_m",
+    "path_length_m",
+    "mean_speed_mps",
+    "yaw_change_rad",
+    "fell",
+    "min_body_clearance_m",
+}
+
+
+def _last_json(capsys):
+    out = capsys.readouterr().out.strip().splitlines()
+    return json.loads(out[-1])
+
+
+def test_walk_json(capsys):
+    rc = main(["walk", "--duration", "1.0", "--vx", "0.1", "--json"])
+    assert rc == 0
+    result = _last_json(capsys)
+    assert WALK_KEYS <= set(result)
+    assert result["sim_time_s"] == pytest.approx(1.0)
+    assert result["fell"] is False
+    assert result["terrain"] == "flat"
+
+
+def test_walk_terrain_seed_and_record(capsys, tmp_path):
+    html = tmp_path / "walk.html"
+    rc = main(
+        [
+            "walk",
+            "--terrain",
+            "blocks",
+            "--seed",
+            "3",
+            "--duration",
+            "0.5",
+            "--record",
+            str(html),
+            "--json",
+        ]
+    )
+    assert rc == 0
+    result = _last_json(capsys)
+    assert result["terrain"] == "blocks" and result["seed"] == 3
+    text = html.read_text()
+    assert text.startswith("<!DOCTYPE html>") or "<html" in text[:200].lower()
+    assert len(text) > 10_000
+
+
+def test_walk_bad_scenario(capsys):
+    assert main(["walk", "--scenario", "no_such_scenario", "--duration", "0.1"]) == 2
+    assert "no scenario named" in capsys.readouterr().err
+
+
+@pytest.mark.needs_graphviz
+def test_diagram_svg(tmp_path, capsys):
+    out = tmp_path / "diagram.svg"
+    assert main(["diagram", "--out", str(out)]) == 0
+    svg = out.read_text()
+    assert "<svg" in svg and "gait_controller" in svg
+
+
+def test_bench_walk_json(capsys):
+    rc = main(["bench", "walk", "--duration", "0.5", "--cases", "flat", "--json"])
+    assert rc == 0
+    result = _last_json(capsys)
+    (case,) = result["cases"]
+    assert case["case"] == "flat" and case["real_time_factor"] > 0
