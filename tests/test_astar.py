@@ -7,7 +7,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from hexdrake.mapping.layers import CellClass, DenseLayers
 from hexdrake.planning import PlannerParams, plan_path
-from hexdrake.planning.astar import enterable_codes, path_cost
+from hexdrake.planning.astar import GridPlanner, enterable_codes, path_cost
 
 RES = 0.1
 T, U, G, F, N = (
@@ -79,8 +79,16 @@ def test_astar_cost_equals_brute_force_dijkstra(seed):
     ref = brute_force_costs(layers, (0, 0))
     codes = enterable_codes(cls, (0, 0))
     goals = np.argwhere(codes != 0)
-    for goal in goals[rng.choice(len(goals), size=min(10, len(goals)), replace=False)]:
-        r = plan_path(layers, centre(layers, (0, 0)), centre(layers, goal), max_expansions=10**6)
+    planner = GridPlanner(layers)  # one planner for many queries: buffers are reused
+    for n, goal in enumerate(
+        goals[rng.choice(len(goals), size=min(10, len(goals)), replace=False)]
+    ):
+        if n % 2:
+            r = planner.plan(centre(layers, (0, 0)), centre(layers, goal), max_expansions=10**6)
+        else:
+            r = plan_path(
+                layers, centre(layers, (0, 0)), centre(layers, goal), max_expansions=10**6
+            )
         if np.isfinite(ref[tuple(goal)]):
             assert r.reason == "", (goal, r.reason)
             assert r.cost == pytest.approx(ref[tuple(goal)], rel=1e-9, abs=1e-12)
@@ -179,3 +187,16 @@ def test_world_origin_offset():
     layers = make_layers(np.full((5, 5), T), origin=(-2.0, 3.0))
     r = plan_path(layers, (-1.95, 3.05), (-1.55, 3.05))
     np.testing.assert_allclose(r.path[[0, -1]], [[-1.95, 3.05], [-1.55, 3.05]])
+
+
+def test_grid_planner_query_ids_wrap_around():
+    cls = np.full((8, 8), T)
+    cls[4, 1:] = U
+    layers = make_layers(cls)
+    planner = GridPlanner(layers)
+    s, g = centre(layers, (0, 7)), centre(layers, (7, 7))
+    first = planner.plan(s, g)
+    planner._qid = np.iinfo(np.int32).max - 1
+    for _ in range(3):  # the stamps are reset when the query id would overflow
+        r = planner.plan(s, g)
+        assert r.cost == pytest.approx(first.cost) and r.expansions == first.expansions

@@ -2,7 +2,7 @@
 with a blacklist, the exploration policy and the path-following P-laws. Pure numpy/scipy/numba;
 imports no pydrake."""
 
-from hexdrake.planning.astar import PlanResult, path_cost, plan_path, warmup
+from hexdrake.planning.astar import GridPlanner, PlanResult, path_cost, plan_path, warmup
 from hexdrake.planning.exploration import ExplorationMode, ExplorationState, Explorer
 from hexdrake.planning.follower import PathFollower, follow_step, p_law, wrap_angle
 from hexdrake.planning.goals import Blacklist, BlacklistEntry, GoalChoice, select_goal
@@ -17,6 +17,7 @@ __all__ = [
     "Explorer",
     "FollowerParams",
     "GoalChoice",
+    "GridPlanner",
     "PathFollower",
     "PlanResult",
     "PlannerParams",

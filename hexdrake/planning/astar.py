@@ -101,45 +101,39 @@ def _heap_pop(heap, size):
 
 
 @numba.njit(cache=True, nogil=True)
-def _astar_kernel(codes, cost, si, sj, gi, gj, res, max_expansions, kappa):
-    """Returns (status, expansions, total cost, path cell indices (K, 2) from start to goal).
+def _astar_kernel(
+    cst, w, start, goal, res, max_expansions, kappa, g, parent, seen, closed, qid, heap
+):
+    """A* on a padded flat grid; returns (status, expansions, total cost, path cells (K, 2)).
 
-    kappa >= 1 scales the Euclidean heuristic (admissible when every step costs at least kappa
-    times its length). status 0 found, 1 open list exhausted, 2 expansion limit reached. The
-    grid is copied into a flat array with a blocked one-cell border, so the inner loop needs no
-    bounds checks.
+    cst[v] is the distance cost of entering v (>= 0), -(cost + 1) for an UNKNOWN cell that may
+    be entered from another UNKNOWN cell only, or inf when v cannot be entered; the one-cell
+    border is inf, so the inner loop needs no bounds checks. g and parent are valid where
+    seen == qid and a node is closed where closed == qid, so buffers are reused across queries
+    without clearing. kappa >= 1 scales the Euclidean heuristic (admissible when every step
+    costs at least kappa times its length). status 0 found, 1 open list exhausted, 2 expansion
+    limit reached.
     """
-    n_i, n_j = codes.shape
-    w = n_j + 2
-    n = (n_i + 2) * w
-    code = np.zeros(n, dtype=np.uint8)
-    cst = np.zeros(n)
-    for i in range(n_i):
-        for j in range(n_j):
-            code[(i + 1) * w + j + 1] = codes[i, j]
-            cst[(i + 1) * w + j + 1] = cost[i, j]
-    g = np.full(n, np.inf)
-    parent = np.full(n, -1, dtype=np.int32)
-    closed = np.zeros(n, dtype=np.uint8)
-    # Each cell is pushed at most once per improving neighbour: 8 n + 1 bounds the heap.
-    cap = 8 * n_i * n_j + 1
-    heap = np.empty((cap, 2))  # rows (f, node); node ids are exact in float64
     offsets = np.array([-w - 1, -w, -w + 1, -1, 1, w - 1, w, w + 1])
+    di = np.array([-1, -1, -1, 0, 0, 1, 1, 1])
+    dj = np.array([-1, 0, 1, -1, 1, -1, 0, 1])
     step = np.empty(8)
     for k in range(8):
-        step[k] = res * (1.4142135623730951 if k in (0, 2, 5, 7) else 1.0)
-
-    start = (si + 1) * w + sj + 1
-    goal = (gi + 1) * w + gj + 1
-    goal_i = gi + 1
-    goal_j = gj + 1
+        step[k] = res * (1.4142135623730951 if di[k] != 0 and dj[k] != 0 else 1.0)
+    hres = kappa * res
+    gi = goal // w
+    gj = goal - gi * w
+    si = start // w
+    sj = start - si * w
     g[start] = 0.0
-    size = _heap_push(heap, 0, kappa * res * np.hypot(si - gi, sj - gj), start)
+    parent[start] = -1
+    seen[start] = qid
+    size = _heap_push(heap, 0, hres * np.hypot(si - gi, sj - gj), start)
     expansions = 0
     status = 1
     while size > 0:
         u, size = _heap_pop(heap, size)
-        if closed[u]:
+        if closed[u] == qid:
             continue
         if u == goal:
             status = 0
@@ -147,23 +141,32 @@ def _astar_kernel(codes, cost, si, sj, gi, gj, res, max_expansions, kappa):
         if expansions >= max_expansions:
             status = 2
             break
-        closed[u] = 1
+        closed[u] = qid
         expansions += 1
-        from_unknown = code[u] == 2
+        from_unknown = cst[u] < 0.0
         gu = g[u]
+        ui = u // w
+        ri = ui - gi
+        rj = u - ui * w - gj
         for k in range(8):
             v = u + offsets[k]
-            c = code[v]
-            if c == 0 or closed[v] or (c == 2 and not from_unknown):
+            c = cst[v]
+            if c < 0.0:
+                if not from_unknown:
+                    continue
+                c = -c - 1.0
+            gv = gu + step[k] + c  # inf for a cell that cannot be entered
+            if seen[v] != qid:
+                if gv == np.inf:
+                    continue
+                seen[v] = qid
+            elif gv >= g[v] or closed[v] == qid:
                 continue
-            gv = gu + step[k] + cst[v]
-            if gv < g[v]:
-                g[v] = gv
-                parent[v] = u
-                vi = v // w
-                vj = v - vi * w
-                h = kappa * res * np.sqrt((vi - goal_i) ** 2 + (vj - goal_j) ** 2)
-                size = _heap_push(heap, size, gv + h, v)
+            g[v] = gv
+            parent[v] = u
+            a = ri + di[k]
+            b = rj + dj[k]
+            size = _heap_push(heap, size, gv + hres * np.sqrt(a * a + b * b), v)
     if status != 0:
         return status, expansions, np.inf, np.empty((0, 2), dtype=np.int64)
     count = 1
@@ -178,6 +181,116 @@ def _astar_kernel(codes, cost, si, sj, gi, gj, res, max_expansions, kappa):
         cells[k, 1] = v % w - 1
         v = parent[v]
     return status, expansions, g[goal], cells
+
+
+class GridPlanner:
+    """A* queries on one map: the padded grid and the search buffers are built once and reused
+    (select_goal runs several searches from one start). plan_path is GridPlanner(...).plan."""
+
+    def __init__(self, layers: DenseLayers, params: PlannerParams | None = None):
+        _check_layers(layers)
+        self.layers = layers
+        self.params = params or PlannerParams()
+        n_i, n_j = layers.shape
+        self._w = n_j + 2
+        n = (n_i + 2) * self._w
+        self._g = np.empty(n)
+        self._parent = np.empty(n, dtype=np.int32)
+        self._seen = np.zeros(n, dtype=np.int32)
+        self._closed = np.zeros(n, dtype=np.int32)
+        # Each cell is pushed at most once per improving neighbour: 8 n + 1 bounds the heap.
+        self._heap = np.empty((8 * n_i * n_j + 1, 2))  # rows (f, node); exact in float64
+        self._qid = 0
+        self._grids: dict[bool, tuple[np.ndarray, np.ndarray, float]] = {}
+
+    def _grid(self, start_ij) -> tuple[np.ndarray, np.ndarray, float]:
+        """(codes, padded flat cst, kappa) for a search from start_ij (two regimes: the robot
+        on known ground, or on unknown ground)."""
+        cls = self.layers.cell_class
+        regime = bool(cls[start_ij[0], start_ij[1]] == CellClass.UNKNOWN)
+        if regime not in self._grids:
+            codes = enterable_codes(cls, start_ij)
+            cost = np.asarray(self.layers.cost, dtype=np.float64)
+            enter = codes != BLOCKED
+            bad = enter & ~(np.isfinite(cost) & (cost >= 0.0))
+            if np.any(bad):
+                i, j = np.argwhere(bad)[0]
+                raise ValueError(
+                    f"layers.cost must be finite and >= 0 on enterable cells; cell ({i}, {j}) "
+                    f"has {cost[i, j]}"
+                )
+            cst = np.full((cls.shape[0] + 2, cls.shape[1] + 2), np.inf)
+            inner = np.where(codes == KNOWN, cost, np.inf)
+            if regime:
+                inner = np.where(codes == UNKNOWN_OK, -cost - 1.0, inner)
+            cst[1:-1, 1:-1] = inner
+            res = float(self.layers.resolution)
+            # Every step costs at least its length plus the least distance cost c_min of the
+            # cells that can be entered, i.e. at least kappa = 1 + c_min / (res sqrt 2) times its
+            # length (the diagonal is the worst case): kappa * Euclidean distance is still
+            # admissible and consistent, and stronger where no cell is far from a wall.
+            c_min = float(cost[enter].min()) if np.any(enter) else 0.0
+            self._grids[regime] = (codes, cst.reshape(-1), 1.0 + c_min / (res * _SQRT2))
+        return self._grids[regime]
+
+    def codes(self, start_W) -> np.ndarray:
+        """The enterable codes (BLOCKED / KNOWN / UNKNOWN_OK) of a search from start_W."""
+        return self._grid(self.layers.world_to_index(_check_point("start_W", start_W)))[0]
+
+    def plan(
+        self, start_W, goal_W, *, smooth: bool = True, max_expansions: int | None = None
+    ) -> PlanResult:
+        """Optimal A* path from the cell of start_W to the cell of goal_W (world metres)."""
+        from hexdrake.planning.smoothing import smooth_path  # local: smoothing imports us
+
+        layers, params = self.layers, self.params
+        s = layers.world_to_index(_check_point("start_W", start_W))
+        t = layers.world_to_index(_check_point("goal_W", goal_W))
+        fail = PlanResult(None, None, float("inf"), 0, "")
+        if not layers.contains_index(s):
+            fail.reason = "start outside map"
+            return fail
+        if not layers.contains_index(t):
+            fail.reason = "goal outside map"
+            return fail
+        if layers.cell_class[s[0], s[1]] in (CellClass.UNTRAVERSABLE, CellClass.GROWN):
+            fail.reason = "start blocked"
+            return fail
+        codes, cst, kappa = self._grid(s)
+        if codes[t[0], t[1]] == BLOCKED:
+            fail.reason = "goal blocked"
+            return fail
+        limit = params.max_expansions if max_expansions is None else max_expansions
+        self._qid += 1
+        if self._qid >= np.iinfo(np.int32).max:
+            self._seen[:] = 0
+            self._closed[:] = 0
+            self._qid = 1
+        w = self._w
+        status, expansions, total, cells = _astar_kernel(
+            cst,
+            w,
+            int((s[0] + 1) * w + s[1] + 1),
+            int((t[0] + 1) * w + t[1] + 1),
+            float(layers.resolution),
+            int(limit),
+            kappa,
+            self._g,
+            self._parent,
+            self._seen,
+            self._closed,
+            self._qid,
+            self._heap,
+        )
+        if status != 0:
+            return PlanResult(None, None, float("inf"), int(expansions), _STATUS_REASON[status])
+        path = layers.index_to_world(cells)
+        result = PlanResult(path, path.copy(), float(total), int(expansions), "", cells, 1)
+        if smooth:
+            result.smoothed, result.window = smooth_path(
+                layers, path, params.smoothing_window, codes=codes
+            )
+        return result
 
 
 def path_cost(cells: np.ndarray, cost: np.ndarray, resolution: float) -> float:
@@ -215,63 +328,19 @@ def plan_path(
 ) -> PlanResult:
     """Optimal A* path from the cell of start_W to the cell of goal_W (world metres).
 
-    max_expansions overrides params.max_expansions (a_max) when given.
+    max_expansions overrides params.max_expansions (a_max) when given. For several queries on
+    one map, build a GridPlanner once and call its plan method.
     """
-    from hexdrake.planning.smoothing import smooth_path  # local: smoothing imports this module
-
-    params = params or PlannerParams()
-    _check_layers(layers)
-    p_start = _check_point("start_W", start_W)
-    p_goal = _check_point("goal_W", goal_W)
-    s = layers.world_to_index(p_start)
-    t = layers.world_to_index(p_goal)
-    fail = PlanResult(None, None, float("inf"), 0, "")
-    if not layers.contains_index(s):
-        fail.reason = "start outside map"
-        return fail
-    if not layers.contains_index(t):
-        fail.reason = "goal outside map"
-        return fail
-    cls = layers.cell_class
-    if cls[s[0], s[1]] in (CellClass.UNTRAVERSABLE, CellClass.GROWN):
-        fail.reason = "start blocked"
-        return fail
-    codes = enterable_codes(cls, s)
-    if codes[t[0], t[1]] == BLOCKED:
-        fail.reason = "goal blocked"
-        return fail
-    cost = np.ascontiguousarray(layers.cost, dtype=np.float64)
-    bad = (codes != BLOCKED) & ~(np.isfinite(cost) & (cost >= 0.0))
-    if np.any(bad):
-        i, j = np.argwhere(bad)[0]
-        raise ValueError(
-            f"layers.cost must be finite and >= 0 on enterable cells; cell ({i}, {j}) "
-            f"has {cost[i, j]}"
-        )
-    limit = params.max_expansions if max_expansions is None else max_expansions
-    res = float(layers.resolution)
-    # Every step costs at least its length plus the least distance cost c_min of the cells
-    # that can be entered, i.e. at least kappa = 1 + c_min / (res sqrt 2) times its length
-    # (the diagonal is the worst case): kappa * Euclidean distance is still admissible and
-    # consistent, and much stronger in narrow corridors where no cell is far from a wall.
-    kappa = 1.0 + float(cost[codes != BLOCKED].min()) / (res * _SQRT2)
-    status, expansions, total, cells = _astar_kernel(
-        codes, cost, int(s[0]), int(s[1]), int(t[0]), int(t[1]), res, limit, kappa
+    return GridPlanner(layers, params).plan(
+        start_W, goal_W, smooth=smooth, max_expansions=max_expansions
     )
-    if status != 0:
-        return PlanResult(None, None, float("inf"), int(expansions), _STATUS_REASON[status])
-    path = layers.index_to_world(cells)
-    result = PlanResult(path, path.copy(), float(total), int(expansions), "", cells, 1)
-    if smooth:
-        result.smoothed, result.window = smooth_path(
-            layers, path, params.smoothing_window, codes=codes
-        )
-    return result
 
 
 def warmup() -> float:
     """Compile (or load from numba's on-disk cache) the A* kernel; returns the seconds taken."""
     t0 = time.perf_counter()
-    codes = np.ones((3, 3), dtype=np.uint8)
-    _astar_kernel(codes, np.zeros((3, 3)), 0, 0, 2, 2, 0.1, 100, 1.0)
+    z = np.zeros((3, 3))
+    GridPlanner(DenseLayers(z, z, np.ones((3, 3), np.uint8), z, np.zeros(2), 0.1)).plan(
+        (0.05, 0.05), (0.25, 0.25), smooth=False
+    )
     return time.perf_counter() - t0

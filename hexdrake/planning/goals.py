@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hexdrake.mapping.layers import DenseLayers
-from hexdrake.planning.astar import PlanResult, plan_path
+from hexdrake.planning.astar import GridPlanner, PlanResult
 from hexdrake.planning.params import PlannerParams
 
 
@@ -116,12 +116,13 @@ def select_goal(
             raise ValueError(f"exclude must have one flag per waypoint ({wps.shape[0]})")
         order = order[~exclude[order]]
     failed: list[tuple[np.ndarray, str]] = []
+    planner = GridPlanner(layers, params)  # one padded grid and buffers for all candidates
     best: GoalChoice | None = None
     reachable = 0
     for attempt, k in enumerate(order):
         if reachable >= params.n_candidates or attempt >= params.max_goal_attempts:
             break
-        r = plan_path(layers, p, wps[k], params)
+        r = planner.plan(p, wps[k])
         if r.reason.startswith("start"):  # the robot's cell, not the waypoint, is at fault
             break
         if not r.ok:
