@@ -5,6 +5,15 @@ from dataclasses import dataclass, field
 
 
 @dataclass
+class MeshParams:
+    """Mesh export (hexdrake/terrain/mesh.py): collision tiles and the render textures."""
+
+    tile_size: float = 2.0  # m, side of one collision mesh tile
+    texture_px: int = 1024  # texels per side of each surface texture
+    texture_period: float = 4.096  # m covered by one texture image (4 mm per texel)
+
+
+@dataclass
 class BlocksParams:
     """The lab trail of thesis 5.4 (Fig. 30b): irregular wooden blocks on a flat floor."""
 
@@ -76,7 +85,7 @@ class TunnelParams:
     drifts: int = 2  # side branches
     roughness: float = 0.012  # m, standard deviation of the rough floor
     roughness_size: float = 0.3  # m, correlation length of the floor roughness
-    quantum: float = 0.005  # m, floor heights are rounded to this step (fewer mesh triangles)
+    quantum: float = 0.01  # m, floor heights are rounded to this step (fewer mesh triangles)
     rubble_per_m2: float = 0.04  # rocks on the floor
     rubble_size: list[float] = field(default_factory=lambda: [0.1, 0.35])  # m
 
@@ -96,11 +105,8 @@ class TerrainConfig:
     border_wall: float = 0.15  # m, thickness of the border wall (corridor/chimney/yard/tunnel)
     height_quantum: float = 0.0  # m, round generated heights to this step (0 = exact); merges
     # flat regions of smooth terrains into fewer mesh triangles
-    # Mesh export (hexdrake/terrain/mesh.py) and contact (hexdrake/diagrams/terrain.py).
-    tile_size: float = 2.0  # m, side of one mesh tile
-    texture_px: int = 1024  # texels per side of each surface texture
-    texture_period: float = 4.096  # m covered by one texture image (4 mm per texel)
     friction: float = 0.8  # Coulomb friction of the terrain (static = dynamic)
+    mesh: MeshParams = field(default_factory=MeshParams)
     blocks: BlocksParams = field(default_factory=BlocksParams)
     corridor: CorridorParams = field(default_factory=CorridorParams)
     chimney: ChimneyParams = field(default_factory=ChimneyParams)

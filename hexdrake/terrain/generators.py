@@ -24,7 +24,9 @@ def make_terrain(config: TerrainConfig, base_dir: str = "") -> Heightfield:
         p = Path(config.heightfield)
         if not p.is_absolute():
             p = Path(base_dir or ".") / p
-        return Heightfield.from_npy(p, config.resolution, config.origin, config.file_surface)
+        hf = Heightfield.from_npy(p, config.resolution, config.origin, config.file_surface)
+        hf.mesh_params = config.mesh
+        return hf
     kind = config.kind.strip().lower()
     if kind not in KINDS:
         raise ValueError(
@@ -48,7 +50,7 @@ def make_terrain(config: TerrainConfig, base_dir: str = "") -> Heightfield:
     x0, y0 = float(config.origin[0]), float(config.origin[1])
     start_hint = (x0 + float(start[0]), y0 + float(start[1]), float(start[2]))
     return Heightfield(
-        heights, config.resolution, config.origin, surface.astype(np.uint8), start_hint
+        heights, config.resolution, config.origin, surface.astype(np.uint8), start_hint, config.mesh
     )
 
 

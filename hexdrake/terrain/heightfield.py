@@ -42,6 +42,8 @@ class Heightfield:
     surface: np.ndarray | None = None  # (I, J) uint8 Surface values; None -> all FLOOR
     # World (x, y, yaw) of a start pose the generator keeps on free, level ground, or None.
     start_hint: tuple[float, float, float] | None = None
+    # Mesh export parameters (hexdrake.terrain.config.MeshParams) from the scenario, or None.
+    mesh_params: object | None = None
 
     def __post_init__(self):
         h = np.asarray(self.heights)

@@ -19,17 +19,13 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from hexdrake.terrain.config import MeshParams
 from hexdrake.terrain.heightfield import Heightfield, Surface
+
+__all__ = ["MeshParams", "TriMesh", "TerrainMeshFiles", "export_terrain", "tile_mesh"]
 
 MESH_VERSION = 4  # bump when the file layout or geometry changes (invalidates caches)
 SKIRT_DEPTH = 0.1  # m, how far the outer border face drops below the lowest sample
-
-
-@dataclass
-class MeshParams:
-    tile_size: float = 2.0  # m, side of one tile
-    texture_px: int = 1024  # texels per side of a texture image
-    texture_period: float = 4.096  # m covered by one texture image
 
 
 @dataclass
@@ -341,10 +337,11 @@ def tile_ranges(hf: Heightfield, tile_size: float):
 def export_terrain(
     hf: Heightfield, cache_dir: str | Path | None = None, params: MeshParams | None = None
 ) -> TerrainMeshFiles:
-    """Writes (or reuses) the tile meshes and textures of `hf` under cache_dir/<content hash>/."""
+    """Writes (or reuses) the tile meshes and textures of `hf` under cache_dir/<content hash>/.
+    Without params, the heightfield's own `mesh_params` (set by make_terrain) or the defaults."""
     from hexdrake.terrain.textures import texture_png
 
-    params = params or MeshParams()
+    params = params or hf.mesh_params or MeshParams()
     n_tile = max(1, int(round(params.tile_size / hf.resolution)))
     if n_tile * hf.resolution > params.texture_period + 1e-9:
         raise ValueError(
