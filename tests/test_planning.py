@@ -97,6 +97,8 @@ def test_select_goal_prefers_lower_path_cost_over_nearer_point():
     wps = np.array([inside, far_open])
     choice = select_goal(layers, robot, wps, PlannerParams())
     assert choice.index == 1 and np.allclose(choice.goal, far_open)
+    assert choice.path is choice.result.smoothed and choice.result.window >= 1
+    np.testing.assert_allclose(choice.path[[0, -1]], choice.result.path[[0, -1]])
     r_inside = plan_path(layers, robot, inside)
     assert r_inside.cost > choice.cost
     # With a nearer open waypoint, the nearest wins.

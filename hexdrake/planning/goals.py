@@ -12,6 +12,7 @@ import numpy as np
 from hexdrake.mapping.layers import DenseLayers
 from hexdrake.planning.astar import GridPlanner, PlanResult
 from hexdrake.planning.params import PlannerParams
+from hexdrake.planning.smoothing import smooth_path
 
 
 @dataclass
@@ -116,13 +117,15 @@ def select_goal(
             raise ValueError(f"exclude must have one flag per waypoint ({wps.shape[0]})")
         order = order[~exclude[order]]
     failed: list[tuple[np.ndarray, str]] = []
+    if len(order) == 0:
+        return None
     planner = GridPlanner(layers, params)  # one padded grid and buffers for all candidates
     best: GoalChoice | None = None
     reachable = 0
     for attempt, k in enumerate(order):
         if reachable >= params.n_candidates or attempt >= params.max_goal_attempts:
             break
-        r = planner.plan(p, wps[k])
+        r = planner.plan(p, wps[k], smooth=False)  # only the winner is smoothed
         if r.reason.startswith("start"):  # the robot's cell, not the waypoint, is at fault
             break
         if not r.ok:
@@ -135,4 +138,9 @@ def select_goal(
         failures.extend(failed)
     if best is not None:
         best.failures = failed
+        r = best.result
+        r.smoothed, r.window = smooth_path(
+            layers, r.path, params.smoothing_window, codes=planner.codes(p)
+        )
+        best.path = r.smoothed
     return best
