@@ -1,0 +1,17 @@
+# Indoor corridors with obstacles against the walls (thesis 5.5.1, Table 7): the RGB-D range is
+# cut to 2.5 m so one view never sees both walls.
+name: corridor
+terrain:
+  kind: corridor
+  size: [24.0, 9.0]
+  seed: 0
+  corridor:
+    width: 2.0
+    pitch: 3.0
+robot:
+  start: [3.0, 3.0, 0.0]
+mapping:
+  resolution: 0.075
+  max_step: 0.08
+  sensor_range: 2.5
+time_limit_s: 3600

@@ -1,0 +1,13 @@
+# Uneven grass with a wooden structure (thesis 5.5.3, Table 7): g_max 120 mm on grass.
+name: yard
+terrain:
+  kind: yard
+  size: [12.0, 10.0]
+  seed: 0
+robot:
+  start: [1.0, 1.0, 0.0]
+mapping:
+  resolution: 0.075
+  max_step: 0.12
+  sensor_range: 3.0
+time_limit_s: 3600
