@@ -77,8 +77,9 @@ def benchmark(
     cache_dir=None,
 ) -> list[dict]:
     """Per terrain kind: generation and mesh export time (cold and cached), triangle counts, the
-    real-time factor of a 2.75 kg body standing on six compliant-hydroelastic sphere feet (the
-    contact cost the walking simulation pays, without the robot), and one 424 x 240 depth render."""
+    real-time factor of a 2.75 kg body dropped onto six compliant-hydroelastic sphere feet at the
+    start hint (1 m ahead on blocks; the contact cost the walking simulation pays, without the robot), and one 424 x 240 depth render.
+    The six textures are generated first (textures_s, once per machine in normal use)."""
     import tempfile
     import time
 
@@ -104,17 +105,23 @@ def benchmark(
 
     from hexdrake.terrain.config import TerrainConfig
     from hexdrake.terrain.generators import make_terrain
+    from hexdrake.terrain.heightfield import Surface
+    from hexdrake.terrain.textures import texture_png
 
     rows = []
     cache = Path(cache_dir) if cache_dir else Path(tempfile.mkdtemp(prefix="hexdrake-bench-"))
+    t0 = time.perf_counter()
+    for surface in Surface:  # generated once per machine (cached), kept out of the export times
+        texture_png(surface, TerrainConfig().mesh.texture_px, cache / "textures")
+    textures_s = time.perf_counter() - t0
     for kind in kinds:
         cfg = TerrainConfig(kind=kind, size=[size, size], seed=0)
         t0 = time.perf_counter()
         hf = make_terrain(cfg)
         t1 = time.perf_counter()
-        files = export_terrain(hf, cache / "cold" / kind)
+        files = export_terrain(hf, cache)
         t2 = time.perf_counter()
-        export_terrain(hf, cache / "cold" / kind)
+        export_terrain(hf, cache)
         t3 = time.perf_counter()
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(
@@ -125,17 +132,18 @@ def benchmark(
             ),
             builder,
         )
-        add_terrain(plant, hf, cache_dir=cache / "cold" / kind)
+        add_terrain(plant, hf, cache_dir=cache)
         body = plant.AddRigidBody("body", SpatialInertia.SolidBoxWithMass(2.75, 0.18, 0.1, 0.05))
         feet = [(sx * 0.2, sy * 0.15) for sx in (-1, 0, 1) for sy in (-1, 1)]
         for k, (fx, fy) in enumerate(feet):
             props = ProximityProperties()
-            AddCompliantHydroelasticProperties(0.01, 5e6, props)
+            # Like the robot's feet (models/make_hexapod.py): r 1 cm, hint 1.5 cm, 2 MPa.
+            AddCompliantHydroelasticProperties(0.015, 2e6, props)
             AddContactMaterial(
-                dissipation=5.0, friction=CoulombFriction(0.8, 0.8), properties=props
+                dissipation=2.0, friction=CoulombFriction(0.8, 0.8), properties=props
             )
             plant.RegisterCollisionGeometry(
-                body, RigidTransform([fx, fy, -0.1]), Sphere(0.02), f"foot{k}", props
+                body, RigidTransform([fx, fy, -0.1]), Sphere(0.01), f"foot{k}", props
             )
         plant.Finalize()
         scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
@@ -143,6 +151,8 @@ def benchmark(
             "vtk", CameraInfo(424, 240, np.deg2rad(58)), ClippingRange(0.1, 10), RigidTransform()
         )
         x, y, yaw = hf.start_hint
+        if kind == "blocks":  # off the flat clearing, onto the blocks
+            x += 1.0
         X_WC = RigidTransform(RollPitchYaw(-np.pi / 2 - 0.5, 0, yaw - np.pi / 2), [x, y, 0.35])
         cam = builder.AddSystem(
             RgbdSensor(
@@ -154,7 +164,7 @@ def benchmark(
         sim = Simulator(diagram)
         ctx = sim.get_mutable_context()
         pc = plant.GetMyMutableContextFromRoot(ctx)
-        plant.SetFreeBodyPose(pc, body, RigidTransform([x, y, hf.height_at(x, y) + 0.2]))
+        plant.SetFreeBodyPose(pc, body, RigidTransform([x, y, hf.height_at(x, y) + 0.15]))
         sim.Initialize()
         t4 = time.perf_counter()
         sim.AdvanceTo(sim_time)
@@ -178,6 +188,7 @@ def benchmark(
                 "triangles_visual": files.triangles_visual,
                 "six_feet_rtf": round(sim_time / (t5 - t4), 2),
                 "depth_render_ms": round(1000 * (t7 - t6), 1),
+                "textures_s": round(textures_s, 2),
             }
         )
     return rows
