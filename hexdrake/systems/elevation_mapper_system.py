@@ -46,6 +46,7 @@ class ElevationMapperSystem(LeafSystem):
         self._snapshot_index = self.DeclareAbstractState(AbstractValue.Make(_empty_snapshot()))
         self.DeclareStateOutputPort("map", self._snapshot_index)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # update now (tests, tools)
 
     def reset(self) -> None:
         self.map = ElevationMap(self.params)
