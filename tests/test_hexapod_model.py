@@ -11,6 +11,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from hexdrake.locomotion.geometry import LEG_NAMES, PHANTOMX, joint_names
 from hexdrake.locomotion.kinematics import body_fk
+from hexdrake.locomotion.params import GaitParams
 
 ROOT = Path(__file__).resolve().parent.parent
 SDF = ROOT / "models" / "hexapod.sdf"
@@ -79,7 +80,7 @@ def test_sensor_frames(robot):
     np.testing.assert_allclose(x_C, [0, -1, 0], atol=1e-9)  # +x_C is the robot's right
     # The lower edge of the 58 deg vertical view meets flat ground ~0.3 m ahead of the body.
     pitch = -np.arcsin(z_C[2])
-    h = 0.10 + X_BC.translation()[2]
+    h = GaitParams().stance_height + X_BC.translation()[2]
     reach = X_BC.translation()[0] + h / np.tan(pitch + np.deg2rad(29.0))
     assert reach == pytest.approx(0.30, abs=0.01)
     X_BT = plant.GetFrameByName("tracking_optical", model).CalcPose(ctx, body.body_frame())

@@ -6,6 +6,8 @@ conventions (leg frame L, q = 0 stretched, elevation angles positive up, knee-up
 All functions are vectorised over leading axes.
 """
 
+from functools import lru_cache
+
 import numpy as np
 
 from hexdrake.locomotion.geometry import LEG_NAMES, PHANTOMX, HexapodGeometry
@@ -72,9 +74,16 @@ def leg_ik(p_L: np.ndarray, geom: HexapodGeometry = PHANTOMX) -> np.ndarray:
     return q
 
 
-def _R_z(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+@lru_cache(maxsize=8)
+def _mounts(geom: HexapodGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """(6, 3, 3) R_BL and (6, 3) p_BL of the legs in LEG_NAMES order."""
+    R, p = [], []
+    for leg in LEG_NAMES:
+        m = geom.mount(leg)
+        c, s = np.cos(m.yaw), np.sin(m.yaw)
+        R.append([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        p.append(m.p_BL)
+    return np.array(R), np.array(p, dtype=float)
 
 
 def body_to_leg(p_B: np.ndarray, geom: HexapodGeometry = PHANTOMX) -> np.ndarray:
@@ -82,11 +91,8 @@ def body_to_leg(p_B: np.ndarray, geom: HexapodGeometry = PHANTOMX) -> np.ndarray
     p_B = np.asarray(p_B, dtype=float)
     if p_B.shape != (len(LEG_NAMES), 3):
         raise ValueError(f"body_to_leg: p_B must have shape (6, 3), got {p_B.shape}")
-    out = np.empty_like(p_B)
-    for k, leg in enumerate(LEG_NAMES):
-        m = geom.mount(leg)
-        out[k] = _R_z(m.yaw).T @ (p_B[k] - np.asarray(m.p_BL))
-    return out
+    R_BL, p_BL = _mounts(geom)
+    return np.einsum("kji,kj->ki", R_BL, p_B - p_BL)  # R_BL^T (p_B - p_BL)
 
 
 def leg_to_body(p_L: np.ndarray, geom: HexapodGeometry = PHANTOMX) -> np.ndarray:
@@ -94,11 +100,8 @@ def leg_to_body(p_L: np.ndarray, geom: HexapodGeometry = PHANTOMX) -> np.ndarray
     p_L = np.asarray(p_L, dtype=float)
     if p_L.shape != (len(LEG_NAMES), 3):
         raise ValueError(f"leg_to_body: p_L must have shape (6, 3), got {p_L.shape}")
-    out = np.empty_like(p_L)
-    for k, leg in enumerate(LEG_NAMES):
-        m = geom.mount(leg)
-        out[k] = _R_z(m.yaw) @ p_L[k] + np.asarray(m.p_BL)
-    return out
+    R_BL, p_BL = _mounts(geom)
+    return np.einsum("kij,kj->ki", R_BL, p_L) + p_BL
 
 
 def body_fk(q: np.ndarray, geom: HexapodGeometry = PHANTOMX) -> np.ndarray:

@@ -7,14 +7,14 @@ from dataclasses import dataclass
 class GaitParams:
     cycle_time: float = 1.4  # s, one full tripod cycle (two steps)
     duty_factor: float = 0.5  # fraction of the cycle a leg is in stance (tripod: 0.5)
-    step_height: float = 0.06  # m, swing apex above the stance line
+    step_height: float = 0.07  # m, swing apex above the stance line
     stance_width: float = 0.19  # m, lateral distance of the foot from the body centre line
-    stance_height: float = 0.10  # m, body height above the feet
+    stance_height: float = 0.11  # m, body height above the feet
     ramp_time: float = 0.5  # s, smooth start and stop of the commanded velocity
     # --- added by the locomotion module ---
     swing_lift_fraction: float = 0.25  # of the swing spent lifting (and landing) before (after)
     # the foot moves horizontally, so it leaves and meets the ground nearly vertically
-    swing_rise_fraction: float = 0.4  # of the swing to reach the apex (0.5: sine bell); lower
+    swing_rise_fraction: float = 0.42  # of the swing to reach the apex (0.5: sine bell); lower
     # holds the apex longer, so the foot clears block edges
     stance_length: float = 0.16  # m, longitudinal distance of the front/rear feet from the centre
     max_forward_speed: float = 0.12  # m/s, commands are clipped to +-this
