@@ -397,3 +397,37 @@ def test_textures_have_orb_features_that_do_not_repeat(kind):
     k2, d2 = orb.detectAndCompute(a2, None)
     good_self = [m for m, n in bf.knnMatch(da, d2, k=2) if m.distance < 0.7 * n.distance]
     assert len(good_self) > 0.3 * len(ka), kind
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+
+def test_builtin_scenarios_build_their_terrain_with_a_level_start():
+    from hexdrake.scenarios import builtin_scenarios, load_scenario
+
+    names = builtin_scenarios()
+    assert names
+    for name in names:
+        s = load_scenario(name)
+        hf = make_terrain(s.terrain, s.base_dir)
+        x, y, _ = s.robot.start
+        xs, ys = np.meshgrid(np.linspace(-0.3, 0.3, 25), np.linspace(-0.3, 0.3, 25))
+        z = hf.height_at(x + xs, y + ys)
+        assert np.all(np.isfinite(z)), f"{name}: robot start {s.robot.start} near the terrain edge"
+        assert z.max() - z.min() <= 0.06, f"{name}: start {s.robot.start} on rough ground"
+
+
+def test_terrain_section_of_a_scenario_reaches_the_generator_and_mesh():
+    from hexdrake.scenarios import load_scenario_text
+
+    s = load_scenario_text(
+        "terrain:\n  kind: blocks\n  size: [3.0, 2.0]\n  seed: 7\n"
+        "  blocks: {height_max: 0.03, coverage: 0.3}\n  mesh: {tile_size: 1.0, texture_px: 256}\n"
+    )
+    hf = make_terrain(s.terrain)
+    assert hf.shape == (120, 80) and 0 < hf.heights.max() <= 0.03
+    assert hf.mesh_params.tile_size == 1.0 and hf.mesh_params.texture_px == 256
+    with pytest.raises(ValueError, match=r"terrain.size must be \[x, y\]"):
+        make_terrain(TerrainConfig(kind="flat", size=[1.0]))
+    with pytest.raises(ValueError, match="coarser resolution"):
+        make_terrain(TerrainConfig(kind="flat", size=[1000.0, 1000.0], resolution=0.01))
