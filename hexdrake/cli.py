@@ -33,6 +33,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     ),
     "planning": ("hexdrake.commands.bench_planning", "A* and goal selection vs scikit-image"),
     "explore": ("hexdrake.commands.bench_explore", "per-module time breakdown (thesis Table 4)"),
+    "terrain": ("hexdrake.commands.bench_terrain", "terrain export, contact and render cost"),
 }
 
 
