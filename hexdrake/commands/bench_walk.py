@@ -7,15 +7,17 @@ Prints a table; with --json the last line is one JSON object {"cases": [...]}.
 import argparse
 import json
 
-CASES = (  # name, scenario, [v m/s, w rad/s]
-    ("flat", "flat", (0.1, 0.0)),
-    ("turn", "flat", (0.0, 0.3)),
-    ("blocks", "blocks", (0.1, 0.0)),
+CASES = (  # name, scenario, [v m/s, w rad/s], simulated s (issue 2's acceptance runs)
+    ("flat", "flat", (0.1, 0.0), 30.0),
+    ("turn", "flat", (0.0, 0.3), 20.0),
+    ("blocks", "blocks", (0.1, 0.0), 20.0),
 )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated s per case")
+    parser.add_argument(
+        "--duration", type=float, default=None, help="simulated s per case (default 30/20/20)"
+    )
     parser.add_argument(
         "--seeds", type=int, default=1, help="blocks terrains to walk (seeds 0..N-1)"
     )
@@ -34,7 +36,7 @@ def main(args: argparse.Namespace) -> int:
     if unknown:
         raise SystemExit(f"hexdrake bench walk: unknown cases {sorted(unknown)}")
     rows = []
-    for name, scenario_name, cmd in CASES:
+    for name, scenario_name, cmd, default_duration in CASES:
         if name not in wanted:
             continue
         seeds = range(args.seeds) if scenario_name == "blocks" else [0]
@@ -42,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
             scenario = load_scenario(scenario_name)
             scenario.terrain.seed = seed
             scenario.simulation.realtime_rate = 0.0
-            m, _ = simulate_walk(scenario, list(cmd), args.duration)
+            m, _ = simulate_walk(scenario, list(cmd), args.duration or default_duration)
             rows.append(
                 {
                     "case": name,

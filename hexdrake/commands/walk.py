@@ -30,6 +30,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--realtime", type=float, default=None, help="target real-time rate (default: scenario's)"
     )
+    parser.add_argument(
+        "--open-loop",
+        action="store_true",
+        help="turn off the driver's IMU levelling and heading hold (pure motion gait)",
+    )
     parser.add_argument("--json", action="store_true", help="end with one JSON line of results")
 
 
@@ -56,6 +61,9 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if args.realtime is not None:
         scenario.simulation.realtime_rate = args.realtime
+    if args.open_loop:
+        scenario.robot.gait.level_gain = 0.0
+        scenario.robot.gait.heading_gain = 0.0
 
     from hexdrake.diagrams.hexapod import simulate_walk
 
@@ -86,6 +94,7 @@ def main(args: argparse.Namespace) -> int:
         "seed": scenario.terrain.seed,
         "vx_cmd": args.vx,
         "wz_cmd": args.wz,
+        "open_loop": bool(args.open_loop),
         **metrics,
     }
     if args.record:
