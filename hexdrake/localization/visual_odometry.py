@@ -34,6 +34,7 @@ class _Keyframe:
     X_WC: np.ndarray
     desc: np.ndarray  # (N, 32) uint8
     p_W: np.ndarray  # (N, 3) landmark positions
+    n_ref: int = 0  # landmarks tracked when it was made: the reference for "too few hold"
 
 
 @dataclass
@@ -120,23 +121,17 @@ class VisualOdometry:
         ok = (m[:, 2] <= self.params.max_hamming) & (m[:, 2] < self.params.ratio * m[:, 3])
         return m[ok, 0].astype(int), m[ok, 1].astype(int)
 
-    def _pnp(self, p_W: np.ndarray, uv: np.ndarray, X_WC_guess: np.ndarray | None):
+    def _pnp(self, p_W: np.ndarray, uv: np.ndarray):
         """X_WC and inlier mask from 3D-2D correspondences, or (None, None)."""
         if len(p_W) < max(6, self.params.min_inliers // 2):
             return None, None
-        kw = dict(
+        cv2.setRNGSeed(1234)  # RANSAC samples reproducibly, whatever ran before
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            p_W.astype(np.float64), uv.astype(np.float64), self.K, None,
             iterationsCount=self.params.ransac_iterations,
             reprojectionError=self.params.ransac_reprojection_px,
-            confidence=0.999,
-            flags=cv2.SOLVEPNP_EPNP,
-        )
-        if X_WC_guess is not None:
-            X_CW = _inv(X_WC_guess)
-            rvec0, _ = cv2.Rodrigues(X_CW[:3, :3])
-            kw.update(useExtrinsicGuess=True, rvec=rvec0, tvec=X_CW[:3, 3].copy(),
-                      flags=cv2.SOLVEPNP_ITERATIVE)  # fmt: skip
-        ok, rvec, tvec, inl = cv2.solvePnPRansac(p_W.astype(np.float64), uv.astype(np.float64),
-                                                 self.K, None, **kw)  # fmt: skip
+            confidence=0.999, flags=cv2.SOLVEPNP_EPNP,
+        )  # fmt: skip
         if not ok or inl is None or len(inl) < 6:
             return None, None
         idx = inl.ravel()
@@ -179,7 +174,8 @@ class VisualOdometry:
             for i, pw in reuse.items():  # re-observed landmarks keep their map position
                 p_W[i] = pw
                 ok[i] = True
-        self.keyframes.append(_Keyframe(X_WC.copy(), frame.desc[ok].copy(), p_W[ok].copy()))
+        n = int(ok.sum())
+        self.keyframes.append(_Keyframe(X_WC.copy(), frame.desc[ok].copy(), p_W[ok].copy(), n))
         if len(self.keyframes) > self.params.max_keyframes:
             self.keyframes.pop(0)
 
@@ -201,11 +197,13 @@ class VisualOdometry:
             X_pred = self.X_WC @ self._v if self._misses == 0 else self.X_WC
             p_W, desc = self._local_map()
             iq, it = self._guided(frame, p_W, desc, X_pred, radius=60.0 * (1 + self._misses))
-            X_WC, mask = self._pnp(p_W[it], frame.uv[iq], X_pred)
+            X_WC, mask = self._pnp(p_W[it], frame.uv[iq])
             n_in = int(mask.sum()) if mask is not None else 0
             if X_WC is not None and n_in >= prm.min_inliers and self._plausible(t, X_WC):
+                n_ref = max(self.keyframes[-1].n_ref, 1)
+                weak = n_in < max(prm.keyframe_min_tracked * n_ref, 2 * prm.min_inliers)
                 return self._accept(t, frame, X_WC, iq[mask], p_W[it][mask], n_in, len(iq),
-                                    "tracking", n_in < prm.keyframe_min_tracked * len(iq))  # fmt: skip
+                                    "tracking", weak)  # fmt: skip
             self._misses += 1
             if self._misses >= prm.lost_after_frames:
                 self.state = "lost"
@@ -245,7 +243,7 @@ class VisualOdometry:
             iq, it = self._match(frame.desc, kf.desc)
             if len(iq) < prm.reloc_min_inliers:
                 continue
-            X_WC, mask = self._pnp(kf.p_W[it], frame.uv[iq], None)
+            X_WC, mask = self._pnp(kf.p_W[it], frame.uv[iq])
             n_in = int(mask.sum()) if mask is not None else 0
             if n_in > best[0]:
                 best = (n_in, (X_WC, iq[mask], kf.p_W[it][mask], len(iq)))
