@@ -15,6 +15,7 @@ import math
 import sys
 from pathlib import Path
 
+
 def _int_list(text: str) -> list[int]:
     try:
         vals = [int(v) for v in text.split(",") if v.strip()]
