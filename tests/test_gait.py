@@ -164,3 +164,25 @@ def test_state_vector_round_trip_and_bad_input():
         TripodGait(GaitParams(stance_width=0.5))
     # Commands are clipped to the gait's range.
     np.testing.assert_allclose(gait.clip_command([1.0, -5.0]), [0.12, -0.5])
+
+
+def test_stub_reflex_raises_a_blocked_swing_foot():
+    p = GaitParams(ramp_time=0.0)
+    gait = TripodGait(p)
+    s = gait.initial_state()
+    for _ in range(int(0.35 * p.cycle_time / DT)):  # tripod B mid-swing
+        s = gait.step(s, [0.1, 0.0], DT)
+    swing = ~gait.in_stance(s.phase)
+    measured = s.feet_B.copy()
+    measured[swing, 0] -= 0.03  # held back by a block's side
+    free = gait.step(s, [0.1, 0.0], DT, feet_measured_B=s.feet_B)
+    stubbed = gait.step(s, [0.1, 0.0], DT, feet_measured_B=measured)
+    assert np.all(stubbed.stub[swing] == 1.0) and np.all(stubbed.stub[~swing] == 0.0)
+    assert np.all(free.stub == 0.0)
+    lift = stubbed.feet_B[swing, 2] - free.feet_B[swing, 2]
+    profile = swing_height(gait.swing_sigma(free.phase)[swing], 1.0, p.swing_rise_fraction)
+    np.testing.assert_allclose(lift, p.stub_lift * profile, atol=1e-12)
+    # The reflex ends with the swing.
+    for _ in range(int(0.5 * p.cycle_time / DT)):
+        stubbed = gait.step(stubbed, [0.1, 0.0], DT)
+    assert np.all(stubbed.stub[gait.in_stance(stubbed.phase)] == 0.0)

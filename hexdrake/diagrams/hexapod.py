@@ -149,6 +149,14 @@ def add_hexapod_station(
     attitude.set_name("body_attitude")
     builder.Connect(plant.get_state_output_port(), attitude.get_input_port())
     builder.Connect(attitude.get_output_port(), gait.GetInputPort("body_quaternion"))
+    # Servo feedback: the measured joint angles, in joint_names() order.
+    joints = [plant.GetJointByName(n, model).index() for n in joint_names()]
+    servo_angles = builder.AddSystem(
+        MatrixGain(plant.MakeStateSelectorMatrix(joints)[: len(joints), :])
+    )
+    servo_angles.set_name("servo_angles")
+    builder.Connect(plant.get_state_output_port(), servo_angles.get_input_port())
+    builder.Connect(servo_angles.get_output_port(), gait.GetInputPort("joint_positions"))
     _set_start_pose(plant, model, body, gait, scenario, terrain)
 
     visualizer = None

@@ -76,8 +76,9 @@ class GaitState:
     tilt: np.ndarray = field(default_factory=lambda: np.zeros(2))  # foot-height slopes dz/dx, dz/dy
     yaw_ref: float = 0.0  # rad, heading the yaw-rate command has integrated to
     yaw_ref_valid: bool = False  # yaw_ref has been set from a measured heading
+    stub: np.ndarray = field(default_factory=lambda: np.zeros(6))  # 1 = swing foot stubbed
 
-    SIZE = 4 + 18 + 18 + 4
+    SIZE = 4 + 18 + 18 + 4 + 6
 
     def to_vector(self) -> np.ndarray:
         return np.concatenate(
@@ -88,6 +89,7 @@ class GaitState:
                 self.liftoff_B.reshape(-1),
                 self.tilt,
                 [self.yaw_ref, float(self.yaw_ref_valid)],
+                self.stub,
             ]
         )
 
@@ -105,6 +107,7 @@ class GaitState:
             tilt=x[40:42].copy(),
             yaw_ref=float(x[42]),
             yaw_ref_valid=bool(x[43] > 0.5),
+            stub=x[44:50].copy(),
         )
 
 
@@ -187,7 +190,12 @@ class TripodGait:
         return ground_point_in_body(self.neutral_B[:, :2], v, w, -0.5 * self.stance_duration)
 
     def step(
-        self, state: GaitState, command, dt: float, attitude: np.ndarray | None = None
+        self,
+        state: GaitState,
+        command,
+        dt: float,
+        attitude: np.ndarray | None = None,
+        feet_measured_B: np.ndarray | None = None,
     ) -> GaitState:
         """Advances the gait by dt under the (raw) velocity command.
 
@@ -195,6 +203,11 @@ class TripodGait:
         feedback loops of the driver (each off when its gain is 0): levelling, which tilts the
         plane of the foot heights against the body's roll and pitch, and heading hold, which
         closes the yaw-rate command on the measured heading. Without it the gait is open loop.
+
+        feet_measured_B (6, 3), the feet from the servos' measured angles (forward kinematics),
+        turns on the stub reflex: a swing foot held back more than stub_threshold from its
+        target (by a block's side) is lifted by stub_lift more for the rest of its swing, the
+        servo-error feedback of thesis 5.3 [63].
         """
         p = self.params
         target = self.clip_command(command)
@@ -248,15 +261,23 @@ class TripodGait:
         # Swing feet: lift, move to the foothold that is neutral at mid-stance, land.
         up = was_stance & ~now_stance
         liftoff[up] = feet[up]
+        stub = state.stub.copy()
+        stub[up | now_stance] = 0.0
+        if feet_measured_B is not None:
+            lag = np.linalg.norm(np.asarray(feet_measured_B)[:, :2] - state.feet_B[:, :2], axis=1)
+            stub[~now_stance & (lag > p.stub_threshold)] = 1.0
         swing = ~now_stance
         s_xy = swing_progress_xy(sigma[swing], p.swing_lift_fraction)[:, None]
         feet[swing, :2] = liftoff[swing, :2] + (td[swing] - liftoff[swing, :2]) * s_xy
         rise = p.swing_rise_fraction
-        feet[swing, 2] = z0[swing] + swing_height(sigma[swing], p.step_height, rise)
+        apex = p.step_height + p.stub_lift * stub[swing]
+        feet[swing, 2] = z0[swing] + swing_height(sigma[swing], 1.0, rise) * apex
         if at_boundary:
             err = np.max(np.linalg.norm(feet[:, :2] - self.neutral_B[:, :2], axis=1))
             walking = bool(err > p.stop_tolerance)
-        return GaitState(phase_next, walking, cmd, feet, liftoff, tilt, yaw_ref, yaw_ref_valid)
+        return GaitState(
+            phase_next, walking, cmd, feet, liftoff, tilt, yaw_ref, yaw_ref_valid, stub
+        )
 
     def joint_targets(self, state: GaitState) -> np.ndarray:
         """The 18 servo targets (joint_names order) for the state's foot targets.

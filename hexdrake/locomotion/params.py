@@ -25,3 +25,6 @@ class GaitParams:
     level_gain: float = 2.0  # 1/s, integral gain from body roll/pitch to the foot-height slopes
     max_level_slope: float = 0.35  # dz/dx and dz/dy limit of the levelling (about 19 deg)
     heading_gain: float = 1.0  # 1/s, yaw-rate correction per rad of heading error
+    # Stub reflex from the servos' measured angles (0 stub_lift turns it off).
+    stub_threshold: float = 0.012  # m, a swing foot this far behind its target has stubbed
+    stub_lift: float = 0.02  # m, extra swing height after a stub

@@ -13,6 +13,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from hexdrake.locomotion.gait import GaitState, TripodGait
 from hexdrake.locomotion.geometry import LEG_NAMES, PHANTOMX, HexapodGeometry
+from hexdrake.locomotion.kinematics import body_fk
 from hexdrake.locomotion.params import GaitParams
 
 _NQ = 3 * len(LEG_NAMES)
@@ -21,7 +22,7 @@ _NQ = 3 * len(LEG_NAMES)
 class GaitController(LeafSystem):
     """Input `velocity_command` [v_forward m/s, w_yaw rad/s] and optional `body_quaternion`
     [w, x, y, z] of R_WB (the IMU attitude; connected: levelling and heading hold, open: open
-    loop); outputs `desired_state` (36,),
+    loop) and optional `joint_positions` (18, the servos' measured angles: stub reflex); outputs `desired_state` (36,),
     `foot_targets_B` (18,) foot-sphere centres in the body frame, `stance` (6,) 1 for legs on
     the ground by the gait's schedule, and `gait_phase` (1,)."""
 
@@ -38,6 +39,7 @@ class GaitController(LeafSystem):
         self._xd = self.DeclareDiscreteState(BasicVector(x0))
         self._cmd = self.DeclareVectorInputPort("velocity_command", 2)
         self._quat = self.DeclareVectorInputPort("body_quaternion", 4)
+        self._q_meas = self.DeclareVectorInputPort("joint_positions", _NQ)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         deps = {self.xd_ticket()}
         self.DeclareVectorOutputPort(
@@ -69,7 +71,10 @@ class GaitController(LeafSystem):
             w, x, y, z = self._quat.Eval(context)
             rpy = RollPitchYaw(Quaternion(np.array([w, x, y, z]) / np.linalg.norm([w, x, y, z])))
             attitude = rpy.vector()
-        new = self.gait.step(state, command, self.period, attitude)
+        feet_measured = None
+        if self._q_meas.HasValue(context):
+            feet_measured = body_fk(self._q_meas.Eval(context), self.gait.geom)
+        new = self.gait.step(state, command, self.period, attitude, feet_measured)
         q = self.gait.joint_targets(new)
         v = (q - q_prev) / self.period  # velocity feed-forward of the servo targets
         discrete_state.get_mutable_vector(self._xd).set_value(
