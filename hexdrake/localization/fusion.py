@@ -2,9 +2,10 @@
 
 Inputs arrive in any order and at their own rates: gyro and accelerometer samples (200 Hz), visual
 odometry poses (15 Hz, in the odometry's own frame), absolute position fixes (GNSS, reference), and
-the gait's velocity command. The odometry's position differences are taken in its body frame and
-rotated into the fused heading before the correction (ERRATA item 8); a difference across a
-tracking gap is not used. Between corrections the estimate runs on the gyro and the motion model.
+the gait's velocity command. The odometry's position differences are taken in its body frame
+and rotated into the fused heading before the correction (ERRATA item 8); the displacement across
+untracked frames corrects the position once tracking returns. Between corrections the estimate
+runs on the gyro and the motion model.
 """
 
 import numpy as np
@@ -45,6 +46,7 @@ class PoseFusion:
         self.v_cmd = np.zeros(2)  # [v_forward, w_yaw]
         self._last_vo = None  # (t, p, q) of the last tracked odometry pose
         self._q_at_last_vo = None  # fused orientation at that time
+        self._p_at_last_vo = None  # fused position at that time
         self.n_rejected = 0
 
     # -- inputs ------------------------------------------------------------------------------
@@ -79,19 +81,26 @@ class PoseFusion:
                 self.n_rejected += 1
         last = self._last_vo
         ts = self.prm.step_s
-        if last is not None and 0 < t - last[0] <= 2.5 * ts:
+        f = self._force(t)
+        if last is not None and t > last[0]:
             dt = t - last[0]
             # difference in the odometry's body frame at the previous pose, then into the fused
-            # heading (ERRATA item 8), rescaled to one step t_s
+            # heading (ERRATA item 8)
             dr_B = qt.to_rotation_matrix(last[2]).T @ (p_V - last[1])
-            dr_W = qt.to_rotation_matrix(self._q_at_last_vo) @ dr_B * (ts / dt)
-            f = self._force(t)
-            self.kf.correct_displacement(t, dr_W, self.vo_prm.position_sigma * np.sqrt(2), f=f)
+            D_W = qt.to_rotation_matrix(self._q_at_last_vo) @ dr_B
+            if dt <= 2.5 * ts:  # consecutive frames: dr of eq. (18), rescaled to one step t_s
+                sigma = self.vo_prm.position_sigma * np.sqrt(2)
+                self.kf.correct_displacement(t, D_W * (ts / dt), sigma, f=f)
+            else:  # back after untracked frames: the odometry still knows the whole motion
+                sigma = self.vo_prm.position_sigma * np.sqrt(2) + 0.02 * np.linalg.norm(D_W)
+                self.kf.correct_position(t, self._p_at_last_vo + D_W, sigma, f=f)
+        self.kf.predict(t, f)
         self._last_vo = (float(t), p_V, q_V)
         self._q_at_last_vo = self.ekf.q.copy()
+        self._p_at_last_vo = self.kf.p
 
     def on_vo_lost(self, t: float) -> None:
-        self._last_vo = None
+        """An untracked frame: the estimate runs on the gyro and the motion model meanwhile."""
 
     def on_position_fix(self, t: float, p_W, sigma: float) -> GateResult:
         res = self.kf.correct_position(t, p_W, sigma, f=self._force(t))

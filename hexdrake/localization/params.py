@@ -104,7 +104,7 @@ class VisualOdometryParams:
     reloc_min_inliers: int = 30  # PnP inliers needed to accept a relocalization
     reloc_candidates: int = 8  # stored keyframes tried per relocalization attempt
     max_speed: float = 1.0  # m/s, a larger apparent jump between frames is rejected
-    position_sigma: float = 0.005  # m, 1-sigma of a frame-to-frame position difference
+    position_sigma: float = 0.002  # m, 1-sigma of one frame's position, relative to the last
     angle_sigma: float = 0.01  # rad, 1-sigma of the orientation while tracking
 
 
