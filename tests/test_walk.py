@@ -41,3 +41,28 @@ def test_bad_command_is_refused():
         simulate_walk(load_scenario("flat"), [0.1], 1.0)
     with pytest.raises(ValueError, match="duration"):
         simulate_walk(load_scenario("flat"), [0.1, 0.0], 0.0)
+
+
+def test_walk_metrics_closed_form():
+    from hexdrake.locomotion.walk_metrics import WalkSamples, walk_metrics
+
+    t = np.linspace(0.0, 10.0, 101)
+    yaw0 = np.pi / 2  # walking along +y
+    p = np.column_stack([0.01 * t, 0.1 * t, np.full_like(t, 0.11)])  # 0.1 m/s, drifting right
+    yaw = yaw0 + np.linspace(0.0, 4 * np.pi, 101)  # two full turns: unwrapped
+    rpy = np.column_stack([np.zeros_like(t), np.zeros_like(t), np.angle(np.exp(1j * yaw))])
+    s = WalkSamples(t, p, rpy, np.full_like(t, 0.08), np.zeros(101, dtype=bool))
+    m = walk_metrics(s)
+    assert m["distance_m"] == pytest.approx(np.hypot(0.1, 1.0))
+    assert m["forward_m"] == pytest.approx(1.0)
+    assert m["lateral_drift_m"] == pytest.approx(-0.1)  # +x is to the right of +y
+    assert m["mean_speed_mps"] == pytest.approx(np.hypot(0.1, 1.0) / 10.0)
+    assert m["yaw_change_rad"] == pytest.approx(4 * np.pi)
+    assert m["fell"] is False and m["min_body_clearance_m"] == pytest.approx(0.08)
+    rpy[50, 1] = np.deg2rad(50.0)  # pitched past 45 deg once
+    assert walk_metrics(WalkSamples(t, p, rpy, s.clearance, s.body_contact))["fell"] is True
+    contact = np.zeros(101, dtype=bool)
+    contact[3] = True  # the belly touched the ground once
+    assert walk_metrics(WalkSamples(t, p, s.rpy, s.clearance, contact))["fell"] is True
+    with pytest.raises(ValueError, match="p_WB"):
+        WalkSamples(t, p[:, :2], rpy, s.clearance, s.body_contact)
