@@ -20,18 +20,19 @@ def test_kf_step_matches_hand_computation():
     prm = _params(initial_position_sigma=0.1)
     kf = PositionKF(prm, [1.0, 2.0, 0.0], dr0=[0.05, 0.0, 0.0])
     kf.P = np.diag([0.01, 0.01, 0.01, 0.0004, 0.0004, 0.0004])
-    # one step t_s = 0.1 s of eq. (18), f = 0: p = 1.05; per axis
-    # Ppp = 0.01 + 0.0004 + 0.01^2 * 0.1 = 0.01041, Ppd = 0.0004, Pdd = 0.0004 + 0.02^2 * 0.1
+    # one step t_s = 0.1 s of eq. (18), f = 0: p = 1.05; per axis, with the dr noise
+    # q_d = 0.02^2 * 0.1 entering p and dr alike and q_p = 0.01^2 * 0.1 on p alone:
+    # Ppp = 0.01 + 0.0004 + q_d + q_p = 0.01045, Ppd = 0.0004 + q_d = 0.00044, Pdd = 0.00044
     kf.predict(0.1)
     assert kf.p == pytest.approx([1.05, 2.0, 0.0])
-    assert kf.P[0, 0] == pytest.approx(0.01041)
-    assert kf.P[0, 3] == pytest.approx(0.0004)
+    assert kf.P[0, 0] == pytest.approx(0.01045)
+    assert kf.P[0, 3] == pytest.approx(0.00044)
     assert kf.P[3, 3] == pytest.approx(0.00044)
-    # position fix z = 1.15 with sigma 0.1: K_p = 0.01041 / 0.02041, K_d = 0.0004 / 0.02041
+    # position fix z = 1.15 with sigma 0.1: K_p = 0.01045 / 0.02045, K_d = 0.00044 / 0.02045
     kf.correct_position(0.1, [1.15, 2.0, 0.0], 0.1, gate=False)
-    assert kf.p[0] == pytest.approx(1.05 + 0.01041 / 0.02041 * 0.1)
-    assert kf.dr[0] == pytest.approx(0.05 + 0.0004 / 0.02041 * 0.1)
-    assert kf.P[0, 0] == pytest.approx(0.01041 * 0.01 / 0.02041)
+    assert kf.p[0] == pytest.approx(1.05 + 0.01045 / 0.02045 * 0.1)
+    assert kf.dr[0] == pytest.approx(0.05 + 0.00044 / 0.02045 * 0.1)
+    assert kf.P[0, 0] == pytest.approx(0.01045 * 0.01 / 0.02045)
     # a displacement correction uses H = [0 I]: dr moves by K_d nu, p by its correlation
     P = kf.P.copy()
     dr_before, p_before = kf.dr[0], kf.p[0]

@@ -56,6 +56,9 @@ class PoseFusion:
     def _force(self, t: float):
         if self.prm.motion_model != "command":
             return None
+        last = self._last_vo
+        if last is not None and t - last[0] <= 2.5 * self.prm.step_s:
+            return None  # the odometry is tracking: its differences, not the command, rule
         yaw = float(qt.yaw_of(self.ekf.q))
         v_W = self.v_cmd[0] * np.array([np.cos(yaw), np.sin(yaw), 0.0])
         return self.kf.force_from_command(v_W)

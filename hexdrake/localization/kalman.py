@@ -107,9 +107,13 @@ class PositionKF:
         I3 = np.eye(3)
         A = np.block([[I3, (dt / ts) * I3], [np.zeros((3, 3)), I3]])
         B = np.vstack([dt * dt / (2 * m) * I3, dt * ts / m * I3])
-        R = np.diag(
-            [self.prm.position_process_sigma**2 * dt] * 3 + [self.prm.dr_process_sigma**2 * dt] * 3
-        )
+        # The change of dr during the step also moves p (p advances by the step's own dr), so
+        # the dr noise enters both: with it a dr correction moves p consistently, and the
+        # estimate does not lag one step behind the odometry.
+        a = dt / ts
+        G = np.vstack([a * I3, I3])
+        R = self.prm.dr_process_sigma**2 * dt * (G @ G.T)
+        R[:3, :3] += self.prm.position_process_sigma**2 * dt * I3
         return A, B, R
 
     def _propagated(self, t: float, f=None) -> tuple[np.ndarray, np.ndarray]:
