@@ -46,6 +46,16 @@ def _progress(figures: dict) -> None:
     )
 
 
+def _frame_terrain(meshcat, extent) -> None:
+    """Points the Meshcat camera at the terrain from above and behind its -y side."""
+    import numpy as np
+
+    xmin, ymin, xmax, ymax = extent
+    c = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, 0.0])
+    span = max(xmax - xmin, ymax - ymin)
+    meshcat.SetCameraPose(c + np.array([0.0, -0.75 * span, 0.9 * span]), c)
+
+
 def summary_table(m: dict) -> str:
     rows = [
         ("status", m["status"]),
@@ -109,6 +119,7 @@ def main(args: argparse.Namespace) -> int:
     )
     run = ExplorationRun(exp, options)
     if meshcat is not None:
+        _frame_terrain(meshcat, exp.station.terrain.extent)
         exp.robot_visualizer.StartRecording()
     result = run.run()
     if not args.quiet:
