@@ -20,6 +20,7 @@ from hexdrake.diagrams.hexapod import add_hexapod_station
 from hexdrake.diagrams.sensors import add_localization, add_localization_sensors
 from hexdrake.localization.trajectory import Trajectory
 from hexdrake.scenarios import Scenario
+from hexdrake.systems.localization_system import UPDATE_OFFSET
 from hexdrake.systems.reference_localization import pose_to_pq
 
 TRIAL_SOURCES = ("vo", "vo_fused", "tracking")
@@ -140,8 +141,8 @@ def run_localization_trial(scenario: Scenario, n_trails: int, trail: TrailParams
     last_vo = -1.0
     for k in range(1, n + 1):
         t = k * dt
-        sim.AdvanceTo(t)
-        sim.AdvancePendingEvents()  # the periodic updates due at t, so outputs are those of t
+        # past the sensors' updates at t and the fusion's just after: outputs are those of t
+        sim.AdvanceTo(t + 2 * UPDATE_OFFSET)
         rc = ctx_of(sensors.reference)
         t_ref = sensors.reference.GetOutputPort("reference_stamp").Eval(rc)[0]
         rec["reference"].add(t_ref, sensors.reference.GetOutputPort("X_WB_reference").Eval(rc))

@@ -17,6 +17,7 @@ from hexdrake.localization.params import LocalizationConfig, SensorsConfig
 from hexdrake.systems.reference_localization import pose_to_pq, pq_to_pose
 
 SOURCES = ("truth", "tracking", "vo", "vo_fused")
+UPDATE_OFFSET = 1e-4  # s, the fused update runs this long after the sensors' updates
 
 
 class LocalizationSystem(LeafSystem):
@@ -46,7 +47,8 @@ class LocalizationSystem(LeafSystem):
             x0 = np.r_[p0, q0, np.zeros(36), 1.0, -1.0, -1.0]
             self._state = self.DeclareDiscreteState(BasicVector(x0))
             rate = sensors.imu.rate_hz
-            self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate, 0.0, self._update)
+            # just after the sensors' updates at the same instants, so it sees their new samples
+            self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate, UPDATE_OFFSET, self._update)
             deps = {self.discrete_state_ticket(self._state)}
             self.reset()
         self.DeclareAbstractOutputPort(
