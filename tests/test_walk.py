@@ -66,3 +66,19 @@ def test_walk_metrics_closed_form():
     assert walk_metrics(WalkSamples(t, p, s.rpy, s.clearance, contact))["fell"] is True
     with pytest.raises(ValueError, match="p_WB"):
         WalkSamples(t, p[:, :2], rpy, s.clearance, s.body_contact)
+
+
+def test_station_leaves_the_attitude_input_to_an_estimator():
+    from pydrake.systems.framework import DiagramBuilder
+
+    from hexdrake.diagrams.hexapod import add_hexapod_station
+
+    builder = DiagramBuilder()
+    station = add_hexapod_station(builder, load_scenario("flat"), true_attitude=False)
+    names = {s.get_name() for s in builder.GetSystems()}
+    assert "body_attitude" not in names and "servo_angles" in names
+    # velocity_command and body_quaternion are the caller's to connect.
+    builder.ExportInput(station.gait.GetInputPort("velocity_command"), "velocity_command")
+    builder.ExportInput(station.gait.GetInputPort("body_quaternion"), "body_quaternion")
+    diagram = builder.Build()
+    assert diagram.HasInputPort("velocity_command") and diagram.HasInputPort("body_quaternion")

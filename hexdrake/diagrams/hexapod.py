@@ -102,12 +102,15 @@ def add_hexapod_station(
     meshcat: Meshcat | None = None,
     *,
     renderer: bool = False,
+    true_attitude: bool = True,
 ) -> HexapodStation:
     """Adds plant, scene graph, terrain, robot, gait controller (and optional Meshcat) to builder.
 
     The robot stands at scenario.robot.start = [x, y, yaw] on the terrain surface, its gait's
     `velocity_command` input is left unconnected. With renderer=True a VTK render engine named
-    "vtk" is added for cameras.
+    "vtk" is added for cameras. The gait's `joint_positions` input gets the measured servo
+    angles; its `body_quaternion` input gets the plant's true body orientation unless
+    true_attitude=False, which leaves it for an estimator (or open, for an open-loop gait).
     """
     if scenario.simulation.time_step <= 0:
         raise ValueError(
@@ -142,13 +145,14 @@ def add_hexapod_station(
     )
     # Attitude feedback of the driver: the body's orientation quaternion from the plant state
     # (the IMU's attitude; an estimator may be wired here instead).
-    q_start = body.floating_positions_start()
-    selector = np.zeros((4, plant.num_multibody_states()))
-    selector[np.arange(4), q_start + np.arange(4)] = 1.0
-    attitude = builder.AddSystem(MatrixGain(selector))
-    attitude.set_name("body_attitude")
-    builder.Connect(plant.get_state_output_port(), attitude.get_input_port())
-    builder.Connect(attitude.get_output_port(), gait.GetInputPort("body_quaternion"))
+    if true_attitude:
+        q_start = body.floating_positions_start()
+        selector = np.zeros((4, plant.num_multibody_states()))
+        selector[np.arange(4), q_start + np.arange(4)] = 1.0
+        attitude = builder.AddSystem(MatrixGain(selector))
+        attitude.set_name("body_attitude")
+        builder.Connect(plant.get_state_output_port(), attitude.get_input_port())
+        builder.Connect(attitude.get_output_port(), gait.GetInputPort("body_quaternion"))
     # Servo feedback: the measured joint angles, in joint_names() order.
     joints = [plant.GetJointByName(n, model).index() for n in joint_names()]
     servo_angles = builder.AddSystem(
