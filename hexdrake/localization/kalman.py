@@ -124,13 +124,22 @@ class PositionKF:
         x = A @ self.x  # eq. (10)
         if f is not None:
             x = x + B @ np.asarray(f, float).reshape(3)
-        return x, A @ self.P @ A.T + R  # eq. (11)
+        return x, self._bounded(A @ self.P @ A.T + R)  # eq. (11)
 
     def predict(self, t: float, f=None) -> None:
         """Advances the state to time t (no-op if t is not after the filter's time)."""
         if float(t) > self.t:
             self.x, self.P = self._propagated(t, f)
             self.t = float(t)
+
+    def _bounded(self, P: np.ndarray) -> np.ndarray:
+        """Caps the spread of dr at dr_max_speed * t_s: the robot cannot walk faster than that,
+        however long the odometry is away (a random walk alone would grow without bound)."""
+        cap = self.prm.dr_max_speed * self.prm.step_s
+        sd = np.sqrt(np.maximum(np.diag(P)[3:], 1e-30))
+        scale = np.ones(6)
+        scale[3:] = np.minimum(1.0, cap / sd)
+        return P * np.outer(scale, scale)
 
     def predicted(self, t: float, f=None) -> tuple[np.ndarray, np.ndarray]:
         """Position and its 3x3 covariance predicted at any time t, without changing the filter."""

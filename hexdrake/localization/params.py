@@ -104,7 +104,7 @@ class VisualOdometryParams:
     reloc_min_inliers: int = 30  # PnP inliers needed to accept a relocalization
     reloc_candidates: int = 8  # stored keyframes tried per relocalization attempt
     max_speed: float = 1.0  # m/s, a larger apparent jump between frames is rejected
-    position_sigma: float = 0.002  # m, 1-sigma of one frame's position, relative to the last
+    position_sigma: float = 0.001  # m, 1-sigma of one frame's position, relative to the last
     angle_sigma: float = 0.01  # rad, 1-sigma of the orientation while tracking
 
 
@@ -117,7 +117,8 @@ class FusionParams:
     robot_mass: float = 2.75  # kg, m of eq. (16), PhantomX with sensors (5.3)
     command_time_constant: float = 0.5  # s, how fast the body follows the gait command
     position_process_sigma: float = 0.002  # m/sqrt(s), process noise of p
-    dr_process_sigma: float = 0.004  # m/sqrt(s), process noise of dr (per t_s step of motion)
+    dr_process_sigma: float = 0.03  # m/sqrt(s), process noise of dr: the jerky gait motion
+    dr_max_speed: float = 0.2  # m/s, cap of the spread of dr / t_s (the robot is not faster)
     initial_position_sigma: float = 0.01  # m
     initial_angle_sigma: float = 0.01  # rad
     orientation: str = "ekf"  # ekf (gyro + visual orientation [+ gravity]) | ahrs (gyro + gravity)
@@ -131,7 +132,7 @@ class FusionParams:
     gate_max_angle_sigma: float = 0.15  # rad, prior spread cap used inside the orientation gate
     gate_consensus: int = 5  # consecutive mutually consistent rejected fixes re-anchor the filter
     gate_consensus_radius: float = 1.0  # m, how close those fixes must agree (after motion)
-    ok_position_sigma: float = 0.5  # m, localization_ok while the position 1-sigma is below this
+    ok_position_sigma: float = 1.0  # m, localization_ok while the position 1-sigma is below this
 
 
 @dataclass
