@@ -11,7 +11,7 @@ from hexdrake.localization.params import FusionParams, ImuParams, VisualOdometry
 
 
 def _params(**kw) -> FusionParams:
-    base = dict(step_s=0.1, position_process_sigma=0.01, dr_process_sigma=0.02)
+    base = dict(step_s=0.1, position_process_sigma=0.01, dr_process_sigma=0.02, dr_max_speed=10.0)
     base.update(kw)
     return FusionParams(**base)
 
@@ -48,6 +48,13 @@ def test_force_input_follows_eq_18():
     kf.predict(0.1, f=[4.0, 0.0, 0.0])  # a = 2 m/s^2 for t_s = 0.1 s
     assert kf.p[0] == pytest.approx(0.1**2 / (2 * 2.0) * 4.0)
     assert kf.dr[0] == pytest.approx(0.1**2 / 2.0 * 4.0)
+
+
+def test_dr_spread_is_capped_by_the_top_speed():
+    kf = PositionKF(_params(dr_max_speed=0.2), [0.0, 0.0, 0.0])
+    kf.predict(60.0)  # a minute without any correction
+    assert np.sqrt(kf.P[3, 3]) == pytest.approx(0.2 * 0.1)
+    assert np.all(np.linalg.eigvalsh(kf.P) > 0)
 
 
 def test_prediction_at_any_time_does_not_change_the_filter():
