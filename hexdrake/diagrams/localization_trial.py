@@ -139,6 +139,7 @@ def run_localization_trial(scenario: Scenario, n_trails: int, trail: TrailParams
     vo_sys = sensors.vo
     vo_frames = vo_lost = 0
     last_vo = -1.0
+    pending = None  # odometry frame whose fused estimate is still to be logged
     for k in range(1, n + 1):
         t = k * dt
         # past the sensors' updates at t and the fusion's just after: outputs are those of t
@@ -151,17 +152,21 @@ def run_localization_trial(scenario: Scenario, n_trails: int, trail: TrailParams
             rec["truth"].add(t, sensors.true_pose.GetOutputPort("X_WB_true").Eval(tc))
             lc = ctx_of(locs["tracking"])
             rec["tracking"].add(t, locs["tracking"].GetOutputPort("pose_estimate").Eval(lc))
+        fused = locs["vo_fused"]
+        fc = ctx_of(fused)
+        t_fused = fused.GetOutputPort("estimate_time").Eval(fc)[0]
+        if pending is not None and t_fused >= pending:  # the fusion has taken that frame in
+            rec["vo_fused"].add(t_fused, fused.GetOutputPort("pose_estimate").Eval(fc))
+            pending = None
         vc = ctx_of(vo_sys)
         t_vo = vo_sys.GetOutputPort("vo_stamp").Eval(vc)[0]
         if t_vo > last_vo:
-            last_vo = t_vo
+            last_vo = pending = t_vo
             vo_frames += 1
             if vo_sys.GetOutputPort("vo_tracked").Eval(vc)[0] > 0.5:
                 rec["vo"].add(t_vo, vo_sys.GetOutputPort("X_WB_vo").Eval(vc))
             else:
                 vo_lost += 1
-            fc = ctx_of(locs["vo_fused"])
-            rec["vo_fused"].add(t, locs["vo_fused"].GetOutputPort("pose_estimate").Eval(fc))
         if progress is not None and k % 60 == 0:
             progress(t, h["duration"])
     return TrialRun(

@@ -3,8 +3,9 @@
 Sources: `truth` (X_WB_true), `tracking` (the T265-like camera), `vo` (the visual odometry alone,
 held while lost), `vo_fused` (visual odometry + IMU [+ GNSS] through
 hexdrake.localization.fusion.PoseFusion, updated at the IMU rate). Outputs `pose_estimate`
-(RigidTransform), `pose_covariance` (6x6 over [p, rotation] row-major, 36-vector) and
-`localization_ok`. Only the inputs the source needs have to be connected.
+(RigidTransform), `pose_covariance` (6x6 over [p, rotation] row-major, 36-vector),
+`localization_ok`, and `estimate_time` (the time the estimate refers to, its last update).
+Only the inputs the source needs have to be connected.
 """
 
 import numpy as np
@@ -43,8 +44,8 @@ class LocalizationSystem(LeafSystem):
         deps = {self.all_input_ports_ticket()}
         if self.source == "vo_fused":
             p0, q0 = pose_to_pq(X_WB0)
-            # [p (3), q (4), cov (36), ok, last vo stamp, last gnss stamp]
-            x0 = np.r_[p0, q0, np.zeros(36), 1.0, -1.0, -1.0]
+            # [p (3), q (4), cov (36), ok, last vo stamp, last gnss stamp, time of the estimate]
+            x0 = np.r_[p0, q0, np.zeros(36), 1.0, -1.0, -1.0, 0.0]
             self._state = self.DeclareDiscreteState(BasicVector(x0))
             rate = sensors.imu.rate_hz
             # just after the sensors' updates at the same instants, so it sees their new samples
@@ -60,6 +61,9 @@ class LocalizationSystem(LeafSystem):
         )
         self.DeclareVectorOutputPort(
             "localization_ok", 1, self._calc_ok, prerequisites_of_calc=deps
+        )
+        self.DeclareVectorOutputPort(
+            "estimate_time", 1, self._calc_time, prerequisites_of_calc=deps | {self.time_ticket()}
         )
 
     def reset(self) -> None:
@@ -95,7 +99,7 @@ class LocalizationSystem(LeafSystem):
                 fz.on_position_fix(g_stamp, self._in["gnss_position"].Eval(context),
                                    self.sensors.gnss.noise_sigma)  # fmt: skip
         p, q, cov = fz.estimate(t)
-        x[0:3], x[3:7], x[7:43], x[43] = p, q, cov.ravel(), float(fz.ok())
+        x[0:3], x[3:7], x[7:43], x[43], x[46] = p, q, cov.ravel(), float(fz.ok()), t
         discrete_state.get_mutable_vector(self._state).set_value(x)
 
     # -- outputs -------------------------------------------------------------------------------
@@ -115,6 +119,12 @@ class LocalizationSystem(LeafSystem):
             sig = {"truth": (0.0, 0.0), "tracking": (0.01, 0.01),
                    "vo": (vo.position_sigma, vo.angle_sigma)}[self.source]  # fmt: skip
             output.SetFromVector(np.diag([sig[0] ** 2] * 3 + [sig[1] ** 2] * 3).ravel())
+
+    def _calc_time(self, context, output):
+        if self.source == "vo_fused":
+            output.SetAtIndex(0, context.get_discrete_state(self._state).GetAtIndex(46))
+        else:
+            output.SetAtIndex(0, context.get_time())
 
     def _calc_ok(self, context, output):
         if self.source == "vo_fused":
