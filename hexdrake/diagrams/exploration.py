@@ -92,13 +92,20 @@ def build_exploration_diagram(
         from hexdrake.diagrams.sensors import add_localization, add_localization_sensors
 
         station = add_hexapod_station(builder, scenario, None, renderer=True)
-        loc_sensors = add_localization_sensors(builder, station, scenario, vo=use_vo)
+        loc_sensors = add_localization_sensors(
+            builder, station, scenario, vo=use_vo, imu=source == "vo_fused"
+        )
         localization = add_localization(builder, station, scenario, loc_sensors, source)
         X_WB_true = loc_sensors.true_pose.GetOutputPort("X_WB_true")
         velocity_input = station.gait.GetInputPort("velocity_command")
         camera = loc_sensors.camera
-        if loc_sensors.vo is not None:
-            stages["localization"].append(loc_sensors.vo)
+        # The stage's main system first (its rate is the row's rate in Table 4).
+        stages["localization"] += {
+            "truth": [],
+            "tracking": [loc_sensors.tracking],
+            "vo": [loc_sensors.vo],
+            "vo_fused": [loc_sensors.vo, loc_sensors.imu],
+        }[source]
         stages["following"].append(station.gait)
     else:
         from hexdrake.diagrams.kinematic import add_kinematic_station
@@ -106,11 +113,10 @@ def build_exploration_diagram(
         station = add_kinematic_station(builder, scenario, None, renderer=True)
         X_WB_true = station.X_WB_true_output
         velocity_input = station.velocity_command_input
-        localization, camera, vo = _add_kinematic_localization(
+        localization, camera, vo, tracking = _add_kinematic_localization(
             builder, station, scenario, source, X_WB_true
         )
-        if vo is not None:
-            stages["localization"].append(vo)
+        stages["localization"] += [vo] if vo is not None else [tracking]
         stages["following"].append(station.robot)
     stages["localization"].append(localization)
 
@@ -216,7 +222,7 @@ def _add_kinematic_localization(builder, station, scenario, source, X_WB_true):
     localization = builder.AddSystem(LocalizationSystem(scenario.localization, s, X_WB0, source))
     localization.set_name(f"localization_{source}")
     builder.Connect(X_WB_true, localization.GetInputPort("X_WB_true"))
-    tracking = builder.AddSystem(TrackingCamera(s.tracking))
+    tracking = builder.AddSystem(timed(TrackingCamera)(s.tracking))
     tracking.set_name("tracking_camera")
     builder.Connect(X_WB_true, tracking.GetInputPort("X_WB_true"))
     builder.Connect(
@@ -242,4 +248,4 @@ def _add_kinematic_localization(builder, station, scenario, source, X_WB_true):
         builder.Connect(camera.depth_image_32F_output_port(), vo.GetInputPort("depth_image"))
         for port in ("X_WB_vo", "vo_tracked", "vo_stamp"):
             builder.Connect(vo.GetOutputPort(port), localization.GetInputPort(port))
-    return localization, camera, vo
+    return localization, camera, vo, tracking

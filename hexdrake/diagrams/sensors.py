@@ -102,7 +102,9 @@ def add_imu(builder, station, params, name: str = "imu"):
         plant.get_body_spatial_accelerations_output_port(),
         accel.get_body_accelerations_input_port(),
     )
-    noise = builder.AddSystem(ImuNoise(params))
+    from hexdrake.systems.stage_timing import timed
+
+    noise = builder.AddSystem(timed(ImuNoise)(params))
     noise.set_name(name)
     builder.Connect(gyro.get_measurement_output_port(), noise.GetInputPort("angular_velocity_true"))
     builder.Connect(accel.get_measurement_output_port(), noise.GetInputPort("acceleration_true"))
@@ -114,7 +116,7 @@ class LocalizationSensors:
     """Handles to the systems add_localization_sensors added."""
 
     true_pose: object  # TruePose: X_WB_true
-    imu: object  # ImuNoise
+    imu: object | None  # ImuNoise, None when left out
     tracking: object  # TrackingCamera
     reference: object  # ReferenceLocalization
     gnss: object | None  # GnssSensor when sensors.gnss.enabled
@@ -129,14 +131,19 @@ def start_pose(station) -> RigidTransform:
     return station.plant.EvalBodyPoseInWorld(ctx, station.body)
 
 
-def add_localization_sensors(builder, station, scenario, *, vo: bool = True) -> LocalizationSensors:
+def add_localization_sensors(
+    builder, station, scenario, *, vo: bool = True, imu: bool = True
+) -> LocalizationSensors:
     """Truth, IMU, tracking camera, reference, GNSS (if enabled), RGB-D camera + visual odometry.
 
     The visual odometry starts at the body's start pose (the thesis's trials start each
     localization at a known pose); the station must have been built with renderer=True.
+    imu=False leaves the IMU out (a source that does not use it: truth, tracking, vo). Every
+    sensor system records the wall time of its updates (`stage_times_ms`, thesis Table 4).
     """
     from hexdrake.systems.gnss import GnssSensor
     from hexdrake.systems.reference_localization import ReferenceLocalization, TruePose
+    from hexdrake.systems.stage_timing import timed
     from hexdrake.systems.tracking_camera import TrackingCamera
     from hexdrake.systems.visual_odometry_system import VisualOdometrySystem
 
@@ -145,8 +152,8 @@ def add_localization_sensors(builder, station, scenario, *, vo: bool = True) -> 
     true_pose = builder.AddSystem(TruePose(station.body.index()))
     true_pose.set_name("true_pose")
     builder.Connect(plant.get_body_poses_output_port(), true_pose.get_input_port(0))
-    imu = add_imu(builder, station, s.imu)
-    tracking = builder.AddSystem(TrackingCamera(s.tracking))
+    imu_sys = add_imu(builder, station, s.imu) if imu else None
+    tracking = builder.AddSystem(timed(TrackingCamera)(s.tracking))
     tracking.set_name("tracking_camera")
     reference = builder.AddSystem(ReferenceLocalization(s.reference))
     reference.set_name("reference_localization")
@@ -162,7 +169,7 @@ def add_localization_sensors(builder, station, scenario, *, vo: bool = True) -> 
         camera = add_rgbd_camera(builder, station, s, None, "rgbd_vo")
         K = camera_intrinsics(s)
         vo_sys = builder.AddSystem(
-            VisualOdometrySystem(
+            timed(VisualOdometrySystem)(
                 scenario.localization.vo, K, frame_pose_in_body(station, "rgbd_optical"),
                 start_pose(station), s.vo_rate_hz,
             )
@@ -170,7 +177,7 @@ def add_localization_sensors(builder, station, scenario, *, vo: bool = True) -> 
         vo_sys.set_name("visual_odometry")
         builder.Connect(camera.color_image_output_port(), vo_sys.GetInputPort("color_image"))
         builder.Connect(camera.depth_image_32F_output_port(), vo_sys.GetInputPort("depth_image"))
-    return LocalizationSensors(true_pose, imu, tracking, reference, gnss, camera, vo_sys, K)
+    return LocalizationSensors(true_pose, imu_sys, tracking, reference, gnss, camera, vo_sys, K)
 
 
 def add_localization(builder, station, scenario, sensors: LocalizationSensors,
@@ -178,17 +185,21 @@ def add_localization(builder, station, scenario, sensors: LocalizationSensors,
     """A LocalizationSystem for `source` (default: scenario.localization.source), wired to the
     sensors; its `velocity_command` input is left for the caller (the gait's command)."""
     from hexdrake.systems.localization_system import LocalizationSystem
+    from hexdrake.systems.stage_timing import timed
 
     loc = builder.AddSystem(
-        LocalizationSystem(scenario.localization, scenario.sensors, start_pose(station), source)
+        timed(LocalizationSystem)(
+            scenario.localization, scenario.sensors, start_pose(station), source
+        )
     )
     loc.set_name(name or f"localization_{loc.source}")
     builder.Connect(sensors.true_pose.GetOutputPort("X_WB_true"), loc.GetInputPort("X_WB_true"))
     builder.Connect(
         sensors.tracking.GetOutputPort("X_WB_tracking"), loc.GetInputPort("X_WB_tracking")
     )
-    for port in ("angular_velocity", "linear_acceleration"):
-        builder.Connect(sensors.imu.GetOutputPort(port), loc.GetInputPort(port))
+    if sensors.imu is not None:
+        for port in ("angular_velocity", "linear_acceleration"):
+            builder.Connect(sensors.imu.GetOutputPort(port), loc.GetInputPort(port))
     if sensors.vo is not None:
         for port in ("X_WB_vo", "vo_tracked", "vo_stamp"):
             builder.Connect(sensors.vo.GetOutputPort(port), loc.GetInputPort(port))
