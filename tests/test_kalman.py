@@ -174,3 +174,26 @@ def test_fusion_bridges_a_visual_odometry_loss():
     assert max(errors_gap) < 0.05  # 3 s without odometry, on gyro and the gait command
     assert np.mean(errors_all) < 0.05
     assert fusion.ok()
+
+
+def test_fusion_with_gnss_bounds_odometry_drift_and_rejects_an_outlier():
+    prm = FusionParams(step_s=1 / 15, motion_model="constant_velocity")
+    fusion = PoseFusion(prm, ImuParams(), VisualOdometryParams(), [0, 0, 0], [0, 0, 0, 1.0])
+    rng = np.random.default_rng(5)
+    drift = np.array([0.003, -0.003, 0.0])  # m/s: the odometry drifts 4 % of the distance
+    results = []
+    for k in range(1, 15 * 120):  # two minutes at 15 Hz, straight line at 0.1 m/s
+        t = k / 15
+        fusion.on_imu(t, np.zeros(3), np.array([0, 0, 9.81]))
+        p_true = np.array([0.1 * t, 0.0, 0.0])
+        fusion.on_vo(t, p_true + drift * t, [0, 0, 0, 1.0])
+        if k % 30 == 0:  # 0.5 Hz GNSS, one 25 m outlier
+            z = p_true + rng.normal(0, 0.3, 3)
+            if k == 900:
+                z = z + np.array([25.0, 0.0, 0.0])
+            results.append((k, fusion.on_position_fix(t, z, 0.3).accepted))
+    p_est, _, _ = fusion.estimate(120.0)
+    err = np.linalg.norm(p_est - [12.0, 0.0, 0.0])
+    assert err < 0.2  # the odometry alone is 0.5 m off
+    assert dict(results)[900] is False
+    assert sum(ok for _, ok in results) >= len(results) - 3

@@ -116,7 +116,7 @@ class FusionParams:
     motion_model: str = "command"  # constant_velocity (f = 0) | command (force from gait command)
     robot_mass: float = 2.75  # kg, m of eq. (16), PhantomX with sensors (5.3)
     command_time_constant: float = 0.5  # s, how fast the body follows the gait command
-    position_process_sigma: float = 0.002  # m/sqrt(s), process noise of p
+    position_process_sigma: float = 0.01  # m/sqrt(s), process noise of p
     dr_process_sigma: float = 0.03  # m/sqrt(s), process noise of dr: the jerky gait motion
     dr_max_speed: float = 0.2  # m/s, cap of the spread of dr / t_s (the robot is not faster)
     initial_position_sigma: float = 0.01  # m
