@@ -197,3 +197,18 @@ def test_fusion_with_gnss_bounds_odometry_drift_and_rejects_an_outlier():
     assert err < 0.2  # the odometry alone is 0.5 m off
     assert dict(results)[900] is False
     assert sum(ok for _, ok in results) >= len(results) - 3
+
+
+def test_fusion_modes_are_checked_and_ahrs_ignores_odometry_orientation():
+    args = (ImuParams(), VisualOdometryParams(), [0, 0, 0], [0, 0, 0, 1.0])
+    with pytest.raises(ValueError, match="fusion.orientation must be one of"):
+        PoseFusion(FusionParams(orientation="magic"), *args)
+    with pytest.raises(ValueError, match="fusion.motion_model must be one of"):
+        PoseFusion(FusionParams(motion_model="teleport"), *args)
+    fusion = PoseFusion(FusionParams(orientation="ahrs"), *args)
+    q_yawed = Rotation.from_euler("z", 0.5).as_quat()
+    for k in range(1, 30):
+        fusion.on_imu(k / 15, np.zeros(3), np.array([0, 0, 9.81]))
+        fusion.on_vo(k / 15, [0.01 * k, 0, 0], q_yawed)
+    _, q, _ = fusion.estimate(2.0)
+    assert abs(float(qt.yaw_of(q))) < 1e-3  # heading from the gyro (at rest), not the odometry
