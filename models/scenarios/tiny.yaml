@@ -13,4 +13,6 @@ mapping:
   resolution: 0.075
   max_step: 0.08
   sensor_range: 3.0
+simulation:
+  time_step: 0.004  # s: 4 ms runs ~2x faster than the 2 ms walking default (docs/robot.md)
 time_limit_s: 300
