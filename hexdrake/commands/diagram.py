@@ -1,5 +1,6 @@
-"""Draw the Drake diagram of a scenario's walking station (plant, scene graph, gait controller,
-command source) as an SVG, from `Diagram.GetGraphvizString` rendered by pydot/Graphviz `dot`.
+"""Draw the Drake diagram of a scenario as an SVG (or .png / .dot): by default the whole
+exploration diagram (plant, sensors, localization, mapper, explorer, follower, gait), with
+--walk the walking station alone; from `Diagram.GetGraphvizString` rendered by pydot/Graphviz.
 """
 
 import argparse
@@ -12,6 +13,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--depth", type=int, default=1, help="levels of nested diagrams to expand (default 1)"
     )
+    parser.add_argument(
+        "--walk", action="store_true", help="the walking station only (no exploration stages)"
+    )
+    parser.add_argument("--fidelity", choices=("dynamic", "kinematic"), default=None)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -22,23 +27,20 @@ def main(args: argparse.Namespace) -> int:
     except ScenarioError as e:
         print(f"hexdrake diagram: {e}", file=sys.stderr)
         return 2
-    import pydot
+    from hexdrake.diagrams.drawing import write_diagram
 
-    from hexdrake.diagrams.hexapod import build_walk_diagram
+    if args.walk:
+        from hexdrake.diagrams.hexapod import build_walk_diagram
 
-    diagram = build_walk_diagram(scenario, [0.0, 0.0])
-    dot = diagram.GetGraphvizString(max_depth=args.depth)
-    out = str(args.out)
-    if out.endswith(".dot"):
-        with open(out, "w") as f:
-            f.write(dot)
+        diagram = build_walk_diagram(scenario, [0.0, 0.0])
     else:
-        (graph,) = pydot.graph_from_dot_data(dot)
-        fmt = "png" if out.endswith(".png") else "svg"
-        try:
-            graph.write(out, format=fmt)
-        except FileNotFoundError:
-            print("hexdrake diagram: Graphviz 'dot' is not installed", file=sys.stderr)
-            return 2
+        from hexdrake.diagrams.exploration import build_exploration_diagram
+
+        diagram = build_exploration_diagram(scenario, fidelity=args.fidelity).diagram
+    try:
+        out = write_diagram(diagram, args.out, args.depth)
+    except RuntimeError as e:
+        print(f"hexdrake diagram: {e}", file=sys.stderr)
+        return 2
     print(f"wrote {out}")
     return 0

@@ -185,6 +185,7 @@ def _r(x: float, n: int):
 def write_outputs(run: ExplorationRun, result: ExplorationResult, out_dir) -> list[Path]:
     """metrics.json, map.npz, map.png, trajectory_true.tum, trajectory_est.tum, diagram.svg
     (replay.html is written by the caller, which owns the Meshcat recording)."""
+    from hexdrake.diagrams.drawing import write_diagram
     from hexdrake.localization.trajectory import Trajectory, write_tum
     from hexdrake.mapping.image import write_png
 
@@ -218,25 +219,9 @@ def write_outputs(run: ExplorationRun, result: ExplorationResult, out_dir) -> li
         path = out / name
         write_tum(path, Trajectory(t, p, q))
         written.append(path)
-    path = out / "diagram.svg"
     try:
-        write_diagram_svg(run.exp.diagram, path)
-        written.append(path)
+        written.append(write_diagram(run.exp.diagram, out / "diagram.svg"))
     except RuntimeError as e:  # no Graphviz: keep the .dot source instead
-        dot = out / "diagram.dot"
-        dot.write_text(run.exp.diagram.GetGraphvizString(max_depth=1))
-        written.append(dot)
-        print(f"note: {e}; wrote {dot} instead")
+        written.append(write_diagram(run.exp.diagram, out / "diagram.dot"))
+        print(f"note: {e}; wrote diagram.dot instead")
     return written
-
-
-def write_diagram_svg(diagram, path, max_depth: int = 1) -> None:
-    """The Drake diagram drawn by Graphviz (GetGraphvizString + pydot)."""
-    import pydot
-
-    graphs = pydot.graph_from_dot_data(diagram.GetGraphvizString(max_depth=max_depth))
-    try:
-        svg = graphs[0].create_svg()
-    except (FileNotFoundError, OSError) as e:
-        raise RuntimeError(f"Graphviz 'dot' is needed to draw SVG ({e})") from None
-    Path(path).write_bytes(svg)

@@ -192,20 +192,3 @@ def benchmark(
             }
         )
     return rows
-
-
-if __name__ == "__main__":
-    import argparse
-    import json
-
-    ap = argparse.ArgumentParser(description="Terrain generation, export, contact and render cost.")
-    ap.add_argument("--size", type=float, default=8.0, help="terrain side, m")
-    ap.add_argument("--json", action="store_true", help="last line: one JSON object")
-    a = ap.parse_args()
-    res = benchmark(size=a.size)
-    cols = list(res[0])
-    print(" ".join(f"{c:>19s}" for c in cols))
-    for r in res:
-        print(" ".join(f"{r[c]!s:>19s}" for c in cols))
-    if a.json:
-        print(json.dumps({"terrain": res}))
