@@ -25,7 +25,14 @@ def timed(cls: type) -> type:
         self.stage_times_ms = []
         cls.__init__(self, *args, **kwargs)
 
-    return type(f"Timed{cls.__name__}", (cls,), {"_update": _update, "__init__": __init__})
+    # Same module and qualified name as the stage, so diagrams and logs show the stage itself.
+    namespace = {
+        "_update": _update,
+        "__init__": __init__,
+        "__module__": cls.__module__,
+        "__qualname__": cls.__qualname__,
+    }
+    return type(cls.__name__, (cls,), namespace)
 
 
 def stage_summary(times_ms: list[float], sim_time_s: float, wall_time_s: float) -> dict:
