@@ -28,6 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
     parser.add_argument("--meshcat", action="store_true", help="live view in the browser")
+    parser.add_argument(
+        "--realtime-rate",
+        type=float,
+        default=0.0,
+        help="pace the simulation at this multiple of real time (0: as fast as possible)",
+    )
     parser.add_argument("--out", default=None, help="folder for the outputs")
     parser.add_argument("--json", action="store_true", help="print metrics as the last line")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
@@ -118,6 +124,7 @@ def main(args: argparse.Namespace) -> int:
         progress=None if args.quiet else _progress,
     )
     run = ExplorationRun(exp, options)
+    run.simulator.set_target_realtime_rate(args.realtime_rate)
     if meshcat is not None:
         _frame_terrain(meshcat, exp.station.terrain.extent)
         exp.robot_visualizer.StartRecording()
