@@ -39,6 +39,7 @@ from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 from hexdrake.locomotion.geometry import PHANTOMX, joint_names
 from hexdrake.scenarios import Scenario
 from hexdrake.systems.gait_controller import GaitController
+from hexdrake.systems.stage_timing import timed
 
 HEXAPOD_SDF = Path(__file__).resolve().parent.parent.parent / "models" / "hexapod.sdf"
 MODEL_NAME = "hexapod"
@@ -137,7 +138,7 @@ def add_hexapod_station(
     )
     body = plant.GetBodyByName("body", model)
 
-    gait = builder.AddSystem(GaitController(scenario.robot.gait))
+    gait = builder.AddSystem(timed(GaitController)(scenario.robot.gait))  # timed: Table 4
     gait.set_name("gait_controller")
     builder.Connect(
         gait.GetOutputPort("desired_state"),
