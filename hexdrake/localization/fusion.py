@@ -80,7 +80,9 @@ class PoseFusion:
         """A tracked odometry pose X_VB (position p_V, quaternion q_V) at time t."""
         p_V, q_V = np.asarray(p_V, float), qt.normalize(q_V)
         if self.prm.orientation == "ekf":
-            if self.ekf.correct_orientation(q_V, self.vo_prm.angle_sigma).accepted is False:
+            a, tilt = self.vo_prm.angle_sigma, self.prm.vo_tilt_sigma
+            sigma = (max(a, tilt), max(a, tilt), a) if self.prm.use_accelerometer else a
+            if self.ekf.correct_orientation(q_V, sigma).accepted is False:
                 self.n_rejected += 1
         last = self._last_vo
         ts = self.prm.step_s

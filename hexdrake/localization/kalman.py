@@ -228,11 +228,13 @@ class OrientationEKF:
             self.P = IKH @ self.P @ IKH.T + K @ Qm @ K.T
         return res
 
-    def correct_orientation(self, q_meas, sigma: float, gate: bool = True) -> GateResult:
-        """A measured orientation (e.g. from the visual odometry), 1-sigma angle sigma [rad]."""
+    def correct_orientation(self, q_meas, sigma, gate: bool = True) -> GateResult:
+        """A measured orientation (e.g. from the visual odometry); sigma [rad] is one 1-sigma
+        angle or three, about the body x, y, z axes (z: the heading of a near-level body)."""
         r = qt.quat_to_rotvec(qt.multiply(qt.conjugate(self.q), qt.normalize(q_meas)))
         H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        return self._correct(H, r, sigma**2 * np.eye(3), gate)
+        sig = np.broadcast_to(np.asarray(sigma, float), (3,))
+        return self._correct(H, r, np.diag(sig**2), gate)
 
     def correct_gravity(self, a_B, sigma: float, g: float = 9.81) -> GateResult | None:
         """AHRS correction: the accelerometer's specific force at rest is R_WB^T [0, 0, g].

@@ -123,6 +123,7 @@ class FusionParams:
     initial_angle_sigma: float = 0.01  # rad
     orientation: str = "ekf"  # ekf (gyro + visual orientation [+ gravity]) | ahrs (gyro + gravity)
     use_accelerometer: bool = True  # gravity corrects roll and pitch (the AHRS of 4.2.2)
+    vo_tilt_sigma: float = 0.1  # rad, odometry roll/pitch weighted this loosely: gravity rules
     gravity_sigma: float = 0.05  # rad, 1-sigma of the tilt seen in one accelerometer sample
     gravity_max_deviation: float = 0.5  # m/s^2, skip gravity when |a| - g is larger
     gravity_rate_hz: float = 20.0  # Hz, accelerometer corrections applied at most this often
