@@ -9,3 +9,6 @@ def pytest_collection_modifyitems(config, items):
         for item in items:
             if "needs_graphviz" in item.keywords:
                 item.add_marker(skip)
+
+
+from sensor_rig import run  # noqa: E402, F401 - the session-wide sensor rig fixture
