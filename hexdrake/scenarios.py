@@ -90,7 +90,7 @@ def _check_value(tp, value, full: str, source: str) -> None:
         if not isinstance(value, dict):
             raise ScenarioError(f"{source}: '{full}' must be a mapping, got {value!r}")
     elif tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
+        if isinstance(value, bool) or not (isinstance(value, int | float) or _is_number(value)):
             raise ScenarioError(f"{source}: '{full}' must be a number, got {value!r}")
     elif tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -103,6 +103,18 @@ def _check_value(tp, value, full: str, source: str) -> None:
             raise ScenarioError(f"{source}: '{full}' must be a string, got {value!r}")
     else:  # pragma: no cover - a schema type this checker does not know
         raise ScenarioError(f"{source}: '{full}' has unsupported type {_type_name(tp)}")
+
+
+def _is_number(value) -> bool:
+    """PyYAML reads exponent floats without a dot (1e-4) as strings; Drake's loader reads them
+    as numbers, so accept them here too."""
+    if not isinstance(value, str):
+        return False
+    try:
+        float(value)
+    except ValueError:
+        return False
+    return value.strip().lower() not in ("nan", "inf", "-inf", "+inf", "infinity")
 
 
 def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") -> Scenario:

@@ -51,3 +51,8 @@ def test_heightfield_relative_to_file(tmp_path):
     (tmp_path / "t.yaml").write_text("terrain:\n  heightfield: missing.npy\n")
     with pytest.raises(ScenarioError, match="missing.npy"):
         load_scenario(str(tmp_path / "t.yaml"))
+
+
+def test_exponent_floats_without_a_dot_load():
+    s = load_scenario_text("mapping:\n  variance_growth: 1e-4\n")
+    assert s.mapping.variance_growth == pytest.approx(1e-4)

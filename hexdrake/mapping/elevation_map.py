@@ -22,7 +22,7 @@ def validate_params(p: MapParams) -> None:
         if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
             raise ValueError(f"MapParams.{name} must be a finite number > 0, got {v!r}")
     non_negative = ("robot_radius", "d_obs", "visited_radius", "body_radius", "body_height")
-    non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral")
+    non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
     for name in non_negative:
         v = getattr(p, name)
         if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
@@ -77,6 +77,7 @@ class ElevationMap:
         self._version = 0  # bumped by every change of the stored map
         self._window: DenseLayers | None = None
         self._window_key: tuple | None = None  # (t0i, t0j, n, version) of self._window
+        self._last_p: np.ndarray | None = None  # robot position at the last process()
 
     # -- lattice helpers ------------------------------------------------------------------------
     @property
@@ -227,6 +228,7 @@ class ElevationMap:
         )
         N, m = n * T, self.margin_cells
         valid = ids > 0
+        self._grow_variance(ids[valid], p_W)
         # tile flags: 1 = heights/visits changed since the last process(), 2 = only its cells in
         # the last window's margin are stale (they matter once the window has moved)
         flags = self._tree.dirty[ids]
@@ -337,6 +339,20 @@ class ElevationMap:
             )
             cost[sub] = traversability.distance_cost(stored[sub], prm.d, prm.d_obs)
         return cost
+
+    def _grow_variance(self, tiles: np.ndarray, p_W: np.ndarray) -> None:
+        """Pose-drift process noise: the known cells of the window gain variance_growth m^2 per
+        metre the robot moved since the last process(), so that a drifting pose estimate lets
+        new measurements override old ones instead of averaging with them (0: thesis eq. 22-23
+        alone). Classes depend on heights only, so no tile needs reprocessing."""
+        q = self.params.variance_growth
+        moved = 0.0 if self._last_p is None else float(np.linalg.norm(p_W[:2] - self._last_p))
+        self._last_p = np.array(p_W[:2], dtype=float)
+        if q <= 0 or moved <= 0 or tiles.size == 0:
+            return
+        v = self._tree.variance[tiles]
+        v += np.float32(q * moved)  # inf (unknown) stays inf
+        self._tree.variance[tiles] = v
 
     # -- exploration helpers -------------------------------------------------------------------
     def mark_visited(self, position_W) -> None:

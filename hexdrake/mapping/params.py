@@ -25,3 +25,6 @@ class MapParams:
     body_radius: float = 0.2  # m
     body_height: float = 0.25  # m, below the sensor origin
     tile_cells: int = 8  # cells per side of a quadtree leaf tile (docs/mapping.md: benchmark)
+    # Not in the thesis: variance added to the window's known cells per metre travelled, so a
+    # drifting pose estimate lets new measurements override old ones (0 = eq. 22-23 alone).
+    variance_growth: float = 0.0  # m^2 per m
