@@ -13,6 +13,7 @@ from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
+from hexdrake.diagrams.hexapod import add_robot_visualizer
 from hexdrake.diagrams.sensors import (
     add_rgbd_camera,
     frame_pose_in_body,
@@ -163,17 +164,10 @@ def build_exploration_diagram(
 
     visualizer = robot_visualizer = None
     if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
-
         from hexdrake.systems.map_visualizer import MapVisualizer
 
-        robot_visualizer = MeshcatVisualizer.AddToBuilder(
-            builder,
-            station.scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(
-                role=Role.kIllustration, prefix="visual", publish_period=meshcat_period_s
-            ),
+        robot_visualizer = add_robot_visualizer(
+            builder, station.scene_graph, meshcat, meshcat_period_s
         )
 
         visualizer = builder.AddSystem(

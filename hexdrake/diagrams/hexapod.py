@@ -164,14 +164,7 @@ def add_hexapod_station(
     builder.Connect(servo_angles.get_output_port(), gait.GetInputPort("joint_positions"))
     _set_start_pose(plant, model, body, gait, scenario, terrain)
 
-    visualizer = None
-    if meshcat is not None:
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder,
-            scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(role=Role.kIllustration, prefix="visual"),
-        )
+    visualizer = add_robot_visualizer(builder, scene_graph, meshcat)
     return HexapodStation(
         plant=plant,
         scene_graph=scene_graph,
@@ -183,6 +176,19 @@ def add_hexapod_station(
         visualizer=visualizer,
         body_geometries=tuple(plant.GetCollisionGeometriesForBody(body)),
     )
+
+
+def add_robot_visualizer(
+    builder: DiagramBuilder, scene_graph: SceneGraph, meshcat: Meshcat | None, period_s=None
+) -> MeshcatVisualizer | None:
+    """Meshcat drawing of the illustration geometry (robot and terrain); None without Meshcat.
+    period_s sets the publish (and recording) period, default Drake's."""
+    if meshcat is None:
+        return None
+    params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="visual")
+    if period_s is not None:
+        params.publish_period = period_s
+    return MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
 
 
 def _set_start_pose(plant, model, body, gait: GaitController, scenario: Scenario, terrain):

@@ -12,9 +12,7 @@ from pydrake.geometry import (
     MakeRenderEngineVtk,
     Meshcat,
     MeshcatVisualizer,
-    MeshcatVisualizerParams,
     RenderEngineVtkParams,
-    Role,
     SceneGraph,
 )
 from pydrake.multibody.parsing import Parser
@@ -23,7 +21,12 @@ from pydrake.multibody.tree import ModelInstanceIndex, RigidBody
 from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from hexdrake.diagrams.hexapod import HEXAPOD_SDF, _add_world, _set_start_pose
+from hexdrake.diagrams.hexapod import (
+    HEXAPOD_SDF,
+    _add_world,
+    _set_start_pose,
+    add_robot_visualizer,
+)
 from hexdrake.locomotion.kinematic_walker import KinematicWalker
 from hexdrake.scenarios import Scenario
 from hexdrake.systems.gait_controller import GaitController
@@ -88,12 +91,5 @@ def add_kinematic_station(
     builder.Connect(
         to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
     )
-    visualizer = None
-    if meshcat is not None:
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder,
-            scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(role=Role.kIllustration, prefix="visual"),
-        )
+    visualizer = add_robot_visualizer(builder, scene_graph, meshcat)
     return KinematicStation(plant, scene_graph, model, body, robot, terrain, meshcat, visualizer)
