@@ -1,10 +1,10 @@
 """ExplorationSystem through its ports (FixValue, Simulator, CalcOutput), without a plant."""
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
+from unicycle import Unicycle
 
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.planning import ExplorationMode, FollowerParams, PlannerParams
@@ -111,31 +111,6 @@ def test_clear_request_when_robot_centre_is_on_untraversable_cell():
     assert clear.size == 0 and len(path) > 0 and done == 0.0
 
 
-class Unicycle(LeafSystem):
-    """x' = v cos(th), y' = v sin(th), th' = w; outputs X_WB (abstract RigidTransform)."""
-
-    def __init__(self, x0):
-        super().__init__()
-        self.DeclareVectorInputPort("velocity_command", 2)
-        self.DeclareContinuousState(3)
-        self._x0 = np.asarray(x0, dtype=float)
-        self.DeclareAbstractOutputPort(
-            "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose
-        )
-
-    def SetDefaultState(self, context, state):
-        state.get_mutable_continuous_state().SetFromVector(self._x0)
-
-    def DoCalcTimeDerivatives(self, context, derivatives):
-        _, _, th = context.get_continuous_state_vector().CopyToVector()
-        v, w = self.get_input_port(0).Eval(context)
-        derivatives.get_mutable_vector().SetFromVector([v * np.cos(th), v * np.sin(th), w])
-
-    def _calc_pose(self, context, output):
-        x, y, th = context.get_continuous_state_vector().CopyToVector()
-        output.set_value(RigidTransform(RotationMatrix.MakeZRotation(th), [x, y, 0.15]))
-
-
 def test_closed_loop_visits_waypoints_around_a_wall_then_done():
     """Explorer + follower + unicycle on a fixed map: the robot goes to the waypoint cheaper by
     path, then round a wall to the other one, and exploration ends (the map never changes, so a
@@ -146,7 +121,7 @@ def test_closed_loop_visits_waypoints_around_a_wall_then_done():
     builder = DiagramBuilder()
     explorer = builder.AddSystem(ExplorationSystem(PlannerParams()))
     follower = builder.AddSystem(PathFollowerSystem(FollowerParams(v_max=0.2)))
-    robot = builder.AddSystem(Unicycle([*centre(12, 6), 0.0]))
+    robot = builder.AddSystem(Unicycle([*centre(12, 6), 0.0], z=0.15))
     builder.Connect(explorer.GetOutputPort("path"), follower.GetInputPort("path"))
     builder.Connect(follower.GetOutputPort("velocity_command"), robot.get_input_port(0))
     builder.Connect(robot.GetOutputPort("X_WB"), follower.GetInputPort("pose_estimate"))
