@@ -3,13 +3,9 @@ a box standing on flat ground must appear as untraversable cells where it stands
 
 import numpy as np
 import pytest
-from pydrake.geometry import Box, MakeRenderEngineVtk, RenderEngineVtkParams
-from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.math import RigidTransform
+from rendered_scene import render_boxes
 
-from hexdrake.diagrams.sensors import make_rgbd_sensor, rgbd_cameras
-from hexdrake.localization.params import SensorsConfig
 from hexdrake.mapping import CellClass, MapParams
 from hexdrake.systems.elevation_mapper_system import ElevationMapperSystem
 
@@ -20,30 +16,7 @@ BOX_SIZE = (0.3, 0.3, 0.2)  # m
 @pytest.fixture(scope="module")
 def rendered():
     """Depth image of a 20 cm box on the ground seen from a camera 0.35 m up, pitched down."""
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-    scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
-    W = plant.world_body()
-    plant.RegisterVisualGeometry(
-        W, RigidTransform([0, 0, -0.5]), Box(20, 20, 1.0), "ground", [0.5, 0.5, 0.5, 1]
-    )
-    plant.RegisterVisualGeometry(
-        W, RigidTransform([*BOX_CENTER, 0.1]), Box(*BOX_SIZE), "box", [0.8, 0.2, 0.2, 1]
-    )
-    plant.Finalize()
-    # Body B at the origin, 0.25 m above the ground; camera C 0.1 m above it, looking along +x
-    # of the body and pitched 30 deg down (Drake camera frame: +z optical, +y down).
-    X_WB = RigidTransform([0.0, 0.0, 0.25])
-    R_BC = RollPitchYaw(-np.pi / 2 - np.radians(30), 0, -np.pi / 2).ToRotationMatrix()
-    X_BC = RigidTransform(R_BC, [0.08, 0.0, 0.1])
-    params = SensorsConfig()
-    sensor = builder.AddSystem(make_rgbd_sensor(scene_graph.world_frame_id(), X_WB @ X_BC, params))
-    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
-    diagram = builder.Build()
-    ctx = diagram.CreateDefaultContext()
-    depth = sensor.depth_image_32F_output_port().Eval(sensor.GetMyContextFromRoot(ctx))
-    _, depth_camera = rgbd_cameras(params)
-    return depth, depth_camera.core().intrinsics(), X_WB, X_BC
+    return render_boxes([(*BOX_CENTER, 0.0, *BOX_SIZE)], pitch_deg=30.0)
 
 
 def _mapper(rendered, **kw):

@@ -57,6 +57,36 @@ def test_tiny_kinematic_exploration_completes():
     assert m["modules"]["mapping"]["rate_hz"] == pytest.approx(5.0, rel=0.05)
 
 
+def test_map_registration_in_the_loop():
+    """Opt-in scan-to-map drift correction: the stage sits between localization and the map
+    users, corrects from real scans, and the exploration still completes."""
+    s = load_scenario("tiny")
+    s.localization.map_registration.enabled = True
+    exp = build_exploration_diagram(s, fidelity="kinematic", source="tracking")
+    assert exp.registration is not None
+    assert exp.registration in exp.stages["localization"]
+    run = ExplorationRun(exp)
+    m = run.run().metrics
+    assert m["status"] == "complete" and m["coverage"] >= 0.95
+    assert m["falls"] == 0 and m["untraversable_entries"] == 0
+    assert exp.registration.last_result is not None
+    ctx = exp.registration.GetMyContextFromRoot(run.context)
+    corr = exp.registration.GetOutputPort("correction").Eval(ctx)
+    assert np.all(np.isfinite(corr)) and corr[-1] > 0  # registered scans were applied
+    # the exported estimate is the corrected pose, pose_localization the source's own
+    X = exp.diagram.GetOutputPort("pose_estimate").Eval(run.context)
+    X_src = exp.diagram.GetOutputPort("pose_localization").Eval(run.context)
+    assert np.allclose(
+        X.translation(),
+        X_src.translation() + exp.registration.correction_offset(ctx, X_src),
+        atol=1e-9,
+    )
+    # off by default (the thesis maps with the tracking camera's pose)
+    assert (
+        build_exploration_diagram(load_scenario("tiny"), fidelity="kinematic").registration is None
+    )
+
+
 def test_dynamic_fidelity_runs_the_whole_diagram():
     """A few simulated seconds of the contact simulation with every stage in the loop."""
     s = load_scenario("tiny")

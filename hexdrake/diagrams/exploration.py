@@ -47,6 +47,7 @@ class ExplorationDiagram:
     meshcat: Meshcat | None = None
     visualizer: object | None = None  # MapVisualizer
     robot_visualizer: object | None = None  # MeshcatVisualizer (records the replay)
+    registration: object | None = None  # MapRegistrationSystem (None: truth or disabled)
     # Stage name -> the timed systems whose updates make up that stage (thesis Table 4).
     stages: dict = field(default_factory=dict)
 
@@ -142,6 +143,30 @@ def build_exploration_diagram(
     stages["following"].insert(0, follower)
 
     pose = localization.GetOutputPort("pose_estimate")
+    source_pose = pose
+    registration = None
+    reg_params = scenario.localization.map_registration
+    if reg_params.enabled and source != "truth":
+        # Scan-to-map drift correction: mapping, planning and following use the corrected pose.
+        from hexdrake.systems.map_registration_system import MapRegistrationSystem
+
+        registration = builder.AddSystem(
+            timed(MapRegistrationSystem)(
+                reg_params,
+                scenario.mapping,
+                depth_camera.core().intrinsics(),
+                frame_pose_in_body(station, "rgbd_optical"),
+                period_s=1.0 / reg_params.rate_hz,
+            )
+        )
+        registration.set_name("map_registration")
+        stages["localization"].append(registration)
+        builder.Connect(pose, registration.GetInputPort("pose_estimate"))
+        builder.Connect(
+            camera.depth_image_32F_output_port(), registration.GetInputPort("depth_image")
+        )
+        builder.Connect(mapper.GetOutputPort("map"), registration.GetInputPort("map"))
+        pose = registration.GetOutputPort("pose_estimate")
     builder.Connect(camera.depth_image_32F_output_port(), mapper.GetInputPort("depth_image"))
     builder.Connect(pose, mapper.GetInputPort("pose_estimate"))
     builder.Connect(explorer.GetOutputPort("clear_request"), mapper.GetInputPort("clear_request"))
@@ -180,6 +205,7 @@ def build_exploration_diagram(
         builder.Connect(pose, visualizer.GetInputPort("pose_estimate"))
 
     builder.ExportOutput(pose, "pose_estimate")
+    builder.ExportOutput(source_pose, "pose_localization")  # the source's own, uncorrected
     builder.ExportOutput(X_WB_true, "X_WB_true")
     builder.ExportOutput(mapper.GetOutputPort("map"), "map")
     builder.ExportOutput(explorer.GetOutputPort("path"), "path")
@@ -198,6 +224,7 @@ def build_exploration_diagram(
         explorer=explorer,
         follower=follower,
         localization=localization,
+        registration=registration,
         true_logger=true_logger,
         est_logger=est_logger,
         meshcat=meshcat,

@@ -137,7 +137,48 @@ class FusionParams:
 
 
 @dataclass
+class MapRegistrationParams:
+    """Scan-to-map drift correction of the pose used by mapping, planning and following."""
+
+    enabled: bool = False  # on: the map users get the registered pose (not in the thesis)
+    rate_hz: float = 2.5  # scans registered per second (drift grows slowly)
+    fine_cells: int = 2  # fine raster cells per map cell side (the scan's own resolution)
+    search_xy: float = 0.24  # m, half-width of the coarse translation search
+    coarse_step: float = 0.03  # m
+    fine_search_xy: float = 0.04  # m, half-width of the fine search around the coarse best
+    fine_step: float = 0.01  # m
+    search_yaw: float = 0.0175  # rad, half-width of the yaw search (1 deg)
+    yaw_step: float = 0.0087  # rad (0.5 deg)
+    smooth_cost: bool = True  # 3-point box average of the cost over neighbouring shifts
+    truncation: float = 0.04  # m, height differences beyond this count as this (robust cost)
+    max_variance: float = 0.04**2  # m^2, map cells less certain than this are not a reference
+    min_cell_fill: float = 0.6  # a compared cell holds at least this share of its fine cells
+    min_overlap: int = 100  # cells: fewer common cells, no correction from this scan
+    min_relief: float = 0.02  # m, height range over a cell's 3 x 3 block to inform the shift
+    min_relief_cells: int = 30  # fewer such cells: the scan corrects the height only
+    noise_floor: float = 0.005  # m, floor of the per-cell residual in the likelihood (sub-cm
+    # differences are the floor's texture and the fusion's smoothing, not a misalignment)
+    flat_sigma_xy: float = 0.08  # m: a direction spread wider than this is unconstrained
+    flat_sigma_yaw: float = 0.01  # rad
+    cell_correlation: float = 4.0  # neighbouring cells share errors: effective cells = n / this
+    # Growth of the correction's uncertainty per metre travelled (the odometry's drift rate).
+    drift_xy: float = 0.03  # m / sqrt(m)
+    drift_yaw: float = 0.01  # rad / sqrt(m)
+    drift_z: float = 0.01  # m / sqrt(m)
+    min_sigma_xy: float = 0.01  # m, floor of one scan's translation uncertainty
+    min_sigma_yaw: float = 0.002  # rad
+    sigma_z: float = 0.01  # m, one scan's height-offset uncertainty
+    gate_chi2: float = 11.34  # innovation gate (3 dof, 99 %) of a scan's shift against the drift
+    max_gain: float = 0.5  # at most this fraction of a measured shift is applied per scan
+    stride: int = 2  # depth image pixels subsampling
+    top_margin_px: int = 6  # a cell topped by a point this close to the image top is clipped
+
+
+@dataclass
 class LocalizationConfig:
     source: str = "tracking"  # truth | tracking | vo | vo_fused (thesis Table 6 picks tracking)
     vo: VisualOdometryParams = field(default_factory=VisualOdometryParams)
     fusion: FusionParams = field(default_factory=FusionParams)
+    # Scan-to-map drift correction of the drifting sources (tracking, vo, vo_fused); not in the
+    # thesis (hexdrake.localization.map_registration).
+    map_registration: MapRegistrationParams = field(default_factory=MapRegistrationParams)

@@ -29,12 +29,7 @@ class ElevationMapperSystem(LeafSystem):
     ):
         super().__init__()
         self.params = params
-        self._intrinsics = (
-            camera_info.focal_x(),
-            camera_info.focal_y(),
-            camera_info.center_x(),
-            camera_info.center_y(),
-        )
+        self._intrinsics = pinhole(camera_info)
         self._X_BC = RigidTransform(X_BC)
         self._min_depth = min_depth
         self._stride = stride
@@ -80,6 +75,16 @@ class ElevationMapperSystem(LeafSystem):
                 self.map.insert(p_W, X_WC.translation(), R_WC=R_WC, robot_position_W=p_WB)
         self.map.process(p_WB, time=context.get_time())
         state.get_mutable_abstract_state(self._snapshot_index).set_value(self.map.snapshot())
+
+
+def pinhole(camera_info: CameraInfo) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) in pixels of a Drake CameraInfo."""
+    return (
+        camera_info.focal_x(),
+        camera_info.focal_y(),
+        camera_info.center_x(),
+        camera_info.center_y(),
+    )
 
 
 def _empty_snapshot() -> MapSnapshot:
