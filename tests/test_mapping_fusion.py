@@ -33,6 +33,27 @@ def test_fuse_closed_form_and_unknown_prior():
     np.testing.assert_allclose(v, [0.01, 0.01 * 0.04 / 0.05])  # eq. (23)
 
 
+def test_conflict_gate_keeps_the_better_view():
+    far, near = 0.074**2, 0.017**2  # D435 height variance at about 3 m and 1 m
+    # a far view put a wall's top (0.5 m) in the cell; a near view sees the ground: not averaged,
+    # the near view wins
+    h, v = fuse(np.array([0.5]), np.array([far]), np.array([0.0]), np.array([near]), 3.0)
+    assert h[0] == 0.0 and v[0] == near
+    # the other order: the far reading is not averaged into the near one
+    h, v = fuse(np.array([0.0]), np.array([near]), np.array([0.5]), np.array([far]), 3.0)
+    assert h[0] == 0.0 and v[0] == near
+    # inside the gate (and with the gate off) it is eq. (22)-(23)
+    for gate in (3.0, 0.0):
+        h, v = fuse(np.array([0.0]), np.array([near]), np.array([0.05]), np.array([far]), gate)
+        assert h[0] == pytest.approx(0.05 * near / (near + far))
+        assert v[0] == pytest.approx(near * far / (near + far))
+    h, v = fuse(np.array([0.5]), np.array([far]), np.array([0.0]), np.array([near]), 0.0)
+    assert 0.0 < h[0] < 0.5  # the thesis's rule averages the two
+    # unknown priors still take the measurement
+    h, v = fuse(np.array([np.nan]), np.array([np.inf]), np.array([0.3]), np.array([near]), 3.0)
+    assert h[0] == 0.3 and v[0] == near
+
+
 @pytest.mark.parametrize("with_rotation", [True, False])
 def test_repeated_measurements_match_inverse_variance_mean(with_rotation):
     m = ElevationMap(P)

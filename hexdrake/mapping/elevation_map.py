@@ -23,6 +23,7 @@ def validate_params(p: MapParams) -> None:
             raise ValueError(f"MapParams.{name} must be a finite number > 0, got {v!r}")
     non_negative = ("robot_radius", "d_obs", "visited_radius", "body_radius", "body_height")
     non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
+    non_negative += ("conflict_gate",)
     for name in non_negative:
         v = getattr(p, name)
         if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
@@ -199,7 +200,7 @@ class ElevationMap:
         flat = self._cells_to_flat(i, j, allocate=True)
         elev = self._tree.elevation.reshape(-1)
         var = self._tree.variance.reshape(-1)
-        h, v = fusion.fuse(elev[flat], var[flat], z, var_z)
+        h, v = fusion.fuse(elev[flat], var[flat], z, var_z, p.conflict_gate)
         elev[flat] = h
         var[flat] = v
         # classes within margin_cells of a changed height must be recomputed (process)

@@ -15,9 +15,14 @@ def height_sigma(depth, a: float, b: float, c: float, lateral: float):
     return a + b * (depth - c) ** 2 + lateral * depth
 
 
-def fuse(h_prior, var_prior, z, var_z):
+def fuse(h_prior, var_prior, z, var_z, conflict_gate: float = 0.0):
     """Eq. (22)-(23): fuse measurements z (variance var_z) into priors (h, var); unknown priors
-    (var inf or h NaN) take the measurement. Returns (h, var) as new arrays."""
+    (var inf or h NaN) take the measurement. Returns (h, var) as new arrays.
+
+    conflict_gate > 0 (not in the thesis): a measurement farther than conflict_gate combined
+    standard deviations from its cell is not averaged in; the better of the two (smaller
+    variance) is kept. Two views that disagree by a wall's height are not both right: averaging
+    them gives a height neither saw, and the nearer view is the one to believe."""
     h_prior = np.asarray(h_prior)
     var_prior = np.asarray(var_prior)
     known = np.isfinite(var_prior) & np.isfinite(h_prior)
@@ -26,6 +31,12 @@ def fuse(h_prior, var_prior, z, var_z):
     s = var_z + vp
     h = np.where(known, (var_z * hp + vp * z) / s, z)  # eq. (22)
     var = np.where(known, var_z * vp / s, var_z)  # eq. (23)
+    if conflict_gate > 0:
+        conflict = known & ((z - hp) ** 2 > conflict_gate**2 * s)
+        take = conflict & (var_z < vp)
+        keep = conflict & ~take
+        h = np.where(take, z, np.where(keep, hp, h))
+        var = np.where(take, var_z, np.where(keep, vp, var))
     return h, var
 
 

@@ -28,3 +28,7 @@ class MapParams:
     # Not in the thesis: variance added to the window's known cells per metre travelled, so a
     # drifting pose estimate lets new measurements override old ones (0 = eq. 22-23 alone).
     variance_growth: float = 0.0  # m^2 per m
+    # Not in the thesis (ETH's elevation mapping has the like: a Mahalanobis threshold): a reading
+    # this many combined sigmas from its cell is not averaged in; the one with the smaller
+    # variance (the nearer view) is kept. 0 = eq. (22)-(23) always. docs/mapping.md.
+    conflict_gate: float = 3.0
