@@ -9,6 +9,8 @@ context and draw their random numbers from (seed, sample index): a rerun is bit-
 - Reference (overhead AprilTag): the true pose plus white noise.
 """
 
+import functools
+
 import numpy as np
 
 from hexdrake.localization import quaternion as qt
@@ -91,8 +93,13 @@ def tracking_initial_state(p_true) -> np.ndarray:
 
 def tracking_constants(p: TrackingCameraParams) -> tuple[float, float]:
     """(scale error, heading drift per metre) of this run, drawn once from the seed."""
-    rng = sample_rng(p.seed, -1)
-    return float(rng.normal(0, p.scale_error_sigma)), float(rng.normal(0, p.yaw_drift_sigma))
+    return _tracking_constants(int(p.seed), float(p.scale_error_sigma), float(p.yaw_drift_sigma))
+
+
+@functools.lru_cache(maxsize=64)
+def _tracking_constants(seed: int, scale_sigma: float, yaw_sigma: float) -> tuple[float, float]:
+    rng = sample_rng(seed, -1)  # the same draws as before the cache, once per run, not per sample
+    return float(rng.normal(0, scale_sigma)), float(rng.normal(0, yaw_sigma))
 
 
 def tracking_step(p: TrackingCameraParams, state: np.ndarray, p_true, q_true, k: int):
