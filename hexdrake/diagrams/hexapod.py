@@ -81,7 +81,7 @@ def _add_box_ground(plant: MultibodyPlant, friction: float) -> None:
     )
 
 
-def _add_world(plant: MultibodyPlant, scenario: Scenario):
+def add_world(plant: MultibodyPlant, scenario: Scenario):
     """The scenario's terrain on the world body; returns its Heightfield (None for the Box)."""
     friction = float(getattr(scenario.terrain, "friction", 0.8))
     try:
@@ -126,7 +126,7 @@ def add_hexapod_station(
     plant, scene_graph = AddMultibodyPlant(config, builder)
     if renderer:
         scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
-    terrain = _add_world(plant, scenario)
+    terrain = add_world(plant, scenario)
     model = Parser(plant).AddModels(str(HEXAPOD_SDF))[0]
     plant.Finalize()
 
@@ -162,7 +162,7 @@ def add_hexapod_station(
     servo_angles.set_name("servo_angles")
     builder.Connect(plant.get_state_output_port(), servo_angles.get_input_port())
     builder.Connect(servo_angles.get_output_port(), gait.GetInputPort("joint_positions"))
-    _set_start_pose(plant, model, body, gait, scenario, terrain)
+    set_start_pose(plant, model, body, gait, scenario, terrain)
 
     visualizer = add_robot_visualizer(builder, scene_graph, meshcat)
     return HexapodStation(
@@ -191,7 +191,7 @@ def add_robot_visualizer(
     return MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
 
 
-def _set_start_pose(plant, model, body, gait: GaitController, scenario: Scenario, terrain):
+def set_start_pose(plant, model, body, gait: GaitController, scenario: Scenario, terrain):
     """Standing pose: joints at the gait's neutral IK, body above the highest foothold."""
     x, y, yaw = scenario.robot.start
     q0 = gait.initial_joint_positions()

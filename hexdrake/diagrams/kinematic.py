@@ -23,9 +23,9 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from hexdrake.diagrams.hexapod import (
     HEXAPOD_SDF,
-    _add_world,
-    _set_start_pose,
     add_robot_visualizer,
+    add_world,
+    set_start_pose,
 )
 from hexdrake.locomotion.kinematic_walker import KinematicWalker
 from hexdrake.scenarios import Scenario
@@ -72,12 +72,12 @@ def add_kinematic_station(
         scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
     plant = MultibodyPlant(0.0)
     plant.RegisterAsSourceForSceneGraph(scene_graph)
-    terrain = _add_world(plant, scenario)
+    terrain = add_world(plant, scenario)
     model = Parser(plant).AddModels(str(HEXAPOD_SDF))[0]
     plant.Finalize()
     body = plant.GetBodyByName("body", model)
     gait_system = GaitController(scenario.robot.gait)  # for the standing pose only
-    _set_start_pose(plant, model, body, gait_system, scenario, terrain)
+    set_start_pose(plant, model, body, gait_system, scenario, terrain)
     walker = KinematicWalker(gait_system.gait, terrain.height_at)
     robot = builder.AddSystem(
         timed(KinematicHexapod)(
