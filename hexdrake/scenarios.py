@@ -163,6 +163,12 @@ def validate(s: Scenario, source: str) -> None:
             raise ScenarioError(f"{source}: 'terrain.heightfield' file not found: {hf}")
     if s.time_limit_s <= 0:
         raise ScenarioError(f"{source}: 'time_limit_s' must be positive, got {s.time_limit_s}")
+    from hexdrake.mapping.elevation_map import validate_params  # numba: only when checking
+
+    try:
+        validate_params(s.mapping)
+    except ValueError as e:
+        raise ScenarioError(f"{source}: 'mapping': {e}") from e
 
 
 def builtin_scenarios() -> list[str]:
@@ -172,7 +178,9 @@ def builtin_scenarios() -> list[str]:
 def load_scenario(name_or_path: str) -> Scenario:
     """Loads a built-in scenario by name (models/scenarios/NAME.yaml) or a YAML file by path."""
     path = Path(name_or_path)
-    if not path.suffix and not path.exists():
+    # a bare name is a built-in scenario unless such a file exists (a folder of that name, e.g.
+    # a previous run's --out, does not hide the built-in)
+    if not path.suffix and not path.is_file():
         path = SCENARIO_DIR / f"{name_or_path}.yaml"
         if not path.is_file():
             raise ScenarioError(

@@ -27,6 +27,8 @@ def test_defaults_fill_missing_sections():
         ("robot:\n  start: [1, 2]\n", "robot.start"),
         ("simulation:\n  fidelity: fast\n", "simulation.fidelity"),
         ("terrain: {kind: flat\n", "not valid YAML"),
+        ("mapping:\n  conflict_gate: -1\n", "conflict_gate"),
+        ("mapping:\n  resolution: 0\n", "resolution"),
     ],
 )
 def test_bad_scenario_names_key_and_file(text, needle):
@@ -34,6 +36,12 @@ def test_bad_scenario_names_key_and_file(text, needle):
         load_scenario_text(text, source="bad.yaml")
     assert needle in str(e.value)
     assert "bad.yaml" in str(e.value)
+
+
+def test_a_folder_named_like_a_builtin_does_not_hide_it(tmp_path, monkeypatch):
+    (tmp_path / "flat").mkdir()  # e.g. a previous run's --out folder
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("flat").name == "flat"
 
 
 def test_unknown_builtin_name():
