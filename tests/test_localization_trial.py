@@ -68,3 +68,15 @@ def test_short_trial_end_to_end(tmp_path):
     for name in ("reference", "vo", "vo_fused", "tracking"):
         assert (tmp_path / f"trial1_{name}.tum").is_file()
     assert (tmp_path / "trial1_trajectories.png").is_file()
+
+
+def test_each_trial_has_its_own_world_and_noise():
+    from hexdrake.commands.localization_trial import _seeded
+    from hexdrake.scenarios import load_scenario
+
+    s = load_scenario("blocks")
+    t1, t2, t3 = (_seeded(s, 0, k) for k in (1, 2, 3))
+    assert t1.terrain.seed == s.terrain.seed  # trial 1 is the scenario's own world
+    assert len({t1.terrain.seed, t2.terrain.seed, t3.terrain.seed}) == 3
+    assert len({t.sensors.tracking.seed for t in (t1, t2, t3)}) == 3
+    assert s.terrain.seed == load_scenario("blocks").terrain.seed  # the scenario is not changed

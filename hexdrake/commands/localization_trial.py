@@ -49,7 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _seeded(scenario, seed: int, trial: int):
+    """The scenario of trial k (from 1): its own sensor noise seeds and, from trial 2 on, its own
+    terrain layout (the thesis's trials were separate runs, not replays of one world)."""
     s = copy.deepcopy(scenario)
+    s.terrain.seed = int(s.terrain.seed) + trial - 1
     base = 1000 * seed + 10 * trial
     for k, sensor in enumerate((s.sensors.imu, s.sensors.gnss, s.sensors.tracking,
                                 s.sensors.reference)):  # fmt: skip
