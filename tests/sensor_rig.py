@@ -25,6 +25,34 @@ W = np.array([0.0, 0.0, 0.3])  # rad/s, constant spin about the principal z axis
 DURATION = 20.0  # s
 
 
+def add_free_ball_with_imu(builder, imu_params: ImuParams):
+    """A free 1 kg sphere without gravity, Drake's gyroscope and accelerometer on it feeding an
+    ImuNoise, and its TruePose: returns (plant, body, imu, truth). The caller sets the pose and
+    spatial velocity in the context."""
+    from pydrake.systems.sensors import Accelerometer, Gyroscope
+
+    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.005), builder)
+    body = plant.AddRigidBody(
+        "ball", SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1))
+    )
+    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+    plant.Finalize()
+    gyro = builder.AddSystem(Gyroscope(body, RigidTransform()))
+    accel = builder.AddSystem(Accelerometer(body, RigidTransform(), np.zeros(3)))
+    for s in (gyro, accel):
+        builder.Connect(plant.get_body_poses_output_port(), s.get_body_poses_input_port())
+        builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                        s.get_body_velocities_input_port())  # fmt: skip
+    builder.Connect(plant.get_body_spatial_accelerations_output_port(),
+                    accel.get_body_accelerations_input_port())  # fmt: skip
+    imu = builder.AddSystem(ImuNoise(imu_params))
+    builder.Connect(gyro.get_measurement_output_port(), imu.GetInputPort("angular_velocity_true"))
+    builder.Connect(accel.get_measurement_output_port(), imu.GetInputPort("acceleration_true"))
+    truth = builder.AddSystem(TruePose(body.index()))
+    builder.Connect(plant.get_body_poses_output_port(), truth.get_input_port(0))
+    return plant, body, imu, truth
+
+
 @pytest.fixture(scope="session")
 def run():
     """A free sphere without gravity, translating and spinning at constant rates, with sensors."""
@@ -36,28 +64,7 @@ def run():
                                  yaw_walk=0.0, position_noise_sigma=0.0)  # fmt: skip
     ref_p = ReferenceParams(error_time_constant=0.0)  # white, for a short run
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.005), builder)
-    body = plant.AddRigidBody(
-        "ball", SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1))
-    )
-    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
-    plant.Finalize()
-
-    from pydrake.systems.sensors import Accelerometer, Gyroscope
-
-    gyro = builder.AddSystem(Gyroscope(body, RigidTransform()))
-    accel = builder.AddSystem(Accelerometer(body, RigidTransform(), np.zeros(3)))
-    for s in (gyro, accel):
-        builder.Connect(plant.get_body_poses_output_port(), s.get_body_poses_input_port())
-        builder.Connect(plant.get_body_spatial_velocities_output_port(),
-                        s.get_body_velocities_input_port())  # fmt: skip
-    builder.Connect(plant.get_body_spatial_accelerations_output_port(),
-                    accel.get_body_accelerations_input_port())  # fmt: skip
-    imu = builder.AddSystem(ImuNoise(imu_p))
-    builder.Connect(gyro.get_measurement_output_port(), imu.GetInputPort("angular_velocity_true"))
-    builder.Connect(accel.get_measurement_output_port(), imu.GetInputPort("acceleration_true"))
-    truth = builder.AddSystem(TruePose(body.index()))
-    builder.Connect(plant.get_body_poses_output_port(), truth.get_input_port(0))
+    plant, body, imu, truth = add_free_ball_with_imu(builder, imu_p)
     sensors = {
         "gnss": builder.AddSystem(GnssSensor(gnss_p)),
         "tracking": builder.AddSystem(TrackingCamera(trk_p)),

@@ -5,16 +5,14 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.math import SpatialVelocity
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import SpatialInertia, UnitInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
+from sensor_rig import add_free_ball_with_imu
 
 from hexdrake.localization.params import LocalizationConfig, SensorsConfig
-from hexdrake.systems.imu import ImuNoise
 from hexdrake.systems.localization_system import LocalizationSystem
-from hexdrake.systems.reference_localization import TruePose, pose_to_pq, pq_to_pose
+from hexdrake.systems.reference_localization import pose_to_pq, pq_to_pose
 
 
 def test_truth_tracking_and_vo_pass_through():
@@ -73,28 +71,8 @@ class FakeOdometry(LeafSystem):
 def test_vo_fused_follows_the_body_through_an_odometry_gap():
     V, W = np.array([0.1, 0.0, 0.0]), np.array([0.0, 0.0, 0.0])
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.005), builder)
-    body = plant.AddRigidBody(
-        "ball", SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1))
-    )
-    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
-    plant.Finalize()
-    from pydrake.systems.sensors import Accelerometer, Gyroscope
-
     sensors = SensorsConfig()
-    gyro = builder.AddSystem(Gyroscope(body, RigidTransform()))
-    accel = builder.AddSystem(Accelerometer(body, RigidTransform(), np.zeros(3)))
-    for s in (gyro, accel):
-        builder.Connect(plant.get_body_poses_output_port(), s.get_body_poses_input_port())
-        builder.Connect(plant.get_body_spatial_velocities_output_port(),
-                        s.get_body_velocities_input_port())  # fmt: skip
-    builder.Connect(plant.get_body_spatial_accelerations_output_port(),
-                    accel.get_body_accelerations_input_port())  # fmt: skip
-    imu = builder.AddSystem(ImuNoise(sensors.imu))
-    builder.Connect(gyro.get_measurement_output_port(), imu.GetInputPort("angular_velocity_true"))
-    builder.Connect(accel.get_measurement_output_port(), imu.GetInputPort("acceleration_true"))
-    truth = builder.AddSystem(TruePose(body.index()))
-    builder.Connect(plant.get_body_poses_output_port(), truth.get_input_port(0))
+    plant, body, imu, truth = add_free_ball_with_imu(builder, sensors.imu)
     vo = builder.AddSystem(FakeOdometry(gap=(4.0, 7.0)))
     builder.Connect(truth.GetOutputPort("X_WB_true"), vo.GetInputPort("X_WB_true"))
     config = LocalizationConfig()
