@@ -49,9 +49,7 @@ def _system(rendered, sigma_xy=0.1, **kw):
     c = DriftCorrection(sys.params)
     c.P = np.diag([0.02**2, sigma_xy**2, sigma_xy**2])
     c.var_z = 0.03**2
-    x = np.zeros(STATE_SIZE)
-    x[:14] = c.state()
-    ctx.SetDiscreteState(x)
+    ctx.SetDiscreteState(c.state())
     return sys, ctx
 
 

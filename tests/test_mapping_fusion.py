@@ -182,3 +182,18 @@ def test_sparse_cloud_over_a_huge_extent_takes_the_sorting_path():
     keys = sorted(ref)
     assert list(zip(i.tolist(), j.tolist(), strict=True)) == keys
     np.testing.assert_allclose(zz, [ref[k] for k in keys])
+
+
+def test_depth_back_projection_and_rows_by_hand():
+    from hexdrake.mapping.depth import depth_to_points_C
+
+    depth = np.array([[1.0, 0.0, 2.0, np.nan], [np.inf, 3.0, 0.1, 9.0], [4.0, 1.5, 1.0, 2.0]])
+    p, rows = depth_to_points_C(depth, 100.0, 50.0, 1.5, 1.0, min_depth=0.2, max_depth=5.0,
+                                return_rows=True)  # fmt: skip
+    # kept (row, col): (0,0) 1, (0,2) 2, (1,1) 3, (2,0) 4, (2,1) 1.5, (2,2) 1, (2,3) 2
+    np.testing.assert_array_equal(rows, [0, 0, 1, 2, 2, 2, 2])
+    np.testing.assert_allclose(p[1], [(2 - 1.5) * 2.0 / 100, (0 - 1.0) * 2.0 / 50, 2.0])
+    np.testing.assert_allclose(p[2], [(1 - 1.5) * 3.0 / 100, 0.0, 3.0])
+    p2, rows2 = depth_to_points_C(depth, 100.0, 50.0, 1.5, 1.0, stride=2, return_rows=True)
+    np.testing.assert_array_equal(rows2, [0, 0, 2, 2])  # rows 0 and 2, columns 0 and 2
+    assert np.array_equal(p2, depth_to_points_C(depth, 100.0, 50.0, 1.5, 1.0, stride=2))

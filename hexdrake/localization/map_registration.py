@@ -123,7 +123,7 @@ def _weighted_moments(cands, cost, n_ref: int, p: MapRegistrationParams):
     mean = w @ cands
     d = cands - mean
     cov = (w[:, None] * d).T @ d
-    return cands[k], mean, cov, float(cost[k]), n_ref
+    return cands[k], mean, cov, float(cost[k])
 
 
 def _drop_flat(mean, cov, flat_sigma):
@@ -249,8 +249,7 @@ def register_scan(
     cost_c = _score(px, py, pz, pivot, coarse, *args)
     if p.smooth_cost:
         cost_c = _smooth(cost_c, X.shape)
-    m1 = _weighted_moments(coarse, cost_c, n_ref, p)
-    best_c, _, cov_c, _, _ = m1
+    best_c, _, cov_c, _ = _weighted_moments(coarse, cost_c, n_ref, p)
     if np.max(np.abs(best_c[1:])) > p.search_xy - 0.5 * p.coarse_step:
         none.overlap = n_ref
         none.reason = "best shift on the search border: no basin found"
@@ -268,8 +267,7 @@ def register_scan(
     cost_f = _score(px, py, pz, pivot, fine, *args)
     if p.smooth_cost:
         cost_f = _smooth(cost_f, A.shape, axes=(1, 2))
-    m2 = _weighted_moments(fine, cost_f, n_ref, p)
-    _, mean, cov, cost, _ = m2
+    _, mean, cov, cost = _weighted_moments(fine, cost_f, n_ref, p)
     # The fine grid sees one basin only: its xy spread is at least the coarse grid's.
     cov = cov.copy()
     cov[1:, 1:] += cov_c[1:, 1:]
@@ -300,13 +298,20 @@ class DriftCorrection:
         self.updates = 0
         self.rejected = 0  # shifts refused by the gate
 
+    # [yaw, t (3), P (9), var_z, last position (3), has-last flag, updates applied]
+    STATE_SIZE = 19
+
     def state(self) -> np.ndarray:
-        return np.r_[self.yaw, self.t, self.P.ravel(), self.var_z]
+        last = np.zeros(3) if self._last is None else self._last
+        return np.r_[self.yaw, self.t, self.P.ravel(), self.var_z, last,
+                     float(self._last is not None), self.updates]  # fmt: skip
 
     def set_state(self, x) -> None:
         x = np.asarray(x, dtype=float)
         self.yaw, self.t = float(x[0]), x[1:4].copy()
         self.P, self.var_z = x[4:13].reshape(3, 3).copy(), float(x[13])
+        self._last = x[14:17].copy() if x[17] > 0 else None
+        self.updates = int(x[18])
 
     def apply(self, p_odom, R_odom):
         """Corrected (position, rotation matrix) of an odometry pose."""

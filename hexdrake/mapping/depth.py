@@ -14,11 +14,13 @@ def depth_to_points_C(
     min_depth: float = 0.0,
     max_depth: float = np.inf,
     stride: int = 1,
-) -> np.ndarray:
+    return_rows: bool = False,
+):
     """Back-projects a (H, W) depth image (metres along the optical axis) into (N, 3) points in
     the camera frame C (Drake/OpenCV convention: +z optical axis, +x right, +y down).
 
     Only finite depths in (min_depth, max_depth] are kept; `stride` subsamples rows and columns.
+    With return_rows, also the image row (pixels) of each point.
     """
     depth = np.asarray(depth)
     if depth.ndim == 3 and depth.shape[2] == 1:
@@ -32,7 +34,8 @@ def depth_to_points_C(
     zz = z[v, u]
     u = u.astype(np.float32) * stride
     v = v.astype(np.float32) * stride
-    return np.stack(((u - cx) * zz / fx, (v - cy) * zz / fy, zz), axis=1)
+    p_C = np.stack(((u - cx) * zz / fx, (v - cy) * zz / fy, zz), axis=1)
+    return (p_C, v) if return_rows else p_C
 
 
 def transform_points(R_AB: np.ndarray, p_AB: np.ndarray, p_B: np.ndarray) -> np.ndarray:

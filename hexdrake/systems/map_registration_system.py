@@ -27,8 +27,7 @@ from hexdrake.mapping.depth import depth_to_points_C, transform_points
 from hexdrake.mapping.layers import MapSnapshot
 from hexdrake.systems.elevation_mapper_system import pinhole
 
-_N = 14  # DriftCorrection.state()
-STATE_SIZE = _N + 5  # + last corrected position (3), has-last flag, updates applied
+STATE_SIZE = DriftCorrection.STATE_SIZE
 
 
 class MapRegistrationSystem(LeafSystem):
@@ -69,10 +68,7 @@ class MapRegistrationSystem(LeafSystem):
 
     def _correction(self, x) -> DriftCorrection:
         c = DriftCorrection(self.params)
-        c.set_state(x[:_N])
-        if x[_N + 3] > 0:
-            c._last = x[_N : _N + 3].copy()
-        c.updates = int(x[_N + 4])
+        c.set_state(x)
         return c
 
     def _apply(self, x, X_raw: RigidTransform) -> RigidTransform:
@@ -103,23 +99,17 @@ class MapRegistrationSystem(LeafSystem):
                 result = self._register(depth_port.Eval(context).data, X_WB, layers)
                 self.last_result = result
                 corr.update(result, p_WB)
-        out = np.r_[corr.state(), corr._last, 1.0, corr.updates]
-        discrete_state.get_mutable_vector(self._state).SetFromVector(out)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(corr.state())
 
     def _register(self, depth, X_WB: RigidTransform, layers):
         mp = self.map_params
         fx, fy, cx, cy = self._intrinsics
-        p_C = depth_to_points_C(
+        p_C, rows = depth_to_points_C(
             depth, fx, fy, cx, cy, min_depth=self._min_depth, max_depth=mp.sensor_range,
-            stride=self.params.stride,
+            stride=self.params.stride, return_rows=True,
         )  # fmt: skip
         X_WC = X_WB @ self._X_BC
         p_W = transform_points(X_WC.rotation().matrix(), X_WC.translation(), p_C)
-        # the pixel row of each point (depth_to_points_C keeps valid pixels in row-major order)
-        z = np.asarray(depth)
-        z = (z[:, :, 0] if z.ndim == 3 else z)[:: self.params.stride, :: self.params.stride]
-        valid = np.isfinite(z) & (z > self._min_depth) & (z <= mp.sensor_range)
-        rows = np.nonzero(valid)[0] * self.params.stride
         clipped = rows < self.params.top_margin_px
         # the map window around the robot: sensor range plus the search
         res = layers.resolution
