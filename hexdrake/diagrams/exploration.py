@@ -48,6 +48,7 @@ class ExplorationDiagram:
     visualizer: object | None = None  # MapVisualizer
     robot_visualizer: object | None = None  # MeshcatVisualizer (records the replay)
     registration: object | None = None  # MapRegistrationSystem (None: truth or disabled)
+    correction: object | None = None  # PoseCorrectionSystem of the loop closure (None: off)
     # Stage name -> the timed systems whose updates make up that stage (thesis Table 4).
     stages: dict = field(default_factory=dict)
 
@@ -125,12 +126,21 @@ def build_exploration_diagram(
     if camera is None:
         camera = add_rgbd_camera(builder, station, sensors, None, "rgbd_map")
     _, depth_camera = rgbd_cameras(sensors)
+    lc_params = scenario.localization.loop_closure
+    reg_params = scenario.localization.map_registration
+    use_lc = lc_params.enabled and source != "truth"
+    if use_lc and reg_params.enabled:
+        raise ValueError(
+            "localization.loop_closure and localization.map_registration both correct the pose; "
+            "enable one of them"
+        )
     mapper = builder.AddSystem(
         timed(mapper_system or ElevationMapperSystem)(
             scenario.mapping,
             depth_camera.core().intrinsics(),
             frame_pose_in_body(station, "rgbd_optical"),
             period_s=scenario.planning.map_period_s,
+            **({"loop_closure": lc_params} if use_lc else {}),
         )
     )
     mapper.set_name("elevation_mapper")
@@ -144,8 +154,7 @@ def build_exploration_diagram(
 
     pose = localization.GetOutputPort("pose_estimate")
     source_pose = pose
-    registration = None
-    reg_params = scenario.localization.map_registration
+    registration = correction = None
     if reg_params.enabled and source != "truth":
         # Scan-to-map drift correction: mapping, planning and following use the corrected pose.
         from hexdrake.systems.map_registration_system import MapRegistrationSystem
@@ -169,6 +178,18 @@ def build_exploration_diagram(
         pose = registration.GetOutputPort("pose_estimate")
     builder.Connect(camera.depth_image_32F_output_port(), mapper.GetInputPort("depth_image"))
     builder.Connect(pose, mapper.GetInputPort("pose_estimate"))
+    if use_lc:
+        # Loop closure: the mapper maps the odometry through its pose graph; planning, following
+        # and the logs use the odometry corrected by it.
+        from hexdrake.systems.pose_correction import PoseCorrectionSystem
+
+        correction = builder.AddSystem(PoseCorrectionSystem())
+        correction.set_name("pose_correction")
+        builder.Connect(pose, correction.GetInputPort("pose_odometry"))
+        builder.Connect(
+            mapper.GetOutputPort("pose_correction"), correction.GetInputPort("pose_correction")
+        )
+        pose = correction.GetOutputPort("pose_estimate")
     builder.Connect(explorer.GetOutputPort("clear_request"), mapper.GetInputPort("clear_request"))
     builder.Connect(mapper.GetOutputPort("map"), explorer.GetInputPort("map"))
     builder.Connect(pose, explorer.GetInputPort("pose_estimate"))
@@ -225,6 +246,7 @@ def build_exploration_diagram(
         follower=follower,
         localization=localization,
         registration=registration,
+        correction=correction,
         true_logger=true_logger,
         est_logger=est_logger,
         meshcat=meshcat,

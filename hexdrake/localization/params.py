@@ -175,6 +175,44 @@ class MapRegistrationParams:
 
 
 @dataclass
+class LoopClosureParams:
+    """Depth-cloud loop closure and pose graph (localization/loop_closure.py, not in the thesis):
+    corrects the pose used by mapping, planning and following, and rebuilds the map."""
+
+    enabled: bool = False
+    voxel: float = 0.025  # m, voxel of the stored clouds (a third of the 75 mm map cell)
+    node_spacing: float = 0.5  # m of path per pose-graph node
+    attempt_period_s: float = 1.0  # s between closure attempts
+    min_age: float = 3.0  # m of path: scans at least this far back count as an earlier visit
+    search_radius: float = 1.5  # m, camera positions of an earlier visit within this
+    max_view_angle: float = 0.6  # rad, and looking within this of the same direction
+    visit_scans: int = 10  # scans on either side in time of the nearest one form the visit
+    max_source_points: int = 3000  # the newest cloud is subsampled to this for ICP
+    normal_neighbours: int = 10  # points in the PCA of a target normal
+    icp_distances: list[float] = field(default_factory=lambda: [0.3, 0.15, 0.08, 0.04])  # m,
+    # the correspondence distance of each ICP stage
+    icp_iterations: int = 6  # Gauss-Newton steps per stage at most
+    huber: float = 0.02  # m, residuals beyond this get Huber weights
+    min_pairs: int = 200  # fewer point-plane pairs: no closure
+    min_inlier_fraction: float = 0.1  # of the source points paired at the end (partial views)
+    max_rms: float = 0.02  # m, worse final point-to-plane residual: no closure
+    noise_floor: float = 0.003  # m, floor of the residual in the covariance
+    point_correlation: float = 20.0  # neighbouring points share errors: inflates the covariance
+    # A direction counts only if this share of the pairs face it (docs: along a corridor the
+    # Gauss-Newton covariance looks tight while the fit slides); each counted one is at least:
+    min_support: float = 0.05
+    min_sigma_xy: float = 0.01  # m
+    min_sigma_yaw: float = 0.003  # rad
+    min_sigma_z: float = 0.005  # m
+    # Odometry drift per sqrt(metre) of path between consecutive nodes (the graph's smoothness).
+    drift_xy: float = 0.02  # m / sqrt(m)
+    drift_yaw: float = 0.01  # rad / sqrt(m)
+    drift_z: float = 0.005  # m / sqrt(m)
+    gate_probability: float = 0.99  # chi-square gate of a closure against the drift between visits
+    rebuild_tolerance: float = 0.01  # m, a stored scan moving more than this rebuilds the map
+
+
+@dataclass
 class LocalizationConfig:
     source: str = "tracking"  # truth | tracking | vo | vo_fused (thesis Table 6 picks tracking)
     vo: VisualOdometryParams = field(default_factory=VisualOdometryParams)
@@ -182,3 +220,5 @@ class LocalizationConfig:
     # Scan-to-map drift correction of the drifting sources (tracking, vo, vo_fused); not in the
     # thesis (hexdrake.localization.map_registration).
     map_registration: MapRegistrationParams = field(default_factory=MapRegistrationParams)
+    # Loop closure against earlier visits + pose graph + map rebuild (localization.loop_closure).
+    loop_closure: LoopClosureParams = field(default_factory=LoopClosureParams)

@@ -4,6 +4,11 @@ At the map rate (5 Hz) it back-projects the depth image, places the cloud in the
 *estimated* pose, inserts it, processes the cache window around the estimated position and
 publishes an immutable MapSnapshot. The live ElevationMap is the system's resource (like a
 driver's device handle): contexts share it, and `reset()` starts a new map.
+
+With loop closure (hexdrake.localization.loop_closure, `localization.loop_closure.enabled`), the
+pose input is the drifting odometry: every scan is kept, registered on earlier visits, and the
+map is rebuilt from the kept scans whenever the pose graph moves them; `pose_correction` is the
+world-frame correction to apply to the odometry pose (identity without loop closure).
 """
 
 import numpy as np
@@ -12,6 +17,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F
 
+from hexdrake.localization.loop_closure import LoopClosure
+from hexdrake.localization.params import LoopClosureParams
 from hexdrake.mapping import DenseLayers, ElevationMap, MapParams, MapSnapshot
 from hexdrake.mapping.depth import depth_to_points_C, transform_points
 
@@ -26,6 +33,7 @@ class ElevationMapperSystem(LeafSystem):
         period_s: float = 0.2,
         min_depth: float = 0.2,
         stride: int = 1,
+        loop_closure: LoopClosureParams | None = None,
     ):
         super().__init__()
         self.params = params
@@ -33,48 +41,102 @@ class ElevationMapperSystem(LeafSystem):
         self._X_BC = RigidTransform(X_BC)
         self._min_depth = min_depth
         self._stride = stride
+        self.loop_closure_params = loop_closure if loop_closure and loop_closure.enabled else None
         self.map = ElevationMap(params)
+        self.loop_closure: LoopClosure | None = None
+        self.rebuilds = 0  # maps rebuilt after a loop closure moved the kept scans
+        self._clears: list[tuple[int, np.ndarray, float]] = []  # (scans kept, xy odom, radius)
+        self.reset()
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         self.DeclareAbstractInputPort("pose_estimate", AbstractValue.Make(RigidTransform()))
         # [x, y, radius] from the exploration stage: clear untraversable cells there (4.3.6).
         self.DeclareAbstractInputPort("clear_request", AbstractValue.Make(np.zeros(0)))
         self._snapshot_index = self.DeclareAbstractState(AbstractValue.Make(_empty_snapshot()))
         self.DeclareStateOutputPort("map", self._snapshot_index)
+        self._correction_index = self.DeclareAbstractState(AbstractValue.Make(RigidTransform()))
+        self.DeclareStateOutputPort("pose_correction", self._correction_index)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # update now (tests, tools)
 
     def reset(self) -> None:
+        """A new, empty map (and no kept scans)."""
         self.map = ElevationMap(self.params)
+        self._clears = []
+        if self.loop_closure_params is not None:
+            self.loop_closure = LoopClosure(self.loop_closure_params, self._X_BC.GetAsMatrix4())
 
     def _update(self, context, state) -> None:
         X_WB = self.get_input_port(1).Eval(context)
-        X_WC = X_WB @ self._X_BC
-        p_WB = X_WB.translation()
+        lc = self.loop_closure
+        t = context.get_time()
         clear = self.get_input_port(2)
         if clear.HasValue(context):
             req = np.asarray(clear.Eval(context), dtype=float)
             if req.size == 3:
+                # the request is in the map's (corrected) frame, like the pose the planner saw
                 self.map.clear_untraversable(req[:2], float(req[2]))
-        depth_port = self.get_input_port(0)
-        if depth_port.HasValue(context):
-            depth = depth_port.Eval(context).data
-            fx, fy, cx, cy = self._intrinsics
-            p_C = depth_to_points_C(
-                depth,
-                fx,
-                fy,
-                cx,
-                cy,
-                min_depth=self._min_depth,
-                max_depth=self.params.sensor_range,
-                stride=self._stride,
-            )
-            if len(p_C):
-                R_WC = X_WC.rotation().matrix()
-                p_W = transform_points(R_WC, X_WC.translation(), p_C)
-                self.map.insert(p_W, X_WC.translation(), R_WC=R_WC, robot_position_W=p_WB)
-        self.map.process(p_WB, time=context.get_time())
+                if lc is not None:
+                    xy = np.linalg.solve(lc.correction(), np.r_[req[:2], 0.0, 1.0])[:2]
+                    self._clears.append((len(lc.scans), xy, float(req[2])))
+        p_C = self._points_C(context)
+        if lc is not None:
+            X_WB = RigidTransform(lc.add_scan(t, X_WB.GetAsMatrix4(), p_C))
+            p_C = lc.scans[-1].points_C.astype(np.float64)  # the kept cloud, as a rebuild sees it
+        self._insert(self.map, X_WB, p_C)
+        if lc is not None and lc.try_close(t):
+            self._rebuild()
+            X_WB = RigidTransform(lc.corrected(lc.scans[-1].X_WB_odom))
+        self.map.process(X_WB.translation(), time=t)
         state.get_mutable_abstract_state(self._snapshot_index).set_value(self.map.snapshot())
+        if lc is not None:
+            state.get_mutable_abstract_state(self._correction_index).set_value(
+                RigidTransform(lc.correction())
+            )
+
+    def _points_C(self, context) -> np.ndarray:
+        depth_port = self.get_input_port(0)
+        if not depth_port.HasValue(context):
+            return np.zeros((0, 3))
+        fx, fy, cx, cy = self._intrinsics
+        return depth_to_points_C(
+            depth_port.Eval(context).data,
+            fx,
+            fy,
+            cx,
+            cy,
+            min_depth=self._min_depth,
+            max_depth=self.params.sensor_range,
+            stride=self._stride,
+        )
+
+    def _insert(self, m: ElevationMap, X_WB: RigidTransform, p_C: np.ndarray) -> None:
+        if len(p_C) == 0:
+            return
+        X_WC = X_WB @ self._X_BC
+        R_WC = X_WC.rotation().matrix()
+        p_W = transform_points(R_WC, X_WC.translation(), p_C)
+        m.insert(p_W, X_WC.translation(), R_WC=R_WC, robot_position_W=X_WB.translation())
+
+    def _rebuild(self) -> None:
+        """The map again from every kept scan at its corrected pose (visits and clear requests
+        replayed in order); classes are recomputed by the next process()."""
+        lc = self.loop_closure
+        m = ElevationMap(self.params)
+        poses = lc.scan_poses()
+        clears = sorted(self._clears, key=lambda c: c[0])
+        c = 0
+        for k, (sc, X) in enumerate(zip(lc.scans, poses, strict=True)):
+            while c < len(clears) and clears[c][0] <= k:  # made before scan k was kept
+                node = lc.scans[max(k - 1, 0)].node
+                xy = (lc.graph.transform(node) @ np.r_[clears[c][1], 0.0, 1.0])[:2]
+                m.clear_untraversable(xy, clears[c][2])
+                c += 1
+            X_WB = RigidTransform(X)
+            self._insert(m, X_WB, sc.points_C.astype(np.float64))
+            m.mark_visited(X_WB.translation())
+        m.time = self.map.time
+        self.map = m
+        self.rebuilds += 1
 
 
 def pinhole(camera_info: CameraInfo) -> tuple[float, float, float, float]:
