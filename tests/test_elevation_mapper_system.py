@@ -88,3 +88,64 @@ def test_estimated_pose_places_the_cloud(rendered):
     assert L.elevation[tuple(L.world_to_index(BOX_CENTER + [0.5, 0]))] == pytest.approx(
         0.2, abs=0.01
     )
+
+
+def test_loop_closure_pulls_a_drifted_revisit_back_and_rebuilds_the_map():
+    """The same view seen at the start (odometry = truth) and after a 1.2 m walk out and back
+    whose odometry drifted by 8 cm / -5 cm: the mapper's loop closure must return the correction
+    that undoes the drift and rebuild the map, so the box stays where it stands (without loop
+    closure the drifted view adds a ghost edge beside it)."""
+    from pydrake.systems.sensors import ImageDepth32F
+
+    from hexdrake.localization.params import LoopClosureParams
+
+    boxes = [(1.5, 0.2, 0.0, 0.3, 0.3, 0.2), (1.2, -0.45, 0.5, 0.3, 0.2, 0.25),
+             (2.0, 0.6, 0.0, 0.2, 0.4, 0.3)]  # fmt: skip
+    depth, info, X_WB, X_BC = render_boxes(boxes, pitch_deg=25.0)
+    blind = ImageDepth32F(1, 1)
+    blind.mutable_data[:] = np.inf
+    drift = np.array([0.08, -0.05])
+
+    def run(lc):
+        mapper = ElevationMapperSystem(MapParams(resolution=0.05), info, X_BC, loop_closure=lc)
+        ctx = mapper.CreateDefaultContext()
+        mapper.GetInputPort("clear_request").FixValue(ctx, np.zeros(0))
+
+        def step(t, image, xy):
+            ctx.SetTime(t)
+            mapper.GetInputPort("depth_image").FixValue(ctx, image)
+            mapper.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([*xy, 0.25]))
+            state = mapper.AllocateContext().get_mutable_state()
+            mapper.CalcForcedUnrestrictedUpdate(ctx, state)
+            for i in range(2):
+                ctx.SetAbstractState(i, state.get_abstract_state(i).get_value())
+
+        step(0.0, depth, [0.0, 0.0])
+        out = np.linspace(0, -0.6, 7)[1:]
+        for k, y in enumerate(np.r_[out, out[::-1][1:]]):  # a walk out of view and back
+            step(0.2 * (k + 1), blind, [0.1 * (k / 11), y])
+        step(3.0, depth, drift)  # the start again, seen with the drifted odometry
+        return mapper, ctx
+
+    # a drift this large over 1.2 m is beyond the default gate (2 cm per sqrt(m)): widen it
+    mapper, ctx = run(LoopClosureParams(min_age=1.0, attempt_period_s=0.0, drift_xy=0.1))
+    assert mapper.loop_closure.accepted >= 1 and mapper.rebuilds >= 1
+    C = mapper.GetOutputPort("pose_correction").Eval(ctx)
+    corrected = C @ RigidTransform([*drift, 0.25])
+    assert np.linalg.norm(corrected.translation()[:2]) < 0.015  # back on the truth
+    L = mapper.GetOutputPort("map").Eval(ctx).layers
+    assert L.elevation[tuple(L.world_to_index(boxes[0][:2]))] == pytest.approx(0.2, abs=0.01)
+    # the ground beside the box's -y face, where the drifted view puts that face
+    beside = tuple(L.world_to_index([1.5, 0.2 - 0.15 - 0.03]))
+    assert abs(L.elevation[beside]) < 0.02
+    plain, ctx0 = run(None)
+    L0 = plain.GetOutputPort("map").Eval(ctx0).layers
+    assert L0.elevation[tuple(L0.world_to_index([1.5, 0.2 - 0.15 - 0.03]))] > 0.1  # the ghost
+
+
+def test_without_loop_closure_the_correction_is_identity(rendered):
+    mapper, ctx = _mapper(rendered)
+    _update(mapper, ctx)
+    assert mapper.loop_closure is None
+    C = mapper.GetOutputPort("pose_correction").Eval(ctx)
+    assert np.allclose(C.GetAsMatrix4(), np.eye(4))

@@ -48,33 +48,52 @@ def _rz(yaw: float) -> np.ndarray:
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """One point per voxel: its highest (a real point, so the highest point of a map cell, the
     map's own rule, survives the reduction exactly); non-finite points are dropped."""
-    pts = np.asarray(points, dtype=np.float64)
+    pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
     if not voxel > 0:
         raise ValueError(f"voxel must be > 0, got {voxel}")
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float64)
     if len(pts) == 0:
-        return pts
-    v = np.floor(pts / voxel).astype(np.int64)
-    v -= v.min(axis=0)
-    dims = v.max(axis=0) + 1
-    key = (v[:, 0] * dims[1] + v[:, 1]) * dims[2] + v[:, 2]
-    return pts[_highest_per_key(key, pts[:, 2])]
+        return np.zeros((0, 3), pts.dtype)
+    return pts[_highest_per_voxel(pts, 1.0 / float(voxel))]
 
 
 @numba.njit(cache=True, nogil=True)
-def _highest_per_key(key, z):  # pragma: no cover - compiled
+def _highest_per_voxel(pts, inv):  # pragma: no cover - compiled
+    n = pts.shape[0]
+    ok = np.zeros(n, np.bool_)
+    v = np.empty((n, 3), np.int64)
+    lo = np.full(3, 1 << 62, np.int64)
+    hi = np.full(3, -(1 << 62), np.int64)
+    for k in range(n):
+        if not (np.isfinite(pts[k, 0]) and np.isfinite(pts[k, 1]) and np.isfinite(pts[k, 2])):
+            continue
+        ok[k] = True
+        for d in range(3):
+            v[k, d] = np.int64(np.floor(pts[k, d] * inv))
+            lo[d] = min(lo[d], v[k, d])
+            hi[d] = max(hi[d], v[k, d])
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return idx
+    d1 = hi[1] - lo[1] + 1
+    d2 = hi[2] - lo[2] + 1
+    key = np.empty(idx.size, np.int64)
+    for m in range(idx.size):
+        k = idx[m]
+        key[m] = ((v[k, 0] - lo[0]) * d1 + (v[k, 1] - lo[1])) * d2 + (v[k, 2] - lo[2])
     order = np.argsort(key)
-    out = np.empty(key.size, np.int64)
+    out = np.empty(idx.size, np.int64)
     m = 0
     i = 0
     while i < order.size:
-        best = order[i]
+        best = idx[order[i]]
         j = i + 1
         while j < order.size and key[order[j]] == key[order[i]]:
-            if z[order[j]] > z[best]:
-                best = order[j]
+            if pts[idx[order[j]], 2] > pts[best, 2]:
+                best = idx[order[j]]
             j += 1
         out[m] = best
         m += 1
@@ -107,6 +126,7 @@ class IcpResult:
     reason: str = ""
     support: np.ndarray | None = None  # (4,) share of pairs informing each column of `axes`
     axes: np.ndarray | None = None  # (4, 4) yaw, horizontal principal directions, z
+    basin: np.ndarray | None = None  # (3,) yaw and the two horizontal axes: the fit came back
 
 
 def apply_delta(points: np.ndarray, delta, pivot) -> np.ndarray:
@@ -115,38 +135,19 @@ def apply_delta(points: np.ndarray, delta, pivot) -> np.ndarray:
     return (points - c) @ _rz(delta[0]).T + c + np.asarray(delta[1:4], dtype=float)
 
 
-def icp_yaw_xyz(
-    source: np.ndarray,
-    target: np.ndarray,
-    pivot,
-    params: LoopClosureParams,
-    target_tree: cKDTree | None = None,
-) -> IcpResult:
-    """Point-to-plane ICP of source on target (both (N, 3) world points) over yaw about `pivot`
-    (2,) and a translation. Returns the correction that lays the source onto the target."""
-    p = params
-    none = IcpResult(False, np.zeros(4), np.eye(4) * 1e6, np.nan, 0.0, 0)
-    src = np.asarray(source, dtype=np.float64)
-    tgt = np.asarray(target, dtype=np.float64)
-    if len(src) < p.min_pairs or len(tgt) < p.min_pairs:
-        none.reason = f"too few points ({len(src)} source, {len(tgt)} target)"
-        return none
-    tree = target_tree or cKDTree(tgt)
-    normals, planar = estimate_normals(tgt, tree, p.normal_neighbours)
-    c = np.asarray(pivot, dtype=float)[:2]
-    delta = np.zeros(4)
-    H = np.eye(4)
-    r = np.zeros(0)
-    w = np.zeros(0)
-    for dmax in p.icp_distances:
+def _icp_core(src, tgt, tree, normals, planar, c, delta, distances, p: LoopClosureParams):
+    """Gauss-Newton point-to-plane iterations from `delta` over the correspondence distances.
+    Returns (delta, H, r, w, n, A) of the last iteration, or None if too few pairs."""
+    delta = np.array(delta, dtype=float)
+    out = None
+    for dmax in distances:
         for _ in range(p.icp_iterations):
             s = apply_delta(src, delta, c)
             dist, j = tree.query(s, distance_upper_bound=dmax)
             ok = np.isfinite(dist)
             ok[ok] &= planar[j[ok]]
             if ok.sum() < p.min_pairs:
-                none.reason = f"{int(ok.sum())} pairs within {dmax} m < {p.min_pairs}"
-                return none
+                return None
             s, q, n = s[ok], tgt[j[ok]], normals[j[ok]]
             r = np.einsum("ij,ij->i", n, s - q)
             A = np.empty((len(r), 4))
@@ -161,8 +162,38 @@ def icp_yaw_xyz(
             delta[1:3] = _rz(step[0])[:2, :2] @ delta[1:3] + step[1:3]
             delta[0] += step[0]
             delta[3] += step[3]
+            out = (delta.copy(), H, r, w, n, A)
             if np.abs(step[0]) < 1e-5 and np.linalg.norm(step[1:]) < 1e-4:
                 break
+    return out
+
+
+def icp_yaw_xyz(
+    source: np.ndarray,
+    target: np.ndarray,
+    pivot,
+    params: LoopClosureParams,
+    target_tree: cKDTree | None = None,
+) -> IcpResult:
+    """Point-to-plane ICP of source on target (both (N, 3) world points) over yaw about `pivot`
+    (2,) and a translation. Returns the correction that lays the source onto the target, with
+    the directions it really determines (`support`, `axes`; see LoopClosureParams.min_support
+    and the basin check)."""
+    p = params
+    none = IcpResult(False, np.zeros(4), np.eye(4) * 1e6, np.nan, 0.0, 0)
+    src = np.asarray(source, dtype=np.float64)
+    tgt = np.asarray(target, dtype=np.float64)
+    if len(src) < p.min_pairs or len(tgt) < p.min_pairs:
+        none.reason = f"too few points ({len(src)} source, {len(tgt)} target)"
+        return none
+    tree = target_tree or cKDTree(tgt)
+    normals, planar = estimate_normals(tgt, tree, p.normal_neighbours)
+    c = np.asarray(pivot, dtype=float)[:2]
+    fit = _icp_core(src, tgt, tree, normals, planar, c, np.zeros(4), p.icp_distances, p)
+    if fit is None:
+        none.reason = f"fewer than {p.min_pairs} point-plane pairs"
+        return none
+    delta, H, r, w, n, A = fit
     n_pairs = len(r)
     rms = float(np.sqrt(np.sum(w * r * r) / max(np.sum(w), 1e-12)))
     frac = n_pairs / len(src)
@@ -188,7 +219,33 @@ def icp_yaw_xyz(
         res.ok, res.reason = False, f"inlier fraction {frac:.2f} < {p.min_inlier_fraction}"
     elif rms > p.max_rms:
         res.ok, res.reason = False, f"residual {rms * 100:.1f} cm > {p.max_rms * 100:.1f} cm"
+    elif p.basin_check:
+        res.basin = _basin(src, tgt, tree, normals, planar, c, res, p)
     return res
+
+
+def _basin(src, tgt, tree, normals, planar, c, res: IcpResult, p: LoopClosureParams):
+    """(3,) True where the fit comes back to its answer when started basin_step off along yaw
+    and the two horizontal axes (fine stages only): a flat or many-valleyed cost does not."""
+    sub = src[:: max(1, len(src) // p.basin_points)]
+    fine = p.icp_distances[-2:]
+    ok = np.ones(3, bool)
+    for col, (step, tol) in enumerate(
+        (
+            (p.basin_step_yaw, p.basin_tol_yaw),
+            (p.basin_step_xy, p.basin_tol_xy),
+            (p.basin_step_xy, p.basin_tol_xy),
+        )  # fmt: skip
+    ):
+        e = res.axes[:, col]
+        for sign in (1.0, -1.0):
+            fit = _icp_core(
+                sub, tgt, tree, normals, planar, c, res.delta + sign * step * e, fine, p
+            )
+            if fit is None or abs(float(e @ (fit[0] - res.delta))) > tol:
+                ok[col] = False
+                break
+    return ok
 
 
 class PoseGraph:
@@ -219,7 +276,8 @@ class PoseGraph:
     def at(self, i: int, pivot_xy) -> np.ndarray:
         """Node i's correction expressed about another pivot (the same rigid motion)."""
         C = self.C[i].copy()
-        C[1:3] += C[0] * (_J @ (np.asarray(pivot_xy, dtype=float)[:2] - self.pivot[i]))
+        d = np.asarray(pivot_xy, dtype=float)[:2] - self.pivot[i]
+        C[1:3] += _rz(C[0])[:2, :2] @ d - d  # t + (R - I)(q - c), exact
         return C
 
     def transform(self, i: int) -> np.ndarray:
@@ -386,12 +444,13 @@ class LoopClosure:
         cam = np.einsum("kij,jl->kil", poses[:n_old], self.X_BC)
         here = poses[k] @ self.X_BC
         old = np.arange(n_old)
-        d = np.linalg.norm(cam[:, :2, 3] - here[:2, 3], axis=1)
-        look = (
-            cam[:, :2, 2]
-            @ here[:2, 2]
-            / np.maximum(np.linalg.norm(cam[:, :2, 2], axis=1) * np.linalg.norm(here[:2, 2]), 1e-9)
-        )
+        # the same place seen the same way: view centres (view_distance ahead of the camera)
+        # close together and optical axes within max_view_angle
+        axis = cam[:, :2, 2] / np.maximum(np.linalg.norm(cam[:, :2, 2], axis=1)[:, None], 1e-9)
+        ax = here[:2, 2] / max(float(np.linalg.norm(here[:2, 2])), 1e-9)
+        centre = cam[:, :2, 3] + p.view_distance * axis
+        d = np.linalg.norm(centre - (here[:2, 3] + p.view_distance * ax), axis=1)
+        look = axis @ ax
         good = (d < p.search_radius) & (look > np.cos(p.max_view_angle))
         if not good.any():
             return []
@@ -432,6 +491,8 @@ class LoopClosure:
         pivot = X[:2, 3]
         # only the directions the fit pins down count (support), each at least min_sigma
         informed = res.support >= p.min_support
+        if res.basin is not None:
+            informed[:3] &= res.basin
         if not informed.any():
             self._reject("unconstrained")
             return False

@@ -177,15 +177,18 @@ class MapRegistrationParams:
 @dataclass
 class LoopClosureParams:
     """Depth-cloud loop closure and pose graph (localization/loop_closure.py, not in the thesis):
-    corrects the pose used by mapping, planning and following, and rebuilds the map."""
+    corrects the pose used by mapping, planning and following, and rebuilds the map. On by
+    default for the drifting sources (false: the thesis's raw pose); truth never uses it."""
 
-    enabled: bool = False
+    enabled: bool = True
     voxel: float = 0.025  # m, voxel of the stored clouds (a third of the 75 mm map cell)
     node_spacing: float = 0.5  # m of path per pose-graph node
     attempt_period_s: float = 1.0  # s between closure attempts
     min_age: float = 3.0  # m of path: scans at least this far back count as an earlier visit
-    search_radius: float = 1.5  # m, camera positions of an earlier visit within this
-    max_view_angle: float = 0.6  # rad, and looking within this of the same direction
+    view_distance: float = 1.5  # m, a scan's view centre is this far ahead of its camera
+    search_radius: float = 1.0  # m, view centres of an earlier visit within this
+    max_view_angle: float = 3.2  # rad, and optical axes within this (default: any; the ground
+    # seen from the other side still registers, and the checks below catch what does not)
     visit_scans: int = 10  # scans on either side in time of the nearest one form the visit
     max_source_points: int = 3000  # the newest cloud is subsampled to this for ICP
     normal_neighbours: int = 10  # points in the PCA of a target normal
@@ -200,10 +203,18 @@ class LoopClosureParams:
     point_correlation: float = 20.0  # neighbouring points share errors: inflates the covariance
     # A direction counts only if this share of the pairs face it (docs: along a corridor the
     # Gauss-Newton covariance looks tight while the fit slides); each counted one is at least:
-    min_support: float = 0.05
+    min_support: float = 0.01
     min_sigma_xy: float = 0.01  # m
     min_sigma_yaw: float = 0.003  # rad
     min_sigma_z: float = 0.005  # m
+    # Basin check: the fine ICP stages restarted basin_step off along yaw and the two horizontal
+    # axes must come back within basin_tol, or that direction does not count.
+    basin_check: bool = True
+    basin_points: int = 1500  # source points used by the restarts
+    basin_step_xy: float = 0.05  # m
+    basin_step_yaw: float = 0.02  # rad
+    basin_tol_xy: float = 0.015  # m
+    basin_tol_yaw: float = 0.005  # rad
     # Odometry drift per sqrt(metre) of path between consecutive nodes (the graph's smoothness).
     drift_xy: float = 0.02  # m / sqrt(m)
     drift_yaw: float = 0.01  # rad / sqrt(m)
