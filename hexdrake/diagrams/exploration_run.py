@@ -175,6 +175,16 @@ class ExplorationRun:
             "real_time_factor": round(t_end / wall, 3) if wall > 0 else None,
             "modules": modules,
         }
+        lc = getattr(exp.mapper, "loop_closure", None)
+        if lc is not None:  # the mapper's pose graph (localization.loop_closure)
+            metrics["loop_closure"] = {
+                "attempts": lc.attempts,
+                "accepted": lc.accepted,
+                "rejected": dict(lc.rejected),
+                "map_rebuilds": exp.mapper.rebuilds,
+                "scans_kept": len(lc.scans),
+                "kept_megabytes": round(lc.memory_bytes() / 1e6, 1),
+            }
         return ExplorationResult(metrics, true, est, layers)
 
 

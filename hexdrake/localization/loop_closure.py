@@ -409,6 +409,10 @@ class LoopClosure:
         odom = np.array([sc.X_WB_odom for sc in self.scans])
         return np.einsum("kij,kjl->kil", T[nodes], odom)
 
+    def memory_bytes(self) -> int:
+        """Bytes held by the kept clouds and poses."""
+        return sum(sc.points_C.nbytes + sc.X_WB_odom.nbytes for sc in self.scans)
+
     # -- scans --------------------------------------------------------------------------------
     def add_scan(self, t: float, X_WB_odom: np.ndarray, points_C: np.ndarray) -> np.ndarray:
         """Stores a scan (points in the camera frame) taken at odometry pose X_WB_odom; returns
@@ -476,15 +480,16 @@ class LoopClosure:
             return False
         self.attempts += 1
         self.last_visit = visit
-        target = voxel_downsample(np.vstack([self._world(j) for j in visit]), p.voxel)
+        target = voxel_downsample(np.vstack([self._world(j) for j in visit]), p.icp_voxel)
         X = self.corrected(sc.X_WB_odom, sc.node)
-        src = self._world(k, X)
+        src = voxel_downsample(self._world(k, X), p.icp_voxel)
         if len(src) > p.max_source_points:
             src = src[np.random.default_rng(k).choice(len(src), p.max_source_points, False)]
         res = icp_yaw_xyz(src, target, X[:2, 3], p)
         self.last_result = res
         if not res.ok:
-            self._reject(res.reason.split(" ")[0])
+            kinds = {"inlier": "overlap", "residual": "residual"}
+            self._reject(kinds.get(res.reason.split(" ")[0], "too_few_points"))
             return False
         a, o = sc.node, self.scans[visit[0]].node
         g = self.graph

@@ -182,6 +182,8 @@ class LoopClosureParams:
 
     enabled: bool = True
     voxel: float = 0.025  # m, voxel of the stored clouds (a third of the 75 mm map cell)
+    depth_stride: int = 2  # depth pixels: every 2nd row and column make the stored cloud
+    icp_voxel: float = 0.04  # m, voxel of the clouds ICP registers
     node_spacing: float = 0.5  # m of path per pose-graph node
     attempt_period_s: float = 1.0  # s between closure attempts
     min_age: float = 3.0  # m of path: scans at least this far back count as an earlier visit
@@ -190,7 +192,7 @@ class LoopClosureParams:
     max_view_angle: float = 3.2  # rad, and optical axes within this (default: any; the ground
     # seen from the other side still registers, and the checks below catch what does not)
     visit_scans: int = 10  # scans on either side in time of the nearest one form the visit
-    max_source_points: int = 3000  # the newest cloud is subsampled to this for ICP
+    max_source_points: int = 2000  # the newest cloud is subsampled to this for ICP
     normal_neighbours: int = 10  # points in the PCA of a target normal
     icp_distances: list[float] = field(default_factory=lambda: [0.3, 0.15, 0.08, 0.04])  # m,
     # the correspondence distance of each ICP stage
@@ -210,7 +212,7 @@ class LoopClosureParams:
     # Basin check: the fine ICP stages restarted basin_step off along yaw and the two horizontal
     # axes must come back within basin_tol, or that direction does not count.
     basin_check: bool = True
-    basin_points: int = 1500  # source points used by the restarts
+    basin_points: int = 800  # source points used by the restarts
     basin_step_xy: float = 0.05  # m
     basin_step_yaw: float = 0.02  # rad
     basin_tol_xy: float = 0.015  # m

@@ -78,7 +78,7 @@ class ElevationMapperSystem(LeafSystem):
                 if lc is not None:
                     xy = np.linalg.solve(lc.correction(), np.r_[req[:2], 0.0, 1.0])[:2]
                     self._clears.append((len(lc.scans), xy, float(req[2])))
-        p_C = self._points_C(context)
+        p_C = self._points_C(context, lc.params.depth_stride if lc is not None else self._stride)
         if lc is not None:
             X_WB = RigidTransform(lc.add_scan(t, X_WB.GetAsMatrix4(), p_C))
             p_C = lc.scans[-1].points_C.astype(np.float64)  # the kept cloud, as a rebuild sees it
@@ -93,7 +93,7 @@ class ElevationMapperSystem(LeafSystem):
                 RigidTransform(lc.correction())
             )
 
-    def _points_C(self, context) -> np.ndarray:
+    def _points_C(self, context, stride: int) -> np.ndarray:
         depth_port = self.get_input_port(0)
         if not depth_port.HasValue(context):
             return np.zeros((0, 3))
@@ -106,7 +106,7 @@ class ElevationMapperSystem(LeafSystem):
             cy,
             min_depth=self._min_depth,
             max_depth=self.params.sensor_range,
-            stride=self._stride,
+            stride=stride,
         )
 
     def _insert(self, m: ElevationMap, X_WB: RigidTransform, p_C: np.ndarray) -> None:
