@@ -87,6 +87,32 @@ def test_map_registration_in_the_loop():
     )
 
 
+def test_loop_closure_in_the_loop():
+    """The default for a drifting source: the mapper keeps the scans and closes loops, the map
+    users get the odometry corrected by the mapper's pose_correction, and it still completes."""
+    s = load_scenario("tiny")
+    s.localization.loop_closure.min_age = 0.5  # tiny: the whole walk is 1.5 m
+    exp = build_exploration_diagram(s, fidelity="kinematic", source="tracking")
+    assert exp.correction is not None and exp.mapper.loop_closure is not None
+    run = ExplorationRun(exp)
+    m = run.run().metrics
+    # (the 0.95 coverage gate is the truth-pose test's; a few-mm closure here changes the path
+    # enough that the last frontier cells of this 3 x 3 m world come out 0.94-0.97 covered)
+    assert m["status"] == "complete" and m["coverage"] >= 0.9
+    lc = m["loop_closure"]
+    assert lc["scans_kept"] == len(exp.mapper.loop_closure.scans) > 100
+    assert lc["attempts"] >= 1 and lc["accepted"] + sum(lc["rejected"].values()) == lc["attempts"]
+    X = exp.diagram.GetOutputPort("pose_estimate").Eval(run.context)
+    X_src = exp.diagram.GetOutputPort("pose_localization").Eval(run.context)
+    C = exp.mapper.loop_closure.correction()
+    assert np.allclose(X.GetAsMatrix4(), C @ X_src.GetAsMatrix4(), atol=1e-9)
+    # truth needs none; the opt-in registration replaces it
+    assert build_exploration_diagram(s, fidelity="kinematic", source="truth").correction is None
+    s.localization.map_registration.enabled = True
+    exp = build_exploration_diagram(s, fidelity="kinematic", source="tracking")
+    assert exp.correction is None and exp.registration is not None
+
+
 def test_dynamic_fidelity_runs_the_whole_diagram():
     """A few simulated seconds of the contact simulation with every stage in the loop."""
     s = load_scenario("tiny")

@@ -128,12 +128,9 @@ def build_exploration_diagram(
     _, depth_camera = rgbd_cameras(sensors)
     lc_params = scenario.localization.loop_closure
     reg_params = scenario.localization.map_registration
-    use_lc = lc_params.enabled and source != "truth"
-    if use_lc and reg_params.enabled:
-        raise ValueError(
-            "localization.loop_closure and localization.map_registration both correct the pose; "
-            "enable one of them"
-        )
+    # Both correct the drifting pose: the opt-in scan-to-map registration, when asked for,
+    # replaces the default loop closure (docs/localization.md).
+    use_lc = lc_params.enabled and source != "truth" and not reg_params.enabled
     mapper = builder.AddSystem(
         timed(mapper_system or ElevationMapperSystem)(
             scenario.mapping,

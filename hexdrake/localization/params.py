@@ -178,7 +178,8 @@ class MapRegistrationParams:
 class LoopClosureParams:
     """Depth-cloud loop closure and pose graph (localization/loop_closure.py, not in the thesis):
     corrects the pose used by mapping, planning and following, and rebuilds the map. On by
-    default for the drifting sources (false: the thesis's raw pose); truth never uses it."""
+    default for the drifting sources (false: the thesis's raw pose); truth never uses it, and
+    an enabled map_registration replaces it."""
 
     enabled: bool = True
     voxel: float = 0.025  # m, voxel of the stored clouds (a third of the 75 mm map cell)
