@@ -149,3 +149,20 @@ def test_without_loop_closure_the_correction_is_identity(rendered):
     assert mapper.loop_closure is None
     C = mapper.GetOutputPort("pose_correction").Eval(ctx)
     assert np.allclose(C.GetAsMatrix4(), np.eye(4))
+
+
+def test_clearing_the_map_keeps_the_pose_correction():
+    """Meshcat's Clear map (reset) drops the map and the kept scans, not the correction reached:
+    the corrected pose must not jump back to the raw odometry."""
+    from hexdrake.localization.params import LoopClosureParams
+
+    depth, info, X_WB, X_BC = render_boxes([(1.5, 0.2, 0.0, 0.3, 0.3, 0.2)])
+    mapper = ElevationMapperSystem(MapParams(), info, X_BC, loop_closure=LoopClosureParams())
+    C = np.eye(4)
+    C[:3, 3] = [0.05, -0.02, 0.0]
+    mapper.loop_closure.base = C  # as if closures had corrected the odometry by this much
+    mapper.reset()
+    assert mapper.loop_closure.scans == [] and len(mapper.map.dense_all().elevation) == 1
+    assert np.allclose(mapper.loop_closure.correction(), C)
+    X = mapper.loop_closure.add_scan(0.0, X_WB.GetAsMatrix4(), np.zeros((0, 3)))
+    assert np.allclose(X, C @ X_WB.GetAsMatrix4())

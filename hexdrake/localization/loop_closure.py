@@ -365,7 +365,7 @@ class Scan:
     """One stored depth scan: its cloud in the camera frame and the poses it was taken at."""
 
     points_C: np.ndarray  # (N, 3) float32
-    X_WB_odom: np.ndarray  # (4, 4)
+    X_WB_odom: np.ndarray  # (4, 4), with the LoopClosure's base correction applied
     s: float  # m, odometry path length when taken
     node: int
 
@@ -373,9 +373,12 @@ class Scan:
 class LoopClosure:
     """The stored scans, the pose graph, and the closures (see the module docstring)."""
 
-    def __init__(self, params: LoopClosureParams, X_BC: np.ndarray):
+    def __init__(self, params: LoopClosureParams, X_BC: np.ndarray, base: np.ndarray | None = None):
+        """`base` (4x4): a correction already applied to every odometry pose (a restart that
+        keeps the pose where it was, e.g. after the map was cleared)."""
         self.params = params
         self.X_BC = np.asarray(X_BC, dtype=float)
+        self.base = np.eye(4) if base is None else np.asarray(base, dtype=float).copy()
         self.graph = PoseGraph(params)
         self.scans: list[Scan] = []
         self._path: list[float] = []  # path length of each scan
@@ -390,15 +393,20 @@ class LoopClosure:
 
     # -- poses --------------------------------------------------------------------------------
     def corrected(self, X_WB_odom: np.ndarray, node: int | None = None) -> np.ndarray:
-        """The corrected body pose (4x4) of an odometry pose (with the latest node by default)."""
+        """The corrected body pose (4x4) of a kept scan's pose (base applied; the latest node's
+        correction by default)."""
         if len(self.graph) == 0:
             return np.asarray(X_WB_odom, dtype=float)
         i = len(self.graph) - 1 if node is None else node
         return self.graph.transform(i) @ X_WB_odom
 
-    def correction(self) -> np.ndarray:
-        """The current world-frame correction (4x4) to apply to an odometry pose."""
+    def graph_correction(self) -> np.ndarray:
+        """The latest node's correction (4x4) of the kept scans' frame (base already applied)."""
         return self.graph.transform(len(self.graph) - 1) if len(self.graph) else np.eye(4)
+
+    def correction(self) -> np.ndarray:
+        """The current world-frame correction (4x4) to apply to a raw odometry pose."""
+        return self.graph_correction() @ self.base
 
     def scan_poses(self) -> np.ndarray:
         """(K, 4, 4) corrected body pose of every stored scan."""
@@ -420,6 +428,7 @@ class LoopClosure:
         X = np.asarray(X_WB_odom, dtype=float)
         if X.shape != (4, 4) or not np.all(np.isfinite(X)):
             raise ValueError("X_WB_odom must be a finite 4x4 pose")
+        X = self.base @ X
         xy = X[:2, 3]
         if self._last_xy is not None:
             self._s += float(np.linalg.norm(xy - self._last_xy))

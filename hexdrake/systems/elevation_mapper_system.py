@@ -59,11 +59,15 @@ class ElevationMapperSystem(LeafSystem):
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # update now (tests, tools)
 
     def reset(self) -> None:
-        """A new, empty map (and no kept scans)."""
+        """A new, empty map and no kept scans; the pose correction reached so far is kept, so
+        the corrected pose does not jump."""
         self.map = ElevationMap(self.params)
         self._clears = []
         if self.loop_closure_params is not None:
-            self.loop_closure = LoopClosure(self.loop_closure_params, self._X_BC.GetAsMatrix4())
+            base = None if self.loop_closure is None else self.loop_closure.correction()
+            self.loop_closure = LoopClosure(
+                self.loop_closure_params, self._X_BC.GetAsMatrix4(), base=base
+            )
 
     def _update(self, context, state) -> None:
         X_WB = self.get_input_port(1).Eval(context)
@@ -76,7 +80,7 @@ class ElevationMapperSystem(LeafSystem):
                 # the request is in the map's (corrected) frame, like the pose the planner saw
                 self.map.clear_untraversable(req[:2], float(req[2]))
                 if lc is not None:
-                    xy = np.linalg.solve(lc.correction(), np.r_[req[:2], 0.0, 1.0])[:2]
+                    xy = np.linalg.solve(lc.graph_correction(), np.r_[req[:2], 0.0, 1.0])[:2]
                     self._clears.append((len(lc.scans), xy, float(req[2])))
         p_C = self._points_C(context, lc.params.depth_stride if lc is not None else self._stride)
         if lc is not None:
