@@ -364,7 +364,8 @@ class PoseGraph:
 class Scan:
     """One stored depth scan: its cloud in the camera frame and the poses it was taken at."""
 
-    points_C: np.ndarray  # (N, 3) float32
+    t: float  # s, when it was taken
+    points_C: np.ndarray  # (N, 3) float16
     X_WB_odom: np.ndarray  # (4, 4), with the LoopClosure's base correction applied
     s: float  # m, odometry path length when taken
     node: int
@@ -437,7 +438,7 @@ class LoopClosure:
         if len(g) == 0 or self._s - g.s[-1] >= self.params.node_spacing:
             g.add_node(self._s, xy)
         pts = voxel_downsample(points_C, self.params.voxel) if len(points_C) else np.zeros((0, 3))
-        self.scans.append(Scan(pts.astype(np.float16), X.copy(), self._s, len(g) - 1))
+        self.scans.append(Scan(float(t), pts.astype(np.float16), X.copy(), self._s, len(g) - 1))
         self._path.append(self._s)
         return self.corrected(X)
 
