@@ -61,19 +61,20 @@ def test_box_appears_untraversable_where_it_stands(rendered):
 
 
 def test_clear_request_clears_then_next_update_restores(rendered):
+    """Thesis 4.3.6: the explorer's request clears the untraversable cells around the robot in
+    the snapshot it gets back (so a path out can be planned); the next update without a request
+    classifies them again from their heights."""
     mapper, ctx = _mapper(rendered)
-    _update(mapper, ctx)
+    snap = _update(mapper, ctx)
+    n_before = (snap.layers.cell_class == CellClass.UNTRAVERSABLE).sum()
+    assert n_before > 0
     mapper.GetInputPort("clear_request").FixValue(ctx, np.array([*BOX_CENTER, 0.3]))
     mapper.GetInputPort("depth_image").FixValue(ctx, type(rendered[0])())  # no new image
-    cleared = mapper.map.snapshot()
-    n_before = (cleared.layers.cell_class == CellClass.UNTRAVERSABLE).sum()
-    assert n_before > 0
-    mapper.map.clear_untraversable(BOX_CENTER, 0.3)
-    after = mapper.map.snapshot().layers
+    after = _update(mapper, ctx).layers
     assert after.cell_class[tuple(after.world_to_index(BOX_CENTER))] == CellClass.TRAVERSABLE
     assert (after.cell_class == CellClass.UNTRAVERSABLE).sum() < n_before
-    snap = _update(mapper, ctx)  # process() classifies the cells again from their heights
-    L = snap.layers
+    mapper.GetInputPort("clear_request").FixValue(ctx, np.zeros(0))
+    L = _update(mapper, ctx).layers  # process() classifies the cells again from their heights
     assert (L.cell_class == CellClass.UNTRAVERSABLE).sum() == n_before
 
 
@@ -158,11 +159,17 @@ def test_clearing_the_map_keeps_the_pose_correction():
 
     depth, info, X_WB, X_BC = render_boxes([(1.5, 0.2, 0.0, 0.3, 0.3, 0.2)])
     mapper = ElevationMapperSystem(MapParams(), info, X_BC, loop_closure=LoopClosureParams())
-    C = np.eye(4)
-    C[:3, 3] = [0.05, -0.02, 0.0]
-    mapper.loop_closure.base = C  # as if closures had corrected the odometry by this much
+    base = np.eye(4)
+    base[:3, 3] = [0.05, -0.02, 0.0]
+    lc = mapper.loop_closure
+    lc.base = base  # an earlier reset's correction ...
+    lc.add_scan(0.0, X_WB.GetAsMatrix4(), np.zeros((0, 3)))
+    lc.graph.C[-1] = [0.03, 0.01, 0.02, 0.0]  # ... and this graph's own (as if closures made it)
+    C = lc.correction()
+    assert not np.allclose(C, lc.graph.transform(0) @ np.eye(4)) and not np.allclose(C, base)
     mapper.reset()
     assert mapper.loop_closure.scans == [] and len(mapper.map.dense_all().elevation) == 1
     assert np.allclose(mapper.loop_closure.correction(), C)
-    X = mapper.loop_closure.add_scan(0.0, X_WB.GetAsMatrix4(), np.zeros((0, 3)))
+    X = mapper.loop_closure.add_scan(1.0, X_WB.GetAsMatrix4(), np.zeros((0, 3)))
     assert np.allclose(X, C @ X_WB.GetAsMatrix4())
+    assert np.allclose(C, lc.graph.transform(0) @ base)  # graph after base, not before

@@ -101,7 +101,8 @@ def test_loop_closure_in_the_loop():
     assert m["status"] == "complete" and m["coverage"] >= 0.9
     lc = m["loop_closure"]
     assert lc["scans_kept"] == len(exp.mapper.loop_closure.scans) > 100
-    assert lc["attempts"] >= 1 and lc["accepted"] + sum(lc["rejected"].values()) == lc["attempts"]
+    assert lc["accepted"] >= 1 and lc["accepted"] + sum(lc["rejected"].values()) == lc["attempts"]
+    assert not np.allclose(exp.mapper.loop_closure.correction(), np.eye(4))
     X = exp.diagram.GetOutputPort("pose_estimate").Eval(run.context)
     X_src = exp.diagram.GetOutputPort("pose_localization").Eval(run.context)
     C = exp.mapper.loop_closure.correction()

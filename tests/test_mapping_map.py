@@ -267,3 +267,31 @@ def test_incremental_process_equals_full_recomputation():
         np.testing.assert_array_equal(a.waypoints, b.waypoints)
     np.testing.assert_array_equal(inc.dense_all().cell_class, full.dense_all().cell_class)
     assert CellClass.FRONTIER in a.layers.cell_class and CellClass.GROWN in a.layers.cell_class
+
+
+def test_process_all_classifies_beyond_the_cache_window():
+    """After a rebuild (loop closure) every known cell gets its class and frontiers, not only
+    the window around the robot: the same classes as one window holding everything."""
+    pts = np.vstack([cell_points(0.0, 0.0, 2.0, 2.0), cell_points(6.0, 0.0, 8.0, 2.0)])
+    small = ElevationMap(params(window_size=3.0))
+    large = ElevationMap(params(window_size=20.0))
+    for m in (small, large):
+        m.insert(pts, [4.0, 1.0, 5.0])
+    small.process_all([1.0, 1.0])
+    large.process([4.0, 1.0], full=True, visit=False)
+    large.mark_visited([1.0, 1.0])
+    large.process([4.0, 1.0], full=True, visit=False)
+    far = small.dense(6.0, 0.0, 8.0, 2.0)
+    ref = large.dense(6.0, 0.0, 8.0, 2.0)
+    np.testing.assert_array_equal(far.cell_class, ref.cell_class)
+    assert np.mean(far.cell_class != CellClass.UNKNOWN) > 0.9
+    assert (small.waypoints[:, 0] > 5.0).any() and (small.waypoints[:, 0] < 3.0).any()
+    # only the robot's position is a visit, not the window centres
+    plain = ElevationMap(params(window_size=3.0))
+    plain.insert(pts, [4.0, 1.0, 5.0])
+    plain.process([1.0, 1.0])
+    assert np.all(plain.dense(6.0, 0.0, 8.0, 2.0).cell_class == CellClass.UNKNOWN)
+    visited = small.dense(0.0, 0.0, 8.0, 2.0)  # FRONTIER needs a not-visited cell (rule 4)
+    assert (
+        visited.cell_class[visited.world_to_index([7.0, 1.0])[0] - 5 :] == CellClass.FRONTIER
+    ).any()

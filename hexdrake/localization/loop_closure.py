@@ -45,9 +45,10 @@ def _rz(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point per voxel: its highest (a real point, so the highest point of a map cell, the
-    map's own rule, survives the reduction exactly); non-finite points are dropped."""
+def voxel_downsample(points: np.ndarray, voxel: float, return_index: bool = False) -> np.ndarray:
+    """One point per voxel: its highest along z (a real point, so in a world-aligned frame the
+    highest point of a map cell, the map's own rule, survives the reduction); non-finite points
+    are dropped. return_index: the indices of the kept points instead."""
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
@@ -56,8 +57,9 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     if pts.dtype not in (np.float32, np.float64):
         pts = pts.astype(np.float64)
     if len(pts) == 0:
-        return np.zeros((0, 3), pts.dtype)
-    return pts[_highest_per_voxel(pts, 1.0 / float(voxel))]
+        return np.zeros(0, np.int64) if return_index else np.zeros((0, 3), pts.dtype)
+    idx = _highest_per_voxel(pts, 1.0 / float(voxel))
+    return idx if return_index else pts[idx]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -205,9 +207,8 @@ def icp_yaw_xyz(
     # along a corridor a handful of them lock onto the wrong box), turns (a lever arm) and z.
     Hxy = (n[:, :2] * w[:, None]).T @ n[:, :2]
     _, Vxy = np.linalg.eigh(Hxy)
-    lever = np.abs(A[:, 0]) / max(float(np.max(np.abs(A[:, 0]))), 1e-9)
     res.support = np.r_[
-        np.mean(lever > 0.5),
+        np.mean(np.abs(A[:, 0]) > p.min_lever),  # a face turned by a yaw: normal x lever arm
         np.mean(np.abs(n[:, :2] @ Vxy) > 0.5, axis=0),
         np.mean(np.abs(n[:, 2]) > 0.7),
     ]
@@ -437,7 +438,13 @@ class LoopClosure:
         g = self.graph
         if len(g) == 0 or self._s - g.s[-1] >= self.params.node_spacing:
             g.add_node(self._s, xy)
-        pts = voxel_downsample(points_C, self.params.voxel) if len(points_C) else np.zeros((0, 3))
+        pts = np.zeros((0, 3))
+        if len(points_C):
+            # the highest point of each voxel of the world-aligned cloud (the map's rule), kept
+            # in the camera frame
+            p_C = np.asarray(points_C, dtype=np.float64)
+            R_WC = (X @ self.X_BC)[:3, :3]
+            pts = p_C[voxel_downsample(p_C @ R_WC.T, self.params.voxel, return_index=True)]
         self.scans.append(Scan(float(t), pts.astype(np.float16), X.copy(), self._s, len(g) - 1))
         self._path.append(self._s)
         return self.corrected(X)
@@ -503,7 +510,9 @@ class LoopClosure:
             return False
         a, o = sc.node, self.scans[visit[0]].node
         g = self.graph
-        pivot = X[:2, 3]
+        # The ICP turned about the corrected robot position; about the kept-frame position the
+        # same motion composes exactly with the node's correction (yaw adds, t adds).
+        pivot = sc.X_WB_odom[:2, 3]
         # only the directions the fit pins down count (support), each at least min_sigma
         informed = res.support >= p.min_support
         if res.basin is not None:
@@ -534,7 +543,7 @@ class LoopClosure:
         # a scan moved: its origin, or a point at the sensor's range by its turn
         shift = np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=1)
         turn = np.linalg.norm(after[:, :3, :3] - before[:, :3, :3], axis=(1, 2)) / np.sqrt(2)
-        return bool(np.max(shift + turn * p.search_radius) > p.rebuild_tolerance)
+        return bool(np.max(shift + turn * p.rebuild_lever) > p.rebuild_tolerance)
 
     def _reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1

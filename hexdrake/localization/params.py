@@ -207,6 +207,7 @@ class LoopClosureParams:
     # A direction counts only if this share of the pairs face it (docs: along a corridor the
     # Gauss-Newton covariance looks tight while the fit slides); each counted one is at least:
     min_support: float = 0.01
+    min_lever: float = 0.2  # m: a pair informs yaw when its normal x lever arm exceeds this
     min_sigma_xy: float = 0.01  # m
     min_sigma_yaw: float = 0.003  # rad
     min_sigma_z: float = 0.005  # m
@@ -224,6 +225,7 @@ class LoopClosureParams:
     drift_z: float = 0.005  # m / sqrt(m)
     gate_probability: float = 0.99  # chi-square gate of a closure against the drift between visits
     rebuild_tolerance: float = 0.01  # m, a stored scan moving more than this rebuilds the map
+    rebuild_lever: float = 3.0  # m (the sensor range): a turn moves a scan's far points by this
 
 
 @dataclass

@@ -210,17 +210,21 @@ class ElevationMap:
         self._version += 1
         return int(i.size)
 
-    def process(self, robot_position_W, time: float | None = None, full: bool = False) -> None:
+    def process(
+        self, robot_position_W, time: float | None = None, full: bool = False, *, visit=True
+    ) -> None:
         """Run traversability, growing, distance cost, frontier detection and clustering on the
         cache window centred at the robot ((2,) or (3,) world position), write the classes of the
         window's inner part back, and update the map-wide waypoints.
 
         Only the tiles changed since they were last processed (and their neighbourhood) are
-        recomputed, which gives the same classes as recomputing the whole window (full=True)."""
+        recomputed, which gives the same classes as recomputing the whole window (full=True).
+        visit=False: the position is only a window centre (no visit marked, no drift noise)."""
         p_W = _as_point(robot_position_W, "robot_position_W")
         if time is not None:
             self.time = float(time)
-        self.mark_visited(p_W)
+        if visit:
+            self.mark_visited(p_W)
         prm = self.params
         T, res = self._tree.T, prm.resolution
         t0i, t0j, n = self._window_tiles(p_W)
@@ -229,7 +233,8 @@ class ElevationMap:
         )
         N, m = n * T, self.margin_cells
         valid = ids > 0
-        self._grow_variance(ids[valid], p_W)
+        if visit:
+            self._grow_variance(ids[valid], p_W)
         # tile flags: 1 = heights/visits changed since the last process(), 2 = only its cells in
         # the last window's margin are stale (they matter once the window has moved)
         flags = self._tree.dirty[ids]
@@ -284,6 +289,21 @@ class ElevationMap:
         origin = np.array([t0i * T * res, t0j * T * res])
         self._window = DenseLayers(elev, var, stored, cost, origin, res)
         self._window_key = (t0i, t0j, n, self._version)
+
+    def process_all(self, robot_position_W, time: float | None = None) -> None:
+        """process() everywhere the map holds data, window by window, then at the robot: after a
+        rebuild (loop closure) no cell's class or frontier may be left out because it lies
+        beyond the cache window."""
+        b = self.known_bounds()
+        if b is not None:
+            x0, y0, x1, y1 = b
+            w0 = self.window_bounds([0.0, 0.0], inner=True)
+            tile_m = self._tree.T * self.params.resolution  # windows snap to whole tiles
+            step = max(min(w0[2] - w0[0], w0[3] - w0[1]) - 2 * tile_m, tile_m)
+            for x in np.arange(x0 + step / 2, x1 + step / 2, step):
+                for y in np.arange(y0 + step / 2, y1 + step / 2, step):
+                    self.process([x, y], full=True, visit=False)
+        self.process(robot_position_W, time=time, full=True)
 
     def _classes(self, elev, visited, rect, m) -> np.ndarray:
         """Classes of the window cells rect = (r0, r1, c0, c1), computed from the heights within

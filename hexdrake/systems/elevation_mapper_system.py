@@ -45,7 +45,6 @@ class ElevationMapperSystem(LeafSystem):
         self.map = ElevationMap(params)
         self.loop_closure: LoopClosure | None = None
         self.rebuilds = 0  # maps rebuilt after a loop closure moved the kept scans
-        self._clears: list[tuple[int, np.ndarray, float]] = []  # (scans kept, xy odom, radius)
         self.reset()
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         self.DeclareAbstractInputPort("pose_estimate", AbstractValue.Make(RigidTransform()))
@@ -62,7 +61,6 @@ class ElevationMapperSystem(LeafSystem):
         """A new, empty map and no kept scans; the pose correction reached so far is kept, so
         the corrected pose does not jump."""
         self.map = ElevationMap(self.params)
-        self._clears = []
         if self.loop_closure_params is not None:
             base = None if self.loop_closure is None else self.loop_closure.correction()
             self.loop_closure = LoopClosure(
@@ -73,15 +71,6 @@ class ElevationMapperSystem(LeafSystem):
         X_WB = self.get_input_port(1).Eval(context)
         lc = self.loop_closure
         t = context.get_time()
-        clear = self.get_input_port(2)
-        if clear.HasValue(context):
-            req = np.asarray(clear.Eval(context), dtype=float)
-            if req.size == 3:
-                # the request is in the map's (corrected) frame, like the pose the planner saw
-                self.map.clear_untraversable(req[:2], float(req[2]))
-                if lc is not None:
-                    xy = np.linalg.solve(lc.graph_correction(), np.r_[req[:2], 0.0, 1.0])[:2]
-                    self._clears.append((len(lc.scans), xy, float(req[2])))
         p_C = self._points_C(context, lc.params.depth_stride if lc is not None else self._stride)
         if lc is not None:
             X_WB = RigidTransform(lc.add_scan(t, X_WB.GetAsMatrix4(), p_C))
@@ -90,7 +79,15 @@ class ElevationMapperSystem(LeafSystem):
         if lc is not None and lc.try_close(t):
             self._rebuild()
             X_WB = RigidTransform(lc.corrected(lc.scans[-1].X_WB_odom))
-        self.map.process(X_WB.translation(), time=t)
+            self.map.process_all(X_WB.translation(), time=t)  # beyond the window too
+        else:
+            self.map.process(X_WB.translation(), time=t)
+        clear = self.get_input_port(2)
+        if clear.HasValue(context):
+            # after process(), so this snapshot carries it; the next process() undoes it (4.3.6)
+            req = np.asarray(clear.Eval(context), dtype=float)
+            if req.size == 3:
+                self.map.clear_untraversable(req[:2], float(req[2]))
         state.get_mutable_abstract_state(self._snapshot_index).set_value(self.map.snapshot())
         if lc is not None:
             state.get_mutable_abstract_state(self._correction_index).set_value(
@@ -122,19 +119,12 @@ class ElevationMapperSystem(LeafSystem):
         m.insert(p_W, X_WC.translation(), R_WC=R_WC, robot_position_W=X_WB.translation())
 
     def _rebuild(self) -> None:
-        """The map again from every kept scan at its corrected pose (visits and clear requests
-        replayed in order); classes are recomputed by the next process()."""
+        """The map again from every kept scan at its corrected pose (visits replayed in order;
+        a clear request lasts one update, so none is replayed); classes come from process_all."""
         lc = self.loop_closure
         m = ElevationMap(self.params)
         poses = lc.scan_poses()
-        clears = sorted(self._clears, key=lambda c: c[0])
-        c = 0
-        for k, (sc, X) in enumerate(zip(lc.scans, poses, strict=True)):
-            while c < len(clears) and clears[c][0] <= k:  # made before scan k was kept
-                node = lc.scans[max(k - 1, 0)].node
-                xy = (lc.graph.transform(node) @ np.r_[clears[c][1], 0.0, 1.0])[:2]
-                m.clear_untraversable(xy, clears[c][2])
-                c += 1
+        for sc, X in zip(lc.scans, poses, strict=True):
             X_WB = RigidTransform(X)
             self._insert(m, X_WB, sc.points_C.astype(np.float64))
             m.mark_visited(X_WB.translation())
