@@ -295,3 +295,20 @@ def test_process_all_classifies_beyond_the_cache_window():
     assert (
         visited.cell_class[visited.world_to_index([7.0, 1.0])[0] - 5 :] == CellClass.FRONTIER
     ).any()
+
+
+def test_grow_variance_adds_drift_noise_to_known_cells_only():
+    m = ElevationMap(params(variance_growth=1e-3))
+    m.insert(cell_points(0.0, 0.0, 1.0, 1.0), [0.5, 0.5, 2.0])
+    before = m.dense(-0.5, -0.5, 1.5, 1.5).variance.copy()
+    m.grow_variance(2.0)
+    after = m.dense(-0.5, -0.5, 1.5, 1.5).variance
+    known = np.isfinite(before)
+    assert known.any() and (~known).any()
+    np.testing.assert_allclose(after[known], before[known] + 2e-3, rtol=1e-5)
+    assert np.all(np.isinf(after[~known]))
+    off = ElevationMap(params())  # variance_growth 0: the thesis's fusion, nothing added
+    off.insert(cell_points(0.0, 0.0, 1.0, 1.0), [0.5, 0.5, 2.0])
+    v0 = off.dense(0.0, 0.0, 1.0, 1.0).variance.copy()
+    off.grow_variance(5.0)
+    np.testing.assert_array_equal(off.dense(0.0, 0.0, 1.0, 1.0).variance, v0)

@@ -375,6 +375,16 @@ class ElevationMap:
         v += np.float32(q * moved)  # inf (unknown) stays inf
         self._tree.variance[tiles] = v
 
+    def grow_variance(self, metres: float) -> None:
+        """The pose-drift process noise process() adds in the window as the robot moves
+        (variance_growth per metre), on every known cell: a map rebuilt from kept scans replays
+        it between them so old readings give way to new ones as they did live."""
+        q = self.params.variance_growth
+        if q <= 0 or not metres > 0:
+            return
+        v = self._tree.variance[1 : self._tree.n_tiles]  # tile 0 is the unknown tile
+        v += np.float32(q * metres)  # inf (unknown) stays inf
+
     # -- exploration helpers -------------------------------------------------------------------
     def mark_visited(self, position_W) -> None:
         """Record that the robot centre was at position_W: cells within visited_radius can no

@@ -124,8 +124,12 @@ class ElevationMapperSystem(LeafSystem):
         lc = self.loop_closure
         m = ElevationMap(self.params)
         poses = lc.scan_poses()
+        last = None
         for sc, X in zip(lc.scans, poses, strict=True):
             X_WB = RigidTransform(X)
+            if last is not None:  # the drift noise process() added live between the scans
+                m.grow_variance(float(np.linalg.norm(X[:2, 3] - last)))
+            last = X[:2, 3]
             self._insert(m, X_WB, sc.points_C.astype(np.float64))
             m.mark_visited(X_WB.translation())
         m.time = self.map.time
