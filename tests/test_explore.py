@@ -109,6 +109,23 @@ def test_loop_closure_in_the_loop():
     assert np.allclose(X.GetAsMatrix4(), C @ X_src.GetAsMatrix4(), atol=1e-9)
     # truth needs none; the opt-in registration replaces it
     assert build_exploration_diagram(s, fidelity="kinematic", source="truth").correction is None
+    # a user's own mapper class keeps the plain constructor and ports
+    from pydrake.systems.framework import LeafSystem
+
+    from hexdrake.systems.elevation_mapper_system import ElevationMapperSystem
+
+    class PlainMapper(LeafSystem):  # the ports of the mapper, not a subclass of it
+        def __init__(self, params, camera_info, X_BC, period_s=0.2):
+            self.inner = ElevationMapperSystem(params, camera_info, X_BC, period_s=period_s)
+            super().__init__()
+            self.DeclareAbstractInputPort("depth_image", self.inner.get_input_port(0).Allocate())
+            self.DeclareAbstractInputPort("pose_estimate", self.inner.get_input_port(1).Allocate())
+            self.DeclareAbstractInputPort("clear_request", self.inner.get_input_port(2).Allocate())
+            self.DeclareAbstractOutputPort("map", lambda: self.inner.get_output_port(0).Allocate(),
+                                           lambda c, o: None)  # fmt: skip
+
+    exp = build_exploration_diagram(s, fidelity="kinematic", mapper_system=PlainMapper)
+    assert exp.correction is None
     s.localization.map_registration.enabled = True
     exp = build_exploration_diagram(s, fidelity="kinematic", source="tracking")
     assert exp.correction is None and exp.registration is not None

@@ -130,7 +130,10 @@ def build_exploration_diagram(
     reg_params = scenario.localization.map_registration
     # Both correct the drifting pose: the opt-in scan-to-map registration, when asked for,
     # replaces the default loop closure (docs/localization.md).
-    use_lc = lc_params.enabled and source != "truth" and not reg_params.enabled
+    # A user's own mapper (mapper_system) keeps its constructor and ports: no loop closure then,
+    # unless it is an ElevationMapperSystem subclass.
+    own_mapper = mapper_system is None or issubclass(mapper_system, ElevationMapperSystem)
+    use_lc = lc_params.enabled and source != "truth" and not reg_params.enabled and own_mapper
     mapper = builder.AddSystem(
         timed(mapper_system or ElevationMapperSystem)(
             scenario.mapping,
