@@ -312,3 +312,28 @@ def test_grow_variance_adds_drift_noise_to_known_cells_only():
     v0 = off.dense(0.0, 0.0, 1.0, 1.0).variance.copy()
     off.grow_variance(5.0)
     np.testing.assert_array_equal(off.dense(0.0, 0.0, 1.0, 1.0).variance, v0)
+
+
+def test_insert_from_camera_and_rebuild_map_equal_world_inserts():
+    """A cloud given in the camera frame with its pose lands where the world cloud does, and a
+    rebuild from two such scans equals inserting them in order (visits marked)."""
+    from hexdrake.mapping.elevation_map import rebuild_map
+
+    X_WC = np.eye(4)
+    X_WC[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # optical axis along world +x
+    X_WC[:3, 3] = [0.0, 0.0, 0.4]
+    world = [cell_points(0.5, -1.0, 2.5, 1.0), cell_points(1.0, -0.5, 3.0, 1.5)]
+    direct = ElevationMap(params())
+    for pts in world:
+        direct.insert(pts, X_WC[:3, 3], R_WC=X_WC[:3, :3], robot_position_W=[0.0, 0.0, 0.3])
+        direct.mark_visited([0.0, 0.0, 0.3])
+    to_C = [(pts - X_WC[:3, 3]) @ X_WC[:3, :3] for pts in world]
+    X_WB = np.eye(4)
+    X_WB[:3, 3] = [0.0, 0.0, 0.3]
+    X_BC = np.linalg.inv(X_WB) @ X_WC
+    rebuilt = rebuild_map(params(), to_C, [X_WB, X_WB], X_BC)
+    a, b = direct.dense(0.0, -1.0, 3.0, 1.5), rebuilt.dense(0.0, -1.0, 3.0, 1.5)
+    np.testing.assert_allclose(a.elevation, b.elevation, atol=1e-6)
+    np.testing.assert_allclose(a.variance, b.variance, rtol=1e-5)
+    with pytest.raises(ValueError, match="4x4"):
+        rebuilt.insert_from_camera(to_C[0], np.eye(3))

@@ -175,7 +175,6 @@ def icp_yaw_xyz(
     target: np.ndarray,
     pivot,
     params: LoopClosureParams,
-    target_tree: cKDTree | None = None,
 ) -> IcpResult:
     """Point-to-plane ICP of source on target (both (N, 3) world points) over yaw about `pivot`
     (2,) and a translation. Returns the correction that lays the source onto the target, with
@@ -188,7 +187,7 @@ def icp_yaw_xyz(
     if len(src) < p.min_pairs or len(tgt) < p.min_pairs:
         none.reason = f"too few points ({len(src)} source, {len(tgt)} target)"
         return none
-    tree = target_tree or cKDTree(tgt)
+    tree = cKDTree(tgt)
     normals, planar = estimate_normals(tgt, tree, p.normal_neighbours)
     c = np.asarray(pivot, dtype=float)[:2]
     fit = _icp_core(src, tgt, tree, normals, planar, c, np.zeros(4), p.icp_distances, p)
@@ -384,6 +383,7 @@ class LoopClosure:
         self.graph = PoseGraph(params)
         self.scans: list[Scan] = []
         self._path: list[float] = []  # path length of each scan
+        self._poses, self._poses_key = np.zeros((0, 4, 4)), None  # scan_poses() cache
         self._s = 0.0
         self._last_xy: np.ndarray | None = None
         self._last_attempt_t = -np.inf
@@ -411,13 +411,18 @@ class LoopClosure:
         return self.graph_correction() @ self.base
 
     def scan_poses(self) -> np.ndarray:
-        """(K, 4, 4) corrected body pose of every stored scan."""
-        if not self.scans:
-            return np.zeros((0, 4, 4))
-        T = self.graph.transforms()
-        nodes = np.array([sc.node for sc in self.scans])
-        odom = np.array([sc.X_WB_odom for sc in self.scans])
-        return np.einsum("kij,kjl->kil", T[nodes], odom)
+        """(K, 4, 4) corrected body pose of every stored scan (cached until a scan is added or
+        the graph is solved again; do not modify)."""
+        key = (len(self.scans), len(self.graph.closures))
+        if self._poses_key != key:
+            if not self.scans:
+                self._poses = np.zeros((0, 4, 4))
+            else:
+                nodes = np.array([sc.node for sc in self.scans])
+                odom = np.array([sc.X_WB_odom for sc in self.scans])
+                self._poses = np.einsum("kij,kjl->kil", self.graph.transforms()[nodes], odom)
+            self._poses_key = key
+        return self._poses
 
     def memory_bytes(self) -> int:
         """Bytes held by the kept clouds and poses."""

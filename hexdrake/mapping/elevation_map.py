@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from hexdrake.mapping import fusion, traversability
+from hexdrake.mapping.depth import transform_points
 from hexdrake.mapping.frontiers import cluster_frontiers, cluster_waypoints, frontier_mask
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.mapping.params import MapParams
@@ -209,6 +210,18 @@ class ElevationMap:
         )
         self._version += 1
         return int(i.size)
+
+    def insert_from_camera(self, points_C, X_WC, robot_position_W=None) -> int:
+        """insert() of a cloud (N, 3) in the camera frame C seen from the 4x4 pose X_WC (the
+        noise model then uses the depth along the optical axis)."""
+        X = np.asarray(X_WC, dtype=float)
+        if X.shape != (4, 4):
+            raise ValueError(f"X_WC must be a 4x4 pose, got {X.shape}")
+        pts = np.asarray(points_C)
+        if len(pts) == 0:
+            return 0
+        p_W = transform_points(X[:3, :3], X[:3, 3], pts)
+        return self.insert(p_W, X[:3, 3], R_WC=X[:3, :3], robot_position_W=robot_position_W)
 
     def process(
         self, robot_position_W, time: float | None = None, full: bool = False, *, visit=True
@@ -558,3 +571,21 @@ class ElevationMap:
 
         overlays.setdefault("waypoints", self._waypoints)
         write_png(path, self.dense_all() if layers is None else layers, **overlays)
+
+
+def rebuild_map(params: MapParams, clouds_C, X_WB, X_BC) -> ElevationMap:
+    """A new map from kept scans, in order: clouds_C[k] (N_k, 3) in the camera frame, seen from
+    body pose X_WB[k] (4x4) through the camera mount X_BC (4x4). Each scan's robot position is
+    marked visited, and the pose-drift noise (variance_growth) that process() adds live is
+    replayed between scans. Classes and frontiers are not computed: call process_all()."""
+    m = ElevationMap(params)
+    X_BC = np.asarray(X_BC, dtype=float)
+    last = None
+    for p_C, X in zip(clouds_C, X_WB, strict=True):
+        X = np.asarray(X, dtype=float)
+        if last is not None:
+            m.grow_variance(float(np.linalg.norm(X[:2, 3] - last)))
+        last = X[:2, 3]
+        m.insert_from_camera(np.asarray(p_C, dtype=np.float64), X @ X_BC, X[:3, 3])
+        m.mark_visited(X[:3, 3])
+    return m

@@ -20,7 +20,8 @@ from pydrake.systems.sensors import CameraInfo, ImageDepth32F
 from hexdrake.localization.loop_closure import LoopClosure
 from hexdrake.localization.params import LoopClosureParams
 from hexdrake.mapping import DenseLayers, ElevationMap, MapParams, MapSnapshot
-from hexdrake.mapping.depth import depth_to_points_C, transform_points
+from hexdrake.mapping.depth import depth_to_points_C
+from hexdrake.mapping.elevation_map import rebuild_map
 
 
 class ElevationMapperSystem(LeafSystem):
@@ -111,27 +112,14 @@ class ElevationMapperSystem(LeafSystem):
         )
 
     def _insert(self, m: ElevationMap, X_WB: RigidTransform, p_C: np.ndarray) -> None:
-        if len(p_C) == 0:
-            return
-        X_WC = X_WB @ self._X_BC
-        R_WC = X_WC.rotation().matrix()
-        p_W = transform_points(R_WC, X_WC.translation(), p_C)
-        m.insert(p_W, X_WC.translation(), R_WC=R_WC, robot_position_W=X_WB.translation())
+        m.insert_from_camera(p_C, (X_WB @ self._X_BC).GetAsMatrix4(), X_WB.translation())
 
     def _rebuild(self) -> None:
-        """The map again from every kept scan at its corrected pose (visits replayed in order;
-        a clear request lasts one update, so none is replayed); classes come from process_all."""
+        """The map again from every kept scan at its corrected pose (rebuild_map; a clear
+        request lasts one update, so none is replayed); classes come from process_all."""
         lc = self.loop_closure
-        m = ElevationMap(self.params)
-        poses = lc.scan_poses()
-        last = None
-        for sc, X in zip(lc.scans, poses, strict=True):
-            X_WB = RigidTransform(X)
-            if last is not None:  # the drift noise process() added live between the scans
-                m.grow_variance(float(np.linalg.norm(X[:2, 3] - last)))
-            last = X[:2, 3]
-            self._insert(m, X_WB, sc.points_C.astype(np.float64))
-            m.mark_visited(X_WB.translation())
+        clouds = [sc.points_C for sc in lc.scans]
+        m = rebuild_map(self.params, clouds, lc.scan_poses(), self._X_BC.GetAsMatrix4())
         m.time = self.map.time
         self.map = m
         self.rebuilds += 1
