@@ -13,10 +13,9 @@ from pathlib import Path
 from hexdrake.localization.params import LocalizationConfig, SensorsConfig
 from hexdrake.locomotion.params import GaitParams
 from hexdrake.mapping.params import MapParams
+from hexdrake.models import SCENARIO_DIR
 from hexdrake.planning.params import FollowerParams, PlannerParams
 from hexdrake.terrain.config import TerrainConfig
-
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "models" / "scenarios"
 
 
 class ScenarioError(ValueError):
@@ -176,7 +175,7 @@ def builtin_scenarios() -> list[str]:
 
 
 def load_scenario(name_or_path: str) -> Scenario:
-    """Loads a built-in scenario by name (models/scenarios/NAME.yaml) or a YAML file by path."""
+    """Loads a built-in scenario by name (hexdrake/models/scenarios/NAME.yaml) or a YAML file by path."""
     path = Path(name_or_path)
     # a bare name is a built-in scenario unless such a file exists (a folder of that name, e.g.
     # a previous run's --out, does not hide the built-in)

@@ -1,4 +1,5 @@
-"""Writes models/hexapod.sdf: the PhantomX Mark II hexapod with its sensor rig (thesis 5.3).
+"""Writes hexdrake/models/hexapod.sdf (models/hexapod.sdf links there): the PhantomX Mark II
+hexapod with its sensor rig (thesis 5.3).
 
 Dimensions, joint limits and servo data come from hexdrake.locomotion.geometry, the single source
 the leg kinematics also use. Each link is a few solid primitives with masses from the robot's
@@ -19,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexdrake.locomotion.geometry import LEG_NAMES, PHANTOMX, HexapodGeometry  # noqa: E402
 from hexdrake.locomotion.params import GaitParams  # noqa: E402
 
-OUT = Path(__file__).resolve().parent / "hexapod.sdf"
+OUT = Path(__file__).resolve().parent.parent / "hexdrake" / "models" / "hexapod.sdf"
 
 # --- masses of the parts, kg (PhantomX Mark II with the thesis's sensor rig, 2.75 kg total) ---
 AX12A_MASS = 0.0546  # kg, one Dynamixel AX-12A

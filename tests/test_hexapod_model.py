@@ -12,9 +12,10 @@ from pydrake.systems.framework import DiagramBuilder
 from hexdrake.locomotion.geometry import LEG_NAMES, PHANTOMX, joint_names
 from hexdrake.locomotion.kinematics import body_fk
 from hexdrake.locomotion.params import GaitParams
+from hexdrake.models import HEXAPOD_SDF
 
 ROOT = Path(__file__).resolve().parent.parent
-SDF = ROOT / "models" / "hexapod.sdf"
+SDF = HEXAPOD_SDF
 
 
 @pytest.fixture(scope="module")

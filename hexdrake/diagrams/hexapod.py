@@ -7,7 +7,6 @@ follower); `build_walk_diagram` closes it with a constant command.
 """
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import (
@@ -37,11 +36,11 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
 from hexdrake.locomotion.geometry import PHANTOMX, joint_names
+from hexdrake.models import HEXAPOD_SDF
 from hexdrake.scenarios import Scenario
 from hexdrake.systems.gait_controller import GaitController
 from hexdrake.systems.stage_timing import timed
 
-HEXAPOD_SDF = Path(__file__).resolve().parent.parent.parent / "models" / "hexapod.sdf"
 MODEL_NAME = "hexapod"
 DROP_HEIGHT = 0.003  # m, start above the highest foothold so no foot starts inside the ground
 CONTACT_APPROXIMATION = "lagged"  # SAP-family solver (PD servos need one; "lagged" is fastest)
