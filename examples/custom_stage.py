@@ -16,8 +16,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from hexdrake.diagrams.exploration import build_exploration_diagram
-from hexdrake.diagrams.exploration_run import ExplorationRun, RunOptions
 from hexdrake.planning import PlannerParams, plan_path
+from hexdrake.runs.exploration import ExplorationRun, RunOptions
 from hexdrake.scenarios import load_scenario
 from hexdrake.systems.exploration_system import empty_snapshot
 

@@ -8,7 +8,7 @@ import pytest
 
 from hexdrake.cli import main as cli_main
 from hexdrake.diagrams.exploration import build_exploration_diagram
-from hexdrake.diagrams.exploration_run import ExplorationRun, RunOptions
+from hexdrake.runs.exploration import ExplorationRun, RunOptions
 from hexdrake.scenarios import load_scenario
 
 ISSUE_YAML = """\

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hexdrake.diagrams.hexapod import simulate_walk
+from hexdrake.runs.walk import simulate_walk
 from hexdrake.scenarios import load_scenario
 
 

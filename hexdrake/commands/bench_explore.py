@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from hexdrake.diagrams.exploration import build_exploration_diagram
-    from hexdrake.diagrams.exploration_run import ExplorationRun, RunOptions
+    from hexdrake.runs.exploration import ExplorationRun, RunOptions
     from hexdrake.scenarios import load_scenario
 
     exp = build_exploration_diagram(

@@ -12,7 +12,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hexdrake.diagrams.terrain import benchmark
+    from hexdrake.runs.terrain_bench import benchmark
 
     res = benchmark(size=args.size)
     cols = list(res[0])

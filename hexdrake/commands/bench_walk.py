@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hexdrake.diagrams.hexapod import simulate_walk
+    from hexdrake.runs.walk import simulate_walk
     from hexdrake.scenarios import load_scenario
 
     wanted = [c.strip() for c in args.cases.split(",") if c.strip()]

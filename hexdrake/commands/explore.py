@@ -92,7 +92,7 @@ def main(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from hexdrake.diagrams.exploration import build_exploration_diagram
-    from hexdrake.diagrams.exploration_run import ExplorationRun, RunOptions, write_outputs
+    from hexdrake.runs.exploration import ExplorationRun, RunOptions, write_outputs
     from hexdrake.scenarios import ScenarioError, load_scenario
 
     try:

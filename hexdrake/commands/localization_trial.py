@@ -89,13 +89,10 @@ def _fmt(v, digits=2) -> str:
 def main(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from hexdrake.diagrams.localization_trial import (
-        TRIAL_SOURCES,
-        TrailParams,
-        run_localization_trial,
-    )
+    from hexdrake.diagrams.localization_trial import TRIAL_SOURCES, TrailParams
     from hexdrake.localization.metrics import MetricsParams, evaluate
     from hexdrake.localization.trajectory import write_tum
+    from hexdrake.runs.localization_trial import run_localization_trial
     from hexdrake.scenarios import ScenarioError, load_scenario
 
     if args.trials < 1:

@@ -65,7 +65,7 @@ def main(args: argparse.Namespace) -> int:
         scenario.robot.gait.level_gain = 0.0
         scenario.robot.gait.heading_gain = 0.0
 
-    from hexdrake.diagrams.hexapod import simulate_walk
+    from hexdrake.runs.walk import simulate_walk
 
     meshcat = None
     if args.meshcat or args.record:

@@ -10,15 +10,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import (
-    AddContactMaterial,
-    AddRigidHydroelasticProperties,
-    Box,
     CollisionFilterDeclaration,
     MakeRenderEngineVtk,
     Meshcat,
     MeshcatVisualizer,
     MeshcatVisualizerParams,
-    ProximityProperties,
     RenderEngineVtkParams,
     Role,
     SceneGraph,
@@ -27,7 +23,6 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
     AddMultibodyPlant,
-    CoulombFriction,
     MultibodyPlant,
     MultibodyPlantConfig,
 )
@@ -35,16 +30,17 @@ from pydrake.multibody.tree import ModelInstanceIndex, RigidBody
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
+from hexdrake.diagrams.terrain import add_terrain
 from hexdrake.locomotion.geometry import PHANTOMX, joint_names
 from hexdrake.models import HEXAPOD_SDF
 from hexdrake.scenarios import Scenario
 from hexdrake.systems.gait_controller import GaitController
 from hexdrake.systems.stage_timing import timed
+from hexdrake.terrain.generators import make_terrain
+from hexdrake.terrain.heightfield import Heightfield
 
-MODEL_NAME = "hexapod"
 DROP_HEIGHT = 0.003  # m, start above the highest foothold so no foot starts inside the ground
 CONTACT_APPROXIMATION = "lagged"  # SAP-family solver (PD servos need one; "lagged" is fastest)
-FLAT_GROUND_SIZE = 40.0  # m, side of the Box ground used when the terrain module is absent
 
 
 @dataclass
@@ -56,41 +52,19 @@ class HexapodStation:
     model: ModelInstanceIndex
     body: RigidBody
     gait: GaitController
-    terrain: object  # hexdrake.terrain.heightfield.Heightfield, or None on the fallback Box
+    terrain: Heightfield
     meshcat: Meshcat | None
     visualizer: MeshcatVisualizer | None = None
     body_geometries: tuple = ()  # GeometryIds of the body link (belly / fall detection)
 
     def terrain_height(self, x, y):
         """Terrain surface height under world (x, y) (vectorised)."""
-        if self.terrain is None:
-            return np.zeros_like(np.asarray(x, dtype=float))
         return self.terrain.height_at(x, y)
 
 
-def _add_box_ground(plant: MultibodyPlant, friction: float) -> None:
-    props = ProximityProperties()
-    AddRigidHydroelasticProperties(properties=props)
-    AddContactMaterial(friction=CoulombFriction(friction, friction), properties=props)
-    X_WG = RigidTransform([0.0, 0.0, -FLAT_GROUND_SIZE / 2])  # top face at z = 0
-    box = Box(FLAT_GROUND_SIZE, FLAT_GROUND_SIZE, FLAT_GROUND_SIZE)
-    plant.RegisterCollisionGeometry(plant.world_body(), X_WG, box, "ground_collision", props)
-    plant.RegisterVisualGeometry(
-        plant.world_body(), X_WG, box, "ground_visual", np.array([0.55, 0.5, 0.45, 1.0])
-    )
-
-
-def add_world(plant: MultibodyPlant, scenario: Scenario):
-    """The scenario's terrain on the world body; returns its Heightfield (None for the Box)."""
-    friction = float(getattr(scenario.terrain, "friction", 0.8))
-    try:
-        from hexdrake.diagrams.terrain import add_terrain
-        from hexdrake.terrain.generators import make_terrain
-    except ImportError:  # terrain module not installed: flat Box ground only
-        if scenario.terrain.kind != "flat" or scenario.terrain.heightfield:
-            raise
-        _add_box_ground(plant, friction)
-        return None
+def add_world(plant: MultibodyPlant, scenario: Scenario) -> Heightfield:
+    """The scenario's terrain on the world body; returns its Heightfield."""
+    friction = float(scenario.terrain.friction)
     heightfield = make_terrain(scenario.terrain, scenario.base_dir)
     add_terrain(plant, heightfield, friction=friction)
     return heightfield
@@ -199,10 +173,7 @@ def set_start_pose(plant, model, body, gait: GaitController, scenario: Scenario,
     R_WB = RotationMatrix.MakeZRotation(yaw)
     p_B_feet = gait.gait.neutral_B
     p_W_feet = (R_WB.matrix() @ p_B_feet.T).T + [x, y, 0.0]
-    if terrain is None:
-        ground = 0.0
-    else:
-        ground = float(np.max(terrain.height_at(p_W_feet[:, 0], p_W_feet[:, 1])))
+    ground = float(np.max(terrain.height_at(p_W_feet[:, 0], p_W_feet[:, 1])))
     z = ground + scenario.robot.gait.stance_height + DROP_HEIGHT
     plant.SetDefaultFloatingBaseBodyPose(body, RigidTransform(R_WB, [x, y, z]))
 
@@ -239,93 +210,6 @@ def build_walk_diagram(scenario: Scenario, v_cmd, meshcat: Meshcat | None = None
     return build_walk(scenario, v_cmd, meshcat)[0]
 
 
-def body_underside_B(nx: int = 7, ny: int = 4) -> np.ndarray:
-    """(nx * ny, 3) points on the underside of the body plates, in B (clearance probes)."""
-    sx, sy, sz = PHANTOMX.body_size
-    gx, gy = np.meshgrid(np.linspace(-sx / 2, sx / 2, nx), np.linspace(-sy / 2, sy / 2, ny))
-    return np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -sz / 2)])
-
-
-def _body_in_contact(station: HexapodStation, plant_context) -> bool:
-    results = station.plant.get_contact_results_output_port().Eval(plant_context)
-    ids = set(station.body_geometries)
-    for k in range(results.num_hydroelastic_contacts()):
-        surface = results.hydroelastic_contact_info(k).contact_surface()
-        if surface.id_M() in ids or surface.id_N() in ids:
-            return True
-    for k in range(results.num_point_pair_contacts()):
-        pair = results.point_pair_contact_info(k).point_pair()
-        if pair.id_A in ids or pair.id_B in ids:
-            return True
-    return False
-
-
-def simulate_walk(
-    scenario: Scenario,
-    v_cmd,
-    duration: float,
-    *,
-    meshcat: Meshcat | None = None,
-    record: bool = False,
-    sample_period: float = 0.05,
-) -> tuple[dict, HexapodStation]:
-    """Walks under a constant command for `duration` s of simulated time; returns the figures
-    of walk_metrics plus wall_time_s and real_time_factor, and the station.
-
-    With a meshcat and record=True the run is recorded into the Meshcat animation (publish it
-    and save `meshcat.StaticHtml()` for a self-contained replay).
-    """
-    import time
-
-    from pydrake.math import RollPitchYaw
-    from pydrake.systems.analysis import Simulator
-
-    from hexdrake.locomotion.walk_metrics import WalkSamples, walk_metrics
-
-    if not duration > 0:
-        raise ValueError(f"walk duration must be positive (s), got {duration}")
-    diagram, station = build_walk(scenario, v_cmd, meshcat)
-    simulator = Simulator(diagram)
-    simulator.set_target_realtime_rate(scenario.simulation.realtime_rate)
-    context = simulator.get_mutable_context()
-    plant_context = station.plant.GetMyContextFromRoot(context)
-    if record and station.visualizer is not None:
-        station.visualizer.StartRecording()
-    probes_B = body_underside_B()
-    rows: list[tuple] = []
-
-    def sample() -> None:
-        X_WB = station.plant.EvalBodyPoseInWorld(plant_context, station.body)
-        p_W = (X_WB.rotation().matrix() @ probes_B.T).T + X_WB.translation()
-        clearance = float(np.min(p_W[:, 2] - station.terrain_height(p_W[:, 0], p_W[:, 1])))
-        rpy = RollPitchYaw(X_WB.rotation()).vector()
-        contact = _body_in_contact(station, plant_context)
-        rows.append((context.get_time(), X_WB.translation().copy(), rpy, clearance, contact))
-
-    wall0 = time.perf_counter()
-    simulator.Initialize()
-    sample()
-    n = max(1, int(np.ceil(duration / sample_period - 1e-9)))
-    for k in range(1, n + 1):
-        simulator.AdvanceTo(min(duration, k * sample_period))
-        sample()
-    wall = time.perf_counter() - wall0
-    if record and station.visualizer is not None:
-        station.visualizer.StopRecording()
-        station.visualizer.PublishRecording()
-    samples = WalkSamples(
-        t=np.array([r[0] for r in rows]),
-        p_WB=np.array([r[1] for r in rows]),
-        rpy=np.array([r[2] for r in rows]),
-        clearance=np.array([r[3] for r in rows]),
-        body_contact=np.array([r[4] for r in rows], dtype=bool),
-    )
-    metrics = walk_metrics(samples)
-    metrics["wall_time_s"] = wall
-    metrics["real_time_factor"] = metrics["sim_time_s"] / wall if wall > 0 else float("inf")
-    return metrics, station
-
-
 __all__ = [
     "HEXAPOD_SDF",
     "PHANTOMX",
@@ -334,5 +218,4 @@ __all__ = [
     "build_walk",
     "build_walk_diagram",
     "check_actuator_order",
-    "simulate_walk",
 ]
