@@ -16,10 +16,10 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from hexdrake.diagrams.exploration import build_exploration_diagram
+from hexdrake.mapping.layers import empty_snapshot
 from hexdrake.planning import PlannerParams, plan_path
 from hexdrake.runs.exploration import ExplorationRun, RunOptions
 from hexdrake.scenarios import load_scenario
-from hexdrake.systems.exploration_system import empty_snapshot
 
 
 class GreedyExplorer(LeafSystem):

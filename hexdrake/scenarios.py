@@ -55,6 +55,13 @@ def _type_name(tp) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+# Keys that existed once: what a scenario using them gets told instead of "unknown key".
+REMOVED_KEYS = {
+    "localization.map_registration": "the scan-to-map drift correction was folded into the SLAM "
+    "back end; use localization.loop_closure (hexdrake.slam, docs/slam.md)",
+}
+
+
 def _check(schema, data, path: str, source: str) -> None:
     """Walks YAML data against a dataclass schema; raises ScenarioError naming key and file."""
     hints = typing.get_type_hints(schema)
@@ -63,6 +70,8 @@ def _check(schema, data, path: str, source: str) -> None:
     names = {f.name for f in dataclasses.fields(schema)}
     for key, value in data.items():
         full = f"{path}.{key}" if path else str(key)
+        if full in REMOVED_KEYS:
+            raise ScenarioError(f"{source}: key '{full}' was removed: {REMOVED_KEYS[full]}")
         if key not in names:
             raise ScenarioError(
                 f"{source}: unknown key '{full}'; known keys here: {', '.join(sorted(names))}"

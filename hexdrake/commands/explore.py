@@ -136,7 +136,7 @@ def main(args: argparse.Namespace) -> int:
         exp.robot_visualizer.PublishRecording()
         # The final map, waypoints and paths as static objects in the replay.
         exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
-        exp.visualizer.draw_map(exp.mapper.map.snapshot())
+        exp.visualizer.draw_map(run.live_map().snapshot())
     if args.out:
         out = Path(args.out)
         written = write_outputs(run, result, out)

@@ -3,8 +3,9 @@ localization sensors -> LocalizationSystem -> ElevationMapperSystem (5 Hz) -> Ex
 -> PathFollowerSystem -> gait -> actuators, for either fidelity (dynamic contact simulation, or
 the kinematic walker over the terrain surface).
 
-The diagram exports the ports a user taps: `pose_estimate`, `X_WB_true`, `map`, `path`, `goal`,
-`done`, `velocity_command`.
+The diagram exports the ports a user taps: `pose_estimate`, `pose_localization`, `X_WB_true`,
+`map`, `path`, `goal`, `done`, `velocity_command`, and from the built-in mapper `slam_stats`
+(the SLAM back end's figures) and `elevation_map` (the whole live map, to read).
 """
 
 from dataclasses import dataclass, field
@@ -47,7 +48,6 @@ class ExplorationDiagram:
     meshcat: Meshcat | None = None
     visualizer: object | None = None  # MapVisualizer
     robot_visualizer: object | None = None  # MeshcatVisualizer (records the replay)
-    registration: object | None = None  # MapRegistrationSystem (None: truth or disabled)
     correction: object | None = None  # PoseCorrectionSystem of the loop closure (None: off)
     # Stage name -> the timed systems whose updates make up that stage (thesis Table 4).
     stages: dict = field(default_factory=dict)
@@ -127,13 +127,11 @@ def build_exploration_diagram(
         camera = add_rgbd_camera(builder, station, sensors, None, "rgbd_map")
     _, depth_camera = rgbd_cameras(sensors)
     lc_params = scenario.localization.loop_closure
-    reg_params = scenario.localization.map_registration
-    # Both correct the drifting pose: the opt-in scan-to-map registration, when asked for,
-    # replaces the default loop closure (docs/localization.md).
-    # A user's own mapper (mapper_system) keeps its constructor and ports: no loop closure then,
-    # unless it is an ElevationMapperSystem subclass.
+    # The SLAM back end corrects the drifting pose (docs/slam.md). A user's own mapper
+    # (mapper_system) keeps its constructor and ports: no back end then, unless it is an
+    # ElevationMapperSystem subclass.
     own_mapper = mapper_system is None or issubclass(mapper_system, ElevationMapperSystem)
-    use_lc = lc_params.enabled and source != "truth" and not reg_params.enabled and own_mapper
+    use_lc = lc_params.enabled and source != "truth" and own_mapper
     mapper = builder.AddSystem(
         timed(mapper_system or ElevationMapperSystem)(
             scenario.mapping,
@@ -154,28 +152,7 @@ def build_exploration_diagram(
 
     pose = localization.GetOutputPort("pose_estimate")
     source_pose = pose
-    registration = correction = None
-    if reg_params.enabled and source != "truth":
-        # Scan-to-map drift correction: mapping, planning and following use the corrected pose.
-        from hexdrake.systems.map_registration_system import MapRegistrationSystem
-
-        registration = builder.AddSystem(
-            timed(MapRegistrationSystem)(
-                reg_params,
-                scenario.mapping,
-                depth_camera.core().intrinsics(),
-                frame_pose_in_body(station, "rgbd_optical"),
-                period_s=1.0 / reg_params.rate_hz,
-            )
-        )
-        registration.set_name("map_registration")
-        stages["localization"].append(registration)
-        builder.Connect(pose, registration.GetInputPort("pose_estimate"))
-        builder.Connect(
-            camera.depth_image_32F_output_port(), registration.GetInputPort("depth_image")
-        )
-        builder.Connect(mapper.GetOutputPort("map"), registration.GetInputPort("map"))
-        pose = registration.GetOutputPort("pose_estimate")
+    correction = None
     builder.Connect(camera.depth_image_32F_output_port(), mapper.GetInputPort("depth_image"))
     builder.Connect(pose, mapper.GetInputPort("pose_estimate"))
     if use_lc:
@@ -233,6 +210,10 @@ def build_exploration_diagram(
     builder.ExportOutput(explorer.GetOutputPort("goal"), "goal")
     builder.ExportOutput(explorer.GetOutputPort("done"), "done")
     builder.ExportOutput(command, "velocity_command")
+    if mapper.HasOutputPort("slam_stats"):
+        builder.ExportOutput(mapper.GetOutputPort("slam_stats"), "slam_stats")
+    if mapper.HasOutputPort("elevation_map"):
+        builder.ExportOutput(mapper.GetOutputPort("elevation_map"), "elevation_map")
     diagram = builder.Build()
     diagram.set_name(f"exploration_{scenario.name}")
     return ExplorationDiagram(
@@ -245,7 +226,6 @@ def build_exploration_diagram(
         explorer=explorer,
         follower=follower,
         localization=localization,
-        registration=registration,
         correction=correction,
         true_logger=true_logger,
         est_logger=est_logger,

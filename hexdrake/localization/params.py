@@ -137,52 +137,23 @@ class FusionParams:
 
 
 @dataclass
-class MapRegistrationParams:
-    """Scan-to-map drift correction of the pose used by mapping, planning and following."""
-
-    enabled: bool = False  # on: the map users get the registered pose (not in the thesis)
-    rate_hz: float = 2.5  # scans registered per second (drift grows slowly)
-    fine_cells: int = 2  # fine raster cells per map cell side (the scan's own resolution)
-    search_xy: float = 0.24  # m, half-width of the coarse translation search
-    coarse_step: float = 0.03  # m
-    fine_search_xy: float = 0.04  # m, half-width of the fine search around the coarse best
-    fine_step: float = 0.01  # m
-    search_yaw: float = 0.0175  # rad, half-width of the yaw search (1 deg)
-    yaw_step: float = 0.0087  # rad (0.5 deg)
-    smooth_cost: bool = True  # 3-point box average of the cost over neighbouring shifts
-    truncation: float = 0.04  # m, height differences beyond this count as this (robust cost)
-    max_variance: float = 0.04**2  # m^2, map cells less certain than this are not a reference
-    min_cell_fill: float = 0.6  # a compared cell holds at least this share of its fine cells
-    min_overlap: int = 100  # cells: fewer common cells, no correction from this scan
-    min_relief: float = 0.02  # m, height range over a cell's 3 x 3 block to inform the shift
-    min_relief_cells: int = 30  # fewer such cells: the scan corrects the height only
-    noise_floor: float = 0.005  # m, floor of the per-cell residual in the likelihood (sub-cm
-    # differences are the floor's texture and the fusion's smoothing, not a misalignment)
-    flat_sigma_xy: float = 0.08  # m: a direction spread wider than this is unconstrained
-    flat_sigma_yaw: float = 0.01  # rad
-    cell_correlation: float = 4.0  # neighbouring cells share errors: effective cells = n / this
-    # Growth of the correction's uncertainty per metre travelled (the odometry's drift rate).
-    drift_xy: float = 0.03  # m / sqrt(m)
-    drift_yaw: float = 0.01  # rad / sqrt(m)
-    drift_z: float = 0.01  # m / sqrt(m)
-    min_sigma_xy: float = 0.01  # m, floor of one scan's translation uncertainty
-    min_sigma_yaw: float = 0.002  # rad
-    sigma_z: float = 0.01  # m, one scan's height-offset uncertainty
-    gate_chi2: float = 11.34  # innovation gate (3 dof, 99 %) of a scan's shift against the drift
-    max_gain: float = 0.5  # at most this fraction of a measured shift is applied per scan
-    stride: int = 2  # depth image pixels subsampling
-    top_margin_px: int = 6  # a cell topped by a point this close to the image top is clipped
-
-
-@dataclass
 class LoopClosureParams:
-    """Depth-cloud loop closure and pose graph (localization/loop_closure.py, not in the thesis):
-    corrects the pose used by mapping, planning and following, and rebuilds the map. On by
-    default for the drifting sources (false: the thesis's raw pose); truth never uses it, and
-    an enabled map_registration replaces it."""
+    """The SLAM back end (hexdrake/slam/, not in the thesis): submaps, loop closures registered
+    on earlier submaps, a pose graph, and the map re-fused from the submaps that moved. Corrects
+    the pose used by mapping, planning and following. On by default for the drifting sources
+    (false: the thesis's raw pose); truth never uses it."""
 
     enabled: bool = True
-    voxel: float = 0.025  # m, voxel of the stored clouds (a third of the 75 mm map cell)
+    registration: str = "ours"  # ours | small_gicp (hexdrake.slam.registration; bench slam)
+    pose_graph: str = "gtsam"  # gtsam (iSAM2) | ours (hexdrake.slam.pose_graph; bench slam)
+    # Submaps (hexdrake.slam.submap): a new one every submap_distance metres of path or
+    # submap_period_s seconds, whichever comes first.
+    submap_distance: float = 3.0  # m
+    submap_period_s: float = 60.0  # s
+    voxel: float = 0.04  # m, voxel of a submap's fused cloud (its points keep their mean)
+    merge_overlap: float = 0.6  # a closed submap whose voxels lie this share inside an older,
+    # registered submap at the same place is fused into it (memory stays flat on revisits)
+    refuse_points_per_update: int = 60000  # re-fusion after a closure is spread over updates
     depth_stride: int = 2  # depth pixels: every 2nd row and column make the stored cloud
     icp_voxel: float = 0.04  # m, voxel of the clouds ICP registers
     node_spacing: float = 0.5  # m of path per pose-graph node
@@ -223,9 +194,11 @@ class LoopClosureParams:
     drift_xy: float = 0.02  # m / sqrt(m)
     drift_yaw: float = 0.01  # rad / sqrt(m)
     drift_z: float = 0.005  # m / sqrt(m)
+    drift_tilt: float = 0.001  # rad / sqrt(m), roll and pitch (held by the IMU; gtsam graph)
+    robust_kernel: float = 1.345  # Huber threshold of a closure's whitened error (gtsam graph)
     gate_probability: float = 0.99  # chi-square gate of a closure against the drift between visits
-    rebuild_tolerance: float = 0.01  # m, a stored scan moving more than this rebuilds the map
-    rebuild_lever: float = 3.0  # m (the sensor range): a turn moves a scan's far points by this
+    rebuild_tolerance: float = 0.01  # m, a submap moving more than this is re-fused
+    rebuild_lever: float = 3.0  # m (the sensor range): a turn moves a submap's far points by this
 
 
 @dataclass
@@ -233,8 +206,5 @@ class LocalizationConfig:
     source: str = "tracking"  # truth | tracking | vo | vo_fused (thesis Table 6 picks tracking)
     vo: VisualOdometryParams = field(default_factory=VisualOdometryParams)
     fusion: FusionParams = field(default_factory=FusionParams)
-    # Scan-to-map drift correction of the drifting sources (tracking, vo, vo_fused); not in the
-    # thesis (hexdrake.localization.map_registration).
-    map_registration: MapRegistrationParams = field(default_factory=MapRegistrationParams)
-    # Loop closure against earlier visits + pose graph + map rebuild (localization.loop_closure).
+    # The SLAM back end (hexdrake.slam): submaps, loop closures, pose graph, re-fusion.
     loop_closure: LoopClosureParams = field(default_factory=LoopClosureParams)

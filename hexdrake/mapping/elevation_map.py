@@ -3,6 +3,7 @@
 and clustering by Algorithm 2), plus clearing under the robot and map expansion (4.3.6).
 """
 
+import copy
 import math
 
 import numpy as np
@@ -80,6 +81,29 @@ class ElevationMap:
         self._window: DenseLayers | None = None
         self._window_key: tuple | None = None  # (t0i, t0j, n, version) of self._window
         self._last_p: np.ndarray | None = None  # robot position at the last process()
+        self._shared = False  # storage shared with a copy: copy it before the first write
+
+    # -- copies (the Drake Context copies its state at every update) ---------------------------
+    def __deepcopy__(self, memo):
+        """A copy sharing this map's storage until either one writes (copy-on-write): pydrake
+        deep-copies a system's abstract state around each unrestricted update."""
+        new = ElevationMap.__new__(ElevationMap)
+        new.__dict__.update(self.__dict__)
+        self._shared = new._shared = True
+        memo[id(self)] = new
+        return new
+
+    def _own(self) -> None:
+        """Before a write: take a private copy of shared storage."""
+        if not self._shared:
+            return
+        self._tree = copy.deepcopy(self._tree)
+        w = self._window
+        if w is not None:  # its cost is updated in place by process()
+            self._window = DenseLayers(
+                w.elevation, w.variance, w.cell_class, w.cost.copy(), w.origin, w.resolution
+            )
+        self._shared = False
 
     # -- lattice helpers ------------------------------------------------------------------------
     @property
@@ -162,6 +186,7 @@ class ElevationMap:
         (ERRATA 3) uses the depth along the camera's optical axis (+z of C) when R_WC (3, 3) is
         given, else the range. Returns the number of cells updated.
         """
+        self._own()
         pts = np.asarray(points_W)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise ValueError(f"points_W must be an (N, 3) array of world points, got {pts.shape}")
@@ -223,6 +248,66 @@ class ElevationMap:
         p_W = transform_points(X[:3, :3], X[:3, 3], pts)
         return self.insert(p_W, X[:3, 3], R_WC=X[:3, :3], robot_position_W=robot_position_W)
 
+    def insert_fused(self, points_W, variance) -> int:
+        """Fuse already-fused points (N, 3) with their height variances (N,) m^2 (a submap's
+        cloud, hexdrake.slam.submap): the highest point per cell by eq. (22)-(23), no range or
+        body filtering. Returns the number of cells updated."""
+        self._own()
+        pts = np.asarray(points_W, dtype=np.float64)
+        var = np.asarray(variance, dtype=np.float64).reshape(-1)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(var) != len(pts):
+            raise ValueError(f"insert_fused needs (N, 3) points and (N,) variances, got "
+                             f"{pts.shape} and {var.shape}")  # fmt: skip
+        if len(pts) == 0:
+            return 0
+        i, j, z, _, _, k = fusion.highest_per_cell(
+            pts, np.zeros(3), self.params.resolution, np.inf, return_index=True
+        )
+        if i.size == 0:
+            return 0
+        var_z = np.maximum(var[k], 1e-12)
+        flat = self._cells_to_flat(i, j, allocate=True)
+        elev = self._tree.elevation.reshape(-1)
+        v = self._tree.variance.reshape(-1)
+        h, vv = fusion.fuse(elev[flat], v[flat], z, var_z, self.params.conflict_gate)
+        elev[flat] = h
+        v[flat] = vv
+        self._tree.mark_dirty(
+            flat // (self._tree.T**2), math.ceil(self.margin_cells / self._tree.T)
+        )
+        self._version += 1
+        return int(i.size)
+
+    def tile_coords_of(self, points_W) -> np.ndarray:
+        """(K, 2) the distinct lattice tiles (ti, tj) the points (N, 2+) fall in."""
+        p = np.asarray(points_W, dtype=float)
+        if len(p) == 0:
+            return np.zeros((0, 2), np.int64)
+        tile_m = self._tree.T * self.params.resolution
+        return np.unique(np.floor(p[:, :2] / tile_m).astype(np.int64), axis=0)
+
+    def replace_tiles(self, source: "ElevationMap", tiles) -> None:
+        """Heights, variances and visit marks of `tiles` ((K, 2) tile coordinates) taken from
+        `source` (same lattice), tiles absent there becoming unknown; classes are kept until
+        the next process() covering them (the tiles are marked for it). The re-fusion of moved
+        submaps swaps its result in this way."""
+        self._own()
+        tiles = np.asarray(tiles, dtype=np.int64).reshape(-1, 2)
+        if len(tiles) == 0:
+            return
+        if source._tree.T != self._tree.T or source.params.resolution != self.params.resolution:
+            raise ValueError("replace_tiles needs a map on the same lattice")
+        src = source._tree.lookup(tiles[:, 0], tiles[:, 1])
+        have = (src > 0) | (self._tree.lookup(tiles[:, 0], tiles[:, 1]) > 0)
+        tiles, src = tiles[have], src[have]
+        if len(tiles) == 0:
+            return
+        dst = self._tree.ensure_tiles(tiles[:, 0], tiles[:, 1])
+        for name in ("elevation", "variance", "visited"):
+            getattr(self._tree, name)[dst] = getattr(source._tree, name)[src]
+        self._tree.mark_dirty(dst, math.ceil(self.margin_cells / self._tree.T))
+        self._version += 1
+
     def process(
         self, robot_position_W, time: float | None = None, full: bool = False, *, visit=True
     ) -> None:
@@ -233,6 +318,7 @@ class ElevationMap:
         Only the tiles changed since they were last processed (and their neighbourhood) are
         recomputed, which gives the same classes as recomputing the whole window (full=True).
         visit=False: the position is only a window centre (no visit marked, no drift noise)."""
+        self._own()
         p_W = _as_point(robot_position_W, "robot_position_W")
         if time is not None:
             self.time = float(time)
@@ -392,6 +478,7 @@ class ElevationMap:
         """The pose-drift process noise process() adds in the window as the robot moves
         (variance_growth per metre), on every known cell: a map rebuilt from kept scans replays
         it between them so old readings give way to new ones as they did live."""
+        self._own()
         q = self.params.variance_growth
         if q <= 0 or not metres > 0:
             return
@@ -402,6 +489,7 @@ class ElevationMap:
     def mark_visited(self, position_W) -> None:
         """Record that the robot centre was at position_W: cells within visited_radius can no
         longer be frontiers (rule 4, ERRATA 5). process() does this itself."""
+        self._own()
         p = _as_point(position_W, "position_W")
         i, j = self._disc_cells(p, self.params.visited_radius)
         if i.size == 0:
@@ -415,6 +503,7 @@ class ElevationMap:
         """Temporarily mark UNTRAVERSABLE and GROWN cells within `radius` of center_W as
         TRAVERSABLE (4.3.6) so a path out can be planned; the next process() covering them
         classifies them again. Returns the number of cells cleared."""
+        self._own()
         p = _as_point(center_W, "center_W")
         if not (math.isfinite(radius) and radius >= 0):
             raise ValueError(f"radius must be a finite number >= 0 m, got {radius!r}")
@@ -533,6 +622,7 @@ class ElevationMap:
 
     def shrink_to_fit(self) -> None:
         """Release the spare capacity of the pools."""
+        self._own()
         self._tree.shrink_to_fit()
 
     @property

@@ -76,7 +76,7 @@ def _highest_per_cell(
         jmax = max(jmax, j)
     if imax < imin:
         e = np.empty(0, np.int64)
-        return e, e.copy(), np.empty(0, np.float64), np.empty(0, np.float64), 0
+        return e, e.copy(), np.empty(0, np.float64), np.empty(0, np.float64), 0, e.copy()
     ni = imax - imin + 1
     nj = jmax - jmin + 1
     n_kept = 0
@@ -129,7 +129,7 @@ def _highest_per_cell(
             out_d[m] = dx * axis[0] + dy * axis[1] + dz * axis[2]
         else:
             out_d[m] = np.sqrt(dx * dx + dy * dy + dz * dz)
-    return out_i, out_j, out_z, out_d, n_kept
+    return out_i, out_j, out_z, out_d, n_kept, winners
 
 
 def highest_per_cell(
@@ -142,6 +142,7 @@ def highest_per_cell(
     p_WR: np.ndarray | None = None,
     body_radius: float = 0.0,
     body_height: float = 0.0,
+    return_index: bool = False,
 ):
     """Filter a cloud and keep its highest point per cell.
 
@@ -149,7 +150,8 @@ def highest_per_cell(
     within `body_radius` (horizontally) of the robot p_WR (default: the sensor) that are higher
     than `body_height` below the sensor. Returns (i, j, z, depth, n_kept): global cell indices,
     the height of the highest point per touched cell (row-major order of (i, j)) and its depth,
-    along `optical_axis_W` if given, else the range.
+    along `optical_axis_W` if given, else the range. return_index: a sixth array, the index
+    of each cell's highest point in points_W.
     """
     p_WS = np.asarray(p_WS, dtype=np.float64)
     body_xy = p_WS[:2] if p_WR is None else np.asarray(p_WR, dtype=np.float64)[:2]
@@ -157,7 +159,7 @@ def highest_per_cell(
     axis = np.zeros(3) if optical_axis_W is None else np.asarray(optical_axis_W, dtype=np.float64)
     if points_W.dtype not in (np.float32, np.float64):
         points_W = points_W.astype(np.float64)
-    return _highest_per_cell(
+    out = _highest_per_cell(
         points_W,
         p_WS,
         axis,
@@ -168,3 +170,4 @@ def highest_per_cell(
         float(p_WS[2] - body_height),
         1.0 / float(resolution),
     )
+    return out if return_index else out[:5]

@@ -69,3 +69,11 @@ class MapSnapshot:
     layers: DenseLayers
     waypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (K, 2) world m
     time: float = 0.0  # s, simulated time of the map update
+
+
+def empty_snapshot() -> MapSnapshot:
+    """The model value of a `map` port: a snapshot with no cells (a map not yet arrived)."""
+    z = np.zeros((0, 0))
+    return MapSnapshot(
+        DenseLayers(z, z, np.zeros((0, 0), np.uint8), z, np.zeros(2), 1.0), time=-1.0
+    )

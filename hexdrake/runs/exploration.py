@@ -112,8 +112,24 @@ class ExplorationRun:
         figures = {"sim_time_s": self.context.get_time(), "time_limit_s": limit}
         if 0 in snap.layers.shape:
             return figures | {"explored_area_m2": 0.0, "coverage": 0.0}
-        s = score_map(self.exp.mapper.map.dense_all(), self.truth, self.reachable)
+        s = score_map(self.live_map().dense_all(), self.truth, self.reachable)
         return figures | {"explored_area_m2": s.explored_area_m2, "coverage": s.coverage}
+
+    def live_map(self):
+        """The whole live map, from the diagram's `elevation_map` port (a user's own mapper
+        without that port: its `map` attribute)."""
+        d = self.exp.diagram
+        if d.HasOutputPort("elevation_map"):
+            return d.GetOutputPort("elevation_map").Eval(self.context)
+        return self.exp.mapper.map
+
+    def clear_map(self) -> None:
+        """The operator's "clear map" (4.3.6): a new map in the mapper's context."""
+        mapper = self.exp.mapper
+        if hasattr(mapper, "clear_map"):
+            mapper.clear_map(mapper.GetMyMutableContextFromRoot(self.context))
+        else:
+            mapper.reset()
 
     def _serve_buttons(self) -> bool:
         """Handles Meshcat button clicks; returns True while paused."""
@@ -128,9 +144,9 @@ class ExplorationRun:
             elif name == "Save map":
                 out = Path(self.options.out_dir or ".")
                 out.mkdir(parents=True, exist_ok=True)
-                self.exp.mapper.map.save(out / f"map_t{self.context.get_time():.0f}.hxmap")
+                self.live_map().save(out / f"map_t{self.context.get_time():.0f}.hxmap")
             elif name == "Clear map":
-                self.exp.mapper.reset()
+                self.clear_map()
         return self._paused
 
     # -- scoring ------------------------------------------------------------------------------
@@ -141,7 +157,7 @@ class ExplorationRun:
         est = exp.est_logger.arrays()
         p_true = true[1]
         traversed = float(np.sum(np.linalg.norm(np.diff(p_true[:, :2], axis=0), axis=1)))
-        layers = exp.mapper.map.dense_all()
+        layers = self.live_map().dense_all()
         scores = score_map(layers, self.truth, self.reachable)
         modules = {}
         for stage, systems in exp.stages.items():
@@ -175,16 +191,8 @@ class ExplorationRun:
             "real_time_factor": round(t_end / wall, 3) if wall > 0 else None,
             "modules": modules,
         }
-        lc = getattr(exp.mapper, "loop_closure", None)
-        if lc is not None:  # the mapper's pose graph (localization.loop_closure)
-            metrics["loop_closure"] = {
-                "attempts": lc.attempts,
-                "accepted": lc.accepted,
-                "rejected": dict(lc.rejected),
-                "map_rebuilds": exp.mapper.rebuilds,
-                "scans_kept": len(lc.scans),
-                "kept_megabytes": round(lc.memory_bytes() / 1e6, 1),
-            }
+        if exp.diagram.HasOutputPort("slam_stats"):  # the SLAM back end (hexdrake.slam)
+            metrics["slam"] = dict(exp.diagram.GetOutputPort("slam_stats").Eval(self.context))
         return ExplorationResult(metrics, true, est, layers)
 
 
@@ -220,7 +228,7 @@ def write_outputs(run: ExplorationRun, result: ExplorationResult, out_dir) -> li
     path = out / "map.png"
     travelled = result.true_trajectory[1][:, :2] if len(result.true_trajectory[0]) else None
     scale = max(1, int(round(600 / max(L.shape)))) if max(L.shape) else 1
-    write_png(path, L, scale=scale, waypoints=run.exp.mapper.map.waypoints, travelled=travelled)
+    write_png(path, L, scale=scale, waypoints=run.live_map().waypoints, travelled=travelled)
     written.append(path)
     for name, (t, p, q) in (
         ("trajectory_true.tum", result.true_trajectory),

@@ -1,15 +1,20 @@
-"""ElevationMapperSystem: the mapping stage of the exploration diagram (thesis 4.1, 4.3).
+"""ElevationMapperSystem: the mapping stage of the exploration diagram (thesis 4.1, 4.3) with the
+SLAM back end (hexdrake.slam, not in the thesis).
 
-At the map rate (5 Hz) it back-projects the depth image, places the cloud in the world with the
-*estimated* pose, inserts it, processes the cache window around the estimated position and
-publishes an immutable MapSnapshot. The live ElevationMap is the system's resource (like a
-driver's device handle): contexts share it, and `reset()` starts a new map.
+At the map rate (5 Hz) it back-projects the depth image and hands the cloud and the source's pose
+to hexdrake.slam.pipeline.MappingPipeline, which inserts, closes loops, re-fuses moved submaps
+and processes the cache window. Its whole state (the map, submaps, pose graph, queued work) is
+one abstract state of the Context (`SlamState`), so two contexts of one diagram are independent
+and an update is a function of its context; the map snapshot and the pose correction are state
+too, published on `map` and `pose_correction`. `slam_stats` gives the back end's figures
+(metrics.json `slam`), `elevation_map` the whole live map (read it, never write it).
 
-With loop closure (hexdrake.localization.loop_closure, `localization.loop_closure.enabled`), the
-pose input is the drifting odometry: every scan is kept, registered on earlier visits, and the
-map is rebuilt from the kept scans whenever the pose graph moves them; `pose_correction` is the
-world-frame correction to apply to the odometry pose (identity without loop closure).
+Without loop closure (truth, or `localization.loop_closure.enabled: false`), `pose_correction`
+stays the identity and the pipeline is the thesis's.
 """
+
+import copy
+import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -17,11 +22,11 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F
 
-from hexdrake.localization.loop_closure import LoopClosure
 from hexdrake.localization.params import LoopClosureParams
-from hexdrake.mapping import DenseLayers, ElevationMap, MapParams, MapSnapshot
+from hexdrake.mapping import MapParams, MapSnapshot
 from hexdrake.mapping.depth import depth_to_points_C
-from hexdrake.mapping.elevation_map import rebuild_map
+from hexdrake.mapping.layers import empty_snapshot
+from hexdrake.slam.pipeline import MappingPipeline, SlamState
 
 
 class ElevationMapperSystem(LeafSystem):
@@ -41,62 +46,86 @@ class ElevationMapperSystem(LeafSystem):
         self._intrinsics = pinhole(camera_info)
         self._X_BC = RigidTransform(X_BC)
         self._min_depth = min_depth
-        self._stride = stride
-        self.loop_closure_params = loop_closure if loop_closure and loop_closure.enabled else None
-        self.map = ElevationMap(params)
-        self.loop_closure: LoopClosure | None = None
-        self.rebuilds = 0  # maps rebuilt after a loop closure moved the kept scans
-        self.reset()
+        lc = loop_closure if loop_closure is not None and loop_closure.enabled else None
+        self.loop_closure_params = lc
+        self._stride = lc.depth_stride if lc is not None else stride
+        self.pipeline = MappingPipeline(params, self._X_BC.GetAsMatrix4(), lc)
+        self.copy_ms: list[float] = []  # wall time of the state copies (diagnostics)
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         self.DeclareAbstractInputPort("pose_estimate", AbstractValue.Make(RigidTransform()))
         # [x, y, radius] from the exploration stage: clear untraversable cells there (4.3.6).
         self.DeclareAbstractInputPort("clear_request", AbstractValue.Make(np.zeros(0)))
-        self._snapshot_index = self.DeclareAbstractState(AbstractValue.Make(_empty_snapshot()))
+        self._state_index = self.DeclareAbstractState(
+            AbstractValue.Make(_TimedState(self.pipeline.initial_state(), self.copy_ms))
+        )
+        self._snapshot_index = self.DeclareAbstractState(AbstractValue.Make(empty_snapshot()))
         self.DeclareStateOutputPort("map", self._snapshot_index)
         self._correction_index = self.DeclareAbstractState(AbstractValue.Make(RigidTransform()))
         self.DeclareStateOutputPort("pose_correction", self._correction_index)
+        self.DeclareAbstractOutputPort(
+            "slam_stats", lambda: AbstractValue.Make(dict()), self._calc_stats,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)},
+        )  # fmt: skip
+        self.DeclareAbstractOutputPort(
+            "elevation_map", lambda: AbstractValue.Make(object()), self._calc_map,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)},
+        )  # fmt: skip
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # update now (tests, tools)
 
-    def reset(self) -> None:
-        """A new, empty map and no kept scans; the pose correction reached so far is kept, so
-        the corrected pose does not jump."""
-        self.map = ElevationMap(self.params)
-        if self.loop_closure_params is not None:
-            base = None if self.loop_closure is None else self.loop_closure.correction()
-            self.loop_closure = LoopClosure(
-                self.loop_closure_params, self._X_BC.GetAsMatrix4(), base=base
-            )
+    # -- state ---------------------------------------------------------------------------------
+    def slam_state(self, context) -> SlamState:
+        """The back end's state in this system's context (read it, never write it)."""
+        return context.get_abstract_state(self._state_index).get_value().state
+
+    def clear_map(self, context) -> None:
+        """Starts a new, empty map in `context` (this system's, mutable): the operator's "clear
+        map" (4.3.6). The pose correction reached so far is kept, so the pose does not jump."""
+        value = context.get_mutable_abstract_state(self._state_index)
+        old = value.get_value().state
+        value.set_value(_TimedState(self.pipeline.cleared(old), self.copy_ms))
+        context.get_mutable_abstract_state(self._snapshot_index).set_value(empty_snapshot())
 
     def _update(self, context, state) -> None:
-        X_WB = self.get_input_port(1).Eval(context)
-        lc = self.loop_closure
-        t = context.get_time()
-        p_C = self._points_C(context, lc.params.depth_stride if lc is not None else self._stride)
-        if lc is not None:
-            X_WB = RigidTransform(lc.add_scan(t, X_WB.GetAsMatrix4(), p_C))
-            p_C = lc.scans[-1].points_C.astype(np.float64)  # the kept cloud, as a rebuild sees it
-        self._insert(self.map, X_WB, p_C)
-        if lc is not None and lc.try_close(t):
-            self._rebuild()
-            X_WB = RigidTransform(lc.corrected(lc.scans[-1].X_WB_odom))
-            self.map.process_all(X_WB.translation(), time=t)  # beyond the window too
-        else:
-            self.map.process(X_WB.translation(), time=t)
-        clear = self.get_input_port(2)
-        if clear.HasValue(context):
-            # after process(), so this snapshot carries it; the next process() undoes it (4.3.6)
-            req = np.asarray(clear.Eval(context), dtype=float)
-            if req.size == 3:
-                self.map.clear_untraversable(req[:2], float(req[2]))
-        state.get_mutable_abstract_state(self._snapshot_index).set_value(self.map.snapshot())
-        if lc is not None:
-            state.get_mutable_abstract_state(self._correction_index).set_value(
-                RigidTransform(lc.correction())
-            )
+        X_WB = self.GetInputPort("pose_estimate").Eval(context)
+        clear_port = self.GetInputPort("clear_request")
+        clear = None
+        if clear_port.HasValue(context):
+            req = np.asarray(clear_port.Eval(context), dtype=float)
+            clear = req if req.size == 3 else None
+        st = state.get_mutable_abstract_state(self._state_index).get_mutable_value().state
+        self.pipeline.update(
+            st, context.get_time(), X_WB.GetAsMatrix4(), self._points_C(context), clear
+        )
+        snapshot: MapSnapshot = st.map.snapshot() if st.map._window is not None else None
+        if snapshot is not None:
+            state.get_mutable_abstract_state(self._snapshot_index).set_value(snapshot)
+        state.get_mutable_abstract_state(self._correction_index).set_value(
+            RigidTransform(_rigid(st.correction()))
+        )
 
-    def _points_C(self, context, stride: int) -> np.ndarray:
-        depth_port = self.get_input_port(0)
+    def _calc_stats(self, context, output) -> None:
+        st = self.slam_state(context)
+        stats = self.pipeline.stats(st)
+        ms = np.asarray(self.pipeline.update_ms, dtype=float)
+        cp = np.asarray(self.copy_ms, dtype=float)
+        if ms.size:
+            # an update's wall time includes the Context's two copies of the state around it
+            per = cp.reshape(-1)[: 2 * ms.size]
+            copies = np.zeros(ms.size)
+            k = min(ms.size, per.size // 2)
+            copies[:k] = per[: 2 * k].reshape(k, 2).sum(axis=1)
+            total = ms + copies
+            stats["max_update_ms"] = round(float(total.max()), 2)
+            stats["mean_update_ms"] = round(float(total.mean()), 2)
+            stats["mean_copy_ms"] = round(float(cp.mean()), 4) if cp.size else 0.0
+        output.set_value(stats)
+
+    def _calc_map(self, context, output) -> None:
+        output.set_value(self.slam_state(context).map)
+
+    def _points_C(self, context) -> np.ndarray:
+        depth_port = self.GetInputPort("depth_image")
         if not depth_port.HasValue(context):
             return np.zeros((0, 3))
         fx, fy, cx, cy = self._intrinsics
@@ -108,21 +137,31 @@ class ElevationMapperSystem(LeafSystem):
             cy,
             min_depth=self._min_depth,
             max_depth=self.params.sensor_range,
-            stride=stride,
+            stride=self._stride,
         )
 
-    def _insert(self, m: ElevationMap, X_WB: RigidTransform, p_C: np.ndarray) -> None:
-        m.insert_from_camera(p_C, (X_WB @ self._X_BC).GetAsMatrix4(), X_WB.translation())
 
-    def _rebuild(self) -> None:
-        """The map again from every kept scan at its corrected pose (rebuild_map; a clear
-        request lasts one update, so none is replayed); classes come from process_all."""
-        lc = self.loop_closure
-        clouds = [sc.points_C for sc in lc.scans]
-        m = rebuild_map(self.params, clouds, lc.scan_poses(), self._X_BC.GetAsMatrix4())
-        m.time = self.map.time
-        self.map = m
-        self.rebuilds += 1
+class _TimedState:
+    """The SlamState as the Context holds it: its deep copy (pydrake makes two around every
+    unrestricted update) is timed into a shared list, for the figures only."""
+
+    def __init__(self, state: SlamState, copy_ms: list):
+        self.state = state
+        self._copy_ms = copy_ms
+
+    def __deepcopy__(self, memo):
+        t0 = time.perf_counter()
+        new = _TimedState(copy.deepcopy(self.state, memo), self._copy_ms)
+        self._copy_ms.append((time.perf_counter() - t0) * 1e3)
+        return new
+
+
+def _rigid(T: np.ndarray) -> np.ndarray:
+    """T with its rotation re-orthonormalised (RigidTransform checks it)."""
+    u, _, vt = np.linalg.svd(T[:3, :3])
+    out = np.array(T, dtype=float)
+    out[:3, :3] = u @ vt
+    return out
 
 
 def pinhole(camera_info: CameraInfo) -> tuple[float, float, float, float]:
@@ -133,9 +172,3 @@ def pinhole(camera_info: CameraInfo) -> tuple[float, float, float, float]:
         camera_info.center_x(),
         camera_info.center_y(),
     )
-
-
-def _empty_snapshot() -> MapSnapshot:
-    """The map port's value before the first update: no cells."""
-    z = np.zeros((0, 0))
-    return MapSnapshot(DenseLayers(z, z, z.astype(np.uint8), z, np.zeros(2), 1.0), time=-1.0)

@@ -11,14 +11,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
-from hexdrake.mapping.layers import DenseLayers, MapSnapshot
+from hexdrake.mapping.layers import empty_snapshot
 from hexdrake.planning import ExplorationMode, ExplorationState, Explorer, PlannerParams, warmup
-
-
-def empty_snapshot() -> MapSnapshot:
-    """The model value of a `map` port: a snapshot with no cells (a map not yet arrived)."""
-    z = np.zeros((0, 0))
-    return MapSnapshot(DenseLayers(z, z, np.zeros((0, 0), np.uint8), z, np.zeros(2), 1.0))
 
 
 class ExplorationSystem(LeafSystem):

@@ -9,10 +9,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
-from hexdrake.mapping.layers import DenseLayers
+from hexdrake.mapping.layers import DenseLayers, empty_snapshot
 from hexdrake.planning import FollowerParams, PathFollower
 from hexdrake.planning.follower import limit_rates
-from hexdrake.systems.exploration_system import empty_snapshot
 
 
 def yaw_of(X_WB: RigidTransform) -> float:

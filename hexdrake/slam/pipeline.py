@@ -1,0 +1,457 @@
+"""The mapping pipeline of the exploration loop with its SLAM back end: what the mapping stage
+does at each map update (thesis 4.1, 4.3, plus loop closure, which the thesis does not have).
+
+Per update (`MappingPipeline.update`, a function of the state it is given):
+1. the scan is checked (non-finite points and poses, empty scans: skipped with a counted reason);
+2. with the back end on, the odometry pose is corrected by the pose graph's latest node, the
+   scan is fused into the open submap (a new one every `submap_distance` m or
+   `submap_period_s` s) and inserted into the live elevation map at the corrected pose;
+3. once every `attempt_period_s`, the scan is registered on the earlier submap that saw the same
+   place (hexdrake.slam.registration); an accepted closure is added to the pose graph
+   (hexdrake.slam.pose_graph), which is re-solved, and every submap whose anchor moved has the
+   tiles it covers re-fused from the submaps there at their new poses: a job queued in the state
+   and spread over the following updates (`refuse_points_per_update`), built on the side and
+   swapped in when complete, so no update stalls and the map is never half re-fused;
+4. the map is processed around the robot (five operations), and a queued window elsewhere;
+5. the explorer's clear request is applied (4.3.6).
+
+A closed submap that lies mostly on an older one it was registered on is fused into it, so a
+revisited place adds no memory. Raw scans are never kept. Everything lives in `SlamState`, whose
+deep copy shares the closed submaps and the map's storage (copy-on-write), so the Drake
+Context holds it cheaply.
+"""
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from hexdrake.localization.params import LoopClosureParams
+from hexdrake.mapping.elevation_map import ElevationMap
+from hexdrake.mapping.fusion import height_sigma
+from hexdrake.mapping.params import MapParams
+from hexdrake.slam.pose_graph import make_pose_graph
+from hexdrake.slam.registration import register, voxel_downsample
+from hexdrake.slam.submap import Submap
+
+
+@dataclass
+class RefuseJob:
+    """Re-fusing the tiles `tiles` from the submaps `order` (ids, oldest first; -1: the open
+    submap, always last) into a map on the side."""
+
+    tiles: np.ndarray  # (K, 2) tile coordinates
+    order: list[int]
+    staging: ElevationMap
+    next: int = 0
+    last_s0: float | None = None
+
+    def __deepcopy__(self, memo):
+        import copy
+
+        return RefuseJob(self.tiles, list(self.order), copy.deepcopy(self.staging, memo),
+                         self.next, self.last_s0)  # fmt: skip
+
+
+@dataclass
+class SlamState:
+    """The mapping stage's whole state (abstract state of the Drake Context)."""
+
+    map: ElevationMap
+    graph: object | None = None  # GtsamPoseGraph | PoseGraph (None: back end off)
+    submaps: dict = field(default_factory=dict)  # id -> closed Submap
+    open: Submap | None = None
+    fused: dict = field(default_factory=dict)  # id -> correction (4x4) it was last fused at
+    base: np.ndarray = field(default_factory=lambda: np.eye(4))  # carried over a map clear
+    s: float = 0.0  # m, path length of the (base-corrected) odometry
+    last_xy: np.ndarray | None = None
+    last_attempt_t: float = -math.inf
+    next_id: int = 0
+    closed_on: set = field(default_factory=set)  # submaps the open one was registered on
+    jobs: list = field(default_factory=list)  # RefuseJob queue
+    windows: list = field(default_factory=list)  # (2,) centres still to process after a swap
+    counts: dict = field(default_factory=dict)  # attempts, accepted, rejected:*, skipped:* ...
+
+    def __deepcopy__(self, memo):
+        import copy
+
+        return SlamState(
+            map=copy.deepcopy(self.map, memo),
+            graph=copy.deepcopy(self.graph, memo),
+            submaps=dict(self.submaps),  # closed submaps are immutable: shared
+            open=None if self.open is None else self.open.copy(),
+            fused=dict(self.fused),
+            base=self.base.copy(),
+            s=self.s,
+            last_xy=None if self.last_xy is None else self.last_xy.copy(),
+            last_attempt_t=self.last_attempt_t,
+            next_id=self.next_id,
+            closed_on=set(self.closed_on),
+            jobs=[copy.deepcopy(j, memo) for j in self.jobs],
+            windows=list(self.windows),
+            counts=dict(self.counts),
+        )
+
+    def correction(self) -> np.ndarray:
+        """The world-frame correction (4x4) to apply to a raw odometry pose now."""
+        if self.graph is None or len(self.graph) == 0:
+            return self.base.copy()
+        return self.graph.transform(len(self.graph) - 1) @ self.base
+
+    def kept_bytes(self) -> int:
+        """Bytes of the arrays the back end holds: submaps (open included), pose graph, jobs;
+        the elevation map itself is not counted (ElevationMap.memory_bytes)."""
+        n = sum(sm.nbytes() for sm in self.submaps.values())
+        n += 0 if self.open is None else self.open.nbytes()
+        n += 0 if self.graph is None else self.graph.memory_bytes()
+        n += sum(j.staging.memory_bytes() for j in self.jobs)
+        return int(n)
+
+    def count(self, key: str, k: int = 1) -> None:
+        self.counts[key] = self.counts.get(key, 0) + k
+
+
+class MappingPipeline:
+    """Stateless steps over a SlamState (see the module docstring). `loop_closure` None or
+    disabled: the thesis's pipeline (insert at the given pose, process)."""
+
+    def __init__(self, params: MapParams, X_BC, loop_closure: LoopClosureParams | None = None):
+        self.params = params
+        self.X_BC = np.asarray(X_BC, dtype=float)
+        if self.X_BC.shape != (4, 4):
+            raise ValueError(f"X_BC must be a 4x4 pose, got {self.X_BC.shape}")
+        self.lc = loop_closure if loop_closure is not None and loop_closure.enabled else None
+        if self.lc is not None:
+            make_pose_graph(self.lc)  # fails now on a misspelled backend name
+            if self.lc.registration not in ("ours", "small_gicp"):
+                raise ValueError(
+                    "localization.loop_closure.registration must be ours or small_gicp, got "
+                    f"{self.lc.registration!r}"
+                )
+        self.update_ms: list[float] = []  # wall time of each update (diagnostics, not state)
+
+    # -- state -------------------------------------------------------------------------------
+    def initial_state(self) -> SlamState:
+        return SlamState(
+            map=ElevationMap(self.params),
+            graph=None if self.lc is None else make_pose_graph(self.lc),
+        )
+
+    def cleared(self, st: SlamState) -> SlamState:
+        """A new, empty map and back end; the correction reached so far is kept as the base, so
+        the corrected pose does not jump (the operator's "clear map", 4.3.6)."""
+        new = self.initial_state()
+        new.base = st.correction()
+        new.counts = dict(st.counts)
+        return new
+
+    # -- one update --------------------------------------------------------------------------
+    def update(self, st: SlamState, t: float, X_WB_odom, points_C, clear=None) -> None:
+        """One map update at time t from the source's pose (4x4) and a depth cloud (N, 3) in
+        the camera frame; `clear` [x, y, radius] or None. Mutates st."""
+        w0 = time.perf_counter()
+        X = np.asarray(X_WB_odom, dtype=float)
+        p_C = np.asarray(points_C, dtype=np.float64).reshape(-1, 3)
+        if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+            st.count("skipped:pose_not_finite")
+            self._finish(st, t, None, clear)
+            self.update_ms.append((time.perf_counter() - w0) * 1e3)
+            return
+        finite = np.all(np.isfinite(p_C), axis=1)
+        if not finite.all():
+            st.count("skipped:non_finite_points", int((~finite).sum()))
+            p_C = p_C[finite]
+        if len(p_C) == 0:
+            st.count("skipped:empty_scan")
+        if self.lc is None:
+            if len(p_C):
+                st.map.insert_from_camera(p_C, X @ self.X_BC, X[:3, 3])
+            self._finish(st, t, X[:3, 3], clear)
+        else:
+            X_corr = self._slam_step(st, t, X, p_C)
+            self._finish(st, t, X_corr[:3, 3], clear)
+        self.update_ms.append((time.perf_counter() - w0) * 1e3)
+
+    def _finish(self, st: SlamState, t: float, p_W, clear) -> None:
+        if st.windows:  # a window elsewhere after a swap: one per update
+            st.map.process(st.windows.pop(0), full=False, visit=False)
+        if p_W is not None:
+            st.map.process(p_W, time=t)
+        elif st.map._window is not None:
+            st.map.time = float(t)
+        if clear is not None:
+            # after process(), so the snapshot carries it; the next process() undoes it (4.3.6)
+            req = np.asarray(clear, dtype=float).reshape(-1)
+            if req.size == 3 and np.all(np.isfinite(req)) and req[2] >= 0:
+                st.map.clear_untraversable(req[:2], float(req[2]))
+
+    def _slam_step(self, st: SlamState, t: float, X_odom: np.ndarray, p_C: np.ndarray):
+        p = self.lc
+        X = st.base @ X_odom
+        xy = X[:2, 3]
+        if st.last_xy is not None:
+            st.s += float(np.linalg.norm(xy - st.last_xy))
+        st.last_xy = xy.copy()
+        g = st.graph
+        new_submap = (
+            st.open is None
+            or st.s - st.open.s0 >= p.submap_distance
+            or t - st.open.t0 >= p.submap_period_s
+        )
+        if len(g) == 0 or st.s - g.s[-1] >= p.node_spacing or (new_submap and g.s[-1] < st.s):
+            g.add_node(st.s, X)
+        node = len(g) - 1
+        if new_submap:
+            self._close_open(st)
+            st.open = Submap(st.next_id, node, X.copy(), p.voxel)
+            st.fused[st.next_id] = g.transform(node)
+            st.next_id += 1
+            st.count("submaps")
+        X_corr = g.transform(node) @ X
+        X_WC = X_corr @ self.X_BC
+        keep = self._keep(p_C, X_WC, X_corr)
+        prm = self.params
+        sigma = height_sigma(p_C[keep, 2], prm.noise_a, prm.noise_b, prm.noise_c, prm.noise_lateral)
+        st.open.add_scan(t, st.s, X, self.X_BC, p_C[keep], sigma)
+        if len(p_C):
+            st.map.insert_from_camera(p_C, X_WC, X_corr[:3, 3])
+        if t - st.last_attempt_t >= p.attempt_period_s and keep.sum() >= p.min_pairs:
+            st.last_attempt_t = t
+            if self._try_close(st, X, X_corr, p_C[keep], node):
+                X_corr = g.transform(node) @ X
+        self._work(st)
+        return X_corr
+
+    def _keep(self, p_C, X_WC, X_WB) -> np.ndarray:
+        """The points the map would keep: within sensor range, not on the robot body."""
+        prm = self.params
+        if len(p_C) == 0:
+            return np.zeros(0, bool)
+        ok = np.einsum("ij,ij->i", p_C, p_C) <= prm.sensor_range**2
+        p_W = p_C @ X_WC[:3, :3].T + X_WC[:3, 3]
+        d2 = np.sum((p_W[:, :2] - X_WB[:2, 3]) ** 2, axis=1)
+        body = (d2 < prm.body_radius**2) & (p_W[:, 2] > X_WC[2, 3] - prm.body_height)
+        return ok & ~body
+
+    # -- submaps -------------------------------------------------------------------------------
+    def _anchor_W(self, st: SlamState, sm: Submap) -> np.ndarray:
+        return st.graph.transform(sm.node) @ sm.X_WA
+
+    def _close_open(self, st: SlamState) -> None:
+        sm = st.open
+        st.open = None
+        if sm is None:
+            return
+        sm = sm.close()
+        if len(sm) == 0:
+            st.fused.pop(sm.id, None)
+            st.closed_on = set()
+            return
+        A_new = self._anchor_W(st, sm)
+        for oid in sorted(st.closed_on):
+            old = st.submaps.get(oid)
+            if old is None:
+                continue
+            T = np.linalg.solve(self._anchor_W(st, old), A_new)
+            if old.overlap(sm, T) >= self.lc.merge_overlap:
+                st.submaps[oid] = old.merge(sm, T)
+                st.fused.pop(sm.id, None)
+                st.count("merged")
+                for job in st.jobs:  # a queued job re-fuses it as part of the old one
+                    job.order = [oid if i == sm.id else i for i in job.order]
+                break
+        else:
+            st.submaps[sm.id] = sm
+        st.closed_on = set()
+
+    # -- loop closure --------------------------------------------------------------------------
+    def _try_close(self, st: SlamState, X, X_corr, p_C, node) -> bool:
+        """Registers the scan on an earlier submap; True if a closure was accepted."""
+        p = self.lc
+        g = st.graph
+        old = self._earlier_submap(st, X_corr)
+        if old is None:
+            return False
+        st.count("attempts")
+        cam = X_corr @ self.X_BC
+        tgt = old.points_W(self._anchor_W(st, old))
+        near = (
+            np.sum((tgt[:, :2] - cam[:2, 3]) ** 2, axis=1) <= (self.params.sensor_range + 0.5) ** 2
+        )
+        tgt = voxel_downsample(tgt[near], p.icp_voxel)
+        src = voxel_downsample(p_C @ cam[:3, :3].T + cam[:3, 3], p.icp_voxel)
+        if len(src) > p.max_source_points:
+            rng = np.random.default_rng(st.counts.get("attempts", 0))
+            src = src[rng.choice(len(src), p.max_source_points, False)]
+        res = register(src, tgt, X_corr[:2, 3], p)
+        if not res.ok:
+            kinds = {"inlier": "overlap", "residual": "residual"}
+            st.count("rejected:" + kinds.get(res.reason.split(" ")[0], "too_few_points"))
+            return False
+        informed = res.support >= p.min_support
+        if res.basin is not None:
+            informed[:3] &= res.basin
+        if not informed.any():
+            st.count("rejected:unconstrained")
+            return False
+        B = res.axes
+        floor = np.array([p.min_sigma_yaw, p.min_sigma_xy, p.min_sigma_xy, p.min_sigma_z])
+        cov_b = B.T @ res.covariance @ B + np.diag(floor**2)
+        if not np.all(np.isfinite(cov_b)):
+            st.count("rejected:singular_information")
+            return False
+        Bi = B[:, informed]
+        z = Bi.T @ res.delta
+        o = old.node
+        S = cov_b[np.ix_(informed, informed)] + Bi.T @ np.diag(g.predicted_sigma(node, o) ** 2) @ Bi
+        try:
+            m2 = float(z @ np.linalg.solve(S, z))
+        except np.linalg.LinAlgError:
+            st.count("rejected:singular_information")
+            return False
+        if m2 > chi2.ppf(p.gate_probability, int(informed.sum())):
+            st.count("rejected:gate")
+            return False
+        cov_b[~informed, :] = 0.0
+        cov_b[:, ~informed] = 0.0
+        cov_b[~informed, ~informed] = 1e6
+        cov = B @ cov_b @ B.T
+        g.add_closure(node, o, X, Bi @ z, cov)
+        g.solve()
+        st.count("accepted")
+        st.closed_on.add(old.id)
+        self._queue_moved(st)
+        return True
+
+    def _earlier_submap(self, st: SlamState, X_corr) -> Submap | None:
+        """The closed submap, at least min_age metres of path back, whose camera saw the place
+        this scan sees (view centres within search_radius, axes within max_view_angle)."""
+        p = self.lc
+        cands = [sm for sm in st.submaps.values() if sm.s1 <= st.s - p.min_age and len(sm)]
+        if not cands:
+            return None
+        cam = X_corr @ self.X_BC
+        ax = cam[:2, 2] / max(float(np.linalg.norm(cam[:2, 2])), 1e-9)
+        here = cam[:2, 3] + p.view_distance * ax
+        best, best_d = None, p.search_radius
+        for sm in cands:
+            v = np.asarray(sm.views_A, dtype=float)
+            if len(v) == 0:
+                continue
+            A = self._anchor_W(st, sm)
+            xy = v[:, :2] @ A[:2, :2].T + A[:2, 3]
+            axis = v[:, 2:] @ A[:2, :2].T
+            centre = xy + p.view_distance * axis
+            d = np.linalg.norm(centre - here, axis=1)
+            good = (axis @ ax) > np.cos(p.max_view_angle)
+            if good.any():
+                k = float(d[good].min())
+                if k < best_d:
+                    best, best_d = sm, k
+        return best
+
+    def _queue_moved(self, st: SlamState) -> None:
+        """Queues the re-fusion of the tiles of every submap whose anchor moved."""
+        p = self.lc
+        m = st.map
+        tile_m = m._tree.T * self.params.resolution
+        moved_tiles = []
+        for sm in [*st.submaps.values(), *([st.open] if st.open is not None else [])]:
+            C_new = st.graph.transform(sm.node)
+            C_old = st.fused.get(sm.id, C_new)
+            A_new, A_old = C_new @ sm.X_WA, C_old @ sm.X_WA
+            shift = float(np.linalg.norm(A_new[:3, 3] - A_old[:3, 3]))
+            turn = float(np.linalg.norm(A_new[:3, :3] - A_old[:3, :3])) / math.sqrt(2)
+            if shift + turn * p.rebuild_lever <= p.rebuild_tolerance or len(sm) == 0:
+                continue
+            moved_tiles.append(sm.tiles_W(A_old, tile_m))
+            moved_tiles.append(sm.tiles_W(A_new, tile_m))
+            st.fused[sm.id] = C_new
+        if not moved_tiles:
+            return
+        tiles = np.unique(np.vstack(moved_tiles), axis=0)
+        lo, hi = tiles.min(axis=0), tiles.max(axis=0)
+        order = []
+        for sid in sorted(st.submaps):  # submaps whose cover meets the tiles' box
+            sm = st.submaps[sid]
+            c = sm.tiles_W(self._anchor_W(st, sm), tile_m)
+            if np.any(np.all((c >= lo) & (c <= hi), axis=1)):
+                order.append(sid)
+        order.append(-1)
+        st.jobs.append(RefuseJob(tiles, order, ElevationMap(self.params)))
+        st.count("refusions_queued")
+
+    def _work(self, st: SlamState) -> None:
+        """Advances the queued re-fusion by at most refuse_points_per_update points."""
+        budget = self.lc.refuse_points_per_update
+        while st.jobs and budget > 0:
+            job = st.jobs[0]
+            tile_m = job.staging._tree.T * self.params.resolution
+            keys = job.tiles[:, 0] * (1 << 32) + job.tiles[:, 1]
+            while job.next < len(job.order) and budget > 0:
+                sid = job.order[job.next]
+                job.next += 1
+                sm = st.open if sid == -1 else st.submaps.get(sid)
+                if sm is None or len(sm) == 0:
+                    continue
+                P = sm.points_W(self._anchor_W(st, sm))
+                tk = np.floor(P[:, :2] / tile_m).astype(np.int64)
+                inside = np.isin(tk[:, 0] * (1 << 32) + tk[:, 1], keys)
+                if job.last_s0 is not None:
+                    job.staging.grow_variance(max(sm.s0 - job.last_s0, 0.0))
+                job.last_s0 = sm.s0
+                job.staging.insert_fused(P[inside], np.asarray(sm.variance, float)[inside])
+                A = self._anchor_W(st, sm)
+                for q in np.asarray(sm.path_A, float) @ A[:3, :3].T + A[:3, 3]:
+                    job.staging.mark_visited(q)
+                budget -= len(P)
+            if job.next >= len(job.order):
+                st.map.replace_tiles(job.staging, job.tiles)
+                st.jobs.pop(0)
+                st.count("refusions")
+                st.windows.extend(self._windows_over(st.map, job.tiles))
+            else:
+                break
+
+    def _windows_over(self, m: ElevationMap, tiles: np.ndarray) -> list:
+        """Centres of cache windows that together cover the tiles (process_all's tiling)."""
+        tile_m = m._tree.T * self.params.resolution
+        lo = tiles.min(axis=0) * tile_m
+        hi = (tiles.max(axis=0) + 1) * tile_m
+        w0 = m.window_bounds([0.0, 0.0], inner=True)
+        step = max(min(w0[2] - w0[0], w0[3] - w0[1]) - 2 * tile_m, tile_m)
+        return [
+            np.array([x, y])
+            for x in np.arange(lo[0] + step / 2, hi[0] + step / 2, step)
+            for y in np.arange(lo[1] + step / 2, hi[1] + step / 2, step)
+        ]
+
+    # -- figures -------------------------------------------------------------------------------
+    def stats(self, st: SlamState) -> dict:
+        """The `slam` block of metrics.json."""
+        c = st.counts
+        rejected = {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("rejected:")}
+        skipped = {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("skipped:")}
+        ms = np.asarray(self.update_ms, dtype=float)
+        return {
+            "enabled": self.lc is not None,
+            "submaps": len(st.submaps) + (st.open is not None),
+            "submaps_created": c.get("submaps", 0),
+            "submaps_merged": c.get("merged", 0),
+            "nodes": 0 if st.graph is None else len(st.graph),
+            "attempts": c.get("attempts", 0),
+            "closures_accepted": c.get("accepted", 0),
+            "closures_rejected": rejected,
+            "skipped": skipped,
+            "refusions": c.get("refusions", 0),
+            "refusions_pending": len(st.jobs),
+            "kept_megabytes": round(st.kept_bytes() / 1e6, 3),
+            "map_megabytes": round(st.map.memory_bytes() / 1e6, 3),
+            "max_update_ms": round(float(ms.max()), 2) if ms.size else 0.0,
+            "mean_update_ms": round(float(ms.mean()), 2) if ms.size else 0.0,
+            "updates": int(ms.size),
+            "registration": None if self.lc is None else self.lc.registration,
+            "pose_graph": None if self.lc is None else self.lc.pose_graph,
+        }

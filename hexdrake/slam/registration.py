@@ -1,0 +1,318 @@
+"""Registration of depth clouds for loop closure (not in the thesis): a voxel filter, PCA normals
+and point-to-plane ICP over (yaw, x, y, z) with the checks that tell which directions a fit really
+pins down (support share, basin restarts); and the same registration through small_gicp, the
+library made for it (6-DoF point-to-plane / GICP, multi-threaded), reduced to the same
+(yaw, x, y, z) correction. `hexdrake bench slam` measures both side by side.
+
+Roll and pitch are not estimated: the tracking camera holds them with its IMU.
+"""
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+from hexdrake.localization.params import LoopClosureParams
+
+_J = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/dyaw of a planar vector: J v
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def voxel_downsample(points: np.ndarray, voxel: float, return_index: bool = False) -> np.ndarray:
+    """One point per voxel: its highest along z (a real point, so in a world-aligned frame the
+    highest point of a map cell, the map's own rule, survives the reduction); non-finite points
+    are dropped. return_index: the indices of the kept points instead."""
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+    if not voxel > 0:
+        raise ValueError(f"voxel must be > 0, got {voxel}")
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float64)
+    if len(pts) == 0:
+        return np.zeros(0, np.int64) if return_index else np.zeros((0, 3), pts.dtype)
+    idx = _highest_per_voxel(pts, 1.0 / float(voxel))
+    return idx if return_index else pts[idx]
+
+
+@numba.njit(cache=True, nogil=True)
+def _highest_per_voxel(pts, inv):  # pragma: no cover - compiled
+    n = pts.shape[0]
+    ok = np.zeros(n, np.bool_)
+    v = np.empty((n, 3), np.int64)
+    lo = np.full(3, 1 << 62, np.int64)
+    hi = np.full(3, -(1 << 62), np.int64)
+    for k in range(n):
+        if not (np.isfinite(pts[k, 0]) and np.isfinite(pts[k, 1]) and np.isfinite(pts[k, 2])):
+            continue
+        ok[k] = True
+        for d in range(3):
+            v[k, d] = np.int64(np.floor(pts[k, d] * inv))
+            lo[d] = min(lo[d], v[k, d])
+            hi[d] = max(hi[d], v[k, d])
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return idx
+    d1 = hi[1] - lo[1] + 1
+    d2 = hi[2] - lo[2] + 1
+    key = np.empty(idx.size, np.int64)
+    for m in range(idx.size):
+        k = idx[m]
+        key[m] = ((v[k, 0] - lo[0]) * d1 + (v[k, 1] - lo[1])) * d2 + (v[k, 2] - lo[2])
+    order = np.argsort(key)
+    out = np.empty(idx.size, np.int64)
+    m = 0
+    i = 0
+    while i < order.size:
+        best = idx[order[i]]
+        j = i + 1
+        while j < order.size and key[order[j]] == key[order[i]]:
+            if pts[idx[order[j]], 2] > pts[best, 2]:
+                best = idx[order[j]]
+            j += 1
+        out[m] = best
+        m += 1
+        i = j
+    return out[:m]
+
+
+def estimate_normals(points: np.ndarray, tree: cKDTree, k: int = 10):
+    """Unit normals by PCA over the k nearest neighbours and a planarity flag (the smallest
+    eigenvalue well below the middle one): points on edges and clutter get no normal."""
+    k = min(k, len(points))
+    _, idx = tree.query(points, k=k)
+    nb = points[idx]  # (N, k, 3)
+    d = nb - nb.mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", d, d) / k
+    w, v = np.linalg.eigh(cov)
+    normals = v[:, :, 0]
+    planar = w[:, 0] < 0.1 * np.maximum(w[:, 1], 1e-12)
+    return normals, planar
+
+
+@dataclass
+class IcpResult:
+    ok: bool
+    delta: np.ndarray  # (4,) yaw about the pivot [rad], x, y, z [m]: apply to the source
+    covariance: np.ndarray  # (4, 4)
+    rms: float  # m, point-to-plane residual of the inliers at the end
+    inlier_fraction: float
+    pairs: int
+    reason: str = ""
+    support: np.ndarray | None = None  # (4,) share of pairs informing each column of `axes`
+    axes: np.ndarray | None = None  # (4, 4) yaw, horizontal principal directions, z
+    basin: np.ndarray | None = None  # (3,) yaw and the two horizontal axes: the fit came back
+
+
+def apply_delta(points: np.ndarray, delta, pivot) -> np.ndarray:
+    """Points moved by delta = (yaw about the pivot's vertical axis, x, y, z)."""
+    c = np.r_[np.asarray(pivot, dtype=float)[:2], 0.0]
+    return (points - c) @ _rz(delta[0]).T + c + np.asarray(delta[1:4], dtype=float)
+
+
+def _icp_core(src, tgt, tree, normals, planar, c, delta, distances, p: LoopClosureParams):
+    """Gauss-Newton point-to-plane iterations from `delta` over the correspondence distances.
+    Returns (delta, H, r, w, n, A) of the last iteration, or None if too few pairs."""
+    delta = np.array(delta, dtype=float)
+    out = None
+    for dmax in distances:
+        for _ in range(p.icp_iterations):
+            s = apply_delta(src, delta, c)
+            dist, j = tree.query(s, distance_upper_bound=dmax)
+            ok = np.isfinite(dist)
+            ok[ok] &= planar[j[ok]]
+            if ok.sum() < p.min_pairs:
+                return None
+            s, q, n = s[ok], tgt[j[ok]], normals[j[ok]]
+            r = np.einsum("ij,ij->i", n, s - q)
+            A = np.empty((len(r), 4))
+            A[:, 0] = np.einsum("ij,ij->i", n[:, :2], (s[:, :2] - c) @ _J.T)
+            A[:, 1:] = n
+            a = np.abs(r)
+            w = np.where(a <= p.huber, 1.0, p.huber / np.maximum(a, 1e-12))
+            H = (A * w[:, None]).T @ A
+            g = (A * w[:, None]).T @ r
+            step = -np.linalg.solve(H + np.eye(4) * 1e-9 * np.trace(H), g)
+            # compose: R(dyaw) about c after the current delta
+            delta[1:3] = _rz(step[0])[:2, :2] @ delta[1:3] + step[1:3]
+            delta[0] += step[0]
+            delta[3] += step[3]
+            out = (delta.copy(), H, r, w, n, A)
+            if np.abs(step[0]) < 1e-5 and np.linalg.norm(step[1:]) < 1e-4:
+                break
+    return out
+
+
+def icp_yaw_xyz(
+    source: np.ndarray,
+    target: np.ndarray,
+    pivot,
+    params: LoopClosureParams,
+) -> IcpResult:
+    """Point-to-plane ICP of source on target (both (N, 3) world points) over yaw about `pivot`
+    (2,) and a translation. Returns the correction that lays the source onto the target, with
+    the directions it really determines (`support`, `axes`; see LoopClosureParams.min_support
+    and the basin check)."""
+    p = params
+    none = IcpResult(False, np.zeros(4), np.eye(4) * 1e6, np.nan, 0.0, 0)
+    src = np.asarray(source, dtype=np.float64)
+    tgt = np.asarray(target, dtype=np.float64)
+    if len(src) < p.min_pairs or len(tgt) < p.min_pairs:
+        none.reason = f"too few points ({len(src)} source, {len(tgt)} target)"
+        return none
+    tree = cKDTree(tgt)
+    normals, planar = estimate_normals(tgt, tree, p.normal_neighbours)
+    c = np.asarray(pivot, dtype=float)[:2]
+    fit = _icp_core(src, tgt, tree, normals, planar, c, np.zeros(4), p.icp_distances, p)
+    if fit is None:
+        none.reason = f"fewer than {p.min_pairs} point-plane pairs"
+        return none
+    delta, H, r, w, n, A = fit
+    n_pairs = len(r)
+    rms = float(np.sqrt(np.sum(w * r * r) / max(np.sum(w), 1e-12)))
+    frac = n_pairs / len(src)
+    sigma2 = max(rms, p.noise_floor) ** 2 * p.point_correlation
+    cov = sigma2 * np.linalg.inv(H + np.eye(4) * 1e-12)
+    res = IcpResult(True, delta, cov, rms, frac, n_pairs)
+    _support(res, A, n, w, p)
+    if frac < p.min_inlier_fraction:
+        res.ok, res.reason = False, f"inlier fraction {frac:.2f} < {p.min_inlier_fraction}"
+    elif rms > p.max_rms:
+        res.ok, res.reason = False, f"residual {rms * 100:.1f} cm > {p.max_rms * 100:.1f} cm"
+    elif p.basin_check:
+        res.basin = _basin(src, tgt, tree, normals, planar, c, res, p)
+    return res
+
+
+def _basin(src, tgt, tree, normals, planar, c, res: IcpResult, p: LoopClosureParams):
+    """(3,) True where the fit comes back to its answer when started basin_step off along yaw
+    and the two horizontal axes (fine stages only): a flat or many-valleyed cost does not."""
+    sub = src[:: max(1, len(src) // p.basin_points)]
+    fine = p.icp_distances[-2:]
+    ok = np.ones(3, bool)
+    for col, (step, tol) in enumerate(
+        (
+            (p.basin_step_yaw, p.basin_tol_yaw),
+            (p.basin_step_xy, p.basin_tol_xy),
+            (p.basin_step_xy, p.basin_tol_xy),
+        )  # fmt: skip
+    ):
+        e = res.axes[:, col]
+        for sign in (1.0, -1.0):
+            fit = _icp_core(
+                sub, tgt, tree, normals, planar, c, res.delta + sign * step * e, fine, p
+            )
+            if fit is None or abs(float(e @ (fit[0] - res.delta))) > tol:
+                ok[col] = False
+                break
+    return ok
+
+
+def icp_small_gicp(
+    source: np.ndarray,
+    target: np.ndarray,
+    pivot,
+    params: LoopClosureParams,
+    *,
+    registration_type: str = "PLANE_ICP",
+    num_threads: int = 1,
+) -> IcpResult:
+    """The same registration as icp_yaw_xyz through small_gicp (6-DoF point-to-plane ICP or
+    GICP over the same correspondence-distance stages), reduced to (yaw about `pivot`, x, y, z):
+    roll and pitch of its answer are dropped. Its Hessian gives the covariance; `support`
+    and `axes` are computed from the final pairs as icp_yaw_xyz does (no basin restarts)."""
+    import small_gicp
+
+    p = params
+    none = IcpResult(False, np.zeros(4), np.eye(4) * 1e6, np.nan, 0.0, 0)
+    src = np.asarray(source, dtype=np.float64)
+    tgt = np.asarray(target, dtype=np.float64)
+    if len(src) < p.min_pairs or len(tgt) < p.min_pairs:
+        none.reason = f"too few points ({len(src)} source, {len(tgt)} target)"
+        return none
+    c = np.r_[np.asarray(pivot, dtype=float)[:2], 0.0]
+    # registered about the pivot, so the rotation is the yaw of icp_yaw_xyz
+    t_cloud = small_gicp.PointCloud(tgt - c)
+    s_cloud = small_gicp.PointCloud(src - c)
+    t_tree = small_gicp.KdTree(t_cloud, num_threads=num_threads)
+    small_gicp.estimate_normals_covariances(t_cloud, t_tree, p.normal_neighbours, num_threads)
+    s_tree = small_gicp.KdTree(s_cloud, num_threads=num_threads)
+    small_gicp.estimate_normals_covariances(s_cloud, s_tree, p.normal_neighbours, num_threads)
+    T = np.eye(4)
+    result = None
+    for dmax in p.icp_distances:
+        result = small_gicp.align(
+            t_cloud,
+            s_cloud,
+            t_tree,
+            T,
+            registration_type=registration_type,
+            max_correspondence_distance=float(dmax),
+            num_threads=num_threads,
+            max_iterations=p.icp_iterations * 2,
+        )
+        T = np.asarray(result.T_target_source)
+    yaw = float(np.arctan2(T[1, 0], T[0, 0]))
+    delta = np.r_[yaw, T[:3, 3]]
+    # the pairs of the answer, reduced to yaw/x/y/z, for the residual, covariance and support
+    tree = cKDTree(tgt)
+    normals, planar = estimate_normals(tgt, tree, p.normal_neighbours)
+    s = apply_delta(src, delta, c[:2])
+    dist, j = tree.query(s, distance_upper_bound=p.icp_distances[-1])
+    ok = np.isfinite(dist)
+    ok[ok] &= planar[j[ok]]
+    if ok.sum() < p.min_pairs:
+        none.reason = f"fewer than {p.min_pairs} point-plane pairs"
+        return none
+    s, q, n = s[ok], tgt[j[ok]], normals[j[ok]]
+    r = np.einsum("ij,ij->i", n, s - q)
+    A = np.empty((len(r), 4))
+    A[:, 0] = np.einsum("ij,ij->i", n[:, :2], (s[:, :2] - c[:2]) @ _J.T)
+    A[:, 1:] = n
+    w = np.where(np.abs(r) <= p.huber, 1.0, p.huber / np.maximum(np.abs(r), 1e-12))
+    H = (A * w[:, None]).T @ A
+    rms = float(np.sqrt(np.sum(w * r * r) / max(np.sum(w), 1e-12)))
+    frac = len(r) / len(src)
+    sigma2 = max(rms, p.noise_floor) ** 2 * p.point_correlation
+    res = IcpResult(True, delta, sigma2 * np.linalg.inv(H + np.eye(4) * 1e-12), rms, frac, len(r))
+    _support(res, A, n, w, p)
+    if frac < p.min_inlier_fraction:
+        res.ok, res.reason = False, f"inlier fraction {frac:.2f} < {p.min_inlier_fraction}"
+    elif rms > p.max_rms:
+        res.ok, res.reason = False, f"residual {rms * 100:.1f} cm > {p.max_rms * 100:.1f} cm"
+    return res
+
+
+def register(source, target, pivot, params: LoopClosureParams) -> IcpResult:
+    """The registration `params.registration` names: "ours" (icp_yaw_xyz, with the basin check)
+    or "small_gicp" (icp_small_gicp)."""
+    if params.registration == "small_gicp":
+        return icp_small_gicp(source, target, pivot, params)
+    if params.registration != "ours":
+        raise ValueError(
+            f"localization.loop_closure.registration must be ours or small_gicp, got "
+            f"{params.registration!r}"
+        )
+    return icp_yaw_xyz(source, target, pivot, params)
+
+
+def _support(res: IcpResult, A, n, w, p: LoopClosureParams) -> None:
+    """Which directions the fit really pins down: the share of pairs whose normal faces each
+    principal horizontal direction (the Hessian alone trusts a few oblique faces too much: along
+    a corridor a handful of them lock onto the wrong box), turns (a lever arm) and z."""
+    Hxy = (n[:, :2] * w[:, None]).T @ n[:, :2]
+    _, Vxy = np.linalg.eigh(Hxy)
+    res.support = np.r_[
+        np.mean(np.abs(A[:, 0]) > p.min_lever),  # a face turned by a yaw: normal x lever arm
+        np.mean(np.abs(n[:, :2] @ Vxy) > 0.5, axis=0),
+        np.mean(np.abs(n[:, 2]) > 0.7),
+    ]
+    res.axes = np.zeros((4, 4))  # columns: yaw, the two horizontal principal directions, z
+    res.axes[0, 0] = 1.0
+    res.axes[1:3, 1:3] = Vxy
+    res.axes[3, 3] = 1.0

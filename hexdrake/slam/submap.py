@@ -1,0 +1,351 @@
+"""Submaps (not in the thesis; the design of Cartographer's and voxgraph's submaps): consecutive
+depth scans fused in the frame of an anchor, the odometry pose of a pose-graph node.
+
+A submap is a sparse voxel cloud: each `voxel` cube its scans hit keeps the mean of their points
+weighted by the inverse of their height noise (the D435 model of ERRATA 3, as the map fuses
+them) and the variance of that mean, so placing a submap in the world and fusing it into the
+elevation map (ElevationMap.insert_fused) gives what inserting its scans would have given, to
+within a voxel. It also keeps where the robot was (visit marks) and where its camera looked (to
+find it again for a loop closure), both thinned on a grid so they stay bounded by area.
+
+While open it accumulates in float64; once closed it is frozen (read-only float16/float32
+arrays): closed submaps are shared between copies of the back end's state. Files: a versioned
+.npz with named members only, read without unpickling (`save_submap`, `load_submap`).
+"""
+
+import io
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+MAGIC = "hexdrake-submap"
+FILE_VERSION = 1
+_OFF = 1 << 20  # voxel coordinates are packed as 21-bit fields of one int64 key
+_PATH_CELL = 0.1  # m, visit marks thinned to one per cell of this size
+_VIEW_CELL = 0.25  # m, view samples thinned to one per cell and direction octant
+
+
+class SubmapFileError(ValueError):
+    """A submap file that cannot be read: truncated, foreign, another version, bad arrays."""
+
+
+@dataclass
+class Submap:
+    id: int
+    node: int  # the pose-graph node it is anchored to
+    X_WA: np.ndarray  # (4, 4) the anchor: body odometry pose when the submap began
+    voxel: float  # m
+    points_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # voxel means
+    variance: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m^2, of each height
+    path_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # robot positions
+    views_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # camera x, y, axis
+    s0: float = 0.0  # m, path length at its first scan
+    s1: float = 0.0  # m, at its last
+    t0: float = 0.0  # s
+    t1: float = 0.0
+    scans: int = 0
+    closed: bool = False
+    # open submaps only: weighted sums per voxel key (sorted)
+    _keys: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
+    _sw: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    _swp: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+
+    # -- building ------------------------------------------------------------------------------
+    def add_scan(self, t: float, s: float, X_WB, X_BC, points_C, sigma_C) -> int:
+        """Fuses a scan (points (N, 3) in the camera frame, their height 1-sigma (N,)) taken at
+        body odometry pose X_WB through the camera mount X_BC. Returns the voxels now held."""
+        if self.closed:
+            raise ValueError(f"submap {self.id} is closed")
+        X_AB = np.linalg.solve(self.X_WA, np.asarray(X_WB, dtype=float))
+        X_AC = X_AB @ np.asarray(X_BC, dtype=float)
+        if self.scans == 0:
+            self.s0, self.t0 = float(s), float(t)
+        self.s1, self.t1 = float(s), float(t)
+        self.scans += 1
+        self.path_A = _thin(np.vstack([self.path_A, X_AB[:3, 3]]), _PATH_CELL)
+        axis = X_AC[:2, 2] / max(float(np.linalg.norm(X_AC[:2, 2])), 1e-9)
+        self.views_A = _thin_views(np.vstack([self.views_A, np.r_[X_AC[:2, 3], axis]]))
+        p = np.asarray(points_C, dtype=np.float64)
+        if len(p) == 0:
+            return len(self._keys)
+        p_A = p @ X_AC[:3, :3].T + X_AC[:3, 3]
+        w = 1.0 / np.maximum(np.asarray(sigma_C, dtype=np.float64) ** 2, 1e-12)
+        keys = voxel_keys(p_A, self.voxel)
+        keys = np.concatenate([self._keys, keys])
+        sw = np.concatenate([self._sw, w])
+        swp = np.concatenate([self._swp, p_A * w[:, None]])
+        u, inv = np.unique(keys, return_inverse=True)
+        self._keys = u
+        self._sw = np.bincount(inv, weights=sw, minlength=len(u))
+        self._swp = np.stack(
+            [np.bincount(inv, weights=swp[:, d], minlength=len(u)) for d in range(3)], axis=1
+        )
+        self.points_A = self._swp / self._sw[:, None]
+        self.variance = 1.0 / self._sw
+        return len(u)
+
+    def close(self) -> "Submap":
+        """Freezes the submap: compact read-only arrays, no accumulators."""
+        if self.closed:
+            return self
+        self.points_A = _frozen(self.points_A.astype(np.float32))
+        self.variance = _frozen(self.variance.astype(np.float32))
+        self.path_A = _frozen(self.path_A.astype(np.float32))
+        self.views_A = _frozen(self.views_A.astype(np.float32))
+        self._keys = np.zeros(0, np.int64)
+        self._sw = np.zeros(0)
+        self._swp = np.zeros((0, 3))
+        self.closed = True
+        return self
+
+    def copy(self) -> "Submap":
+        """An independent copy (closed submaps are immutable and need none)."""
+        if self.closed:
+            return self
+        return Submap(
+            self.id, self.node, self.X_WA.copy(), self.voxel, self.points_A.copy(),
+            self.variance.copy(), self.path_A.copy(), self.views_A.copy(), self.s0, self.s1,
+            self.t0, self.t1, self.scans, False, self._keys.copy(), self._sw.copy(),
+            self._swp.copy(),
+        )  # fmt: skip
+
+    def merge(self, other: "Submap", X_A_other: np.ndarray) -> "Submap":
+        """A closed submap holding this one's voxels and `other`'s (placed by X_A_other, its
+        anchor in this one's anchor frame) fused voxel by voxel (inverse-variance means): a
+        revisit adds no memory for the place it saw again."""
+        T = np.asarray(X_A_other, dtype=float)
+        p_o = np.asarray(other.points_A, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+        p = np.vstack([np.asarray(self.points_A, dtype=np.float64), p_o])
+        w = 1.0 / np.maximum(
+            np.r_[np.asarray(self.variance, float), np.asarray(other.variance, float)], 1e-12
+        )
+        u, inv = np.unique(voxel_keys(p, self.voxel), return_inverse=True)
+        sw = np.bincount(inv, weights=w, minlength=len(u))
+        mp = np.stack(
+            [np.bincount(inv, weights=p[:, d] * w, minlength=len(u)) for d in range(3)], axis=1
+        )
+        path_o = np.asarray(other.path_A, float) @ T[:3, :3].T + T[:3, 3]
+        views_o = np.asarray(other.views_A, float).copy()
+        if len(views_o):
+            views_o[:, :2] = views_o[:, :2] @ T[:2, :2].T + T[:2, 3]
+            views_o[:, 2:] = views_o[:, 2:] @ T[:2, :2].T
+        out = Submap(
+            self.id, self.node, self.X_WA, self.voxel, mp / sw[:, None], 1.0 / sw,
+            _thin(np.vstack([np.asarray(self.path_A, float), path_o]), _PATH_CELL),
+            _thin_views(np.vstack([np.asarray(self.views_A, float), views_o])),
+            min(self.s0, other.s0), max(self.s1, other.s1), min(self.t0, other.t0),
+            max(self.t1, other.t1), self.scans + other.scans,
+        )  # fmt: skip
+        return out.close()
+
+    # -- use -----------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.points_A)
+
+    def nbytes(self) -> int:
+        arrays = (self.points_A, self.variance, self.path_A, self.views_A, self.X_WA)
+        extra = self._keys.nbytes + self._sw.nbytes + self._swp.nbytes
+        return int(sum(np.asarray(a).nbytes for a in arrays) + extra)
+
+    def bounds_A(self) -> np.ndarray:
+        """(2, 2) [[xmin, ymin], [xmax, ymax]] of its points in the anchor frame (cached once
+        closed)."""
+        b = getattr(self, "_bounds", None)
+        if b is not None:
+            return b
+        if len(self.points_A) == 0:
+            b = np.zeros((2, 2))
+        else:
+            pa = np.asarray(self.points_A, dtype=float)[:, :2]
+            b = np.array([pa.min(axis=0), pa.max(axis=0)])
+        if self.closed:
+            self._bounds = b
+        return b
+
+    def tiles_W(self, X_WA_corrected: np.ndarray, tile_m: float) -> np.ndarray:
+        """(K, 2) the lattice tiles (of tile_m metres) under its bounds placed at a corrected
+        anchor pose (the axis-aligned box around the turned bounds: a cover, cheap)."""
+        b = self.bounds_A()
+        T = np.asarray(X_WA_corrected, dtype=float)
+        corners = np.array([[b[i, 0], b[j, 1]] for i in (0, 1) for j in (0, 1)])
+        w = corners @ T[:2, :2].T + T[:2, 3]
+        lo = np.floor(w.min(axis=0) / tile_m).astype(np.int64)
+        hi = np.floor(w.max(axis=0) / tile_m).astype(np.int64)
+        i, j = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), indexing="ij")
+        return np.c_[i.ravel(), j.ravel()]
+
+    def points_W(self, X_WA_corrected: np.ndarray) -> np.ndarray:
+        """(N, 3) float64 its points placed at an (e.g. corrected) anchor pose."""
+        T = np.asarray(X_WA_corrected, dtype=float)
+        return np.asarray(self.points_A, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+    def overlap(self, other: "Submap", X_A_other: np.ndarray) -> float:
+        """Share of `other`'s voxels that fall on voxels of this submap when `other`'s anchor
+        sits at X_A_other in this one's frame."""
+        if len(other) == 0 or len(self) == 0:
+            return 0.0
+        T = np.asarray(X_A_other, dtype=float)
+        p_o = np.asarray(other.points_A, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+        mine = voxel_keys(np.asarray(self.points_A, dtype=np.float64), self.voxel)
+        return float(np.isin(voxel_keys(p_o, self.voxel), mine).mean())
+
+
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One int64 per point: its voxel's integer coordinates packed in 21-bit fields."""
+    v = np.floor(np.asarray(points, dtype=np.float64) / voxel).astype(np.int64) + _OFF
+    if len(v) and (v.min() < 0 or v.max() >= 2 * _OFF):
+        raise ValueError(
+            f"points beyond +-{_OFF * voxel:.0f} m of a submap's anchor cannot be stored"
+        )
+    return (v[:, 0] << 42) | (v[:, 1] << 21) | v[:, 2]
+
+
+def _thin(p: np.ndarray, cell: float) -> np.ndarray:
+    """One point per horizontal cell (the last one given)."""
+    if len(p) < 2:
+        return p
+    k = np.floor(p[:, :2] / cell).astype(np.int64)
+    _, idx = np.unique(k[::-1], axis=0, return_index=True)
+    return p[np.sort(len(p) - 1 - idx)]
+
+
+def _thin_views(v: np.ndarray) -> np.ndarray:
+    """One view (x, y, axis x, axis y) per cell of _VIEW_CELL and octant of direction."""
+    if len(v) < 2:
+        return v
+    k = np.floor(v[:, :2] / _VIEW_CELL).astype(np.int64)
+    octant = np.floor((np.arctan2(v[:, 3], v[:, 2]) + np.pi) / (np.pi / 4)).astype(np.int64) % 8
+    key = np.c_[k, octant]
+    _, idx = np.unique(key[::-1], axis=0, return_index=True)
+    return v[np.sort(len(v) - 1 - idx)]
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.flags.writeable = False
+    return a
+
+
+# -- files ---------------------------------------------------------------------------------------
+_MEMBERS = {  # name -> (dtype kind, trailing shape or None for scalars/strings)
+    "points_A": ("f", (3,)),
+    "variance": ("f", ()),
+    "path_A": ("f", (3,)),
+    "views_A": ("f", (4,)),
+    "X_WA": ("f", (4, 4)),
+}
+MAX_MEMBER_BYTES = 256 * 1024 * 1024  # a submap is a few hundred kB; refuse absurd members
+
+
+def submap_bytes(sm: Submap) -> bytes:
+    """The submap as the bytes of its file (see save_submap): what a teammate receives."""
+    if not sm.closed:
+        sm = sm.copy().close()
+    meta = {
+        "magic": MAGIC,
+        "version": FILE_VERSION,
+        "id": int(sm.id),
+        "node": int(sm.node),
+        "voxel": float(sm.voxel),
+        "s0": sm.s0,
+        "s1": sm.s1,
+        "t0": sm.t0,
+        "t1": sm.t1,
+        "scans": int(sm.scans),
+    }
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf,
+        meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+        points_A=np.asarray(sm.points_A, np.float32),
+        variance=np.asarray(sm.variance, np.float32),
+        path_A=np.asarray(sm.path_A, np.float32),
+        views_A=np.asarray(sm.views_A, np.float32),
+        X_WA=np.asarray(sm.X_WA, np.float64),
+    )
+    return buf.getvalue()
+
+
+def save_submap(sm: Submap, path) -> None:
+    """Writes the submap to `path` (.npz, versioned) atomically."""
+    path = Path(path)
+    data = submap_bytes(sm)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_submap(path_or_bytes) -> Submap:
+    """Reads a submap written by save_submap / submap_bytes. Raises SubmapFileError for a
+    truncated, foreign or other-version file or bad arrays; never unpickles, reads only the
+    named members and checks each one's declared size before decompressing it."""
+    src = io.BytesIO(path_or_bytes) if isinstance(path_or_bytes, bytes) else path_or_bytes
+    name = "<bytes>" if isinstance(path_or_bytes, bytes) else str(path_or_bytes)
+    try:
+        with zipfile.ZipFile(src) as z:
+            infos = {i.filename: i for i in z.infolist()}
+            arrays = {}
+            for member in ("meta", *_MEMBERS):
+                info = infos.get(member + ".npy")
+                if info is None:
+                    raise SubmapFileError(f"{name}: not a submap file (no member {member!r})")
+                if info.file_size > MAX_MEMBER_BYTES:
+                    raise SubmapFileError(
+                        f"{name}: member {member!r} declares {info.file_size} bytes "
+                        f"(more than {MAX_MEMBER_BYTES})"
+                    )
+                with z.open(info) as f:
+                    arrays[member] = np.lib.format.read_array(
+                        io.BytesIO(f.read()), allow_pickle=False
+                    )
+    except SubmapFileError:
+        raise
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as e:
+        raise SubmapFileError(f"{name}: not a readable submap file ({e})") from e
+    try:
+        meta = json.loads(bytes(arrays["meta"].astype(np.uint8)).decode())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise SubmapFileError(f"{name}: unreadable header ({e})") from e
+    if not isinstance(meta, dict) or meta.get("magic") != MAGIC:
+        raise SubmapFileError(f"{name}: not a hexdrake submap (magic {meta!r:.60})")
+    if meta.get("version") != FILE_VERSION:
+        raise SubmapFileError(
+            f"{name}: submap file version {meta.get('version')!r}, this hexdrake reads "
+            f"{FILE_VERSION}"
+        )
+    for member, (kind, tail) in _MEMBERS.items():
+        a = arrays[member]
+        if a.dtype.kind != kind or a.shape[1:] != tail or (member != "X_WA" and a.ndim < 1):
+            raise SubmapFileError(
+                f"{name}: member {member!r} has dtype {a.dtype} shape {a.shape}, expected "
+                f"float (N, {', '.join(map(str, tail))})"
+            )
+        if not np.all(np.isfinite(a)):
+            raise SubmapFileError(f"{name}: member {member!r} holds NaN or inf")
+    n = len(arrays["points_A"])
+    if len(arrays["variance"]) != n or np.any(arrays["variance"] <= 0):
+        raise SubmapFileError(f"{name}: variance must be {n} positive values")
+    try:
+        voxel = float(meta["voxel"])
+        sm = Submap(
+            int(meta["id"]), int(meta["node"]), arrays["X_WA"].astype(np.float64), voxel,
+            arrays["points_A"], arrays["variance"], arrays["path_A"], arrays["views_A"],
+            float(meta["s0"]), float(meta["s1"]), float(meta["t0"]), float(meta["t1"]),
+            int(meta["scans"]),
+        )  # fmt: skip
+    except (KeyError, TypeError, ValueError) as e:
+        raise SubmapFileError(f"{name}: bad header field ({e})") from e
+    if not voxel > 0:
+        raise SubmapFileError(f"{name}: voxel must be > 0, got {voxel}")
+    return sm.close()
