@@ -6,6 +6,7 @@ file it came from. Every section takes its defaults when absent.
 """
 
 import dataclasses
+import reprlib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +17,12 @@ from hexdrake.mapping.params import MapParams
 from hexdrake.models import SCENARIO_DIR
 from hexdrake.planning.params import FollowerParams, PlannerParams
 from hexdrake.terrain.config import TerrainConfig
+
+# A scenario file has a few hundred nodes; YAML aliases may repeat a node, but the document they
+# expand to is bounded, so a few hundred bytes of nested aliases (a "billion laughs") cannot
+# take memory or time in the loaders or in an error message.
+MAX_YAML_NODES = 100_000  # scalars + collections of the alias-expanded document
+QUOTE_CHARS = 80  # characters of a bad value an error message quotes
 
 
 class ScenarioError(ValueError):
@@ -62,6 +69,54 @@ REMOVED_KEYS = {
 }
 
 
+_QUOTE = reprlib.Repr()
+_QUOTE.maxlevel, _QUOTE.maxlist, _QUOTE.maxdict = 3, 6, 6
+_QUOTE.maxstring, _QUOTE.maxother = QUOTE_CHARS, 40
+
+
+def _quote(value) -> str:
+    """A bounded repr of a value for an error message (never the whole of a large value)."""
+    text = _QUOTE.repr(value)
+    return text if len(text) <= QUOTE_CHARS else text[: QUOTE_CHARS - 3] + "..."
+
+
+def _expanded_nodes(text: str, source: str, limit: int = MAX_YAML_NODES) -> int:
+    """Nodes of the YAML document once its aliases are expanded, counted from the parser's
+    events (aliases are not resolved, so this is linear in the text); raises ScenarioError past
+    `limit`."""
+    import yaml
+
+    size: dict[str, int] = {}  # anchor -> expanded nodes of the anchored node
+    stack: list[list] = [[None, 0]]  # open collections: [anchor, nodes so far]
+    try:
+        for ev in yaml.parse(text, Loader=yaml.SafeLoader):
+            if isinstance(ev, yaml.AliasEvent):
+                if ev.anchor not in size:  # undefined or still open (recursive): the loader
+                    continue  # reports it
+                stack[-1][1] += size[ev.anchor]
+            elif isinstance(ev, yaml.ScalarEvent):
+                stack[-1][1] += 1
+                if ev.anchor is not None:
+                    size[ev.anchor] = 1
+            elif isinstance(ev, yaml.CollectionStartEvent):
+                stack.append([ev.anchor, 1])
+            elif isinstance(ev, yaml.CollectionEndEvent):
+                anchor, n = stack.pop()
+                if anchor is not None:
+                    size[anchor] = n
+                stack[-1][1] += n
+            else:
+                continue
+            if stack[-1][1] > limit:
+                raise ScenarioError(
+                    f"{source}: the YAML expands to more than {limit} nodes through its "
+                    "aliases (*name); a scenario needs far fewer: write the values out"
+                )
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{source}: not valid YAML: {e}") from None
+    return stack[0][1]
+
+
 def _check(schema, data, path: str, source: str) -> None:
     """Walks YAML data against a dataclass schema; raises ScenarioError naming key and file."""
     hints = typing.get_type_hints(schema)
@@ -91,24 +146,24 @@ def _check_value(tp, value, full: str, source: str) -> None:
         _check(tp, value, full, source)
     elif origin is list:
         if not isinstance(value, list):
-            raise ScenarioError(f"{source}: '{full}' must be a list, got {value!r}")
+            raise ScenarioError(f"{source}: '{full}' must be a list, got {_quote(value)}")
         for k, v in enumerate(value):
             _check_value(args[0], v, f"{full}[{k}]", source)
     elif origin is dict:
         if not isinstance(value, dict):
-            raise ScenarioError(f"{source}: '{full}' must be a mapping, got {value!r}")
+            raise ScenarioError(f"{source}: '{full}' must be a mapping, got {_quote(value)}")
     elif tp is float:
         if isinstance(value, bool) or not (isinstance(value, int | float) or _is_number(value)):
-            raise ScenarioError(f"{source}: '{full}' must be a number, got {value!r}")
+            raise ScenarioError(f"{source}: '{full}' must be a number, got {_quote(value)}")
     elif tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{source}: '{full}' must be an integer, got {value!r}")
+            raise ScenarioError(f"{source}: '{full}' must be an integer, got {_quote(value)}")
     elif tp is bool:
         if not isinstance(value, bool):
-            raise ScenarioError(f"{source}: '{full}' must be true or false, got {value!r}")
+            raise ScenarioError(f"{source}: '{full}' must be true or false, got {_quote(value)}")
     elif tp is str:
         if not isinstance(value, str):
-            raise ScenarioError(f"{source}: '{full}' must be a string, got {value!r}")
+            raise ScenarioError(f"{source}: '{full}' must be a string, got {_quote(value)}")
     else:  # pragma: no cover - a schema type this checker does not know
         raise ScenarioError(f"{source}: '{full}' has unsupported type {_type_name(tp)}")
 
@@ -128,6 +183,7 @@ def _is_number(value) -> bool:
 def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") -> Scenario:
     import yaml  # PyYAML ships with drake's dependencies
 
+    _expanded_nodes(text, source)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
@@ -140,29 +196,37 @@ def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") 
     try:
         scenario = yaml_load_typed(schema=Scenario, data=text)
     except (RuntimeError, ValueError) as e:  # anything our checker let through
-        raise ScenarioError(f"{source}: {e}") from None
+        raise ScenarioError(f"{source}: {_clip(str(e))}") from None
     if not scenario.base_dir:
         scenario.base_dir = base_dir
     validate(scenario, source)
     return scenario
 
 
+def _clip(text: str, limit: int = 4 * QUOTE_CHARS) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def validate(s: Scenario, source: str) -> None:
     """Semantic checks that types alone cannot express."""
     if len(s.robot.start) != 3:
-        raise ScenarioError(f"{source}: 'robot.start' must be [x, y, yaw], got {s.robot.start}")
+        raise ScenarioError(
+            f"{source}: 'robot.start' must be [x, y, yaw], got {_quote(s.robot.start)}"
+        )
     if s.simulation.fidelity not in ("dynamic", "kinematic"):
         raise ScenarioError(
             f"{source}: 'simulation.fidelity' must be dynamic or kinematic, "
-            f"got {s.simulation.fidelity!r}"
+            f"got {_quote(s.simulation.fidelity)}"
         )
     if s.localization.source not in ("truth", "tracking", "vo", "vo_fused"):
         raise ScenarioError(
             f"{source}: 'localization.source' must be truth, tracking, vo or vo_fused, "
-            f"got {s.localization.source!r}"
+            f"got {_quote(s.localization.source)}"
         )
     if len(s.terrain.origin) != 2:
-        raise ScenarioError(f"{source}: 'terrain.origin' must be [x, y], got {s.terrain.origin}")
+        raise ScenarioError(
+            f"{source}: 'terrain.origin' must be [x, y], got {_quote(s.terrain.origin)}"
+        )
     if s.terrain.heightfield:
         hf = Path(s.terrain.heightfield)
         if not hf.is_absolute():

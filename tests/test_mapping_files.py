@@ -156,3 +156,95 @@ def test_png_writer(built_map, tmp_path):
     colours = {tuple(c) for c in built_map.to_image().reshape(-1, 3).tolist()}
     assert (30, 60, 230) in colours and (135, 206, 250) in colours
     assert CellClass.FRONTIER in np.unique(L.cell_class)
+
+
+def declare_size(path, member: str, size: int) -> None:
+    """Patch the uncompressed size that the zip's central directory declares for `member`
+    (what zipfile.ZipInfo.file_size reports), leaving the data as it is."""
+    data = bytearray(open(path, "rb").read())
+    name = member.encode()
+    k = data.find(b"PK\x01\x02")
+    while k >= 0:
+        n = int.from_bytes(data[k + 28 : k + 30], "little")
+        if data[k + 46 : k + 46 + n] == name:
+            data[k + 24 : k + 28] = size.to_bytes(4, "little")
+            open(path, "wb").write(bytes(data))
+            return
+        k = data.find(b"PK\x01\x02", k + 4)
+    raise AssertionError(f"{member} not in {path}")
+
+
+@pytest.mark.timeout(30)
+def test_only_the_named_members_are_read(built_map, tmp_path):
+    path = tmp_path / "map.npz"
+    built_map.save(path)
+    with zipfile.ZipFile(path, "a") as zf:  # an extra member claiming 3 GB is never opened
+        zf.writestr("junk.npy", b"\0" * 1000)
+    declare_size(path, "junk.npy", 3_000_000_000)
+    assert zipfile.ZipFile(path).getinfo("junk.npy").file_size == 3_000_000_000
+    assert_same_map(built_map, ElevationMap.load(path))
+
+
+@pytest.mark.timeout(30)
+def test_a_member_declaring_more_than_its_header_is_refused_before_reading(built_map, tmp_path):
+    path = tmp_path / "map.npz"
+    built_map.save(path)
+    declare_size(path, "elevation.npy", 3_000_000_000)
+    with pytest.raises(MapFileError, match="elevation declares 3000000000 bytes"):
+        ElevationMap.load(path)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("tile_cells", [3000, 100000])
+def test_tile_cells_is_bounded_before_anything_is_allocated(built_map, tmp_path, tile_cells):
+    import tracemalloc
+
+    good, bad = tmp_path / "good.npz", tmp_path / "bad.npz"
+    built_map.save(good)
+    params = json.loads(str(np.load(good)["params"]))
+    rewrite(good, bad, params=np.array(json.dumps(params | {"tile_cells": tile_cells})))
+    tracemalloc.start()
+    try:
+        with pytest.raises(MapFileError, match=f"tile_cells must be at most 64.*{tile_cells}"):
+            ElevationMap.load(bad)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20e6  # one 3000 x 3000 tile pool alone would be 1.4 GB
+    with pytest.raises(ValueError, match="tile_cells"):
+        ElevationMap(MapParams(tile_cells=tile_cells))
+
+
+def test_a_map_declaring_more_cells_than_allowed_is_refused(built_map, tmp_path):
+    path = tmp_path / "map.npz"
+    built_map.save(path)
+    n = built_map.tile_count * built_map.params.tile_cells**2
+    with pytest.raises(MapFileError, match=f"{n} cells.*max_cells=64"):
+        ElevationMap.load(path, max_cells=64)
+    assert ElevationMap.load(path, max_cells=n).tile_count == built_map.tile_count
+    assert ElevationMap.load(path, max_cells=None).tile_count == built_map.tile_count
+
+
+@pytest.mark.timeout(30)
+def test_a_map_far_from_the_origin_loads_again_and_points_beyond_int32_tiles_are_refused(
+    tmp_path,
+):
+    m = ElevationMap(MapParams(resolution=0.075))  # 8-cell tiles: int32 tiles reach 1.29e9 m
+    rng = np.random.default_rng(1)
+    o = np.array([1.0e9, -1.0e9, 0.4])
+    pts = o + np.column_stack(
+        [rng.uniform(0.3, 2.0, 2000), rng.uniform(-1.0, 1.0, 2000), rng.normal(-0.4, 0.01, 2000)]
+    )
+    assert m.insert(pts, o) > 0
+    m.process(o, time=2.0)
+    m.save(tmp_path / "far.hxmap")
+    assert_same_map(m, ElevationMap.load(tmp_path / "far.hxmap"))
+    with pytest.raises(ValueError, match="beyond the map's extent.*int32 tile coordinates"):
+        m.insert(pts * 2, o * 2)
+    with pytest.raises(ValueError, match="position_W.*beyond the map's extent"):
+        m.mark_visited([1.3e9, 0.0])
+    bad = tmp_path / "bad.npz"
+    rewrite(tmp_path / "far.hxmap", bad,
+            tile_coords=np.array([[2**31, 0]] * m.tile_count, dtype=np.int64))  # fmt: skip
+    with pytest.raises(MapFileError, match="tile_coords out of range"):
+        ElevationMap.load(bad)

@@ -337,3 +337,29 @@ def test_insert_from_camera_and_rebuild_map_equal_world_inserts():
     np.testing.assert_allclose(a.variance, b.variance, rtol=1e-5)
     with pytest.raises(ValueError, match="4x4"):
         rebuilt.insert_from_camera(to_C[0], np.eye(3))
+
+
+@pytest.mark.timeout(30)
+def test_dense_views_of_a_sparse_map_stay_bounded():
+    from hexdrake.mapping.elevation_map import MAX_DENSE_CELLS, MapTooLargeError
+
+    m = ElevationMap(MapParams(resolution=0.075))
+    rng = np.random.default_rng(2)
+    for c in (0.0, 707.0):  # two clouds 1 km apart: a 9.4k^2 bounding box (0.9 GB per layer)
+        o = np.array([c, c, 0.4])
+        pts = o + np.column_stack(
+            [rng.uniform(0.3, 2.0, 3000), rng.uniform(-1, 1, 3000), rng.normal(-0.4, 0.01, 3000)]
+        )
+        m.insert(pts, o)
+    tracemalloc.start()
+    try:
+        with pytest.raises(MapTooLargeError, match=r"MAX_DENSE_CELLS.*save\(\)") as e:
+            m.dense_all()
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 10e6 and str(MAX_DENSE_CELLS) in str(e.value)
+    with pytest.raises(MapTooLargeError):
+        m.to_image()
+    part = m.dense(700.0, 700.0, 712.0, 712.0)  # the tiled alternatives: a part, or the file
+    assert max(part.shape) <= 161 and np.isfinite(part.elevation).sum() > 100

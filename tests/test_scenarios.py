@@ -64,3 +64,41 @@ def test_heightfield_relative_to_file(tmp_path):
 def test_exponent_floats_without_a_dot_load():
     s = load_scenario_text("mapping:\n  variance_growth: 1e-4\n")
     assert s.mapping.variance_growth == pytest.approx(1e-4)
+
+
+def _alias_bomb(levels: int, fan: int) -> str:
+    """A "billion laughs" under the one key `name`: level k repeats level k - 1 `fan` times."""
+    names = "abcdefghijklmnop"
+    s = "name:\n- &a [lol,lol]\n"
+    for k in range(1, levels):
+        s += f"- &{names[k]} [" + ",".join([f"*{names[k - 1]}"] * fan) + "]\n"
+    return s
+
+
+@pytest.mark.timeout(20)
+def test_an_alias_bomb_is_refused_before_it_expands():
+    text = _alias_bomb(10, 9)  # 398 bytes; 2 * 9^9 = 775 M strings once expanded
+    assert len(text) < 400
+    with pytest.raises(ScenarioError, match="aliases") as e:
+        load_scenario_text(text, source="bomb.yaml")
+    assert "bomb.yaml" in str(e.value) and "100000 nodes" in str(e.value)
+    assert len(str(e.value)) < 300
+
+
+@pytest.mark.timeout(20)
+def test_an_error_message_quotes_a_bounded_part_of_the_value():
+    text = _alias_bomb(5, 10)  # 22222 strings: below the alias bound, but of the wrong type
+    with pytest.raises(ScenarioError, match="'name' must be a string") as e:
+        load_scenario_text(text, source="big.yaml")
+    assert len(str(e.value)) < 200 and "..." in str(e.value)
+    long = "x" * 100_000
+    with pytest.raises(ScenarioError, match="simulation.fidelity") as e:
+        load_scenario_text(f"simulation:\n  fidelity: {long}\n", source="long.yaml")
+    assert len(str(e.value)) < 300
+
+
+def test_aliases_within_the_bound_still_load():
+    s = load_scenario_text(
+        "terrain:\n  size: &side [4.0, 3.0]\n  corridor:\n    obstacle_size: *side\n"
+    )
+    assert s.terrain.size == [4.0, 3.0] and s.terrain.corridor.obstacle_size == [4.0, 3.0]

@@ -431,3 +431,47 @@ def test_terrain_section_of_a_scenario_reaches_the_generator_and_mesh():
         make_terrain(TerrainConfig(kind="flat", size=[1.0]))
     with pytest.raises(ValueError, match="coarser resolution"):
         make_terrain(TerrainConfig(kind="flat", size=[1000.0, 1000.0], resolution=0.01))
+
+
+def _npy_header_only(path, shape, dtype="<f8", version=(1, 0)):
+    """A .npy file holding only a header that declares `shape` (no data: nothing big is made)."""
+    header = {"descr": dtype, "fortran_order": False, "shape": shape}
+    with open(path, "wb") as f:
+        if version == (1, 0):
+            np.lib.format.write_array_header_1_0(f, header)
+        else:
+            np.lib.format.write_array_header_2_0(f, header)
+
+
+@pytest.mark.timeout(20)
+def test_from_npy_refuses_an_oversized_heightfield_from_its_header(tmp_path):
+    from hexdrake.terrain.heightfield import MAX_SAMPLES
+
+    assert MAX_SAMPLES == 25_000_000  # the generators' cap
+    for shape, version in (((20000, 20000), (1, 0)), ((200000, 200000), (2, 0))):
+        p = tmp_path / "big.npy"
+        _npy_header_only(p, shape, version=version)
+        assert p.stat().st_size < 200
+        with pytest.raises(ValueError, match=f"{shape[0]} x {shape[1]} heights exceed the "
+                                             "25000000 samples") as e:  # fmt: skip
+            Heightfield.from_npy(p, 0.05)
+        assert "big.npy" in str(e.value)
+    # a generated terrain past the cap gives the same kind of refusal
+    from hexdrake.terrain.config import TerrainConfig
+    from hexdrake.terrain.generators import make_terrain
+
+    with pytest.raises(ValueError, match="coarser resolution"):
+        make_terrain(TerrainConfig(kind="flat", size=[200.0, 200.0], resolution=0.025))
+
+
+def test_from_npy_names_a_header_that_promises_more_than_the_file_holds(tmp_path):
+    p = tmp_path / "short.npy"
+    _npy_header_only(p, (100, 100))
+    with open(p, "ab") as f:
+        f.write(np.zeros(10).tobytes())
+    with pytest.raises(ValueError, match=r"short.npy: truncated.*\(100, 100\)"):
+        Heightfield.from_npy(p, 0.05)
+    z = tmp_path / "arrays.npz"
+    np.savez(z, h=np.zeros((4, 4)))
+    with pytest.raises(ValueError, match="arrays.npz: not a plain .npy"):
+        Heightfield.from_npy(z, 0.05)

@@ -12,8 +12,20 @@ from hexdrake.mapping import fusion, traversability
 from hexdrake.mapping.depth import transform_points
 from hexdrake.mapping.frontiers import cluster_frontiers, cluster_waypoints, frontier_mask
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
+from hexdrake.mapping.mapfile import MAX_FILE_CELLS
 from hexdrake.mapping.params import MapParams
 from hexdrake.mapping.quadtree import TileQuadtree
+
+MAX_TILE_CELLS = 64  # a tile of 64 x 64 cells is 40 kB; docs/mapping.md measured 4-32
+MAX_TILE_COORD = 2**31 - 1  # tile coordinates are stored as int32 (and so in map files)
+# Largest dense() rectangle: 2^24 cells (4096^2, 307 x 307 m at 7.5 cm) take about 0.7 GB with
+# the distance transform's work arrays. A sparse map's dense outputs stay proportional to
+# what was asked; the tiled form of a bigger map is its file (save()).
+MAX_DENSE_CELLS = 2**24
+
+
+class MapTooLargeError(ValueError):
+    """A dense view of the map would exceed MAX_DENSE_CELLS cells."""
 
 
 def validate_params(p: MapParams) -> None:
@@ -34,6 +46,11 @@ def validate_params(p: MapParams) -> None:
         v = getattr(p, name)
         if not (isinstance(v, int) and v >= 1):
             raise ValueError(f"MapParams.{name} must be an integer >= 1, got {v!r}")
+    if p.tile_cells > MAX_TILE_CELLS:
+        raise ValueError(
+            f"MapParams.tile_cells must be at most {MAX_TILE_CELLS} (cells per tile side), "
+            f"got {p.tile_cells}"
+        )
     margin = 2 * (math.ceil(p.robot_radius / p.resolution) + 2) * p.resolution
     if p.window_size <= margin:
         raise ValueError(
@@ -151,6 +168,16 @@ class ElevationMap:
             out.append(pool[ids].transpose(0, 2, 1, 3).reshape(ni * T, nj * T))
         return (ids, *out)
 
+    def _check_extent(self, p_W: np.ndarray, name: str, reach: float = 0.0) -> None:
+        """Refuse a position whose cells within `reach` lie beyond the tile coordinates the
+        map stores (int32), so that every map it builds can be saved and loaded again."""
+        limit = MAX_TILE_COORD * self._tree.T * self.params.resolution
+        if max(abs(float(p_W[0])), abs(float(p_W[1]))) + reach >= limit:
+            raise ValueError(
+                f"{name} {p_W[:2].tolist()} is beyond the map's extent: |x|, |y| plus "
+                f"{reach} m must stay below {limit:.4g} m (int32 tile coordinates)"
+            )
+
     def _cells_to_flat(self, i: np.ndarray, j: np.ndarray, allocate: bool) -> np.ndarray:
         """Flat indices into the tile pools of global cells (i, j); tile 0 where absent."""
         T = self._tree.T
@@ -205,6 +232,7 @@ class ElevationMap:
         p_WR = None
         if robot_position_W is not None:
             p_WR = _as_point(robot_position_W, "robot_position_W")
+        self._check_extent(p_WS, "sensor_origin_W", self.params.sensor_range)
         if pts.shape[0] == 0:
             return 0
         p = self.params
@@ -491,6 +519,7 @@ class ElevationMap:
         longer be frontiers (rule 4, ERRATA 5). process() does this itself."""
         self._own()
         p = _as_point(position_W, "position_W")
+        self._check_extent(p, "position_W", self.params.visited_radius)
         i, j = self._disc_cells(p, self.params.visited_radius)
         if i.size == 0:
             return
@@ -581,6 +610,14 @@ class ElevationMap:
         T = self._tree.T
         ti0, tj0 = (i0 - pad) // T, (j0 - pad) // T
         ti1, tj1 = (i1 + pad - 1) // T + 1, (j1 + pad - 1) // T + 1
+        cells = (ti1 - ti0) * (tj1 - tj0) * T * T
+        if cells > MAX_DENSE_CELLS:
+            raise MapTooLargeError(
+                f"a dense map of [{b[0]:.6g}, {b[2]:.6g}] x [{b[1]:.6g}, {b[3]:.6g}] m needs "
+                f"{cells} cells, more than MAX_DENSE_CELLS = {MAX_DENSE_CELLS}; save() the map "
+                "(a tiled .hxmap file of the known tiles only) or take dense(xmin, ymin, xmax, "
+                "ymax) of a part"
+            )
         _, elev, var, cls = self._gather(
             ti0, tj0, ti1 - ti0, tj1 - tj0, ("elevation", "variance", "cell_class")
         )
@@ -607,7 +644,9 @@ class ElevationMap:
         return (lo[0] * step, lo[1] * step, hi[0] * step, hi[1] * step)
 
     def dense_all(self) -> DenseLayers:
-        """DenseLayers over every tile holding data (one unknown cell for an empty map)."""
+        """DenseLayers over every tile holding data (one unknown cell for an empty map); the
+        bounding box of the known tiles, so MapTooLargeError past MAX_DENSE_CELLS (two mapped
+        areas far apart)."""
         b = self.known_bounds()
         if b is None:
             res = self.params.resolution
@@ -640,12 +679,13 @@ class ElevationMap:
         save_map(self, path)
 
     @classmethod
-    def load(cls, path) -> "ElevationMap":
+    def load(cls, path, max_cells: int | None = MAX_FILE_CELLS) -> "ElevationMap":
         """Read a map written by save(); raises MapFileError (a ValueError) for a truncated,
-        corrupted, foreign or wrong-version file. Never unpickles."""
+        corrupted, foreign or wrong-version file, or one declaring more than max_cells cells
+        (None: no limit). Never unpickles."""
         from hexdrake.mapping.mapfile import load_map
 
-        return load_map(path)
+        return load_map(path, max_cells)
 
     def to_image(self, layers: DenseLayers | None = None, **overlays) -> np.ndarray:
         """RGB picture (Fig. 4 colours) of `layers` (default: the whole known map) with the

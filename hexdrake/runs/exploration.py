@@ -24,6 +24,7 @@ from hexdrake.evaluation.exploration import (
     truth_grid,
     untraversable_entries,
 )
+from hexdrake.mapping.elevation_map import MapTooLargeError
 from hexdrake.systems.stage_timing import stage_summary
 
 FALL_TILT_RAD = np.deg2rad(45.0)  # roll or pitch beyond this is a fall (as `hexdrake walk`)
@@ -112,7 +113,7 @@ class ExplorationRun:
         figures = {"sim_time_s": self.context.get_time(), "time_limit_s": limit}
         if 0 in snap.layers.shape:
             return figures | {"explored_area_m2": 0.0, "coverage": 0.0}
-        s = score_map(self.live_map().dense_all(), self.truth, self.reachable)
+        s = score_map(self.map_layers(), self.truth, self.reachable)
         return figures | {"explored_area_m2": s.explored_area_m2, "coverage": s.coverage}
 
     def live_map(self):
@@ -130,6 +131,17 @@ class ExplorationRun:
             mapper.clear_map(mapper.GetMyMutableContextFromRoot(self.context))
         else:
             mapper.reset()
+
+    def map_layers(self):
+        """The whole map as DenseLayers; a map too large for that (MapTooLargeError: data far
+        beyond the terrain) is cut to the terrain's extent, which is all the metrics score."""
+        m = self.live_map()
+        try:
+            return m.dense_all()
+        except MapTooLargeError:
+            x0, y0 = self.truth.origin
+            x1, y1 = self.truth.origin + np.array(self.truth.heights.shape) * self.truth.resolution
+            return m.dense(x0, y0, x1, y1)
 
     def _serve_buttons(self) -> bool:
         """Handles Meshcat button clicks; returns True while paused."""
@@ -157,7 +169,7 @@ class ExplorationRun:
         est = exp.est_logger.arrays()
         p_true = true[1]
         traversed = float(np.sum(np.linalg.norm(np.diff(p_true[:, :2], axis=0), axis=1)))
-        layers = self.live_map().dense_all()
+        layers = self.map_layers()
         scores = score_map(layers, self.truth, self.reachable)
         modules = {}
         for stage, systems in exp.stages.items():

@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from hexdrake.terrain.config import TerrainConfig
-from hexdrake.terrain.heightfield import Heightfield, Surface
+from hexdrake.terrain.heightfield import MAX_SAMPLES, Heightfield, Surface
 
 KINDS = ("flat", "blocks", "corridor", "chimney", "yard", "tunnel")
 
@@ -38,7 +38,7 @@ def make_terrain(config: TerrainConfig, base_dir: str = "") -> Heightfield:
     if not config.resolution > 0:
         raise ValueError(f"terrain.resolution must be positive (m), got {config.resolution}")
     shape = tuple(max(2, int(round(s / config.resolution))) for s in config.size)
-    if shape[0] * shape[1] > 25_000_000:
+    if shape[0] * shape[1] > MAX_SAMPLES:
         raise ValueError(
             f"terrain.size {config.size} at resolution {config.resolution} gives {shape} samples; "
             "use a coarser resolution"

@@ -11,6 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+# The largest heightfield, generated or loaded (25 M samples: 200 MB of float64 heights, e.g.
+# 125 x 125 m at 2.5 cm); a file is checked from its .npy header before anything is read.
+MAX_SAMPLES = 25_000_000
+
 
 class Surface(IntEnum):
     """Surface kind of a sample: chooses the texture and tells the truth what the ground is."""
@@ -97,6 +101,18 @@ class Heightfield:
         p = Path(path)
         if not p.is_file():
             raise ValueError(f"heightfield file not found: {p}")
+        shape, dtype = _npy_header(p)
+        if len(shape) != 2:
+            raise ValueError(
+                f"{p}: heights must be a 2-D (I, J) array, got {len(shape)}-D shape {shape}"
+            )
+        if not np.issubdtype(dtype, np.floating):
+            raise ValueError(f"{p}: heights must be float (metres), got dtype {dtype}")
+        if shape[0] * shape[1] > MAX_SAMPLES:
+            raise ValueError(
+                f"{p}: {shape[0]} x {shape[1]} heights exceed the {MAX_SAMPLES} samples a "
+                "heightfield may hold; resample it to a coarser resolution"
+            )
         try:
             h = np.load(p, allow_pickle=False)
         except ValueError as e:
@@ -170,3 +186,40 @@ class Heightfield:
             self.origin[0] + (np.arange(n_i) + 0.5) * self.resolution,
             self.origin[1] + (np.arange(n_j) + 0.5) * self.resolution,
         )
+
+
+def _npy_header(p: Path) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) declared by a .npy file's header, read without reading the data; a clear
+    ValueError naming the file for anything else (an .npz, text, pickled objects, a header that
+    promises more data than the file holds)."""
+    fmt = np.lib.format
+    try:
+        with open(p, "rb") as f:
+            version = fmt.read_magic(f)
+            if version == (1, 0):
+                shape, fortran, dtype = fmt.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, fortran, dtype = fmt.read_array_header_2_0(f)
+            else:
+                raise ValueError(f".npy format version {version} is not read here")
+            offset = f.tell()
+    except (ValueError, OSError, EOFError) as e:
+        raise ValueError(
+            f"{p}: not a plain .npy array ({e}); expected a 2-D float array of heights in m"
+        ) from None
+    if dtype.hasobject:
+        raise ValueError(
+            f"{p}: not a plain .npy array (it holds Python objects, dtype {dtype}); expected a "
+            "2-D float array of heights in m"
+        )
+    n = 1
+    for k in shape:
+        n *= int(k)
+    need = offset + n * dtype.itemsize
+    have = p.stat().st_size
+    if len(shape) == 2 and n <= MAX_SAMPLES and have < need:
+        raise ValueError(
+            f"{p}: truncated: its header declares {shape} {dtype} ({need} bytes), the file has "
+            f"{have} bytes"
+        )
+    return tuple(int(k) for k in shape), dtype
