@@ -32,7 +32,8 @@ def _mapper(rendered, **kw):
 def _update(mapper, ctx):
     state = mapper.AllocateContext().get_mutable_state()  # scratch state of the right shape
     mapper.CalcForcedUnrestrictedUpdate(ctx, state)
-    ctx.SetAbstractState(0, state.get_abstract_state(0).get_value())
+    for i in range(ctx.num_abstract_states()):
+        ctx.SetAbstractState(i, state.get_abstract_state(i).get_value())
     return mapper.GetOutputPort("map").Eval(ctx)
 
 
@@ -91,11 +92,11 @@ def test_estimated_pose_places_the_cloud(rendered):
     )
 
 
-def test_loop_closure_pulls_a_drifted_revisit_back_and_rebuilds_the_map():
+def test_loop_closure_pulls_a_drifted_revisit_back_and_refuses_the_map():
     """The same view seen at the start (odometry = truth) and after a 1.2 m walk out and back
-    whose odometry drifted by 8 cm / -5 cm: the mapper's loop closure must return the correction
-    that undoes the drift and rebuild the map, so the box stays where it stands (without loop
-    closure the drifted view adds a ghost edge beside it)."""
+    whose odometry drifted by 8 cm / -5 cm: the mapper's SLAM back end must return the
+    correction that undoes the drift and re-fuse the map, so the box stays where it stands
+    (without loop closure the drifted view adds a ghost edge beside it)."""
     from pydrake.systems.sensors import ImageDepth32F
 
     from hexdrake.localization.params import LoopClosureParams
@@ -116,10 +117,7 @@ def test_loop_closure_pulls_a_drifted_revisit_back_and_rebuilds_the_map():
             ctx.SetTime(t)
             mapper.GetInputPort("depth_image").FixValue(ctx, image)
             mapper.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([*xy, 0.25]))
-            state = mapper.AllocateContext().get_mutable_state()
-            mapper.CalcForcedUnrestrictedUpdate(ctx, state)
-            for i in range(2):
-                ctx.SetAbstractState(i, state.get_abstract_state(i).get_value())
+            _update(mapper, ctx)
 
         step(0.0, depth, [0.0, 0.0])
         out = np.linspace(0, -0.6, 7)[1:]
@@ -128,9 +126,12 @@ def test_loop_closure_pulls_a_drifted_revisit_back_and_rebuilds_the_map():
         step(3.0, depth, drift)  # the start again, seen with the drifted odometry
         return mapper, ctx
 
-    # a drift this large over 1.2 m is beyond the default gate (2 cm per sqrt(m)): widen it
-    mapper, ctx = run(LoopClosureParams(min_age=1.0, attempt_period_s=0.0, drift_xy=0.1))
-    assert mapper.loop_closure.accepted >= 1 and mapper.rebuilds >= 1
+    # a drift this large over 1.2 m is beyond the default gate (2 cm per sqrt(m)): widen it;
+    # submaps every 0.5 m so the start's is closed (an earlier submap) when the view returns
+    lc = LoopClosureParams(min_age=0.5, attempt_period_s=0.0, drift_xy=0.1, submap_distance=0.5)
+    mapper, ctx = run(lc)
+    stats = mapper.GetOutputPort("slam_stats").Eval(ctx)
+    assert stats["closures_accepted"] >= 1 and stats["refusions"] >= 1, stats
     C = mapper.GetOutputPort("pose_correction").Eval(ctx)
     corrected = C @ RigidTransform([*drift, 0.25])
     assert np.linalg.norm(corrected.translation()[:2]) < 0.015  # back on the truth
@@ -147,29 +148,62 @@ def test_loop_closure_pulls_a_drifted_revisit_back_and_rebuilds_the_map():
 def test_without_loop_closure_the_correction_is_identity(rendered):
     mapper, ctx = _mapper(rendered)
     _update(mapper, ctx)
-    assert mapper.loop_closure is None
+    assert mapper.slam_state(ctx).graph is None
+    assert mapper.GetOutputPort("slam_stats").Eval(ctx)["enabled"] is False
     C = mapper.GetOutputPort("pose_correction").Eval(ctx)
     assert np.allclose(C.GetAsMatrix4(), np.eye(4))
 
 
 def test_clearing_the_map_keeps_the_pose_correction():
-    """Meshcat's Clear map (reset) drops the map and the kept scans, not the correction reached:
-    the corrected pose must not jump back to the raw odometry."""
+    """Meshcat's Clear map drops the map and the back end, not the correction reached: the
+    corrected pose must not jump back to the raw odometry."""
     from hexdrake.localization.params import LoopClosureParams
 
     depth, info, X_WB, X_BC = render_boxes([(1.5, 0.2, 0.0, 0.3, 0.3, 0.2)])
     mapper = ElevationMapperSystem(MapParams(), info, X_BC, loop_closure=LoopClosureParams())
+    ctx = mapper.CreateDefaultContext()
+    mapper.GetInputPort("depth_image").FixValue(ctx, depth)
+    mapper.GetInputPort("pose_estimate").FixValue(ctx, X_WB)
+    mapper.GetInputPort("clear_request").FixValue(ctx, np.zeros(0))
+    _update(mapper, ctx)
+    st = mapper.slam_state(ctx)
     base = np.eye(4)
     base[:3, 3] = [0.05, -0.02, 0.0]
-    lc = mapper.loop_closure
-    lc.base = base  # an earlier reset's correction ...
-    lc.add_scan(0.0, X_WB.GetAsMatrix4(), np.zeros((0, 3)))
-    lc.graph.C[-1] = [0.03, 0.01, 0.02, 0.0]  # ... and this graph's own (as if closures made it)
-    C = lc.correction()
-    assert not np.allclose(C, lc.graph.transform(0) @ np.eye(4)) and not np.allclose(C, base)
-    mapper.reset()
-    assert mapper.loop_closure.scans == [] and len(mapper.map.dense_all().elevation) == 1
-    assert np.allclose(mapper.loop_closure.correction(), C)
-    X = mapper.loop_closure.add_scan(1.0, X_WB.GetAsMatrix4(), np.zeros((0, 3)))
-    assert np.allclose(X, C @ X_WB.GetAsMatrix4())
-    assert np.allclose(C, lc.graph.transform(0) @ base)  # graph after base, not before
+    st.base = base  # an earlier clear's correction ...
+    st.graph.X[-1][:3, 3] += [0.03, 0.01, 0.0]  # ... and this graph's own (as closures make)
+    C = st.correction()
+    assert not np.allclose(C, base) and not np.allclose(C, np.eye(4))
+    mapper.clear_map(ctx)
+    st2 = mapper.slam_state(ctx)
+    assert st2.map.known_bounds() is None and not st2.submaps and st2.open is None
+    assert np.allclose(st2.correction(), C)
+    L = _update(mapper, ctx).layers
+    assert np.allclose(mapper.GetOutputPort("pose_correction").Eval(ctx).GetAsMatrix4(), C)
+    # the map is rebuilt at the corrected pose: the box moves with the correction
+    assert L.elevation[tuple(L.world_to_index(np.array([1.5, 0.2]) + C[:2, 3]))] == (
+        pytest.approx(0.2, abs=0.01)
+    )
+
+
+def test_two_contexts_of_one_mapper_are_independent(rendered):
+    """State in the Context: an update in one context leaves another (and the default) empty;
+    an update computed into a scratch state does not change the context it read."""
+    depth, info, X_WB, X_BC = rendered
+    mapper = ElevationMapperSystem(MapParams(resolution=0.05), info, X_BC)
+    a, b = mapper.CreateDefaultContext(), mapper.CreateDefaultContext()
+    for ctx in (a, b):
+        mapper.GetInputPort("depth_image").FixValue(ctx, depth)
+        mapper.GetInputPort("pose_estimate").FixValue(ctx, X_WB)
+        mapper.GetInputPort("clear_request").FixValue(ctx, np.zeros(0))
+    _update(mapper, a)
+    assert mapper.slam_state(a).map.known_bounds() is not None
+    assert mapper.slam_state(b).map.known_bounds() is None
+    scratch = mapper.AllocateContext().get_mutable_state()
+    mapper.CalcForcedUnrestrictedUpdate(b, scratch)
+    assert mapper.slam_state(b).map.known_bounds() is None  # b itself untouched
+    n_a = mapper.slam_state(a).map.tile_count
+    mapper.GetInputPort("pose_estimate").FixValue(a, RigidTransform([3.0, 0.0, 0.25]))
+    _update(mapper, a)  # a grows ...
+    assert mapper.slam_state(a).map.tile_count > n_a
+    assert mapper.CreateDefaultContext() is not None
+    assert mapper.slam_state(mapper.CreateDefaultContext()).map.known_bounds() is None

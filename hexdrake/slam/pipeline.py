@@ -70,6 +70,7 @@ class SlamState:
     last_attempt_t: float = -math.inf
     next_id: int = 0
     closed_on: set = field(default_factory=set)  # submaps the open one was registered on
+    closed_node: int = -1  # the last node a closure was accepted on (one per node)
     jobs: list = field(default_factory=list)  # RefuseJob queue
     windows: list = field(default_factory=list)  # (2,) centres still to process after a swap
     counts: dict = field(default_factory=dict)  # attempts, accepted, rejected:*, skipped:* ...
@@ -89,6 +90,7 @@ class SlamState:
             last_attempt_t=self.last_attempt_t,
             next_id=self.next_id,
             closed_on=set(self.closed_on),
+            closed_node=self.closed_node,
             jobs=[copy.deepcopy(j, memo) for j in self.jobs],
             windows=list(self.windows),
             counts=dict(self.counts),
@@ -105,9 +107,12 @@ class SlamState:
         the elevation map itself is not counted (ElevationMap.memory_bytes)."""
         n = sum(sm.nbytes() for sm in self.submaps.values())
         n += 0 if self.open is None else self.open.nbytes()
-        n += 0 if self.graph is None else self.graph.memory_bytes()
+        n += self.graph_bytes()
         n += sum(j.staging.memory_bytes() for j in self.jobs)
         return int(n)
+
+    def graph_bytes(self) -> int:
+        return 0 if self.graph is None else int(self.graph.memory_bytes())
 
     def count(self, key: str, k: int = 1) -> None:
         self.counts[key] = self.counts.get(key, 0) + k
@@ -217,7 +222,9 @@ class MappingPipeline:
         st.open.add_scan(t, st.s, X, self.X_BC, p_C[keep], sigma)
         if len(p_C):
             st.map.insert_from_camera(p_C, X_WC, X_corr[:3, 3])
-        if t - st.last_attempt_t >= p.attempt_period_s and keep.sum() >= p.min_pairs:
+        # one closure per node: more add factors (memory) but hardly any information
+        due = t - st.last_attempt_t >= p.attempt_period_s and node != st.closed_node
+        if due and keep.sum() >= p.min_pairs:
             st.last_attempt_t = t
             if self._try_close(st, X, X_corr, p_C[keep], node):
                 X_corr = g.transform(node) @ X
@@ -321,6 +328,7 @@ class MappingPipeline:
         g.add_closure(node, o, X, Bi @ z, cov)
         g.solve()
         st.count("accepted")
+        st.closed_node = node
         st.closed_on.add(old.id)
         self._queue_moved(st)
         return True
@@ -448,6 +456,7 @@ class MappingPipeline:
             "refusions": c.get("refusions", 0),
             "refusions_pending": len(st.jobs),
             "kept_megabytes": round(st.kept_bytes() / 1e6, 3),
+            "graph_megabytes": round(st.graph_bytes() / 1e6, 3),
             "map_megabytes": round(st.map.memory_bytes() / 1e6, 3),
             "max_update_ms": round(float(ms.max()), 2) if ms.size else 0.0,
             "mean_update_ms": round(float(ms.mean()), 2) if ms.size else 0.0,

@@ -237,7 +237,7 @@ _MEMBERS = {  # name -> (dtype kind, trailing shape or None for scalars/strings)
     "variance": ("f", ()),
     "path_A": ("f", (3,)),
     "views_A": ("f", (4,)),
-    "X_WA": ("f", (4, 4)),
+    "X_WA": ("f", None),  # exactly (4, 4)
 }
 MAX_MEMBER_BYTES = 256 * 1024 * 1024  # a submap is a few hundred kB; refuse absurd members
 
@@ -326,10 +326,12 @@ def load_submap(path_or_bytes) -> Submap:
         )
     for member, (kind, tail) in _MEMBERS.items():
         a = arrays[member]
-        if a.dtype.kind != kind or a.shape[1:] != tail or (member != "X_WA" and a.ndim < 1):
+        shape_ok = a.shape == (4, 4) if tail is None else (a.ndim >= 1 and a.shape[1:] == tail)
+        if a.dtype.kind != kind or not shape_ok:
+            want = "(4, 4)" if tail is None else "(N" + "".join(f", {d}" for d in tail) + ")"
             raise SubmapFileError(
                 f"{name}: member {member!r} has dtype {a.dtype} shape {a.shape}, expected "
-                f"float (N, {', '.join(map(str, tail))})"
+                f"float {want}"
             )
         if not np.all(np.isfinite(a)):
             raise SubmapFileError(f"{name}: member {member!r} holds NaN or inf")

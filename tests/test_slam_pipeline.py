@@ -1,0 +1,181 @@
+"""The mapping pipeline with its SLAM back end (hexdrake.slam.pipeline) on a hand-built room seen
+by a simulated depth camera: drift taken out by closures, re-fusion spread over updates and
+swapped in whole, bad scans skipped with a reason, copies independent, memory flat on laps."""
+
+import copy
+
+import numpy as np
+import pytest
+from test_slam_registration import room
+
+from hexdrake.localization.params import LoopClosureParams
+from hexdrake.mapping import MapParams
+from hexdrake.slam.pipeline import MappingPipeline
+
+pytestmark = pytest.mark.timeout(180)
+
+# camera: optical axis along body +x, pitched 30 deg down, 0.35 m up
+X_BC = np.eye(4)
+X_BC[:3, :3] = [[0, -0.5, 0.866], [-1, 0, 0], [0, -0.866, -0.5]]
+X_BC[:3, 3] = [0.08, 0, 0.1]
+SCENE = room()
+
+
+def _pose(x, y, yaw, z=0.25):
+    c, s = np.cos(yaw), np.sin(yaw)
+    X = np.eye(4)
+    X[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    X[:3, 3] = [x, y, z]
+    return X
+
+
+def _scan(X_WB):
+    X_WC = X_WB @ X_BC
+    p_C = (SCENE - X_WC[:3, 3]) @ X_WC[:3, :3]
+    z = p_C[:, 2]
+    vis = (z > 0.2) & (z < 3.0) & (np.abs(p_C[:, 0]) < 0.8 * z) & (np.abs(p_C[:, 1]) < 0.6 * z)
+    return p_C[vis]
+
+
+def _out_and_back():
+    """Out along y and back looking the same way (+x); the odometry drifts 5 cm in x per m."""
+    ys = np.r_[np.arange(0.4, 2.2, 0.1), np.arange(2.2, 0.35, -0.1)]
+    truth = [_pose(0.4, y, 0.0) for y in ys]
+    path = np.r_[0, np.cumsum(np.abs(np.diff(ys)))]
+    odom = []
+    for X, s in zip(truth, path, strict=True):
+        o = X.copy()
+        o[0, 3] += 0.05 * s
+        odom.append(o)
+    return truth, odom, path
+
+
+def _run(pipe, st, odom, t0=0.0):
+    for k, X in enumerate(odom):
+        pipe.update(st, t0 + float(k), X, _scan(X))
+
+
+def test_closures_take_the_drift_out_of_a_return():
+    truth, odom, path = _out_and_back()
+    # the drift is 5 cm per metre, systematic: widen the gate's drift rate to match
+    lc = LoopClosureParams(min_age=2.0, attempt_period_s=0.0, submap_distance=1.0, drift_xy=0.06)
+    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
+    st = pipe.initial_state()
+    err = []
+    for k, (X, T) in enumerate(zip(odom, truth, strict=True)):
+        # the camera sees what the true pose sees; the pipeline is told the odometry
+        pipe.update(st, float(k), X, _scan(T))
+        err.append(np.linalg.norm((st.correction() @ X)[:2, 3] - T[:2, 3]))
+    stats = pipe.stats(st)
+    assert stats["closures_accepted"] >= 1 and stats["refusions"] >= 1, stats
+    drift = 0.05 * path
+    # a closed submap counts as an earlier visit once its last scan is min_age behind: the
+    # first one (path 0-0.9 m) from 2.9 m on
+    back = path > 2.95
+    assert drift[-1] > 0.15 and err[-1] < 0.5 * drift[-1]
+    assert np.mean(np.array(err)[back]) < 0.5 * drift[back].mean()
+    assert np.allclose(np.array(err)[path < 2.85], drift[path < 2.85])  # nothing before
+    # the box at (1.0-1.4, 1.8-2.1), 25 cm high, is where it stands in the re-fused map
+    L = st.map.dense(0.0, 0.0, 3.0, 3.0)
+    assert L.elevation[tuple(L.world_to_index([1.2, 1.95]))] == pytest.approx(0.25, abs=0.02)
+
+
+def test_refusion_is_spread_over_updates_and_swapped_in_whole():
+    truth, odom, _ = _out_and_back()
+    lc = LoopClosureParams(min_age=2.0, attempt_period_s=0.0, submap_distance=1.0, drift_xy=0.06,
+                           refuse_points_per_update=1)  # fmt: skip
+    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
+    st = pipe.initial_state()
+    pending = []
+    for k, (X, T) in enumerate(zip(odom, truth, strict=True)):
+        before = None if not st.jobs else st.jobs[0].next
+        pipe.update(st, float(k), X, _scan(T))
+        pending.append(len(st.jobs))
+        if before is not None and st.jobs:
+            assert st.jobs[0].next <= before + 1  # one submap per update at this budget
+    assert max(pending) >= 1
+    assert pipe.stats(st)["refusions"] >= 1
+
+
+def test_bad_scans_are_skipped_with_a_reason_and_change_nothing():
+    lc = LoopClosureParams(attempt_period_s=0.0)
+    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
+    st = pipe.initial_state()
+    X = _pose(0.4, 0.4, 0.0)
+    pipe.update(st, 0.0, X, _scan(X))
+    ref = copy.deepcopy(st)
+    bad = np.full((4, 4), np.nan)
+    pipe.update(st, 0.2, bad, _scan(X))
+    assert st.counts["skipped:pose_not_finite"] == 1
+    assert st.s == ref.s and len(st.graph) == len(ref.graph) and st.open.scans == ref.open.scans
+    assert np.array_equal(
+        st.map.dense_all().elevation, ref.map.dense_all().elevation, equal_nan=True
+    )
+    cloud = _scan(X).copy()
+    cloud[::7] = np.nan
+    cloud[1::7, 2] = np.inf
+    pipe.update(st, 0.4, X, cloud)
+    assert st.counts["skipped:non_finite_points"] == len(cloud[::7]) + len(cloud[1::7])
+    pipe.update(st, 0.6, X, np.zeros((0, 3)))
+    assert st.counts["skipped:empty_scan"] == 1
+    assert np.all(np.isfinite(st.correction()))
+    stats = pipe.stats(st)
+    assert stats["skipped"] == {"pose_not_finite": 1, "non_finite_points": st.counts[
+        "skipped:non_finite_points"], "empty_scan": 1}  # fmt: skip
+
+
+def test_a_copy_of_the_state_is_independent():
+    """The Drake Context copies the state around each update: a copy that goes on must leave
+    the original exactly as it was (the map's storage is shared until one of them writes)."""
+    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, LoopClosureParams())
+    st = pipe.initial_state()
+    X = _pose(0.4, 0.4, 0.0)
+    pipe.update(st, 0.0, X, _scan(X))
+    before = st.map.dense(0.0, 0.0, 3.0, 3.0)
+    n_voxels = len(st.open)
+    twin = copy.deepcopy(st)
+    X2 = _pose(1.5, 1.5, 1.2)
+    pipe.update(twin, 1.0, X2, _scan(X2))
+    after = st.map.dense(0.0, 0.0, 3.0, 3.0)
+    for name in ("elevation", "variance", "cell_class"):
+        assert np.array_equal(getattr(before, name), getattr(after, name), equal_nan=True)
+    assert len(st.open) == n_voxels and len(twin.open) > n_voxels
+    assert twin.map.tile_count >= st.map.tile_count
+    # and the original can go on by itself too
+    pipe.update(st, 1.0, X2, _scan(X2))
+    assert np.array_equal(
+        st.map.dense(0.0, 0.0, 3.0, 3.0).elevation,
+        twin.map.dense(0.0, 0.0, 3.0, 3.0).elevation,
+        equal_nan=True,
+    )
+
+
+def test_memory_stays_flat_over_laps_of_a_known_loop():
+    """Eight laps of a 6 m loop in the room: revisits merge into the submaps of the same places,
+    so their number stops growing after the first lap and their memory once they cover the
+    room; the pose graph adds a node per 0.5 m and at most one closure per node."""
+    lc = LoopClosureParams(submap_distance=1.5, attempt_period_s=0.0)
+    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
+    st = pipe.initial_state()
+    corners = np.array([[0.7, 0.7], [2.2, 0.7], [2.2, 2.2], [0.7, 2.2]])
+    poses = []
+    for _lap in range(8):
+        for c in range(4):
+            a, b = corners[c], corners[(c + 1) % 4]
+            yaw = np.arctan2(*(b - a)[::-1])
+            for f in np.arange(0.0, 1.0, 0.1):
+                poses.append(_pose(*(a + f * (b - a)), yaw))
+    per_lap = len(poses) // 8
+    count, sub, graph = [], [], []
+    for k, X in enumerate(poses):
+        pipe.update(st, 0.5 * k, X, _scan(X))
+        if (k + 1) % per_lap == 0:
+            count.append(len(st.submaps))
+            sub.append(sum(sm.nbytes() for sm in st.submaps.values()))
+            graph.append(st.graph_bytes())
+    stats = pipe.stats(st)
+    assert stats["submaps_merged"] >= 10, stats
+    assert count[-1] == count[-4] <= 2 * count[0], count  # flat once the room is known
+    assert sub[-1] <= 1.1 * sub[-3], sub
+    assert len(st.graph.closures) <= len(st.graph)  # one closure per node at most
+    assert (graph[-1] - graph[1]) / 6 < 12_000, graph  # bytes per 6 m lap

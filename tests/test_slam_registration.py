@@ -1,0 +1,136 @@
+"""Registration of the SLAM back end (hexdrake.slam.registration) on hand-built scenes with known
+answers: ours and small_gicp's."""
+
+import numpy as np
+import pytest
+
+from hexdrake.localization.params import LoopClosureParams
+from hexdrake.slam.registration import (
+    apply_delta,
+    icp_small_gicp,
+    icp_yaw_xyz,
+    register,
+    voxel_downsample,
+)
+
+RNG = np.random.default_rng(3)
+
+
+def _plane(origin, u, v, nu, nv, step=0.02):
+    a = np.arange(nu) * step
+    b = np.arange(nv) * step
+    A, B = np.meshgrid(a, b, indexing="ij")
+    return np.asarray(origin) + A.reshape(-1, 1) * np.asarray(u) + B.reshape(-1, 1) * np.asarray(v)
+
+
+def _box(x, y, sx, sy, h, step=0.02):
+    """The four sides and the top of a box standing on z = 0 (surface samples)."""
+    ex, ey, ez = np.eye(3)
+    nx, ny, nz = int(sx / step), int(sy / step), int(h / step)
+    return np.vstack([
+        _plane([x, y, 0], ex, ez, nx, nz), _plane([x, y + sy, 0], ex, ez, nx, nz),
+        _plane([x, y, 0], ey, ez, ny, nz), _plane([x + sx, y, 0], ey, ez, ny, nz),
+        _plane([x, y, h], ex, ey, nx, ny),
+    ])  # fmt: skip
+
+
+def room():
+    """A 3 x 3 m floor, two perpendicular walls and two boxes: every direction is pinned."""
+    ex, ey, ez = np.eye(3)
+    return np.vstack([
+        _plane([0, 0, 0], ex, ey, 150, 150, 0.02),
+        _plane([0, 3, 0], ex, ez, 150, 25), _plane([3, 0, 0], ey, ez, 150, 25),
+        _box(1.0, 1.8, 0.4, 0.3, 0.25), _box(2.2, 0.8, 0.3, 0.5, 0.15),
+    ])  # fmt: skip
+
+
+def corridor():
+    """Floor and two parallel walls along x, nothing across: x is unobservable."""
+    ex, ey, ez = np.eye(3)
+    return np.vstack([
+        _plane([0, 0, 0], ex, ey, 200, 50, 0.02),
+        _plane([0, 0, 0], ex, ez, 200, 25), _plane([0, 1.0, 0], ex, ez, 200, 25),
+    ])  # fmt: skip
+
+
+def test_voxel_downsample_keeps_the_highest_real_point_per_voxel():
+    pts = np.array([[0.01, 0.01, 0.00], [0.02, 0.02, 0.03], [0.04, 0.01, 0.01], [np.nan, 0, 0]])
+    out = voxel_downsample(pts, 0.025)
+    # voxels: [0, 0.025)^3 holds the first point only (z = 0.03 is in the next voxel up)
+    assert len(out) == 3 and np.all(np.isfinite(out))
+    assert {tuple(p) for p in out} == {tuple(p) for p in pts[:3]}
+    col = np.array([[0.01, 0.01, 0.001], [0.012, 0.013, 0.02], [0.02, 0.02, 0.01]])
+    assert np.allclose(voxel_downsample(col, 0.025), [[0.012, 0.013, 0.02]])
+    with pytest.raises(ValueError, match="voxel"):
+        voxel_downsample(pts, 0.0)
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        voxel_downsample(np.zeros((4, 2)), 0.1)
+    assert voxel_downsample(np.zeros((0, 3)), 0.1).shape == (0, 3)
+
+
+@pytest.mark.parametrize("delta", [[0.03, 0.12, -0.08, 0.02], [-0.02, -0.05, 0.15, -0.01]])
+def test_icp_recovers_a_known_shift_in_a_room(delta):
+    target = room()
+    pivot = np.array([1.5, 1.5])
+    # the source is the scene displaced by the inverse: ICP must find `delta`
+    src = target[RNG.choice(len(target), 4000, replace=False)]
+    inv = _inverse(np.asarray(delta), pivot)
+    src = apply_delta(src, inv, pivot) + RNG.normal(0, 0.002, (len(src), 3))
+    res = icp_yaw_xyz(src, target, pivot, LoopClosureParams())
+    assert res.ok, res.reason
+    assert np.allclose(res.delta, delta, atol=[0.002, 0.005, 0.005, 0.003])
+    assert np.all(res.support >= LoopClosureParams().min_support) and np.all(res.basin)
+    assert res.rms < 0.005
+
+
+def _inverse(delta, pivot):
+    """delta^-1 about the same pivot: R^T (p - c - t) + c."""
+    c, s = np.cos(delta[0]), np.sin(delta[0])
+    R = np.array([[c, s], [-s, c]])  # R^T
+    t = -(R @ delta[1:3])
+    return np.r_[-delta[0], t, -delta[3]]
+
+
+def test_icp_leaves_a_corridors_axis_unconstrained():
+    target = corridor()
+    pivot = np.array([2.0, 0.5])
+    src = target[RNG.choice(len(target), 4000, replace=False)]
+    src = apply_delta(src, [0.0, 0.0, 0.04, 0.01], pivot)  # a sideways and a vertical offset
+    p = LoopClosureParams()
+    res = icp_yaw_xyz(src, target, pivot, p)
+    assert res.ok, res.reason
+    informed = (res.support >= p.min_support) & np.r_[res.basin, True]
+    along = np.argmax(np.abs(res.axes[1, 1:3])) + 1  # the principal axis closest to x
+    assert not informed[along]  # no face across the corridor: x says nothing
+    across = 3 - along
+    assert informed[across] and informed[3]
+    assert res.axes[:, across] @ res.delta == pytest.approx(
+        res.axes[:, across] @ np.array([0, 0, -0.04, -0.01]), abs=0.005
+    )
+    assert res.delta[3] == pytest.approx(-0.01, abs=0.003)
+
+
+def test_icp_refuses_too_few_points_and_unrelated_clouds():
+    p = LoopClosureParams()
+    res = icp_yaw_xyz(room()[:50], room(), [1, 1], p)
+    assert not res.ok and "too few" in res.reason
+    far = room() + [10.0, 0.0, 0.0]  # nothing within the correspondence distance
+    res = icp_yaw_xyz(room()[::10], far, [1, 1], p)
+    assert not res.ok
+
+
+@pytest.mark.parametrize("delta", [[0.03, 0.12, -0.08, 0.02], [-0.02, -0.05, 0.15, -0.01]])
+def test_small_gicp_recovers_the_same_shift_in_a_room(delta):
+    target = room()
+    pivot = np.array([1.5, 1.5])
+    src = target[RNG.choice(len(target), 4000, replace=False)]
+    src = apply_delta(src, _inverse(np.asarray(delta), pivot), pivot)
+    src = src + RNG.normal(0, 0.002, (len(src), 3))
+    res = icp_small_gicp(src, target, pivot, LoopClosureParams())
+    assert res.ok, res.reason
+    assert np.allclose(res.delta, delta, atol=[0.002, 0.005, 0.005, 0.003])
+    assert np.all(res.support >= LoopClosureParams().min_support) and res.rms < 0.005
+    same = register(src, target, pivot, LoopClosureParams(registration="small_gicp"))
+    assert np.allclose(same.delta, res.delta)
+    with pytest.raises(ValueError, match="ours or small_gicp"):
+        register(src, target, pivot, LoopClosureParams(registration="ndt"))

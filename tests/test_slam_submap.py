@@ -1,0 +1,155 @@
+"""Submaps (hexdrake.slam.submap): inverse-variance voxel means, anchor frames, merging, bounded
+visit marks, and files that round-trip and refuse what is not a submap."""
+
+import io
+import zipfile
+
+import numpy as np
+import pytest
+
+from hexdrake.slam.submap import (
+    FILE_VERSION,
+    Submap,
+    SubmapFileError,
+    load_submap,
+    save_submap,
+    submap_bytes,
+    voxel_keys,
+)
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def _pose(x, y, yaw=0.0, z=0.0):
+    c, s = np.cos(yaw), np.sin(yaw)
+    X = np.eye(4)
+    X[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    X[:3, 3] = [x, y, z]
+    return X
+
+
+def test_a_voxel_keeps_the_inverse_variance_mean_of_its_points():
+    sm = Submap(0, 0, np.eye(4), 0.1)
+    pts = np.array([[0.01, 0.01, 0.02], [0.03, 0.05, 0.06], [0.25, 0.0, 0.0]])
+    sigma = np.array([0.01, 0.02, 0.01])
+    sm.add_scan(0.0, 0.0, np.eye(4), np.eye(4), pts, sigma)
+    w = 1 / sigma[:2] ** 2
+    mean = (pts[:2] * w[:, None]).sum(axis=0) / w.sum()
+    k = np.argmin(np.linalg.norm(sm.points_A - mean, axis=1))
+    assert len(sm) == 2 and np.allclose(sm.points_A[k], mean)
+    assert sm.variance[k] == pytest.approx(1 / w.sum())
+    # a second scan of the same voxel from elsewhere, in the anchor frame
+    X_WB = _pose(1.0, 0.0)
+    sm.add_scan(1.0, 1.0, X_WB, np.eye(4), pts[:1] - [1.0, 0.0, 0.0], sigma[:1])
+    w2 = np.r_[w, 1 / sigma[0] ** 2]
+    p2 = np.vstack([pts[:2], pts[:1]])
+    assert np.allclose(sm.points_A[k], (p2 * w2[:, None]).sum(axis=0) / w2.sum())
+    assert sm.scans == 2 and sm.s1 == 1.0 and len(sm.path_A) == 2
+
+
+def test_anchor_frame_and_placement():
+    """Points seen from a turned anchor are stored in its frame and come back in the world."""
+    A = _pose(2.0, 1.0, np.pi / 2)
+    sm = Submap(0, 0, A, 0.05)
+    p_W = np.array([[2.5, 1.0, 0.1], [2.0, 2.0, 0.3]])
+    p_C = p_W - A[:3, 3]  # camera frame = world axes at the anchor's position
+    X_BC = np.linalg.inv(A) @ _pose(*A[:3, 3])  # camera axes aligned with the world
+    sm.add_scan(0.0, 0.0, A, X_BC, p_C, np.full(2, 0.01))
+    assert np.allclose(np.sort(sm.points_W(A), axis=0), np.sort(p_W, axis=0), atol=1e-9)
+    moved = _pose(0.1, 0.0) @ A  # a corrected anchor: every point moves with it
+    assert np.allclose(np.sort(sm.points_W(moved), axis=0), np.sort(p_W + [0.1, 0, 0], axis=0))
+
+
+def test_closed_submaps_are_frozen_and_shared_by_copy():
+    sm = Submap(3, 1, np.eye(4), 0.05)
+    sm.add_scan(0.0, 0.0, np.eye(4), np.eye(4), np.random.default_rng(0).random((50, 3)),
+                np.full(50, 0.01))  # fmt: skip
+    op = sm.copy()
+    assert op is not sm and op.points_A is not sm.points_A
+    sm.close()
+    assert sm.copy() is sm and not sm.points_A.flags.writeable
+    with pytest.raises(ValueError, match="closed"):
+        sm.add_scan(1.0, 1.0, np.eye(4), np.eye(4), np.zeros((1, 3)), np.ones(1))
+
+
+def test_merging_a_revisit_adds_no_voxels_for_the_same_place():
+    rng = np.random.default_rng(1)
+    floor = np.c_[rng.uniform(0, 2, (4000, 2)), np.zeros(4000)]
+    a = Submap(0, 0, np.eye(4), 0.1)
+    a.add_scan(0.0, 0.0, np.eye(4), np.eye(4), floor, np.full(len(floor), 0.01))
+    a.close()
+    B = _pose(0.5, 0.0)  # the same floor seen again from a submap anchored 0.5 m further
+    b = Submap(1, 5, B, 0.1)
+    b.add_scan(9.0, 9.0, B, np.eye(4), floor[:2000] - [0.5, 0, 0], np.full(2000, 0.01))
+    b.close()
+    T = np.linalg.solve(a.X_WA, B)
+    assert a.overlap(b, T) > 0.95
+    m = a.merge(b, T)
+    assert m.closed and m.id == 0 and m.node == 0 and m.scans == 2
+    assert len(m) == len(a)  # every voxel of b was one of a's
+    assert np.all(m.variance <= a.variance + 1e-12)
+    assert np.all(np.isclose(m.variance, a.variance) | (m.variance < a.variance))
+
+
+def test_visit_marks_and_views_stay_bounded_by_area():
+    sm = Submap(0, 0, np.eye(4), 0.05)
+    X_BC = np.eye(4)
+    for k in range(2000):  # walking back and forth over 1 m
+        x = 0.5 + 0.5 * np.sin(k / 50)
+        sm.add_scan(k * 0.2, k * 0.01, _pose(x, 0.0), X_BC, np.zeros((0, 3)), np.zeros(0))
+    assert len(sm.path_A) <= 12  # one per 0.1 m cell
+    assert len(sm.views_A) <= 6 * 8
+
+
+def test_files_round_trip_and_refuse_bad_ones(tmp_path):
+    rng = np.random.default_rng(2)
+    sm = Submap(4, 2, _pose(1.0, 2.0, 0.3), 0.04, s0=1.0)
+    sm.add_scan(0.5, 1.0, _pose(1.0, 2.0, 0.3), np.eye(4), rng.random((300, 3)), np.full(300, 0.01))
+    sm.close()
+    f = tmp_path / "s.npz"
+    save_submap(sm, f)
+    back = load_submap(f)
+    assert back.closed and back.id == 4 and back.node == 2 and back.voxel == 0.04
+    assert np.allclose(back.points_A, sm.points_A) and np.allclose(back.X_WA, sm.X_WA)
+    assert load_submap(submap_bytes(sm)).scans == 1
+    data = f.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(SubmapFileError, match="cut.npz"):
+        load_submap(tmp_path / "cut.npz")
+    # another version
+    buf = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(data)) as zin, zipfile.ZipFile(buf, "w") as zout:
+        for info in zin.infolist():
+            raw = zin.read(info)
+            if info.filename == "meta.npy":
+                meta = np.lib.format.read_array(io.BytesIO(raw)).tobytes().decode()
+                meta = meta.replace(f'"version": {FILE_VERSION}', '"version": 99')
+                out = io.BytesIO()
+                np.lib.format.write_array(out, np.frombuffer(meta.encode(), np.uint8))
+                raw = out.getvalue()
+            zout.writestr(info.filename, raw)
+    with pytest.raises(SubmapFileError, match="version 99"):
+        load_submap(buf.getvalue())
+    # an object array (a pickle) in a member: refused, never unpickled
+    buf = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(data)) as zin, zipfile.ZipFile(buf, "w") as zout:
+        for info in zin.infolist():
+            raw = zin.read(info)
+            if info.filename == "points_A.npy":
+                out = io.BytesIO()
+                np.lib.format.write_array(out, np.array([{"x": 1}], dtype=object),
+                                          allow_pickle=True)  # fmt: skip
+                raw = out.getvalue()
+            zout.writestr(info.filename, raw)
+    with pytest.raises(SubmapFileError):
+        load_submap(buf.getvalue())
+    with pytest.raises(SubmapFileError, match="not a"):
+        load_submap(b"PK\x05\x06" + b"\0" * 18)
+
+
+def test_voxel_keys_are_distinct_per_voxel_and_refuse_far_points():
+    p = np.array([[0.0, 0.0, 0.0], [0.09, 0.09, 0.09], [-0.01, 0.0, 0.0], [0.0, 0.0, 0.1]])
+    k = voxel_keys(p, 0.1)
+    assert k[0] == k[1] and len(set(k.tolist())) == 3
+    with pytest.raises(ValueError, match="anchor"):
+        voxel_keys(np.array([[1e6, 0.0, 0.0]]), 0.1)
