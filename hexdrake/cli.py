@@ -34,6 +34,10 @@ BENCHES: dict[str, tuple[str, str]] = {
     "planning": ("hexdrake.commands.bench_planning", "A* and goal selection vs scikit-image"),
     "explore": ("hexdrake.commands.bench_explore", "per-module time breakdown (thesis Table 4)"),
     "terrain": ("hexdrake.commands.bench_terrain", "terrain export, contact and render cost"),
+    "slam": (
+        "hexdrake.commands.bench_slam",
+        "SLAM back end over a synthetic hour; libraries vs ours",
+    ),
 }
 
 

@@ -57,57 +57,35 @@ def test_tiny_kinematic_exploration_completes():
     assert m["modules"]["mapping"]["rate_hz"] == pytest.approx(5.0, rel=0.05)
 
 
-def test_map_registration_in_the_loop():
-    """Opt-in scan-to-map drift correction: the stage sits between localization and the map
-    users, corrects from real scans, and the exploration still completes."""
+def test_slam_back_end_in_the_loop():
+    """The default for a drifting source: the mapper's SLAM back end builds submaps and closes
+    loops, the map users get the odometry corrected by its pose_correction, metrics.json
+    gets `slam`, and the exploration still completes."""
     s = load_scenario("tiny")
-    s.localization.map_registration.enabled = True
+    s.localization.loop_closure.min_age = 0.3  # tiny: the whole walk is 1.2 m
+    s.localization.loop_closure.submap_distance = 0.5
     exp = build_exploration_diagram(s, fidelity="kinematic", source="tracking")
-    assert exp.registration is not None
-    assert exp.registration in exp.stages["localization"]
-    run = ExplorationRun(exp)
-    m = run.run().metrics
-    assert m["status"] == "complete" and m["coverage"] >= 0.95
-    assert m["falls"] == 0 and m["untraversable_entries"] == 0
-    assert exp.registration.last_result is not None
-    ctx = exp.registration.GetMyContextFromRoot(run.context)
-    corr = exp.registration.GetOutputPort("correction").Eval(ctx)
-    assert np.all(np.isfinite(corr)) and corr[-1] > 0  # registered scans were applied
-    # the exported estimate is the corrected pose, pose_localization the source's own
-    X = exp.diagram.GetOutputPort("pose_estimate").Eval(run.context)
-    X_src = exp.diagram.GetOutputPort("pose_localization").Eval(run.context)
-    assert np.allclose(
-        X.translation(),
-        X_src.translation() + exp.registration.correction_offset(ctx, X_src),
-        atol=1e-9,
-    )
-    # off by default (the thesis maps with the tracking camera's pose)
-    assert (
-        build_exploration_diagram(load_scenario("tiny"), fidelity="kinematic").registration is None
-    )
-
-
-def test_loop_closure_in_the_loop():
-    """The default for a drifting source: the mapper keeps the scans and closes loops, the map
-    users get the odometry corrected by the mapper's pose_correction, and it still completes."""
-    s = load_scenario("tiny")
-    s.localization.loop_closure.min_age = 0.5  # tiny: the whole walk is 1.5 m
-    exp = build_exploration_diagram(s, fidelity="kinematic", source="tracking")
-    assert exp.correction is not None and exp.mapper.loop_closure is not None
+    assert exp.correction is not None
+    assert exp.diagram.HasOutputPort("slam_stats") and exp.diagram.HasOutputPort("elevation_map")
     run = ExplorationRun(exp)
     m = run.run().metrics
     # (the 0.95 coverage gate is the truth-pose test's; a few-mm closure here changes the path
     # enough that the last frontier cells of this 3 x 3 m world come out 0.94-0.97 covered)
     assert m["status"] == "complete" and m["coverage"] >= 0.9
-    lc = m["loop_closure"]
-    assert lc["scans_kept"] == len(exp.mapper.loop_closure.scans) > 100
-    assert lc["accepted"] >= 1 and lc["accepted"] + sum(lc["rejected"].values()) == lc["attempts"]
-    assert not np.allclose(exp.mapper.loop_closure.correction(), np.eye(4))
+    slam = m["slam"]
+    assert slam["submaps"] >= 2 and slam["closures_accepted"] >= 1
+    rejected = sum(slam["closures_rejected"].values())
+    assert slam["closures_accepted"] + rejected == slam["attempts"]
+    assert 0 < slam["kept_megabytes"] < 5 and 0 < slam["mean_update_ms"] <= slam["max_update_ms"]
+    st = exp.mapper.slam_state(exp.mapper.GetMyContextFromRoot(run.context))
+    C = st.correction()
+    assert not np.allclose(C, np.eye(4))
     X = exp.diagram.GetOutputPort("pose_estimate").Eval(run.context)
     X_src = exp.diagram.GetOutputPort("pose_localization").Eval(run.context)
-    C = exp.mapper.loop_closure.correction()
     assert np.allclose(X.GetAsMatrix4(), C @ X_src.GetAsMatrix4(), atol=1e-9)
-    # truth needs none; the opt-in registration replaces it
+    # the run's map is the diagram's `elevation_map` port, the mapper's own state
+    assert exp.diagram.GetOutputPort("elevation_map").Eval(run.context) is st.map
+    # truth needs none
     assert build_exploration_diagram(s, fidelity="kinematic", source="truth").correction is None
     # a user's own mapper class keeps the plain constructor and ports
     from pydrake.systems.framework import LeafSystem
@@ -126,9 +104,13 @@ def test_loop_closure_in_the_loop():
 
     exp = build_exploration_diagram(s, fidelity="kinematic", mapper_system=PlainMapper)
     assert exp.correction is None
-    s.localization.map_registration.enabled = True
-    exp = build_exploration_diagram(s, fidelity="kinematic", source="tracking")
-    assert exp.correction is None and exp.registration is not None
+
+
+def test_removed_map_registration_key_says_what_replaced_it():
+    from hexdrake.scenarios import ScenarioError, load_scenario_text
+
+    with pytest.raises(ScenarioError, match="localization.map_registration.*loop_closure"):
+        load_scenario_text("localization:\n  map_registration:\n    enabled: true\n")
 
 
 def test_dynamic_fidelity_runs_the_whole_diagram():

@@ -13,6 +13,7 @@ Two solvers with one interface, measured side by side by `hexdrake bench slam`:
 Both give each node's world-frame correction C_i (4x4): the node's corrected pose is C_i X_odom.
 """
 
+import gtsam
 import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import spsolve
@@ -258,8 +259,6 @@ class GtsamPoseGraph:
 
     # -- solving ------------------------------------------------------------------------------
     def _odometry_noise(self, i: int):
-        import gtsam
-
         p = self.params
         ds = max(self.s[i + 1] - self.s[i], 1e-3)
         sig = np.sqrt(ds) * np.array(
@@ -270,8 +269,6 @@ class GtsamPoseGraph:
     def _factors(self, n0: int, n1: int, c0: int, c1: int):
         """The factors of nodes [n0, n1) (with their edges to the previous node) and closures
         [c0, c1), and the initial values of those nodes."""
-        import gtsam
-
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         key = lambda i: gtsam.symbol("x", i)  # noqa: E731
@@ -300,8 +297,6 @@ class GtsamPoseGraph:
         """Adds the factors not yet in the iSAM2 cache and updates the estimate. The cache is
         used only if it was built from a prefix of exactly these factors (a copy of this state
         in another Context that went its own way, or a fresh context, rebuilds it)."""
-        import gtsam
-
         n = len(self.s)
         if n == 0:
             return
@@ -329,8 +324,6 @@ class GtsamPoseGraph:
 
 def _logmap(T: np.ndarray) -> np.ndarray:
     """GTSAM's Pose3 Logmap (rotation first, then translation) of a 4x4 transform."""
-    import gtsam
-
     return np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(T)))
 
 
