@@ -5,8 +5,12 @@ held while lost), `vo_fused` (visual odometry + IMU [+ GNSS] through
 hexdrake.localization.fusion.PoseFusion, updated at the IMU rate). Outputs `pose_estimate`
 (RigidTransform), `pose_covariance` (6x6 over [p, rotation] row-major, 36-vector),
 `localization_ok`, and `estimate_time` (the time the estimate refers to, its last update).
-Only the inputs the source needs have to be connected.
+Only the inputs the source needs have to be connected. The fusion filter is the Context's
+abstract state (two contexts of one diagram are independent; Simulator.Initialize on a fresh
+context starts from the start pose).
 """
+
+import copy
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -40,18 +44,19 @@ class LocalizationSystem(LeafSystem):
                         ("linear_acceleration", 3), ("gnss_position", 3), ("gnss_valid", 1),
                         ("gnss_stamp", 1), ("velocity_command", 2)):  # fmt: skip
             self._in[name] = self.DeclareVectorInputPort(name, n)
-        self.fusion: PoseFusion | None = None
         deps = {self.all_input_ports_ticket()}
         if self.source == "vo_fused":
             p0, q0 = pose_to_pq(X_WB0)
             # [p (3), q (4), cov (36), ok, last vo stamp, last gnss stamp, time of the estimate]
             x0 = np.r_[p0, q0, np.zeros(36), 1.0, -1.0, -1.0, 0.0]
             self._state = self.DeclareDiscreteState(BasicVector(x0))
+            self._filter = self.DeclareAbstractState(
+                AbstractValue.Make(_Filter(self._new_fusion()))
+            )
             rate = sensors.imu.rate_hz
             # just after the sensors' updates at the same instants, so it sees their new samples
-            self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate, UPDATE_OFFSET, self._update)
+            self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / rate, UPDATE_OFFSET, self._update)
             deps = {self.discrete_state_ticket(self._state)}
-            self.reset()
         self.DeclareAbstractOutputPort(
             "pose_estimate", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
             prerequisites_of_calc=deps,
@@ -66,18 +71,19 @@ class LocalizationSystem(LeafSystem):
             "estimate_time", 1, self._calc_time, prerequisites_of_calc=deps | {self.time_ticket()}
         )
 
-    def reset(self) -> None:
-        """A fresh fusion filter at the start pose (call before reusing in a new simulation)."""
-        if self.source == "vo_fused":
-            p0, q0 = pose_to_pq(self._X_WB0)
-            f = self.config.fusion
-            self.fusion = PoseFusion(f, self.sensors.imu, self.config.vo, p0, q0)
+    def _new_fusion(self) -> PoseFusion:
+        p0, q0 = pose_to_pq(self._X_WB0)
+        return PoseFusion(self.config.fusion, self.sensors.imu, self.config.vo, p0, q0)
+
+    def fusion(self, context) -> PoseFusion:
+        """The fused source's filter in this system's context (read it, never write it)."""
+        return context.get_abstract_state(self._filter).get_value().fusion
 
     # -- fused source --------------------------------------------------------------------------
-    def _update(self, context, discrete_state):
+    def _update(self, context, state):
         x = context.get_discrete_state(self._state).get_value().copy()
         t = context.get_time()
-        fz = self.fusion
+        fz = state.get_mutable_abstract_state(self._filter).get_mutable_value().fusion
         cmd = self._in["velocity_command"]
         if cmd.HasValue(context):
             fz.set_command(cmd.Eval(context))
@@ -100,7 +106,7 @@ class LocalizationSystem(LeafSystem):
                                    self.sensors.gnss.noise_sigma)  # fmt: skip
         p, q, cov = fz.estimate(t)
         x[0:3], x[3:7], x[7:43], x[43], x[46] = p, q, cov.ravel(), float(fz.ok()), t
-        discrete_state.get_mutable_vector(self._state).set_value(x)
+        state.get_mutable_discrete_state(self._state).set_value(x)
 
     # -- outputs -------------------------------------------------------------------------------
     def _calc_pose(self, context, output):
@@ -134,3 +140,18 @@ class LocalizationSystem(LeafSystem):
         else:
             ok = 1.0
         output.SetAtIndex(0, ok)
+
+
+class _Filter:
+    """The fusion filter as the Context holds it: its deep copy (two around every update)
+    shares the parameter sets, which never change."""
+
+    def __init__(self, fusion: PoseFusion):
+        self.fusion = fusion
+
+    def __deepcopy__(self, memo):
+        f = self.fusion
+        for params in (f.prm, f.vo_prm, f.kf.prm, f.ekf.prm, getattr(f, "imu", None)):
+            if params is not None:
+                memo[id(params)] = params
+        return _Filter(copy.deepcopy(f, memo))
