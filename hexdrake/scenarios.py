@@ -235,7 +235,7 @@ def validate(s: Scenario, source: str) -> None:
             raise ScenarioError(f"{source}: 'terrain.heightfield' file not found: {hf}")
     if s.time_limit_s <= 0:
         raise ScenarioError(f"{source}: 'time_limit_s' must be positive, got {s.time_limit_s}")
-    from hexdrake.mapping.elevation_map import validate_params  # numba: only when checking
+    from hexdrake.mapping.params import validate_params
 
     try:
         validate_params(s.mapping)
@@ -263,9 +263,3 @@ def load_scenario(name_or_path: str) -> Scenario:
     return load_scenario_text(
         path.read_text(), source=str(path), base_dir=str(path.resolve().parent)
     )
-
-
-def resolve_path(s: Scenario, p: str) -> Path:
-    """A path from the scenario file, relative to the file's folder."""
-    q = Path(p)
-    return q if q.is_absolute() else Path(s.base_dir or ".") / q

@@ -7,7 +7,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from hexdrake.mapping.layers import CellClass, DenseLayers
 from hexdrake.planning import PlannerParams, plan_path
-from hexdrake.planning.astar import GridPlanner, enterable_codes, path_cost
+from hexdrake.planning.astar import GridPlanner, path_cost
+from hexdrake.planning.enterable import enterable_codes
 
 RES = 0.1
 T, U, G, F, N = (

@@ -17,7 +17,7 @@ from hexdrake.planning import (
     smooth_path,
     wrap_angle,
 )
-from hexdrake.planning.astar import enterable_codes
+from hexdrake.planning.enterable import enterable_codes
 from hexdrake.planning.follower import advance_index
 from hexdrake.planning.smoothing import polyline_cells, sliding_average
 

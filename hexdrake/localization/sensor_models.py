@@ -56,9 +56,6 @@ def imu_step(p: ImuParams, bias: np.ndarray, w_true, a_true, k: int):
 
 
 # -- GNSS ------------------------------------------------------------------------------------------
-GNSS_STATE = 4  # bias (3), remaining dropout [s]
-
-
 def gnss_initial_state(p: GnssParams) -> np.ndarray:
     return np.r_[sample_rng(p.seed, -1).normal(0, p.bias_sigma, 3), 0.0]
 

@@ -8,15 +8,14 @@ import math
 
 import numpy as np
 
-from hexdrake.mapping import fusion, traversability
+from hexdrake.mapping import fusion, mapfile, traversability
 from hexdrake.mapping.depth import transform_points
 from hexdrake.mapping.frontiers import cluster_frontiers, cluster_waypoints, frontier_mask
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.mapping.mapfile import MAX_FILE_CELLS
-from hexdrake.mapping.params import MapParams
+from hexdrake.mapping.params import MapParams, validate_params
 from hexdrake.mapping.quadtree import TileQuadtree
 
-MAX_TILE_CELLS = 64  # a tile of 64 x 64 cells is 40 kB; docs/mapping.md measured 4-32
 MAX_TILE_COORD = 2**31 - 1  # tile coordinates are stored as int32 (and so in map files)
 # Largest dense() rectangle: 2^24 cells (4096^2, 307 x 307 m at 7.5 cm) take about 0.7 GB with
 # the distance transform's work arrays. A sparse map's dense outputs stay proportional to
@@ -26,37 +25,6 @@ MAX_DENSE_CELLS = 2**24
 
 class MapTooLargeError(ValueError):
     """A dense view of the map would exceed MAX_DENSE_CELLS cells."""
-
-
-def validate_params(p: MapParams) -> None:
-    """Raise ValueError naming the first MapParams field out of its domain."""
-    positive = ("resolution", "window_size", "sensor_range", "max_step", "d", "c_radius")
-    for name in positive:
-        v = getattr(p, name)
-        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-            raise ValueError(f"MapParams.{name} must be a finite number > 0, got {v!r}")
-    non_negative = ("robot_radius", "d_obs", "visited_radius", "body_radius", "body_height")
-    non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
-    non_negative += ("conflict_gate",)
-    for name in non_negative:
-        v = getattr(p, name)
-        if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-            raise ValueError(f"MapParams.{name} must be a finite number >= 0, got {v!r}")
-    for name in ("c_min", "tile_cells"):
-        v = getattr(p, name)
-        if not (isinstance(v, int) and v >= 1):
-            raise ValueError(f"MapParams.{name} must be an integer >= 1, got {v!r}")
-    if p.tile_cells > MAX_TILE_CELLS:
-        raise ValueError(
-            f"MapParams.tile_cells must be at most {MAX_TILE_CELLS} (cells per tile side), "
-            f"got {p.tile_cells}"
-        )
-    margin = 2 * (math.ceil(p.robot_radius / p.resolution) + 2) * p.resolution
-    if p.window_size <= margin:
-        raise ValueError(
-            f"MapParams.window_size ({p.window_size} m) must exceed twice the consistency margin "
-            f"(robot_radius + 2 cells on each side = {margin:.3f} m)"
-        )
 
 
 def _as_point(value, name: str, sizes=(2, 3)) -> np.ndarray:
@@ -86,7 +54,7 @@ class ElevationMap:
     `mark_visited` is only needed for positions never passed to `process`.
     """
 
-    FILE_VERSION = 1
+    FILE_VERSION = mapfile.FILE_VERSION
 
     def __init__(self, params: MapParams | None = None):
         self.params = MapParams() if params is None else params
@@ -674,18 +642,14 @@ class ElevationMap:
 
     def save(self, path) -> None:
         """Write the map to `path` (an .npz archive, versioned) atomically."""
-        from hexdrake.mapping.mapfile import save_map
-
-        save_map(self, path)
+        mapfile.save_map(self, path)
 
     @classmethod
     def load(cls, path, max_cells: int | None = MAX_FILE_CELLS) -> "ElevationMap":
         """Read a map written by save(); raises MapFileError (a ValueError) for a truncated,
         corrupted, foreign or wrong-version file, or one declaring more than max_cells cells
         (None: no limit). Never unpickles."""
-        from hexdrake.mapping.mapfile import load_map
-
-        return load_map(path, max_cells)
+        return mapfile.load_map(path, cls, max_cells)
 
     def to_image(self, layers: DenseLayers | None = None, **overlays) -> np.ndarray:
         """RGB picture (Fig. 4 colours) of `layers` (default: the whole known map) with the

@@ -6,17 +6,18 @@
 import dataclasses
 import json
 import math
-import os
-import tempfile
 import zipfile
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from hexdrake.mapping.params import MapParams
+from hexdrake.atomic import atomic_path
+from hexdrake.mapping.params import MapParams, validate_params
 
 MAGIC = "hexdrake-elevation-map"
+FILE_VERSION = 1  # of the archive layout below; another version is refused
 
 
 class MapFileError(ValueError):
@@ -24,14 +25,13 @@ class MapFileError(ValueError):
 
 
 def save_map(m, path) -> None:
-    from hexdrake.mapping.elevation_map import ElevationMap
-
+    """Writes ElevationMap m (its tiles, parameters, time and waypoints) to path, atomically."""
     path = Path(path)
     tr = m._tree
     n = tr.n_tiles
     arrays = {
         "magic": np.array(MAGIC),
-        "version": np.array(ElevationMap.FILE_VERSION, dtype=np.int64),
+        "version": np.array(FILE_VERSION, dtype=np.int64),
         "params": np.array(json.dumps(dataclasses.asdict(m.params))),
         "time": np.array(m.time, dtype=np.float64),
         "tile_coords": tr.tile_coords[1:n],
@@ -41,18 +41,8 @@ def save_map(m, path) -> None:
         "visited": tr.visited[1:n],
         "waypoints": m._waypoints,
     }
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
 
 
 # The arrays of a map file (version 1), in the order they are read: the small ones first, so the
@@ -149,17 +139,15 @@ def _read(path, max_cells: int | None) -> dict[str, np.ndarray]:
 
 
 def _read_members(zf, path, max_cells) -> dict[str, np.ndarray]:
-    from hexdrake.mapping.elevation_map import ElevationMap
 
     a = {}
     a["magic"] = _member(zf, path, "magic", _expect(path, "magic", 0, "U", max_itemsize=256))
     _check(str(a["magic"]) == MAGIC, path, "not a hexdrake map")
     a["version"] = _member(zf, path, "version", _expect(path, "version", 0, "iu"))
     version = int(a["version"])
-    if version != ElevationMap.FILE_VERSION:
+    if version != FILE_VERSION:
         raise MapFileError(
-            f"{path}: map file version {version}, this hexdrake reads version "
-            f"{ElevationMap.FILE_VERSION}"
+            f"{path}: map file version {version}, this hexdrake reads version {FILE_VERSION}"
         )
     a["params"] = _member(
         zf, path, "params", _expect(path, "params", 0, "U", max_itemsize=4 * _MAX_TEXT)
@@ -200,8 +188,6 @@ def _params(path, text: np.ndarray) -> MapParams:
         names = {f.name for f in dataclasses.fields(MapParams)}
         _check(isinstance(fields, dict) and set(fields) <= names, path, "unknown MapParams")
         params = MapParams(**fields)
-        from hexdrake.mapping.elevation_map import validate_params
-
         validate_params(params)
     except (json.JSONDecodeError, TypeError, ValueError) as e:
         if isinstance(e, MapFileError):
@@ -215,24 +201,23 @@ def _check(cond: bool, path, what: str) -> None:
         raise MapFileError(f"{path}: invalid map file: {what}")
 
 
-def load_map(path, max_cells: int | None = MAX_FILE_CELLS):
-    """Reads a map written by save_map. Only the arrays the format names are read, each one's
-    header and declared size checked before it is decompressed; a file declaring more than
-    max_cells cells is refused (None: no limit)."""
+def load_map(path, new_map: Callable[[MapParams], object], max_cells: int | None = MAX_FILE_CELLS):
+    """Reads a map written by save_map into `new_map(params)` (an empty ElevationMap: this
+    module does not import the map, the map imports it). Only the arrays the format names are
+    read, each one's header and declared size checked before it is decompressed; a file
+    declaring more than max_cells cells is refused (None: no limit)."""
     a = _read(path, max_cells)
     try:
-        return _build(path, a)
+        return _build(path, a, new_map)
     except MapFileError:
         raise
     except (TypeError, ValueError, IndexError, OverflowError, AttributeError) as e:
         raise MapFileError(f"{path}: invalid map file ({e!r})") from e
 
 
-def _build(path, a: dict[str, np.ndarray]):
-    from hexdrake.mapping.elevation_map import ElevationMap
-
+def _build(path, a: dict[str, np.ndarray], new_map):
     params = a["params_obj"]
-    m = ElevationMap(params)
+    m = new_map(params)
     c = a["tile_coords"]
     elev, var = a["elevation"], a["variance"]
     known = np.isfinite(elev)

@@ -1,6 +1,9 @@
 """Parameters of the elevation map (thesis 4.3, Table 7), one dataclass, loadable from a scenario."""
 
+import math
 from dataclasses import dataclass
+
+MAX_TILE_CELLS = 64  # a tile of 64 x 64 cells is 40 kB; docs/mapping.md measured 4-32
 
 
 @dataclass
@@ -32,3 +35,34 @@ class MapParams:
     # this many combined sigmas from its cell is not averaged in; the one with the smaller
     # variance (the nearer view) is kept. 0 = eq. (22)-(23) always. docs/mapping.md.
     conflict_gate: float = 3.0
+
+
+def validate_params(p: MapParams) -> None:
+    """Raise ValueError naming the first MapParams field out of its domain."""
+    positive = ("resolution", "window_size", "sensor_range", "max_step", "d", "c_radius")
+    for name in positive:
+        v = getattr(p, name)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ValueError(f"MapParams.{name} must be a finite number > 0, got {v!r}")
+    non_negative = ("robot_radius", "d_obs", "visited_radius", "body_radius", "body_height")
+    non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
+    non_negative += ("conflict_gate",)
+    for name in non_negative:
+        v = getattr(p, name)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"MapParams.{name} must be a finite number >= 0, got {v!r}")
+    for name in ("c_min", "tile_cells"):
+        v = getattr(p, name)
+        if not (isinstance(v, int) and v >= 1):
+            raise ValueError(f"MapParams.{name} must be an integer >= 1, got {v!r}")
+    if p.tile_cells > MAX_TILE_CELLS:
+        raise ValueError(
+            f"MapParams.tile_cells must be at most {MAX_TILE_CELLS} (cells per tile side), "
+            f"got {p.tile_cells}"
+        )
+    margin = 2 * (math.ceil(p.robot_radius / p.resolution) + 2) * p.resolution
+    if p.window_size <= margin:
+        raise ValueError(
+            f"MapParams.window_size ({p.window_size} m) must exceed twice the consistency margin "
+            f"(robot_radius + 2 cells on each side = {margin:.3f} m)"
+        )

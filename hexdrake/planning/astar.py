@@ -12,12 +12,9 @@ import numba
 import numpy as np
 
 from hexdrake.mapping.layers import CellClass, DenseLayers
+from hexdrake.planning.enterable import BLOCKED, KNOWN, UNKNOWN_OK, enterable_codes
 from hexdrake.planning.params import PlannerParams
-
-# Codes of the enterable mask handed to the kernel.
-BLOCKED = 0  # UNTRAVERSABLE, GROWN, or UNKNOWN while the robot is on known ground
-KNOWN = 1  # TRAVERSABLE or FRONTIER: always enterable
-UNKNOWN_OK = 2  # UNKNOWN while the robot's own cell is unknown: enterable from unknown only
+from hexdrake.planning.smoothing import smooth_path
 
 _STATUS_REASON = {0: "", 1: "unreachable", 2: "expansion limit"}
 _SQRT2 = float(np.sqrt(2.0))
@@ -38,23 +35,6 @@ class PlanResult:
     @property
     def ok(self) -> bool:
         return self.reason == ""
-
-
-def enterable_codes(cell_class: np.ndarray, start_ij) -> np.ndarray:
-    """(I, J) uint8 of BLOCKED / KNOWN / UNKNOWN_OK for a search that starts at start_ij.
-
-    UNKNOWN cells are enterable only when the start cell is UNKNOWN, and only from another
-    UNKNOWN cell (the kernel enforces that), so a path never re-enters unknown space once it
-    has left it (4.3.5).
-    """
-    cls = np.asarray(cell_class)
-    codes = np.ascontiguousarray(
-        (cls == CellClass.TRAVERSABLE) | (cls == CellClass.FRONTIER), dtype=np.uint8
-    )
-    i, j = int(start_ij[0]), int(start_ij[1])
-    if cls[i, j] == CellClass.UNKNOWN:
-        codes[cls == CellClass.UNKNOWN] = UNKNOWN_OK
-    return codes
 
 
 @numba.njit(cache=True, nogil=True)
@@ -241,8 +221,6 @@ class GridPlanner:
         self, start_W, goal_W, *, smooth: bool = True, max_expansions: int | None = None
     ) -> PlanResult:
         """Optimal A* path from the cell of start_W to the cell of goal_W (world metres)."""
-        from hexdrake.planning.smoothing import smooth_path  # local: smoothing imports us
-
         layers, params = self.layers, self.params
         s = layers.world_to_index(_check_point("start_W", start_W))
         t = layers.world_to_index(_check_point("goal_W", goal_W))

@@ -13,7 +13,7 @@ from enum import IntEnum
 import numpy as np
 
 from hexdrake.mapping.layers import CellClass, MapSnapshot
-from hexdrake.planning.astar import enterable_codes
+from hexdrake.planning.enterable import enterable_codes
 from hexdrake.planning.goals import Blacklist, select_goal
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import path_is_valid

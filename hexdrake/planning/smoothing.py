@@ -7,6 +7,7 @@ may enter; window 1 is the A* path itself. The ends of the path stay fixed.
 import numpy as np
 
 from hexdrake.mapping.layers import DenseLayers
+from hexdrake.planning.enterable import enterable_codes
 
 
 def sliding_average(path: np.ndarray, window: int) -> np.ndarray:
@@ -56,11 +57,9 @@ def smooth_path(
 ) -> tuple[np.ndarray, int]:
     """Smoothed copy of an A* path and the window used (odd, >= 1), 4.3.5.
 
-    codes is the enterable mask of the search (astar.enterable_codes); by default it is built
+    codes is the enterable mask of the search (planning.enterable.enterable_codes); by default it is built
     for a search starting at the first point of the path.
     """
-    from hexdrake.planning.astar import enterable_codes
-
     path = np.asarray(path, dtype=float)
     if path.ndim != 2 or path.shape[1] != 2:
         raise ValueError(f"path must be a (K, 2) array of world points, got shape {path.shape}")
