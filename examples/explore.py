@@ -9,10 +9,10 @@ velocity_command); here we read a few of them while the simulation advances.
 import argparse
 
 import numpy as np
-from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
 from hexdrake.diagrams.exploration import build_exploration_diagram
+from hexdrake.runs.meshcat import open_meshcat
 from hexdrake.scenarios import load_scenario
 
 parser = argparse.ArgumentParser()
@@ -22,7 +22,7 @@ parser.add_argument("--time-limit", type=float, default=60.0)
 parser.add_argument("--no-meshcat", action="store_true")
 args = parser.parse_args()
 
-meshcat = None if args.no_meshcat else Meshcat()
+meshcat = None if args.no_meshcat else open_meshcat(show=True)  # on localhost
 if meshcat is not None:
     print("open", meshcat.web_url())
 exp = build_exploration_diagram(

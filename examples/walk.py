@@ -5,10 +5,10 @@ python examples/walk.py [--terrain blocks] [--vx 0.1] [--wz 0.0] [--duration 10]
 
 import argparse
 
-from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
 from hexdrake.diagrams.hexapod import build_walk
+from hexdrake.runs.meshcat import open_meshcat
 from hexdrake.scenarios import load_scenario
 
 parser = argparse.ArgumentParser()
@@ -20,7 +20,7 @@ parser.add_argument("--meshcat", action="store_true")
 args = parser.parse_args()
 
 scenario = load_scenario(args.terrain)
-meshcat = Meshcat() if args.meshcat else None
+meshcat = open_meshcat(show=True) if args.meshcat else None  # on localhost
 diagram, station = build_walk(scenario, [args.vx, args.wz], meshcat)
 simulator = Simulator(diagram)
 if meshcat is not None:

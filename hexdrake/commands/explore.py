@@ -1,12 +1,18 @@
 """Autonomous frontier exploration of a scenario (thesis 4.1): the hexapod maps the unknown
 terrain, picks the nearest frontier by A* path cost, walks there, and repeats until no reachable
 frontier is left. Prints a progress line and a summary table; --out writes metrics.json,
-map.npz, map.png, trajectory_true.tum, trajectory_est.tum, replay.html and diagram.svg.
+map.npz, map.png, trajectory_true.tum, trajectory_est.tum, replay.html and diagram.svg, and a
+checkpoint of them (not the replay) every --checkpoint-s simulated seconds. Ctrl-C or SIGTERM
+stops the run at the next step and writes the outputs for the time reached (status
+interrupted); a second Ctrl-C aborts at once.
 """
 
 import argparse
 import json
+import math
+import signal
 import sys
+from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,7 +33,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="dynamic contact simulation (default) or kinematic walker",
     )
     parser.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
-    parser.add_argument("--meshcat", action="store_true", help="live view in the browser")
+    parser.add_argument(
+        "--meshcat", action="store_true", help="live view in the browser (on localhost)"
+    )
+    parser.add_argument(
+        "--meshcat-host",
+        default=None,
+        metavar="HOST",
+        help="serve the live view on this address instead of localhost (e.g. 0.0.0.0: anyone "
+        "who can reach this machine can watch and press the buttons); implies --meshcat",
+    )
     parser.add_argument(
         "--realtime-rate",
         type=float,
@@ -35,6 +50,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="pace the simulation at this multiple of real time (0: as fast as possible)",
     )
     parser.add_argument("--out", default=None, help="folder for the outputs")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="--out may hold a previous run: its files are removed before this run starts",
+    )
+    parser.add_argument(
+        "--checkpoint-s",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="write the outputs so far to --out every S simulated seconds (default 60; 0: never)",
+    )
     parser.add_argument("--json", action="store_true", help="print metrics as the last line")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
@@ -88,11 +115,34 @@ def summary_table(m: dict) -> str:
     return "\n".join(lines)
 
 
+def _positive_seconds(flag: str, value: float | None) -> str | None:
+    """An error line for a flag that must be a positive, finite number of seconds, else None."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        return f"{flag} must be a positive number of simulated seconds, got {value}"
+    return None
+
+
 def main(args: argparse.Namespace) -> int:
-    from pathlib import Path
+    from hexdrake.runs.outputs import OutputDirError, check_out_dir
+
+    problem = _positive_seconds("--time-limit", args.time_limit)
+    if problem is None and not (math.isfinite(args.checkpoint_s) and args.checkpoint_s >= 0):
+        problem = (
+            f"--checkpoint-s must be >= 0 simulated seconds (0: none), got {args.checkpoint_s}"
+        )
+    if problem is None and args.out:
+        try:  # before anything starts: a bad --out is found now, not after the run
+            check_out_dir(args.out, overwrite=args.overwrite)
+        except OutputDirError as e:
+            problem = str(e)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
 
     from hexdrake.diagrams.exploration import build_exploration_diagram
     from hexdrake.runs.exploration import ExplorationRun, RunOptions, write_outputs
+    from hexdrake.runs.meshcat import open_meshcat
+    from hexdrake.runs.outputs import remove_previous_run
     from hexdrake.scenarios import ScenarioError, load_scenario
 
     try:
@@ -104,12 +154,11 @@ def main(args: argparse.Namespace) -> int:
         s = scenario.sensors
         for k, sensor in enumerate((s.imu, s.gnss, s.tracking, s.reference)):
             sensor.seed = 1000 * args.seed + k
+    show = args.meshcat or args.meshcat_host is not None
     meshcat = None
-    if args.meshcat or args.out:
-        from pydrake.geometry import Meshcat
-
-        meshcat = Meshcat()
-        if args.meshcat:
+    if show or args.out:  # without a live view only to record the replay: loopback, quiet
+        meshcat = open_meshcat(show=show, host=args.meshcat_host)
+        if show:
             print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
     try:
         exp = build_exploration_diagram(
@@ -122,28 +171,51 @@ def main(args: argparse.Namespace) -> int:
         time_limit_s=args.time_limit,
         out_dir=args.out,
         progress=None if args.quiet else _progress,
+        checkpoint_s=args.checkpoint_s,
     )
     run = ExplorationRun(exp, options)
     run.simulator.set_target_realtime_rate(args.realtime_rate)
+    if args.out:
+        remove_previous_run(args.out)  # checked above: --overwrite was given
     if meshcat is not None:
         _frame_terrain(meshcat, exp.station.terrain.extent)
         exp.robot_visualizer.StartRecording()
     result = run.run()
+    m = result.metrics
     if not args.quiet:
         print(file=sys.stderr)
+    if m["status"] == "interrupted":
+        print(f"interrupted ({m.get('interrupted_by')}) at t={m['exploration_time_s']} s: "
+              "writing the outputs for the time reached (Ctrl-C again aborts)", file=sys.stderr)  # fmt: skip
+    elif m["status"] == "error":
+        print(f"error: the run stopped at t={m['exploration_time_s']} s: {m['error']}",
+              file=sys.stderr)  # fmt: skip
+    replay = None
     if meshcat is not None:
-        exp.robot_visualizer.StopRecording()
-        exp.robot_visualizer.PublishRecording()
-        # The final map, waypoints and paths as static objects in the replay.
-        exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
-        exp.visualizer.draw_map(run.live_map().snapshot())
+        try:
+            exp.robot_visualizer.StopRecording()
+            exp.robot_visualizer.PublishRecording()
+            # The final map, waypoints and paths as static objects in the replay.
+            exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
+            exp.visualizer.draw_map(run.live_map().snapshot())
+            replay = meshcat.StaticHtml()
+        except Exception as e:  # after a stage's error the scene may not draw: keep the rest
+            if m["status"] != "error":
+                raise
+            print(f"note: no replay.html ({type(e).__name__}: {e})", file=sys.stderr)
     if args.out:
+        from hexdrake.atomic import write_text
+
         out = Path(args.out)
         written = write_outputs(run, result, out)
-        (out / "replay.html").write_text(meshcat.StaticHtml())
-        written.append(out / "replay.html")
+        if replay is not None:
+            written.append(write_text(out / "replay.html", replay))
         print(f"wrote {', '.join(p.name for p in written)} to {out}", file=sys.stderr)
-    print(summary_table(result.metrics))
+    print(summary_table(m))
     if args.json:
-        print(json.dumps(result.metrics))
+        print(json.dumps(m))
+    if m["status"] == "error":
+        return 1
+    if m["status"] == "interrupted":
+        return 128 + (run.stop.signal or signal.SIGINT)
     return 0

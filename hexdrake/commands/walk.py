@@ -25,7 +25,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wz", type=float, default=0.0, help="yaw rate command, rad/s")
     parser.add_argument("--duration", type=float, default=30.0, help="simulated time, s")
     parser.add_argument("--seed", type=int, default=None, help="terrain generator seed")
-    parser.add_argument("--meshcat", action="store_true", help="serve Meshcat, print its URL")
+    parser.add_argument(
+        "--meshcat", action="store_true", help="serve Meshcat on localhost, print its URL"
+    )
+    parser.add_argument(
+        "--meshcat-host",
+        default=None,
+        metavar="HOST",
+        help="serve Meshcat on this address instead of localhost (e.g. 0.0.0.0: reachable from "
+        "the network); implies --meshcat",
+    )
     parser.add_argument("--record", metavar="FILE.html", help="save a Meshcat HTML replay")
     parser.add_argument(
         "--realtime", type=float, default=None, help="target real-time rate (default: scenario's)"
@@ -59,6 +68,15 @@ def main(args: argparse.Namespace) -> int:
     except (ScenarioError, ValueError) as e:
         print(f"hexdrake walk: {e}", file=sys.stderr)
         return 2
+    if args.record:  # found now, not after the walk
+        from pathlib import Path
+
+        record = Path(args.record)
+        folder = record.parent if str(record.parent) else Path(".")
+        if record.is_dir() or not folder.is_dir():
+            print(f"hexdrake walk: --record {record}: needs a file in an existing folder",
+                  file=sys.stderr)  # fmt: skip
+            return 2
     if args.realtime is not None:
         scenario.simulation.realtime_rate = args.realtime
     if args.open_loop:
@@ -68,11 +86,12 @@ def main(args: argparse.Namespace) -> int:
     from hexdrake.runs.walk import simulate_walk
 
     meshcat = None
-    if args.meshcat or args.record:
-        from pydrake.geometry import StartMeshcat
+    show = args.meshcat or args.meshcat_host is not None
+    if show or args.record:  # only to record: loopback on a free port, quiet
+        from hexdrake.runs.meshcat import open_meshcat
 
-        meshcat = StartMeshcat()
-        if args.meshcat:
+        meshcat = open_meshcat(show=show, host=args.meshcat_host)
+        if show:
             print(f"Meshcat: {meshcat.web_url()}", flush=True)
     try:
         metrics, _ = simulate_walk(
@@ -86,8 +105,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"hexdrake walk: {e}", file=sys.stderr)
         return 2
     if args.record:
-        with open(args.record, "w") as f:
-            f.write(meshcat.StaticHtml())
+        from hexdrake.atomic import write_text
+
+        write_text(args.record, meshcat.StaticHtml())
     result = {
         "scenario": scenario.name,
         "terrain": scenario.terrain.kind,

@@ -2,21 +2,23 @@
 
 from pathlib import Path
 
+from hexdrake.atomic import write_bytes, write_text
+
 
 def write_diagram(diagram, path, max_depth: int = 1) -> Path:
-    """Writes the diagram as .svg, .png or .dot (by the file's suffix). Raises RuntimeError
-    naming the problem when Graphviz's `dot` is not installed (a .dot file needs no Graphviz)."""
+    """Writes the diagram as .svg, .png or .dot (by the file's suffix), atomically. Raises
+    RuntimeError naming the problem when Graphviz's `dot` is not installed (a .dot file needs
+    no Graphviz)."""
     path = Path(path)
     dot = diagram.GetGraphvizString(max_depth=max_depth)
     if path.suffix == ".dot":
-        path.write_text(dot)
-        return path
+        return write_text(path, dot)
     import pydot
 
     (graph,) = pydot.graph_from_dot_data(dot)
     fmt = "png" if path.suffix == ".png" else "svg"
     try:
-        path.write_bytes(graph.create(format=fmt))
+        data = graph.create(format=fmt)
     except (FileNotFoundError, OSError) as e:
         raise RuntimeError(f"Graphviz 'dot' is needed to draw {path.name} ({e})") from None
-    return path
+    return write_bytes(path, data)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hexdrake.atomic import write_text
 from hexdrake.localization.quaternion import normalize, to_rotation_matrix
 
 
@@ -124,4 +125,4 @@ def format_tum(traj: Trajectory) -> str:
 
 
 def write_tum(path: str | Path, traj: Trajectory) -> None:
-    Path(path).write_text("# t x y z qx qy qz qw\n" + format_tum(traj))
+    write_text(path, "# t x y z qx qy qz qw\n" + format_tum(traj))  # atomically

@@ -4,6 +4,7 @@ planned and travelled paths; PNG files through matplotlib.
 
 import numpy as np
 
+from hexdrake.atomic import atomic_path
 from hexdrake.mapping.layers import DenseLayers
 
 CLASS_COLOURS = np.array(
@@ -66,10 +67,12 @@ def to_image(
 
 
 def write_png(filename, layers: DenseLayers, scale: int = 1, **overlays) -> None:
-    """Write to_image(layers, **overlays) to a PNG file, each cell `scale` x `scale` pixels."""
+    """Write to_image(layers, **overlays) to a PNG file (atomically), each cell `scale` x `scale`
+    pixels."""
     from matplotlib import image as mpimage
 
     img = to_image(layers, **overlays)
     if scale > 1:
         img = np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)
-    mpimage.imsave(filename, img, format="png")
+    with atomic_path(filename) as tmp:
+        mpimage.imsave(tmp, img, format="png")

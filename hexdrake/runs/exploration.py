@@ -1,23 +1,32 @@
 """Running an exploration diagram to its end and scoring it: the loop behind `hexdrake explore`
-and examples/explore.py.
+and examples/custom_stage.py.
 
 The simulator advances in short chunks; between chunks the run checks the explorer's `done`,
 falls (roll or pitch past 45 deg), being stuck (no progress for `stuck_timeout_s`) and the time
-limit, serves the Meshcat buttons (pause/resume, save map, clear map; thesis 4.3.6) and reports
-progress. The final metrics compare the built map and the true trajectory with the simulator's
-ground truth (hexdrake.evaluation).
+limit, serves the Meshcat buttons (pause/resume, save map, clear map; thesis 4.3.6), reports
+progress and writes checkpoints. The run reads the diagram through its exported ports only
+(`done`, `X_WB_true`, `pose_estimate`, `map`, and `elevation_map` / `slam_stats` when the
+diagram exports them); the trajectories are sampled from the pose ports by the simulator's
+monitor, which also stops the simulation at the next step when a stop is asked (SIGINT,
+SIGTERM: hexdrake.runs.interrupt). A stage raising ends the run with status `error`; every
+ending keeps the outputs for the time reached. The final metrics compare the built map and the
+true trajectory with the simulator's ground truth (hexdrake.evaluation).
 """
 
 import json
+import math
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
 
-from hexdrake.diagrams.exploration import ExplorationDiagram
+from hexdrake.atomic import atomic_path, write_text
+from hexdrake.diagrams.exploration import TRAJECTORY_RATE_HZ, ExplorationDiagram
 from hexdrake.evaluation.exploration import (
     reachable_cells,
     score_map,
@@ -25,10 +34,13 @@ from hexdrake.evaluation.exploration import (
     untraversable_entries,
 )
 from hexdrake.mapping.elevation_map import MapTooLargeError
+from hexdrake.runs.interrupt import StopRequest, stop_on_signals
 from hexdrake.systems.stage_timing import stage_summary
 
 FALL_TILT_RAD = np.deg2rad(45.0)  # roll or pitch beyond this is a fall (as `hexdrake walk`)
 BUTTONS = ("Pause / resume", "Save map", "Clear map")
+# How a run ended (metrics.json `status`); "running" marks a checkpoint.
+STATUSES = ("complete", "fell", "stuck", "time_limit", "interrupted", "error", "running")
 
 
 @dataclass
@@ -37,9 +49,11 @@ class RunOptions:
     stuck_timeout_s: float = 90.0  # s without 0.1 m of progress while exploring -> stuck
     stuck_distance_m: float = 0.1
     time_limit_s: float | None = None  # default: the scenario's time_limit_s
-    out_dir: str | None = None  # where "Save map" writes
+    out_dir: str | None = None  # where "Save map" and the checkpoints write
     progress: Callable[[dict], None] | None = None  # called every progress_period_s
     progress_period_s: float = 5.0
+    checkpoint_s: float = 60.0  # s of simulated time between checkpoints into out_dir (0: none)
+    catch_signals: bool = True  # SIGINT / SIGTERM stop the run cleanly (main thread only)
 
 
 @dataclass
@@ -49,6 +63,40 @@ class ExplorationResult:
     est_trajectory: tuple
     map_layers: object  # DenseLayers over the whole explored area
     extras: dict = field(default_factory=dict)
+    waypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (K, 2) world m
+
+
+class PoseTrack:
+    """A trajectory sampled from a pose port at a fixed rate (t, p, scalar-last q), fed by the
+    simulator's monitor: at every step that reaches a sample time (the diagram's own periodic
+    events make those step boundaries)."""
+
+    def __init__(self, port, rate_hz: float):
+        self.port = port
+        self.period = 1.0 / rate_hz
+        self.t: list[float] = []
+        self.pq: list[np.ndarray] = []
+        self._next = 0.0
+
+    def sample(self, context) -> None:
+        t = context.get_time()
+        again = bool(self.t) and t - self.t[-1] < 1e-9  # two event times a rounding apart
+        if t < self._next - 1e-9 and not again:
+            return
+        X = self.port.Eval(context)
+        w, x, y, z = X.rotation().ToQuaternion().wxyz()
+        if again:  # the later of the two steps: the pose after every update due at that time
+            self.t.pop()
+            self.pq.pop()
+        self.t.append(t)
+        self.pq.append(np.r_[X.translation(), x, y, z, w])
+        self._next = (math.floor(t / self.period + 1e-6) + 1) * self.period
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self.t:
+            return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4))
+        a = np.array(self.pq)
+        return np.array(self.t), a[:, :3], a[:, 3:]
 
 
 class ExplorationRun:
@@ -57,80 +105,132 @@ class ExplorationRun:
     def __init__(self, exp: ExplorationDiagram, options: RunOptions | None = None):
         self.exp = exp
         self.options = options or RunOptions()
-        self.simulator = Simulator(exp.diagram)
+        d = exp.diagram
+        self.simulator = Simulator(d)
         self.context = self.simulator.get_mutable_context()
         s = exp.scenario
         self.truth = truth_grid(exp.station.terrain, s.mapping.resolution, s.mapping.max_step)
         self.reachable = reachable_cells(self.truth, s.robot.start[:2], s.mapping.robot_radius)
+        self.ports = {
+            name: d.GetOutputPort(name) for name in ("done", "X_WB_true", "pose_estimate", "map")
+        }
+        self.true_track = PoseTrack(self.ports["X_WB_true"], TRAJECTORY_RATE_HZ)
+        self.est_track = PoseTrack(self.ports["pose_estimate"], TRAJECTORY_RATE_HZ)
+        self.stop = StopRequest()
+        self.checkpoints = 0  # checkpoints written
         self._paused = False
         self._clicks = dict.fromkeys(BUTTONS, 0)
+        self._monitor_error: BaseException | None = None
+        self.simulator.set_monitor(self._monitor)
         if exp.meshcat is not None:
             for name in BUTTONS:
                 exp.meshcat.AddButton(name)
 
     # -- the loop -----------------------------------------------------------------------------
-    def run(self) -> ExplorationResult:
-        opt, exp = self.options, self.exp
-        limit = opt.time_limit_s or exp.scenario.time_limit_s
-        d, ctx = exp.diagram, self.context
-        done_port = d.GetOutputPort("done")
-        true_port = d.GetOutputPort("X_WB_true")
-        status = "time_limit"
-        falls = 0
-        wall0 = time.perf_counter()
-        self.simulator.Initialize()
-        last_progress_t, anchor_p, anchor_t = -np.inf, None, 0.0
-        meshcat = exp.meshcat
-        while ctx.get_time() < limit - 1e-9:
-            if meshcat is not None and self._serve_buttons():
-                time.sleep(0.05)
-                continue
-            self.simulator.AdvanceTo(min(ctx.get_time() + opt.chunk_s, limit))
-            t = ctx.get_time()
-            X = true_port.Eval(ctx)
-            rpy = X.rotation().ToRollPitchYaw().vector()
-            if max(abs(rpy[0]), abs(rpy[1])) > FALL_TILT_RAD:
-                falls += 1
-                status = "fell"
-                break
-            if done_port.Eval(ctx)[0] > 0.5:
-                status = "complete"
-                break
-            p = X.translation()[:2]
-            if anchor_p is None or np.linalg.norm(p - anchor_p) > opt.stuck_distance_m:
-                anchor_p, anchor_t = p.copy(), t
-            elif t - anchor_t > opt.stuck_timeout_s:
-                status = "stuck"
-                break
-            if opt.progress is not None and t - last_progress_t >= opt.progress_period_s:
-                last_progress_t = t
-                opt.progress(self.progress_figures(limit))
-        wall = time.perf_counter() - wall0
-        return self._result(status, falls, wall)
+    def request_stop(self, reason: str = "requested") -> None:
+        """Stops the run at the next simulator step; it ends with status `interrupted`."""
+        self.stop.request(reason)
 
-    def progress_figures(self, limit: float) -> dict:
-        snap = self.exp.diagram.GetOutputPort("map").Eval(self.context)
-        figures = {"sim_time_s": self.context.get_time(), "time_limit_s": limit}
-        if 0 in snap.layers.shape:
-            return figures | {"explored_area_m2": 0.0, "coverage": 0.0}
-        s = score_map(self.map_layers(), self.truth, self.reachable)
-        return figures | {"explored_area_m2": s.explored_area_m2, "coverage": s.coverage}
+    def _monitor(self, context) -> EventStatus:
+        """Called by the simulator after every step: samples the trajectories and ends
+        AdvanceTo early when a stop was asked. Never raises (a failure stops the run)."""
+        try:
+            self.true_track.sample(context)
+            self.est_track.sample(context)
+        except Exception as e:  # reported as the run's error by run()
+            self._monitor_error = e
+            return EventStatus.ReachedTermination(self.exp.diagram, f"monitor failed: {e}")
+        if self.stop:
+            return EventStatus.ReachedTermination(self.exp.diagram, f"stop: {self.stop.reason}")
+        return EventStatus.DidNothing()
+
+    def run(self) -> ExplorationResult:
+        if self.options.catch_signals:
+            with stop_on_signals(self.stop):
+                return self._run()
+        return self._run()
+
+    def time_limit(self) -> float:
+        limit = self.options.time_limit_s
+        return self.exp.scenario.time_limit_s if limit is None else limit
+
+    def _run(self) -> ExplorationResult:
+        opt = self.options
+        limit = self.time_limit()
+        if not (math.isfinite(limit) and limit > 0):
+            raise ValueError(f"time limit must be a positive number of seconds, got {limit}")
+        ctx = self.context
+        status, falls, error = "time_limit", 0, None
+        wall0 = time.perf_counter()
+        last_progress_t, anchor_p, anchor_t = -np.inf, None, 0.0
+        next_checkpoint = opt.checkpoint_s if opt.checkpoint_s and opt.out_dir else math.inf
+        meshcat = self.exp.meshcat
+        try:
+            self.simulator.Initialize()
+            while ctx.get_time() < limit - 1e-9:
+                if self.stop:
+                    break
+                if meshcat is not None and self._serve_buttons():
+                    time.sleep(0.05)
+                    continue
+                self.simulator.AdvanceTo(min(ctx.get_time() + opt.chunk_s, limit))
+                if self._monitor_error is not None:
+                    raise self._monitor_error
+                if self.stop:
+                    break
+                t = ctx.get_time()
+                X = self.ports["X_WB_true"].Eval(ctx)
+                rpy = X.rotation().ToRollPitchYaw().vector()
+                if max(abs(rpy[0]), abs(rpy[1])) > FALL_TILT_RAD:
+                    falls += 1
+                    status = "fell"
+                    break
+                if self.ports["done"].Eval(ctx)[0] > 0.5:
+                    status = "complete"
+                    break
+                p = X.translation()[:2]
+                if anchor_p is None or np.linalg.norm(p - anchor_p) > opt.stuck_distance_m:
+                    anchor_p, anchor_t = p.copy(), t
+                elif t - anchor_t > opt.stuck_timeout_s:
+                    status = "stuck"
+                    break
+                if opt.progress is not None and t - last_progress_t >= opt.progress_period_s:
+                    last_progress_t = t
+                    opt.progress(self.progress_figures(limit))
+                if t >= next_checkpoint - 1e-9:
+                    self.write_checkpoint(time.perf_counter() - wall0)
+                    next_checkpoint = (
+                        math.floor(t / opt.checkpoint_s + 1e-9) + 1
+                    ) * opt.checkpoint_s
+        except Exception as e:  # a stage (or the run) raised: keep what was reached
+            error = e
+        if error is not None:
+            status = "error"
+        elif self.stop:
+            status = "interrupted"
+        wall = time.perf_counter() - wall0
+        return self._result(status, falls, wall, error)
+
+    def write_checkpoint(self, wall: float) -> list[Path]:
+        """The outputs so far (metrics.json with status `running`, the map, the trajectories)
+        into out_dir, so a run killed without warning leaves its last checkpoint."""
+        result = self._result("running", 0, wall, None)
+        written = write_outputs(self, result, self.options.out_dir, checkpoint=True)
+        self.checkpoints += 1
+        return written
+
+    # -- what the ports say -------------------------------------------------------------------
+    def map_snapshot(self):
+        """The `map` port: the MapSnapshot of the cache window (layers, waypoints, time)."""
+        return self.ports["map"].Eval(self.context)
 
     def live_map(self):
-        """The whole live map, from the diagram's `elevation_map` port (a user's own mapper
-        without that port: its `map` attribute)."""
+        """The whole live map (an ElevationMap), from the diagram's `elevation_map` port (a
+        user's own mapper without that port: its `map` attribute)."""
         d = self.exp.diagram
         if d.HasOutputPort("elevation_map"):
             return d.GetOutputPort("elevation_map").Eval(self.context)
         return self.exp.mapper.map
-
-    def clear_map(self) -> None:
-        """The operator's "clear map" (4.3.6): a new map in the mapper's context."""
-        mapper = self.exp.mapper
-        if hasattr(mapper, "clear_map"):
-            mapper.clear_map(mapper.GetMyMutableContextFromRoot(self.context))
-        else:
-            mapper.reset()
 
     def map_layers(self):
         """The whole map as DenseLayers; a map too large for that (MapTooLargeError: data far
@@ -142,6 +242,29 @@ class ExplorationRun:
             x0, y0 = self.truth.origin
             x1, y1 = self.truth.origin + np.array(self.truth.heights.shape) * self.truth.resolution
             return m.dense(x0, y0, x1, y1)
+
+    def clear_map(self) -> None:
+        """The operator's "clear map" (4.3.6): a new map in the mapper's context."""
+        mapper = self.exp.mapper
+        if hasattr(mapper, "clear_map"):
+            mapper.clear_map(mapper.GetMyMutableContextFromRoot(self.context))
+        else:
+            mapper.reset()
+
+    def slam_stats(self) -> dict | None:
+        """metrics.json `slam`: the diagram's `slam_stats` port (a dict) when it exports one."""
+        d = self.exp.diagram
+        if not d.HasOutputPort("slam_stats"):
+            return None
+        return _jsonable(dict(d.GetOutputPort("slam_stats").Eval(self.context)))
+
+    def progress_figures(self, limit: float) -> dict:
+        snap = self.map_snapshot()
+        figures = {"sim_time_s": self.context.get_time(), "time_limit_s": limit}
+        if 0 in snap.layers.shape:
+            return figures | {"explored_area_m2": 0.0, "coverage": 0.0}
+        s = score_map(self.map_layers(), self.truth, self.reachable)
+        return figures | {"explored_area_m2": s.explored_area_m2, "coverage": s.coverage}
 
     def _serve_buttons(self) -> bool:
         """Handles Meshcat button clicks; returns True while paused."""
@@ -162,28 +285,31 @@ class ExplorationRun:
         return self._paused
 
     # -- scoring ------------------------------------------------------------------------------
-    def _result(self, status: str, falls: int, wall: float) -> ExplorationResult:
+    def _result(self, status: str, falls: int, wall: float, error) -> ExplorationResult:
+        """The metrics and outputs for the time reached. After an error each part is taken
+        separately: what cannot be evaluated any more is left empty, never a second raise."""
         exp, s = self.exp, self.exp.scenario
         t_end = self.context.get_time()
-        true = exp.true_logger.arrays()
-        est = exp.est_logger.arrays()
+        true = self.true_track.arrays()
+        est = self.est_track.arrays()
         p_true = true[1]
         traversed = float(np.sum(np.linalg.norm(np.diff(p_true[:, :2], axis=0), axis=1)))
-        layers = self.map_layers()
+        problems = []
+        try:
+            layers = self.map_layers()
+        except Exception as e:
+            if error is None:
+                raise
+            problems.append(f"map: {type(e).__name__}: {e}")
+            layers = _empty_layers(s.mapping.resolution)
+        try:
+            waypoints = np.asarray(self.map_snapshot().waypoints, dtype=float).reshape(-1, 2)
+        except Exception as e:
+            if error is None:
+                raise
+            problems.append(f"waypoints: {type(e).__name__}: {e}")
+            waypoints = np.zeros((0, 2))
         scores = score_map(layers, self.truth, self.reachable)
-        modules = {}
-        for stage, systems in exp.stages.items():
-            timed_systems = [x for x in systems if hasattr(x, "stage_times_ms")]
-            # Rate and time per update of the stage's main system; wall share of all of them.
-            summary = stage_summary(
-                timed_systems[0].stage_times_ms if timed_systems else [], t_end, wall
-            )
-            total_s = sum(sum(x.stage_times_ms) for x in timed_systems) / 1e3
-            summary["wall_share"] = round(total_s / wall, 4) if wall > 0 else 0.0
-            summary["systems"] = [x.get_name() for x in systems]
-            modules[stage] = summary
-        accounted = sum(m["wall_share"] for m in modules.values())
-        modules["simulation_and_rendering_rest"] = {"wall_share": round(max(0.0, 1 - accounted), 4)}
         metrics = {
             "scenario": s.name,
             "fidelity": exp.fidelity,
@@ -201,20 +327,77 @@ class ExplorationRun:
             "falls": falls,
             "wall_time_s": round(wall, 2),
             "real_time_factor": round(t_end / wall, 3) if wall > 0 else None,
-            "modules": modules,
+            "modules": self._modules(t_end, wall),
         }
-        if exp.diagram.HasOutputPort("slam_stats"):  # the SLAM back end (hexdrake.slam)
-            metrics["slam"] = dict(exp.diagram.GetOutputPort("slam_stats").Eval(self.context))
-        return ExplorationResult(metrics, true, est, layers)
+        if self.stop and status == "interrupted":
+            metrics["interrupted_by"] = self.stop.reason
+        try:
+            slam = self.slam_stats()  # the SLAM back end (hexdrake.slam)
+            if slam is not None:
+                metrics["slam"] = slam
+        except Exception as e:
+            if error is None:
+                raise
+            problems.append(f"slam: {type(e).__name__}: {e}")
+        if error is not None:
+            metrics["error"] = f"{type(error).__name__}: {error}"
+            metrics["traceback"] = "".join(
+                traceback.format_exception(type(error), error, error.__traceback__)
+            )
+            if problems:
+                metrics["error_outputs"] = problems
+        return ExplorationResult(metrics, true, est, layers, waypoints=waypoints)
+
+    def _modules(self, t_end: float, wall: float) -> dict:
+        modules = {}
+        for stage, systems in self.exp.stages.items():
+            timed_systems = [x for x in systems if hasattr(x, "stage_times_ms")]
+            # Rate and time per update of the stage's main system; wall share of all of them.
+            summary = stage_summary(
+                timed_systems[0].stage_times_ms if timed_systems else [], t_end, wall
+            )
+            total_s = sum(sum(x.stage_times_ms) for x in timed_systems) / 1e3
+            summary["wall_share"] = round(total_s / wall, 4) if wall > 0 else 0.0
+            summary["systems"] = [x.get_name() for x in systems]
+            modules[stage] = summary
+        accounted = sum(m["wall_share"] for m in modules.values())
+        modules["simulation_and_rendering_rest"] = {"wall_share": round(max(0.0, 1 - accounted), 4)}
+        return modules
 
 
 def _r(x: float, n: int):
     return None if not np.isfinite(x) else round(float(x), n)
 
 
-def write_outputs(run: ExplorationRun, result: ExplorationResult, out_dir) -> list[Path]:
-    """metrics.json, map.npz, map.png, trajectory_true.tum, trajectory_est.tum, diagram.svg
-    (replay.html is written by the caller, which owns the Meshcat recording)."""
+def _jsonable(x):
+    """A port's plain value as JSON-ready Python (numpy scalars and arrays, tuples, NaN)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _empty_layers(resolution: float):
+    from hexdrake.mapping import DenseLayers
+
+    z = np.zeros((0, 0))
+    return DenseLayers(z, z, z.astype(np.uint8), z, np.zeros(2), resolution)
+
+
+def write_outputs(
+    run: ExplorationRun, result: ExplorationResult, out_dir, *, checkpoint: bool = False
+) -> list[Path]:
+    """metrics.json, map.npz, map.png, trajectory_true.tum, trajectory_est.tum and, unless this
+    is a checkpoint, diagram.svg (replay.html is written by the caller, which owns the Meshcat
+    recording). Each file is written to a temporary name in out_dir and renamed into place;
+    metrics.json comes last, so it never describes files that are not there yet."""
     from hexdrake.diagrams.drawing import write_diagram
     from hexdrake.localization.trajectory import Trajectory, write_tum
     from hexdrake.mapping.image import write_png
@@ -222,26 +405,25 @@ def write_outputs(run: ExplorationRun, result: ExplorationResult, out_dir) -> li
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    path = out / "metrics.json"
-    path.write_text(json.dumps(result.metrics, indent=2) + "\n")
-    written.append(path)
     L = result.map_layers
     path = out / "map.npz"
-    np.savez_compressed(
-        path,
-        elevation=L.elevation,
-        variance=L.variance,
-        cell_class=L.cell_class,
-        cost=L.cost,
-        origin=L.origin,
-        resolution=np.float64(L.resolution),
-    )
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(
+            f,
+            elevation=L.elevation,
+            variance=L.variance,
+            cell_class=L.cell_class,
+            cost=L.cost,
+            origin=L.origin,
+            resolution=np.float64(L.resolution),
+        )
     written.append(path)
-    path = out / "map.png"
-    travelled = result.true_trajectory[1][:, :2] if len(result.true_trajectory[0]) else None
-    scale = max(1, int(round(600 / max(L.shape)))) if max(L.shape) else 1
-    write_png(path, L, scale=scale, waypoints=run.live_map().waypoints, travelled=travelled)
-    written.append(path)
+    if min(L.shape, default=0) > 0:  # no picture of an empty map
+        path = out / "map.png"
+        travelled = result.true_trajectory[1][:, :2] if len(result.true_trajectory[0]) else None
+        scale = max(1, int(round(600 / max(L.shape))))
+        write_png(path, L, scale=scale, waypoints=result.waypoints, travelled=travelled)
+        written.append(path)
     for name, (t, p, q) in (
         ("trajectory_true.tum", result.true_trajectory),
         ("trajectory_est.tum", result.est_trajectory),
@@ -249,9 +431,11 @@ def write_outputs(run: ExplorationRun, result: ExplorationResult, out_dir) -> li
         path = out / name
         write_tum(path, Trajectory(t, p, q))
         written.append(path)
-    try:
-        written.append(write_diagram(run.exp.diagram, out / "diagram.svg"))
-    except RuntimeError as e:  # no Graphviz: keep the .dot source instead
-        written.append(write_diagram(run.exp.diagram, out / "diagram.dot"))
-        print(f"note: {e}; wrote diagram.dot instead")
+    if not checkpoint:
+        try:
+            written.append(write_diagram(run.exp.diagram, out / "diagram.svg"))
+        except RuntimeError as e:  # no Graphviz: keep the .dot source instead
+            written.append(write_diagram(run.exp.diagram, out / "diagram.dot"))
+            print(f"note: {e}; wrote diagram.dot instead")
+    written.append(write_text(out / "metrics.json", json.dumps(result.metrics, indent=2) + "\n"))
     return written
