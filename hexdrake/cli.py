@@ -79,11 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     if not hasattr(args, "_main"):
         parser.print_help()
         return 2
-    try:
-        return int(args._main(args) or 0)
-    except KeyboardInterrupt:  # a second Ctrl-C during a run (the first one stops it cleanly)
-        print("\nhexdrake: aborted", file=sys.stderr)
-        return 130
+    return int(args._main(args) or 0)
 
 
 if __name__ == "__main__":

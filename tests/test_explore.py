@@ -44,12 +44,6 @@ def test_tiny_kinematic_exploration_completes():
     s = load_scenario("tiny")
     exp = build_exploration_diagram(s, fidelity="kinematic", source="truth")
     result = ExplorationRun(exp).run()
-    # The run samples the exported pose ports itself (monitor, 20 Hz): the same samples as the
-    # diagram's own loggers.
-    for ours, logger in ((result.true_trajectory, exp.true_logger),
-                         (result.est_trajectory, exp.est_logger)):  # fmt: skip
-        for a, b in zip(ours, logger.arrays(), strict=True):
-            assert a.shape == b.shape and np.allclose(a, b, atol=1e-12)
     m = result.metrics
     assert m["status"] == "complete"
     assert m["coverage"] >= 0.95

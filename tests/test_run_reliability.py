@@ -284,8 +284,8 @@ def test_a_stage_raising_ends_the_run_with_its_outputs(tmp_path):
 # -- the run reads exported ports ---------------------------------------------------------------
 @pytest.mark.timeout(300)
 def test_run_reads_slam_stats_and_the_whole_map_from_exported_ports():
-    """A diagram that exports `slam_stats` gets metrics.json `slam` from it (and no legacy
-    `loop_closure`); one that exports `elevation_map` is scored on that map, not the mapper's."""
+    """metrics.json `slam` is the value of the diagram's `slam_stats` port, and the map scored
+    is the value of its `elevation_map` port: here both replaced by constants."""
     import dataclasses
 
     from pydrake.common.value import AbstractValue
@@ -299,12 +299,12 @@ def test_run_reads_slam_stats_and_the_whole_map_from_exported_ports():
 
     s = load_scenario("tiny")
     exp = build_exploration_diagram(s, fidelity="kinematic", source="tracking")
-    assert exp.mapper.loop_closure is not None  # the legacy attribute path would report
     builder = DiagramBuilder()
     inner = builder.AddSystem(exp.diagram)
     for k in range(exp.diagram.num_output_ports()):
         port = exp.diagram.get_output_port(k)
-        builder.ExportOutput(port, port.get_name())
+        if port.get_name() not in ("slam_stats", "elevation_map"):  # replaced below
+            builder.ExportOutput(port, port.get_name())
     stats = {"submaps": 2, "closures_accepted": 1, "closures_rejected": {"gate": 3},
              "kept_megabytes": np.float64(1.5), "max_update_ms": 12.0, "mean_update_ms": 4.0}  # fmt: skip
     src = builder.AddSystem(ConstantValueSource(AbstractValue.Make(stats)))
@@ -316,7 +316,17 @@ def test_run_reads_slam_stats_and_the_whole_map_from_exported_ports():
     run = ExplorationRun(dataclasses.replace(exp, diagram=outer), RunOptions(time_limit_s=3.0))
     m = run.run().metrics
     assert m["status"] == "time_limit"
-    assert m["slam"] == {**stats, "kept_megabytes": 1.5} and "loop_closure" not in m
+    assert m["slam"] == {**stats, "kept_megabytes": 1.5}
     assert m["explored_area_m2"] == 0.0  # the exported (empty) map, not the mapper's
-    assert np.isfinite(exp.mapper.map.dense_all().elevation).sum() > 100
+    real = exp.diagram.GetOutputPort("elevation_map").Eval(inner.GetMyContextFromRoot(run.context))
+    assert np.isfinite(real.dense_all().elevation).sum() > 100
     assert json.dumps(m)  # plain JSON
+    # The run samples the exported pose ports itself (its monitor, 20 Hz): the very samples the
+    # diagram's own loggers take.
+    result = run._result("running", 0, 1.0, None)
+    for ours, logger in ((result.true_trajectory, exp.true_logger),
+                         (result.est_trajectory, exp.est_logger)):  # fmt: skip
+        theirs = logger.arrays()
+        assert len(theirs[0]) == 61  # 0 ... 3 s
+        for a, b in zip(ours, theirs, strict=True):
+            assert a.shape == b.shape and np.allclose(a, b, atol=1e-12)

@@ -180,42 +180,46 @@ def main(args: argparse.Namespace) -> int:
     if meshcat is not None:
         _frame_terrain(meshcat, exp.station.terrain.extent)
         exp.robot_visualizer.StartRecording()
-    result = run.run()
-    m = result.metrics
-    if not args.quiet:
-        print(file=sys.stderr)
-    if m["status"] == "interrupted":
-        print(f"interrupted ({m.get('interrupted_by')}) at t={m['exploration_time_s']} s: "
-              "writing the outputs for the time reached (Ctrl-C again aborts)", file=sys.stderr)  # fmt: skip
-    elif m["status"] == "error":
-        print(f"error: the run stopped at t={m['exploration_time_s']} s: {m['error']}",
-              file=sys.stderr)  # fmt: skip
-    replay = None
-    if meshcat is not None:
-        try:
-            exp.robot_visualizer.StopRecording()
-            exp.robot_visualizer.PublishRecording()
-            # The final map, waypoints and paths as static objects in the replay.
-            exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
-            exp.visualizer.draw_map(run.live_map().snapshot())
-            replay = meshcat.StaticHtml()
-        except Exception as e:  # after a stage's error the scene may not draw: keep the rest
-            if m["status"] != "error":
-                raise
-            print(f"note: no replay.html ({type(e).__name__}: {e})", file=sys.stderr)
-    if args.out:
-        from hexdrake.atomic import write_text
+    try:
+        result = run.run()
+        m = result.metrics
+        if not args.quiet:
+            print(file=sys.stderr)
+        if m["status"] == "interrupted":
+            print(f"interrupted ({m.get('interrupted_by')}) at t={m['exploration_time_s']} s: "
+                  "writing the outputs for the time reached (Ctrl-C again aborts)", file=sys.stderr)  # fmt: skip
+        elif m["status"] == "error":
+            print(f"error: the run stopped at t={m['exploration_time_s']} s: {m['error']}",
+                  file=sys.stderr)  # fmt: skip
+        replay = None
+        if meshcat is not None:
+            try:
+                exp.robot_visualizer.StopRecording()
+                exp.robot_visualizer.PublishRecording()
+                # The final map, waypoints and paths as static objects in the replay.
+                exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
+                exp.visualizer.draw_map(run.live_map().snapshot())
+                replay = meshcat.StaticHtml()
+            except Exception as e:  # after a stage's error the scene may not draw: keep the rest
+                if m["status"] != "error":
+                    raise
+                print(f"note: no replay.html ({type(e).__name__}: {e})", file=sys.stderr)
+        if args.out:
+            from hexdrake.atomic import write_text
 
-        out = Path(args.out)
-        written = write_outputs(run, result, out)
-        if replay is not None:
-            written.append(write_text(out / "replay.html", replay))
-        print(f"wrote {', '.join(p.name for p in written)} to {out}", file=sys.stderr)
-    print(summary_table(m))
-    if args.json:
-        print(json.dumps(m))
-    if m["status"] == "error":
-        return 1
-    if m["status"] == "interrupted":
-        return 128 + (run.stop.signal or signal.SIGINT)
-    return 0
+            out = Path(args.out)
+            written = write_outputs(run, result, out)
+            if replay is not None:
+                written.append(write_text(out / "replay.html", replay))
+            print(f"wrote {', '.join(p.name for p in written)} to {out}", file=sys.stderr)
+        print(summary_table(m))
+        if args.json:
+            print(json.dumps(m))
+        if m["status"] == "error":
+            return 1
+        if m["status"] == "interrupted":
+            return 128 + (run.stop.signal or signal.SIGINT)
+        return 0
+    except KeyboardInterrupt:  # a second Ctrl-C: the first one stopped the run cleanly
+        print("\nhexdrake explore: aborted", file=sys.stderr)
+        return 130
