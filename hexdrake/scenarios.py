@@ -6,6 +6,7 @@ file it came from. Every section takes its defaults when absent.
 """
 
 import dataclasses
+import math
 import reprlib
 import typing
 from dataclasses import dataclass, field
@@ -66,6 +67,8 @@ def _type_name(tp) -> str:
 REMOVED_KEYS = {
     "localization.map_registration": "the scan-to-map drift correction was folded into the SLAM "
     "back end; use localization.loop_closure (hexdrake.slam, docs/slam.md)",
+    "sensors.mapping_rate_hz": "it was never read; the map's update rate (and so the depth "
+    "images it takes) is planning.map_period_s",
 }
 
 
@@ -183,13 +186,18 @@ def _is_number(value) -> bool:
 def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") -> Scenario:
     import yaml  # PyYAML ships with drake's dependencies
 
+    if "\x00" in text:
+        raise ScenarioError(f"{source}: not a YAML text file (it holds NUL bytes: binary data?)")
     _expanded_nodes(text, source)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise ScenarioError(f"{source}: not valid YAML: {e}") from None
     if data is None:
-        data = {}
+        raise ScenarioError(
+            f"{source}: the scenario is empty; give at least its name and terrain (or '{{}}' for "
+            "every default), or a built-in scenario: " + ", ".join(builtin_scenarios())
+        )
     _check(Scenario, data, "", source)
     from pydrake.common.yaml import yaml_load_typed
 
@@ -209,9 +217,10 @@ def _clip(text: str, limit: int = 4 * QUOTE_CHARS) -> str:
 
 def validate(s: Scenario, source: str) -> None:
     """Semantic checks that types alone cannot express."""
-    if len(s.robot.start) != 3:
+    if len(s.robot.start) != 3 or not all(math.isfinite(v) for v in s.robot.start):
         raise ScenarioError(
-            f"{source}: 'robot.start' must be [x, y, yaw], got {_quote(s.robot.start)}"
+            f"{source}: 'robot.start' must be three finite numbers [x m, y m, yaw rad], got "
+            f"{_quote(s.robot.start)}"
         )
     if s.simulation.fidelity not in ("dynamic", "kinematic"):
         raise ScenarioError(
@@ -233,8 +242,11 @@ def validate(s: Scenario, source: str) -> None:
             hf = Path(s.base_dir) / hf
         if not hf.is_file():
             raise ScenarioError(f"{source}: 'terrain.heightfield' file not found: {hf}")
-    if s.time_limit_s <= 0:
-        raise ScenarioError(f"{source}: 'time_limit_s' must be positive, got {s.time_limit_s}")
+    if not (math.isfinite(s.time_limit_s) and s.time_limit_s > 0):
+        raise ScenarioError(
+            f"{source}: 'time_limit_s' must be a positive, finite number of simulated seconds, "
+            f"got {s.time_limit_s}"
+        )
     from hexdrake.mapping.params import validate_params
 
     try:
@@ -260,6 +272,12 @@ def load_scenario(name_or_path: str) -> Scenario:
             )
     if not path.is_file():
         raise ScenarioError(f"scenario file not found: {path}")
-    return load_scenario_text(
-        path.read_text(), source=str(path), base_dir=str(path.resolve().parent)
-    )
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(
+            f"{path}: not a YAML text file (byte {e.start} is not UTF-8: binary data?)"
+        ) from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot be read ({e.strerror})") from None
+    return load_scenario_text(text, source=str(path), base_dir=str(path.resolve().parent))

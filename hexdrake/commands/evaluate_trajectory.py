@@ -38,20 +38,22 @@ def main(args: argparse.Namespace) -> int:
     from hexdrake.localization.metrics import MetricsParams, evaluate
     from hexdrake.localization.trajectory import TrajectoryFormatError, read_tum
 
-    if not (args.max_dt >= 0):
-        print(f"error: --max-dt must be >= 0 s, got {args.max_dt}", file=sys.stderr)
-        return 2
+    for flag, value in (("--max-dt", args.max_dt), ("--rpe-delta-t", args.rpe_delta_t)):
+        if not (math.isfinite(value) and value >= 0):
+            print(f"error: {flag} must be a finite number of seconds >= 0, got {value}",
+                  file=sys.stderr)  # fmt: skip
+            return 2
     try:
         ref = read_tum(args.ref)
         est = read_tum(args.est)
     except TrajectoryFormatError as e:
         print(f"error: {e}", file=sys.stderr)
-        return 1
+        return 2
     for name, traj in (("reference", ref), ("estimate", est)):
         if len(traj) == 0:
             path = args.ref if name == "reference" else args.est
             print(f"error: {path}: the {name} has no poses", file=sys.stderr)
-            return 1
+            return 2
     params = MetricsParams(max_dt=args.max_dt, align=args.align, rpe_delta_t=args.rpe_delta_t)
     m = evaluate(ref, est, params)
     if m["pairs"] == 0:

@@ -164,6 +164,21 @@ def add_robot_visualizer(
     return MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
 
 
+def check_start_on_terrain(start, p_W_feet, terrain: Heightfield) -> None:
+    """Raises ValueError unless the start pose and its footholds (K, 2) lie on the terrain (a
+    robot started beyond the terrain's edge has nothing to stand on or to map)."""
+    xmin, ymin, xmax, ymax = terrain.extent
+    pts = np.vstack([np.asarray(start, dtype=float)[:2], np.asarray(p_W_feet, dtype=float)])
+    inside = (pts[:, 0] >= xmin) & (pts[:, 0] < xmax) & (pts[:, 1] >= ymin) & (pts[:, 1] < ymax)
+    if not np.all(inside):
+        what = "start position" if not inside[0] else "footprint around the start"
+        raise ValueError(
+            f"robot.start {list(start)}: the robot's {what} is outside the terrain, which covers "
+            f"x {xmin:g}..{xmax:g} m, y {ymin:g}..{ymax:g} m; move the start inside, at least "
+            f"{np.max(np.linalg.norm(pts[1:] - pts[0], axis=1)):.2f} m from the edge"
+        )
+
+
 def set_start_pose(plant, model, body, gait: GaitController, scenario: Scenario, terrain):
     """Standing pose: joints at the gait's neutral IK, body above the highest foothold."""
     x, y, yaw = scenario.robot.start
@@ -173,6 +188,7 @@ def set_start_pose(plant, model, body, gait: GaitController, scenario: Scenario,
     R_WB = RotationMatrix.MakeZRotation(yaw)
     p_B_feet = gait.gait.neutral_B
     p_W_feet = (R_WB.matrix() @ p_B_feet.T).T + [x, y, 0.0]
+    check_start_on_terrain(scenario.robot.start, p_W_feet[:, :2], terrain)
     ground = float(np.max(terrain.height_at(p_W_feet[:, 0], p_W_feet[:, 1])))
     z = ground + scenario.robot.gait.stance_height + DROP_HEIGHT
     plant.SetDefaultFloatingBaseBodyPose(body, RigidTransform(R_WB, [x, y, z]))

@@ -12,6 +12,10 @@ import numpy as np
 from hexdrake.atomic import write_text
 from hexdrake.localization.quaternion import normalize, to_rotation_matrix
 
+# Largest |coordinate| of a position: 1e8 m (100 000 km) holds any local or Earth-centred frame;
+# past it the metrics' squares and alignments lose every digit (1e308 overflows to inf).
+MAX_POSITION_M = 1.0e8
+
 
 class TrajectoryFormatError(ValueError):
     """A TUM file that cannot be read: the message is ``file:line: problem (expected form)``."""
@@ -82,6 +86,11 @@ def parse_tum(text: str, source: str = "<string>") -> Trajectory:
             ) from None
         if not all(np.isfinite(vals)):
             raise TrajectoryFormatError(f"{source}:{k}: NaN or infinite value")
+        if max(abs(v) for v in vals[1:4]) > MAX_POSITION_M:
+            raise TrajectoryFormatError(
+                f"{source}:{k}: position {vals[1]:g} {vals[2]:g} {vals[3]:g} m is beyond the "
+                f"+-{MAX_POSITION_M:g} m a trajectory may hold (positions are in metres)"
+            )
         if np.linalg.norm(vals[4:]) < 1e-6:
             raise TrajectoryFormatError(f"{source}:{k}: quaternion qx qy qz qw has zero norm")
         if rows and vals[0] <= rows[-1][0]:

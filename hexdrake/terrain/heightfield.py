@@ -14,6 +14,9 @@ import numpy as np
 # The largest heightfield, generated or loaded (25 M samples: 200 MB of float64 heights, e.g.
 # 125 x 125 m at 2.5 cm); a file is checked from its .npy header before anything is read.
 MAX_SAMPLES = 25_000_000
+# Largest |height|: 10 km is beyond any relief on Earth; past it the meshes' float32 vertices and
+# the contact solver lose the millimetres the robot walks on (1e30 would render as garbage).
+MAX_ABS_HEIGHT = 1.0e4  # m
 
 
 class Surface(IntEnum):
@@ -63,6 +66,13 @@ class Heightfield:
             bad = tuple(int(k) for k in np.argwhere(~np.isfinite(h))[0])
             raise ValueError(
                 f"Heightfield.heights must be finite everywhere; sample {bad} is {h[bad]}"
+            )
+        top = float(np.max(np.abs(h)))
+        if top > MAX_ABS_HEIGHT:
+            bad = tuple(int(k) for k in np.unravel_index(int(np.argmax(np.abs(h))), h.shape))
+            raise ValueError(
+                f"Heightfield.heights must lie within +-{MAX_ABS_HEIGHT:g} m; sample {bad} is "
+                f"{h[bad]:g} m (heights are in metres: subtract a base level or rescale)"
             )
         self.heights = np.ascontiguousarray(h, dtype=np.float64)
         if not (np.isfinite(self.resolution) and self.resolution > 0):
