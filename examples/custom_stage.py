@@ -42,8 +42,8 @@ class GreedyExplorer(LeafSystem):
         )
 
     def _update(self, context, state):
-        snap = self.get_input_port(0).Eval(context)
-        p_WB = self.get_input_port(1).Eval(context).translation()[:2]
+        snap = self.GetInputPort("map").Eval(context)
+        p_WB = self.GetInputPort("pose_estimate").Eval(context).translation()[:2]
         if 0 in snap.layers.shape:
             return  # no map yet
         path = np.zeros((0, 2))

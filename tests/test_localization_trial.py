@@ -40,6 +40,8 @@ def test_script_rejects_bad_trails():
         teleoperation_script(0, TrailParams())
     with pytest.raises(ValueError, match="must be positive"):
         teleoperation_script(1, TrailParams(length=-1.0))
+    with pytest.raises(ValueError, match="must be positive"):
+        teleoperation_script(1, TrailParams(width=float("nan")))
 
 
 def test_command_rejects_bad_trail_list():

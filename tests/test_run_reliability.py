@@ -330,3 +330,22 @@ def test_run_reads_slam_stats_and_the_whole_map_from_exported_ports():
         assert len(theirs[0]) == 61  # 0 ... 3 s
         for a, b in zip(ours, theirs, strict=True):
             assert a.shape == b.shape and np.allclose(a, b, atol=1e-12)
+
+
+@pytest.mark.timeout(300)
+def test_cli_overwrite_replaces_the_previous_run_whole(tmp_path, capsys):
+    """A seed-3 run into a seed-4 folder left seed-4 trajectories and a stale map_t30.hxmap
+    beside the new files: with --overwrite the old run's files go first, the user's stay."""
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("metrics.json", "map_t30.hxmap", "trajectory_est.tum", ".map.npz.x1.tmp"):
+        (out / name).write_text("old run")
+    (out / "notes.txt").write_text("mine")
+    argv = ["explore", *TINY, "--out", str(out), "--quiet", "--time-limit", "1", "--overwrite"]
+    assert cli_main(argv) == 0, capsys.readouterr().err
+    names = {p.name for p in out.iterdir()}
+    assert "map_t30.hxmap" not in names and ".map.npz.x1.tmp" not in names
+    assert {"metrics.json", "trajectory_est.tum", "notes.txt"} <= names
+    assert json.loads((out / "metrics.json").read_text())["status"] == "time_limit"
+    assert (out / "trajectory_est.tum").read_text().startswith("# t x y z")
+    assert (out / "notes.txt").read_text() == "mine"

@@ -78,7 +78,10 @@ def _plot(path: Path, run, title: str) -> None:
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    from hexdrake.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
 
 
@@ -107,7 +110,13 @@ def main(args: argparse.Namespace) -> int:
     trails = [args.trails[min(k, len(args.trails) - 1)] for k in range(args.trials)]
     out = Path(args.out) if args.out else None
     if out:
-        out.mkdir(parents=True, exist_ok=True)
+        from hexdrake.runs.outputs import OutputDirError, check_out_dir
+
+        try:  # before the trials: a bad --out is found now, not after them
+            check_out_dir(out)
+        except OutputDirError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     metrics = MetricsParams(align="umeyama")
     results = []
     print(f"{'trial':<22}{'source':<10}{'ATE_t [cm]':>11}{'RPE_t [cm]':>11}"

@@ -40,8 +40,12 @@ def teleoperation_script(n_trails: int, trail: TrailParams) -> tuple[np.ndarray,
     """
     if n_trails < 1:
         raise ValueError(f"a trial needs at least one trail, got {n_trails}")
-    if min(trail.length, trail.width, trail.speed, trail.turn_rate) <= 0:
-        raise ValueError(f"trail length, width, speed and turn_rate must be positive: {trail}")
+    if not all(
+        np.isfinite(v) and v > 0 for v in (trail.length, trail.width, trail.speed, trail.turn_rate)
+    ):
+        raise ValueError(
+            f"trail length, width, speed and turn_rate must be positive and finite: {trail}"
+        )
     t, times, cmds = 0.0, [], []
 
     def seg(duration, v, w):
