@@ -140,7 +140,8 @@ def main(args: argparse.Namespace) -> int:
         return 2
 
     from hexdrake.diagrams.exploration import build_exploration_diagram
-    from hexdrake.runs.exploration import ExplorationRun, RunOptions, write_outputs
+    from hexdrake.runs.exploration import ExplorationRun, RunOptions
+    from hexdrake.runs.interrupt import stop_on_signals
     from hexdrake.runs.meshcat import open_meshcat
     from hexdrake.runs.outputs import remove_previous_run
     from hexdrake.scenarios import ScenarioError, load_scenario
@@ -172,6 +173,7 @@ def main(args: argparse.Namespace) -> int:
         out_dir=args.out,
         progress=None if args.quiet else _progress,
         checkpoint_s=args.checkpoint_s,
+        catch_signals=False,  # caught below, over the run and the writing of its outputs
     )
     run = ExplorationRun(exp, options)
     run.simulator.set_target_realtime_rate(args.realtime_rate)
@@ -181,45 +183,54 @@ def main(args: argparse.Namespace) -> int:
         _frame_terrain(meshcat, exp.station.terrain.extent)
         exp.robot_visualizer.StartRecording()
     try:
-        result = run.run()
-        m = result.metrics
-        if not args.quiet:
-            print(file=sys.stderr)
-        if m["status"] == "interrupted":
-            print(f"interrupted ({m.get('interrupted_by')}) at t={m['exploration_time_s']} s: "
-                  "writing the outputs for the time reached (Ctrl-C again aborts)", file=sys.stderr)  # fmt: skip
-        elif m["status"] == "error":
-            print(f"error: the run stopped at t={m['exploration_time_s']} s: {m['error']}",
-                  file=sys.stderr)  # fmt: skip
-        replay = None
-        if meshcat is not None:
-            try:
-                exp.robot_visualizer.StopRecording()
-                exp.robot_visualizer.PublishRecording()
-                # The final map, waypoints and paths as static objects in the replay.
-                exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
-                exp.visualizer.draw_map(run.live_map().snapshot())
-                replay = meshcat.StaticHtml()
-            except Exception as e:  # after a stage's error the scene may not draw: keep the rest
-                if m["status"] != "error":
-                    raise
-                print(f"note: no replay.html ({type(e).__name__}: {e})", file=sys.stderr)
-        if args.out:
-            from hexdrake.atomic import write_text
-
-            out = Path(args.out)
-            written = write_outputs(run, result, out)
-            if replay is not None:
-                written.append(write_text(out / "replay.html", replay))
-            print(f"wrote {', '.join(p.name for p in written)} to {out}", file=sys.stderr)
-        print(summary_table(m))
-        if args.json:
-            print(json.dumps(m))
-        if m["status"] == "error":
-            return 1
-        if m["status"] == "interrupted":
-            return 128 + (run.stop.signal or signal.SIGINT)
-        return 0
+        # A first SIGINT / SIGTERM stops the run (or, once it is over, is let pass while the
+        # outputs are written); a second one aborts.
+        with stop_on_signals(run.stop):
+            return _finish(args, run, run.run(), meshcat)
     except KeyboardInterrupt:  # a second Ctrl-C: the first one stopped the run cleanly
         print("\nhexdrake explore: aborted", file=sys.stderr)
         return 130
+
+
+def _finish(args, run, result, meshcat) -> int:
+    """Reports the run and writes its outputs; the exit code."""
+    from hexdrake.atomic import write_text
+    from hexdrake.runs.exploration import write_outputs
+
+    exp = run.exp
+    m = result.metrics
+    if not args.quiet:
+        print(file=sys.stderr)
+    if m["status"] == "interrupted":
+        print(f"interrupted ({m.get('interrupted_by')}) at t={m['exploration_time_s']} s: "
+              "writing the outputs for the time reached (Ctrl-C again aborts)", file=sys.stderr)  # fmt: skip
+    elif m["status"] == "error":
+        print(f"error: the run stopped at t={m['exploration_time_s']} s: {m['error']}",
+              file=sys.stderr)  # fmt: skip
+    replay = None
+    if meshcat is not None:
+        try:
+            exp.robot_visualizer.StopRecording()
+            exp.robot_visualizer.PublishRecording()
+            # The final map, waypoints and paths as static objects in the replay.
+            exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
+            exp.visualizer.draw_map(run.live_map().snapshot())
+            replay = meshcat.StaticHtml()
+        except Exception as e:  # after a stage's error the scene may not draw: keep the rest
+            if m["status"] != "error":
+                raise
+            print(f"note: no replay.html ({type(e).__name__}: {e})", file=sys.stderr)
+    if args.out:
+        out = Path(args.out)
+        written = write_outputs(run, result, out)
+        if replay is not None:
+            written.append(write_text(out / "replay.html", replay))
+        print(f"wrote {', '.join(p.name for p in written)} to {out}", file=sys.stderr)
+    print(summary_table(m))
+    if args.json:
+        print(json.dumps(m))
+    if m["status"] == "error":
+        return 1
+    if m["status"] == "interrupted":
+        return 128 + (run.stop.signal or signal.SIGINT)
+    return 0
