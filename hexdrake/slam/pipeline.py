@@ -137,6 +137,23 @@ class MappingPipeline:
                 )
         self.update_ms: list[float] = []  # wall time of each update (diagnostics, not state)
 
+    def warmup(self) -> None:
+        """Runs each kernel an update uses once on a small scene, so numba's one-off compilation
+        (or the load from its cache) happens here and not inside a timed map update."""
+        rng = np.random.default_rng(0)
+        p_C = np.c_[rng.uniform(-1, 1, (3000, 2)), rng.uniform(1.0, 2.5, 3000)]
+        st = self.initial_state()
+        X = np.eye(4)
+        X[:3, 3] = [0.0, 0.0, 0.25]
+        self.update(st, 0.0, X, p_C)
+        X[0, 3] = 0.5
+        self.update(st, 1.0, X, p_C)
+        m = ElevationMap(self.params)
+        m.insert_fused(p_C, np.full(len(p_C), 1e-4))
+        m.process([0.0, 0.0])
+        voxel_downsample(p_C, 0.04)
+        self.update_ms.clear()
+
     # -- state -------------------------------------------------------------------------------
     def initial_state(self) -> SlamState:
         return SlamState(

@@ -50,6 +50,7 @@ class ElevationMapperSystem(LeafSystem):
         self.loop_closure_params = lc
         self._stride = lc.depth_stride if lc is not None else stride
         self.pipeline = MappingPipeline(params, self._X_BC.GetAsMatrix4(), lc)
+        self.pipeline.warmup()  # compile the kernels now, not at the first map update
         self.copy_ms: list[float] = []  # wall time of the state copies (diagnostics)
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         self.DeclareAbstractInputPort("pose_estimate", AbstractValue.Make(RigidTransform()))
