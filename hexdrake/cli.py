@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "ATE/RPE of an estimated TUM trajectory against a reference",
     ),
     "diagram": ("hexdrake.commands.diagram", "draw the Drake diagram of a scenario as SVG"),
+    "report": ("hexdrake.commands.report", "rebuild report.html of an explore --out folder"),
+    "map": ("hexdrake.commands.map", "show or convert a saved map file (show, convert)"),
 }
 
 BENCHES: dict[str, tuple[str, str]] = {
@@ -76,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command_line = ["hexdrake", *(sys.argv[1:] if argv is None else argv)]
     if not hasattr(args, "_main"):
         parser.print_help()
         return 2

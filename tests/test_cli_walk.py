@@ -69,6 +69,21 @@ def test_diagram_svg(tmp_path, capsys):
     assert "<svg" in svg and "gait_controller" in svg
 
 
+@pytest.mark.timeout(120)
+def test_diagram_without_graphviz_says_how_to_install_it_and_writes_the_dot(
+    tmp_path, capsys, monkeypatch
+):
+    monkeypatch.setenv("PATH", str(tmp_path / "no-binaries-here"))  # no `dot` to be found
+    out = tmp_path / "diagram.svg"
+    assert main(["diagram", "--walk", "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "apt-get install graphviz" in captured.err and "brew install graphviz" in captured.err
+    assert not out.exists()
+    dot = (tmp_path / "diagram.dot").read_text()
+    assert dot.lstrip().startswith("digraph") and "gait_controller" in dot
+    assert "diagram.dot instead" in captured.out
+
+
 def test_bench_walk_json(capsys):
     rc = main(["bench", "walk", "--duration", "0.5", "--cases", "flat", "--json"])
     assert rc == 0

@@ -236,6 +236,23 @@ def test_tunnel_floor_is_connected_and_enclosed_by_rock():
     assert d.max() >= p.width[0] / 2 - 2 * cfg.resolution
 
 
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_small_tunnel_is_one_chamber_around_the_start_or_a_clear_error(seed):
+    # 4 x 4 m used to raise a raw IndexError (a 1.5 m segment cannot fit between the margins).
+    cfg = TerrainConfig(kind="tunnel", size=[4.0, 4.0], seed=seed)
+    hf = make_terrain(cfg)
+    floor = np.abs(hf.heights) <= 4 * cfg.tunnel.roughness
+    labels, _ = ndimage.label(floor)
+    i, j, _ = hf.index_of(*hf.start_hint[:2])
+    assert floor[i, j] and (labels == labels[i, j]).sum() == floor.sum()
+    # at least a disc of the narrowest tunnel width around the start is floor
+    assert floor.mean() * 16.0 >= np.pi * (cfg.tunnel.width[0] / 2) ** 2
+    # each side needs 2 * (border 0.15 + widest half-width 1.3 + 0.05) + 0.5 = 3.5 m
+    with pytest.raises(ValueError, match=r"each side needs at least 3\.50 m"):
+        make_terrain(TerrainConfig(kind="tunnel", size=[3.4, 6.0], seed=seed))
+
+
 # ----------------------------------------------------------------------------- meshes
 
 

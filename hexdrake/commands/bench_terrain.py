@@ -12,9 +12,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import sys
+
     from hexdrake.runs.terrain_bench import benchmark
 
-    res = benchmark(size=args.size)
+    try:
+        res = benchmark(size=args.size)
+    except ValueError as e:  # e.g. a size too small for one of the kinds (the tunnel's minimum)
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     cols = list(res[0])
     print(" ".join(f"{c:>19s}" for c in cols))
     for r in res:

@@ -1,6 +1,7 @@
 """Draw the Drake diagram of a scenario as an SVG (or .png / .dot): by default the whole
 exploration diagram (plant, sensors, localization, mapper, explorer, follower, gait), with
 --walk the walking station alone; from `Diagram.GetGraphvizString` rendered by pydot/Graphviz.
+Without Graphviz's `dot` it says how to install it and writes the .dot source instead (exit 1).
 """
 
 import argparse
@@ -39,8 +40,12 @@ def main(args: argparse.Namespace) -> int:
         diagram = build_exploration_diagram(scenario, fidelity=args.fidelity).diagram
     try:
         out = write_diagram(diagram, args.out, args.depth)
-    except RuntimeError as e:
+    except RuntimeError as e:  # no Graphviz: the source beside, which any Graphviz renders later
+        from pathlib import Path
+
+        dot = write_diagram(diagram, Path(args.out).with_suffix(".dot"), args.depth)
         print(f"hexdrake diagram: {e}", file=sys.stderr)
-        return 2
+        print(f"wrote {dot} instead (render it with: dot -Tsvg {dot} -o {args.out})")
+        return 1
     print(f"wrote {out}")
     return 0

@@ -63,19 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="write the outputs so far to --out every S simulated seconds (default 60; 0: never)",
     )
     parser.add_argument("--json", action="store_true", help="print metrics as the last line")
-    parser.add_argument("--quiet", action="store_true", help="no progress line")
-
-
-def _progress(figures: dict) -> None:
-    t, limit = figures["sim_time_s"], figures["time_limit_s"]
-    n = 30
-    k = int(n * min(1.0, t / limit)) if limit else 0
-    print(
-        f"\r[{'#' * k}{'.' * (n - k)}] t={t:7.1f}s  explored={figures['explored_area_m2']:7.2f} m2"
-        f"  coverage={figures['coverage']:6.1%}",
-        end="",
-        file=sys.stderr,
-        flush=True,
+    parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress (on a terminal a bar; otherwise a plain line every 10 s)",
     )
 
 
@@ -96,7 +87,7 @@ def summary_table(m: dict) -> str:
         ("traversed distance [m]", f"{m['traversed_distance_m']:.2f}"),
         ("explored area [m2]", f"{m['explored_area_m2']:.2f}"),
         ("coverage", f"{m['coverage']:.3f}"),
-        ("map RMSE [m]", m["map_rmse_m"]),
+        ("map RMSE [cm]", "-" if m["map_rmse_m"] is None else f"{100 * m['map_rmse_m']:.2f}"),
         ("misclassified fraction", m["misclassified_fraction"]),
         ("untraversable entries", m["untraversable_entries"]),
         ("falls", m["falls"]),
@@ -139,6 +130,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: {problem}", file=sys.stderr)
         return 2
 
+    from hexdrake.commands.progress import ProgressPrinter
     from hexdrake.diagrams.exploration import build_exploration_diagram
     from hexdrake.runs.exploration import ExplorationRun, RunOptions
     from hexdrake.runs.interrupt import stop_on_signals
@@ -168,12 +160,14 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    progress = None if args.quiet else ProgressPrinter()
     options = RunOptions(
         time_limit_s=args.time_limit,
         out_dir=args.out,
-        progress=None if args.quiet else _progress,
+        progress=progress,
         checkpoint_s=args.checkpoint_s,
         catch_signals=False,  # caught below, over the run and the writing of its outputs
+        command=getattr(args, "command_line", None),
     )
     run = ExplorationRun(exp, options)
     run.simulator.set_target_realtime_rate(args.realtime_rate)
@@ -199,8 +193,9 @@ def _finish(args, run, result, meshcat) -> int:
 
     exp = run.exp
     m = result.metrics
-    if not args.quiet:
-        print(file=sys.stderr)
+    m["seed"] = args.seed  # None: the scenario's own sensor seeds
+    if run.options.progress is not None:
+        run.options.progress.close()  # the ProgressPrinter: ends a terminal's bar line
     if m["status"] == "interrupted":
         print(f"interrupted ({m.get('interrupted_by')}) at t={m['exploration_time_s']} s: "
               "writing the outputs for the time reached (Ctrl-C again aborts)", file=sys.stderr)  # fmt: skip

@@ -4,6 +4,12 @@ from pathlib import Path
 
 from hexdrake.atomic import write_bytes, write_text
 
+INSTALL_GRAPHVIZ = (
+    "install Graphviz (Debian/Ubuntu: sudo apt-get install graphviz; Fedora: sudo dnf install "
+    "graphviz; macOS: brew install graphviz; conda: conda install graphviz) or write the "
+    "Graphviz source with a .dot file name"
+)
+
 
 def write_diagram(diagram, path, max_depth: int = 1) -> Path:
     """Writes the diagram as .svg, .png or .dot (by the file's suffix), atomically. Raises
@@ -20,5 +26,7 @@ def write_diagram(diagram, path, max_depth: int = 1) -> Path:
     try:
         data = graph.create(format=fmt)
     except (FileNotFoundError, OSError) as e:
-        raise RuntimeError(f"Graphviz 'dot' is needed to draw {path.name} ({e})") from None
+        raise RuntimeError(
+            f"Graphviz 'dot' is needed to draw {path.name} ({e}): {INSTALL_GRAPHVIZ}"
+        ) from None
     return write_bytes(path, data)

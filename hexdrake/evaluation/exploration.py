@@ -114,6 +114,37 @@ class MapScores:
     misclassified_fraction: float  # known cells whose eq. (24) class disagrees with the truth
 
 
+@dataclass
+class ErrorCells:
+    """The cells behind map_rmse_m and misclassified_fraction, on the map's lattice (the layers'
+    shape); cells outside the truth's rectangle count in neither."""
+
+    height_error: np.ndarray  # (I, J) m, map - true height where map_rmse_m counts it, else NaN
+    compared: np.ndarray  # (I, J) bool, known cells inside the truth: misclassified's denominator
+    false_untraversable: np.ndarray  # (I, J) bool, compared, map UNTRAVERSABLE, truly traversable
+    missed_untraversable: np.ndarray  # (I, J) bool, compared, map not UNTRAVERSABLE, truly not
+
+
+def error_cells(layers: DenseLayers, truth: TruthGrid, reachable: np.ndarray) -> ErrorCells:
+    shape = layers.shape
+    err = np.full(shape, np.nan)
+    compared, false_u, missed_u = (np.zeros(shape, dtype=bool) for _ in range(3))
+    ov = _overlap(layers, truth)
+    if ov is not None:
+        sa, sb = ov
+        known = layers.cell_class[sa] != CellClass.UNKNOWN
+        # A 2.5D cell on a vertical face has no single true height (the sensor sees part of the
+        # face, rarely the top), so the headline error is over the ground the robot can walk on.
+        ground = known & ground_cells(truth, reachable)[sb]
+        err[sa] = np.where(ground, layers.elevation[sa] - truth.heights[sb], np.nan)
+        map_untrav = layers.cell_class[sa] == CellClass.UNTRAVERSABLE
+        true_untrav = ~truth.traversable[sb]
+        compared[sa] = known
+        false_u[sa] = known & map_untrav & ~true_untrav
+        missed_u[sa] = known & ~map_untrav & true_untrav
+    return ErrorCells(err, compared, false_u, missed_u)
+
+
 def score_map(layers: DenseLayers, truth: TruthGrid, reachable: np.ndarray) -> MapScores:
     known_map = layers.cell_class != CellClass.UNKNOWN
     explored_area = float(known_map.sum()) * layers.resolution**2
@@ -124,17 +155,12 @@ def score_map(layers: DenseLayers, truth: TruthGrid, reachable: np.ndarray) -> M
     sa, sb = ov
     known = known_map[sa]
     cov = float((known & reachable[sb]).sum()) / n_reach if n_reach else 0.0
-    # A 2.5D cell on a vertical face has no single true height (the sensor sees part of the
-    # face, rarely the top), so the headline error is over the ground the robot can walk on.
-    err = layers.elevation[sa] - truth.heights[sb]
-    rmse = _rms(err[known & ground_cells(truth, reachable)[sb]])
-    rmse_all = _rms(err[known])
-    map_untrav = layers.cell_class[sa] == CellClass.UNTRAVERSABLE
-    true_untrav = ~truth.traversable[sb]
-    mis = (map_untrav != true_untrav)[known]
-    return MapScores(
-        explored_area, cov, rmse, rmse_all, float(mis.mean()) if mis.size else float("nan")
-    )
+    cells = error_cells(layers, truth, reachable)
+    rmse = _rms(cells.height_error[np.isfinite(cells.height_error)])
+    rmse_all = _rms((layers.elevation[sa] - truth.heights[sb])[known])
+    n = int(cells.compared.sum())
+    mis = int((cells.false_untraversable | cells.missed_untraversable).sum())
+    return MapScores(explored_area, cov, rmse, rmse_all, mis / n if n else float("nan"))
 
 
 def _rms(e: np.ndarray) -> float:

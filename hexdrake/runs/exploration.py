@@ -51,9 +51,10 @@ class RunOptions:
     time_limit_s: float | None = None  # default: the scenario's time_limit_s
     out_dir: str | None = None  # where "Save map" and the checkpoints write
     progress: Callable[[dict], None] | None = None  # called every progress_period_s
-    progress_period_s: float = 5.0
+    progress_period_s: float = 2.0  # s of simulated time between samples (coverage.png, progress)
     checkpoint_s: float = 60.0  # s of simulated time between checkpoints into out_dir (0: none)
     catch_signals: bool = True  # SIGINT / SIGTERM stop the run cleanly (main thread only)
+    command: list[str] | None = None  # the command line, for run_info.json (default: sys.argv)
 
 
 @dataclass
@@ -118,6 +119,8 @@ class ExplorationRun:
         self.est_track = PoseTrack(self.ports["pose_estimate"], TRAJECTORY_RATE_HZ)
         self.stop = StopRequest()
         self.checkpoints = 0  # checkpoints written
+        self.samples: list[dict] = []  # progress_figures() over the run: coverage over time
+        self._wall0 = time.perf_counter()
         self._paused = False
         self._clicks = dict.fromkeys(BUTTONS, 0)
         self._monitor_error: BaseException | None = None
@@ -161,12 +164,13 @@ class ExplorationRun:
             raise ValueError(f"time limit must be a positive number of seconds, got {limit}")
         ctx = self.context
         status, falls, error = "time_limit", 0, None
-        wall0 = time.perf_counter()
+        wall0 = self._wall0 = time.perf_counter()
         last_progress_t, anchor_p, anchor_t = -np.inf, None, 0.0
         next_checkpoint = opt.checkpoint_s if opt.checkpoint_s and opt.out_dir else math.inf
         meshcat = self.exp.meshcat
         try:
             self.simulator.Initialize()
+            self.samples.append(self.progress_figures(limit))
             while ctx.get_time() < limit - 1e-9:
                 if self.stop:
                     break
@@ -194,14 +198,18 @@ class ExplorationRun:
                 elif t - anchor_t > opt.stuck_timeout_s:
                     status = "stuck"
                     break
-                if opt.progress is not None and t - last_progress_t >= opt.progress_period_s:
+                if t - last_progress_t >= opt.progress_period_s:
                     last_progress_t = t
-                    opt.progress(self.progress_figures(limit))
+                    self.samples.append(self.progress_figures(limit))
+                    if opt.progress is not None:
+                        opt.progress(self.samples[-1])
                 if t >= next_checkpoint - 1e-9:
                     self.write_checkpoint(time.perf_counter() - wall0)
                     next_checkpoint = (
                         math.floor(t / opt.checkpoint_s + 1e-9) + 1
                     ) * opt.checkpoint_s
+            if not self.samples or self.samples[-1]["sim_time_s"] < ctx.get_time():
+                self.samples.append(self.progress_figures(limit))  # the end, for coverage.png
         except Exception as e:  # a stage (or the run) raised: keep what was reached
             error = e
         if error is not None:
@@ -260,7 +268,11 @@ class ExplorationRun:
 
     def progress_figures(self, limit: float) -> dict:
         snap = self.map_snapshot()
-        figures = {"sim_time_s": self.context.get_time(), "time_limit_s": limit}
+        figures = {
+            "sim_time_s": self.context.get_time(),
+            "time_limit_s": limit,
+            "wall_time_s": time.perf_counter() - self._wall0,
+        }
         if 0 in snap.layers.shape:
             return figures | {"explored_area_m2": 0.0, "coverage": 0.0}
         s = score_map(self.map_layers(), self.truth, self.reachable)
@@ -346,7 +358,8 @@ class ExplorationRun:
             )
             if problems:
                 metrics["error_outputs"] = problems
-        return ExplorationResult(metrics, true, est, layers, waypoints=waypoints)
+        extras = {"progress": list(self.samples)}
+        return ExplorationResult(metrics, true, est, layers, extras, waypoints=waypoints)
 
     def _modules(self, t_end: float, wall: float) -> dict:
         modules = {}
@@ -395,12 +408,14 @@ def write_outputs(
     run: ExplorationRun, result: ExplorationResult, out_dir, *, checkpoint: bool = False
 ) -> list[Path]:
     """metrics.json, map.npz, map.png, trajectory_true.tum, trajectory_est.tum and, unless this
-    is a checkpoint, diagram.svg (replay.html is written by the caller, which owns the Meshcat
-    recording). Each file is written to a temporary name in out_dir and renamed into place;
-    metrics.json comes last, so it never describes files that are not there yet."""
+    is a checkpoint, diagram.svg and through hexdrake.evaluation.report the other pictures
+    (trajectory.png, errors.png, coverage.png), coverage.csv, scenario.yaml, run_info.json and
+    report.html (replay.html is written by the caller, which owns the Meshcat recording; the
+    report links it). Each file is written to a temporary name in out_dir and renamed into
+    place; metrics.json comes last, so it never describes files that are not there yet."""
     from hexdrake.diagrams.drawing import write_diagram
+    from hexdrake.evaluation.report import write_run_files
     from hexdrake.localization.trajectory import Trajectory, write_tum
-    from hexdrake.mapping.image import write_png
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -418,12 +433,6 @@ def write_outputs(
             resolution=np.float64(L.resolution),
         )
     written.append(path)
-    if min(L.shape, default=0) > 0:  # no picture of an empty map
-        path = out / "map.png"
-        travelled = result.true_trajectory[1][:, :2] if len(result.true_trajectory[0]) else None
-        scale = max(1, int(round(600 / max(L.shape))))
-        write_png(path, L, scale=scale, waypoints=result.waypoints, travelled=travelled)
-        written.append(path)
     for name, (t, p, q) in (
         ("trajectory_true.tum", result.true_trajectory),
         ("trajectory_est.tum", result.est_trajectory),
@@ -437,5 +446,8 @@ def write_outputs(
         except RuntimeError as e:  # no Graphviz: keep the .dot source instead
             written.append(write_diagram(run.exp.diagram, out / "diagram.dot"))
             print(f"note: {e}; wrote diagram.dot instead")
+    # the pictures (map.png a figure), and unless a checkpoint coverage.csv, scenario.yaml,
+    # run_info.json and report.html (built from those and the metrics given here)
+    written += write_run_files(run, result, out, checkpoint=checkpoint)
     written.append(write_text(out / "metrics.json", json.dumps(result.metrics, indent=2) + "\n"))
     return written

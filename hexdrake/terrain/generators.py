@@ -376,6 +376,9 @@ def _polyline_distance(X, Y, pts):
     return best, frac
 
 
+MIN_TUNNEL_ROOM = 0.5  # m, the least room the tunnel's centre line gets inside its margins
+
+
 def _tunnel_walk(rng, p0, heading, n_seg, seg, turn_std, lo, hi):
     pts = [np.asarray(p0, dtype=float)]
     for _ in range(n_seg):
@@ -401,18 +404,24 @@ def _tunnel(cfg: TerrainConfig, shape, rng):
     X, Y = _grid(shape, res)
     margin = cfg.border_wall + p.width[1] / 2 + 0.05
     lo, hi = np.full(2, margin), ext - margin
-    if np.any(hi <= lo):
-        raise ValueError(f"terrain.size {cfg.size} is too small for a tunnel of width {p.width}")
+    min_side = 2 * margin + MIN_TUNNEL_ROOM
+    if np.any(hi - lo < MIN_TUNNEL_ROOM):
+        raise ValueError(
+            f"terrain.size {cfg.size} is too small for a tunnel of width {p.width} inside a "
+            f"{cfg.border_wall} m border wall: each side needs at least {min_side:.2f} m"
+        )
+    # The centre line stays in [lo, hi]; in a world smaller than one segment, shorter segments.
+    seg = min(p.segment, 0.9 * float(np.min(hi - lo)))
     p0 = np.array([lo[0], ext[1] / 2])
-    length = max(p.segment, p.area_fraction * ext[0] * ext[1] / np.mean(p.width))
-    main = _tunnel_walk(rng, p0, 0.0, int(length / p.segment), p.segment, p.turn_std, lo, hi)
+    length = max(seg, p.area_fraction * ext[0] * ext[1] / np.mean(p.width))
+    main = _tunnel_walk(rng, p0, 0.0, int(length / seg), seg, p.turn_std, lo, hi)
     lines = [main]
-    for _ in range(p.drifts):
+    for _ in range(p.drifts if len(main) > 1 else 0):
         k = rng.integers(1, max(2, len(main) - 1))
         d = main[min(k + 1, len(main) - 1)] - main[k - 1]
         h = np.arctan2(d[1], d[0]) + rng.choice([-1, 1]) * np.pi / 2
-        n_seg = max(1, int(length / 3 / p.segment))
-        lines.append(_tunnel_walk(rng, main[k], h, n_seg, p.segment, p.turn_std, lo, hi))
+        n_seg = max(1, int(length / 3 / seg))
+        lines.append(_tunnel_walk(rng, main[k], h, n_seg, seg, p.turn_std, lo, hi))
     floor = np.zeros(shape, dtype=bool)
     for pts in lines:
         dist, frac = _polyline_distance(X, Y, pts)
