@@ -107,7 +107,32 @@ def scenario_as_run_yaml(scenario, fidelity: str, source: str) -> str:
         hf = str((hf if hf.is_absolute() else Path(scenario.base_dir or ".") / hf).resolve())
         s.terrain = dataclasses.replace(scenario.terrain, heightfield=hf)
     header = f"# {s.name} as run (fidelity {fidelity}, localization {source})\n"
-    return header + yaml_dump_typed(s)
+    return header + _drop_removed_keys(yaml_dump_typed(s))
+
+
+def _drop_removed_keys(text: str) -> str:
+    """Drops from block-style YAML the keys the scenario loader refuses (REMOVED_KEYS) though
+    the schema still dumps them, with anything nested under them."""
+    from hexdrake.scenarios import REMOVED_KEYS
+
+    out, path, skip_deeper = [], [], None
+    for line in text.splitlines():
+        stripped = line.lstrip(" ")
+        indent = len(line) - len(stripped)
+        if skip_deeper is not None and (indent > skip_deeper or not stripped):
+            continue
+        skip_deeper = None
+        key = (
+            stripped.split(":", 1)[0] if ":" in stripped and not stripped.startswith("-") else None
+        )
+        if key is not None:
+            depth = indent // 2
+            path = path[:depth] + [key]
+            if ".".join(path) in REMOVED_KEYS:
+                skip_deeper = indent
+                continue
+        out.append(line)
+    return "\n".join(out) + "\n"
 
 
 def write_coverage_csv(path, samples: list[dict]) -> Path:
