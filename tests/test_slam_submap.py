@@ -65,7 +65,10 @@ def test_closed_submaps_are_frozen_and_shared_by_copy():
     sm.add_scan(0.0, 0.0, np.eye(4), np.eye(4), np.random.default_rng(0).random((50, 3)),
                 np.full(50, 0.01))  # fmt: skip
     op = sm.copy()
-    assert op is not sm and op.points_A is not sm.points_A
+    before = sm.points_A.copy()
+    op.add_scan(1.0, 0.1, np.eye(4), np.eye(4), np.full((5, 3), 2.0), np.full(5, 0.01))
+    assert op is not sm and len(op) == len(sm) + 1 and sm.scans == 1  # the copy went on alone
+    assert np.array_equal(sm.points_A, before)
     sm.close()
     assert sm.copy() is sm and not sm.points_A.flags.writeable
     with pytest.raises(ValueError, match="closed"):

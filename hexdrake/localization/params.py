@@ -72,7 +72,6 @@ class SensorsConfig:
     rgbd_height: int = 240  # px
     rgbd_fov_y_deg: float = 58.0  # D435 depth vertical FOV
     rgbd_range: list[float] | None = None  # [near, far] m, D435: 0.2-10 m
-    mapping_rate_hz: float = 5.0  # depth images for the elevation map
     vo_rate_hz: float = 15.0  # colour + depth for the visual odometry
     imu: ImuParams = field(default_factory=ImuParams)
     gnss: GnssParams = field(default_factory=GnssParams)

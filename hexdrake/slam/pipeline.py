@@ -233,12 +233,13 @@ class MappingPipeline:
             st.count("submaps")
         X_corr = g.transform(node) @ X
         X_WC = X_corr @ self.X_BC
-        keep = self._keep(p_C, X_WC, X_corr)
+        p_W = p_C @ X_WC[:3, :3].T + X_WC[:3, 3]
+        keep = self._keep(p_C, p_W, X_WC, X_corr)
         prm = self.params
         sigma = height_sigma(p_C[keep, 2], prm.noise_a, prm.noise_b, prm.noise_c, prm.noise_lateral)
         st.open.add_scan(t, st.s, X, self.X_BC, p_C[keep], sigma)
-        if len(p_C):
-            st.map.insert_from_camera(p_C, X_WC, X_corr[:3, 3])
+        if len(p_C):  # the live map: this scan at the corrected pose (the map filters it too)
+            st.map.insert(p_W, X_WC[:3, 3], R_WC=X_WC[:3, :3], robot_position_W=X_corr[:3, 3])
         # one closure per node: more add factors (memory) but hardly any information
         due = t - st.last_attempt_t >= p.attempt_period_s and node != st.closed_node
         if due and keep.sum() >= p.min_pairs:
@@ -248,13 +249,12 @@ class MappingPipeline:
         self._work(st)
         return X_corr
 
-    def _keep(self, p_C, X_WC, X_WB) -> np.ndarray:
+    def _keep(self, p_C, p_W, X_WC, X_WB) -> np.ndarray:
         """The points the map would keep: within sensor range, not on the robot body."""
         prm = self.params
         if len(p_C) == 0:
             return np.zeros(0, bool)
         ok = np.einsum("ij,ij->i", p_C, p_C) <= prm.sensor_range**2
-        p_W = p_C @ X_WC[:3, :3].T + X_WC[:3, 3]
         d2 = np.sum((p_W[:, :2] - X_WB[:2, 3]) ** 2, axis=1)
         body = (d2 < prm.body_radius**2) & (p_W[:, 2] > X_WC[2, 3] - prm.body_height)
         return ok & ~body

@@ -75,19 +75,26 @@ class Submap:
             return len(self._keys)
         p_A = p @ X_AC[:3, :3].T + X_AC[:3, 3]
         w = 1.0 / np.maximum(np.asarray(sigma_C, dtype=np.float64) ** 2, 1e-12)
-        keys = voxel_keys(p_A, self.voxel)
-        keys = np.concatenate([self._keys, keys])
-        sw = np.concatenate([self._sw, w])
-        swp = np.concatenate([self._swp, p_A * w[:, None]])
-        u, inv = np.unique(keys, return_inverse=True)
-        self._keys = u
-        self._sw = np.bincount(inv, weights=sw, minlength=len(u))
-        self._swp = np.stack(
-            [np.bincount(inv, weights=swp[:, d], minlength=len(u)) for d in range(3)], axis=1
+        # this scan's sums per voxel, then merged into the sorted accumulators (new arrays:
+        # copies of an open submap share them, so they are never written in place)
+        u, inv = np.unique(voxel_keys(p_A, self.voxel), return_inverse=True)
+        sw = np.bincount(inv, weights=w, minlength=len(u))
+        swp = np.stack(
+            [np.bincount(inv, weights=p_A[:, d] * w, minlength=len(u)) for d in range(3)], axis=1
         )
+        pos = np.searchsorted(self._keys, u)
+        hit = pos < len(self._keys)
+        hit[hit] = self._keys[pos[hit]] == u[hit]
+        acc_w, acc_p = self._sw.copy(), self._swp.copy()
+        acc_w[pos[hit]] += sw[hit]
+        acc_p[pos[hit]] += swp[hit]
+        new = ~hit
+        self._keys = np.insert(self._keys, pos[new], u[new])
+        self._sw = np.insert(acc_w, pos[new], sw[new])
+        self._swp = np.insert(acc_p, pos[new], swp[new], axis=0)
         self.points_A = self._swp / self._sw[:, None]
         self.variance = 1.0 / self._sw
-        return len(u)
+        return len(self._keys)
 
     def close(self) -> "Submap":
         """Freezes the submap: compact read-only arrays, no accumulators."""
@@ -104,14 +111,14 @@ class Submap:
         return self
 
     def copy(self) -> "Submap":
-        """An independent copy (closed submaps are immutable and need none)."""
+        """An independent copy (closed submaps are immutable and need none). Cheap: add_scan
+        replaces the arrays instead of writing into them, so the copy shares them."""
         if self.closed:
             return self
         return Submap(
-            self.id, self.node, self.X_WA.copy(), self.voxel, self.points_A.copy(),
-            self.variance.copy(), self.path_A.copy(), self.views_A.copy(), self.s0, self.s1,
-            self.t0, self.t1, self.scans, False, self._keys.copy(), self._sw.copy(),
-            self._swp.copy(),
+            self.id, self.node, self.X_WA, self.voxel, self.points_A, self.variance,
+            self.path_A, self.views_A, self.s0, self.s1, self.t0, self.t1, self.scans, False,
+            self._keys, self._sw, self._swp,
         )  # fmt: skip
 
     def merge(self, other: "Submap", X_A_other: np.ndarray) -> "Submap":
