@@ -87,6 +87,8 @@ def test_diagram_without_graphviz_says_how_to_install_it_and_writes_the_dot(
 def test_bench_walk_json(capsys):
     rc = main(["bench", "walk", "--duration", "0.5", "--cases", "flat", "--json"])
     assert rc == 0
-    result = _last_json(capsys)
+    captured = capsys.readouterr()
+    assert "[1/1] flat seed 0" in captured.err and "\r" not in captured.err  # progress lines
+    result = json.loads(captured.out.strip().splitlines()[-1])
     (case,) = result["cases"]
     assert case["case"] == "flat" and case["real_time_factor"] > 0

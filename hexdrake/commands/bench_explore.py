@@ -18,6 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from hexdrake.commands.progress import ProgressPrinter
     from hexdrake.diagrams.exploration import build_exploration_diagram
     from hexdrake.runs.exploration import ExplorationRun, RunOptions
     from hexdrake.scenarios import load_scenario
@@ -25,7 +26,10 @@ def main(args: argparse.Namespace) -> int:
     exp = build_exploration_diagram(
         load_scenario(args.scenario), source=args.localization, fidelity=args.fidelity
     )
-    m = ExplorationRun(exp, RunOptions(time_limit_s=args.time_limit)).run().metrics
+    progress = ProgressPrinter()  # stderr: a bar on a terminal, else a line every 10 s
+    m = ExplorationRun(exp, RunOptions(time_limit_s=args.time_limit, progress=progress)).run()
+    m = m.metrics
+    progress.close()
     print(
         f"{m['scenario']} ({m['fidelity']}, localization {m['localization']}): "
         f"{m['exploration_time_s']:.0f} s simulated in {m['wall_time_s']:.1f} s "

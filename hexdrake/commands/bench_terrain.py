@@ -13,14 +13,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     import sys
+    import tempfile
+    import time
 
     from hexdrake.runs.terrain_bench import benchmark
+    from hexdrake.terrain.generators import KINDS
 
-    try:
-        res = benchmark(size=args.size)
-    except ValueError as e:  # e.g. a size too small for one of the kinds (the tunnel's minimum)
-        print(f"error: {e}", file=sys.stderr)
+    cache = tempfile.mkdtemp(prefix="hexdrake-bench-")  # one cache: textures made once
+    res, wall0 = [], time.perf_counter()
+    for i, kind in enumerate(KINDS):
+        print(
+            f"[{i + 1}/{len(KINDS)}] {kind} {args.size:g} x {args.size:g} m "
+            f"(wall {time.perf_counter() - wall0:.0f} s so far)",
+            file=sys.stderr,
+            flush=True,
+        )
+        try:
+            res += benchmark(kinds=(kind,), size=args.size, cache_dir=cache)
+        except ValueError as e:  # a size too small for this kind (the tunnel's minimum)
+            print(f"skipped {kind}: {e}", file=sys.stderr)
+    if not res:
+        print(f"error: no terrain kind can be built at --size {args.size:g}", file=sys.stderr)
         return 2
+    for r in res:  # the textures are generated once, before the first kind
+        r["textures_s"] = res[0]["textures_s"]
     cols = list(res[0])
     print(" ".join(f"{c:>19s}" for c in cols))
     for r in res:

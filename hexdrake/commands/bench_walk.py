@@ -6,6 +6,8 @@ Prints a table; with --json the last line is one JSON object {"cases": [...]}.
 
 import argparse
 import json
+import sys
+import time
 
 CASES = (  # name, scenario, [v m/s, w rad/s], simulated s (issue 2's acceptance runs)
     ("flat", "flat", (0.1, 0.0), 30.0),
@@ -36,38 +38,48 @@ def main(args: argparse.Namespace) -> int:
     if unknown:
         raise SystemExit(f"hexdrake bench walk: unknown cases {sorted(unknown)}")
     rows = []
-    for name, scenario_name, cmd, default_duration in CASES:
-        if name not in wanted:
-            continue
-        seeds = range(args.seeds) if scenario_name == "blocks" else [0]
-        for seed in seeds:
-            scenario = load_scenario(scenario_name)
-            scenario.terrain.seed = seed
-            scenario.simulation.realtime_rate = 0.0
-            m, _ = simulate_walk(scenario, list(cmd), args.duration or default_duration)
-            rows.append(
-                {
-                    "case": name,
-                    "seed": seed,
-                    "vx_cmd": cmd[0],
-                    "wz_cmd": cmd[1],
-                    **{
-                        k: m[k]
-                        for k in (
-                            "sim_time_s",
-                            "wall_time_s",
-                            "real_time_factor",
-                            "mean_speed_mps",
-                            "lateral_drift_m",
-                            "distance_m",
-                            "yaw_rate_radps",
-                            "max_tilt_deg",
-                            "min_body_clearance_m",
-                            "fell",
-                        )
-                    },
-                }
-            )
+    todo = [
+        (name, scenario_name, cmd, duration, seed)
+        for name, scenario_name, cmd, duration in CASES
+        if name in wanted
+        for seed in (range(args.seeds) if scenario_name == "blocks" else [0])
+    ]
+    wall0 = time.perf_counter()
+    for i, (name, scenario_name, cmd, default_duration, seed) in enumerate(todo):
+        # progress on stderr, one plain line a case (the table goes to stdout)
+        print(
+            f"[{i + 1}/{len(todo)}] {name} seed {seed}: {args.duration or default_duration:g} s "
+            f"simulated (wall {time.perf_counter() - wall0:.0f} s so far)",
+            file=sys.stderr,
+            flush=True,
+        )
+        scenario = load_scenario(scenario_name)
+        scenario.terrain.seed = seed
+        scenario.simulation.realtime_rate = 0.0
+        m, _ = simulate_walk(scenario, list(cmd), args.duration or default_duration)
+        rows.append(
+            {
+                "case": name,
+                "seed": seed,
+                "vx_cmd": cmd[0],
+                "wz_cmd": cmd[1],
+                **{
+                    k: m[k]
+                    for k in (
+                        "sim_time_s",
+                        "wall_time_s",
+                        "real_time_factor",
+                        "mean_speed_mps",
+                        "lateral_drift_m",
+                        "distance_m",
+                        "yaw_rate_radps",
+                        "max_tilt_deg",
+                        "min_body_clearance_m",
+                        "fell",
+                    )
+                },
+            }
+        )
     header = (
         f"{'case':<7} {'seed':>4} {'sim s':>6} {'wall s':>7} {'RTF':>5} {'speed':>6} "
         f"{'drift':>7} {'yaw/s':>6} {'tilt':>5} {'clear':>6} fell"

@@ -43,8 +43,8 @@ def benchmark(kinds=KINDS, size=8.0, sim_time=2.0, cache_dir=None) -> list[dict]
         export_terrain(hf, cache)
         t3 = time.perf_counter()
         x, y, yaw = hf.start_hint
-        if kind == "blocks":  # off the flat clearing, onto the blocks
-            x += 1.0
+        if kind == "blocks":  # off the flat clearing, onto the blocks (inside a small world)
+            x = min(x + 1.0, hf.extent[2] - 0.3)
         X_WC = RigidTransform(RollPitchYaw(-np.pi / 2 - 0.5, 0, yaw - np.pi / 2), [x, y, 0.35])
         probe = build_terrain_probe(hf, X_WC, cache_dir=cache)
         plant, body, cam = probe.plant, probe.body, probe.camera
