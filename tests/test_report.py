@@ -248,3 +248,45 @@ def test_report_renders_in_headless_chromium_with_its_images(tiny_run, tmp_path)
     for s in sizes:
         w, h = (int(x) for x in s.split("x"))
         assert w > 600 and h > 300, sizes
+
+
+@pytest.mark.timeout(300)
+def test_keep_serving_keeps_the_page_until_ctrl_c(tmp_path):
+    import re
+    import signal
+    import time
+    import urllib.request
+
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hexdrake", "explore", "--scenario", "tiny", "--fidelity",
+         "kinematic", "--localization", "truth", "--time-limit", "2", "--quiet",
+         "--keep-serving"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path,
+    )  # fmt: skip
+    try:
+        lines = []
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "until Ctrl-C" in line:
+                break
+        found = re.search(r"Meshcat still at (http://\S+) until Ctrl-C", "".join(lines))
+        assert found, "".join(lines)[-2000:]
+        assert proc.poll() is None  # the run is over, the process still serves
+        direct = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # loopback only
+        with direct.open(found.group(1), timeout=10) as r:
+            assert r.status == 200 and b"meshcat" in r.read().lower()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-2000:]
+    assert "Meshcat closed" in err and "status" in out

@@ -44,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "who can reach this machine can watch and press the buttons); implies --meshcat",
     )
     parser.add_argument(
+        "--keep-serving",
+        action="store_true",
+        help="after the run keep the Meshcat page (and its buttons) alive until Ctrl-C; implies "
+        "--meshcat",
+    )
+    parser.add_argument(
         "--realtime-rate",
         type=float,
         default=0.0,
@@ -147,7 +153,7 @@ def main(args: argparse.Namespace) -> int:
         s = scenario.sensors
         for k, sensor in enumerate((s.imu, s.gnss, s.tracking, s.reference)):
             sensor.seed = 1000 * args.seed + k
-    show = args.meshcat or args.meshcat_host is not None
+    show = args.meshcat or args.meshcat_host is not None or args.keep_serving
     meshcat = None
     if show or args.out:  # without a live view only to record the replay: loopback, quiet
         meshcat = open_meshcat(show=show, host=args.meshcat_host)
@@ -180,10 +186,32 @@ def main(args: argparse.Namespace) -> int:
         # A first SIGINT / SIGTERM stops the run (or, once it is over, is let pass while the
         # outputs are written); a second one aborts.
         with stop_on_signals(run.stop):
-            return _finish(args, run, run.run(), meshcat)
+            code = _finish(args, run, run.run(), meshcat)
+        if args.keep_serving and meshcat is not None:
+            _keep_serving(meshcat)
+        return code
     except KeyboardInterrupt:  # a second Ctrl-C: the first one stopped the run cleanly
         print("\nhexdrake explore: aborted", file=sys.stderr)
         return 130
+
+
+def _keep_serving(meshcat) -> None:
+    """Keeps the process (and so the Meshcat server) alive until Ctrl-C or SIGTERM."""
+    import signal
+    import time
+
+    print(f"run over; Meshcat still at {meshcat.web_url()} until Ctrl-C", file=sys.stderr)
+    sys.stderr.flush()
+    stop = []
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+    try:
+        while not stop:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    print("Meshcat closed", file=sys.stderr)
 
 
 def _finish(args, run, result, meshcat) -> int:
