@@ -148,6 +148,44 @@ def _corridor(tile_cells: int, length: float, side: float) -> dict:
     }
 
 
+def _copy_figures(tile: int, length: float, repeats: int) -> dict:
+    """What the Drake Context's two deep copies of the map around every update cost
+    (copy-on-write: the chunks an update writes are copied, the rest shared), against a plain
+    full copy of the map's storage, on the long corridor map with a local update at its end."""
+    import copy
+
+    from hexdrake.mapping import ElevationMap, MapParams
+
+    m = ElevationMap(MapParams(resolution=0.1, tile_cells=tile, window_size=8.0))
+    rng = np.random.default_rng(0)
+    for s0 in np.arange(0.0, length, 2.0):
+        pts = np.c_[rng.uniform(s0, s0 + 2.0, 4000), rng.uniform(0, 2.0, 4000), np.zeros(4000)]
+        m.insert(pts, [s0 + 1.0, 1.0, 1.0])
+    m.process([1.0, 1.0])
+    local = np.c_[rng.uniform(0, 3.0, 20000), rng.uniform(0, 2.0, 20000), np.zeros(20000)]
+
+    def update(mm):
+        mm.insert(local, [1.5, 1.0, 1.0])
+        mm.process([1.5, 1.0])
+
+    update(m)
+    plain = _median_ms(lambda: update(m), repeats)
+
+    def copied():
+        nonlocal m
+        m = copy.deepcopy(copy.deepcopy(m))
+        update(m)
+
+    with_copies = _median_ms(copied, repeats)
+    tr = m._tree
+    full = _median_ms(lambda: [np.array(p[1 : tr.n_tiles]) for p in tr.pools()], repeats)
+    return {
+        "copy_map_mb": m.memory_bytes() / MIB,
+        "state_copy_ms": max(with_copies - plain, 0.0),
+        "full_map_copy_ms": full,
+    }
+
+
 def _octomap(cloud, p_WC, repeats: int, resolution: float, max_range: float):
     try:
         import pyoctomap
@@ -179,6 +217,7 @@ def main(args: argparse.Namespace) -> int:
     result = {"points": n_points, "tile_cells": tile}
     result.update(_update_figures(tile, cloud, p_WC, R_WC, repeats, window))
     result.update(_corridor(tile, length, side))
+    result.update(_copy_figures(tile, length, repeats))
     # the plain call a Python user would write (rays of any length), and with our 3 m range
     oct_ms, oct_err = _octomap(cloud, p_WC, 1 if quick else 3, 0.05, -1.0)
     oct_range_ms, _ = _octomap(cloud, p_WC, 1 if quick else 3, 0.05, MapParams().sensor_range)
@@ -210,6 +249,8 @@ def main(args: argparse.Namespace) -> int:
         ("corridor map by tracemalloc, MB", result["corridor_tracemalloc_mb"], ""),
         ("corridor_grid_mb (uniform grid, 9 B)", result["corridor_grid_mb"], "thesis 430"),
         ("corridor known cells as grid, MB", result["corridor_known_grid_mb"], "thesis 2"),
+        ("state_copy_ms (2 Context copies + COW)", result["state_copy_ms"], ""),
+        ("  a full copy of that map's tiles, ms", result["full_map_copy_ms"], ""),
         ("octomap_insert_ms (pyoctomap, same cloud)", oct_ms, "DESIGN.md ~1100"),
         ("octomap insert, max_range 3 m", oct_range_ms, ""),
     ]

@@ -220,11 +220,10 @@ class ElevationMap:
         sigma = fusion.height_sigma(depth, p.noise_a, p.noise_b, p.noise_c, p.noise_lateral)
         var_z = np.maximum(sigma * sigma, 1e-12)
         flat = self._cells_to_flat(i, j, allocate=True)
-        elev = self._tree.elevation.reshape(-1)
-        var = self._tree.variance.reshape(-1)
-        h, v = fusion.fuse(elev[flat], var[flat], z, var_z, p.conflict_gate)
-        elev[flat] = h
-        var[flat] = v
+        elev, var = self._tree.elevation, self._tree.variance
+        h, v = fusion.fuse(elev.get_flat(flat), var.get_flat(flat), z, var_z, p.conflict_gate)
+        elev.set_flat(flat, h)
+        var.set_flat(flat, v)
         # classes within margin_cells of a changed height must be recomputed (process)
         self._tree.mark_dirty(
             flat // (self._tree.T**2), math.ceil(self.margin_cells / self._tree.T)
@@ -263,11 +262,12 @@ class ElevationMap:
             return 0
         var_z = np.maximum(var[k], 1e-12)
         flat = self._cells_to_flat(i, j, allocate=True)
-        elev = self._tree.elevation.reshape(-1)
-        v = self._tree.variance.reshape(-1)
-        h, vv = fusion.fuse(elev[flat], v[flat], z, var_z, self.params.conflict_gate)
-        elev[flat] = h
-        v[flat] = vv
+        elev, v = self._tree.elevation, self._tree.variance
+        h, vv = fusion.fuse(
+            elev.get_flat(flat), v.get_flat(flat), z, var_z, self.params.conflict_gate
+        )
+        elev.set_flat(flat, h)
+        v.set_flat(flat, vv)
         self._tree.mark_dirty(
             flat // (self._tree.T**2), math.ceil(self.margin_cells / self._tree.T)
         )
@@ -377,7 +377,7 @@ class ElevationMap:
                 & (c[:, 1] >= base_j)
                 & (c[:, 1] < (t0j + n) * T - m)
             )
-            still = self._tree.cell_class.reshape(-1)[self._cells_to_flat(c[:, 0], c[:, 1], False)]
+            still = self._tree.cell_class.get_flat(self._cells_to_flat(c[:, 0], c[:, 1], False))
             old = old[~in_inner & (still == CellClass.FRONTIER)]
         self._waypoints = np.concatenate([old, new_wp], axis=0)
         self._version += 1
@@ -478,8 +478,8 @@ class ElevationMap:
         q = self.params.variance_growth
         if q <= 0 or not metres > 0:
             return
-        v = self._tree.variance[1 : self._tree.n_tiles]  # tile 0 is the unknown tile
-        v += np.float32(q * metres)  # inf (unknown) stays inf
+        # every tile but tile 0, the unknown tile; inf (unknown) stays inf
+        self._tree.variance.add_all(self._tree.n_tiles, np.float32(q * metres))
 
     # -- exploration helpers -------------------------------------------------------------------
     def mark_visited(self, position_W) -> None:
@@ -492,7 +492,7 @@ class ElevationMap:
         if i.size == 0:
             return
         flat = self._cells_to_flat(i, j, allocate=True)
-        self._tree.visited.reshape(-1)[flat] = 1
+        self._tree.visited.set_flat(flat, 1)
         self._tree.mark_dirty(flat // (self._tree.T**2))  # rule 4 depends on the cell only
         self._version += 1
 
@@ -507,9 +507,10 @@ class ElevationMap:
         i, j = self._disc_cells(p, float(radius))
         flat = self._cells_to_flat(i, j, allocate=False)
         flat = flat[flat >= self._tree.T * self._tree.T]  # never write the unknown tile 0
-        cls = self._tree.cell_class.reshape(-1)
-        hit = flat[(cls[flat] == CellClass.UNTRAVERSABLE) | (cls[flat] == CellClass.GROWN)]
-        cls[hit] = CellClass.TRAVERSABLE
+        cls = self._tree.cell_class
+        now = cls.get_flat(flat)
+        hit = flat[(now == CellClass.UNTRAVERSABLE) | (now == CellClass.GROWN)]
+        cls.set_flat(hit, CellClass.TRAVERSABLE)
         if hit.size:
             self._tree.mark_dirty(hit // (self._tree.T**2))  # the next process() undoes it
             self._version += 1

@@ -3,7 +3,13 @@
 Leaves are small square tiles of T x T cells kept in pooled numpy arrays; internal nodes are rows of
 a (n, 4) child table. The tree grows by adding a new root when data arrive beyond its edge (4.3.6),
 and a whole rectangle of tiles is looked up at once, one vectorised step per level (the QPTRmatrix).
+
+The tile layers are `TilePool`s: chunks of CHUNK tiles that copies of the tree share until one
+of them writes a chunk (copy-on-write), so the Drake Context's copy of a map at every update
+costs the chunks that update touches, not the map.
 """
+
+import copy
 
 import numpy as np
 
@@ -22,6 +28,109 @@ def _grow(array: np.ndarray, needed: int, fill) -> np.ndarray:
     return out
 
 
+class TilePool:
+    """One per-cell layer of the tiles, (n, T, T), in chunks of CHUNK tiles. Indexing reads
+    (an int array of tile ids, or a slice) and writes (an int array of ids) like an ndarray;
+    get_flat / set_flat address single cells (id T^2 + row T + col). A deep copy shares the
+    chunks; a write first copies the chunks it touches that are shared."""
+
+    CHUNK = 128
+
+    def __init__(self, T: int, dtype, fill, n: int = 0):
+        self.T, self.dtype, self.fill = int(T), np.dtype(dtype), fill
+        self.chunks: list[np.ndarray] = []
+        self.owned: list[bool] = []
+        self.ensure(n)
+
+    @property
+    def capacity(self) -> int:
+        return len(self.chunks) * self.CHUNK
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(c.nbytes for c in self.chunks))
+
+    def ensure(self, n: int) -> None:
+        """Capacity for at least n tiles (new tiles hold the fill value)."""
+        while self.capacity < n:
+            self.chunks.append(np.full((self.CHUNK, self.T, self.T), self.fill, self.dtype))
+            self.owned.append(True)
+
+    def trim(self, n: int) -> None:
+        """Drop whole chunks beyond the first n tiles."""
+        keep = max(1, -(-n // self.CHUNK))
+        del self.chunks[keep:], self.owned[keep:]
+
+    def __deepcopy__(self, memo):
+        new = TilePool.__new__(TilePool)
+        new.T, new.dtype, new.fill = self.T, self.dtype, self.fill
+        new.chunks = list(self.chunks)
+        new.owned = [False] * len(self.chunks)
+        self.owned = [False] * len(self.chunks)  # shared now: both copy before writing
+        memo[id(self)] = new
+        return new
+
+    def _writable(self, c: int) -> np.ndarray:
+        if not self.owned[c]:
+            self.chunks[c] = self.chunks[c].copy()
+            self.owned[c] = True
+        return self.chunks[c]
+
+    @staticmethod
+    def _groups(chunk_of: np.ndarray):
+        """(chunk, positions) for each chunk the entries fall in."""
+        if chunk_of.size == 0:
+            return
+        lo, hi = int(chunk_of.min()), int(chunk_of.max())
+        if lo == hi:
+            yield lo, slice(None)
+            return
+        order = np.argsort(chunk_of, kind="stable")
+        sorted_c = chunk_of[order]
+        cuts = np.flatnonzero(np.diff(sorted_c)) + 1
+        for part in np.split(order, cuts):
+            yield int(chunk_of[part[0]]), part
+
+    def __getitem__(self, ids) -> np.ndarray:
+        if isinstance(ids, slice):
+            start, stop, step = ids.indices(self.capacity)
+            ids = np.arange(start, stop, step)
+        ids = np.asarray(ids, dtype=np.int64)
+        flat = ids.reshape(-1)
+        out = np.empty((flat.size, self.T, self.T), self.dtype)
+        for c, pos in self._groups(flat // self.CHUNK):
+            out[pos] = self.chunks[c][flat[pos] % self.CHUNK]
+        return out.reshape(ids.shape + (self.T, self.T))
+
+    def __setitem__(self, ids, values) -> None:
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        vals = np.broadcast_to(np.asarray(values, self.dtype), (ids.size, self.T, self.T))
+        for c, pos in self._groups(ids // self.CHUNK):
+            self._writable(c)[ids[pos] % self.CHUNK] = vals[pos]
+
+    def get_flat(self, flat) -> np.ndarray:
+        flat = np.asarray(flat, dtype=np.int64)
+        per = self.CHUNK * self.T * self.T
+        out = np.empty(flat.shape, self.dtype)
+        for c, pos in self._groups(flat // per):
+            out[pos] = self.chunks[c].reshape(-1)[flat[pos] % per]
+        return out
+
+    def set_flat(self, flat, values) -> None:
+        flat = np.asarray(flat, dtype=np.int64)
+        vals = np.broadcast_to(np.asarray(values, self.dtype), flat.shape)
+        per = self.CHUNK * self.T * self.T
+        for c, pos in self._groups(flat // per):
+            self._writable(c).reshape(-1)[flat[pos] % per] = vals[pos]
+
+    def add_all(self, n: int, delta) -> None:
+        """Adds delta to every cell of tiles 1..n-1 (tile 0, the unknown tile, untouched)."""
+        for c in range(len(self.chunks)):
+            lo, hi = max(c * self.CHUNK, 1), min((c + 1) * self.CHUNK, n)
+            if lo < hi:
+                self._writable(c)[lo - c * self.CHUNK : hi - c * self.CHUNK] += delta
+
+
 class TileQuadtree:
     """Quadtree whose leaves are T x T tiles of per-cell layers, anchored at tile (0, 0).
 
@@ -38,10 +147,10 @@ class TileQuadtree:
         t = self.T
         self.children = np.zeros((16, 4), dtype=np.int32)
         self.n_nodes = 1  # node 0: the null node
-        self.elevation = np.full((16, t, t), np.nan, dtype=np.float32)  # m
-        self.variance = np.full((16, t, t), np.inf, dtype=np.float32)  # m^2
-        self.cell_class = np.zeros((16, t, t), dtype=np.uint8)  # CellClass values
-        self.visited = np.zeros((16, t, t), dtype=np.uint8)  # 1: robot centre has been close
+        self.elevation = TilePool(t, np.float32, np.nan, 1)  # m
+        self.variance = TilePool(t, np.float32, np.inf, 1)  # m^2
+        self.cell_class = TilePool(t, np.uint8, 0, 1)  # CellClass values
+        self.visited = TilePool(t, np.uint8, 0, 1)  # 1: robot centre has been close
         self.tile_coords = np.zeros((16, 2), dtype=np.int32)  # (ti, tj) of each tile
         self.dirty = np.zeros(16, dtype=np.uint8)  # 1: classes of the tile need recomputing
         self.n_tiles = 1  # tile 0: the unknown tile
@@ -102,12 +211,18 @@ class TileQuadtree:
         self.n_nodes += 1
         return self.n_nodes - 1
 
+    def __deepcopy__(self, memo):
+        """Shares the tile pools' chunks (copy-on-write) and copies the small tables."""
+        new = TileQuadtree.__new__(TileQuadtree)
+        for k, v in self.__dict__.items():
+            new.__dict__[k] = copy.deepcopy(v, memo) if isinstance(v, TilePool) else (
+                v.copy() if isinstance(v, np.ndarray) else v)  # fmt: skip
+        return new
+
     def _new_tile(self, ti: int, tj: int) -> int:
         n = self.n_tiles + 1
-        self.elevation = _grow(self.elevation, n, np.nan)
-        self.variance = _grow(self.variance, n, np.inf)
-        self.cell_class = _grow(self.cell_class, n, 0)
-        self.visited = _grow(self.visited, n, 0)
+        for pool in self.pools():
+            pool.ensure(n)
         self.tile_coords = _grow(self.tile_coords, n, 0)
         self.dirty = _grow(self.dirty, n, 0)
         self.tile_coords[self.n_tiles] = (ti, tj)
@@ -166,23 +281,18 @@ class TileQuadtree:
         return tile
 
     # ---------------------------------------------------------------------------------------
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {
-            "children": self.children,
-            "elevation": self.elevation,
-            "variance": self.variance,
-            "cell_class": self.cell_class,
-            "visited": self.visited,
-            "tile_coords": self.tile_coords,
-            "dirty": self.dirty,
-        }
+    def pools(self) -> tuple[TilePool, ...]:
+        return (self.elevation, self.variance, self.cell_class, self.visited)
 
     def memory_bytes(self) -> int:
-        """Bytes held by the node table and the tile pools (allocated capacity)."""
-        return int(sum(a.nbytes for a in self.arrays().values()))
+        """Bytes held by the node table, the tile tables and pools (allocated capacity)."""
+        tables = self.children.nbytes + self.tile_coords.nbytes + self.dirty.nbytes
+        return int(tables + sum(p.nbytes for p in self.pools()))
 
     def shrink_to_fit(self) -> None:
-        """Drop the spare capacity of the pools."""
+        """Drop the spare capacity of the tables and pools (pools keep whole chunks)."""
         self.children = self.children[: self.n_nodes].copy()
-        for name in ("elevation", "variance", "cell_class", "visited", "tile_coords", "dirty"):
+        for name in ("tile_coords", "dirty"):
             setattr(self, name, getattr(self, name)[: self.n_tiles].copy())
+        for pool in self.pools():
+            pool.trim(self.n_tiles)
