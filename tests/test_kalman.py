@@ -212,3 +212,34 @@ def test_fusion_modes_are_checked_and_ahrs_ignores_odometry_orientation():
         fusion.on_vo(k / 15, [0.01 * k, 0, 0], q_yawed)
     _, q, _ = fusion.estimate(2.0)
     assert abs(float(qt.yaw_of(q))) < 1e-3  # heading from the gyro (at rest), not the odometry
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("gap", [None, (2.0, 3.0)])
+def test_fusion_rotates_odometry_displacement_into_the_fused_heading(gap):
+    """ERRATA item 8: the odometry's frame V is yawed 60 deg from the fused world frame W (the
+    AHRS heading rules, the odometry's is ignored). The body walks straight ahead at 0.1 m/s for
+    4 s: in V along +y (heading 90 deg there), in W along 30 deg. Its odometry displacement must
+    land on the 30 deg line in W, through consecutive frames and after a 1 s tracking gap alike
+    (neither V's own direction, 90 deg, nor the body-frame one, 0 deg)."""
+    yaw_W, yaw_V, speed = np.deg2rad(30.0), np.deg2rad(90.0), 0.1
+    q_W0 = Rotation.from_euler("z", yaw_W).as_quat()
+    fusion = PoseFusion(
+        FusionParams(orientation="ahrs"), ImuParams(), VisualOdometryParams(), [0, 0, 0], q_W0
+    )
+    q_V = Rotation.from_euler("z", yaw_V).as_quat()
+    forward_V = np.array([np.cos(yaw_V), np.sin(yaw_V), 0.0])
+    for k in range(1, 4 * 200 + 1):  # 200 Hz IMU at rest in heading, 15 Hz odometry
+        t = k / 200
+        fusion.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+        if k % 40 in (0, 13, 27):
+            if gap is not None and gap[0] <= t < gap[1]:
+                fusion.on_vo_lost(t)
+            else:
+                fusion.on_vo(t, speed * t * forward_V, q_V)
+    p, q, _ = fusion.estimate(4.0)
+    assert float(qt.yaw_of(q)) == pytest.approx(yaw_W, abs=1e-6)
+    expect = speed * 4.0 * np.array([np.cos(yaw_W), np.sin(yaw_W), 0.0])
+    # within about one odometry step (6.7 mm) of lag
+    np.testing.assert_allclose(p, expect, atol=0.007)
+    assert np.arctan2(p[1], p[0]) == pytest.approx(yaw_W, abs=1e-3)

@@ -18,7 +18,7 @@ from hexdrake.planning import (
     wrap_angle,
 )
 from hexdrake.planning.enterable import enterable_codes
-from hexdrake.planning.follower import advance_index
+from hexdrake.planning.follower import advance_index, p_law
 from hexdrake.planning.smoothing import polyline_cells, sliding_average
 
 RES = 0.1
@@ -130,6 +130,43 @@ def test_select_goal_skips_unreachable_and_respects_limits():
     assert np.allclose(choice.goal, c(layers, 2, 4))
 
 
+@pytest.mark.timeout(60)
+def test_select_goal_costs_the_five_closest_reachable_not_the_five_closest():
+    """4.1: 'the cost of a possible path is computed for the five closest reachable waypoints'.
+    Here the two nearest waypoints are walled in, the next three sit inside a U whose opening
+    faces away (about 4 m of path), and the sixth is 1.1 m away in the open. The five closest
+    reachable are the three in the U and the open one, which wins; counting the walled-in two
+    among the five would cost only the U's three."""
+    cls = np.full((40, 50), T)
+    for i, j in ((20, 18), (17, 15)):  # one free cell inside a ring of walls, 0.3 m away
+        cls[i - 1 : i + 2, j - 1 : j + 2] = U
+        cls[i, j] = T
+    cls[10:31, 22] = U  # the U: bottom facing the robot, arms to j = 35, open at j > 35
+    cls[10, 22:36] = U
+    cls[30, 22:36] = U
+    layers = make_layers(cls)
+    robot = c(layers, 20, 15)
+    walled = [c(layers, 20, 18), c(layers, 17, 15)]
+    in_u = [c(layers, 19, 24), c(layers, 20, 24), c(layers, 21, 24)]  # about 0.9 m away
+    open_wp = c(layers, 20, 4)  # 1.1 m away, straight line
+    wps = np.array(in_u + [open_wp] + walled)
+    d = np.linalg.norm(wps - robot, axis=1)
+    order = np.argsort(d, kind="stable")  # as the docstring says: walled, U, open
+    assert set(order[:2]) == {4, 5} and set(order[2:5]) == {0, 1, 2} and order[5] == 3
+    failures = []
+    choice = select_goal(layers, robot, wps, PlannerParams(), failures=failures)
+    assert choice is not None and choice.index == 3
+    assert choice.cost == pytest.approx(1.1, abs=1e-9)  # 11 straight steps of 0.1 m, no cost
+    assert sorted(tuple(np.round(f[0], 6)) for f in failures) == sorted(
+        tuple(np.round(w, 6)) for w in walled
+    )
+    assert all(reason == "unreachable" for _, reason in failures)
+    assert all(plan_path(layers, robot, w).cost > 3.0 for w in in_u)
+    # with n_candidates = 3 only the U's three are costed: one of them wins
+    choice = select_goal(layers, robot, wps, PlannerParams(n_candidates=3))
+    assert choice.index in (0, 1, 2)
+
+
 def test_blacklist_expiry_doubles_and_becomes_permanent():
     bl = Blacklist(radius=0.3, expiry_s=10.0, max_failures=3)
     e = bl.add([1.0, 1.0], "unreachable", now=0.0)
@@ -192,6 +229,32 @@ def test_follower_acceleration_limits_and_heading_threshold():
         v, w = f.update(np.zeros(2), 0.0)
         assert v == 0.0 and w > 0
     assert w == pytest.approx(5 * prm.dw_max * prm.period_s)
+
+
+@pytest.mark.timeout(30)
+def test_follower_walks_only_within_alpha_t_of_15_deg():
+    """4.4: the forward speed is zero while the heading error exceeds alpha_t = 15 deg, else
+    k_v times the distance to go (capped at v_max); w = k_w * error either way."""
+    prm = FollowerParams()
+    assert prm.alpha_t_deg == 15.0
+    for deg, walks in ((14.0, True), (16.0, False), (-14.0, True), (-16.0, False), (45.0, False)):
+        a = np.deg2rad(deg)
+        target = np.array([np.cos(a), np.sin(a)])  # 1 m away, deg off the heading
+        v, w = p_law(target, np.zeros(2), 0.0, 0.05, prm)
+        assert v == pytest.approx(0.05 * prm.k_v if walks else 0.0), deg
+        assert w == pytest.approx(np.clip(prm.k_w * a, -prm.w_max, prm.w_max)), deg
+    # the same threshold in the stateful follower (v from rest is limited by a_max)
+    for deg, v_expect in ((14.0, prm.a_max * prm.period_s), (16.0, 0.0)):
+        f = PathFollower(prm)
+        a = np.deg2rad(deg)
+        f.set_path(np.array([[np.cos(a), np.sin(a)]]))
+        v, _ = f.update(np.zeros(2), 0.0)
+        assert v == pytest.approx(v_expect), deg
+    # and alpha_t is the parameter, not a constant: at 60 deg, 45 deg off walks
+    a = np.deg2rad(45.0)
+    v, _ = p_law(np.array([np.cos(a), np.sin(a)]), np.zeros(2), 0.0, 0.05,
+                 FollowerParams(alpha_t_deg=60.0))  # fmt: skip
+    assert v == pytest.approx(0.05 * prm.k_v)
 
 
 def test_follower_drops_waypoints_behind_and_restarts_on_new_path():
