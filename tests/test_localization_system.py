@@ -102,3 +102,111 @@ def test_vo_fused_follows_the_body_through_an_odometry_gap():
     assert max(errors) < 0.03  # including the 3 s gap, bridged by the motion model
     cov = loc.GetOutputPort("pose_covariance").Eval(loc.GetMyContextFromRoot(ctx)).reshape(6, 6)
     assert np.all(np.linalg.eigvalsh(cov) >= -1e-12)
+
+
+def _gnss_rig(enabled: bool = True, noise_sigma: float = 0.2):
+    """vo_fused with no odometry (vo_stamp stays -1), the IMU at rest, a 100 m prior: a GNSS
+    fix is the only information, so the first one is taken almost whole (K = 1 - 4e-6)."""
+    config = LocalizationConfig()
+    config.fusion.initial_position_sigma = 100.0
+    sensors = SensorsConfig()
+    sensors.gnss.enabled = enabled
+    sensors.gnss.noise_sigma = noise_sigma
+    loc = LocalizationSystem(config, sensors, RigidTransform([1.0, 2.0, 0.5]), "vo_fused")
+    sim = Simulator(loc)
+    ctx = sim.get_mutable_context()
+    loc.GetInputPort("angular_velocity").FixValue(ctx, np.zeros(3))
+    loc.GetInputPort("linear_acceleration").FixValue(ctx, [0.0, 0.0, 9.81])
+    loc.GetInputPort("vo_stamp").FixValue(ctx, [-1.0])
+    loc.GetInputPort("vo_tracked").FixValue(ctx, [0.0])
+    loc.GetInputPort("X_WB_vo").FixValue(ctx, RigidTransform())
+    return loc, sim, ctx
+
+
+def _fix(loc, ctx, stamp, valid, p_W):
+    loc.GetInputPort("gnss_stamp").FixValue(ctx, [stamp])
+    loc.GetInputPort("gnss_valid").FixValue(ctx, [valid])
+    loc.GetInputPort("gnss_position").FixValue(ctx, p_W)
+
+
+def _outputs(loc, ctx):
+    p = loc.GetOutputPort("pose_estimate").Eval(ctx).translation()
+    P = loc.GetOutputPort("pose_covariance").Eval(ctx).reshape(6, 6)[:3, :3]
+    ok = loc.GetOutputPort("localization_ok").Eval(ctx)[0]
+    return p, P, ok
+
+
+@pytest.mark.timeout(60)
+def test_gnss_ports_correct_the_fused_position_once_per_valid_fix():
+    sigma = 0.2
+    loc, sim, ctx = _gnss_rig(noise_sigma=sigma)
+    _fix(loc, ctx, -1.0, 0.0, np.zeros(3))  # no fix yet
+    sim.AdvanceTo(0.5)
+    p, P, ok = _outputs(loc, ctx)
+    np.testing.assert_allclose(p, [1.0, 2.0, 0.5], atol=1e-9)  # nothing to move it
+    assert ok == 0.0 and P[0, 0] > 100.0**2  # 100 m: not localized
+    # The receiver's fix of t = 0.5 s arrives; the update just after it takes it.
+    z1 = np.array([1.3, 1.8, 0.6])
+    _fix(loc, ctx, 0.5, 1.0, z1)
+    sim.AdvanceTo(0.5 + 2e-4)
+    p, P, ok = _outputs(loc, ctx)
+    np.testing.assert_allclose(p, z1, atol=1e-5)
+    # posterior variance 100^2 s^2 / (100^2 + s^2) = s^2 (1 - 4e-6): the scenario's noise_sigma
+    np.testing.assert_allclose(np.diag(P)[:2], sigma**2, rtol=1e-3)
+    assert ok == 1.0
+    # The same fix held on the port for 0.4 s (80 updates) is not taken again: the variance
+    # grows with the process noise instead of shrinking to s^2 / 80.
+    sim.AdvanceTo(0.9)
+    p, P_prior, _ = _outputs(loc, ctx)
+    np.testing.assert_allclose(p, z1, atol=1e-5)
+    assert np.all(np.diag(P_prior)[:2] > sigma**2)
+    # A new fix flagged invalid (a dropout) is ignored, though the gate would pass it.
+    _fix(loc, ctx, 0.9, 0.0, z1 + [0.0, 0.3, 0.0])
+    sim.AdvanceTo(0.95)
+    np.testing.assert_allclose(_outputs(loc, ctx)[0], z1, atol=1e-5)
+    # A new valid fix 0.2 m east: the textbook update with the prior read from the port
+    # (5 ms of process noise older than the fix), K = P / (P + s^2) per axis.
+    z2 = z1 + [0.2, 0.0, 0.0]
+    _, P_prior, _ = _outputs(loc, ctx)
+    _fix(loc, ctx, 0.95, 1.0, z2)
+    sim.AdvanceTo(0.95 + 2e-4)
+    p, P, _ = _outputs(loc, ctx)
+    k = P_prior[0, 0] / (P_prior[0, 0] + sigma**2)
+    assert 0.4 < k < 0.6
+    np.testing.assert_allclose(p, z1 + k * (z2 - z1), atol=2e-4)
+    assert P[0, 0] == pytest.approx(P_prior[0, 0] * sigma**2 / (P_prior[0, 0] + sigma**2), rel=0.01)
+    # A 25 m outlier fails the Mahalanobis gate and leaves the estimate where it was.
+    _fix(loc, ctx, 1.0, 1.0, z2 + [25.0, 0.0, 0.0])
+    sim.AdvanceTo(1.0 + 2e-4)
+    np.testing.assert_allclose(_outputs(loc, ctx)[0], p, atol=1e-4)
+
+
+@pytest.mark.timeout(60)
+def test_gnss_ports_are_ignored_when_gnss_is_disabled_or_unconnected():
+    loc, sim, ctx = _gnss_rig(enabled=False)
+    sim.AdvanceTo(0.2)
+    _fix(loc, ctx, 0.2, 1.0, [1.3, 1.8, 0.6])
+    sim.AdvanceTo(0.4)
+    p, P, ok = _outputs(loc, ctx)
+    np.testing.assert_allclose(p, [1.0, 2.0, 0.5], atol=1e-9)
+    assert ok == 0.0 and P[0, 0] > 100.0**2
+    loc, sim, ctx = _gnss_rig(enabled=True)  # enabled, but no receiver connected
+    sim.AdvanceTo(0.4)
+    p, _, ok = _outputs(loc, ctx)
+    np.testing.assert_allclose(p, [1.0, 2.0, 0.5], atol=1e-9)
+    assert ok == 0.0
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.xfail(
+    strict=True,
+    reason="LocalizationSystem weights a fix's z with gnss.noise_sigma, not vertical_noise_sigma",
+)
+def test_gnss_fix_weights_height_by_the_vertical_noise():
+    loc, sim, ctx = _gnss_rig(noise_sigma=0.2)
+    sim.AdvanceTo(0.5)
+    _fix(loc, ctx, 0.5, 1.0, [1.3, 1.8, 0.6])
+    sim.AdvanceTo(0.5 + 2e-4)
+    _, P, _ = _outputs(loc, ctx)
+    vertical = SensorsConfig().gnss.vertical_noise_sigma  # 0.6 m, what GnssSensor draws on z
+    assert P[2, 2] == pytest.approx(vertical**2, rel=1e-3)
