@@ -32,6 +32,7 @@ def test_walk_json(capsys):
     assert result["terrain"] == "flat"
 
 
+@pytest.mark.timeout(300)
 def test_walk_terrain_seed_and_record(capsys, tmp_path):
     html = tmp_path / "walk.html"
     rc = main(

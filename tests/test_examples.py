@@ -18,6 +18,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
         ("map_from_clouds.py", ["--out", "{tmp}"], "cells per class"),
     ],
 )
+@pytest.mark.timeout(900)
 def test_example_runs(script, args, expect, tmp_path):
     args = [a.replace("{tmp}", str(tmp_path)) for a in args]
     r = subprocess.run(

@@ -40,6 +40,7 @@ def real_terrain(tmp_path, size_m=4.0, relief_m=0.2):
     return tmp_path / "my-terrain.yaml"
 
 
+@pytest.mark.timeout(600)
 def test_tiny_kinematic_exploration_completes():
     s = load_scenario("tiny")
     exp = build_exploration_diagram(s, fidelity="kinematic", source="truth")
@@ -57,6 +58,7 @@ def test_tiny_kinematic_exploration_completes():
     assert m["modules"]["mapping"]["rate_hz"] == pytest.approx(5.0, rel=0.05)
 
 
+@pytest.mark.timeout(600)
 def test_slam_back_end_in_the_loop():
     """The default for a drifting source: the mapper's SLAM back end builds submaps and closes
     loops, the map users get the odometry corrected by its pose_correction, metrics.json
@@ -113,6 +115,7 @@ def test_removed_map_registration_key_says_what_replaced_it():
         load_scenario_text("localization:\n  map_registration:\n    enabled: true\n")
 
 
+@pytest.mark.timeout(600)
 def test_dynamic_fidelity_runs_the_whole_diagram():
     """A few simulated seconds of the contact simulation with every stage in the loop."""
     s = load_scenario("tiny")
@@ -128,6 +131,7 @@ def test_dynamic_fidelity_runs_the_whole_diagram():
     assert cmd.shape == (2,) and np.all(np.isfinite(cmd))
 
 
+@pytest.mark.timeout(600)
 def test_cli_explore_on_the_issue_heightfield_writes_every_file(tmp_path, capsys):
     yaml_path = real_terrain(tmp_path)
     out = tmp_path / "out"
@@ -180,14 +184,26 @@ def test_cli_explore_broken_scenario_fails_clearly(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(2400)
 def test_never_seen_real_terrain_explores_to_completion(tmp_path):
     s = load_scenario(str(real_terrain(tmp_path, size_m=5.0)))
     m = ExplorationRun(build_exploration_diagram(s, fidelity="kinematic")).run().metrics
     assert m["status"] == "complete" and m["coverage"] >= 0.9
 
 
+@pytest.mark.timeout(1200)
+def test_chimney_small_dynamic_explores_to_completion():
+    """The README's first command, in the default run: the contact simulation, the tracking
+    camera and the SLAM back end explore the chimney patch until no reachable frontier is left
+    (about 3 simulated minutes, 1-2 minutes of wall time)."""
+    m = ExplorationRun(build_exploration_diagram(load_scenario("chimney-small"))).run().metrics
+    assert m["status"] == "complete" and m["coverage"] >= 0.95
+    assert m["falls"] == 0 and m["untraversable_entries"] == 0
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["corridor-small", "chimney-small", "yard-small"])
+@pytest.mark.timeout(2400)
+@pytest.mark.parametrize("name", ["corridor-small", "yard-small"])
 def test_small_scenarios_dynamic(name):
     m = ExplorationRun(build_exploration_diagram(load_scenario(name))).run().metrics
     assert m["status"] == "complete" and m["coverage"] >= 0.95

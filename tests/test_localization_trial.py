@@ -54,6 +54,7 @@ def test_command_rejects_bad_trail_list():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_short_trial_end_to_end(tmp_path):
     r = subprocess.run(
         [sys.executable, "-m", "hexdrake", "localization-trial", "--trials", "1", "--trails",

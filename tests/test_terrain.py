@@ -419,6 +419,7 @@ def test_textures_have_orb_features_that_do_not_repeat(kind):
 # ----------------------------------------------------------------------------- scenarios
 
 
+@pytest.mark.timeout(300)
 def test_builtin_scenarios_build_their_terrain_with_a_level_start():
     from hexdrake.scenarios import builtin_scenarios, load_scenario
 

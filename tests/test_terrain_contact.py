@@ -80,6 +80,7 @@ def _drop(diagram, plant, balls, starts, duration=1.0):
     return p, v
 
 
+@pytest.mark.timeout(300)
 def test_spheres_rest_on_blocks_and_floor_not_on_the_hull(tmp_path):
     H = np.zeros((48, 48))  # 1.2 m square, 2.5 cm samples
     H[8:18, 8:18] = 0.05  # a 25 cm block, 5 cm high
@@ -94,6 +95,7 @@ def test_spheres_rest_on_blocks_and_floor_not_on_the_hull(tmp_path):
     assert np.abs(v).max() < 0.01  # at rest
 
 
+@pytest.mark.timeout(300)
 def test_spheres_rest_in_a_v_ramp_on_the_true_surface(tmp_path):
     res = 0.025
     x = (np.arange(40) + 0.5) * res - 0.5
@@ -110,6 +112,7 @@ def test_spheres_rest_in_a_v_ramp_on_the_true_surface(tmp_path):
     assert np.abs(v[0]).max() < 0.01  # held by a step; the other may still roll in the trough
 
 
+@pytest.mark.timeout(300)
 def test_terrain_roles_friction_and_large_terrain_tiling(tmp_path):
     H = np.zeros((200, 120))  # 5 x 3 m at 2.5 cm
     H[50:60, 50:60] = 0.04
@@ -131,6 +134,7 @@ def test_terrain_roles_friction_and_large_terrain_tiling(tmp_path):
     assert len(inspector.GetGeometries(frame, Role.kPerception)) == 1
 
 
+@pytest.mark.timeout(300)
 def test_depth_and_colour_render_of_the_terrain(tmp_path):
     from pydrake.geometry import (
         ClippingRange,

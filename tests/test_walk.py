@@ -7,6 +7,7 @@ from hexdrake.runs.walk import simulate_walk
 from hexdrake.scenarios import load_scenario
 
 
+@pytest.mark.timeout(300)
 def test_walks_forward_on_flat_ground():
     m, station = simulate_walk(load_scenario("flat"), [0.1, 0.0], 4.0)
     assert not m["fell"]
@@ -18,6 +19,7 @@ def test_walks_forward_on_flat_ground():
     assert station.plant.num_actuators() == 18
 
 
+@pytest.mark.timeout(300)
 def test_turns_in_place():
     m, _ = simulate_walk(load_scenario("flat"), [0.0, 0.3], 4.0)
     assert not m["fell"]
@@ -25,6 +27,7 @@ def test_turns_in_place():
     assert m["distance_m"] < 0.05
 
 
+@pytest.mark.timeout(300)
 def test_walks_over_blocks_without_falling():
     scenario = load_scenario("blocks")
     assert scenario.terrain.kind == "blocks"
