@@ -69,12 +69,13 @@ def test_closures_take_the_drift_out_of_a_return():
     stats = pipe.stats(st)
     assert stats["closures_accepted"] >= 1 and stats["refusions"] >= 1, stats
     drift = 0.05 * path
-    # a closed submap counts as an earlier visit once its last scan is min_age behind: the
-    # first one (path 0-0.9 m) from 2.9 m on
-    back = path > 2.95
-    assert drift[-1] > 0.15 and err[-1] < 0.5 * drift[-1]
-    assert np.mean(np.array(err)[back]) < 0.5 * drift[back].mean()
-    assert np.allclose(np.array(err)[path < 2.85], drift[path < 2.85])  # nothing before
+    # a view counts as an earlier visit once it is min_age behind: the first closures come
+    # at 2.4 m, when the return sees again what the start saw
+    back = path > 2.35
+    # (the last metres see little that pins x: the error grows again, less than the drift)
+    assert drift[-1] > 0.15 and err[-1] < 0.7 * drift[-1]
+    assert np.mean(np.array(err)[back]) < 0.6 * drift[back].mean()
+    assert np.allclose(np.array(err)[path < 2.35], drift[path < 2.35])  # nothing before
     # the box at (1.0-1.4, 1.8-2.1), 25 cm high, is where it stands in the re-fused map
     L = st.map.dense(0.0, 0.0, 3.0, 3.0)
     assert L.elevation[tuple(L.world_to_index([1.2, 1.95]))] == pytest.approx(0.25, abs=0.02)
@@ -174,7 +175,7 @@ def test_memory_stays_flat_over_laps_of_a_known_loop():
             sub.append(sum(sm.nbytes() for sm in st.submaps.values()))
             graph.append(st.graph_bytes())
     stats = pipe.stats(st)
-    assert stats["submaps_merged"] >= 10, stats
+    assert stats["submaps_absorbed"] >= 10, stats
     assert count[-1] == count[-4] <= 2 * count[0], count  # flat once the room is known
     assert sub[-1] <= 1.1 * sub[-3], sub
     assert len(st.graph.closures) <= len(st.graph)  # one closure per node at most

@@ -75,7 +75,8 @@ def run_hour(duration_s: float, seed: int, progress=None) -> dict:
         "closures_accepted": stats["closures_accepted"],
         "closures_rejected": stats["closures_rejected"],
         "submaps": stats["submaps"],
-        "submaps_merged": stats["submaps_merged"],
+        "submaps_absorbed": stats["submaps_absorbed"],
+        "submaps_trimmed": stats["submaps_trimmed"],
         "refusions": stats["refusions"],
         "ate_before_cm": round(_ate_cm(drive.odom, drive.truth), 2),
         "ate_after_cm": round(_ate_cm(corrected, drive.truth), 2),
@@ -213,7 +214,7 @@ def main(args: argparse.Namespace) -> int:
     }
     r = result
     print(f"synthetic loop: {r['duration_s']:.0f} s, {r['path_m']:.0f} m, {r['submaps']} submaps "
-          f"({r['submaps_merged']} merged), {r['closures_accepted']} closures, "
+          f"({r['submaps_absorbed']} absorbed, {r['submaps_trimmed']} trimmed), {r['closures_accepted']} closures, "
           f"{r['refusions']} re-fusions")  # fmt: skip
     print(f"kept {r['kept_megabytes']:.2f} MB (pose graph {r['graph_megabytes']:.2f} MB); "
           f"update mean {r['mean_update_ms']:.1f} ms, max {r['max_update_ms']:.1f} ms; "

@@ -150,8 +150,9 @@ class LoopClosureParams:
     submap_distance: float = 3.0  # m
     submap_period_s: float = 60.0  # s
     voxel: float = 0.04  # m, voxel of a submap's fused cloud (its points keep their mean)
-    merge_overlap: float = 0.6  # a closed submap whose voxels lie this share inside an older,
-    # registered submap at the same place is fused into it (memory stays flat on revisits)
+    merge_overlap: float = 0.6  # a closed submap keeps only its voxels outside the older
+    # submaps it was registered on, and is dropped when fewer than (1 - this) of them remain:
+    # memory stays flat on revisits
     refuse_points_per_update: int = 60000  # re-fusion after a closure is spread over updates
     depth_stride: int = 2  # depth pixels: every 2nd row and column make the stored cloud
     icp_voxel: float = 0.04  # m, voxel of the clouds ICP registers

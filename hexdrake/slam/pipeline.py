@@ -274,20 +274,29 @@ class MappingPipeline:
             st.closed_on = set()
             return
         A_new = self._anchor_W(st, sm)
-        for oid in sorted(st.closed_on):
-            old = st.submaps.get(oid)
-            if old is None:
-                continue
-            T = np.linalg.solve(self._anchor_W(st, old), A_new)
-            if old.overlap(sm, T) >= self.lc.merge_overlap:
-                st.submaps[oid] = old.merge(sm, T)
-                st.fused.pop(sm.id, None)
-                st.count("merged")
-                for job in st.jobs:  # a queued job re-fuses it as part of the old one
-                    job.order = [oid if i == sm.id else i for i in job.order]
-                break
+        rest = sm
+        if st.closed_on:
+            # registered on an earlier submap, so in the frame of the older ones: each older
+            # submap it overlaps keeps what it saw first (the reference later closures use),
+            # and this one keeps only what is new
+            tile_m = st.map._tree.T * self.params.resolution
+            mine = sm.tiles_W(A_new, tile_m)
+            lo, hi = mine.min(axis=0), mine.max(axis=0)
+            for oid in sorted(st.submaps):
+                old = st.submaps[oid]
+                A_old = self._anchor_W(st, old)
+                c = old.tiles_W(A_old, tile_m)
+                if np.any(np.all((c >= lo) & (c <= hi), axis=1)):
+                    rest = rest.without(old, np.linalg.solve(A_new, A_old))
+        if len(rest) < (1.0 - self.lc.merge_overlap) * len(sm):
+            st.fused.pop(sm.id, None)  # a revisit of known places: nothing new to keep
+            st.count("absorbed")
+            for job in st.jobs:
+                job.order = [i for i in job.order if i != sm.id]
         else:
-            st.submaps[sm.id] = sm
+            if len(rest) < len(sm):
+                st.count("trimmed")
+            st.submaps[sm.id] = rest
         st.closed_on = set()
 
     # -- loop closure --------------------------------------------------------------------------
@@ -351,30 +360,28 @@ class MappingPipeline:
         return True
 
     def _earlier_submap(self, st: SlamState, X_corr) -> Submap | None:
-        """The closed submap, at least min_age metres of path back, whose camera saw the place
-        this scan sees (view centres within search_radius, axes within max_view_angle)."""
+        """The closed submap whose camera saw the place this scan sees at least min_age metres
+        of path ago (view centres within search_radius, axes within max_view_angle)."""
         p = self.lc
-        cands = [sm for sm in st.submaps.values() if sm.s1 <= st.s - p.min_age and len(sm)]
-        if not cands:
-            return None
         cam = X_corr @ self.X_BC
         ax = cam[:2, 2] / max(float(np.linalg.norm(cam[:2, 2])), 1e-9)
         here = cam[:2, 3] + p.view_distance * ax
         best, best_d = None, p.search_radius
-        for sm in cands:
+        for sm in st.submaps.values():
+            if sm.s0 > st.s - p.min_age or len(sm) == 0:
+                continue
             v = np.asarray(sm.views_A, dtype=float)
+            v = v[v[:, 4] <= st.s - p.min_age]
             if len(v) == 0:
                 continue
             A = self._anchor_W(st, sm)
             xy = v[:, :2] @ A[:2, :2].T + A[:2, 3]
-            axis = v[:, 2:] @ A[:2, :2].T
-            centre = xy + p.view_distance * axis
-            d = np.linalg.norm(centre - here, axis=1)
-            good = (axis @ ax) > np.cos(p.max_view_angle)
-            if good.any():
-                k = float(d[good].min())
-                if k < best_d:
-                    best, best_d = sm, k
+            axis = v[:, 2:4] @ A[:2, :2].T
+            d = np.linalg.norm(xy + p.view_distance * axis - here, axis=1)
+            d[(axis @ ax) <= np.cos(p.max_view_angle)] = np.inf
+            k = float(d.min())
+            if k < best_d:
+                best, best_d = sm, k
         return best
 
     def _queue_moved(self, st: SlamState) -> None:
@@ -464,7 +471,8 @@ class MappingPipeline:
             "enabled": self.lc is not None,
             "submaps": len(st.submaps) + (st.open is not None),
             "submaps_created": c.get("submaps", 0),
-            "submaps_merged": c.get("merged", 0),
+            "submaps_absorbed": c.get("absorbed", 0),
+            "submaps_trimmed": c.get("trimmed", 0),
             "nodes": 0 if st.graph is None else len(st.graph),
             "attempts": c.get("attempts", 0),
             "closures_accepted": c.get("accepted", 0),

@@ -40,10 +40,11 @@ class Submap:
     node: int  # the pose-graph node it is anchored to
     X_WA: np.ndarray  # (4, 4) the anchor: body odometry pose when the submap began
     voxel: float  # m
-    points_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # voxel means
-    variance: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m^2, of each height
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # voxel means (closed)
+    sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m, their height 1-sigma
     path_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # robot positions
-    views_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # camera x, y, axis
+    views_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))  # camera x, y, axis
+    # x, y, and the path length s [m] at which the view was taken
     s0: float = 0.0  # m, path length at its first scan
     s1: float = 0.0  # m, at its last
     t0: float = 0.0  # s
@@ -54,6 +55,21 @@ class Submap:
     _keys: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
     _sw: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     _swp: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+
+    # -- the voxel means: stored once closed (float16 in the anchor frame, 8 B a voxel),
+    # computed from the accumulators while open
+    @property
+    def points_A(self) -> np.ndarray:
+        if self.closed or len(self._keys) == 0:
+            return self.points
+        return self._swp / self._sw[:, None]
+
+    @property
+    def variance(self) -> np.ndarray:
+        """(N,) m^2, the variance of each voxel's height (float64)."""
+        if self.closed or len(self._keys) == 0:
+            return np.asarray(self.sigma, dtype=np.float64) ** 2
+        return 1.0 / self._sw
 
     # -- building ------------------------------------------------------------------------------
     def add_scan(self, t: float, s: float, X_WB, X_BC, points_C, sigma_C) -> int:
@@ -69,7 +85,7 @@ class Submap:
         self.scans += 1
         self.path_A = _thin(np.vstack([self.path_A, X_AB[:3, 3]]), _PATH_CELL)
         axis = X_AC[:2, 2] / max(float(np.linalg.norm(X_AC[:2, 2])), 1e-9)
-        self.views_A = _thin_views(np.vstack([self.views_A, np.r_[X_AC[:2, 3], axis]]))
+        self.views_A = _thin_views(np.vstack([self.views_A, np.r_[X_AC[:2, 3], axis, s]]))
         p = np.asarray(points_C, dtype=np.float64)
         if len(p) == 0:
             return len(self._keys)
@@ -92,16 +108,17 @@ class Submap:
         self._keys = np.insert(self._keys, pos[new], u[new])
         self._sw = np.insert(acc_w, pos[new], sw[new])
         self._swp = np.insert(acc_p, pos[new], swp[new], axis=0)
-        self.points_A = self._swp / self._sw[:, None]
-        self.variance = 1.0 / self._sw
         return len(self._keys)
 
     def close(self) -> "Submap":
         """Freezes the submap: compact read-only arrays, no accumulators."""
         if self.closed:
             return self
-        self.points_A = _frozen(self.points_A.astype(np.float32))
-        self.variance = _frozen(self.variance.astype(np.float32))
+        if len(self._keys):
+            self.points = self._swp / self._sw[:, None]
+            self.sigma = np.sqrt(1.0 / self._sw)
+        self.points = _frozen(np.asarray(self.points).astype(np.float16))
+        self.sigma = _frozen(np.asarray(self.sigma).astype(np.float16))
         self.path_A = _frozen(self.path_A.astype(np.float32))
         self.views_A = _frozen(self.views_A.astype(np.float32))
         self._keys = np.zeros(0, np.int64)
@@ -116,7 +133,7 @@ class Submap:
         if self.closed:
             return self
         return Submap(
-            self.id, self.node, self.X_WA, self.voxel, self.points_A, self.variance,
+            self.id, self.node, self.X_WA, self.voxel, self.points, self.sigma,
             self.path_A, self.views_A, self.s0, self.s1, self.t0, self.t1, self.scans, False,
             self._keys, self._sw, self._swp,
         )  # fmt: skip
@@ -140,13 +157,32 @@ class Submap:
         views_o = np.asarray(other.views_A, float).copy()
         if len(views_o):
             views_o[:, :2] = views_o[:, :2] @ T[:2, :2].T + T[:2, 3]
-            views_o[:, 2:] = views_o[:, 2:] @ T[:2, :2].T
+            views_o[:, 2:4] = views_o[:, 2:4] @ T[:2, :2].T
         out = Submap(
-            self.id, self.node, self.X_WA, self.voxel, mp / sw[:, None], 1.0 / sw,
+            self.id, self.node, self.X_WA, self.voxel, mp / sw[:, None], np.sqrt(1.0 / sw),
             _thin(np.vstack([np.asarray(self.path_A, float), path_o]), _PATH_CELL),
             _thin_views(np.vstack([np.asarray(self.views_A, float), views_o])),
             min(self.s0, other.s0), max(self.s1, other.s1), min(self.t0, other.t0),
             max(self.t1, other.t1), self.scans + other.scans,
+        )  # fmt: skip
+        return out.close()
+
+    def without(self, other: "Submap", X_A_other: np.ndarray) -> "Submap":
+        """A closed copy of this submap without its voxels that fall on voxels of `other` (whose
+        anchor sits at X_A_other in this one's frame): what a revisit adds to a place an older
+        submap holds. The older one stays the reference: nothing is averaged into it, so later
+        closures still register on what was seen the first time."""
+        if len(self) == 0 or len(other) == 0:
+            return self.copy().close()
+        T = np.linalg.inv(np.asarray(X_A_other, dtype=float))  # this frame -> other's
+        p = np.asarray(self.points_A, dtype=np.float64)
+        mine = voxel_keys(p @ T[:3, :3].T + T[:3, 3], other.voxel)
+        theirs = voxel_keys(np.asarray(other.points_A, dtype=np.float64), other.voxel)
+        keep = ~np.isin(mine, theirs)
+        out = Submap(
+            self.id, self.node, self.X_WA, self.voxel, p[keep],
+            np.sqrt(np.asarray(self.variance, dtype=np.float64)[keep]), self.path_A,
+            self.views_A, self.s0, self.s1, self.t0, self.t1, self.scans,
         )  # fmt: skip
         return out.close()
 
@@ -155,7 +191,7 @@ class Submap:
         return len(self.points_A)
 
     def nbytes(self) -> int:
-        arrays = (self.points_A, self.variance, self.path_A, self.views_A, self.X_WA)
+        arrays = (self.points, self.sigma, self.path_A, self.views_A, self.X_WA)
         extra = self._keys.nbytes + self._sw.nbytes + self._swp.nbytes
         return int(sum(np.asarray(a).nbytes for a in arrays) + extra)
 
@@ -222,14 +258,15 @@ def _thin(p: np.ndarray, cell: float) -> np.ndarray:
 
 
 def _thin_views(v: np.ndarray) -> np.ndarray:
-    """One view (x, y, axis x, axis y) per cell of _VIEW_CELL and octant of direction."""
+    """One view (x, y, axis x, axis y, s) per cell of _VIEW_CELL and octant of direction (the
+    oldest one: an earlier visit must be old enough to close a loop on)."""
     if len(v) < 2:
         return v
     k = np.floor(v[:, :2] / _VIEW_CELL).astype(np.int64)
     octant = np.floor((np.arctan2(v[:, 3], v[:, 2]) + np.pi) / (np.pi / 4)).astype(np.int64) % 8
     key = np.c_[k, octant]
-    _, idx = np.unique(key[::-1], axis=0, return_index=True)
-    return v[np.sort(len(v) - 1 - idx)]
+    _, idx = np.unique(key, axis=0, return_index=True)
+    return v[np.sort(idx)]
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -241,9 +278,9 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 # -- files ---------------------------------------------------------------------------------------
 _MEMBERS = {  # name -> (dtype kind, trailing shape or None for scalars/strings)
     "points_A": ("f", (3,)),
-    "variance": ("f", ()),
+    "sigma": ("f", ()),
     "path_A": ("f", (3,)),
-    "views_A": ("f", (4,)),
+    "views_A": ("f", (5,)),
     "X_WA": ("f", None),  # exactly (4, 4)
 }
 MAX_MEMBER_BYTES = 256 * 1024 * 1024  # a submap is a few hundred kB; refuse absurd members
@@ -269,8 +306,8 @@ def submap_bytes(sm: Submap) -> bytes:
     np.savez_compressed(
         buf,
         meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
-        points_A=np.asarray(sm.points_A, np.float32),
-        variance=np.asarray(sm.variance, np.float32),
+        points_A=np.asarray(sm.points, np.float16),
+        sigma=np.asarray(sm.sigma, np.float16),
         path_A=np.asarray(sm.path_A, np.float32),
         views_A=np.asarray(sm.views_A, np.float32),
         X_WA=np.asarray(sm.X_WA, np.float64),
@@ -343,13 +380,13 @@ def load_submap(path_or_bytes) -> Submap:
         if not np.all(np.isfinite(a)):
             raise SubmapFileError(f"{name}: member {member!r} holds NaN or inf")
     n = len(arrays["points_A"])
-    if len(arrays["variance"]) != n or np.any(arrays["variance"] <= 0):
-        raise SubmapFileError(f"{name}: variance must be {n} positive values")
+    if len(arrays["sigma"]) != n or np.any(arrays["sigma"] <= 0):
+        raise SubmapFileError(f"{name}: sigma must be {n} positive values")
     try:
         voxel = float(meta["voxel"])
         sm = Submap(
             int(meta["id"]), int(meta["node"]), arrays["X_WA"].astype(np.float64), voxel,
-            arrays["points_A"], arrays["variance"], arrays["path_A"], arrays["views_A"],
+            arrays["points_A"], arrays["sigma"], arrays["path_A"], arrays["views_A"],
             float(meta["s0"]), float(meta["s1"]), float(meta["t0"]), float(meta["t1"]),
             int(meta["scans"]),
         )  # fmt: skip
