@@ -314,11 +314,8 @@ def test_grow_variance_adds_drift_noise_to_known_cells_only():
     np.testing.assert_array_equal(off.dense(0.0, 0.0, 1.0, 1.0).variance, v0)
 
 
-def test_insert_from_camera_and_rebuild_map_equal_world_inserts():
-    """A cloud given in the camera frame with its pose lands where the world cloud does, and a
-    rebuild from two such scans equals inserting them in order (visits marked)."""
-    from hexdrake.mapping.elevation_map import rebuild_map
-
+def test_insert_from_camera_equals_world_inserts():
+    """A cloud given in the camera frame with its pose lands where the world cloud does."""
     X_WC = np.eye(4)
     X_WC[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # optical axis along world +x
     X_WC[:3, 3] = [0.0, 0.0, 0.4]
@@ -328,10 +325,10 @@ def test_insert_from_camera_and_rebuild_map_equal_world_inserts():
         direct.insert(pts, X_WC[:3, 3], R_WC=X_WC[:3, :3], robot_position_W=[0.0, 0.0, 0.3])
         direct.mark_visited([0.0, 0.0, 0.3])
     to_C = [(pts - X_WC[:3, 3]) @ X_WC[:3, :3] for pts in world]
-    X_WB = np.eye(4)
-    X_WB[:3, 3] = [0.0, 0.0, 0.3]
-    X_BC = np.linalg.inv(X_WB) @ X_WC
-    rebuilt = rebuild_map(params(), to_C, [X_WB, X_WB], X_BC)
+    rebuilt = ElevationMap(params())
+    for p_C in to_C:
+        rebuilt.insert_from_camera(p_C, X_WC, [0.0, 0.0, 0.3])
+        rebuilt.mark_visited([0.0, 0.0, 0.3])
     a, b = direct.dense(0.0, -1.0, 3.0, 1.5), rebuilt.dense(0.0, -1.0, 3.0, 1.5)
     np.testing.assert_allclose(a.elevation, b.elevation, atol=1e-6)
     np.testing.assert_allclose(a.variance, b.variance, rtol=1e-5)

@@ -666,21 +666,3 @@ class ElevationMap:
 
         overlays.setdefault("waypoints", self._waypoints)
         write_png(path, self.dense_all() if layers is None else layers, **overlays)
-
-
-def rebuild_map(params: MapParams, clouds_C, X_WB, X_BC) -> ElevationMap:
-    """A new map from kept scans, in order: clouds_C[k] (N_k, 3) in the camera frame, seen from
-    body pose X_WB[k] (4x4) through the camera mount X_BC (4x4). Each scan's robot position is
-    marked visited, and the pose-drift noise (variance_growth) that process() adds live is
-    replayed between scans. Classes and frontiers are not computed: call process_all()."""
-    m = ElevationMap(params)
-    X_BC = np.asarray(X_BC, dtype=float)
-    last = None
-    for p_C, X in zip(clouds_C, X_WB, strict=True):
-        X = np.asarray(X, dtype=float)
-        if last is not None:
-            m.grow_variance(float(np.linalg.norm(X[:2, 3] - last)))
-        last = X[:2, 3]
-        m.insert_from_camera(np.asarray(p_C, dtype=np.float64), X @ X_BC, X[:3, 3])
-        m.mark_visited(X[:3, 3])
-    return m
