@@ -182,6 +182,8 @@ def main(args: argparse.Namespace) -> int:
     if meshcat is not None:
         _frame_terrain(meshcat, exp.station.terrain.extent)
         exp.robot_visualizer.StartRecording()
+        if args.out:  # the replay shows the map growing (MapVisualizer keyframes)
+            exp.visualizer.start_history()
     try:
         # A first SIGINT / SIGTERM stops the run (or, once it is over, is let pass while the
         # outputs are written); a second one aborts.
@@ -218,6 +220,7 @@ def _finish(args, run, result, meshcat) -> int:
     """Reports the run and writes its outputs; the exit code."""
     from hexdrake.atomic import write_text
     from hexdrake.runs.exploration import write_outputs
+    from hexdrake.systems.map_visualizer import with_path_legend
 
     exp = run.exp
     m = result.metrics
@@ -233,12 +236,14 @@ def _finish(args, run, result, meshcat) -> int:
     replay = None
     if meshcat is not None:
         try:
+            if exp.visualizer.history is not None:
+                exp.visualizer.finish_history(run.context.get_time())
             exp.robot_visualizer.StopRecording()
             exp.robot_visualizer.PublishRecording()
             # The final map, waypoints and paths as static objects in the replay.
             exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
             exp.visualizer.draw_map(run.live_map().snapshot())
-            replay = meshcat.StaticHtml()
+            replay = with_path_legend(meshcat.StaticHtml())
         except Exception as e:  # after a stage's error the scene may not draw: keep the rest
             if m["status"] != "error":
                 raise
