@@ -29,6 +29,8 @@ exp = build_exploration_diagram(
     load_scenario(args.scenario), meshcat=meshcat, fidelity=args.fidelity
 )
 simulator = Simulator(exp.diagram)
+if meshcat is not None:  # for watching: at real time (or the scenario's simulation.realtime_rate)
+    simulator.set_target_realtime_rate(exp.scenario.simulation.realtime_rate or 1.0)
 context = simulator.get_context()
 done = exp.diagram.GetOutputPort("done")
 while context.get_time() < args.time_limit and done.Eval(context)[0] < 0.5:

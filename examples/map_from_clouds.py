@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hexdrake.evaluation.plots import map_figure, save_figure
 from hexdrake.mapping import CellClass, ElevationMap, MapParams
 
 parser = argparse.ArgumentParser()
@@ -38,6 +39,9 @@ for k, x_robot in enumerate(np.arange(0.0, 2.5, 0.5)):  # the robot drives along
 layers = m.dense_all()
 counts = {c.name: int(np.count_nonzero(layers.cell_class == c)) for c in CellClass}
 print("cells per class:", counts)
-m.write_png(out / "map.png", layers, waypoints=m.waypoints)
+# The map as a figure (heights, classes, metric axes, scale bar); m.write_png() gives the bare
+# raster, one pixel a cell.
+fig = map_figure(layers, waypoints=m.waypoints, title="map from five clouds along y = 0")
+save_figure(fig, out / "map.png")
 m.save(out / "map.hxmap")
 print("map memory", m.memory_bytes(), "bytes; wrote", out / "map.png", "and", out / "map.hxmap")

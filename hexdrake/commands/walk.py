@@ -105,8 +105,15 @@ def main(args: argparse.Namespace) -> int:
         print(f"hexdrake walk: {e}", file=sys.stderr)
         return 2
     if args.record:
+        import numpy as np
+
         from hexdrake.atomic import write_text
 
+        # The replay opens with the camera behind the robot's start, looking at it.
+        x, y, yaw = scenario.robot.start
+        target = np.array([x, y, 0.1])
+        back = np.array([-np.cos(yaw), -np.sin(yaw), 0.0])
+        meshcat.SetCameraPose(target + 0.9 * back + [0.0, 0.0, 0.6], target)
         write_text(args.record, meshcat.StaticHtml())
     result = {
         "scenario": scenario.name,
