@@ -68,6 +68,27 @@ def test_diagram_svg(tmp_path, capsys):
     assert main(["diagram", "--out", str(out)]) == 0
     svg = out.read_text()
     assert "<svg" in svg and "gait_controller" in svg
+    for stage in ("localization", "mapping", "exploration", "following"):  # stage blocks
+        assert f">{stage}</text>" in svg, stage
+
+
+@pytest.mark.timeout(60)
+def test_group_systems_moves_named_nodes_into_labelled_clusters():
+    import pydot
+
+    from hexdrake.diagrams.drawing import group_systems
+
+    node = "s{} [shape=none, border=0, label=<\n<TABLE><TR><TD>\n<B>X</B><BR/>\nname={}\n</TD></TR></TABLE>\n>];"
+    dot = "\n".join(
+        ["digraph g {", "subgraph cluster1 {", node.format(1, "alpha"), node.format(2, "beta"),
+         node.format(3, "gamma"), "}", "s1 -> s2;", "}"]
+    )  # fmt: skip
+    out = group_systems(dot, {"first": ["alpha", "gamma"], "second": ["beta"], "none": ["x"]})
+    (graph,) = pydot.graph_from_dot_data(out)
+    clusters = graph.get_subgraphs()[0].get_subgraphs()
+    labels = {c.get_label(): sorted(n.get_name() for n in c.get_nodes()) for c in clusters}
+    assert labels == {"<<B>first</B>>": ["s1", "s3"], "<<B>second</B>>": ["s2"]}
+    assert out.count("name=alpha") == 1 and "s1 -> s2;" in out
 
 
 @pytest.mark.timeout(120)

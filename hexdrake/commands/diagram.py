@@ -28,22 +28,23 @@ def main(args: argparse.Namespace) -> int:
     except ScenarioError as e:
         print(f"hexdrake diagram: {e}", file=sys.stderr)
         return 2
-    from hexdrake.diagrams.drawing import write_diagram
+    from hexdrake.diagrams.drawing import stage_groups, write_diagram
 
     if args.walk:
         from hexdrake.diagrams.hexapod import build_walk_diagram
 
-        diagram = build_walk_diagram(scenario, [0.0, 0.0])
+        diagram, groups = build_walk_diagram(scenario, [0.0, 0.0]), None
     else:
         from hexdrake.diagrams.exploration import build_exploration_diagram
 
-        diagram = build_exploration_diagram(scenario, fidelity=args.fidelity).diagram
+        exp = build_exploration_diagram(scenario, fidelity=args.fidelity)
+        diagram, groups = exp.diagram, stage_groups(exp)
     try:
-        out = write_diagram(diagram, args.out, args.depth)
+        out = write_diagram(diagram, args.out, args.depth, groups)
     except RuntimeError as e:  # no Graphviz: the source beside, which any Graphviz renders later
         from pathlib import Path
 
-        dot = write_diagram(diagram, Path(args.out).with_suffix(".dot"), args.depth)
+        dot = write_diagram(diagram, Path(args.out).with_suffix(".dot"), args.depth, groups)
         print(f"hexdrake diagram: {e}", file=sys.stderr)
         print(f"wrote {dot} instead (render it with: dot -Tsvg {dot} -o {args.out})")
         return 1

@@ -413,7 +413,7 @@ def write_outputs(
     report.html (replay.html is written by the caller, which owns the Meshcat recording; the
     report links it). Each file is written to a temporary name in out_dir and renamed into
     place; metrics.json comes last, so it never describes files that are not there yet."""
-    from hexdrake.diagrams.drawing import write_diagram
+    from hexdrake.diagrams.drawing import stage_groups, write_diagram
     from hexdrake.evaluation.report import write_run_files
     from hexdrake.localization.trajectory import Trajectory, write_tum
 
@@ -441,10 +441,11 @@ def write_outputs(
         write_tum(path, Trajectory(t, p, q))
         written.append(path)
     if not checkpoint:
+        groups = stage_groups(run.exp)  # the stages drawn as labelled blocks
         try:
-            written.append(write_diagram(run.exp.diagram, out / "diagram.svg"))
+            written.append(write_diagram(run.exp.diagram, out / "diagram.svg", groups=groups))
         except RuntimeError as e:  # no Graphviz: keep the .dot source instead
-            written.append(write_diagram(run.exp.diagram, out / "diagram.dot"))
+            written.append(write_diagram(run.exp.diagram, out / "diagram.dot", groups=groups))
             print(f"note: {e}; wrote diagram.dot instead")
     # the pictures (map.png a figure), and unless a checkpoint coverage.csv, scenario.yaml,
     # run_info.json and report.html (built from those and the metrics given here)
