@@ -128,7 +128,7 @@ def test_bad_scans_are_skipped_with_a_reason_and_change_nothing():
 def test_a_copy_of_the_state_is_independent():
     """The Drake Context copies the state around each update: a copy that goes on must leave
     the original exactly as it was (the map's storage is shared until one of them writes)."""
-    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, LoopClosureParams())
+    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, LoopClosureParams(submap_distance=3.0))
     st = pipe.initial_state()
     X = _pose(0.4, 0.4, 0.0)
     pipe.update(st, 0.0, X, _scan(X))

@@ -147,11 +147,11 @@ class LoopClosureParams:
     pose_graph: str = "gtsam"  # gtsam (iSAM2) | ours (hexdrake.slam.pose_graph; bench slam)
     # Submaps (hexdrake.slam.submap): a new one every submap_distance metres of path or
     # submap_period_s seconds, whichever comes first.
-    submap_distance: float = 3.0  # m
+    submap_distance: float = 1.5  # m (an earlier visit, min_age back, is then in closed ones)
     submap_period_s: float = 60.0  # s
     voxel: float = 0.04  # m, voxel of a submap's fused cloud (its points keep their mean)
-    merge_overlap: float = 0.6  # a closed submap keeps only its voxels outside the older
-    # submaps it was registered on, and is dropped when fewer than (1 - this) of them remain:
+    merge_overlap: float = 0.9  # a closed submap keeps only its voxels outside the older ones
+    # (docs/slam.md); after a closure it is dropped when fewer than (1 - this) of them are new:
     # memory stays flat on revisits
     refuse_points_per_update: int = 60000  # re-fusion after a closure is spread over updates
     depth_stride: int = 2  # depth pixels: every 2nd row and column make the stored cloud

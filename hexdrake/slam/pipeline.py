@@ -274,21 +274,25 @@ class MappingPipeline:
             st.closed_on = set()
             return
         A_new = self._anchor_W(st, sm)
+        p = self.lc
+        # Older submaps keep what they saw first (the reference later closures register on)
+        # and this one keeps only what is new: the ones just before it (in its frame by the
+        # odometry) and, once it was registered on an earlier one, every older one it overlaps
+        # (in its frame by the closure). Submap memory then follows the area seen, not the path.
+        tile_m = st.map._tree.T * self.params.resolution
+        mine = sm.tiles_W(A_new, tile_m)
+        lo, hi = mine.min(axis=0), mine.max(axis=0)
         rest = sm
-        if st.closed_on:
-            # registered on an earlier submap, so in the frame of the older ones: each older
-            # submap it overlaps keeps what it saw first (the reference later closures use),
-            # and this one keeps only what is new
-            tile_m = st.map._tree.T * self.params.resolution
-            mine = sm.tiles_W(A_new, tile_m)
-            lo, hi = mine.min(axis=0), mine.max(axis=0)
-            for oid in sorted(st.submaps):
-                old = st.submaps[oid]
-                A_old = self._anchor_W(st, old)
-                c = old.tiles_W(A_old, tile_m)
-                if np.any(np.all((c >= lo) & (c <= hi), axis=1)):
-                    rest = rest.without(old, np.linalg.solve(A_new, A_old))
-        if len(rest) < (1.0 - self.lc.merge_overlap) * len(sm):
+        for oid in sorted(st.submaps):
+            old = st.submaps[oid]
+            recent = old.s1 >= sm.s0 - p.submap_distance - p.node_spacing
+            if not (recent or st.closed_on):
+                continue
+            A_old = self._anchor_W(st, old)
+            c = old.tiles_W(A_old, tile_m)
+            if np.any(np.all((c >= lo) & (c <= hi), axis=1)):
+                rest = rest.without(old, np.linalg.solve(A_new, A_old))
+        if len(rest) == 0 or (st.closed_on and len(rest) < (1.0 - p.merge_overlap) * len(sm)):
             st.fused.pop(sm.id, None)  # a revisit of known places: nothing new to keep
             st.count("absorbed")
             for job in st.jobs:
