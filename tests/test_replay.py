@@ -97,6 +97,17 @@ def test_replay_shows_the_map_growing_and_the_final_map_at_the_end():
     exp = build_exploration_diagram(
         load_scenario("tiny"), meshcat=meshcat, source="truth", fidelity="kinematic"
     )
+    # the cameras render the terrain's original textures, the viewers a toned copy of the walls
+    insp = exp.station.scene_graph.model_inspector()
+    roles = {
+        insp.GetName(g): (
+            insp.GetIllustrationProperties(g) is not None,
+            insp.GetPerceptionProperties(g) is not None,
+        )
+        for g in insp.GetAllGeometryIds()
+        if insp.GetName(g).startswith("terrain_v")
+    }
+    assert roles == {"terrain_visual_0": (False, True), "terrain_view_0": (True, False)}
     run = ExplorationRun(exp, RunOptions(time_limit_s=16.0, catch_signals=False))
     exp.robot_visualizer.StartRecording()
     exp.visualizer.start_history(key_period_s=2.0)

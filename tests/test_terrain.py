@@ -376,6 +376,37 @@ def test_export_writes_textured_obj_tiles_and_reuses_the_cache(tmp_path):
     assert export_terrain(other, tmp_path, params).folder != files.folder
 
 
+@pytest.mark.timeout(60)
+def test_viewers_get_a_toned_copy_of_the_wall_textures_and_the_cameras_the_originals(tmp_path):
+    from hexdrake.terrain.textures import toned
+
+    img = np.array([[[0, 128, 255]]], dtype=np.uint8)
+    np.testing.assert_array_equal(toned(img, 0.0), img)
+    # 0.3 * x / 255 + 0.7 * grey, back to 0..255
+    expected = np.round((0.3 * img / 255.0 + 0.7 * np.array([0.86, 0.85, 0.82])) * 255)
+    np.testing.assert_array_equal(toned(img, 0.7), expected.astype(np.uint8))
+    with pytest.raises(ValueError, match="strength"):
+        toned(img, 1.5)
+    S = np.full((20, 20), Surface.FLOOR, dtype=np.uint8)
+    S[:, :3] = Surface.WALL
+    H = np.where(S == Surface.WALL, 0.5, 0.0)
+    files = export_terrain(Heightfield(H, 0.1, [0.0, 0.0], S), tmp_path, MeshParams(texture_px=64))
+    (view,) = files.illustration
+    assert view.read_text() == files.visual[0].read_text().replace(
+        "mtllib terrain.mtl\n", "mtllib terrain_view.mtl\n"
+    )
+    d = files.folder
+    assert "map_Kd wall_view.png" in (d / "terrain_view.mtl").read_text()
+    assert "map_Kd wall.png" in (d / "terrain.mtl").read_text()
+    np.testing.assert_array_equal(
+        read_png(d / "wall_view.png"), toned(read_png(d / "wall.png"), 0.7)
+    )
+    np.testing.assert_array_equal(read_png(d / "floor_view.png"), read_png(d / "floor.png"))
+    # reused from the cache with the same files
+    assert export_terrain(Heightfield(H, 0.1, [0.0, 0.0], S), tmp_path,
+                          MeshParams(texture_px=64)).illustration == [view]  # fmt: skip
+
+
 def test_collision_mesh_merges_flat_regions():
     hf = make_terrain(TerrainConfig(kind="corridor", size=[8.0, 8.0], seed=0))
     m_col = tile_mesh(hf, 0, 80, 0, 80, by_surface=False)

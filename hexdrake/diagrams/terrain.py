@@ -30,8 +30,9 @@ def add_terrain(
     """Adds the terrain's geometry to `plant` (before plant.Finalize()) and returns the mesh files.
 
     One collision Mesh per tile (role proximity, rigid hydroelastic, Coulomb friction `friction`)
-    and one textured Mesh of the whole terrain with illustration and perception roles (the OBJ's
-    materials carry the textures)."""
+    and one textured Mesh of the whole terrain for the cameras (perception role; the OBJ's
+    materials carry the textures) and its copy with the walls' textures toned for the viewers
+    (illustration role)."""
     from pydrake.geometry import (
         AddContactMaterial,
         AddRigidHydroelasticProperties,
@@ -65,9 +66,15 @@ def add_terrain(
         plant.RegisterCollisionGeometry(world, X_WG, Mesh(str(col)), f"{name}_collision_{k}", props)
     for k, vis in enumerate(files.visual):
         inst = GeometryInstance(X_WG, Mesh(str(vis)), f"{name}_visual_{k}")
-        # No diffuse colour: the OBJ's materials (one texture per surface kind) rule.
-        inst.set_illustration_properties(IllustrationProperties())
+        # No diffuse colour: the OBJ's materials (one texture per surface kind) rule. The
+        # cameras see these textures; viewers see the toned copy (files.illustration) if any.
         inst.set_perception_properties(PerceptionProperties())
+        if not files.illustration:
+            inst.set_illustration_properties(IllustrationProperties())
+        plant.RegisterVisualGeometry(world, inst)
+    for k, view in enumerate(files.illustration):
+        inst = GeometryInstance(X_WG, Mesh(str(view)), f"{name}_view_{k}")
+        inst.set_illustration_properties(IllustrationProperties())
         plant.RegisterVisualGeometry(world, inst)
     return files
 

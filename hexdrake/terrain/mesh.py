@@ -24,7 +24,7 @@ from hexdrake.terrain.heightfield import Heightfield, Surface
 
 __all__ = ["MeshParams", "TriMesh", "TerrainMeshFiles", "export_terrain", "tile_mesh"]
 
-MESH_VERSION = 4  # bump when the file layout or geometry changes (invalidates caches)
+MESH_VERSION = 5  # bump when the file layout or geometry changes (invalidates caches)
 SKIRT_DEPTH = 0.1  # m, how far the outer border face drops below the lowest sample
 
 
@@ -53,6 +53,14 @@ class TerrainMeshFiles:
     tiles: list[tuple[int, int, int, int]] = field(default_factory=list)  # (i0, i1, j0, j1)
     triangles_visual: int = 0
     triangles_collision: int = 0
+    # the same mesh for viewers only (illustration role): feature textures toned (VIEW_TONE)
+    illustration: list[Path] = field(default_factory=list)
+
+
+# How far each surface's texture is toned toward grey in the viewers' copy (illustration role):
+# the walls' posters and signs feed the visual odometry (perception role, untouched) but would
+# drown the map drawn over them in Meshcat.
+VIEW_TONE = {Surface.WALL: 0.7}
 
 
 # ----------------------------------------------------------------------------- merging
@@ -291,7 +299,7 @@ def write_obj(path: Path, mesh: TriMesh, mtl_name: str | None) -> None:
     path.write_text("".join(parts))
 
 
-def write_mtl(path: Path, kinds) -> None:
+def write_mtl(path: Path, kinds, suffix: str = "") -> None:
     lines = []
     for kind in kinds:
         name = Surface(kind).name.lower()
@@ -303,7 +311,7 @@ def write_mtl(path: Path, kinds) -> None:
             "Ns 10",
             "d 1.0",
             "illum 2",
-            f"map_Kd {name}.png",
+            f"map_Kd {name}{suffix}.png",
             "",
         ]
     path.write_text("\n".join(lines))
@@ -339,7 +347,7 @@ def export_terrain(
 ) -> TerrainMeshFiles:
     """Writes (or reuses) the tile meshes and textures of `hf` under cache_dir/<content hash>/.
     Without params, the heightfield's own `mesh_params` (set by make_terrain) or the defaults."""
-    from hexdrake.terrain.textures import texture_png
+    from hexdrake.terrain.textures import read_png, texture_png, toned, write_png
 
     params = params or hf.mesh_params or MeshParams()
     n_tile = max(1, int(round(params.tile_size / hf.resolution)))
@@ -360,16 +368,21 @@ def export_terrain(
             [tuple(t) for t in m["tiles"]],
             m["triangles_visual"],
             m["triangles_collision"],
+            [folder / f for f in m.get("illustration", [])],
         )
     root.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=root))
     kinds = sorted(int(k) for k in np.unique(hf.surface))
     write_mtl(tmp / "terrain.mtl", kinds)
+    write_mtl(tmp / "terrain_view.mtl", kinds, suffix="_view")
     for kind in kinds:
-        shutil.copyfile(
-            texture_png(Surface(kind), params.texture_px, root / "textures"),
-            tmp / f"{Surface(kind).name.lower()}.png",
-        )
+        name = Surface(kind).name.lower()
+        src = texture_png(Surface(kind), params.texture_px, root / "textures")
+        shutil.copyfile(src, tmp / f"{name}.png")
+        if Surface(kind) in VIEW_TONE:
+            write_png(tmp / f"{name}_view.png", toned(read_png(src), VIEW_TONE[Surface(kind)]))
+        else:
+            shutil.copyfile(src, tmp / f"{name}_view.png")
     tiles = tile_ranges(hf, params.tile_size)
     files = TerrainMeshFiles(folder, tiles=tiles)
     parts = []
@@ -391,11 +404,17 @@ def export_terrain(
     vis = concatenate(parts)
     write_obj(tmp / "terrain.obj", vis, "terrain.mtl")
     files.visual.append(folder / "terrain.obj")
+    text = (tmp / "terrain.obj").read_text()  # the same mesh with the toned materials
+    (tmp / "terrain_view.obj").write_text(
+        text.replace("mtllib terrain.mtl\n", "mtllib terrain_view.mtl\n", 1)
+    )
+    files.illustration.append(folder / "terrain_view.obj")
     files.triangles_visual = len(vis.triangles)
     (tmp / "manifest.json").write_text(
         json.dumps(
             {
                 "visual": [p.name for p in files.visual],
+                "illustration": [p.name for p in files.illustration],
                 "collision": [p.name for p in files.collision],
                 "tiles": [list(map(int, t)) for t in tiles],
                 "triangles_visual": files.triangles_visual,

@@ -34,6 +34,16 @@ def write_png(path: Path, rgb: np.ndarray) -> None:
     Path(path).write_bytes(png)
 
 
+def toned(rgb: np.ndarray, strength: float, grey=(0.86, 0.85, 0.82)) -> np.ndarray:
+    """An (H, W, 3) uint8 image blended `strength` (0..1) of the way toward a light grey: the
+    view-only copy of a feature texture, so a map drawn over it stays readable."""
+    if not 0.0 <= strength <= 1.0:
+        raise ValueError(f"toned: strength must be in [0, 1], got {strength}")
+    img = np.asarray(rgb, dtype=float) / 255.0
+    out = (1.0 - strength) * img + strength * np.asarray(grey, dtype=float)
+    return np.clip(np.round(out * 255.0), 0, 255).astype(np.uint8)
+
+
 def read_png(path: Path) -> np.ndarray:
     """Reads back a PNG written by write_png (8-bit RGB, filter 0 rows); for tests and tools."""
     data = Path(path).read_bytes()
