@@ -1,5 +1,5 @@
-"""`hexdrake map show|convert`: a saved map (the Meshcat button's file) and explore's dense map.npz
-from the command line."""
+"""`hexdrake map show|convert`: a saved map (the Meshcat button's file, explore's map.npz) and the
+dense arrays from the command line."""
 
 import numpy as np
 import pytest
@@ -51,7 +51,7 @@ def test_map_convert_round_trips_and_draws(saved_map, tmp_path, capsys):
         np.testing.assert_array_equal(z["elevation"], L.elevation)
         np.testing.assert_array_equal(z["origin"], L.origin)
         assert float(z["resolution"]) == L.resolution
-    # explore's dense map.npz is readable too: shown, drawn, but not a map file
+    # the dense arrays are readable too: shown, drawn, but not a map file
     assert main(["map", "show", str(dense), "--png", str(tmp_path / "d.png")]) == 0
     assert image.imread(tmp_path / "d.png").ndim == 3
     capsys.readouterr()

@@ -150,17 +150,14 @@ def test_cli_explore_on_the_issue_heightfield_writes_every_file(tmp_path, capsys
         assert key in metrics, key
     assert metrics["status"] in ("complete", "time_limit")
     assert json.loads((out / "metrics.json").read_text()) == metrics
-    with np.load(out / "map.npz", allow_pickle=False) as z:
-        assert set(z.files) == {
-            "elevation",
-            "variance",
-            "cell_class",
-            "cost",
-            "origin",
-            "resolution",
-        }
-        assert z["elevation"].shape == z["cell_class"].shape
-        assert np.allclose(z["origin"] / 0.075, np.round(z["origin"] / 0.075))
+    from hexdrake.mapping import ElevationMap
+
+    saved = ElevationMap.load(out / "map.npz")  # the map file format of the "Save map" button
+    L = saved.dense_all()
+    assert saved.params.resolution == 0.075 and L.elevation.shape == L.cell_class.shape
+    assert np.allclose(L.origin / 0.075, np.round(L.origin / 0.075))
+    known = np.count_nonzero(L.cell_class)
+    assert known * 0.075**2 == pytest.approx(metrics["explored_area_m2"], abs=0.01)
     from matplotlib import image
 
     assert image.imread(out / "map.png").ndim == 3

@@ -2,7 +2,8 @@
 --png draws it), `hexdrake map convert FILE OUT` writes it as a picture (.png), as a map file
 (.hxmap / .npz, the format of the Meshcat "Save map" button and ElevationMap.save) or, with
 --dense, as the plain DenseLayers arrays (elevation, variance, cell_class, cost, origin,
-resolution). FILE is a map file or the dense arrays (explore --out's map.npz).
+resolution). FILE is a map file (explore --out's map.npz, the Meshcat button's map_t*.hxmap) or
+such dense arrays.
 """
 
 import argparse
@@ -16,10 +17,10 @@ DENSE_MEMBERS = ("elevation", "variance", "cell_class", "cost", "origin", "resol
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="map_command", metavar="ACTION", required=True)
     show = sub.add_parser("show", help="print what a map file holds", description=__doc__)
-    show.add_argument("file", help="a map file (.hxmap / .npz) or explore's dense map.npz")
+    show.add_argument("file", help="a map file (.hxmap / .npz) or dense arrays (.npz)")
     show.add_argument("--png", default=None, help="also draw it to this PNG file")
     conv = sub.add_parser("convert", help="write a map as .png, a map file or dense arrays")
-    conv.add_argument("file", help="a map file (.hxmap / .npz) or explore's dense map.npz")
+    conv.add_argument("file", help="a map file (.hxmap / .npz) or dense arrays (.npz)")
     conv.add_argument("out", help="output: .png (picture), .hxmap or .npz (map file)")
     conv.add_argument(
         "--dense", action="store_true", help="write the DenseLayers arrays (.npz) instead"

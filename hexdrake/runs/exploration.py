@@ -404,10 +404,24 @@ def _empty_layers(resolution: float):
     return DenseLayers(z, z, z.astype(np.uint8), z, np.zeros(2), resolution)
 
 
+def _saveable_map(run: ExplorationRun, result: ExplorationResult):
+    """The run's live ElevationMap when it can be saved as a map file, else None."""
+    from hexdrake.mapping.elevation_map import ElevationMap
+
+    try:
+        live = run.live_map()
+    except Exception:
+        if result.metrics.get("status") != "error":
+            raise
+        return None  # after a stage's error the map may not be readable: the dense layers
+    return live if isinstance(live, ElevationMap) else None
+
+
 def write_outputs(
     run: ExplorationRun, result: ExplorationResult, out_dir, *, checkpoint: bool = False
 ) -> list[Path]:
-    """metrics.json, map.npz, map.png, trajectory_true.tum, trajectory_est.tum and, unless this
+    """metrics.json, map.npz (the map file of ElevationMap.save: `hexdrake map show|convert`),
+    map.png, trajectory_true.tum, trajectory_est.tum and, unless this
     is a checkpoint, diagram.svg and through hexdrake.evaluation.report the other pictures
     (trajectory.png, errors.png, coverage.png), coverage.csv, scenario.yaml, run_info.json and
     report.html (replay.html is written by the caller, which owns the Meshcat recording; the
@@ -422,16 +436,20 @@ def write_outputs(
     written = []
     L = result.map_layers
     path = out / "map.npz"
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez_compressed(
-            f,
-            elevation=L.elevation,
-            variance=L.variance,
-            cell_class=L.cell_class,
-            cost=L.cost,
-            origin=L.origin,
-            resolution=np.float64(L.resolution),
-        )
+    live = _saveable_map(run, result)
+    if live is not None:  # the map file of ElevationMap.save and the Meshcat "Save map" button
+        live.save(path)
+    else:  # a user's own map class, or no map after an error: the dense layers' arrays
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(
+                f,
+                elevation=L.elevation,
+                variance=L.variance,
+                cell_class=L.cell_class,
+                cost=L.cost,
+                origin=L.origin,
+                resolution=np.float64(L.resolution),
+            )
     written.append(path)
     for name, (t, p, q) in (
         ("trajectory_true.tum", result.true_trajectory),
