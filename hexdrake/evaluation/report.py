@@ -33,7 +33,7 @@ PICTURES = (
 FILES = (
     ("replay.html", "Meshcat replay of the run (open in a browser)"),
     ("metrics.json", "all metrics"),
-    ("map.npz", "the map (elevation, variance, classes, cost)"),
+    ("map.npz", "the map file (hexdrake map show|convert; ElevationMap.load)"),
     ("trajectory_true.tum", "true trajectory (TUM)"),
     ("trajectory_est.tum", "estimated trajectory (TUM)"),
     ("coverage.csv", "coverage and explored area over time"),
