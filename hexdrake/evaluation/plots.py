@@ -126,8 +126,12 @@ def map_figure(
     )
     ground = known & (np.asarray(layers.cell_class).T == CellClass.TRAVERSABLE)
     if known.any():
-        # The colour range spans the walkable ground, so its relief reads; walls saturate.
-        lo, hi = np.percentile(z[ground if ground.any() else known], [1, 99])
+        # The colour range spans the walkable ground, so its relief reads; walls saturate (and,
+        # with no traversable cell, the 1-99 % of the known heights).
+        if ground.any():
+            lo, hi = float(z[ground].min()), float(z[ground].max())
+        else:
+            lo, hi = np.percentile(z[known], [1, 99])
         hi = hi if hi > lo else lo + 1e-3
         zf = np.where(known, z, lo)
         shade = LightSource(azdeg=315, altdeg=45).hillshade(
