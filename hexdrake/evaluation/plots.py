@@ -208,7 +208,8 @@ def trajectory_figure(true_traj, est_traj, *, title: str = ""):
     a0.set_xlabel("x [m]")
     a0.set_ylabel("y [m]")
     a0.grid(True, alpha=0.3)
-    a0.legend(loc="best")
+    if len(tp) or len(ep):
+        a0.legend(loc="best")
     a0.set_title("path (x-y, equal scales)")
     t, e = position_errors(tt, tp, et, ep)
     e_cm = 100 * e
