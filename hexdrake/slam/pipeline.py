@@ -136,6 +136,8 @@ class MappingPipeline:
                     f"{self.lc.registration!r}"
                 )
         self.update_ms: list[float] = []  # wall time of each update (diagnostics, not state)
+        self._phase: dict[str, float] = {}  # this update's phases, ms
+        self.slowest: dict = {}  # the phases of the slowest update so far, ms
 
     def warmup(self) -> None:
         """Runs each kernel an update uses once on a small scene, so numba's one-off compilation
@@ -179,7 +181,7 @@ class MappingPipeline:
         if X.shape != (4, 4) or not np.all(np.isfinite(X)):
             st.count("skipped:pose_not_finite")
             self._finish(st, t, None, clear)
-            self.update_ms.append((time.perf_counter() - w0) * 1e3)
+            self._record(w0)
             return
         finite = np.all(np.isfinite(p_C), axis=1)
         if not finite.all():
@@ -194,13 +196,30 @@ class MappingPipeline:
         else:
             X_corr = self._slam_step(st, t, X, p_C)
             self._finish(st, t, X_corr[:3, 3], clear)
-        self.update_ms.append((time.perf_counter() - w0) * 1e3)
+        self._record(w0)
+
+    def _tick(self, name: str, t0: float) -> float:
+        now = time.perf_counter()
+        self._phase[name] = self._phase.get(name, 0.0) + (now - t0) * 1e3
+        return now
+
+    def _record(self, w0: float) -> None:
+        ms = (time.perf_counter() - w0) * 1e3
+        if not self.update_ms or ms > max(self.update_ms):
+            self.slowest = {"total": round(ms, 2)} | {
+                k: round(v, 2) for k, v in self._phase.items()
+            }
+        self.update_ms.append(ms)
+        self._phase = {}
 
     def _finish(self, st: SlamState, t: float, p_W, clear) -> None:
+        t0 = time.perf_counter()
         if st.windows:  # a window elsewhere after a swap: one per update
             st.map.process(st.windows.pop(0), full=False, visit=False)
+            t0 = self._tick("window_elsewhere", t0)
         if p_W is not None:
             st.map.process(p_W, time=t)
+            self._tick("process", t0)
         elif st.map._window is not None:
             st.map.time = float(t)
         if clear is not None:
@@ -237,16 +256,21 @@ class MappingPipeline:
         keep = self._keep(p_C, p_W, X_WC, X_corr)
         prm = self.params
         sigma = height_sigma(p_C[keep, 2], prm.noise_a, prm.noise_b, prm.noise_c, prm.noise_lateral)
+        t0 = time.perf_counter()
         st.open.add_scan(t, st.s, X, self.X_BC, p_C[keep], sigma)
+        t0 = self._tick("submap", t0)
         if len(p_C):  # the live map: this scan at the corrected pose (the map filters it too)
             st.map.insert(p_W, X_WC[:3, 3], R_WC=X_WC[:3, :3], robot_position_W=X_corr[:3, 3])
+        t0 = self._tick("insert", t0)
         # one closure per node: more add factors (memory) but hardly any information
         due = t - st.last_attempt_t >= p.attempt_period_s and node != st.closed_node
         if due and keep.sum() >= p.min_pairs:
             st.last_attempt_t = t
             if self._try_close(st, X, X_corr, p_C[keep], node):
                 X_corr = g.transform(node) @ X
+            t0 = self._tick("closure", t0)
         self._work(st)
+        self._tick("refusion", t0)
         return X_corr
 
     def _keep(self, p_C, p_W, X_WC, X_WB) -> np.ndarray:
@@ -355,8 +379,10 @@ class MappingPipeline:
         cov_b[:, ~informed] = 0.0
         cov_b[~informed, ~informed] = 1e6
         cov = B @ cov_b @ B.T
+        t0 = time.perf_counter()
         g.add_closure(node, o, X, Bi @ z, cov)
         g.solve()
+        self._tick("pose_graph", t0)
         st.count("accepted")
         st.closed_node = node
         st.closed_on.add(old.id)
@@ -490,6 +516,7 @@ class MappingPipeline:
             "max_update_ms": round(float(ms.max()), 2) if ms.size else 0.0,
             "mean_update_ms": round(float(ms.mean()), 2) if ms.size else 0.0,
             "updates": int(ms.size),
+            "slowest_update_ms": dict(self.slowest),
             "registration": None if self.lc is None else self.lc.registration,
             "pose_graph": None if self.lc is None else self.lc.pose_graph,
         }
