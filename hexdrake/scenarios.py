@@ -281,3 +281,45 @@ def load_scenario(name_or_path: str) -> Scenario:
     except OSError as e:
         raise ScenarioError(f"{path}: cannot be read ({e.strerror})") from None
     return load_scenario_text(text, source=str(path), base_dir=str(path.resolve().parent))
+
+
+def scenario_as_run_yaml(scenario, fidelity: str, source: str) -> str:
+    """The scenario with the run's overrides applied (fidelity, localization source, any --seed),
+    paths made absolute, as YAML that `hexdrake explore --scenario FILE` loads again."""
+    s = dataclasses.replace(
+        scenario,
+        simulation=dataclasses.replace(scenario.simulation, fidelity=fidelity),
+        localization=dataclasses.replace(scenario.localization, source=source),
+        base_dir="",
+    )
+    if scenario.terrain.heightfield:
+        hf = Path(scenario.terrain.heightfield)
+        hf = str((hf if hf.is_absolute() else Path(scenario.base_dir or ".") / hf).resolve())
+        s.terrain = dataclasses.replace(scenario.terrain, heightfield=hf)
+    from pydrake.common.yaml import yaml_dump_typed
+
+    header = f"# {s.name} as run (fidelity {fidelity}, localization {source})\n"
+    return header + _drop_removed_keys(yaml_dump_typed(s))
+
+
+def _drop_removed_keys(text: str) -> str:
+    """Drops from block-style YAML the keys the scenario loader refuses (REMOVED_KEYS) though
+    the schema still dumps them, with anything nested under them."""
+    out, path, skip_deeper = [], [], None
+    for line in text.splitlines():
+        stripped = line.lstrip(" ")
+        indent = len(line) - len(stripped)
+        if skip_deeper is not None and (indent > skip_deeper or not stripped):
+            continue
+        skip_deeper = None
+        key = (
+            stripped.split(":", 1)[0] if ":" in stripped and not stripped.startswith("-") else None
+        )
+        if key is not None:
+            depth = indent // 2
+            path = path[:depth] + [key]
+            if ".".join(path) in REMOVED_KEYS:
+                skip_deeper = indent
+                continue
+        out.append(line)
+    return "\n".join(out) + "\n"

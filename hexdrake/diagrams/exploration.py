@@ -10,6 +10,7 @@ The diagram exports the ports a user taps: `pose_estimate`, `pose_localization`,
 
 from dataclasses import dataclass, field
 
+import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -132,6 +133,7 @@ def build_exploration_diagram(
     # ElevationMapperSystem subclass.
     own_mapper = mapper_system is None or issubclass(mapper_system, ElevationMapperSystem)
     use_lc = lc_params.enabled and source != "truth" and own_mapper
+    bounds = exploration_bounds(scenario, station.terrain.extent)
     mapper = builder.AddSystem(
         timed(mapper_system or ElevationMapperSystem)(
             scenario.mapping,
@@ -139,6 +141,7 @@ def build_exploration_diagram(
             frame_pose_in_body(station, "rgbd_optical"),
             period_s=scenario.planning.map_period_s,
             **({"loop_closure": lc_params} if use_lc else {}),
+            **({"bounds": bounds} if own_mapper else {}),
         )
     )
     mapper.set_name("elevation_mapper")
@@ -234,6 +237,20 @@ def build_exploration_diagram(
         robot_visualizer=robot_visualizer,
         stages=stages,
     )
+
+
+def exploration_bounds(scenario: Scenario, extent) -> np.ndarray:
+    """The exploration bounds polygon (K, 2): planning.bounds, or the terrain's extent. Raises
+    ValueError naming the start when the robot starts outside them."""
+    from hexdrake.mapping.bounds import as_polygon, inside, rectangle
+
+    b = scenario.planning.bounds
+    poly = as_polygon(b, "planning.bounds") if b else rectangle(extent)
+    x, y = scenario.robot.start[:2]
+    if not inside(poly, x, y):
+        where = "planning.bounds" if b else f"the terrain's extent {tuple(extent)}"
+        raise ValueError(f"robot.start ({x}, {y}) lies outside {where}")
+    return poly
 
 
 def _add_kinematic_localization(builder, station, scenario, source, X_WB_true):

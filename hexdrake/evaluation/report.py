@@ -6,7 +6,6 @@ Built from the folder's files alone, so `hexdrake report DIR` regenerates it.
 
 import base64
 import csv
-import dataclasses
 import html
 import io
 import json
@@ -91,50 +90,6 @@ def _git_commit() -> str | None:
     return r.stdout.strip() + ("+edits" if dirty else "")
 
 
-def scenario_as_run_yaml(scenario, fidelity: str, source: str) -> str:
-    """The scenario with the run's overrides applied (fidelity, localization source, any --seed),
-    paths made absolute, as YAML that `hexdrake explore --scenario FILE` loads again."""
-    from pydrake.common.yaml import yaml_dump_typed
-
-    s = dataclasses.replace(
-        scenario,
-        simulation=dataclasses.replace(scenario.simulation, fidelity=fidelity),
-        localization=dataclasses.replace(scenario.localization, source=source),
-        base_dir="",
-    )
-    if scenario.terrain.heightfield:
-        hf = Path(scenario.terrain.heightfield)
-        hf = str((hf if hf.is_absolute() else Path(scenario.base_dir or ".") / hf).resolve())
-        s.terrain = dataclasses.replace(scenario.terrain, heightfield=hf)
-    header = f"# {s.name} as run (fidelity {fidelity}, localization {source})\n"
-    return header + _drop_removed_keys(yaml_dump_typed(s))
-
-
-def _drop_removed_keys(text: str) -> str:
-    """Drops from block-style YAML the keys the scenario loader refuses (REMOVED_KEYS) though
-    the schema still dumps them, with anything nested under them."""
-    from hexdrake.scenarios import REMOVED_KEYS
-
-    out, path, skip_deeper = [], [], None
-    for line in text.splitlines():
-        stripped = line.lstrip(" ")
-        indent = len(line) - len(stripped)
-        if skip_deeper is not None and (indent > skip_deeper or not stripped):
-            continue
-        skip_deeper = None
-        key = (
-            stripped.split(":", 1)[0] if ":" in stripped and not stripped.startswith("-") else None
-        )
-        if key is not None:
-            depth = indent // 2
-            path = path[:depth] + [key]
-            if ".".join(path) in REMOVED_KEYS:
-                skip_deeper = indent
-                continue
-        out.append(line)
-    return "\n".join(out) + "\n"
-
-
 def write_coverage_csv(path, samples: list[dict]) -> Path:
     buf = io.StringIO()
     cols = ("sim_time_s", "wall_time_s", "coverage", "explored_area_m2")
@@ -203,6 +158,8 @@ def write_run_files(run, result, out_dir, *, checkpoint: bool = False) -> list[P
         return plots.save_figure(plots.coverage_figure(samples, title=title), out / "coverage.png")
 
     def scenario_yaml():
+        from hexdrake.scenarios import scenario_as_run_yaml
+
         text = scenario_as_run_yaml(exp.scenario, exp.fidelity, exp.source)
         return write_text(out / "scenario.yaml", text)
 

@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from hexdrake.mapping import fusion, mapfile, traversability
+from hexdrake.mapping.bounds import as_polygon, inside
 from hexdrake.mapping.depth import transform_points
 from hexdrake.mapping.frontiers import cluster_frontiers, cluster_waypoints, frontier_mask
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
@@ -67,6 +68,7 @@ class ElevationMap:
         self._window_key: tuple | None = None  # (t0i, t0j, n, version) of self._window
         self._last_p: np.ndarray | None = None  # robot position at the last process()
         self._shared = False  # storage shared with a copy: copy it before the first write
+        self.bounds: np.ndarray | None = None  # (K, 2) exploration bounds polygon (mapping.bounds)
 
     # -- copies (the Drake Context copies its state at every update) ---------------------------
     def __deepcopy__(self, memo):
@@ -350,7 +352,10 @@ class ElevationMap:
             )
             if rect[0] < rect[1] and rect[2] < rect[3]:
                 changed = rect
-                stored[rect[0] : rect[1], rect[2] : rect[3]] = self._classes(elev, visited, rect, m)
+                origin = np.array([t0i * T * res, t0j * T * res])
+                stored[rect[0] : rect[1], rect[2] : rect[3]] = self._classes(
+                    elev, visited, rect, m, origin
+                )
             kt = math.ceil(m / T)  # tiles wholly inside the inner part are now up to date
             done = np.zeros_like(dirty)
             done[kt : n - kt, kt : n - kt] = dirty[kt : n - kt, kt : n - kt]
@@ -400,10 +405,11 @@ class ElevationMap:
                     self.process([x, y], full=True, visit=False)
         self.process(robot_position_W, time=time, full=True)
 
-    def _classes(self, elev, visited, rect, m) -> np.ndarray:
+    def _classes(self, elev, visited, rect, m, origin=None) -> np.ndarray:
         """Classes of the window cells rect = (r0, r1, c0, c1), computed from the heights within
         m cells of it (clipped to the window and to the known part plus one unknown cell, beyond
-        which every cell is UNKNOWN)."""
+        which every cell is UNKNOWN). With bounds (and the window's origin), cells outside them
+        are UNTRAVERSABLE and those within robot_radius of them GROWN, before frontiers."""
         prm = self.params
         r0, r1, c0, c1 = rect
         out = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
@@ -419,12 +425,43 @@ class ElevationMap:
         c = traversability.classify(
             elev[s0:s1, q0:q1], prm.max_step, prm.robot_radius / prm.resolution
         )
+        outside = None
+        if self.bounds is not None and origin is not None:
+            outside = self._apply_bounds(c, origin, s0, q0)
         c[frontier_mask(c, visited[s0:s1, q0:q1])] = CellClass.FRONTIER
+        if outside is not None:  # outside and never measured: unknown, as any unseen cell
+            c[outside & ~np.isfinite(elev[s0:s1, q0:q1])] = CellClass.UNKNOWN
         a0, a1 = max(r0, s0), min(r1, s1)
         b0, b1 = max(c0, q0), min(c1, q1)
         if a0 < a1 and b0 < b1:
             out[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0] = c[a0 - s0 : a1 - s0, b0 - q0 : b1 - q0]
         return out
+
+    def _apply_bounds(self, c: np.ndarray, origin, s0: int, q0: int) -> np.ndarray | None:
+        """Cells of the block c (window rows s0.., cols q0..) outside the bounds become
+        UNTRAVERSABLE, and traversable ones within robot_radius of them GROWN (the robot's
+        footprint must stay inside, as beside any untraversable cell). Returns the outside
+        mask (None when the block is all inside)."""
+        from scipy import ndimage
+
+        res = self.params.resolution
+        xs = origin[0] + (s0 + np.arange(c.shape[0]) + 0.5) * res
+        ys = origin[1] + (q0 + np.arange(c.shape[1]) + 0.5) * res
+        out = ~inside(self.bounds, xs[:, None], ys[None, :])
+        if not out.any():
+            return None
+        near = ndimage.distance_transform_edt(~out) * res <= self.params.robot_radius
+        free = (c == CellClass.TRAVERSABLE) | (c == CellClass.FRONTIER)
+        c[near & free & ~out] = CellClass.GROWN
+        c[out] = CellClass.UNTRAVERSABLE
+        return out
+
+    def set_bounds(self, polygon) -> None:
+        """Exploration bounds (K, 2) world metres, or None: cells outside are untraversable and
+        never frontiers from the next process() on (hexdrake.mapping.bounds)."""
+        self._own()
+        self.bounds = None if polygon is None else as_polygon(polygon, "bounds")
+        self._tree.dirty[1 : self._tree.n_tiles] = 1
 
     def _window_cost(self, stored, key, changed, full) -> np.ndarray:
         """Distance cost of the window: recomputed around the changed rectangle when the window

@@ -1,6 +1,6 @@
 """Parameters of goal selection, A* planning and path following (thesis 4.1, 4.3.5, 4.4)."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 
 @dataclass
@@ -21,6 +21,9 @@ class PlannerParams:
     goal_gone_radius: float = 0.3  # m, goal with no current waypoint this close -> reselect
     clear_radius: float = 0.3  # m, radius of the cells cleared under the robot (4.3.6)
     done_confirm_s: float = 2.0  # s, no reachable waypoint for this long -> exploration done
+    # Exploration bounds, [[x, y], ...] world metres (three or more vertices; not in the thesis):
+    # cells outside are untraversable and never goals. Empty: the terrain's extent.
+    bounds: list[list[float]] = field(default_factory=list)
 
     def validate(self) -> "PlannerParams":
         """Raise ValueError naming the first field out of its range; returns self."""
@@ -29,6 +32,10 @@ class PlannerParams:
         _non_negative(self, "blacklist_expiry_s", "progress_timeout_s", "progress_min")
         _non_negative(self, "blacklist_radius", "goal_reached_radius", "goal_gone_radius")
         _non_negative(self, "clear_radius", "done_confirm_s")
+        if self.bounds:
+            from hexdrake.mapping.bounds import as_polygon
+
+            as_polygon(self.bounds, "planning.bounds")
         return self
 
 

@@ -26,7 +26,12 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from hexdrake.atomic import atomic_path, write_text
-from hexdrake.diagrams.exploration import TRAJECTORY_RATE_HZ, ExplorationDiagram
+from hexdrake.diagrams.exploration import (
+    TRAJECTORY_RATE_HZ,
+    ExplorationDiagram,
+    exploration_bounds,
+)
+from hexdrake.evaluation.bounds import bounded_truth
 from hexdrake.evaluation.exploration import (
     reachable_cells,
     score_map,
@@ -111,6 +116,8 @@ class ExplorationRun:
         self.context = self.simulator.get_mutable_context()
         s = exp.scenario
         self.truth = truth_grid(exp.station.terrain, s.mapping.resolution, s.mapping.max_step)
+        # the map's exploration bounds apply to the truth too (outside: untraversable)
+        self.truth = bounded_truth(self.truth, exploration_bounds(s, exp.station.terrain.extent))
         self.reachable = reachable_cells(self.truth, s.robot.start[:2], s.mapping.robot_radius)
         self.ports = {
             name: d.GetOutputPort(name) for name in ("done", "X_WB_true", "pose_estimate", "map")

@@ -122,8 +122,12 @@ class MappingPipeline:
     """Stateless steps over a SlamState (see the module docstring). `loop_closure` None or
     disabled: the thesis's pipeline (insert at the given pose, process)."""
 
-    def __init__(self, params: MapParams, X_BC, loop_closure: LoopClosureParams | None = None):
+    def __init__(
+        self, params: MapParams, X_BC, loop_closure: LoopClosureParams | None = None, bounds=None
+    ):
+        """bounds: (K, 2) exploration bounds polygon of the map (ElevationMap.set_bounds)."""
         self.params = params
+        self.bounds = None if bounds is None else np.asarray(bounds, dtype=float)
         self.X_BC = np.asarray(X_BC, dtype=float)
         if self.X_BC.shape != (4, 4):
             raise ValueError(f"X_BC must be a 4x4 pose, got {self.X_BC.shape}")
@@ -158,10 +162,9 @@ class MappingPipeline:
 
     # -- state -------------------------------------------------------------------------------
     def initial_state(self) -> SlamState:
-        return SlamState(
-            map=ElevationMap(self.params),
-            graph=None if self.lc is None else make_pose_graph(self.lc),
-        )
+        m = ElevationMap(self.params)
+        m.set_bounds(self.bounds)
+        return SlamState(map=m, graph=None if self.lc is None else make_pose_graph(self.lc))
 
     def cleared(self, st: SlamState) -> SlamState:
         """A new, empty map and back end; the correction reached so far is kept as the base, so
@@ -442,7 +445,7 @@ class MappingPipeline:
             if np.any(np.all((c >= lo) & (c <= hi), axis=1)):
                 order.append(sid)
         order.append(-1)
-        st.jobs.append(RefuseJob(tiles, order, ElevationMap(self.params)))
+        st.jobs.append(RefuseJob(tiles, order, ElevationMap(self.params)))  # heights only
         st.count("refusions_queued")
 
     def _work(self, st: SlamState) -> None:

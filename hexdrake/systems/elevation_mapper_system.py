@@ -40,7 +40,9 @@ class ElevationMapperSystem(LeafSystem):
         min_depth: float = 0.2,
         stride: int = 1,
         loop_closure: LoopClosureParams | None = None,
+        bounds=None,
     ):
+        """bounds: (K, 2) exploration bounds polygon, world metres (hexdrake.mapping.bounds)."""
         super().__init__()
         self.params = params
         self._intrinsics = pinhole(camera_info)
@@ -49,7 +51,7 @@ class ElevationMapperSystem(LeafSystem):
         lc = loop_closure if loop_closure is not None and loop_closure.enabled else None
         self.loop_closure_params = lc
         self._stride = lc.depth_stride if lc is not None else stride
-        self.pipeline = MappingPipeline(params, self._X_BC.GetAsMatrix4(), lc)
+        self.pipeline = MappingPipeline(params, self._X_BC.GetAsMatrix4(), lc, bounds)
         self.pipeline.warmup()  # compile the kernels now, not at the first map update
         self.copy_ms: list[float] = []  # wall time of the state copies (diagnostics)
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
