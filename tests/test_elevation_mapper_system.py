@@ -123,7 +123,10 @@ def test_loop_closure_pulls_a_drifted_revisit_back_and_refuses_the_map():
         out = np.linspace(0, -0.6, 7)[1:]
         for k, y in enumerate(np.r_[out, out[::-1][1:]]):  # a walk out of view and back
             step(0.2 * (k + 1), blind, [0.1 * (k / 11), y])
-        step(3.0, depth, drift)  # the start again, seen with the drifted odometry
+        # the start again, seen with the drifted odometry, for the few updates a registration
+        # is spread over (closure_steps_per_update)
+        for k in range(4):
+            step(3.0 + 0.2 * k, depth, drift)
         return mapper, ctx
 
     # a drift this large over 1.2 m is beyond the default gate (2 cm per sqrt(m)): widen it;

@@ -134,3 +134,36 @@ def test_small_gicp_recovers_the_same_shift_in_a_room(delta):
     assert np.allclose(same.delta, res.delta)
     with pytest.raises(ValueError, match="ours or small_gicp"):
         register(src, target, pivot, LoopClosureParams(registration="ndt"))
+
+
+def test_registration_spread_over_steps_equals_the_one_call():
+    """RegistrationJob does icp_yaw_xyz in bounded pieces: the same delta, support and basin
+    after its steps (one k-d tree, four stages, three basin directions), and a deep copy made
+    half-way goes on to the same answer."""
+    import copy
+
+    from hexdrake.slam.registration import RegistrationJob
+
+    target = room()
+    pivot = np.array([1.5, 1.5])
+    src = target[np.random.default_rng(5).choice(len(target), 3000, replace=False)]
+    src = apply_delta(src, _inverse(np.array([0.02, 0.08, -0.05, 0.01]), pivot), pivot)
+    p = LoopClosureParams()
+    ref = icp_yaw_xyz(src, target, pivot, p)
+    job = RegistrationJob(src, target, pivot, p)
+    steps = 0
+    twin = None
+    while not job.step():
+        steps += 1
+        if steps == 3:
+            twin = copy.deepcopy(job)
+    assert steps + 1 == 1 + len(p.icp_distances) + 3
+    for j in (job, twin):
+        while not j.step():
+            pass
+        assert j.result.ok and np.allclose(j.result.delta, ref.delta, atol=1e-12)
+        assert np.allclose(j.result.support, ref.support) and np.array_equal(
+            j.result.basin, ref.basin
+        )
+    few = RegistrationJob(src[:10], target, pivot, p)
+    assert few.step() and not few.result.ok and "too few" in few.result.reason

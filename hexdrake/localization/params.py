@@ -154,6 +154,8 @@ class LoopClosureParams:
     # (docs/slam.md); after a closure it is dropped when fewer than (1 - this) of them are new:
     # memory stays flat on revisits
     refuse_points_per_update: int = 60000  # re-fusion after a closure is spread over updates
+    closure_steps_per_update: int = 3  # a registration's pieces (k-d tree, ICP stages, basin
+    # directions: 8 in all) done per update, so a closure takes about 3 updates, none stalls
     depth_stride: int = 2  # depth pixels: every 2nd row and column make the stored cloud
     icp_voxel: float = 0.04  # m, voxel of the clouds ICP registers
     node_spacing: float = 0.5  # m of path per pose-graph node

@@ -33,7 +33,12 @@ from hexdrake.mapping.elevation_map import ElevationMap
 from hexdrake.mapping.fusion import height_sigma
 from hexdrake.mapping.params import MapParams
 from hexdrake.slam.pose_graph import make_pose_graph
-from hexdrake.slam.registration import register, voxel_downsample
+from hexdrake.slam.registration import (
+    IcpResult,
+    RegistrationJob,
+    icp_small_gicp,
+    voxel_downsample,
+)
 from hexdrake.slam.submap import Submap
 
 
@@ -56,6 +61,24 @@ class RefuseJob:
 
 
 @dataclass
+class ClosureTask:
+    """A closure being registered over several updates: the scan's node and odometry pose, the
+    earlier submap's id and node, and the registration job."""
+
+    job: RegistrationJob
+    node: int
+    old_node: int
+    old_id: int
+    X: np.ndarray  # (4, 4) the scan's (base-corrected) odometry pose
+
+    def __deepcopy__(self, memo):
+        import copy
+
+        return ClosureTask(copy.deepcopy(self.job, memo), self.node, self.old_node, self.old_id,
+                           self.X)  # fmt: skip
+
+
+@dataclass
 class SlamState:
     """The mapping stage's whole state (abstract state of the Drake Context)."""
 
@@ -71,6 +94,7 @@ class SlamState:
     next_id: int = 0
     closed_on: set = field(default_factory=set)  # submaps the open one was registered on
     closed_node: int = -1  # the last node a closure was accepted on (one per node)
+    closure: "ClosureTask | None" = None  # a registration in progress (one step an update)
     jobs: list = field(default_factory=list)  # RefuseJob queue
     windows: list = field(default_factory=list)  # (2,) centres still to process after a swap
     counts: dict = field(default_factory=dict)  # attempts, accepted, rejected:*, skipped:* ...
@@ -91,6 +115,7 @@ class SlamState:
             next_id=self.next_id,
             closed_on=set(self.closed_on),
             closed_node=self.closed_node,
+            closure=copy.deepcopy(self.closure, memo),
             jobs=[copy.deepcopy(j, memo) for j in self.jobs],
             windows=list(self.windows),
             counts=dict(self.counts),
@@ -267,9 +292,13 @@ class MappingPipeline:
         t0 = self._tick("insert", t0)
         # one closure per node: more add factors (memory) but hardly any information
         due = t - st.last_attempt_t >= p.attempt_period_s and node != st.closed_node
-        if due and keep.sum() >= p.min_pairs:
+        if st.closure is not None:  # one step of the registration in progress
+            if self._advance_closure(st):
+                X_corr = g.transform(node) @ X
+            t0 = self._tick("closure", t0)
+        elif due and keep.sum() >= p.min_pairs:
             st.last_attempt_t = t
-            if self._try_close(st, X, X_corr, p_C[keep], node):
+            if self._start_closure(st, X, X_corr, p_C[keep], node):
                 X_corr = g.transform(node) @ X
             t0 = self._tick("closure", t0)
         self._work(st)
@@ -331,25 +360,53 @@ class MappingPipeline:
         st.closed_on = set()
 
     # -- loop closure --------------------------------------------------------------------------
-    def _try_close(self, st: SlamState, X, X_corr, p_C, node) -> bool:
-        """Registers the scan on an earlier submap; True if a closure was accepted."""
+    def _start_closure(self, st: SlamState, X, X_corr, p_C, node) -> bool:
+        """Starts registering the scan on an earlier submap (ours: a RegistrationJob the next
+        updates advance; small_gicp: at once). True if a closure was accepted now."""
         p = self.lc
-        g = st.graph
         old = self._earlier_submap(st, X_corr)
         if old is None:
             return False
         st.count("attempts")
         cam = X_corr @ self.X_BC
-        tgt = old.points_W(self._anchor_W(st, old))
-        near = (
-            np.sum((tgt[:, :2] - cam[:2, 3]) ** 2, axis=1) <= (self.params.sensor_range + 0.5) ** 2
+        # the visit: the submap found and those of the same stretch of path (they hold the rest
+        # of what was seen there, each placed by its own anchor)
+        visit = [
+            sm for sm in st.submaps.values()
+            if sm is old or (abs(sm.s0 - old.s0) <= 2 * p.submap_distance
+                             and sm.s1 <= st.s - p.min_age)
+        ]  # fmt: skip
+        tgt = np.vstack([sm.points_W(self._anchor_W(st, sm)) for sm in visit])
+        r2 = (self.params.sensor_range + 0.5) ** 2
+        tgt = voxel_downsample(
+            tgt[np.sum((tgt[:, :2] - cam[:2, 3]) ** 2, axis=1) <= r2], p.icp_voxel
         )
-        tgt = voxel_downsample(tgt[near], p.icp_voxel)
         src = voxel_downsample(p_C @ cam[:3, :3].T + cam[:3, 3], p.icp_voxel)
         if len(src) > p.max_source_points:
             rng = np.random.default_rng(st.counts.get("attempts", 0))
             src = src[rng.choice(len(src), p.max_source_points, False)]
-        res = register(src, tgt, X_corr[:2, 3], p)
+        if p.registration == "small_gicp":
+            res = icp_small_gicp(src, tgt, X_corr[:2, 3], p)
+            return self._finish_closure(st, res, node, old.node, old.id, X)
+        st.closure = ClosureTask(RegistrationJob(src, tgt, X_corr[:2, 3], p), node, old.node,
+                                 old.id, X.copy())  # fmt: skip
+        return False
+
+    def _advance_closure(self, st: SlamState) -> bool:
+        task = st.closure
+        for _ in range(max(1, self.lc.closure_steps_per_update)):
+            if task.job.step():
+                break
+        else:
+            return False
+        st.closure = None
+        return self._finish_closure(st, task.job.result, task.node, task.old_node, task.old_id,
+                                    task.X)  # fmt: skip
+
+    def _finish_closure(self, st: SlamState, res: IcpResult, node, o, old_id, X) -> bool:
+        """Accepts or rejects a registration's result; True if the closure was accepted."""
+        p = self.lc
+        g = st.graph
         if not res.ok:
             kinds = {"inlier": "overlap", "residual": "residual"}
             st.count("rejected:" + kinds.get(res.reason.split(" ")[0], "too_few_points"))
@@ -368,7 +425,6 @@ class MappingPipeline:
             return False
         Bi = B[:, informed]
         z = Bi.T @ res.delta
-        o = old.node
         S = cov_b[np.ix_(informed, informed)] + Bi.T @ np.diag(g.predicted_sigma(node, o) ** 2) @ Bi
         try:
             m2 = float(z @ np.linalg.solve(S, z))
@@ -388,7 +444,8 @@ class MappingPipeline:
         self._tick("pose_graph", t0)
         st.count("accepted")
         st.closed_node = node
-        st.closed_on.add(old.id)
+        if old_id in st.submaps:
+            st.closed_on.add(old_id)
         self._queue_moved(st)
         return True
 

@@ -7,6 +7,7 @@ library made for it (6-DoF point-to-plane / GICP, multi-threaded), reduced to th
 Roll and pitch are not estimated: the tracking camera holds them with its IMU.
 """
 
+import copy
 from dataclasses import dataclass
 
 import numba
@@ -316,3 +317,111 @@ def _support(res: IcpResult, A, n, w, p: LoopClosureParams) -> None:
     res.axes[0, 0] = 1.0
     res.axes[1:3, 1:3] = Vxy
     res.axes[3, 3] = 1.0
+
+
+class RegistrationJob:
+    """icp_yaw_xyz spread over several calls of `step()`, each a bounded piece of work (the
+    k-d tree and normals; one correspondence-distance stage; one basin direction), so a map
+    update that starts a registration never stalls (docs/slam.md). Its state (the clouds, the
+    current delta, the last fit) is plain data and deep-copies; the k-d tree and normals are a
+    cache rebuilt when a copy of the job runs in another context. `result` is set when done."""
+
+    def __init__(self, source, target, pivot, params: LoopClosureParams):
+        self.src = np.ascontiguousarray(source, dtype=np.float64)
+        self.tgt = np.ascontiguousarray(target, dtype=np.float64)
+        self.src.flags.writeable = False
+        self.tgt.flags.writeable = False
+        self.c = np.asarray(pivot, dtype=float)[:2].copy()
+        self.p = params
+        self.stage = 0  # 0: tree; 1..len(distances): ICP stages; then basin columns 0-2
+        self.delta = np.zeros(4)
+        self.fit = None
+        self.result: IcpResult | None = None
+        self._cache = None  # (tree, normals, planar) of tgt
+
+    def __deepcopy__(self, memo):
+        new = RegistrationJob.__new__(RegistrationJob)
+        new.__dict__.update(self.__dict__)  # the clouds are read-only: shared
+        new.delta = self.delta.copy()
+        new.result = copy.copy(self.result)
+        if self.result is not None and self.result.basin is not None:
+            new.result.basin = self.result.basin.copy()
+        return new
+
+    @property
+    def done(self) -> bool:
+        return self.result is not None and (
+            not self.result.ok or not self.p.basin_check or self.stage >= self._last_stage
+        )
+
+    @property
+    def _last_stage(self) -> int:
+        return len(self.p.icp_distances) + 4  # after the third basin direction
+
+    def _tree(self):
+        if self._cache is None:
+            tree = cKDTree(self.tgt)
+            normals, planar = estimate_normals(self.tgt, tree, self.p.normal_neighbours)
+            self._cache = (tree, normals, planar)
+        return self._cache
+
+    def step(self) -> bool:
+        """Does the next piece of work; True when the result is final."""
+        p = self.p
+        if self.done:
+            return True
+        none = IcpResult(False, np.zeros(4), np.eye(4) * 1e6, np.nan, 0.0, 0)
+        if self.stage == 0:
+            self.stage = 1
+            if len(self.src) < p.min_pairs or len(self.tgt) < p.min_pairs:
+                none.reason = f"too few points ({len(self.src)} source, {len(self.tgt)} target)"
+                self.result = none
+                return True
+            self._tree()
+            return False
+        tree, normals, planar = self._tree()
+        n_stages = len(p.icp_distances)
+        if self.stage <= n_stages:
+            d = p.icp_distances[self.stage - 1]
+            fit = _icp_core(self.src, self.tgt, tree, normals, planar, self.c, self.delta, [d], p)
+            self.stage += 1
+            if fit is None:
+                none.reason = f"fewer than {p.min_pairs} point-plane pairs"
+                self.result = none
+                return True
+            self.delta = fit[0]
+            if self.stage <= n_stages:
+                return False
+            self.result = _result(self.src, fit, p)
+            if self.result.ok and p.basin_check:
+                self.result.basin = np.ones(3, bool)
+            return self.done
+        col = self.stage - n_stages - 1  # a basin direction
+        res = self.result
+        self.stage += 1
+        step, tol = ((p.basin_step_yaw, p.basin_tol_yaw), (p.basin_step_xy, p.basin_tol_xy),
+                     (p.basin_step_xy, p.basin_tol_xy))[col]  # fmt: skip
+        sub = self.src[:: max(1, len(self.src) // p.basin_points)]
+        e = res.axes[:, col]
+        for sign in (1.0, -1.0):
+            fit = _icp_core(sub, self.tgt, tree, normals, planar, self.c,
+                            res.delta + sign * step * e, p.icp_distances[-2:], p)  # fmt: skip
+            if fit is None or abs(float(e @ (fit[0] - res.delta))) > tol:
+                res.basin[col] = False
+                break
+        return self.done
+
+
+def _result(src, fit, p: LoopClosureParams) -> IcpResult:
+    """The IcpResult of a finished fit (delta, H, r, w, n, A), with support and checks."""
+    delta, H, r, w, n, A = fit
+    rms = float(np.sqrt(np.sum(w * r * r) / max(np.sum(w), 1e-12)))
+    frac = len(r) / len(src)
+    sigma2 = max(rms, p.noise_floor) ** 2 * p.point_correlation
+    res = IcpResult(True, delta, sigma2 * np.linalg.inv(H + np.eye(4) * 1e-12), rms, frac, len(r))
+    _support(res, A, n, w, p)
+    if frac < p.min_inlier_fraction:
+        res.ok, res.reason = False, f"inlier fraction {frac:.2f} < {p.min_inlier_fraction}"
+    elif rms > p.max_rms:
+        res.ok, res.reason = False, f"residual {rms * 100:.1f} cm > {p.max_rms * 100:.1f} cm"
+    return res
