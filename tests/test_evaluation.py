@@ -39,11 +39,13 @@ def test_truth_grid_and_reachable_area():
     # The wall cells and their 4-neighbours are untraversable.
     assert not t.traversable[20, 5] and not t.traversable[19, 5] and t.traversable[17, 5]
     r = reachable_cells(t, [1.0, 1.0], robot_radius=0.25)
-    # Reachable: everything except cells within 0.25 m of an untraversable cell (brute force).
+    # Reachable: everything except cells within 0.25 m of an untraversable cell or of the
+    # terrain's edge, beyond which there is no ground (brute force).
     ii, jj = np.meshgrid(np.arange(40), np.arange(30), indexing="ij")
     bad = np.argwhere(~t.traversable)
     d = np.min(np.hypot(ii[..., None] - bad[:, 0], jj[..., None] - bad[:, 1]), axis=-1) * 0.1
-    assert np.array_equal(r, d > 0.25)  # all one component: the wall leaves a gap at y >= 2
+    d_edge = np.minimum.reduce([ii + 1, 40 - ii, jj + 1, 30 - jj]) * 0.1
+    assert np.array_equal(r, np.minimum(d, d_edge) > 0.25)  # one component: a gap at y >= 2
     assert r[5, 5] and r[35, 5]
 
 

@@ -117,7 +117,7 @@ def test_generators_are_reproducible_by_seed(kind):
     np.testing.assert_array_equal(a.surface, b.surface)
     assert a.start_hint == b.start_hint
     assert a.shape == (240, 240) and a.extent == (-3.0, -3.0, 3.0, 3.0)
-    if kind != "flat":
+    if kind not in ("flat", "ramp"):  # the ramp has no random part
         assert not np.array_equal(a.heights, c.heights)
     # The start hint lies on level, free ground: no step above 3 cm within 0.3 m.
     x, y, _ = a.start_hint
@@ -524,3 +524,18 @@ def test_from_npy_names_a_header_that_promises_more_than_the_file_holds(tmp_path
     np.savez(z, h=np.zeros((4, 4)))
     with pytest.raises(ValueError, match="arrays.npz: not a plain .npy"):
         Heightfield.from_npy(z, 0.05)
+
+
+def test_ramp_rises_at_its_slope_to_a_plateau():
+    cfg = TerrainConfig(kind="ramp", size=[6.0, 3.0])
+    cfg.ramp.slope_deg, cfg.ramp.height, cfg.ramp.walls = 20.0, 0.5, False
+    hf = make_terrain(cfg)
+    x = np.array([1.0, 2.0, 2.5, 5.0])
+    z = hf.height_at(x + 0.0125, np.full(4, 1.5))  # sample centres
+    expected = np.clip((x + 0.0125 - 1.5) * np.tan(np.radians(20.0)), 0.0, 0.5)
+    np.testing.assert_allclose(z, expected, atol=1e-12)
+    assert expected[1] > 0 and 0 < expected[2] < 0.5 and expected[3] == 0.5
+    assert hf.start_hint == (0.75, 1.5, 0.0)
+    with pytest.raises(ValueError, match="slope_deg"):
+        cfg.ramp.slope_deg = 95.0
+        make_terrain(cfg)

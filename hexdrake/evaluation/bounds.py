@@ -18,5 +18,10 @@ def bounded_truth(truth, polygon):
     origin = np.asarray(truth.origin, dtype=float) - res
     xs = origin[0] + (np.arange(heights.shape[0]) + 0.5) * res
     ys = origin[1] + (np.arange(heights.shape[1]) + 0.5) * res
-    trav &= inside(polygon, xs[:, None], ys[None, :])
-    return dataclasses.replace(truth, heights=heights, traversable=trav, origin=origin)
+    ins = inside(polygon, xs[:, None], ys[None, :])
+    trav &= ins
+    steps = ~np.pad(truth.traversable, 1, constant_values=False)
+    if truth.steps is not None:  # outside counts as a step: the robot radius keeps off it
+        steps = np.pad(truth.steps, 1, constant_values=True)
+    steps |= ~ins
+    return dataclasses.replace(truth, heights=heights, traversable=trav, origin=origin, steps=steps)

@@ -2,7 +2,9 @@
 
 The truth is the simulated terrain itself: it is resampled onto the map lattice (the highest
 surface point per cell, as the map keeps the highest point of each cloud), classified with the
-same eq. (24) and robot radius as the map, and compared with what the robot built.
+same rule as the map (eq. (24) and, when on, the slope and roughness filters) and robot radius,
+and compared with what the robot built. Beyond the terrain's extent there is no ground: it
+counts as untraversable.
 """
 
 from dataclasses import dataclass
@@ -11,6 +13,7 @@ import numpy as np
 from scipy import ndimage
 
 from hexdrake.mapping.layers import CellClass, DenseLayers
+from hexdrake.mapping.traversability import SlopeRule, slope_untraversable
 
 
 @dataclass
@@ -18,9 +21,13 @@ class TruthGrid:
     """True heights and classes on a rectangle of the map lattice (DenseLayers indexing)."""
 
     heights: np.ndarray  # (I, J) m, highest terrain point in each cell
-    traversable: np.ndarray  # (I, J) bool, eq. (24) with g_max on the true heights
+    traversable: np.ndarray  # (I, J) bool, the map's rule (eq. (24) [+ slope]) on the heights
     origin: np.ndarray  # (2,) m, multiple of the resolution
     resolution: float  # m
+    # (I, J) bool, the eq. (24) step cells, which the robot centre keeps robot_radius from
+    # (too steep or rough cells are not grown: their judgement spans the footprint already);
+    # None: every untraversable cell.
+    steps: np.ndarray | None = None
 
 
 def lattice_bounds(extent, resolution: float) -> tuple[np.ndarray, tuple[int, int]]:
@@ -49,10 +56,16 @@ def step_traversable(heights: np.ndarray, g_max: float) -> np.ndarray:
 
 
 def truth_grid(
-    heightfield, resolution: float, g_max: float, samples_per_cell: int = 4
+    heightfield,
+    resolution: float,
+    g_max: float,
+    samples_per_cell: int = 4,
+    rule: SlopeRule | None = None,
 ) -> TruthGrid:
     """Resamples a heightfield (anything with `extent` and vectorised `height_at`) onto the map
-    lattice, taking the highest of samples_per_cell^2 points in each cell."""
+    lattice, taking the highest of samples_per_cell^2 points in each cell, and classifies it by
+    eq. (24) with g_max and, with a rule (traversability.slope_rule of the map's MapParams),
+    the slope and roughness filters, as the map does."""
     origin, (ni, nj) = lattice_bounds(heightfield.extent, resolution)
     s = samples_per_cell
     off = (np.arange(s) + 0.5) / s * resolution
@@ -61,13 +74,19 @@ def truth_grid(
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     z = np.asarray(heightfield.height_at(X, Y), dtype=float).reshape(ni, s, nj, s)
     heights = z.max(axis=(1, 3))
-    return TruthGrid(heights, step_traversable(heights, g_max), origin, resolution)
+    steps = ~step_traversable(heights, g_max)
+    steep = slope_untraversable(heights, steps, rule) & ~steps
+    return TruthGrid(heights, ~steps & ~steep, origin, resolution, steps)
 
 
 def reachable_cells(truth: TruthGrid, start_W, robot_radius: float) -> np.ndarray:
     """Cells the robot centre can truly reach: traversable, farther than robot_radius from any
-    untraversable cell, and 8-connected to the start cell through such cells."""
-    clear = ndimage.distance_transform_edt(truth.traversable) * truth.resolution > robot_radius
+    step cell (truth.steps; the outside of the terrain is one), and 8-connected to the start
+    cell through such cells."""
+    steps = ~truth.traversable if truth.steps is None else truth.steps
+    free = np.pad(~steps, 1, constant_values=False)  # no ground beyond the extent
+    clear = ndimage.distance_transform_edt(free)[1:-1, 1:-1] * truth.resolution > robot_radius
+    clear &= truth.traversable
     labels, _ = ndimage.label(clear, structure=np.ones((3, 3), dtype=bool))
     ij = np.floor((np.asarray(start_W, dtype=float)[:2] - truth.origin) / truth.resolution)
     i, j = ij.astype(int)

@@ -100,7 +100,8 @@ class ElevationMap:
     @property
     def margin_cells(self) -> int:
         """Cells at the window border whose classes are not written back (reset area, 4.3.3):
-        a class depends on heights at most ceil(robot_radius / res) + 2 cells away."""
+        a class depends on heights at most ceil(robot_radius / res) + 2 cells away (the slope
+        filter's window is no wider: traversability.slope_rule)."""
         return math.ceil(self.params.robot_radius / self.params.resolution) + 2
 
     def _cost_pad(self) -> int:
@@ -423,7 +424,10 @@ class ElevationMap:
         s0, s1 = max(s0 + rows[0] - 1, s0), min(s0 + rows[-1] + 2, s1)
         q0, q1 = max(q0 + cols[0] - 1, q0), min(q0 + cols[-1] + 2, q1)
         c = traversability.classify(
-            elev[s0:s1, q0:q1], prm.max_step, prm.robot_radius / prm.resolution
+            elev[s0:s1, q0:q1],
+            prm.max_step,
+            prm.robot_radius / prm.resolution,
+            traversability.slope_rule(prm),
         )
         outside = None
         if self.bounds is not None and origin is not None:

@@ -35,6 +35,16 @@ class MapParams:
     # this many combined sigmas from its cell is not averaged in; the one with the smaller
     # variance (the nearer view) is kept. 0 = eq. (22)-(23) always. docs/mapping.md.
     conflict_gate: float = 3.0
+    # Not in the thesis (ETH's traversability filters): a least-squares plane over the robot's
+    # footprint (a square of 2 k + 1 cells, k = floor(slope_radius / resolution)) at every
+    # cell; a plane steeper than max_slope_deg or heights leaving it by more than max_roughness
+    # (RMS) make the cell untraversable. The hexapod's limits are what its gait holds, measured
+    # with `hexdrake walk` on ramps (docs/robot.md). slope_filter: false = eq. (24) alone.
+    slope_filter: bool = True
+    max_slope_deg: float = 16.0  # deg; docs/robot.md: climbs 17.5, descends 15, contour 12.5
+    max_roughness: float = 0.04  # m, RMS residual of the footprint plane
+    slope_radius: float = 0.19  # m, half-side of the footprint window (feet at +-0.16/0.19 m)
+    slope_min_known: float = 0.5  # fraction of the window known before a cell is judged
 
 
 def validate_params(p: MapParams) -> None:
@@ -60,6 +70,20 @@ def validate_params(p: MapParams) -> None:
             f"MapParams.tile_cells must be at most {MAX_TILE_CELLS} (cells per tile side), "
             f"got {p.tile_cells}"
         )
+    if not isinstance(p.slope_filter, bool):
+        raise ValueError(f"MapParams.slope_filter must be true or false, got {p.slope_filter!r}")
+    if not (isinstance(p.max_slope_deg, int | float) and 0 < p.max_slope_deg <= 90):
+        raise ValueError(f"MapParams.max_slope_deg must be in (0, 90], got {p.max_slope_deg!r}")
+    if not (isinstance(p.max_roughness, int | float) and p.max_roughness > 0):
+        raise ValueError(
+            f"MapParams.max_roughness must be > 0 m (inf: none), got {p.max_roughness!r}"
+        )
+    for name in ("slope_radius",):
+        v = getattr(p, name)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"MapParams.{name} must be a finite number >= 0, got {v!r}")
+    if not (isinstance(p.slope_min_known, int | float) and 0 < p.slope_min_known <= 1):
+        raise ValueError(f"MapParams.slope_min_known must be in (0, 1], got {p.slope_min_known!r}")
     margin = 2 * (math.ceil(p.robot_radius / p.resolution) + 2) * p.resolution
     if p.window_size <= margin:
         raise ValueError(

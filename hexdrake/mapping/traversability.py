@@ -1,12 +1,24 @@
-"""Traversability eq. (24), growing untraversable cells and the distance cost (thesis 4.3.2-4.3.3).
+"""Traversability eq. (24), the slope and roughness filters, growing untraversable cells and the
+distance cost (thesis 4.3.2-4.3.3).
+
+Eq. (24) bounds the step between neighbouring cells only, so with 7.5 cm cells it admits slopes
+up to atan(g_max / res) (47 deg at 80 mm), more than the gait holds. As in ETH's traversability
+filters, a least-squares plane is also fitted over the robot's footprint (a square window of
+2 k + 1 cells) at every cell, from box-filtered moments of z, x z, y z (O(cells)); a cell whose
+plane is steeper than max_slope_deg, or whose heights leave that plane by more than
+max_roughness (RMS), is untraversable too (not in the thesis; docs/mapping.md).
 
 Growing and the distance cost both use one exact Euclidean distance transform (Felzenszwalb and
 Huttenlocher, compiled), so obstacles grow by a true circle and the cost of Algorithm 1 has no D8
 octagon artefacts (ERRATA 4). All functions work on dense arrays indexed [i, j].
 """
 
+import math
+from dataclasses import dataclass
+
 import numba
 import numpy as np
+from scipy import ndimage
 
 from hexdrake.mapping.layers import CellClass
 
@@ -97,6 +109,113 @@ def untraversable(elevation: np.ndarray, max_step: float) -> np.ndarray:
     return np.isfinite(elevation) & (max_height_difference(elevation) > max_step)
 
 
+@dataclass(frozen=True)
+class SlopeRule:
+    """The footprint plane-fit filter: window half-side in cells and the limits."""
+
+    half_cells: int  # k: the window is (2 k + 1)^2 cells around the cell
+    resolution: float  # m, cell size
+    max_slope_deg: float = 90.0  # deg; 90 = no slope limit
+    max_roughness: float = math.inf  # m, RMS residual of the plane; inf = no limit
+    min_known: float = 0.5  # fraction of the window that must be known to judge a cell
+
+    @property
+    def active(self) -> bool:
+        return self.half_cells > 0 and (self.max_slope_deg < 90.0 or self.max_roughness < math.inf)
+
+
+def slope_rule(params) -> SlopeRule | None:
+    """The SlopeRule of a MapParams (None when its slope filter is off). The window never
+    reaches beyond the grown circle (k res sqrt(2) <= robot_radius): see slope_untraversable."""
+    if not params.slope_filter:
+        return None
+    res = params.resolution
+    k = min(
+        math.floor(params.slope_radius / res + 1e-9),
+        math.floor(params.robot_radius / (res * math.sqrt(2.0)) + 1e-9),
+    )
+    rule = SlopeRule(k, res, params.max_slope_deg, params.max_roughness, params.slope_min_known)
+    return rule if rule.active else None
+
+
+def _box_mean(a: np.ndarray, k: int) -> np.ndarray:
+    return ndimage.uniform_filter(a, size=2 * k + 1, mode="constant", cval=0.0)
+
+
+def plane_fit(elevation: np.ndarray, k: int, use: np.ndarray | None = None):
+    """Least-squares plane z = a + b x + c y over the (2 k + 1)^2 window of every cell, from the
+    known cells of the window (and `use`, when given). Returns (gradient (I, J, 2) in height per
+    cell, rms residual (I, J) in height units, fraction of the window used (I, J)); NaN where
+    the window's cells do not pin a plane down (fewer than 3, or all on a line)."""
+    h = np.asarray(elevation, dtype=np.float64)
+    w = np.isfinite(h)
+    if use is not None:
+        w &= use
+    w = w.astype(np.float64)
+    if not w.any():
+        nan = np.full(h.shape, np.nan)
+        return np.stack([nan, nan], axis=-1), nan, np.zeros(h.shape)
+    z = np.where(w > 0, h - np.nanmean(np.where(w > 0, h, np.nan)), 0.0)  # small numbers
+    ni, nj = h.shape
+    x = np.arange(ni, dtype=np.float64)[:, None] - ni / 2 + np.zeros((1, nj))
+    y = np.arange(nj, dtype=np.float64)[None, :] - nj / 2 + np.zeros((ni, 1))
+    m0 = _box_mean(w, k)  # the box mean of w: fraction of the window used
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.where(m0 > 0, 1.0 / m0, np.nan)
+        mx, my, mz = (_box_mean(w * v, k) * inv for v in (x, y, z))
+        cxx = _box_mean(w * x * x, k) * inv - mx * mx
+        cyy = _box_mean(w * y * y, k) * inv - my * my
+        cxy = _box_mean(w * x * y, k) * inv - mx * my
+        cxz = _box_mean(w * x * z, k) * inv - mx * mz
+        cyz = _box_mean(w * y * z, k) * inv - my * mz
+        czz = _box_mean(w * z * z, k) * inv - mz * mz
+        det = cxx * cyy - cxy * cxy
+        ok = (m0 * (2 * k + 1) ** 2 > 2.5) & (det > 1e-6 * (cxx + cyy) ** 2 + 1e-12)
+        det = np.where(ok, det, np.nan)
+        b = (cyy * cxz - cxy * cyz) / det
+        c = (cxx * cyz - cxy * cxz) / det
+        resid = np.sqrt(np.maximum(czz - b * cxz - c * cyz, 0.0))
+    return np.stack([b, c], axis=-1), resid, m0
+
+
+def slope_untraversable(
+    elevation: np.ndarray, step_untrav: np.ndarray, rule: SlopeRule
+) -> np.ndarray:
+    """Known cells whose footprint plane is too steep or too rough (SlopeRule).
+
+    A window holding an eq. (24) step face is not judged: the plane would span two levels (a
+    floor and a wall top), and a cell that close to a step face lies within the robot radius of
+    it, so growing takes it out already (slope_rule keeps k res sqrt(2) <= robot_radius).
+    Too steep or too rough cells are not grown: their judgement already spans the footprint."""
+    if rule is None or not rule.active:
+        return np.zeros(np.shape(elevation), dtype=bool)
+    k = rule.half_cells
+    grad, resid, frac = plane_fit(elevation, k)
+    near_step = _box_mean(step_untrav.astype(np.float64), k) > 0.5 / (2 * k + 1) ** 2
+    judged = np.isfinite(elevation) & ~near_step & (frac >= rule.min_known - 1e-9)
+    judged &= np.isfinite(resid)
+    bad = np.zeros(judged.shape, dtype=bool)
+    if rule.max_slope_deg < 90.0:
+        tan_max = math.tan(math.radians(rule.max_slope_deg)) * rule.resolution
+        g2 = grad[..., 0] ** 2 + grad[..., 1] ** 2
+        with np.errstate(invalid="ignore"):
+            bad |= g2 > tan_max * tan_max
+    if rule.max_roughness < math.inf:
+        with np.errstate(invalid="ignore"):
+            bad |= resid > rule.max_roughness
+    return judged & bad
+
+
+def untraversable_cells(
+    elevation: np.ndarray, max_step: float, rule: SlopeRule | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(eq. (24) step cells, slope or roughness cells of `rule`): the untraversable cells."""
+    step = untraversable(elevation, max_step)
+    if rule is None or not rule.active:
+        return step, np.zeros(step.shape, dtype=bool)
+    return step, slope_untraversable(elevation, step, rule) & ~step
+
+
 def grown_mask(known: np.ndarray, untrav: np.ndarray, radius_cells: float) -> np.ndarray:
     """Known, traversable cells whose centre lies within `radius_cells` (Euclidean, cell centres)
     of an untraversable cell's centre: the true circle of ERRATA 4."""
@@ -106,11 +225,18 @@ def grown_mask(known: np.ndarray, untrav: np.ndarray, radius_cells: float) -> np
     return known & ~untrav & (d2 <= radius_cells * radius_cells + 1e-9)
 
 
-def classify(elevation: np.ndarray, max_step: float, grow_radius_cells: float) -> np.ndarray:
-    """Cell classes UNKNOWN / TRAVERSABLE / UNTRAVERSABLE / GROWN of a dense elevation array."""
+def classify(
+    elevation: np.ndarray,
+    max_step: float,
+    grow_radius_cells: float,
+    rule: SlopeRule | None = None,
+) -> np.ndarray:
+    """Cell classes UNKNOWN / TRAVERSABLE / UNTRAVERSABLE / GROWN of a dense elevation array
+    (eq. (24), plus the slope and roughness filters of `rule`)."""
     known = np.isfinite(elevation)
-    untrav = untraversable(elevation, max_step)
-    grown = grown_mask(known, untrav, grow_radius_cells)
+    step, steep = untraversable_cells(elevation, max_step, rule)
+    untrav = step | steep
+    grown = grown_mask(known, step, grow_radius_cells) & ~steep
     cls = known.astype(np.uint8)  # TRAVERSABLE = 1, UNKNOWN = 0
     cls[untrav] = CellClass.UNTRAVERSABLE
     cls[grown] = CellClass.GROWN

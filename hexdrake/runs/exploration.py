@@ -39,6 +39,7 @@ from hexdrake.evaluation.exploration import (
     untraversable_entries,
 )
 from hexdrake.mapping.elevation_map import MapTooLargeError
+from hexdrake.mapping.traversability import slope_rule
 from hexdrake.runs.interrupt import StopRequest, stop_on_signals
 from hexdrake.systems.stage_timing import stage_summary
 
@@ -115,7 +116,12 @@ class ExplorationRun:
         self.simulator = Simulator(d)
         self.context = self.simulator.get_mutable_context()
         s = exp.scenario
-        self.truth = truth_grid(exp.station.terrain, s.mapping.resolution, s.mapping.max_step)
+        self.truth = truth_grid(  # the map's own rule: eq. (24) and the slope filter
+            exp.station.terrain,
+            s.mapping.resolution,
+            s.mapping.max_step,
+            rule=slope_rule(s.mapping),
+        )
         # the map's exploration bounds apply to the truth too (outside: untraversable)
         self.truth = bounded_truth(self.truth, exploration_bounds(s, exp.station.terrain.extent))
         self.reachable = reachable_cells(self.truth, s.robot.start[:2], s.mapping.robot_radius)

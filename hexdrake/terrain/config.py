@@ -91,8 +91,20 @@ class TunnelParams:
 
 
 @dataclass
+class RampParams:
+    """A smooth ramp rising along +x between a flat approach and a plateau (slope tests: what
+    the gait holds, what the map's slope filter refuses)."""
+
+    slope_deg: float = 15.0  # deg, inclination of the ramp
+    approach: float = 1.5  # m, flat ground before the ramp's foot (x from the terrain corner)
+    height: float = 0.5  # m, rise from the approach to the plateau
+    walls: bool = True  # border wall around the terrain (a closed world for exploration)
+
+
+@dataclass
 class TerrainConfig:
-    # flat | blocks | corridor | chimney | yard | tunnel, or empty when `heightfield` is given
+    # flat | blocks | corridor | chimney | yard | tunnel | ramp, or empty when `heightfield` is
+    # given
     kind: str = "flat"
     heightfield: str = ""  # .npy of heights [i, j] in m; relative to the scenario file's folder
     resolution: float = 0.025  # m per heightfield sample
@@ -112,3 +124,4 @@ class TerrainConfig:
     chimney: ChimneyParams = field(default_factory=ChimneyParams)
     yard: YardParams = field(default_factory=YardParams)
     tunnel: TunnelParams = field(default_factory=TunnelParams)
+    ramp: RampParams = field(default_factory=RampParams)

@@ -1,6 +1,7 @@
 """Seeded terrain generators for the worlds of thesis 5.4-5.6: flat floor, the lab trail of
 irregular wooden blocks (Fig. 30b), an indoor corridor with obstacles (5.5.1), concrete panels by a
-chimney (5.5.2), a grass yard with a wooden structure (5.5.3) and a mine tunnel (5.6).
+chimney (5.5.2), a grass yard with a wooden structure (5.5.3), a mine tunnel (5.6), and a ramp
+of a given slope (what the gait holds and the map's slope filter refuses).
 
 Every generator is pure numpy, returns a `Heightfield`, and depends only on the config (same seed,
 same terrain). `make_terrain` dispatches on `config.kind` or loads `config.heightfield`.
@@ -14,7 +15,7 @@ from scipy import ndimage
 from hexdrake.terrain.config import TerrainConfig
 from hexdrake.terrain.heightfield import MAX_SAMPLES, Heightfield, Surface
 
-KINDS = ("flat", "blocks", "corridor", "chimney", "yard", "tunnel")
+KINDS = ("flat", "blocks", "corridor", "chimney", "yard", "tunnel", "ramp")
 
 
 def make_terrain(config: TerrainConfig, base_dir: str = "") -> Heightfield:
@@ -456,6 +457,23 @@ def _tunnel(cfg: TerrainConfig, shape, rng):
     return heights, surface, start
 
 
+def _ramp(cfg: TerrainConfig, shape, rng):
+    """Flat approach, a ramp of slope_deg rising along +x to `height`, then a plateau; the
+    start hint is in the middle of the approach, facing the ramp."""
+    p = cfg.ramp
+    if not (0.0 < p.slope_deg < 90.0 and p.height >= 0.0 and p.approach >= 0.0):
+        raise ValueError(
+            f"terrain.ramp needs 0 < slope_deg < 90, height >= 0 and approach >= 0, got {p}"
+        )
+    X, _ = _grid(shape, cfg.resolution)
+    heights = np.clip((X - p.approach) * np.tan(np.deg2rad(p.slope_deg)), 0.0, p.height)
+    surface = np.full(shape, Surface.CONCRETE, dtype=np.uint8)
+    if p.walls:
+        _border_wall(heights, surface, cfg)
+    start = (p.approach / 2, shape[1] * cfg.resolution / 2, 0.0)
+    return heights, surface, start
+
+
 _GENERATORS = {
     "flat": _flat,
     "blocks": _blocks,
@@ -463,4 +481,5 @@ _GENERATORS = {
     "chimney": _chimney,
     "yard": _yard,
     "tunnel": _tunnel,
+    "ramp": _ramp,
 }
