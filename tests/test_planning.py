@@ -469,3 +469,77 @@ def test_blacklist_purge_keeps_permanent_and_recent_entries():
     assert len(bl.entries) == 2
     bl.purge(200.0)
     assert [e.expires for e in bl.entries] == [np.inf]
+
+
+def test_explorer_blacklists_the_goal_a_tilt_alarm_refuses():
+    ex = Explorer(PlannerParams())
+    layers = make_layers(np.full((30, 30), T))
+    a, b = c(layers, 2, 20), c(layers, 25, 2)
+    robot = c(layers, 2, 2)
+    s = ex.step(ex.initial_state(), snapshot(layers, [a, b]), robot, 0.0)
+    assert np.allclose(s.goal, a)
+    other = np.array([*robot, *b])  # an alarm about another goal changes nothing
+    s = ex.step(s, snapshot(layers, [a, b]), robot, 0.2, tilt_alarm=other)
+    assert np.allclose(s.goal, a) and s.event == ""
+    s = ex.step(s, snapshot(layers, [a, b]), robot, 0.4, tilt_alarm=np.array([*robot, *a]))
+    assert np.allclose(s.goal, b) and s.event.startswith("tilt")
+    assert s.blacklist.entries[0].reason == "tilt" and np.allclose(s.blacklist.entries[0].p_W, a)
+    s = ex.step(s, snapshot(layers, [a, b]), robot, 0.6, tilt_alarm=np.array([*robot, *a]))
+    assert np.allclose(s.goal, b)  # the stale alarm (the follower has not seen the new path)
+
+
+def run_guard(guard, poses, path):
+    """Feeds (x, y, yaw, roll, pitch) poses at 20 Hz until the guard takes over; returns the
+    commands."""
+    v = w = 0.0
+    out = []
+    for x, y, yaw, roll, pitch in poses:
+        cmd = guard.update([x, y], yaw, roll, pitch, path, v, w, 0.05)
+        v, w = cmd if cmd is not None else (0.1, 0.0)
+        out.append(cmd)
+        if cmd is not None:
+            break
+    return out
+
+
+def test_tilt_guard_stops_backs_off_along_the_trail_and_refuses_the_goal():
+    from hexdrake.planning.tilt_guard import BACKING, HOLDING, WATCHING, TiltGuard
+
+    prm = FollowerParams()
+    g = TiltGuard(prm)
+    path = np.array([[0.0, 0.0], [2.0, 0.0]])
+    xs = np.arange(0.0, 1.0, 0.005)
+    pitch = np.deg2rad(np.where(xs < 0.8, 2.0, 2.0 + 300 * (xs - 0.8)))  # tilts up from 0.8 m
+    cmds = run_guard(g, [(x, 0.0, 0.0, 0.0, p) for x, p in zip(xs, pitch, strict=True)], path)
+    k = next(i for i, cmd in enumerate(cmds) if cmd is not None)
+    assert pitch[k] > np.deg2rad(prm.tilt_stop_deg) >= pitch[k - 1]  # the first sample past
+    assert g.mode == BACKING and g.events == 1
+    np.testing.assert_allclose(g.alarm, [xs[k], 0.0, 2.0, 0.0])
+    assert np.all(g.trail[:, 0] <= xs[k]) and len(g.trail) > 5  # the way it came
+    # Backing: the commands turn negative (backwards along the trail, heading kept).
+    x = xs[k]
+    v = w = 0.0
+    while g.mode == BACKING:
+        cmd = g.update([x, 0.0], 0.0, 0.0, np.deg2rad(25.0), path, v, w, 0.05)
+        v, w = cmd
+        assert v <= 0.0 and abs(w) < 1e-9
+        x += v * 0.05
+    assert g.mode == HOLDING and xs[k] - x == pytest.approx(prm.backoff_distance, abs=0.01)
+    # Holding while the path still leads to the refused goal (e.g. replanned from here) ...
+    v, w = g.update([x, 0.0], 0.0, 0.0, 0.0, np.array([[x, 0.0], [2.1, 0.05]]), v, w, 0.05)
+    assert g.mode == HOLDING and len(g.alarm) == 4
+    # ... and walking on once the explorer picked another goal.
+    assert g.update([x, 0.0], 0.0, 0.0, 0.0, np.array([[x, 0.0], [0.0, 2.0]]), 0, 0, 0.05) is None
+    assert g.mode == WATCHING and g.alarm.size == 0
+
+
+def test_tilt_guard_ignores_a_tilt_that_is_not_rising_and_can_be_turned_off():
+    from hexdrake.planning.tilt_guard import TiltGuard
+
+    path = np.array([[0.0, 0.0], [2.0, 0.0]])
+    g = TiltGuard(FollowerParams())
+    g.tilt = np.deg2rad(30.0)  # already tilted and levelling back: 30 -> 25 deg
+    assert g.update([0.0, 0.0], 0.0, np.deg2rad(25.0), 0.0, path, 0.1, 0.0, 0.05) is None
+    off = TiltGuard(FollowerParams(tilt_stop_deg=0.0))
+    cmds = run_guard(off, [(0.01 * k, 0, 0, np.deg2rad(k), 0) for k in range(60)], path)
+    assert all(cmd is None for cmd in cmds)

@@ -2,8 +2,10 @@
 
 At each map update (5 Hz) the current path is checked for feasibility and the goal replanned at
 once when it is not; otherwise it is replanned every replan_period_s. A robot centre on an
-untraversable cell asks the map to clear the cells under it (4.3.6). Exploration is done when no
-waypoint has been reachable for done_confirm_s.
+untraversable cell asks the map to clear the cells under it (4.3.6). A tilt alarm of the path
+follower (hexdrake.planning.tilt_guard: the robot tilted dangerously and backed off) blacklists
+the goal it refused and selects another one. Exploration is done when no waypoint has been
+reachable for done_confirm_s.
 """
 
 import copy
@@ -65,9 +67,16 @@ class Explorer:
         return ExplorationState(blacklist=Blacklist.from_params(self.params))
 
     def step(
-        self, state: ExplorationState, snapshot: MapSnapshot | None, p_WB, now: float
+        self,
+        state: ExplorationState,
+        snapshot: MapSnapshot | None,
+        p_WB,
+        now: float,
+        tilt_alarm=None,
     ) -> ExplorationState:
+        """tilt_alarm: the follower's [x, y, goal x, goal y] (empty or None: none)."""
         s = copy.deepcopy(state)
+        alarm = np.zeros(0) if tilt_alarm is None else np.asarray(tilt_alarm, float).reshape(-1)
         s.clear_request = np.zeros(0)
         s.event = ""
         if s.mode == ExplorationMode.DONE:
@@ -95,7 +104,10 @@ class Explorer:
         else:
             to_go, k = remaining_length(s.path, p)
             codes = enterable_codes(layers.cell_class, ij)
-            if np.linalg.norm(p - s.goal) <= prm.goal_reached_radius:
+            if alarm.size == 4 and np.linalg.norm(alarm[2:] - s.goal) <= prm.blacklist_radius:
+                s.blacklist.add(s.goal, "tilt", now)  # the robot refused it: ground too steep
+                reason = "tilt"
+            elif np.linalg.norm(p - s.goal) <= prm.goal_reached_radius:
                 # kept out for a while in case the map still lists it as a waypoint
                 s.blacklist.add(s.goal, "reached", now)
                 reason = "goal reached"
@@ -113,7 +125,7 @@ class Explorer:
             if not reason and now - s.plan_time >= prm.replan_period_s:
                 reason = "periodic replan"
         if reason:
-            if reason in ("goal reached", "no progress"):
+            if reason in ("goal reached", "no progress", "tilt"):
                 s.goal = None  # a retry of the same waypoint is a new attempt
             self._plan(s, snapshot, p, wps, now)
             s.event = reason if not s.event else f"{reason}: {s.event}"

@@ -55,11 +55,21 @@ class FollowerParams:
     slow_gain: float = 0.5  # 0 disables the slow-down
     slow_cost_ref: float = 0.7  # d_obs of Fig. 15, the largest distance cost
     slow_min: float = 0.3  # smallest speed factor
+    # Tilt guard (not in the thesis; hexdrake/planning/tilt_guard.py): roll or pitch past
+    # tilt_stop_deg and rising stops the robot, backs it off along its trail and refuses the
+    # goal. The gait walks 15 deg ramps at under 5 deg of tilt and falls past 45 (docs/robot.md).
+    tilt_stop_deg: float = 20.0  # deg, 0 turns the guard off
+    backoff_distance: float = 0.3  # m, backed off along the trail
+    backoff_speed: float = 0.05  # m/s
+    trail_spacing: float = 0.05  # m, between the recorded trail points
+    tilt_refuse_radius: float = 0.3  # m, a goal this close to the refused one stays refused
 
     def validate(self) -> "FollowerParams":
         """Raise ValueError naming the first field out of its range; returns self."""
         _positive(self, "period_s", "beta_reach", "v_max", "w_max", "a_max", "dw_max")
         _non_negative(self, "alpha_t_deg", "k_w", "k_v", "slow_gain", "slow_cost_ref", "slow_min")
+        _non_negative(self, "tilt_stop_deg", "backoff_distance", "tilt_refuse_radius")
+        _positive(self, "backoff_speed", "trail_spacing")
         return self
 
 

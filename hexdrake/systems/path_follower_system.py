@@ -1,17 +1,19 @@
-"""PathFollowerSystem: the path-following P-laws of thesis 4.4 at 20 Hz.
+"""PathFollowerSystem: the path-following P-laws of thesis 4.4 at 20 Hz, with the tilt guard.
 
-A thin LeafSystem around hexdrake.planning.follower: the command [v, w] is discrete state, the
-follower (path and waypoint index) abstract state, both set by one periodic unrestricted update.
+A thin LeafSystem around hexdrake.planning.follower and hexdrake.planning.tilt_guard: the command
+[v, w] is discrete state, the follower (path and waypoint index) and the guard abstract state,
+all set by one periodic unrestricted update.
 """
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import Context, LeafSystem, State
 
 from hexdrake.mapping.layers import DenseLayers, empty_snapshot
 from hexdrake.planning import FollowerParams, PathFollower
 from hexdrake.planning.follower import limit_rates
+from hexdrake.planning.tilt_guard import TiltGuard
 
 
 def yaw_of(X_WB: RigidTransform) -> float:
@@ -22,8 +24,10 @@ def yaw_of(X_WB: RigidTransform) -> float:
 
 class PathFollowerSystem(LeafSystem):
     """Inputs `path` ((K, 2) array, world m), `pose_estimate` (RigidTransform X_WB) and the
-    optional `map` (MapSnapshot, for slowing down near obstacles). Output `velocity_command`
-    [v_forward, w_yaw]. A path that differs from the last one restarts waypoint popping.
+    optional `map` (MapSnapshot, for slowing down near obstacles). Outputs `velocity_command`
+    [v_forward, w_yaw] and `tilt_alarm` ([x, y, goal x, goal y] while the tilt guard refuses
+    the path's goal, else empty; the explorer blacklists that goal). A path that differs from
+    the last one restarts waypoint popping.
 
     layers_cost: a fixed DenseLayers whose `cost` slows the robot when `map` is not connected.
     """
@@ -43,12 +47,23 @@ class PathFollowerSystem(LeafSystem):
         self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(empty_snapshot()))
         self._command = self.DeclareDiscreteState(2)
         self._follower = self.DeclareAbstractState(AbstractValue.Make(PathFollower(self._params)))
+        self._guard = self.DeclareAbstractState(AbstractValue.Make(TiltGuard(self._params)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._params.period_s, 0.0, self._update)
         self.DeclareStateOutputPort("velocity_command", self._command)
+        self.DeclareAbstractOutputPort(
+            "tilt_alarm",
+            lambda: AbstractValue.Make(np.zeros(0)),
+            lambda context, out: out.set_value(self.tilt_guard(context).alarm.copy()),
+            {self.abstract_state_ticket(self._guard)},
+        )
 
     def follower(self, context: Context) -> PathFollower:
         """The follower state (path, waypoint index), for logs and tests."""
         return context.get_abstract_state(self._follower).get_value()
+
+    def tilt_guard(self, context: Context) -> TiltGuard:
+        """The tilt guard's state (mode, trail, alarm), for logs and tests."""
+        return context.get_abstract_state(self._guard).get_value()
 
     def _cost_at(self, context: Context, p_W: np.ndarray) -> float:
         layers = self._layers_cost
@@ -68,13 +83,21 @@ class PathFollowerSystem(LeafSystem):
             follower.set_path(self._path.Eval(context))
         else:
             follower.set_path(np.zeros((0, 2)))
+        guard = self.tilt_guard(context).copy()
         if self._pose.HasValue(context):
             X_WB = self._pose.Eval(context)
             p_W = X_WB.translation()[:2]
-            follower.update(p_W, yaw_of(X_WB), self._params.period_s, self._cost_at(context, p_W))
+            v0, w0 = follower.v, follower.w
+            dt = self._params.period_s
+            follower.update(p_W, yaw_of(X_WB), dt, self._cost_at(context, p_W))
+            roll, pitch, _ = RollPitchYaw(X_WB.rotation()).vector()
+            override = guard.update(p_W, yaw_of(X_WB), roll, pitch, follower.path, v0, w0, dt)
+            if override is not None:
+                follower.v, follower.w = override
         else:  # no pose: brake within the acceleration limits
             follower.v, follower.w = limit_rates(
                 0.0, 0.0, follower.v, follower.w, self._params.period_s, self._params
             )
         state.get_mutable_abstract_state(self._follower).set_value(follower)
+        state.get_mutable_abstract_state(self._guard).set_value(guard)
         state.get_mutable_discrete_state(self._command).SetFromVector([follower.v, follower.w])
