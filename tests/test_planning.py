@@ -351,7 +351,7 @@ def test_explorer_done_on_map_without_waypoints_after_confirmation():
 def test_explorer_requests_clearing_on_untraversable_cell():
     ex = Explorer(PlannerParams())
     cls = np.full((10, 10), T)
-    cls[4:7, 4:7] = G
+    cls[4:7, 4:7] = U  # the robot starts on it: no safe cell to walk back to
     layers = make_layers(cls)
     s = ex.step(ex.initial_state(), snapshot(layers, [c(layers, 1, 1)]), c(layers, 5, 5), 0.0)
     assert s.mode == ExplorationMode.CLEARING
@@ -359,6 +359,54 @@ def test_explorer_requests_clearing_on_untraversable_cell():
     cls[4:7, 4:7] = T  # the mapper cleared the cells
     s = ex.step(s, snapshot(make_layers(cls), [c(layers, 1, 1)]), c(layers, 5, 5), 0.2)
     assert s.mode == ExplorationMode.FOLLOWING and s.clear_request.size == 0
+
+
+def step_wall_map():
+    """A wall of UNTRAVERSABLE cells across i = 10..11 with a gap at j >= 16, its 3-cell grown
+    margin on both sides (10 cm cells)."""
+    cls = np.full((24, 20), T)
+    cls[7:15, :16] = G
+    cls[10:12, :16] = U
+    return cls
+
+
+def test_explorer_plans_out_of_a_grown_margin_without_crossing_the_obstacle():
+    ex = Explorer(PlannerParams())
+    cls = step_wall_map()
+    layers = make_layers(cls)
+    robot, goal = c(layers, 9, 5), c(layers, 20, 5)  # in the margin, the goal across the wall
+    s = ex.step(ex.initial_state(), snapshot(layers, [goal]), robot, 0.0)
+    assert s.mode == ExplorationMode.FOLLOWING and s.clear_request.size == 0
+    assert np.allclose(s.path[-1], goal)
+    ij = layers.world_to_index(s.path)
+    assert not np.any(cls[ij[:, 0], ij[:, 1]] == U)  # around through the gap, not across
+    assert ij[:, 1].max() >= 16
+
+
+def test_explorer_walks_back_to_safe_ground_from_an_untraversable_cell():
+    prm = PlannerParams()
+    ex = Explorer(prm)
+    cls = step_wall_map()
+    layers = make_layers(cls)
+    goal = c(layers, 20, 5)
+    safe = c(layers, 5, 5)
+    s = ex.step(ex.initial_state(), snapshot(layers, [goal]), safe, 0.0)
+    assert np.allclose(s.last_safe, safe)
+    on_wall = c(layers, 10, 5)  # e.g. drift put the robot centre on the step
+    s = ex.step(s, snapshot(layers, [goal]), on_wall, 0.2)
+    assert s.mode == ExplorationMode.ESCAPING and s.clear_request.size == 0
+    np.testing.assert_allclose(s.path, [on_wall, safe])
+    s = ex.step(s, snapshot(layers, [goal]), safe, 0.4)  # back: plan again, around the wall
+    assert s.mode == ExplorationMode.FOLLOWING
+    ij = layers.world_to_index(s.path)
+    assert not np.any(cls[ij[:, 0], ij[:, 1]] == U)
+    # Stuck on the hazard for progress_timeout_s: the thesis's clearing after all.
+    t = 1.0
+    s = ex.step(s, snapshot(layers, [goal]), on_wall, t)
+    while s.mode == ExplorationMode.ESCAPING:
+        t += 0.2
+        s = ex.step(s, snapshot(layers, [goal]), on_wall, t)
+    assert s.mode == ExplorationMode.CLEARING and t >= 1.0 + prm.progress_timeout_s - 1e-9
 
 
 def test_explorer_blacklists_goal_without_progress_and_picks_another():

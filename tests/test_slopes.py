@@ -29,7 +29,7 @@ time_limit_s: 400
     )
 
 
-def drive_up_the_ramp(slope_deg: float, duration: float, tilt_stop_deg: float = 20.0):
+def drive_up_the_ramp(slope_deg: float, duration: float, tilt_stop_deg: float = 25.0):
     """The follower driven along a fixed path straight up the ramp (no map), truth pose."""
     from hexdrake.diagrams.hexapod import add_hexapod_station
     from hexdrake.planning.params import FollowerParams

@@ -4,7 +4,7 @@ distance cost (thesis 4.3.2-4.3.3).
 Eq. (24) bounds the step between neighbouring cells only, so with 7.5 cm cells it admits slopes
 up to atan(g_max / res) (47 deg at 80 mm), more than the gait holds. As in ETH's traversability
 filters, a least-squares plane is also fitted over the robot's footprint (a square window of
-2 k + 1 cells) at every cell, from box-filtered moments of z, x z, y z (O(cells)); a cell whose
+2 k + 1 cells) at every cell, from box sums of the moments of z, x z, y z (O(cells)); a cell whose
 plane is steeper than max_slope_deg, or whose heights leave that plane by more than
 max_roughness (RMS), is untraversable too (not in the thesis; docs/mapping.md).
 
@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy import ndimage
 
 from hexdrake.mapping.layers import CellClass
 
@@ -138,44 +137,104 @@ def slope_rule(params) -> SlopeRule | None:
     return rule if rule.active else None
 
 
-def _box_mean(a: np.ndarray, k: int) -> np.ndarray:
-    return ndimage.uniform_filter(a, size=2 * k + 1, mode="constant", cval=0.0)
+@numba.njit(cache=True, nogil=True)
+def _box_sums(a, k):  # pragma: no cover - compiled
+    """Sums of a (C, I, J) stack over the (2k+1)^2 window of every cell (zero outside), by
+    prefix sums along each axis."""
+    nc, ni, nj = a.shape
+    out = np.empty_like(a)
+    pre = np.empty((ni + 1, nj))
+    row = np.empty(nj + 1)
+    for c in range(nc):
+        pre[0, :] = 0.0
+        for i in range(ni):  # along i, row by row (contiguous)
+            for j in range(nj):
+                pre[i + 1, j] = pre[i, j] + a[c, i, j]
+        for i in range(ni):
+            lo, hi = max(i - k, 0), min(i + k + 1, ni)
+            for j in range(nj):
+                out[c, i, j] = pre[hi, j] - pre[lo, j]
+        for i in range(ni):  # along j
+            row[0] = 0.0
+            for j in range(nj):
+                row[j + 1] = row[j] + out[c, i, j]
+            for j in range(nj):
+                out[c, i, j] = row[min(j + k + 1, nj)] - row[max(j - k, 0)]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _plane_fit(h, use, k):  # pragma: no cover - compiled
+    ni, nj = h.shape
+    zsum, n = 0.0, 0
+    for i in range(ni):
+        for j in range(nj):
+            if use[i, j]:
+                zsum += h[i, j]
+                n += 1
+    zref = zsum / n if n else 0.0  # small numbers in the moments
+    m = np.zeros((10, ni, nj))
+    for i in range(ni):
+        for j in range(nj):
+            if use[i, j]:
+                x, y, z = i - 0.5 * ni, j - 0.5 * nj, h[i, j] - zref
+                m[0, i, j] = 1.0
+                m[1, i, j] = x
+                m[2, i, j] = y
+                m[3, i, j] = z
+                m[4, i, j] = x * x
+                m[5, i, j] = x * y
+                m[6, i, j] = y * y
+                m[7, i, j] = x * z
+                m[8, i, j] = y * z
+                m[9, i, j] = z * z
+    s = _box_sums(m, k)
+    full = (2 * k + 1) ** 2
+    gi = np.full((ni, nj), np.nan)
+    gj = np.full((ni, nj), np.nan)
+    resid = np.full((ni, nj), np.nan)
+    frac = np.empty((ni, nj))
+    for i in range(ni):
+        for j in range(nj):
+            w = s[0, i, j]
+            frac[i, j] = w / full
+            if w < 2.5:
+                continue
+            mx, my, mz = s[1, i, j] / w, s[2, i, j] / w, s[3, i, j] / w
+            cxx = s[4, i, j] / w - mx * mx
+            cxy = s[5, i, j] / w - mx * my
+            cyy = s[6, i, j] / w - my * my
+            cxz = s[7, i, j] / w - mx * mz
+            cyz = s[8, i, j] / w - my * mz
+            czz = s[9, i, j] / w - mz * mz
+            det = cxx * cyy - cxy * cxy
+            if not det > 1e-6 * (cxx + cyy) ** 2 + 1e-12:  # the cells lie on a line
+                continue
+            b = (cyy * cxz - cxy * cyz) / det
+            c = (cxx * cyz - cxy * cxz) / det
+            gi[i, j] = b
+            gj[i, j] = c
+            resid[i, j] = np.sqrt(max(czz - b * cxz - c * cyz, 0.0))
+    return gi, gj, resid, frac
 
 
 def plane_fit(elevation: np.ndarray, k: int, use: np.ndarray | None = None):
     """Least-squares plane z = a + b x + c y over the (2 k + 1)^2 window of every cell, from the
     known cells of the window (and `use`, when given). Returns (gradient (I, J, 2) in height per
     cell, rms residual (I, J) in height units, fraction of the window used (I, J)); NaN where
-    the window's cells do not pin a plane down (fewer than 3, or all on a line)."""
-    h = np.asarray(elevation, dtype=np.float64)
+    the window's cells do not pin a plane down (fewer than 3, or all on a line). The window sums
+    are prefix sums along each axis: O(cells) whatever k."""
+    h = np.ascontiguousarray(elevation, dtype=np.float64)
     w = np.isfinite(h)
     if use is not None:
         w &= use
-    w = w.astype(np.float64)
-    if not w.any():
-        nan = np.full(h.shape, np.nan)
-        return np.stack([nan, nan], axis=-1), nan, np.zeros(h.shape)
-    z = np.where(w > 0, h - np.nanmean(np.where(w > 0, h, np.nan)), 0.0)  # small numbers
-    ni, nj = h.shape
-    x = np.arange(ni, dtype=np.float64)[:, None] - ni / 2 + np.zeros((1, nj))
-    y = np.arange(nj, dtype=np.float64)[None, :] - nj / 2 + np.zeros((ni, 1))
-    m0 = _box_mean(w, k)  # the box mean of w: fraction of the window used
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inv = np.where(m0 > 0, 1.0 / m0, np.nan)
-        mx, my, mz = (_box_mean(w * v, k) * inv for v in (x, y, z))
-        cxx = _box_mean(w * x * x, k) * inv - mx * mx
-        cyy = _box_mean(w * y * y, k) * inv - my * my
-        cxy = _box_mean(w * x * y, k) * inv - mx * my
-        cxz = _box_mean(w * x * z, k) * inv - mx * mz
-        cyz = _box_mean(w * y * z, k) * inv - my * mz
-        czz = _box_mean(w * z * z, k) * inv - mz * mz
-        det = cxx * cyy - cxy * cxy
-        ok = (m0 * (2 * k + 1) ** 2 > 2.5) & (det > 1e-6 * (cxx + cyy) ** 2 + 1e-12)
-        det = np.where(ok, det, np.nan)
-        b = (cyy * cxz - cxy * cyz) / det
-        c = (cxx * cyz - cxy * cxz) / det
-        resid = np.sqrt(np.maximum(czz - b * cxz - c * cyz, 0.0))
-    return np.stack([b, c], axis=-1), resid, m0
+    gi, gj, resid, frac = _plane_fit(h, w, int(k))
+    return np.stack([gi, gj], axis=-1), resid, frac
+
+
+def _box_count(mask: np.ndarray, k: int) -> np.ndarray:
+    """Number of True cells in the (2k+1)^2 window of every cell."""
+    return _box_sums(mask.astype(np.float64)[None], int(k))[0]
 
 
 def slope_untraversable(
@@ -191,7 +250,7 @@ def slope_untraversable(
         return np.zeros(np.shape(elevation), dtype=bool)
     k = rule.half_cells
     grad, resid, frac = plane_fit(elevation, k)
-    near_step = _box_mean(step_untrav.astype(np.float64), k) > 0.5 / (2 * k + 1) ** 2
+    near_step = _box_count(step_untrav, k) > 0.5
     judged = np.isfinite(elevation) & ~near_step & (frac >= rule.min_known - 1e-9)
     judged &= np.isfinite(resid)
     bad = np.zeros(judged.shape, dtype=bool)

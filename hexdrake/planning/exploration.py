@@ -1,8 +1,12 @@
 """The exploration policy of thesis 4.1 as a pure mode machine (the ExplorationSystem runs it).
 
 At each map update (5 Hz) the current path is checked for feasibility and the goal replanned at
-once when it is not; otherwise it is replanned every replan_period_s. A robot centre on an
-untraversable cell asks the map to clear the cells under it (4.3.6). A tilt alarm of the path
+once when it is not; otherwise it is replanned every replan_period_s. A robot centre in the grown
+margin of an obstacle plans out of it: the GROWN cells within clear_radius of it are enterable
+for that plan (the map is not touched, so the path cannot cross the obstacle itself). A robot
+centre on an untraversable cell walks straight back to where it last stood on traversable ground
+(within escape_max_m; the cells beyond it would be crossed otherwise), else asks the map to clear
+the cells under it (4.3.6). A tilt alarm of the path
 follower (hexdrake.planning.tilt_guard: the robot tilted dangerously and backed off) blacklists
 the goal it refused and selects another one. Exploration is done when no waypoint has been
 reachable for done_confirm_s.
@@ -14,7 +18,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from hexdrake.mapping.layers import CellClass, MapSnapshot
+from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.planning.enterable import enterable_codes
 from hexdrake.planning.goals import Blacklist, select_goal
 from hexdrake.planning.params import PlannerParams
@@ -27,6 +31,7 @@ class ExplorationMode(IntEnum):
     FOLLOWING = 2  # a goal and a feasible path
     CLEARING = 3  # the robot centre is on an untraversable cell: clearing requested
     DONE = 4  # no reachable waypoint left (absorbing)
+    ESCAPING = 5  # the robot centre is on an untraversable cell: back to the last safe cell
 
 
 def _empty_path() -> np.ndarray:
@@ -46,6 +51,8 @@ class ExplorationState:
     blacklist: Blacklist = field(default_factory=Blacklist)
     event: str = ""  # what the last update did ('periodic replan', 'path infeasible', ...)
     n_plans: int = 0  # successful goal selections
+    last_safe: np.ndarray | None = None  # (2,) where the robot last stood on TRAVERSABLE ground
+    escape_since: float = -np.inf  # s, start of the current ESCAPING
 
 
 def remaining_length(path: np.ndarray, p_W: np.ndarray) -> tuple[float, int]:
@@ -92,10 +99,27 @@ class Explorer:
             s.mode, s.event = ExplorationMode.SELECTING, "robot outside map"
             s.path, s.goal = _empty_path(), None
             return s
-        if layers.cell_class[ij[0], ij[1]] in (CellClass.UNTRAVERSABLE, CellClass.GROWN):
+        here = layers.cell_class[ij[0], ij[1]]
+        if here in (CellClass.TRAVERSABLE, CellClass.FRONTIER):
+            s.last_safe = p.copy()
+        elif here == CellClass.UNTRAVERSABLE:
+            back = s.last_safe
+            if s.mode != ExplorationMode.ESCAPING:
+                s.escape_since = now
+            if (
+                back is not None
+                and np.linalg.norm(back - p) <= prm.escape_max_m
+                and now - s.escape_since < prm.progress_timeout_s
+            ):
+                s.mode, s.event = ExplorationMode.ESCAPING, "robot on untraversable cell: back"
+                s.path = np.array([p, back])
+                return s
             s.mode, s.event = ExplorationMode.CLEARING, "robot on untraversable cell"
             s.clear_request = np.array([p[0], p[1], prm.clear_radius])
             return s  # keep the path: the robot walks on while the map is cleared (4.3.6)
+        elif here == CellClass.GROWN:
+            snapshot = _margin_freed(snapshot, p, prm.clear_radius)
+            layers = snapshot.layers
 
         wps = np.asarray(snapshot.waypoints, dtype=float).reshape(-1, 2)
         reason = ""
@@ -132,6 +156,8 @@ class Explorer:
         return s
 
     def _plan(self, s: ExplorationState, snapshot: MapSnapshot, p, wps, now: float) -> None:
+        if s.mode == ExplorationMode.ESCAPING:
+            s.mode = ExplorationMode.SELECTING  # back on safe ground
         prm = self.params
         layers = snapshot.layers
         failures: list = []
@@ -163,3 +189,19 @@ class Explorer:
         s.n_plans += 1
         if not same_goal:
             s.best_to_go, s.progress_time = remaining_length(s.path, p)[0], now
+
+
+def _margin_freed(snapshot: MapSnapshot, p_W: np.ndarray, radius: float) -> MapSnapshot:
+    """The snapshot with the GROWN cells within `radius` of p_W made TRAVERSABLE (a copy): a
+    robot in an obstacle's grown margin may plan out of it, never through the obstacle."""
+    L = snapshot.layers
+    cls = L.cell_class.copy()
+    lo = np.maximum(L.world_to_index(p_W[:2] - radius), 0)
+    hi = np.minimum(L.world_to_index(p_W[:2] + radius) + 1, L.shape)
+    if np.all(hi > lo):
+        ij = np.indices(tuple(hi - lo)).transpose(1, 2, 0) + lo
+        near = np.linalg.norm(L.index_to_world(ij) - p_W[:2], axis=-1) <= radius
+        box = cls[lo[0] : hi[0], lo[1] : hi[1]]
+        box[near & (box == CellClass.GROWN)] = CellClass.TRAVERSABLE
+    layers = DenseLayers(L.elevation, L.variance, cls, L.cost, L.origin, L.resolution)
+    return MapSnapshot(layers, snapshot.waypoints, snapshot.time)

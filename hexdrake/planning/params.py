@@ -20,6 +20,7 @@ class PlannerParams:
     goal_reached_radius: float = 0.1  # m, robot this close to the goal -> select the next goal
     goal_gone_radius: float = 0.3  # m, goal with no current waypoint this close -> reselect
     clear_radius: float = 0.3  # m, radius of the cells cleared under the robot (4.3.6)
+    escape_max_m: float = 1.0  # m, farthest last safe position walked back to (else clearing)
     done_confirm_s: float = 2.0  # s, no reachable waypoint for this long -> exploration done
     # Exploration bounds, [[x, y], ...] world metres (three or more vertices; not in the thesis):
     # cells outside are untraversable and never goals. Empty: the terrain's extent.
@@ -31,7 +32,7 @@ class PlannerParams:
         _positive(self, "replan_period_s", "map_period_s", "max_failures")
         _non_negative(self, "blacklist_expiry_s", "progress_timeout_s", "progress_min")
         _non_negative(self, "blacklist_radius", "goal_reached_radius", "goal_gone_radius")
-        _non_negative(self, "clear_radius", "done_confirm_s")
+        _non_negative(self, "clear_radius", "done_confirm_s", "escape_max_m")
         if self.bounds:
             from hexdrake.mapping.bounds import as_polygon
 
@@ -57,8 +58,8 @@ class FollowerParams:
     slow_min: float = 0.3  # smallest speed factor
     # Tilt guard (not in the thesis; hexdrake/planning/tilt_guard.py): roll or pitch past
     # tilt_stop_deg and rising stops the robot, backs it off along its trail and refuses the
-    # goal. The gait walks 15 deg ramps at under 5 deg of tilt and falls past 45 (docs/robot.md).
-    tilt_stop_deg: float = 20.0  # deg, 0 turns the guard off
+    # goal. Blocks tilt the walking robot by up to 22 deg; it falls past 45 (docs/robot.md).
+    tilt_stop_deg: float = 25.0  # deg, 0 turns the guard off
     backoff_distance: float = 0.3  # m, backed off along the trail
     backoff_speed: float = 0.05  # m/s
     trail_spacing: float = 0.05  # m, between the recorded trail points
