@@ -92,3 +92,37 @@ def test_ground_cells_exclude_flat_wall_tops():
     g = ground_cells(t, reachable_cells(t, [1.0, 1.0], robot_radius=0.25))
     assert not g[21:25].any()  # ... but it is not ground the robot walks on
     assert g[:19].all() and not g[30:].any()  # the far side is cut off by the wall
+
+
+def test_truth_heights_are_the_exact_cell_maxima_whatever_the_lattice_alignment():
+    from hexdrake.terrain.heightfield import Heightfield
+
+    rng = np.random.default_rng(5)
+    H = rng.random((37, 29))
+    hf = Heightfield(H, 0.03, origin=[0.011, -0.004])  # 3 cm samples, off the 7.5 cm lattice
+    t = truth_grid(hf, 0.075, g_max=0.08)
+    # brute force: every sample whose square overlaps a cell's square with positive area
+    for i in range(t.heights.shape[0]):
+        for j in range(t.heights.shape[1]):
+            x0, y0 = t.origin + np.array([i, j]) * 0.075
+            a = np.arange(37)
+            b = np.arange(29)
+            sx = (hf.origin[0] + a * 0.03 < x0 + 0.075 - 1e-9) & (
+                hf.origin[0] + (a + 1) * 0.03 > x0 + 1e-9
+            )
+            sy = (hf.origin[1] + b * 0.03 < y0 + 0.075 - 1e-9) & (
+                hf.origin[1] + (b + 1) * 0.03 > y0 + 1e-9
+            )
+            assert t.heights[i, j] == H[np.ix_(sx, sy)].max()
+    # A high sample reaching 5.5 mm into a cell: 4 x 4 point samples per cell miss it (what
+    # the truth did before), the exact maximum and the map (highest point per cell) do not.
+    G = np.zeros((30, 30))
+    G[0, :] = 1.0  # x in [0.0555, 0.0805): 5.5 mm of cell 1 = [0.075, 0.15)
+    hf2 = Heightfield(G, 0.025, origin=[0.0555, 0.0])
+
+    class Sampled:  # the same surface seen through extent and height_at only
+        extent = hf2.extent
+        height_at = staticmethod(hf2.height_at)
+
+    assert truth_grid(hf2, 0.075, 0.08).heights[0, 3] == 1.0  # cell 1 is the first inside
+    assert truth_grid(Sampled(), 0.075, 0.08).heights[0, 3] == 0.0

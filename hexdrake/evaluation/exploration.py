@@ -63,20 +63,49 @@ def truth_grid(
     rule: SlopeRule | None = None,
 ) -> TruthGrid:
     """Resamples a heightfield (anything with `extent` and vectorised `height_at`) onto the map
-    lattice, taking the highest of samples_per_cell^2 points in each cell, and classifies it by
+    lattice, taking the highest point in each cell (exact for a Heightfield, else the highest
+    of samples_per_cell^2 points), and classifies it by
     eq. (24) with g_max and, with a rule (traversability.slope_rule of the map's MapParams),
     the slope and roughness filters, as the map does."""
     origin, (ni, nj) = lattice_bounds(heightfield.extent, resolution)
-    s = samples_per_cell
-    off = (np.arange(s) + 0.5) / s * resolution
-    xs = origin[0] + (np.arange(ni)[:, None] * resolution + off[None, :]).ravel()
-    ys = origin[1] + (np.arange(nj)[:, None] * resolution + off[None, :]).ravel()
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    z = np.asarray(heightfield.height_at(X, Y), dtype=float).reshape(ni, s, nj, s)
-    heights = z.max(axis=(1, 3))
+    if all(hasattr(heightfield, a) for a in ("heights", "resolution", "origin")):
+        heights = _cell_max(heightfield, origin, (ni, nj), resolution)
+    else:
+        s = samples_per_cell
+        off = (np.arange(s) + 0.5) / s * resolution
+        xs = origin[0] + (np.arange(ni)[:, None] * resolution + off[None, :]).ravel()
+        ys = origin[1] + (np.arange(nj)[:, None] * resolution + off[None, :]).ravel()
+        X, Y = np.meshgrid(xs, ys, indexing="ij")
+        z = np.asarray(heightfield.height_at(X, Y), dtype=float).reshape(ni, s, nj, s)
+        heights = z.max(axis=(1, 3))
     steps = ~step_traversable(heights, g_max)
     steep = slope_untraversable(heights, steps, rule) & ~steps
     return TruthGrid(heights, ~steps & ~steep, origin, resolution, steps)
+
+
+def _cell_max(hf, origin, shape, resolution: float) -> np.ndarray:
+    """Exact highest point of a piecewise-constant heightfield (`heights`, `resolution`,
+    `origin`: hexdrake.terrain.Heightfield) in each lattice cell: the max over every sample
+    whose square overlaps the cell, whatever the alignment of the two lattices."""
+    h = np.asarray(hf.heights, dtype=float)
+    out = None
+    ranges = []
+    for axis in (0, 1):
+        lo_w = origin[axis] + np.arange(shape[axis]) * resolution  # cell edges, world
+        a = (lo_w - hf.origin[axis]) / hf.resolution
+        b = (lo_w + resolution - hf.origin[axis]) / hf.resolution
+        first = np.clip(np.floor(a + 1e-9).astype(np.int64), 0, h.shape[axis] - 1)
+        last = np.clip(np.ceil(b - 1e-9).astype(np.int64) - 1, 0, h.shape[axis] - 1)
+        ranges.append((first, np.maximum(last, first)))
+    (fi, li), (fj, lj) = ranges
+    rows = None  # max over the sample rows of each cell row: (ni, J)
+    for m in range(int((li - fi).max()) + 1):
+        r = h[np.minimum(fi + m, li), :]
+        rows = r if rows is None else np.maximum(rows, r)
+    for m in range(int((lj - fj).max()) + 1):
+        c = rows[:, np.minimum(fj + m, lj)]
+        out = c if out is None else np.maximum(out, c)
+    return out
 
 
 def reachable_cells(truth: TruthGrid, start_W, robot_radius: float) -> np.ndarray:
