@@ -391,22 +391,40 @@ def test_explorer_walks_back_to_safe_ground_from_an_untraversable_cell():
     goal = c(layers, 20, 5)
     safe = c(layers, 5, 5)
     s = ex.step(ex.initial_state(), snapshot(layers, [goal]), safe, 0.0)
-    assert np.allclose(s.last_safe, safe)
+    near = c(layers, 6, 5)  # the last place on TRAVERSABLE ground before the margin
+    s = ex.step(s, snapshot(layers, [goal]), near, 0.1)
+    np.testing.assert_allclose(s.safe_trail, [safe, near])
     on_wall = c(layers, 10, 5)  # e.g. drift put the robot centre on the step
     s = ex.step(s, snapshot(layers, [goal]), on_wall, 0.2)
     assert s.mode == ExplorationMode.ESCAPING and s.clear_request.size == 0
-    np.testing.assert_allclose(s.path, [on_wall, safe])
+    np.testing.assert_allclose(s.path, [on_wall, near])
+    # A hazard cell just past the last safe position: back to one at least escape_min_m away.
+    spot = cls.copy()
+    spot[3, 15] = U
+    ex2 = Explorer(prm)
+    s2 = ex2.initial_state()
+    for k, q in enumerate([c(layers, 1, 15), c(layers, 2, 15)]):
+        s2 = ex2.step(s2, snapshot(make_layers(spot), [goal]), q, 0.1 * k)
+    q = c(layers, 3, 15) - [0.03, 0.0]  # 7 cm past the last safe position
+    s2 = ex2.step(s2, snapshot(make_layers(spot), [goal]), q, 0.3)
+    assert s2.mode == ExplorationMode.ESCAPING
+    np.testing.assert_allclose(s2.path, [q, c(layers, 1, 15)])
     s = ex.step(s, snapshot(layers, [goal]), safe, 0.4)  # back: plan again, around the wall
     assert s.mode == ExplorationMode.FOLLOWING
     ij = layers.world_to_index(s.path)
     assert not np.any(cls[ij[:, 0], ij[:, 1]] == U)
-    # Stuck on the hazard for progress_timeout_s: the thesis's clearing after all.
+    # Stuck on the hazard for progress_timeout_s (the map flickering to GROWN under it does not
+    # restart the clock): the thesis's clearing after all.
     t = 1.0
     s = ex.step(s, snapshot(layers, [goal]), on_wall, t)
-    while s.mode == ExplorationMode.ESCAPING:
+    flicker = cls.copy()
+    flicker[10, 5] = G
+    while s.mode == ExplorationMode.ESCAPING or t < 2.0:
         t += 0.2
-        s = ex.step(s, snapshot(layers, [goal]), on_wall, t)
-    assert s.mode == ExplorationMode.CLEARING and t >= 1.0 + prm.progress_timeout_s - 1e-9
+        m = make_layers(flicker) if abs(t - 1.6) < 0.01 else layers
+        s = ex.step(s, snapshot(m, [goal]), on_wall, t)
+    assert s.mode == ExplorationMode.CLEARING
+    assert 1.0 + prm.progress_timeout_s - 1e-9 <= t <= 1.0 + prm.progress_timeout_s + 0.21
 
 
 def test_explorer_blacklists_goal_without_progress_and_picks_another():

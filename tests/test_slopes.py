@@ -100,3 +100,50 @@ def test_the_dynamic_robot_walks_across_a_15_deg_slope_and_refuses_a_30_deg_one(
         assert p[:, 0].max() > plateau + 0.3  # up the ramp and onto the plateau
     else:
         assert p[:, 0].max() < foot + 0.1  # never set foot on it: the map refused it
+
+
+def dem_scenario(tmp_path, relief_m: float = 0.3) -> object:
+    """A terrain of real slopes: matplotlib's Jacksboro fault DEM scaled to 5 x 5 m with
+    `relief_m` of relief (up to 35 deg at the footprint's scale, a fifth of it steeper than the
+    gait holds), closed by a 15 cm border wall; the start on a level patch."""
+    from matplotlib import cbook
+
+    from hexdrake.terrain.dem import dem_to_heightfield_array
+
+    e = cbook.get_sample_data("jacksboro_fault_dem.npz")["elevation"]
+    z = dem_to_heightfield_array(e, 5.0, 0.025, relief_m=relief_m)
+    n = 6
+    z[:n, :] = z[-n:, :] = z[:, :n] = z[:, -n:] = z.max() + 0.5
+    np.save(tmp_path / "heights.npy", z)
+    (tmp_path / "dem.yaml").write_text(
+        """name: dem-slopes
+terrain:
+  heightfield: heights.npy
+  resolution: 0.025
+robot:
+  start: [2.5, 4.05, 0.0]
+simulation:
+  time_step: 0.004
+time_limit_s: 1200
+"""
+    )
+    from hexdrake.scenarios import load_scenario
+
+    return load_scenario(str(tmp_path / "dem.yaml"))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_a_dem_terrain_with_real_slopes_explores_to_completion_without_falling(tmp_path):
+    from hexdrake.evaluation.exploration import reachable_cells, truth_grid
+
+    s = dem_scenario(tmp_path)
+    m, p = explore(s)
+    assert m["status"] == "complete" and m["falls"] == 0
+    assert m["untraversable_entries"] == 0 and m["coverage"] >= 0.9
+    # eq. (24) alone would have sent it onto slopes the gait does not hold
+    from hexdrake.terrain.generators import make_terrain
+
+    t24 = truth_grid(make_terrain(s.terrain, s.base_dir), 0.075, 0.08)
+    r24 = reachable_cells(t24, s.robot.start[:2], 0.25)
+    assert r24.sum() * 0.075**2 > 1.15 * m["reachable_area_m2"]

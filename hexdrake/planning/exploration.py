@@ -51,8 +51,9 @@ class ExplorationState:
     blacklist: Blacklist = field(default_factory=Blacklist)
     event: str = ""  # what the last update did ('periodic replan', 'path infeasible', ...)
     n_plans: int = 0  # successful goal selections
-    last_safe: np.ndarray | None = None  # (2,) where the robot last stood on TRAVERSABLE ground
-    escape_since: float = -np.inf  # s, start of the current ESCAPING
+    # (K, 2) recent positions on TRAVERSABLE ground, oldest first (ESCAPING walks back to one)
+    safe_trail: np.ndarray = field(default_factory=_empty_path)
+    escape_since: float = np.inf  # s, since the robot centre left safe ground (inf: on it)
 
 
 def remaining_length(path: np.ndarray, p_W: np.ndarray) -> tuple[float, int]:
@@ -101,16 +102,12 @@ class Explorer:
             return s
         here = layers.cell_class[ij[0], ij[1]]
         if here in (CellClass.TRAVERSABLE, CellClass.FRONTIER):
-            s.last_safe = p.copy()
+            _remember_safe(s, p, prm.escape_min_m)
         elif here == CellClass.UNTRAVERSABLE:
-            back = s.last_safe
-            if s.mode != ExplorationMode.ESCAPING:
+            if not np.isfinite(s.escape_since):
                 s.escape_since = now
-            if (
-                back is not None
-                and np.linalg.norm(back - p) <= prm.escape_max_m
-                and now - s.escape_since < prm.progress_timeout_s
-            ):
+            back = _way_back(s.safe_trail, p, prm.escape_min_m, prm.escape_max_m)
+            if back is not None and now - s.escape_since < prm.progress_timeout_s:
                 s.mode, s.event = ExplorationMode.ESCAPING, "robot on untraversable cell: back"
                 s.path = np.array([p, back])
                 return s
@@ -189,6 +186,27 @@ class Explorer:
         s.n_plans += 1
         if not same_goal:
             s.best_to_go, s.progress_time = remaining_length(s.path, p)[0], now
+
+
+def _remember_safe(s: ExplorationState, p: np.ndarray, spacing: float) -> None:
+    s.escape_since = np.inf
+    t = s.safe_trail
+    if len(t) == 0 or np.linalg.norm(p - t[-1]) >= spacing / 2:
+        s.safe_trail = np.vstack([t, p[None, :]])[-_SAFE_TRAIL:]
+
+
+def _way_back(trail: np.ndarray, p: np.ndarray, min_m: float, max_m: float):
+    """The most recent safe position at least min_m (and at most max_m) from p, else None."""
+    for q in trail[::-1]:
+        d = float(np.linalg.norm(q - p))
+        if d > max_m:
+            return None
+        if d >= min_m:
+            return q.copy()
+    return None
+
+
+_SAFE_TRAIL = 20  # positions kept
 
 
 def _margin_freed(snapshot: MapSnapshot, p_W: np.ndarray, radius: float) -> MapSnapshot:

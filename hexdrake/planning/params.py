@@ -20,7 +20,8 @@ class PlannerParams:
     goal_reached_radius: float = 0.1  # m, robot this close to the goal -> select the next goal
     goal_gone_radius: float = 0.3  # m, goal with no current waypoint this close -> reselect
     clear_radius: float = 0.3  # m, radius of the cells cleared under the robot (4.3.6)
-    escape_max_m: float = 1.0  # m, farthest last safe position walked back to (else clearing)
+    escape_min_m: float = 0.1  # m, the safe position walked back to is at least this far
+    escape_max_m: float = 1.0  # m, and at most this far (else clearing)
     done_confirm_s: float = 2.0  # s, no reachable waypoint for this long -> exploration done
     # Exploration bounds, [[x, y], ...] world metres (three or more vertices; not in the thesis):
     # cells outside are untraversable and never goals. Empty: the terrain's extent.
@@ -33,6 +34,7 @@ class PlannerParams:
         _non_negative(self, "blacklist_expiry_s", "progress_timeout_s", "progress_min")
         _non_negative(self, "blacklist_radius", "goal_reached_radius", "goal_gone_radius")
         _non_negative(self, "clear_radius", "done_confirm_s", "escape_max_m")
+        _positive(self, "escape_min_m")
         if self.bounds:
             from hexdrake.mapping.bounds import as_polygon
 
