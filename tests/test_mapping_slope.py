@@ -135,3 +135,26 @@ def test_truth_applies_the_map_rule():
         assert r[top, 20] == (not steep)
         t24 = truth_grid(hf, p.resolution, p.max_step)  # eq. (24) alone: the ramp is fine
         assert t24.traversable[mid, 15:25].all()
+
+
+def test_steep_cells_grow_by_the_slope_margin_only():
+    p = MapParams()  # slope_margin 0.1 m: the 4-neighbours at 7.5 cm, not the diagonals
+    h = np.zeros((40, 40))
+    h[:, :] = np.clip((np.arange(40) - 15) * 0.035, 0.0, 0.21)[None, :]  # a 25 deg band
+    cls = classify(h, p.max_step, p.robot_radius / p.resolution, slope_rule(p))
+    bad = cls == CellClass.UNTRAVERSABLE
+    assert bad.any() and not untraversable(h, p.max_step).any()
+    from scipy import ndimage
+
+    d = ndimage.distance_transform_edt(~bad) * p.resolution
+    grown = cls == CellClass.GROWN
+    np.testing.assert_array_equal(grown, ~bad & (d <= p.slope_margin + 1e-9))
+    # the truth keeps the robot centre the same distance away
+    from hexdrake.evaluation.exploration import TruthGrid, reachable_cells
+
+    t = TruthGrid(h, ~bad, np.zeros(2), p.resolution, np.zeros_like(bad), p.slope_margin)
+    r = reachable_cells(t, [0.5, 0.5], p.robot_radius)
+    ii, jj = np.indices(h.shape)
+    inner = np.minimum.reduce([ii + 1, 40 - ii, jj + 1, 40 - jj]) * p.resolution > p.robot_radius
+    near_side = (jj < 15) & inner  # the start's side of the band
+    assert not r[grown].any() and r[near_side & (d > 0.12)].all()

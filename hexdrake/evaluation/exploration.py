@@ -28,6 +28,7 @@ class TruthGrid:
     # (too steep or rough cells are not grown: their judgement spans the footprint already);
     # None: every untraversable cell.
     steps: np.ndarray | None = None
+    steep_margin: float = 0.0  # m, the centre keeps this from the other untraversable cells
 
 
 def lattice_bounds(extent, resolution: float) -> tuple[np.ndarray, tuple[int, int]]:
@@ -80,7 +81,8 @@ def truth_grid(
         heights = z.max(axis=(1, 3))
     steps = ~step_traversable(heights, g_max)
     steep = slope_untraversable(heights, steps, rule) & ~steps
-    return TruthGrid(heights, ~steps & ~steep, origin, resolution, steps)
+    margin = 0.0 if rule is None else rule.margin
+    return TruthGrid(heights, ~steps & ~steep, origin, resolution, steps, margin)
 
 
 def _cell_max(hf, origin, shape, resolution: float) -> np.ndarray:
@@ -110,12 +112,16 @@ def _cell_max(hf, origin, shape, resolution: float) -> np.ndarray:
 
 def reachable_cells(truth: TruthGrid, start_W, robot_radius: float) -> np.ndarray:
     """Cells the robot centre can truly reach: traversable, farther than robot_radius from any
-    step cell (truth.steps; the outside of the terrain is one), and 8-connected to the start
-    cell through such cells."""
+    step cell (truth.steps; the outside of the terrain is one) and than truth.steep_margin from
+    the other untraversable cells (too steep or rough), and 8-connected to the start cell
+    through such cells."""
     steps = ~truth.traversable if truth.steps is None else truth.steps
     free = np.pad(~steps, 1, constant_values=False)  # no ground beyond the extent
     clear = ndimage.distance_transform_edt(free)[1:-1, 1:-1] * truth.resolution > robot_radius
     clear &= truth.traversable
+    steep = ~truth.traversable & ~steps
+    if steep.any():
+        clear &= ndimage.distance_transform_edt(~steep) * truth.resolution > truth.steep_margin
     labels, _ = ndimage.label(clear, structure=np.ones((3, 3), dtype=bool))
     ij = np.floor((np.asarray(start_W, dtype=float)[:2] - truth.origin) / truth.resolution)
     i, j = ij.astype(int)

@@ -100,9 +100,9 @@ class ElevationMap:
     @property
     def margin_cells(self) -> int:
         """Cells at the window border whose classes are not written back (reset area, 4.3.3):
-        a class depends on heights at most ceil(robot_radius / res) + 2 cells away (the slope
-        filter's window is no wider: traversability.slope_rule)."""
-        return math.ceil(self.params.robot_radius / self.params.resolution) + 2
+        a class depends on heights at most this far (traversability.class_reach_cells: eq. (24),
+        growing, frontier rules, the slope filter)."""
+        return traversability.class_reach_cells(self.params)
 
     def _cost_pad(self) -> int:
         return math.ceil(self.params.d_obs / self.params.d) + 1

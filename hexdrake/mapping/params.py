@@ -45,6 +45,9 @@ class MapParams:
     max_roughness: float = 0.04  # m, RMS residual of the footprint plane
     slope_radius: float = 0.19  # m, half-side of the footprint window (feet at +-0.16/0.19 m)
     slope_min_known: float = 0.5  # fraction of the window known before a cell is judged
+    # m, too steep or rough cells grow by this (the path follower's error), not robot_radius:
+    # their judgement spans the footprint already
+    slope_margin: float = 0.1
 
 
 def validate_params(p: MapParams) -> None:
@@ -84,9 +87,20 @@ def validate_params(p: MapParams) -> None:
             raise ValueError(f"MapParams.{name} must be a finite number >= 0, got {v!r}")
     if not (isinstance(p.slope_min_known, int | float) and 0 < p.slope_min_known <= 1):
         raise ValueError(f"MapParams.slope_min_known must be in (0, 1], got {p.slope_min_known!r}")
-    margin = 2 * (math.ceil(p.robot_radius / p.resolution) + 2) * p.resolution
+    if not (isinstance(p.slope_margin, int | float) and math.isfinite(p.slope_margin)):
+        raise ValueError(
+            f"MapParams.slope_margin must be a finite number >= 0, got {p.slope_margin!r}"
+        )
+    if p.slope_margin < 0:
+        raise ValueError(
+            f"MapParams.slope_margin must be a finite number >= 0, got {p.slope_margin!r}"
+        )
+    from hexdrake.mapping.traversability import class_reach_cells  # numba: only when checking
+
+    margin = 2 * class_reach_cells(p) * p.resolution
     if p.window_size <= margin:
         raise ValueError(
             f"MapParams.window_size ({p.window_size} m) must exceed twice the consistency margin "
-            f"(robot_radius + 2 cells on each side = {margin:.3f} m)"
+            f"(the cells a class depends on, robot_radius + 2 cells, on each side = "
+            f"{margin:.3f} m)"
         )

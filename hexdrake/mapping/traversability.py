@@ -117,6 +117,7 @@ class SlopeRule:
     max_slope_deg: float = 90.0  # deg; 90 = no slope limit
     max_roughness: float = math.inf  # m, RMS residual of the plane; inf = no limit
     min_known: float = 0.5  # fraction of the window that must be known to judge a cell
+    margin: float = 0.0  # m, such cells grow by this (not by the robot radius)
 
     @property
     def active(self) -> bool:
@@ -133,8 +134,27 @@ def slope_rule(params) -> SlopeRule | None:
         math.floor(params.slope_radius / res + 1e-9),
         math.floor(params.robot_radius / (res * math.sqrt(2.0)) + 1e-9),
     )
-    rule = SlopeRule(k, res, params.max_slope_deg, params.max_roughness, params.slope_min_known)
+    rule = SlopeRule(
+        k,
+        res,
+        params.max_slope_deg,
+        params.max_roughness,
+        params.slope_min_known,
+        params.slope_margin,
+    )
     return rule if rule.active else None
+
+
+def class_reach_cells(params) -> int:
+    """Cells away whose heights a cell's class may depend on (frontier rules included): eq. (24)
+    1, growing ceil(robot_radius / res), frontier rules 1; with the slope filter, its window k,
+    the step check of that window 1 and its margin ceil(slope_margin / res)."""
+    res = params.resolution
+    reach = math.ceil(params.robot_radius / res - 1e-9)
+    rule = slope_rule(params)
+    if rule is not None:
+        reach = max(reach, rule.half_cells + math.ceil(rule.margin / res - 1e-9))
+    return reach + 2
 
 
 @numba.njit(cache=True, nogil=True)
@@ -295,7 +315,10 @@ def classify(
     known = np.isfinite(elevation)
     step, steep = untraversable_cells(elevation, max_step, rule)
     untrav = step | steep
-    grown = grown_mask(known, step, grow_radius_cells) & ~steep
+    grown = grown_mask(known, step, grow_radius_cells)
+    if steep.any():
+        grown |= grown_mask(known, steep, rule.margin / rule.resolution)
+    grown &= ~untrav
     cls = known.astype(np.uint8)  # TRAVERSABLE = 1, UNKNOWN = 0
     cls[untrav] = CellClass.UNTRAVERSABLE
     cls[grown] = CellClass.GROWN
