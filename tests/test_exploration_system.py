@@ -99,7 +99,7 @@ def test_done_on_map_without_waypoints():
 def test_clear_request_when_robot_centre_is_on_untraversable_cell():
     sys, ctx, sim = make()
     cls = np.full((10, 10), T)
-    cls[3:8, 3:8] = G
+    cls[3:8, 3:8] = U  # it starts there: no safe ground to walk back to, so clearing (4.3.6)
     sys.GetInputPort("map").FixValue(ctx, snap(cls, [centre(0, 9)]))
     sys.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([0.52, 0.48, 0.15]))
     sim.AdvanceTo(0.1)
