@@ -260,28 +260,35 @@ def _box_count(mask: np.ndarray, k: int) -> np.ndarray:
 def slope_untraversable(
     elevation: np.ndarray, step_untrav: np.ndarray, rule: SlopeRule
 ) -> np.ndarray:
-    """Known cells whose footprint plane is too steep or too rough (SlopeRule).
+    """Known cells whose footprint plane is too steep or too rough (SlopeRule), and whose own
+    3 x 3 neighbourhood is too (the ground under the centre, not only somewhere in the window).
 
     A window holding an eq. (24) step face is not judged: the plane would span two levels (a
     floor and a wall top), and a cell that close to a step face lies within the robot radius of
-    it, so growing takes it out already (slope_rule keeps k res sqrt(2) <= robot_radius).
-    Too steep or too rough cells are not grown: their judgement already spans the footprint."""
+    it, so growing takes it out already (slope_rule keeps k res sqrt(2) <= robot_radius). The
+    3 x 3 test does the same for two levels that an unseen gap separates (a floor behind a box's
+    shadow and the box top: no step face is known there, but the floor cell is flat).
+    Too steep or rough cells grow by rule.margin only: their judgement spans the footprint."""
     if rule is None or not rule.active:
         return np.zeros(np.shape(elevation), dtype=bool)
     k = rule.half_cells
-    grad, resid, frac = plane_fit(elevation, k)
     near_step = _box_count(step_untrav, k) > 0.5
-    judged = np.isfinite(elevation) & ~near_step & (frac >= rule.min_known - 1e-9)
-    judged &= np.isfinite(resid)
-    bad = np.zeros(judged.shape, dtype=bool)
-    if rule.max_slope_deg < 90.0:
-        tan_max = math.tan(math.radians(rule.max_slope_deg)) * rule.resolution
-        g2 = grad[..., 0] ** 2 + grad[..., 1] ** 2
+    judged = np.isfinite(elevation) & ~near_step
+    if not judged.any():
+        return judged
+    bad = None
+    for half in (k, 1) if k > 1 else (k,):
+        grad, resid, frac = plane_fit(elevation, half)
+        if half == k:
+            judged &= (frac >= rule.min_known - 1e-9) & np.isfinite(resid)
+        worse = np.zeros(judged.shape, dtype=bool)
         with np.errstate(invalid="ignore"):
-            bad |= g2 > tan_max * tan_max
-    if rule.max_roughness < math.inf:
-        with np.errstate(invalid="ignore"):
-            bad |= resid > rule.max_roughness
+            if rule.max_slope_deg < 90.0:
+                tan_max = math.tan(math.radians(rule.max_slope_deg)) * rule.resolution
+                worse |= grad[..., 0] ** 2 + grad[..., 1] ** 2 > tan_max * tan_max
+            if rule.max_roughness < math.inf:
+                worse |= resid > rule.max_roughness
+        bad = worse if bad is None else bad & worse
     return judged & bad
 
 
