@@ -124,8 +124,8 @@ def test_loop_closure_pulls_a_drifted_revisit_back_and_refuses_the_map():
         for k, y in enumerate(np.r_[out, out[::-1][1:]]):  # a walk out of view and back
             step(0.2 * (k + 1), blind, [0.1 * (k / 11), y])
         # the start again, seen with the drifted odometry, for the few updates a registration
-        # is spread over (closure_steps_per_update)
-        for k in range(4):
+        # and the re-fusion after it are spread over (closure_steps_per_update)
+        for k in range(6):
             step(3.0 + 0.2 * k, depth, drift)
         return mapper, ctx
 

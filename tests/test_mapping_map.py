@@ -360,3 +360,19 @@ def test_dense_views_of_a_sparse_map_stay_bounded():
         m.to_image()
     part = m.dense(700.0, 700.0, 712.0, 712.0)  # the tiled alternatives: a part, or the file
     assert max(part.shape) <= 161 and np.isfinite(part.elevation).sum() > 100
+
+
+def test_mark_visited_many_equals_marking_one_by_one():
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0.0, 2.0, (40, 2))
+    a, b = ElevationMap(params()), ElevationMap(params())
+    for q in pts:
+        a.mark_visited(q)
+    b.mark_visited_many(pts)
+    va = a.dense(-1.0, -1.0, 3.0, 3.0)
+    vb = b.dense(-1.0, -1.0, 3.0, 3.0)
+    ta, tb = a._tree, b._tree
+    ids_a = ta.lookup_grid(-5, -5, 20, 20)
+    ids_b = tb.lookup_grid(-5, -5, 20, 20)
+    assert np.array_equal(ta.visited[ids_a], tb.visited[ids_b])
+    assert ta.visited[ids_a].sum() > 40 and va.shape == vb.shape

@@ -537,6 +537,32 @@ class ElevationMap:
         self._tree.mark_dirty(flat // (self._tree.T**2))  # rule 4 depends on the cell only
         self._version += 1
 
+    def mark_visited_many(self, positions_W) -> None:
+        """mark_visited for many positions (N, 2+) at once (a re-fused submap's path)."""
+        P = np.asarray(positions_W, dtype=float).reshape(len(positions_W), -1)
+        if len(P) == 0:
+            return
+        if P.shape[1] < 2 or not np.all(np.isfinite(P[:, :2])):
+            raise ValueError("positions_W must be finite (N, 2) or (N, 3) points")
+        self._own()
+        r = self.params.visited_radius
+        res = self.params.resolution
+        k = int(math.ceil(r / res)) + 1
+        off = np.arange(-k, k + 1)
+        base = np.floor(P[:, :2] / res).astype(np.int64)
+        i = base[:, 0, None, None] + off[None, :, None]
+        j = base[:, 1, None, None] + off[None, None, :]
+        d2 = ((i + 0.5) * res - P[:, 0, None, None]) ** 2 + (
+            (j + 0.5) * res - P[:, 1, None, None]
+        ) ** 2
+        i, j = np.broadcast_arrays(i, j)
+        hit = d2 <= r * r + 1e-12
+        cells = np.unique(np.c_[i[hit], j[hit]], axis=0)
+        flat = self._cells_to_flat(cells[:, 0], cells[:, 1], allocate=True)
+        self._tree.visited.set_flat(flat, 1)
+        self._tree.mark_dirty(flat // (self._tree.T**2))
+        self._version += 1
+
     def clear_untraversable(self, center_W, radius: float) -> int:
         """Temporarily mark UNTRAVERSABLE and GROWN cells within `radius` of center_W as
         TRAVERSABLE (4.3.6) so a path out can be planned; the next process() covering them

@@ -95,6 +95,7 @@ class SlamState:
     closed_on: set = field(default_factory=set)  # submaps the open one was registered on
     closed_node: int = -1  # the last node a closure was accepted on (one per node)
     closure: "ClosureTask | None" = None  # a registration in progress (one step an update)
+    job_queued_now: bool = False  # a re-fusion queued in this update starts in the next
     jobs: list = field(default_factory=list)  # RefuseJob queue
     windows: list = field(default_factory=list)  # (2,) centres still to process after a swap
     counts: dict = field(default_factory=dict)  # attempts, accepted, rejected:*, skipped:* ...
@@ -116,6 +117,7 @@ class SlamState:
             closed_on=set(self.closed_on),
             closed_node=self.closed_node,
             closure=copy.deepcopy(self.closure, memo),
+            job_queued_now=self.job_queued_now,
             jobs=[copy.deepcopy(j, memo) for j in self.jobs],
             windows=list(self.windows),
             counts=dict(self.counts),
@@ -503,11 +505,15 @@ class MappingPipeline:
                 order.append(sid)
         order.append(-1)
         st.jobs.append(RefuseJob(tiles, order, ElevationMap(self.params)))  # heights only
+        st.job_queued_now = True  # started next update: a closure's update does enough
         st.count("refusions_queued")
 
     def _work(self, st: SlamState) -> None:
         """Advances the queued re-fusion by at most refuse_points_per_update points."""
         budget = self.lc.refuse_points_per_update
+        if st.job_queued_now:
+            st.job_queued_now = False
+            return
         while st.jobs and budget > 0:
             job = st.jobs[0]
             tile_m = job.staging._tree.T * self.params.resolution
@@ -526,8 +532,7 @@ class MappingPipeline:
                 job.last_s0 = sm.s0
                 job.staging.insert_fused(P[inside], np.asarray(sm.variance, float)[inside])
                 A = self._anchor_W(st, sm)
-                for q in np.asarray(sm.path_A, float) @ A[:3, :3].T + A[:3, 3]:
-                    job.staging.mark_visited(q)
+                job.staging.mark_visited_many(np.asarray(sm.path_A, float) @ A[:3, :3].T + A[:3, 3])
                 budget -= len(P)
             if job.next >= len(job.order):
                 st.map.replace_tiles(job.staging, job.tiles)
