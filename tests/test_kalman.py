@@ -1,5 +1,7 @@
 """Position KF (eq. 16-18), quaternion EKF (eq. 19-21) and the Mahalanobis gate (thesis 4.2.2)."""
 
+import copy
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -243,3 +245,88 @@ def test_fusion_rotates_odometry_displacement_into_the_fused_heading(gap):
     # within about one odometry step (6.7 mm) of lag
     np.testing.assert_allclose(p, expect, atol=0.007)
     assert np.arctan2(p[1], p[0]) == pytest.approx(yaw_W, abs=1e-3)
+
+
+def _level_imu(fusion, t_end, w_B=(0.0, 0.0, 0.0), rate=200):
+    for k in range(1, int(round(t_end * rate)) + 1):
+        fusion.on_imu(k / rate, np.asarray(w_B, float), np.array([0.0, 0.0, 9.81]))
+
+
+@pytest.mark.timeout(30)
+def test_ahrs_heading_is_the_integrated_gyro():
+    fusion = PoseFusion(FusionParams(orientation="ahrs"), ImuParams(), VisualOdometryParams(),
+                        [0, 0, 0], [0, 0, 0, 1.0])  # fmt: skip
+    _level_imu(fusion, 5.0, w_B=(0.0, 0.0, 0.2))  # level, turning at 0.2 rad/s for 5 s
+    _, q, _ = fusion.estimate(5.0)
+    assert float(qt.yaw_of(q)) == pytest.approx(1.0, abs=1e-9)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("use_accelerometer", [True, False])
+def test_ahrs_gravity_levels_the_tilt_at_gravity_rate_hz(use_accelerometer):
+    """A level body believed rolled by 0.1 rad: each gravity correction is a scalar Kalman
+    update of the tilt, so after n of them (no gyro motion) the error is
+    0.1 / (1 + n P0 / s^2) (P0 = initial_angle_sigma^2, s = gravity_sigma): n = 20 in one second
+    at 20 Hz (about 1 % more from the gyro-bias states). Without the accelerometer, no update."""
+    prm = FusionParams(orientation="ahrs", use_accelerometer=use_accelerometer)
+    fusion = PoseFusion(prm, ImuParams(), VisualOdometryParams(), [0, 0, 0],
+                        Rotation.from_euler("x", 0.1).as_quat())  # fmt: skip
+    _level_imu(fusion, 1.0)
+    _, q, _ = fusion.estimate(1.0)
+    tilt = Rotation.from_quat(q).magnitude()
+    if use_accelerometer:
+        n = 1.0 * prm.gravity_rate_hz
+        expect = 0.1 / (1 + n * prm.initial_angle_sigma**2 / prm.gravity_sigma**2)
+        assert tilt == pytest.approx(expect, rel=0.03)
+    else:
+        assert tilt == pytest.approx(0.1, abs=1e-12)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("use_accelerometer", [True, False])
+def test_odometry_tilt_is_weighted_loosely_when_gravity_levels_it(use_accelerometer):
+    """One odometry orientation rolled 0.05 rad on a fresh EKF (prior sigma 0.01 rad): the roll
+    moves by K = P0 / (P0 + s^2) of it, s = max(angle_sigma, vo_tilt_sigma) = 0.1 rad when the
+    accelerometer levels the body, angle_sigma = 0.01 rad when it does not."""
+    prm = FusionParams(orientation="ekf", use_accelerometer=use_accelerometer)
+    vo = VisualOdometryParams()
+    fusion = PoseFusion(prm, ImuParams(), vo, [0, 0, 0], [0, 0, 0, 1.0])
+    fusion.on_vo(0.0, [0, 0, 0], Rotation.from_euler("x", 0.05).as_quat())
+    s = max(vo.angle_sigma, prm.vo_tilt_sigma) if use_accelerometer else vo.angle_sigma
+    P0 = prm.initial_angle_sigma**2
+    _, q, _ = fusion.estimate(0.0)
+    roll = Rotation.from_quat(q).as_rotvec()[0]
+    assert roll == pytest.approx(P0 / (P0 + s**2) * 0.05, rel=1e-9)
+
+
+@pytest.mark.timeout(30)
+def test_each_odometry_frame_is_one_kalman_correction():
+    """Eq. (18) with ERRATA 8, frame by frame, against the PositionKF driven by hand: a frame
+    t_s after the last corrects dr with the displacement (rescaled to one step) and the spread
+    of a difference of two positions, sqrt(2) sigma; a frame after two lost ones corrects p
+    with the last fused position plus the displacement, sigma sqrt(2) + 2 % of it, and in
+    between the gait command (forward speed v_cmd[0]) drives the motion model (eq. 16)."""
+    prm = FusionParams(motion_model="command")
+    vo = VisualOdometryParams()
+    fusion = PoseFusion(prm, ImuParams(), vo, [0, 0, 0], [0, 0, 0, 1.0])
+    fusion.set_command([0.1, 0.02])  # forward 0.1 m/s; the yaw rate is not a speed
+    ts, sig = prm.step_s, vo.position_sigma * np.sqrt(2)
+    q_I = [0, 0, 0, 1.0]  # the odometry's heading is the fused one: the EKF stays put
+    fusion.on_vo(ts, [0.0, 0.0, 0.0], q_I)
+    # the next frame: a dr correction, no command force while tracking
+    kf, p_last = copy.deepcopy(fusion.kf), fusion.kf.p
+    fusion.on_vo(2 * ts, [0.007, 0.001, 0.0], q_I)
+    kf.correct_displacement(2 * ts, np.array([0.007, 0.001, 0.0]), sig)
+    np.testing.assert_allclose(fusion.kf.x, kf.x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(fusion.kf.P, kf.P, rtol=1e-12, atol=1e-18)
+    # the same frame again (a repeated stamp) changes nothing and divides by no zero dt
+    fusion.on_vo(2 * ts, [0.007, 0.001, 0.0], q_I)
+    np.testing.assert_allclose(fusion.kf.x, kf.x, rtol=1e-12, atol=1e-15)
+    # two frames lost, then one 3 t_s later: a position correction, under the command force
+    kf, p_last = copy.deepcopy(fusion.kf), fusion.kf.p
+    D = np.array([0.03, -0.002, 0.0])
+    fusion.on_vo(5 * ts, np.array([0.007, 0.001, 0.0]) + D, q_I)
+    f = kf.force_from_command([0.1, 0.0, 0.0])
+    kf.correct_position(5 * ts, p_last + D, sig + 0.02 * np.linalg.norm(D), f=f)
+    np.testing.assert_allclose(fusion.kf.x, kf.x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(fusion.kf.P, kf.P, rtol=1e-12, atol=1e-18)
