@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from hexdrake.localization import quaternion as qt
 from hexdrake.localization.fusion import PoseFusion
-from hexdrake.localization.kalman import MahalanobisGate, OrientationEKF, PositionKF
+from hexdrake.localization.kalman import MahalanobisGate, OrientationEKF, PositionKF, skew
 from hexdrake.localization.params import FusionParams, ImuParams, VisualOdometryParams
 
 
@@ -62,6 +62,11 @@ def test_dr_spread_is_capped_by_the_top_speed():
 def test_prediction_at_any_time_does_not_change_the_filter():
     kf = PositionKF(_params(), [0.0, 0.0, 0.0], dr0=[0.01, 0.0, 0.0])
     p, P = kf.predicted(0.25)
+    assert p.shape == (3,) and P.shape == (3, 3)
+    later = copy.deepcopy(kf)
+    later.predict(0.25)
+    np.testing.assert_array_equal(p, later.p)
+    np.testing.assert_array_equal(P, later.P[:3, :3])
     assert p[0] == pytest.approx(0.025) and kf.t == 0.0 and kf.p[0] == 0.0
     assert P[0, 0] > kf.P[0, 0]
 
@@ -92,9 +97,95 @@ def test_gate_reanchors_on_consistent_fixes():
     truth = np.array([3.0, 0.0, 0.0])  # the prediction is wrong by 3 m
     results = [kf.correct_position(0.1 * k, truth, 0.05).accepted for k in range(1, 6)]
     assert results[:3] == [False] * 3 and results[3]
-    assert np.linalg.norm(kf.p - truth) < 0.5
+    # the 4th is admitted with the prior widened by nu nu^T: it lands within a fix's sigma
+    kf = PositionKF(prm, [0.0, 0.0, 0.0])
+    for k in range(1, 5):
+        res = kf.correct_position(0.1 * k, truth, 0.05)
+    assert res.reanchored and np.linalg.norm(kf.p - truth) < 0.01
 
 
+def test_skew_is_the_cross_product_matrix():
+    v, u = np.array([0.3, -1.2, 2.0]), np.array([-0.7, 0.4, 1.1])
+    np.testing.assert_allclose(skew(v) @ u, np.cross(v, u), rtol=1e-15)
+    np.testing.assert_array_equal(skew(v), -skew(v).T)
+
+
+@pytest.mark.timeout(30)
+def test_gate_caps_the_prior_spread_at_max_sigma():
+    """d2 = nu^T (min(H P H^T, max_sigma^2) + Q)^-1 nu, by hand on a diagonal prior with one
+    axis above the cap (0.5 m^2 -> 0.3^2) and one below: 0.5 + 0.4 + 1.8 = 2.7."""
+    gate = MahalanobisGate(chi2=16.27, max_sigma=0.3, consensus=3, radius=1.0)
+    HPHt = np.diag([0.01, 0.5, 0.04])
+    res = gate.test(np.array([0.1, 0.2, 0.3]), HPHt, 0.01 * np.eye(3))
+    assert res.accepted and res.d2 == pytest.approx(2.7, rel=1e-12)
+    # a rotated prior: the cap acts on its eigenvalues, not on its diagonal
+    R = Rotation.from_euler("z", 0.6).as_matrix()
+    res = gate.test(R @ np.array([0.1, 0.2, 0.3]), R @ HPHt @ R.T, 0.01 * np.eye(3))
+    assert res.d2 == pytest.approx(2.7, rel=1e-12)
+
+
+@pytest.mark.timeout(30)
+def test_gate_consensus_zero_never_reanchors_and_one_admits_the_first():
+    outlier, HPHt, Q = np.array([5.0, 0.0, 0.0]), 0.01 * np.eye(3), 0.01 * np.eye(3)
+    off = MahalanobisGate(chi2=16.27, max_sigma=0.3, consensus=0, radius=1.0)
+    assert not any(off.test(outlier, HPHt, Q).accepted for _ in range(10))
+    one = MahalanobisGate(chi2=16.27, max_sigma=0.3, consensus=1, radius=1.0)
+    res = one.test(outlier, HPHt, Q)
+    assert res.accepted and res.reanchored
+
+
+@pytest.mark.timeout(30)
+def test_ekf_covariance_step_is_F_P_Ft_plus_Qd():
+    """Eq. (20)'s error-state step: F = [[exp(-[w] dt), -dt I], [0, I]], Qd = diag(sigma_g^2 dt,
+    sigma_b^2 dt), on an anisotropic prior (a 0.6 rad step about z mixes the x and y spreads)."""
+    ekf = OrientationEKF(_params(), [0, 0, 0, 1.0], 3e-3, 2e-4)
+    P0 = np.diag([4e-4, 1e-4, 9e-4, 1e-6, 4e-6, 2e-6])
+    P0[0, 3] = P0[3, 0] = 5e-7
+    ekf.P = P0.copy()
+    w, dt = np.array([0.1, -0.2, 3.0]), 0.2
+    ekf.predict(w, dt)
+    F = np.eye(6)
+    F[:3, :3] = Rotation.from_rotvec(-w * dt).as_matrix()
+    F[:3, 3:] = -dt * np.eye(3)
+    Qd = np.diag([3e-3**2 * dt] * 3 + [2e-4**2 * dt] * 3)
+    np.testing.assert_allclose(ekf.P, F @ P0 @ F.T + Qd, rtol=1e-12, atol=1e-20)
+
+
+@pytest.mark.timeout(30)
+def test_ekf_orientation_fix_closed_form_gate_and_reanchoring():
+    prm = _params(initial_angle_sigma=0.01, gate_consensus=3)
+    ekf = OrientationEKF(prm, [0, 0, 0, 1.0], 1e-4, 1e-6)
+    P0, s = ekf.P[0, 0], 0.02
+    res = ekf.correct_orientation(Rotation.from_euler("z", 0.03).as_quat(), s)
+    assert res.accepted
+    # a scalar Kalman update about z: the heading moves by K = P0 / (P0 + s^2), and the
+    # posterior variance is P0 s^2 / (P0 + s^2) (Joseph form)
+    assert float(qt.yaw_of(ekf.q)) == pytest.approx(P0 / (P0 + s**2) * 0.03, rel=1e-9)
+    assert ekf.P[2, 2] == pytest.approx(P0 * s**2 / (P0 + s**2), rel=1e-9)
+    # a heading 1 rad off is an outlier for the gate: nothing moves
+    q_before = ekf.q.copy()
+    far = Rotation.from_euler("z", 1.0).as_quat()
+    assert not ekf.correct_orientation(far, s).accepted
+    np.testing.assert_array_equal(ekf.q, q_before)
+    # ... unless it is ungated, or three in a row agree (then it is the prior that is wrong)
+    assert not ekf.correct_orientation(far, s).accepted
+    res = ekf.correct_orientation(far, s)
+    assert res.accepted and res.reanchored
+    assert abs(float(qt.yaw_of(ekf.q)) - 1.0) < 0.05
+
+
+@pytest.mark.timeout(30)
+def test_ahrs_gravity_is_not_gated():
+    """Gravity is the AHRS's only tilt reference: a body believed tilted 0.5 rad (far outside
+    the orientation gate) is levelled from the first accelerometer sample on."""
+    ekf = OrientationEKF(_params(initial_angle_sigma=0.01), Rotation.from_euler("x", 0.5).as_quat(),
+                         1e-4, 1e-6)  # fmt: skip
+    for _ in range(4):
+        ekf.correct_gravity(np.array([0.0, 0.0, 9.81]), 0.05)
+    assert Rotation.from_quat(ekf.q).magnitude() < 0.47
+
+
+@pytest.mark.timeout(30)
 def test_gate_ignores_alternating_outliers():
     gate = MahalanobisGate(chi2=16.27, max_sigma=0.3, consensus=3, radius=1.0)
     for k in range(10):
