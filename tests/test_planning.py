@@ -18,7 +18,7 @@ from hexdrake.planning import (
     wrap_angle,
 )
 from hexdrake.planning.enterable import enterable_codes
-from hexdrake.planning.follower import advance_index, p_law
+from hexdrake.planning.follower import advance_index, follow_step, p_law, speed_factor
 from hexdrake.planning.smoothing import polyline_cells, sliding_average
 
 RES = 0.1
@@ -255,6 +255,65 @@ def test_follower_walks_only_within_alpha_t_of_15_deg():
     v, _ = p_law(np.array([np.cos(a), np.sin(a)]), np.zeros(2), 0.0, 0.05,
                  FollowerParams(alpha_t_deg=60.0))  # fmt: skip
     assert v == pytest.approx(0.05 * prm.k_v)
+
+
+@pytest.mark.timeout(30)
+def test_follower_wrap_angle_maps_to_minus_pi_pi():
+    a = np.array([0.0, np.pi, -np.pi, 1.5 * np.pi, -1.5 * np.pi, 7.0, -7.0, 4 * np.pi + 0.1])
+    expect = [0.0, -np.pi, -np.pi, -0.5 * np.pi, 0.5 * np.pi, 7.0 - 2 * np.pi,
+              -7.0 + 2 * np.pi, 0.1]  # fmt: skip
+    np.testing.assert_allclose(wrap_angle(a), expect, atol=1e-12)
+
+
+@pytest.mark.timeout(30)
+def test_follower_forward_speed_is_k_v_times_the_distance_to_go_along_the_path():
+    """4.4: v = k_v * (distance to the next waypoint + the rest of the path), from a robot away
+    from the origin, with a 3-d pose (z is ignored); without rate limits (a_max large)."""
+    prm = FollowerParams(a_max=100.0, k_v=0.5)
+    p = np.array([2.0, 1.0, 0.3])
+    path = np.array([[2.03, 1.0], [2.07, 1.0], [2.07, 1.02]])
+    v, w, k = follow_step(path, 0, p, 0.0, 0.0, 0.0, 0.05, prm)
+    assert k == 0 and w == pytest.approx(0.0)
+    assert v == pytest.approx(0.5 * (0.03 + 0.04 + 0.02))
+    # the next-to-last waypoint: its own segment still counts
+    v, _, k = follow_step(path[1:], 0, p, 0.0, 0.0, 0.0, 0.05, prm)
+    assert k == 0 and v == pytest.approx(0.5 * (0.07 + 0.02))
+    # the last one: only the distance to it
+    v, _, k = follow_step(path[:1], 0, p, 0.0, 0.0, 0.0, 0.05, prm)
+    assert k == 0 and v == pytest.approx(0.5 * 0.03)
+    # no waypoint left: stop (within the rate limits)
+    v, w, k = follow_step(path[:1], 1, p, 0.0, 0.05, 0.1, 0.05, prm)
+    assert k == 1 and v == 0.0 and w == pytest.approx(0.1 - prm.dw_max * 0.05)
+
+
+@pytest.mark.timeout(30)
+def test_follower_advance_index_skips_every_reached_waypoint_and_the_second_to_last_behind():
+    path = np.array([[0.0, 0.0], [0.01, 0.0], [0.5, 0.0]])
+    # within beta_reach of the first two: both are done at once
+    assert advance_index(path, 0, np.array([0.005, 0.0]), 0.02) == 2
+    # within beta_reach of the first only (1.5 cm; the second is 2.5 cm away, ahead)
+    assert advance_index(path, 0, np.array([-0.015, 0.0]), 0.02) == 1
+    # past waypoint 1 (the second to last) along its segment: it is behind, the last is not
+    assert advance_index(path, 1, np.array([0.3, 0.1]), 0.02) == 2
+    # the last waypoint is done only when reached
+    assert advance_index(path, 2, np.array([0.9, 0.0]), 0.02) == 2
+    assert advance_index(path, 2, np.array([0.49, 0.0]), 0.02) == 3
+
+
+@pytest.mark.timeout(30)
+def test_follower_speed_factor_edge_cases():
+    prm = FollowerParams()
+    assert speed_factor(0.0, prm) == 1.0
+    assert speed_factor(0.35, prm) == pytest.approx(1.0 - prm.slow_gain * 0.5)
+    assert speed_factor(10.0, prm) == prm.slow_min
+    # unknown cost under the robot: the slowest speed, unless the slow-down is off
+    assert speed_factor(np.inf, prm) == prm.slow_min
+    assert speed_factor(np.nan, prm) == prm.slow_min
+    assert speed_factor(np.inf, FollowerParams(slow_gain=0.0)) == 1.0
+    assert speed_factor(0.1, FollowerParams(slow_gain=0.0)) == 1.0
+    # no reference cost (0): the same rule as an unknown cost, and no division by it
+    assert speed_factor(0.1, FollowerParams(slow_cost_ref=0.0)) == prm.slow_min
+    assert speed_factor(0.1, FollowerParams(slow_cost_ref=0.0, slow_gain=0.0)) == 1.0
 
 
 def test_follower_drops_waypoints_behind_and_restarts_on_new_path():
