@@ -167,6 +167,36 @@ def test_select_goal_costs_the_five_closest_reachable_not_the_five_closest():
     assert choice.index in (0, 1, 2)
 
 
+@pytest.mark.timeout(60)
+def test_select_goal_attempt_limit_ties_and_input_forms():
+    cls = np.full((20, 20), T)
+    cls[10, :] = U  # everything at i > 10 is unreachable
+    layers = make_layers(cls)
+    robot = c(layers, 2, 2)
+    blocked = [c(layers, 12, 2), c(layers, 13, 2), c(layers, 14, 2)]
+    ok = c(layers, 2, 18)  # reachable, but the farthest
+    wps = np.array(blocked + [ok])
+    # max_goal_attempts A* runs at most, unreachable ones included
+    failures = []
+    assert select_goal(layers, robot, wps, PlannerParams(max_goal_attempts=3),
+                       failures=failures) is None  # fmt: skip
+    assert len(failures) == 3
+    assert select_goal(layers, robot, wps, PlannerParams(max_goal_attempts=4)).index == 3
+    # equal path costs: the first of the Euclidean presort wins
+    a, b = c(layers, 2, 7), c(layers, 7, 2)  # 5 straight cells each way
+    assert select_goal(layers, robot, np.array([a, b])).index == 0
+    assert select_goal(layers, robot, np.array([b, a])).index == 0
+    # waypoints and the robot may carry a height: only x and y count
+    with_z = np.c_[wps, np.arange(4.0)]
+    choice = select_goal(layers, np.r_[robot, 5.0], with_z)
+    assert choice.index == 3 and choice.goal.shape == (2,)
+    np.testing.assert_allclose(choice.goal, ok)
+    with pytest.raises(ValueError, match="waypoints_W must be a \\(K, 2\\) array"):
+        select_goal(layers, robot, np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="one flag per waypoint \\(4\\)"):
+        select_goal(layers, robot, wps, exclude=np.zeros(3, dtype=bool))
+
+
 def test_blacklist_expiry_doubles_and_becomes_permanent():
     bl = Blacklist(radius=0.3, expiry_s=10.0, max_failures=3)
     e = bl.add([1.0, 1.0], "unreachable", now=0.0)
