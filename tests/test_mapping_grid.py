@@ -64,6 +64,19 @@ def test_squared_distance_is_exact():
     assert np.all(squared_distance(np.zeros((4, 5), bool)) >= 1e18)
 
 
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (9, 1), (2, 17)])
+def test_squared_distance_on_single_rows_and_columns(shape):
+    """The 1-D envelope of one cell (its scratch of n + 1 boundaries) and thin maps."""
+    rng = np.random.default_rng(shape[1])
+    for _ in range(5):
+        f = rng.random(shape) < 0.3
+        if f.any():
+            np.testing.assert_array_equal(squared_distance(f), brute_sq_distance(f))
+        else:
+            assert np.all(squared_distance(f) >= 1e18)
+
+
 @pytest.mark.parametrize("radius", [0.0, 1.0, 2.5, 3.3])
 def test_growing_is_a_true_circle(radius):
     rng = np.random.default_rng(3)
@@ -167,3 +180,40 @@ def test_algorithm2_bounds_and_minimum_size():
         d = np.linalg.norm(pts - pts.mean(axis=0), axis=1)
         assert np.linalg.norm(pts[np.argmin(d)] - wp[c]) == 0
     assert cluster_frontiers(np.zeros((0, 2)), radius, c_min).size == 0
+
+
+@pytest.mark.timeout(30)
+def test_frontier_unknown_neighbours_on_every_edge_line():
+    """Unknown cells on row 0, the last row, column 0 and the last column: the traversable cells
+    next to them are frontiers (the edge test must not drop the first or last line)."""
+    for sl in (np.s_[0, :], np.s_[-1, :], np.s_[:, 0], np.s_[:, -1]):
+        m = np.full((6, 7), T, np.uint8)
+        m[sl] = U
+        got = frontier_mask(m, np.zeros(m.shape, bool))
+        expect = np.zeros(m.shape, bool)
+        expect[tuple(s + 1 if s == 0 else s - 1 if s == -1 else s for s in sl)] = True
+        assert np.array_equal(got, expect), sl
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("axis", [0, 1])
+def test_algorithm2_radius_is_inclusive_along_either_axis(axis):
+    """Cells 0..9 on a line along i or j: with c_radius = 3 a cell 3 away joins (first cells 0,
+    4, 8); with c_radius = 4 the first cells are 0 and 5."""
+    line = np.zeros((10, 2))
+    line[:, axis] = np.arange(10)
+    np.testing.assert_array_equal(cluster_frontiers(line, 3.0, 1), [0, 0, 0, 0, 1, 1, 1, 1, 2, 2])
+    np.testing.assert_array_equal(cluster_frontiers(line, 4.0, 1), [0] * 5 + [1] * 5)
+    # shifted away from the origin: only differences count
+    np.testing.assert_array_equal(cluster_frontiers(line + 7.0, 4.0, 1), [0] * 5 + [1] * 5)
+
+
+@pytest.mark.timeout(30)
+def test_algorithm2_ties_go_to_the_first_cluster_and_one_cluster_has_a_waypoint():
+    # (0, 2) is 2 cells from the first cells of both clusters: it joins the first one
+    ij = np.array([[0.0, 0.0], [0.0, 4.0], [0.0, 2.0]])
+    np.testing.assert_array_equal(cluster_frontiers(ij, 2.5, 1), [0, 1, 0])
+    one = np.array([[3.0, 3.0], [3.0, 4.0], [3.0, 5.0]])
+    label = cluster_frontiers(one, 2.5, 1)
+    np.testing.assert_array_equal(label, [0, 0, 0])
+    np.testing.assert_array_equal(cluster_waypoints(one, label), [[3.0, 4.0]])

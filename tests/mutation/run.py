@@ -53,6 +53,10 @@ SKIP_DEFS = {None, "__init__", "_as_quat", "GateResult", "GoalChoice", "Blacklis
              "Blacklist", "PathFollower", "set_path", "set_command", "p", "dr", "done",
              "from_params", "update"}  # fmt: skip
 
+# line ranges left out: mapping/fusion.py's sorting path for a sparse cloud over a huge extent is
+# a second implementation of the same selection (one test drives it), kept out for CPU time
+SKIP_LINES = {"mapping_fusion": [(96, 114)]}
+
 
 def keep(operator: str, occurrence: int, definition: str | None) -> bool:
     if definition in SKIP_DEFS:
@@ -74,13 +78,19 @@ def copy_tree(scratch: Path) -> None:
                 shutil.copy2(src, dst)
 
 
-def mark_skipped(db: Path) -> tuple[int, int]:
+def mark_skipped(db: Path, name: str) -> tuple[int, int]:
     con = sqlite3.connect(db)
     rows = con.execute(
-        "SELECT m.job_id, m.operator_name, m.occurrence, m.definition_name FROM mutation_specs m"
-        " LEFT JOIN work_results r ON r.job_id = m.job_id WHERE r.job_id IS NULL"
+        "SELECT m.job_id, m.operator_name, m.occurrence, m.definition_name, m.start_pos_row"
+        " FROM mutation_specs m LEFT JOIN work_results r ON r.job_id = m.job_id"
+        " WHERE r.job_id IS NULL"
     ).fetchall()
-    skip = [(job,) for job, op, occ, d in rows if not keep(op, occ, d)]
+    lines = SKIP_LINES.get(name, [])
+    skip = [
+        (job,)
+        for job, op, occ, d, row in rows
+        if not keep(op, occ, d) or any(lo <= row <= hi for lo, hi in lines)
+    ]
     con.executemany("INSERT INTO work_results (worker_outcome, job_id) VALUES ('SKIPPED', ?)", skip)
     con.commit()
     return len(rows) - len(skip), len(skip)
@@ -140,7 +150,7 @@ def main() -> int:
         )
         if not db.exists():
             subprocess.run([cosmic_ray, "init", str(cfg), str(db)], cwd=scratch, check=True)
-            n_run, n_skip = mark_skipped(db)
+            n_run, n_skip = mark_skipped(db, name)
             print(f"{name}: {n_run} mutants to run, {n_skip} skipped", flush=True)
         elif args.rerun_survivors:
             con = sqlite3.connect(db)
