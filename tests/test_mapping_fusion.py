@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hexdrake.mapping import CellClass, ElevationMap, MapParams
-from hexdrake.mapping.fusion import fuse, height_sigma
+from hexdrake.mapping.fusion import fuse, height_sigma, highest_per_cell
 
 P = MapParams(resolution=0.1, body_radius=0.0)
 DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # camera looking straight down
@@ -197,3 +197,58 @@ def test_depth_back_projection_and_rows_by_hand():
     p2, rows2 = depth_to_points_C(depth, 100.0, 50.0, 1.5, 1.0, stride=2, return_rows=True)
     np.testing.assert_array_equal(rows2, [0, 0, 2, 2])  # rows 0 and 2, columns 0 and 2
     assert np.array_equal(p2, depth_to_points_C(depth, 100.0, 50.0, 1.5, 1.0, stride=2))
+
+
+@pytest.mark.timeout(30)
+def test_fuse_unknown_when_either_height_or_variance_is_missing():
+    # a prior with a height but no variance, or a variance but no height, is no prior at all
+    h, v = fuse(np.array([1.0, np.nan]), np.array([np.inf, 0.04]), np.array([2.0, 2.0]), 0.01)
+    np.testing.assert_array_equal(h, [2.0, 2.0])
+    np.testing.assert_array_equal(v, [0.01, 0.01])
+
+
+@pytest.mark.timeout(30)
+def test_conflict_gate_threshold_is_gate_combined_sigmas():
+    """|z - h| > gate * sqrt(var_z + var_h): with gate 3, var_h = 0.01, var_z = 0.005 the
+    threshold is 3 sqrt(0.015) = 0.367 m; 0.35 m is averaged, 0.38 m replaces the cell."""
+    vp, vz = np.array([0.01]), np.array([0.005])
+    h, v = fuse(np.array([0.0]), vp, np.array([0.35]), vz, 3.0)
+    assert h[0] == pytest.approx(0.35 * 0.01 / 0.015) and v[0] == pytest.approx(
+        0.01 * 0.005 / 0.015
+    )
+    h, v = fuse(np.array([0.0]), vp, np.array([0.38]), vz, 3.0)
+    assert h[0] == 0.38 and v[0] == 0.005
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("axis", [True, False])
+def test_highest_per_cell_filters_and_depths_by_hand(axis):
+    """Thesis 4.3 preprocessing on seven hand-placed points: sensor at (1, 2, 0.8), 1 m range,
+    robot at (1.3, 2), body radius 0.3 m, body height 0.5 m (points above z = 0.3 inside it are
+    the body); the highest point per 10 cm cell, its depth along the optical axis or the range."""
+    p_WS = np.array([1.0, 2.0, 0.8])
+    pts = np.array(
+        [
+            [1.25, 2.05, 0.1],  # 0 kept, cell (12, 20)
+            [1.0, 2.95, 0.8],  # 1 kept: 0.95 m away along y, cell (10, 29)
+            [1.0, 2.0, -0.3],  # 2 beyond the range along z only
+            [1.0, 3.2, 0.8],  # 3 beyond the range along y only
+            [1.35, 2.05, 0.5],  # 4 the body: 7 cm from the robot, above z = 0.3
+            [1.0, 2.4, 0.5],  # 5 kept: 0.5 m from the robot, outside the body, cell (10, 24)
+            [1.26, 2.04, 0.05],  # 6 kept but lower than point 0 in the same cell
+        ]
+    )
+    u = np.array([0.48, 0.6, -0.64]) if axis else None
+    i, j, z, d, n_kept, idx = highest_per_cell(
+        pts, p_WS, 0.1, 1.0, optical_axis_W=u, p_WR=[1.3, 2.0], body_radius=0.3,
+        body_height=0.5, return_index=True,
+    )  # fmt: skip
+    assert n_kept == 4
+    np.testing.assert_array_equal(idx, [5, 1, 0])  # row-major order of the cells
+    np.testing.assert_array_equal(i, [10, 10, 12])
+    np.testing.assert_array_equal(j, [24, 29, 20])
+    np.testing.assert_array_equal(z, pts[idx, 2])
+    rel = pts[idx] - p_WS
+    np.testing.assert_allclose(d, rel @ u if axis else np.linalg.norm(rel, axis=1), rtol=1e-12)
+    empty = highest_per_cell(np.full((4, 3), np.nan), p_WS, 0.1, 1.0)
+    assert [a.size for a in empty[:4]] == [0, 0, 0, 0] and empty[4] == 0

@@ -213,6 +213,11 @@ def test_algorithm2_ties_go_to_the_first_cluster_and_one_cluster_has_a_waypoint(
     # (0, 2) is 2 cells from the first cells of both clusters: it joins the first one
     ij = np.array([[0.0, 0.0], [0.0, 4.0], [0.0, 2.0]])
     np.testing.assert_array_equal(cluster_frontiers(ij, 2.5, 1), [0, 1, 0])
+    # (0, 3) is within 3 of both first cells but nearer the second: it joins the nearer one
+    ij = np.array([[0.0, 0.0], [0.0, 4.0], [0.0, 3.0]])
+    np.testing.assert_array_equal(cluster_frontiers(ij, 3.0, 1), [0, 1, 1])
+    # every cluster dropped: no waypoint, as a (0, 2) array
+    assert cluster_waypoints(ij, np.array([-1, -1, -1])).shape == (0, 2)
     one = np.array([[3.0, 3.0], [3.0, 4.0], [3.0, 5.0]])
     label = cluster_frontiers(one, 2.5, 1)
     np.testing.assert_array_equal(label, [0, 0, 0])
