@@ -344,7 +344,7 @@ def _level_imu(fusion, t_end, w_B=(0.0, 0.0, 0.0), rate=200):
 
 
 @pytest.mark.timeout(30)
-def test_ahrs_heading_is_the_integrated_gyro():
+def test_fusion_ahrs_heading_is_the_integrated_gyro():
     fusion = PoseFusion(FusionParams(orientation="ahrs"), ImuParams(), VisualOdometryParams(),
                         [0, 0, 0], [0, 0, 0, 1.0])  # fmt: skip
     _level_imu(fusion, 5.0, w_B=(0.0, 0.0, 0.2))  # level, turning at 0.2 rad/s for 5 s
@@ -354,7 +354,7 @@ def test_ahrs_heading_is_the_integrated_gyro():
 
 @pytest.mark.timeout(30)
 @pytest.mark.parametrize("use_accelerometer", [True, False])
-def test_ahrs_gravity_levels_the_tilt_at_gravity_rate_hz(use_accelerometer):
+def test_fusion_ahrs_gravity_levels_the_tilt_at_gravity_rate_hz(use_accelerometer):
     """A level body believed rolled by 0.1 rad: each gravity correction is a scalar Kalman
     update of the tilt, so after n of them (no gyro motion) the error is
     0.1 / (1 + n P0 / s^2) (P0 = initial_angle_sigma^2, s = gravity_sigma): n = 20 in one second
@@ -375,7 +375,7 @@ def test_ahrs_gravity_levels_the_tilt_at_gravity_rate_hz(use_accelerometer):
 
 @pytest.mark.timeout(30)
 @pytest.mark.parametrize("use_accelerometer", [True, False])
-def test_odometry_tilt_is_weighted_loosely_when_gravity_levels_it(use_accelerometer):
+def test_fusion_odometry_tilt_is_weighted_loosely_when_gravity_levels_it(use_accelerometer):
     """One odometry orientation rolled 0.05 rad on a fresh EKF (prior sigma 0.01 rad): the roll
     moves by K = P0 / (P0 + s^2) of it, s = max(angle_sigma, vo_tilt_sigma) = 0.1 rad when the
     accelerometer levels the body, angle_sigma = 0.01 rad when it does not."""
@@ -391,7 +391,7 @@ def test_odometry_tilt_is_weighted_loosely_when_gravity_levels_it(use_accelerome
 
 
 @pytest.mark.timeout(30)
-def test_each_odometry_frame_is_one_kalman_correction():
+def test_fusion_each_odometry_frame_is_one_kalman_correction():
     """Eq. (18) with ERRATA 8, frame by frame, against the PositionKF driven by hand: a frame
     t_s after the last corrects dr with the displacement (rescaled to one step) and the spread
     of a difference of two positions, sqrt(2) sigma; a frame after two lost ones corrects p

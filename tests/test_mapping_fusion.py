@@ -218,6 +218,9 @@ def test_conflict_gate_threshold_is_gate_combined_sigmas():
     )
     h, v = fuse(np.array([0.0]), vp, np.array([0.38]), vz, 3.0)
     assert h[0] == 0.38 and v[0] == 0.005
+    # a gate of one combined sigma (0.122 m) is a gate too
+    h, v = fuse(np.array([0.0]), vp, np.array([0.2]), vz, 1.0)
+    assert h[0] == 0.2 and v[0] == 0.005
 
 
 @pytest.mark.timeout(30)
@@ -250,5 +253,7 @@ def test_highest_per_cell_filters_and_depths_by_hand(axis):
     np.testing.assert_array_equal(z, pts[idx, 2])
     rel = pts[idx] - p_WS
     np.testing.assert_allclose(d, rel @ u if axis else np.linalg.norm(rel, axis=1), rtol=1e-12)
+    # without a body (the default radius 0), point 4 is a measurement like the others
+    assert highest_per_cell(pts, p_WS, 0.1, 1.0)[4] == 5
     empty = highest_per_cell(np.full((4, 3), np.nan), p_WS, 0.1, 1.0)
     assert [a.size for a in empty[:4]] == [0, 0, 0, 0] and empty[4] == 0

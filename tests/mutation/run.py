@@ -53,10 +53,6 @@ SKIP_DEFS = {None, "__init__", "_as_quat", "GateResult", "GoalChoice", "Blacklis
              "Blacklist", "PathFollower", "set_path", "set_command", "p", "dr", "done",
              "from_params", "update"}  # fmt: skip
 
-# line ranges left out: mapping/fusion.py's sorting path for a sparse cloud over a huge extent is
-# a second implementation of the same selection (one test drives it), kept out for CPU time
-SKIP_LINES = {"mapping_fusion": [(96, 114)]}
-
 
 def keep(operator: str, occurrence: int, definition: str | None) -> bool:
     if definition in SKIP_DEFS:
@@ -78,22 +74,21 @@ def copy_tree(scratch: Path) -> None:
                 shutil.copy2(src, dst)
 
 
-def mark_skipped(db: Path, name: str) -> tuple[int, int]:
-    con = sqlite3.connect(db)
-    rows = con.execute(
-        "SELECT m.job_id, m.operator_name, m.occurrence, m.definition_name, m.start_pos_row"
-        " FROM mutation_specs m LEFT JOIN work_results r ON r.job_id = m.job_id"
-        " WHERE r.job_id IS NULL"
-    ).fetchall()
-    lines = SKIP_LINES.get(name, [])
-    skip = [
-        (job,)
-        for job, op, occ, d, row in rows
-        if not keep(op, occ, d) or any(lo <= row <= hi for lo, hi in lines)
-    ]
-    con.executemany("INSERT INTO work_results (worker_outcome, job_id) VALUES ('SKIPPED', ?)", skip)
-    con.commit()
-    return len(rows) - len(skip), len(skip)
+def mark_skipped(db: Path) -> tuple[int, int]:
+    """Record the mutants keep() rejects as SKIPPED (cosmic-ray's own filters do the same)."""
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    n_run = n_skip = 0
+    with use_db(str(db), WorkDB.Mode.open) as work_db:
+        for item in list(work_db.pending_work_items):
+            m = item.mutations[0]
+            if keep(m.operator_name, m.occurrence, m.definition_name):
+                n_run += 1
+            else:
+                work_db.set_result(item.job_id, WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
+                n_skip += 1
+    return n_run, n_skip
 
 
 def summary(db: Path) -> dict:
@@ -150,7 +145,7 @@ def main() -> int:
         )
         if not db.exists():
             subprocess.run([cosmic_ray, "init", str(cfg), str(db)], cwd=scratch, check=True)
-            n_run, n_skip = mark_skipped(db, name)
+            n_run, n_skip = mark_skipped(db)
             print(f"{name}: {n_run} mutants to run, {n_skip} skipped", flush=True)
         elif args.rerun_survivors:
             con = sqlite3.connect(db)
