@@ -210,17 +210,18 @@ def test_fuse_unknown_when_either_height_or_variance_is_missing():
 @pytest.mark.timeout(30)
 def test_conflict_gate_threshold_is_gate_combined_sigmas():
     """|z - h| > gate * sqrt(var_z + var_h): with gate 3, var_h = 0.01, var_z = 0.005 the
-    threshold is 3 sqrt(0.015) = 0.367 m; 0.35 m is averaged, 0.38 m replaces the cell."""
-    vp, vz = np.array([0.01]), np.array([0.005])
-    h, v = fuse(np.array([0.0]), vp, np.array([0.35]), vz, 3.0)
-    assert h[0] == pytest.approx(0.35 * 0.01 / 0.015) and v[0] == pytest.approx(
-        0.01 * 0.005 / 0.015
-    )
-    h, v = fuse(np.array([0.0]), vp, np.array([0.38]), vz, 3.0)
-    assert h[0] == 0.38 and v[0] == 0.005
+    threshold is 3 sqrt(0.015) = 0.367 m; 0.35 m off is averaged, 0.38 m off replaces the cell."""
+    vp, vz, h0 = np.array([0.01]), np.array([0.005]), np.array([1.0])  # a cell at 1 m
+    h, v = fuse(h0, vp, np.array([1.35]), vz, 3.0)
+    assert h[0] == pytest.approx(1.0 + 0.35 * 0.01 / 0.015)
+    assert v[0] == pytest.approx(0.01 * 0.005 / 0.015)
+    h, v = fuse(h0, vp, np.array([1.38]), vz, 3.0)
+    assert h[0] == 1.38 and v[0] == 0.005
+    h, v = fuse(h0, vp, np.array([0.62]), vz, 3.0)  # below the cell alike
+    assert h[0] == 0.62 and v[0] == 0.005
     # a gate of one combined sigma (0.122 m) is a gate too
-    h, v = fuse(np.array([0.0]), vp, np.array([0.2]), vz, 1.0)
-    assert h[0] == 0.2 and v[0] == 0.005
+    h, v = fuse(h0, vp, np.array([1.2]), vz, 1.0)
+    assert h[0] == 1.2 and v[0] == 0.005
 
 
 @pytest.mark.timeout(30)
