@@ -52,6 +52,7 @@ def test_cells_outside_the_bounds_are_untraversable_and_the_edge_no_frontier():
     assert bounded.cell_class[tuple(inner)] == CellClass.TRAVERSABLE  # beyond the radius
 
 
+@pytest.mark.timeout(600)
 def test_an_unwalled_heightfield_explores_to_complete(tmp_path):
     """The README's custom-terrain example on a 3 x 3 m field with no wall: its open edge was a
     frontier forever; bounded by the terrain's extent it completes and covers the reachable area."""
