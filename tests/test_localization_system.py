@@ -198,10 +198,6 @@ def test_gnss_ports_are_ignored_when_gnss_is_disabled_or_unconnected():
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.xfail(
-    strict=True,
-    reason="LocalizationSystem weights a fix's z with gnss.noise_sigma, not vertical_noise_sigma",
-)
 def test_gnss_fix_weights_height_by_the_vertical_noise():
     loc, sim, ctx = _gnss_rig(noise_sigma=0.2)
     sim.AdvanceTo(0.5)

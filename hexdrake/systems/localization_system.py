@@ -102,8 +102,9 @@ class LocalizationSystem(LeafSystem):
             g_stamp = float(gnss.Eval(context)[0])
             if g_stamp > x[45] and self._in["gnss_valid"].Eval(context)[0] > 0.5:
                 x[45] = g_stamp
-                fz.on_position_fix(g_stamp, self._in["gnss_position"].Eval(context),
-                                   self.sensors.gnss.noise_sigma)  # fmt: skip
+                g = self.sensors.gnss  # the receiver's noise: horizontal and vertical
+                sigma = np.array([g.noise_sigma, g.noise_sigma, g.vertical_noise_sigma])
+                fz.on_position_fix(g_stamp, self._in["gnss_position"].Eval(context), sigma)
         p, q, cov = fz.estimate(t)
         x[0:3], x[3:7], x[7:43], x[43], x[46] = p, q, cov.ravel(), float(fz.ok()), t
         state.get_mutable_discrete_state(self._state).set_value(x)
