@@ -58,9 +58,11 @@ def ramp_heights(slope_deg: float, res: float = 0.075, n: int = 60) -> np.ndarra
     return np.repeat(z[:, None], n, axis=1)
 
 
-@pytest.mark.parametrize("slope_deg, steep", [(10.0, False), (15.0, False), (30.0, True)])
+@pytest.mark.parametrize(
+    "slope_deg, steep", [(10.0, False), (12.0, False), (15.0, True), (30.0, True)]
+)
 def test_a_steep_ramp_is_untraversable_a_gentle_one_is_not(slope_deg, steep):
-    p = MapParams()  # the hexapod's defaults: 7.5 cm cells, g_max 80 mm, max_slope_deg 16
+    p = MapParams()  # the hexapod's defaults: 7.5 cm cells, g_max 80 mm, max_slope_deg 13
     h = ramp_heights(slope_deg)
     ramp = slice(int(1.25 / p.resolution), int(1.6 / p.resolution))  # the ramp's middle
     # eq. (24) alone admits all three: 7.5 cm * tan(30 deg) = 4.3 cm per cell < 80 mm

@@ -41,7 +41,7 @@ class MapParams:
     # (RMS) make the cell untraversable. The hexapod's limits are what its gait holds, measured
     # with `hexdrake walk` on ramps (docs/robot.md). slope_filter: false = eq. (24) alone.
     slope_filter: bool = True
-    max_slope_deg: float = 16.0  # deg; docs/robot.md: climbs 17.5, descends 15, contour 12.5
+    max_slope_deg: float = 13.0  # deg; docs/robot.md: turns in place on 12.5 (13.75 rocks 30)
     max_roughness: float = 0.04  # m, RMS residual of the footprint plane
     slope_radius: float = 0.19  # m, half-side of the footprint window (feet at +-0.16/0.19 m)
     slope_min_known: float = 0.5  # fraction of the window known before a cell is judged
