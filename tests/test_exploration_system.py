@@ -45,7 +45,7 @@ def test_port_names_and_map_not_arrived():
     sys, ctx, sim = make()
     names_in = {sys.get_input_port(i).get_name() for i in range(sys.num_input_ports())}
     names_out = {sys.get_output_port(i).get_name() for i in range(sys.num_output_ports())}
-    assert names_in == {"map", "pose_estimate"}
+    assert names_in == {"map", "pose_estimate", "tilt_alarm"}
     assert names_out == {"path", "goal", "done", "clear_request"}
     sim.AdvanceTo(1.0)  # nothing connected: waits
     path, goal, done, clear = outputs(sys, ctx)
@@ -147,3 +147,20 @@ def test_closed_loop_visits_waypoints_around_a_wall_then_done():
     trace = np.array(trace)
     ij = np.floor(trace / RES).astype(int)
     assert np.all(cls[ij[:, 0], ij[:, 1]] == T)  # never through the wall
+
+
+def test_tilt_alarm_through_the_port_blacklists_the_refused_goal():
+    """The follower's tilt_alarm [x, y, goal x, goal y] on the port: the explorer drops that
+    goal for the other waypoint (planning.Explorer.step's tilt rule, through the system)."""
+    cls = np.full((30, 30), CellClass.TRAVERSABLE)
+    a, b = centre(2, 20), centre(25, 2)
+    robot = centre(2, 2)
+    sys, ctx, sim = make()
+    sys.GetInputPort("map").FixValue(ctx, snap(cls, [a, b]))
+    sys.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([*robot, 0.0]))
+    sim.AdvanceTo(0.1)
+    assert np.allclose(outputs(sys, ctx)[1], a)
+    sys.GetInputPort("tilt_alarm").FixValue(ctx, np.array([*robot, *a]))
+    sim.AdvanceTo(0.3)
+    assert np.allclose(outputs(sys, ctx)[1], b)
+    assert sys.exploration_state(ctx).blacklist.entries[0].reason == "tilt"

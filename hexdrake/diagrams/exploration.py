@@ -174,6 +174,9 @@ def build_exploration_diagram(
     builder.Connect(mapper.GetOutputPort("map"), explorer.GetInputPort("map"))
     builder.Connect(pose, explorer.GetInputPort("pose_estimate"))
     builder.Connect(explorer.GetOutputPort("path"), follower.GetInputPort("path"))
+    if follower.HasOutputPort("tilt_alarm") and explorer.HasInputPort("tilt_alarm"):
+        # the tilt guard's refused goal is blacklisted by the explorer
+        builder.Connect(follower.GetOutputPort("tilt_alarm"), explorer.GetInputPort("tilt_alarm"))
     builder.Connect(pose, follower.GetInputPort("pose_estimate"))
     builder.Connect(mapper.GetOutputPort("map"), follower.GetInputPort("map"))
     command = follower.GetOutputPort("velocity_command")

@@ -30,6 +30,8 @@ class ExplorationSystem(LeafSystem):
         self._pose = self.DeclareAbstractInputPort(
             "pose_estimate", AbstractValue.Make(RigidTransform())
         )
+        # [x, y, goal x, goal y] from the follower's tilt guard while it refuses a goal (optional)
+        self._tilt = self.DeclareAbstractInputPort("tilt_alarm", AbstractValue.Make(np.zeros(0)))
         self._state = self.DeclareAbstractState(AbstractValue.Make(self._explorer.initial_state()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._params.map_period_s, 0.0, self._update)
         deps = {self.abstract_state_ticket(self._state)}
@@ -53,8 +55,9 @@ class ExplorationSystem(LeafSystem):
             p_WB = np.zeros(2)
         else:
             p_WB = self._pose.Eval(context).translation()[:2]
+        alarm = self._tilt.Eval(context) if self._tilt.HasValue(context) else None
         new = self._explorer.step(
-            self.exploration_state(context), snapshot, p_WB, context.get_time()
+            self.exploration_state(context), snapshot, p_WB, context.get_time(), tilt_alarm=alarm
         )
         state.get_mutable_abstract_state(self._state).set_value(new)
 
