@@ -173,19 +173,10 @@ def icp_yaw_xyz(
     if fit is None:
         none.reason = f"fewer than {p.min_pairs} point-plane pairs"
         return none
-    delta, H, r, w, n, A = fit
-    n_pairs = len(r)
-    rms = float(np.sqrt(np.sum(w * r * r) / max(np.sum(w), 1e-12)))
-    frac = n_pairs / len(src)
-    sigma2 = max(rms, p.noise_floor) ** 2 * p.point_correlation
-    cov = sigma2 * np.linalg.inv(H + np.eye(4) * 1e-12)
-    res = IcpResult(True, delta, cov, rms, frac, n_pairs)
-    _support(res, A, n, w, p)
-    if frac < p.min_inlier_fraction:
-        res.ok, res.reason = False, f"inlier fraction {frac:.2f} < {p.min_inlier_fraction}"
-    elif rms > p.max_rms:
-        res.ok, res.reason = False, f"residual {rms * 100:.1f} cm > {p.max_rms * 100:.1f} cm"
-    elif p.basin_check:
+    res = _result(src, fit, p)
+    if not res.ok:
+        return res
+    if p.basin_check:
         res.basin = _basin(src, tgt, tree, normals, planar, c, res, p)
     return res
 
