@@ -285,6 +285,47 @@ class ElevationMap:
         tile_m = self._tree.T * self.params.resolution
         return np.unique(np.floor(p[:, :2] / tile_m).astype(np.int64), axis=0)
 
+    # -- tile access (map sharing, hexdrake.sharing) --------------------------------------------
+    def read_tiles(self, t0i: int, t0j: int, ni: int, nj: int) -> tuple[np.ndarray, ...]:
+        """The tiles holding data in the rectangle of ni x nj tiles from tile (t0i, t0j):
+        (coords (K, 2) int64, elevation, variance (K, T, T) float32, cell_class, visited
+        (K, T, T) uint8), copies, in row-major tile order."""
+        ids = self._tree.lookup_grid(int(t0i), int(t0j), int(ni), int(nj))
+        ii, jj = np.nonzero(ids)
+        sel = ids[ii, jj]
+        coords = np.stack([ii + int(t0i), jj + int(t0j)], axis=1).astype(np.int64)
+        tr = self._tree
+        return coords, tr.elevation[sel], tr.variance[sel], tr.cell_class[sel], tr.visited[sel]
+
+    def write_tiles(self, coords, elevation, variance, cell_class, visited=None) -> None:
+        """Sets whole tiles (K, 2) to the given layers (K, T, T), classes included as given (a
+        map built from another's tiles, e.g. an operator station's: no process() needed)."""
+        self._own()
+        c = np.asarray(coords, dtype=np.int64).reshape(-1, 2)
+        if len(c) == 0:
+            return
+        T = self._tree.T
+        layers = {"elevation": elevation, "variance": variance, "cell_class": cell_class}
+        if visited is not None:
+            layers["visited"] = visited
+        for name, a in layers.items():
+            if np.shape(a) != (len(c), T, T):
+                raise ValueError(f"write_tiles: {name} must be ({len(c)}, {T}, {T}), got "
+                                 f"{np.shape(a)}")  # fmt: skip
+        if np.abs(c).max() > MAX_TILE_COORD:
+            raise ValueError(f"write_tiles: tile coordinates beyond int32: {c.tolist()[:3]}")
+        ids = self._tree.ensure_tiles(c[:, 0], c[:, 1])
+        for name, a in layers.items():
+            getattr(self._tree, name)[ids] = a
+        self._version += 1
+
+    def set_waypoints(self, waypoints_W) -> None:
+        """Replaces the map-wide frontier waypoints ((K, 2) world m; a station's map)."""
+        w = np.asarray(waypoints_W, dtype=float).reshape(-1, 2)
+        if not np.all(np.isfinite(w)):
+            raise ValueError("waypoints must be finite (K, 2) world points")
+        self._waypoints = w.copy()
+
     def replace_tiles(self, source: "ElevationMap", tiles) -> None:
         """Heights, variances and visit marks of `tiles` ((K, 2) tile coordinates) taken from
         `source` (same lattice), tiles absent there becoming unknown; classes are kept until
