@@ -44,6 +44,34 @@ class SimulationConfig:
 
 
 @dataclass
+class StageRaise:
+    """A stage that raises at a given time (faults.stage_raises)."""
+
+    stage: str = ""  # a system of the exploration diagram by name, e.g. path_follower
+    at_s: float = 0.0  # s of simulated time
+
+
+# The faults of a `faults:` section (docs/faults.md): each a window [t0, t1] of simulated seconds.
+FAULT_WINDOWS = ("depth_no_frames", "depth_nan", "tracking_lost", "vo_lost", "imu_stopped")
+
+
+@dataclass
+class FaultsConfig:
+    """Faults injected into a run (docs/faults.md). Each window is [t0, t1] in simulated s
+    (empty: none); the fault holds for t0 <= t < t1."""
+
+    depth_no_frames: list[float] = field(default_factory=list)  # the depth camera sends nothing
+    depth_nan: list[float] = field(default_factory=list)  # every depth pixel is NaN
+    tracking_lost: list[float] = field(default_factory=list)  # tracking camera pose frozen
+    vo_lost: list[float] = field(default_factory=list)  # the odometry sees featureless images
+    imu_stopped: list[float] = field(default_factory=list)  # no new IMU samples
+    stage_raises: StageRaise | None = None  # a named stage raises at at_s
+
+    def active(self) -> bool:
+        return self.stage_raises is not None or any(getattr(self, k) for k in FAULT_WINDOWS)
+
+
+@dataclass
 class Scenario:
     name: str = "unnamed"
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
@@ -54,6 +82,7 @@ class Scenario:
     mapping: MapParams = field(default_factory=MapParams)
     planning: PlannerParams = field(default_factory=PlannerParams)
     follower: FollowerParams = field(default_factory=FollowerParams)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
     time_limit_s: float = 600.0  # s of simulated time
     # Folder that relative paths in the file (e.g. terrain.heightfield) are resolved against.
     base_dir: str = ""
@@ -247,12 +276,29 @@ def validate(s: Scenario, source: str) -> None:
             f"{source}: 'time_limit_s' must be a positive, finite number of simulated seconds, "
             f"got {s.time_limit_s}"
         )
+    _validate_faults(s.faults, source)
     from hexdrake.mapping.params import validate_params
 
     try:
         validate_params(s.mapping)
     except ValueError as e:
         raise ScenarioError(f"{source}: 'mapping': {e}") from e
+
+
+def _validate_faults(f: FaultsConfig, source: str) -> None:
+    for name in FAULT_WINDOWS:
+        w = getattr(f, name)
+        if w and not (len(w) == 2 and all(math.isfinite(v) for v in w) and 0.0 <= w[0] < w[1]):
+            raise ScenarioError(
+                f"{source}: 'faults.{name}' must be a window [t0, t1] of simulated seconds "
+                f"with 0 <= t0 < t1 (or [] for none), got {_quote(w)}"
+            )
+    r = f.stage_raises
+    if r is not None and not (r.stage and math.isfinite(r.at_s) and r.at_s >= 0.0):
+        raise ScenarioError(
+            f"{source}: 'faults.stage_raises' needs a stage (a system of the diagram by name, "
+            f"e.g. path_follower) and at_s >= 0 s, got stage {_quote(r.stage)}, at_s {r.at_s}"
+        )
 
 
 def builtin_scenarios() -> list[str]:

@@ -52,6 +52,8 @@ class ExplorationDiagram:
     correction: object | None = None  # PoseCorrectionSystem of the loop closure (None: off)
     # Stage name -> the timed systems whose updates make up that stage (thesis Table 4).
     stages: dict = field(default_factory=dict)
+    # The faults injected (scenario `faults:`, hexdrake.diagrams.faults): metrics.json `faults`.
+    faults: list = field(default_factory=list)
 
 
 def build_exploration_diagram(
@@ -208,6 +210,11 @@ def build_exploration_diagram(
         builder.Connect(X_WB_true, visualizer.GetInputPort("X_WB_true"))
         builder.Connect(pose, visualizer.GetInputPort("pose_estimate"))
 
+    faults = []
+    if scenario.faults.active():
+        from hexdrake.diagrams.faults import inject_faults
+
+        faults = inject_faults(builder, scenario.faults, sensors)
     builder.ExportOutput(pose, "pose_estimate")
     builder.ExportOutput(source_pose, "pose_localization")  # the source's own, uncorrected
     builder.ExportOutput(X_WB_true, "X_WB_true")
@@ -239,6 +246,7 @@ def build_exploration_diagram(
         visualizer=visualizer,
         robot_visualizer=robot_visualizer,
         stages=stages,
+        faults=faults,
     )
 
 

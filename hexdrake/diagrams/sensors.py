@@ -198,7 +198,7 @@ def add_localization(builder, station, scenario, sensors: LocalizationSensors,
         sensors.tracking.GetOutputPort("X_WB_tracking"), loc.GetInputPort("X_WB_tracking")
     )
     if sensors.imu is not None:
-        for port in ("angular_velocity", "linear_acceleration"):
+        for port in ("angular_velocity", "linear_acceleration", "imu_stamp"):
             builder.Connect(sensors.imu.GetOutputPort(port), loc.GetInputPort(port))
     if sensors.vo is not None:
         for port in ("X_WB_vo", "vo_tracked", "vo_stamp"):

@@ -40,6 +40,7 @@ from hexdrake.evaluation.exploration import (
 )
 from hexdrake.mapping.elevation_map import MapTooLargeError
 from hexdrake.mapping.traversability import slope_rule
+from hexdrake.runs.faults import fault_outcomes, fault_times
 from hexdrake.runs.interrupt import StopRequest, stop_on_signals
 from hexdrake.systems.stage_timing import stage_summary
 
@@ -181,6 +182,8 @@ class ExplorationRun:
         last_progress_t, anchor_p, anchor_t = -np.inf, None, 0.0
         next_checkpoint = opt.checkpoint_s if opt.checkpoint_s and opt.out_dir else math.inf
         meshcat = self.exp.meshcat
+        # the run stops at the faults' window ends for their figures (metrics.json `faults`)
+        marks = [x for x in fault_times(self.exp.faults) if 0.0 < x < limit]
         try:
             self.simulator.Initialize()
             self.samples.append(self.progress_figures(limit))
@@ -190,7 +193,12 @@ class ExplorationRun:
                 if meshcat is not None and self._serve_buttons():
                     time.sleep(0.05)
                     continue
-                self.simulator.AdvanceTo(min(ctx.get_time() + opt.chunk_s, limit))
+                target = min(ctx.get_time() + opt.chunk_s, limit)
+                while marks and marks[0] <= ctx.get_time() + 1e-9:
+                    marks.pop(0)
+                if marks and marks[0] < target:
+                    target = marks[0]
+                self.simulator.AdvanceTo(target)
                 if self._monitor_error is not None:
                     raise self._monitor_error
                 if self.stop:
@@ -211,7 +219,8 @@ class ExplorationRun:
                 elif t - anchor_t > opt.stuck_timeout_s:
                     status = "stuck"
                     break
-                if t - last_progress_t >= opt.progress_period_s:
+                at_mark = abs(t - target) < 1e-9 and target in fault_times(self.exp.faults)
+                if t - last_progress_t >= opt.progress_period_s or at_mark:
                     last_progress_t = t
                     self.samples.append(self.progress_figures(limit))
                     if opt.progress is not None:
@@ -356,6 +365,8 @@ class ExplorationRun:
         }
         if self.stop and status == "interrupted":
             metrics["interrupted_by"] = self.stop.reason
+        if exp.faults:  # the scenario's `faults:` and what they did
+            metrics["faults"] = fault_outcomes(exp.faults, true, est, self.samples, t_end, error)
         try:
             slam = self.slam_stats()  # the SLAM back end (hexdrake.slam)
             if slam is not None:

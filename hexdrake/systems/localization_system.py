@@ -41,14 +41,16 @@ class LocalizationSystem(LeafSystem):
             for name in ("X_WB_true", "X_WB_tracking", "X_WB_vo")
         }
         for name, n in (("vo_tracked", 1), ("vo_stamp", 1), ("angular_velocity", 3),
-                        ("linear_acceleration", 3), ("gnss_position", 3), ("gnss_valid", 1),
+                        ("linear_acceleration", 3), ("imu_stamp", 1), ("gnss_position", 3),
+                        ("gnss_valid", 1),
                         ("gnss_stamp", 1), ("velocity_command", 2)):  # fmt: skip
             self._in[name] = self.DeclareVectorInputPort(name, n)
         deps = {self.all_input_ports_ticket()}
         if self.source == "vo_fused":
             p0, q0 = pose_to_pq(X_WB0)
-            # [p (3), q (4), cov (36), ok, last vo stamp, last gnss stamp, time of the estimate]
-            x0 = np.r_[p0, q0, np.zeros(36), 1.0, -1.0, -1.0, 0.0]
+            # [p (3), q (4), cov (36), ok, last vo stamp, last gnss stamp, time of the estimate,
+            #  last imu stamp]
+            x0 = np.r_[p0, q0, np.zeros(36), 1.0, -1.0, -1.0, 0.0, -1.0]
             self._state = self.DeclareDiscreteState(BasicVector(x0))
             self._filter = self.DeclareAbstractState(
                 AbstractValue.Make(_Filter(self._new_fusion()))
@@ -87,8 +89,7 @@ class LocalizationSystem(LeafSystem):
         cmd = self._in["velocity_command"]
         if cmd.HasValue(context):
             fz.set_command(cmd.Eval(context))
-        fz.on_imu(t, self._in["angular_velocity"].Eval(context),
-                  self._in["linear_acceleration"].Eval(context))  # fmt: skip
+        self._on_imu(context, fz, x, t)
         stamp = float(self._in["vo_stamp"].Eval(context)[0])
         if stamp > x[44]:
             x[44] = stamp
@@ -108,6 +109,26 @@ class LocalizationSystem(LeafSystem):
         p, q, cov = fz.estimate(t)
         x[0:3], x[3:7], x[7:43], x[43], x[46] = p, q, cov.ravel(), float(fz.ok()), t
         state.get_mutable_discrete_state(self._state).set_value(x)
+
+    def _on_imu(self, context, fz: PoseFusion, x: np.ndarray, t: float) -> None:
+        """The IMU's sample, if it is a new one: with `imu_stamp` connected, a stamp that did not
+        advance (an IMU that stopped) is no sample; after such a gap the rotation over it is
+        unknown, so the orientation is predicted with zero rate (its covariance grows) up to one
+        period before the new sample."""
+        w = self._in["angular_velocity"].Eval(context)
+        a = self._in["linear_acceleration"].Eval(context)
+        stamp_port = self._in["imu_stamp"]
+        if not stamp_port.HasValue(context):
+            fz.on_imu(t, w, a)
+            return
+        stamp = float(stamp_port.Eval(context)[0])
+        if stamp <= x[47]:
+            return  # no new sample
+        period = 1.0 / self.sensors.imu.rate_hz
+        if x[47] >= 0.0 and stamp - x[47] > 2.5 * period:
+            fz.on_imu(t - period, np.zeros(3))
+        x[47] = stamp
+        fz.on_imu(t, w, a)
 
     # -- outputs -------------------------------------------------------------------------------
     def _calc_pose(self, context, output):

@@ -71,6 +71,10 @@ class VisualOdometrySystem(LeafSystem):
         x = context.get_discrete_state(self._state).get_value().copy()
         rgb = self._color.Eval(context).data
         depth = self._depth.Eval(context).data[..., 0]
+        if rgb.size == 0 or depth.shape != rgb.shape[:2]:
+            # no frame (a camera that delivers nothing): the last result and its stamp hold
+            discrete_state.get_mutable_vector(self._state).set_value(x)
+            return
         tic = time.perf_counter()
         r = self.vo.process(context.get_time(), rgb, depth)
         self.frame_ms.append(1e3 * (time.perf_counter() - tic))
