@@ -168,4 +168,17 @@ def _interpose(builder, output_port, make_gate, name: str, only=None) -> list[st
     for port in dests:
         builder.Disconnect(output_port, port)
         builder.Connect(gate.get_output_port(0), port)
-    return [p.get_system().get_name() for p in dests]
+    return _consumers(builder, gate.get_output_port(0))
+
+
+def _consumers(builder, output_port) -> list[str]:
+    """Names of the systems fed by `output_port`, looking through gates (two faults on one
+    signal chain their gates)."""
+    names = []
+    for (dst, _), (src, j) in builder.connection_map().items():
+        if src is output_port.get_system() and int(j) == int(output_port.get_index()):
+            if isinstance(dst, FaultGate):
+                names += _consumers(builder, dst.get_output_port(0))
+            else:
+                names.append(dst.get_name())
+    return sorted(names)

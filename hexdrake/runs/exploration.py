@@ -366,7 +366,9 @@ class ExplorationRun:
         if self.stop and status == "interrupted":
             metrics["interrupted_by"] = self.stop.reason
         if exp.faults:  # the scenario's `faults:` and what they did
-            metrics["faults"] = fault_outcomes(exp.faults, true, est, self.samples, t_end, error)
+            metrics["faults"] = fault_outcomes(
+                exp.faults, true, est, self.samples, t_end, scores.explored_area_m2, error
+            )
         try:
             slam = self.slam_stats()  # the SLAM back end (hexdrake.slam)
             if slam is not None:

@@ -14,10 +14,10 @@ def fault_times(faults: list[dict]) -> list[float]:
 
 
 def fault_outcomes(faults: list[dict], true, est, samples: list[dict], t_end: float,
-                   error: BaseException | None) -> list[dict]:  # fmt: skip
+                   end_area_m2: float, error: BaseException | None) -> list[dict]:  # fmt: skip
     """One record per injected fault (as hexdrake.diagrams.faults.inject_faults gave it) with
     its outcome. `true`, `est`: (t, p, q) trajectories; `samples`: the run's progress figures
-    (sim_time_s, explored_area_m2)."""
+    (sim_time_s, explored_area_m2); end_area_m2: the run's final explored area."""
     from hexdrake.diagrams.faults import InjectedFault
 
     out = []
@@ -33,6 +33,7 @@ def fault_outcomes(faults: list[dict], true, est, samples: list[dict], t_end: fl
             # the map sampled at t1 has every update before t1 (those at t1 come after it)
             at["t1"] = min(t1, t_end)
             rec["explored_area_m2"] = {k: _area_at(samples, t) for k, t in at.items()}
+            rec["explored_area_m2"]["end"] = round(float(end_area_m2), 3)
             rec["walked_in_window_m"] = round(_walked(true, t0, min(t1, t_end)), 3)
         else:
             rec["raised"] = isinstance(error, InjectedFault)
