@@ -301,6 +301,14 @@ def _validate_faults(f: FaultsConfig, source: str) -> None:
         )
 
 
+def apply_seed(s: Scenario, seed: int) -> None:
+    """`--seed S` (explore, batch): every sensor's noise seed becomes 1000 S + k (IMU, GNSS,
+    tracking camera, reference), so one number reseeds all the noise of a run."""
+    sensors = s.sensors
+    for k, sensor in enumerate((sensors.imu, sensors.gnss, sensors.tracking, sensors.reference)):
+        sensor.seed = 1000 * seed + k
+
+
 def builtin_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
 

@@ -76,16 +76,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _frame_terrain(meshcat, extent) -> None:
-    """Points the Meshcat camera at the terrain from above and behind its -y side."""
-    import numpy as np
-
-    xmin, ymin, xmax, ymax = extent
-    c = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, 0.0])
-    span = max(xmax - xmin, ymax - ymin)
-    meshcat.SetCameraPose(c + np.array([0.0, -0.75 * span, 0.9 * span]), c)
-
-
 def summary_table(m: dict) -> str:
     rows = [
         ("status", m["status"]),
@@ -142,7 +132,8 @@ def main(args: argparse.Namespace) -> int:
     from hexdrake.runs.interrupt import stop_on_signals
     from hexdrake.runs.meshcat import open_meshcat
     from hexdrake.runs.outputs import remove_previous_run
-    from hexdrake.scenarios import ScenarioError, load_scenario
+    from hexdrake.runs.replay import start_replay
+    from hexdrake.scenarios import ScenarioError, apply_seed, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)
@@ -150,9 +141,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.seed is not None:
-        s = scenario.sensors
-        for k, sensor in enumerate((s.imu, s.gnss, s.tracking, s.reference)):
-            sensor.seed = 1000 * args.seed + k
+        apply_seed(scenario, args.seed)
     show = args.meshcat or args.meshcat_host is not None or args.keep_serving
     meshcat = None
     if show or args.out:  # without a live view only to record the replay: loopback, quiet
@@ -180,10 +169,7 @@ def main(args: argparse.Namespace) -> int:
     if args.out:
         remove_previous_run(args.out)  # checked above: --overwrite was given
     if meshcat is not None:
-        _frame_terrain(meshcat, exp.station.terrain.extent)
-        exp.robot_visualizer.StartRecording()
-        if args.out:  # the replay shows the map growing (MapVisualizer keyframes)
-            exp.visualizer.start_history()
+        start_replay(run, with_map_history=bool(args.out))
     try:
         # A first SIGINT / SIGTERM stops the run (or, once it is over, is let pass while the
         # outputs are written); a second one aborts.
@@ -220,9 +206,8 @@ def _finish(args, run, result, meshcat) -> int:
     """Reports the run and writes its outputs; the exit code."""
     from hexdrake.atomic import write_text
     from hexdrake.runs.exploration import write_outputs
-    from hexdrake.systems.map_visualizer import with_path_legend
+    from hexdrake.runs.replay import replay_html
 
-    exp = run.exp
     m = result.metrics
     m["seed"] = args.seed  # None: the scenario's own sensor seeds
     if run.options.progress is not None:
@@ -233,21 +218,7 @@ def _finish(args, run, result, meshcat) -> int:
     elif m["status"] == "error":
         print(f"error: the run stopped at t={m['exploration_time_s']} s: {m['error']}",
               file=sys.stderr)  # fmt: skip
-    replay = None
-    if meshcat is not None:
-        try:
-            if exp.visualizer.history is not None:
-                exp.visualizer.finish_history(run.context.get_time())
-            exp.robot_visualizer.StopRecording()
-            exp.robot_visualizer.PublishRecording()
-            # The final map, waypoints and paths as static objects in the replay.
-            exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
-            exp.visualizer.draw_map(run.live_map().snapshot())
-            replay = with_path_legend(meshcat.StaticHtml())
-        except Exception as e:  # after a stage's error the scene may not draw: keep the rest
-            if m["status"] != "error":
-                raise
-            print(f"note: no replay.html ({type(e).__name__}: {e})", file=sys.stderr)
+    replay = replay_html(run, m["status"]) if meshcat is not None else None
     if args.out:
         out = Path(args.out)
         written = write_outputs(run, result, out)
