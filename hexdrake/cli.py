@@ -18,6 +18,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "hexdrake.commands.localization_trial",
         "the thesis's localization experiment (5.4, Table 6): vo, vo_fused, tracking",
     ),
+    "batch": (
+        "hexdrake.commands.batch",
+        "many explorations in parallel on Ray (here or on a cluster): summary and report",
+    ),
     "evaluate-trajectory": (
         "hexdrake.commands.evaluate_trajectory",
         "ATE/RPE of an estimated TUM trajectory against a reference",
