@@ -46,6 +46,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trail-width", type=float, default=0.8, metavar="M",
                         help="trail rectangle width in m (default: 0.8)")  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.add_argument(
+        "--workers", type=int, default=None, metavar="N",
+        help="run the trials in parallel on Ray, N at a time (one process and thread each)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--address", default=None, metavar="auto|HOST:PORT",
+        help="run the trials on this Ray cluster (as hexdrake batch --address)",
+    )  # fmt: skip
 
 
 def _seeded(scenario, seed: int, trial: int):
@@ -117,6 +125,21 @@ def main(args: argparse.Namespace) -> int:
         except OutputDirError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
+        return 2
+    parallel = None
+    if args.workers is not None or args.address is not None:  # every trial at once, on Ray
+        from hexdrake.runs.batch import BatchError, run_trials_on_ray
+
+        jobs = [(_seeded(scenario, args.seed, k), n, trail) for k, n in enumerate(trails, 1)]
+        if not args.quiet:
+            print(f"{len(jobs)} trials on Ray ...", file=sys.stderr)
+        try:
+            parallel = run_trials_on_ray(jobs, workers=args.workers, address=args.address)
+        except (BatchError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
     metrics = MetricsParams(align="umeyama")
     results = []
     print(f"{'trial':<22}{'source':<10}{'ATE_t [cm]':>11}{'RPE_t [cm]':>11}"
@@ -127,13 +150,16 @@ def main(args: argparse.Namespace) -> int:
             if not args.quiet:
                 print(f"\rtrial {k}: {t:6.0f} / {d:.0f} s simulated", end="", file=sys.stderr)
 
-        try:
-            run = run_localization_trial(_seeded(scenario, args.seed, k), n, trail, progress)
-        except ValueError as e:
-            print(f"\nerror: {e}", file=sys.stderr)
-            return 2
-        if not args.quiet:
-            print("", file=sys.stderr)
+        if parallel is not None:
+            run = parallel[k - 1]
+        else:
+            try:
+                run = run_localization_trial(_seeded(scenario, args.seed, k), n, trail, progress)
+            except ValueError as e:
+                print(f"\nerror: {e}", file=sys.stderr)
+                return 2
+            if not args.quiet:
+                print("", file=sys.stderr)
         sources = {}
         for name in TRIAL_SOURCES:
             m = evaluate(run.reference, run.estimates[name], metrics)

@@ -793,3 +793,34 @@ def _count(items) -> dict:
     for x in items:
         out[x] = out.get(x, 0) + 1
     return out
+
+
+# -- localization trials --------------------------------------------------------------------------
+def execute_trial(scenario: Scenario, n_trails: int, trail) -> object:
+    """One localization trial (hexdrake.runs.localization_trial) in a Ray worker with one
+    thread; returns its TrialRun (trajectories as arrays: plain data)."""
+    _one_thread()
+    from hexdrake.runs.localization_trial import run_localization_trial
+
+    return run_localization_trial(scenario, n_trails, trail)
+
+
+def run_trials_on_ray(
+    jobs: list[tuple], *, workers: int | None = None, address: str | None = None, progress=None
+) -> list:
+    """execute_trial(*job) for every job, as one Ray task each (at most `workers` at a time);
+    the TrialRuns in the jobs' order. A trial that fails raises BatchError naming it."""
+    owned = connect_ray(address, workers)
+    try:
+        ray = _ray()
+        capacity = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        outcomes = run_tasks(execute_trial, jobs, capacity=capacity,
+                             remote_env=address is not None, progress=progress)  # fmt: skip
+    finally:
+        if owned:
+            _ray().shutdown()
+    outcomes.sort(key=lambda o: o.index)
+    for o in outcomes:
+        if o.error is not None:
+            raise BatchError(f"trial {o.index + 1} failed: {o.error}")
+    return [o.value for o in outcomes]

@@ -38,7 +38,12 @@ def replay_html(run, status: str) -> str | None:
         exp.robot_visualizer.PublishRecording()
         # The final map, waypoints and paths as static objects in the replay.
         exp.visualizer.ForcedPublish(exp.visualizer.GetMyContextFromRoot(run.context))
-        exp.visualizer.draw_map(run.live_map().snapshot())
+        try:
+            snapshot = run.live_map().snapshot()
+        except ValueError:  # stopped before the map's first update: no map to draw
+            snapshot = None
+        if snapshot is not None:
+            exp.visualizer.draw_map(snapshot)
         return with_path_legend(exp.meshcat.StaticHtml())
     except Exception as e:  # after a stage's error the scene may not draw: keep the rest
         if status != "error":
