@@ -44,6 +44,10 @@ BENCHES: dict[str, tuple[str, str]] = {
         "hexdrake.commands.bench_slam",
         "SLAM back end over a synthetic hour; libraries vs ours",
     ),
+    "soak": (
+        "hexdrake.commands.bench_soak",
+        "memory and map update time over two simulated hours of laps (kinematic)",
+    ),
 }
 
 
