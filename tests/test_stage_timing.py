@@ -32,3 +32,23 @@ def test_stage_summary():
     assert s["rate_hz"] == 1.0 and s["mean_ms"] == 2.0 and s["max_ms"] == 3.0
     assert np.isclose(s["wall_share"], 0.5)
     assert stage_summary([], 1.0, 1.0)["updates"] == 0
+
+
+def test_stage_times_keep_all_figures_in_bounded_memory():
+    """10 000 durations 0, 1, ..., 9999 ms: count, total, max of all; only the last 100 kept,
+    and the summary equals that of the whole list."""
+    import pytest
+
+    from hexdrake.systems.stage_timing import StageTimes, total_ms
+
+    st = StageTimes(recent=100)
+    values = [float(k) for k in range(10_000)]
+    for v in values:
+        st.append(v)
+    assert len(st) == 10_000 and st.total_ms == sum(values) and st.max_ms == 9999.0
+    assert list(st) == values[-100:]
+    assert list(st.since(9_950)) == values[9_950:]
+    assert list(st.since(0)) == values[-100:]  # older ones are gone
+    assert st.since(10_000).size == 0
+    assert stage_summary(st, 100.0, 50.0) == pytest.approx(stage_summary(values, 100.0, 50.0))
+    assert total_ms(st) == total_ms(values)

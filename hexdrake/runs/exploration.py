@@ -42,7 +42,7 @@ from hexdrake.mapping.elevation_map import MapTooLargeError
 from hexdrake.mapping.traversability import slope_rule
 from hexdrake.runs.faults import fault_outcomes, fault_times
 from hexdrake.runs.interrupt import StopRequest, stop_on_signals
-from hexdrake.systems.stage_timing import stage_summary
+from hexdrake.systems.stage_timing import stage_summary, total_ms
 
 FALL_TILT_RAD = np.deg2rad(45.0)  # roll or pitch beyond this is a fall (as `hexdrake walk`)
 BUTTONS = ("Pause / resume", "Save map", "Clear map")
@@ -395,7 +395,7 @@ class ExplorationRun:
             summary = stage_summary(
                 timed_systems[0].stage_times_ms if timed_systems else [], t_end, wall
             )
-            total_s = sum(sum(x.stage_times_ms) for x in timed_systems) / 1e3
+            total_s = sum(total_ms(x.stage_times_ms) for x in timed_systems) / 1e3
             summary["wall_share"] = round(total_s / wall, 4) if wall > 0 else 0.0
             summary["systems"] = [x.get_name() for x in systems]
             modules[stage] = summary

@@ -46,7 +46,7 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
     while t < duration_s - 1e-9:
         t = min(t + sample_s, duration_s)
         sim.AdvanceTo(t)
-        times = np.asarray(mapper.stage_times_ms[n_done:], dtype=float)
+        times = mapper.stage_times_ms.since(n_done)
         copies = np.asarray(mapper.copy_ms[c_done:], dtype=float)
         n_done, c_done = len(mapper.stage_times_ms), len(mapper.copy_ms)
         stats = stats_port.Eval(ctx)

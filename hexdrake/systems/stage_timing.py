@@ -3,13 +3,46 @@ share of the run's wall time), without touching the stages themselves.
 
 `timed(cls)` returns a subclass whose `_update` event callback (the convention of every hexdrake
 stage) records its duration; the parent's constructor declares the event with the subclass's
-method, so the timing wraps exactly the work Drake schedules.
+method, so the timing wraps exactly the work Drake schedules. The record (`StageTimes`) keeps the
+count, total and maximum of all updates and only the most recent ones, so a system updating at
+200 Hz for hours takes bounded memory (a list of every duration grew 46 MB in two hours).
 """
 
 import time
+from collections import deque
 from functools import cache
 
 import numpy as np
+
+RECENT = 8192  # durations StageTimes keeps (each one a float)
+
+
+class StageTimes:
+    """Wall times [ms] of a stage's updates: count, total, max of all of them, and the last
+    `recent` values (iterating gives those). `len()` is the count of all updates."""
+
+    def __init__(self, recent: int = RECENT):
+        self.count = 0
+        self.total_ms = 0.0
+        self.max_ms = 0.0
+        self._recent: deque[float] = deque(maxlen=recent)
+
+    def append(self, ms: float) -> None:
+        self.count += 1
+        self.total_ms += ms
+        self.max_ms = max(self.max_ms, ms)
+        self._recent.append(ms)
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __iter__(self):
+        return iter(self._recent)
+
+    def since(self, k: int) -> np.ndarray:
+        """The durations of updates k, k + 1, ... (those still kept)."""
+        n = min(self.count - k, len(self._recent))
+        return np.array(list(self._recent)[len(self._recent) - n :] if n > 0 else [], float)
 
 
 @cache
@@ -22,7 +55,7 @@ def timed(cls: type) -> type:
             self.stage_times_ms.append((time.perf_counter() - t0) * 1e3)
 
     def __init__(self, *args, **kwargs):
-        self.stage_times_ms = []
+        self.stage_times_ms = StageTimes()
         cls.__init__(self, *args, **kwargs)
 
     # Same module and qualified name as the stage, so diagrams and logs show the stage itself.
@@ -35,15 +68,25 @@ def timed(cls: type) -> type:
     return type(cls.__name__, (cls,), namespace)
 
 
-def stage_summary(times_ms: list[float], sim_time_s: float, wall_time_s: float) -> dict:
-    """Update rate [Hz] (per simulated second), mean/max ms per update, share of wall time."""
-    a = np.asarray(times_ms, dtype=float)
-    if a.size == 0:
+def stage_summary(times_ms, sim_time_s: float, wall_time_s: float) -> dict:
+    """Update rate [Hz] (per simulated second), mean/max ms per update, share of wall time, of a
+    StageTimes or a list of durations [ms]."""
+    if isinstance(times_ms, StageTimes):
+        n, total, peak = times_ms.count, times_ms.total_ms, times_ms.max_ms
+    else:
+        a = np.asarray(times_ms, dtype=float)
+        n, total, peak = a.size, float(a.sum()), float(a.max()) if a.size else 0.0
+    if n == 0:
         return {"rate_hz": 0.0, "mean_ms": 0.0, "max_ms": 0.0, "wall_share": 0.0, "updates": 0}
     return {
-        "rate_hz": round(a.size / sim_time_s, 2) if sim_time_s > 0 else 0.0,
-        "mean_ms": round(float(a.mean()), 3),
-        "max_ms": round(float(a.max()), 3),
-        "wall_share": round(float(a.sum() / 1e3 / wall_time_s), 4) if wall_time_s > 0 else 0.0,
-        "updates": int(a.size),
+        "rate_hz": round(n / sim_time_s, 2) if sim_time_s > 0 else 0.0,
+        "mean_ms": round(total / n, 3),
+        "max_ms": round(peak, 3),
+        "wall_share": round(total / 1e3 / wall_time_s, 4) if wall_time_s > 0 else 0.0,
+        "updates": int(n),
     }
+
+
+def total_ms(times_ms) -> float:
+    """The summed duration [ms] of a StageTimes or a list of durations."""
+    return times_ms.total_ms if isinstance(times_ms, StageTimes) else float(sum(times_ms))
