@@ -126,3 +126,43 @@ def test_truth_heights_are_the_exact_cell_maxima_whatever_the_lattice_alignment(
 
     assert truth_grid(hf2, 0.075, 0.08).heights[0, 3] == 1.0  # cell 1 is the first inside
     assert truth_grid(Sampled(), 0.075, 0.08).heights[0, 3] == 0.0
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("name", ["chimney", "chimney-small"])
+def test_reachable_area_matches_an_independent_scoring_from_the_readme_definition(name):
+    """Issue 16: a run's coverage was 0.06 below an independent scoring. With eq. (24) alone
+    (the independent scorer has no slope filter), the truth and reachable cells of the full and
+    the small chimney equal, cell for cell, those of tests/independent_coverage.py, which shares
+    no code with hexdrake.evaluation; and a map knowing a hand-picked part of them scores the
+    same coverage under both."""
+    import sys
+    from pathlib import Path
+
+    from hexdrake.evaluation.bounds import bounded_truth
+    from hexdrake.mapping.bounds import rectangle
+    from hexdrake.scenarios import load_scenario
+    from hexdrake.terrain.generators import make_terrain
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    import independent_coverage as ind
+
+    s = load_scenario(name)
+    hf = make_terrain(s.terrain)
+    m = s.mapping
+    h, origin = ind.cell_max_heights(hf.heights, hf.resolution, hf.origin, hf.extent, m.resolution)
+    theirs = ind.reachable(h, origin, m.resolution, m.max_step, m.robot_radius, s.robot.start)
+    truth = bounded_truth(truth_grid(hf, m.resolution, m.max_step), rectangle(hf.extent))
+    ours = reachable_cells(truth, s.robot.start[:2], m.robot_radius)
+    k = int(round((origin[0] - truth.origin[0]) / m.resolution))  # the bounds' padding
+    assert k >= 0 and ours.sum() == theirs.sum() > 1000
+    inner = ours[k : k + h.shape[0], k : k + h.shape[1]]
+    assert np.array_equal(inner, theirs)
+    assert np.allclose(truth.heights[k : k + h.shape[0], k : k + h.shape[1]], h)
+    # a map that knows the left half of the terrain
+    cls = np.zeros(h.shape, np.uint8)
+    cls[: h.shape[0] // 2] = CellClass.TRAVERSABLE
+    z = np.zeros(h.shape)
+    layers = DenseLayers(z, z, cls, z, origin, m.resolution)
+    expected = (ind.known_on_lattice(cls, origin, origin, h.shape, m.resolution) & theirs).sum()
+    assert score_map(layers, truth, ours).coverage == pytest.approx(expected / theirs.sum())

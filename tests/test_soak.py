@@ -1,0 +1,97 @@
+"""The soak (issue 16): the localization trial's trail driver walks the kinematic hexapod round one
+closed trail with the mapper and the SLAM back end running. The slow test soaks two simulated
+hours and asserts the memory flat after the first lap and no growth of the map update time; the
+others check the figures on hand-built samples and a short soak's plumbing."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hexdrake.diagrams.localization_trial import TrailParams
+from hexdrake.diagrams.soak import lap_duration
+from hexdrake.runs.soak import run_soak, soak_figures
+from hexdrake.scenarios import load_scenario
+
+# Memory the soak may add after its first lap over two hours (MB). What is allowed to grow: the
+# back end's pose graph, a node per 0.5 m (0.43 MB an hour, docs/slam.md), the mapper's own lists
+# of update and copy times (three floats per update, 36 000 updates: about 3.5 MB), and the
+# allocator's slack around the depth images (1.2 MB each) and map tiles; 20 MB is twice that
+# with room to spare. A leak of one depth cloud per update (~100 kB) would pass it in 40 s of
+# simulated time, one of a kilobyte per update (36 MB) within the two hours.
+RSS_GROWTH_BOUND_MB = 20.0
+
+
+def samples(lap_s, t, rss, med):
+    return {
+        "lap_s": lap_s,
+        "wall_s": 1.0,
+        "samples": [
+            {
+                "t_s": a,
+                "rss_mb": b,
+                "update_ms_median": c,
+                "kept_megabytes": 1.0,
+                "closures_accepted": 3,
+                "position_error_m": 0.01,
+            }
+            for a, b, c in zip(t, rss, med, strict=True)
+        ],  # fmt: skip
+    }
+
+
+@pytest.mark.timeout(30)
+def test_a_lap_of_the_trail_driver_in_closed_form():
+    """Two 1.2 m and two 0.8 m legs at 0.1 m/s, four quarter turns at 0.3 rad/s, eight 0.5 s
+    pauses."""
+    assert lap_duration(TrailParams()) == pytest.approx(40.0 + 4 * (math.pi / 2) / 0.3 + 4.0)
+    short = TrailParams(length=0.5, width=0.5, speed=0.25, turn_rate=math.pi / 2, pause=0.0)
+    assert lap_duration(short) == pytest.approx(8.0 + 4.0)
+
+
+@pytest.mark.timeout(30)
+def test_soak_figures_on_hand_built_samples():
+    """RSS rising 10 MB/h after a 65 s lap, update medians 10 ms in the first quarter and 12 ms in
+    the last."""
+    t = np.arange(60.0, 3601.0, 60.0)  # 60 samples
+    rss = np.where(t < 66.0, 400.0, 500.0 + 10.0 * (t - 120.0) / 3600.0)
+    med = np.r_[np.full(15, 10.0), np.full(30, 11.0), np.full(15, 12.0)]
+    f = soak_figures(samples(65.0, t, rss, med))
+    assert f["rss_after_first_lap_mb"] == 500.0  # the first sample past the lap: t = 120 s
+    assert f["rss_slope_after_first_lap_mb_per_h"] == pytest.approx(10.0)
+    assert f["rss_growth_after_first_lap_mb"] == pytest.approx(10.0 * 3480 / 3600, abs=0.01)
+    assert f["update_ms_first_quarter"] == 10.0 and f["update_ms_last_quarter"] == 12.0
+    assert f["laps"] == pytest.approx(3600 / 65)
+    with pytest.raises(ValueError, match="within its first lap"):
+        soak_figures(samples(65.0, [30.0, 60.0], [1.0, 1.0], [1.0, 1.0]))
+
+
+@pytest.mark.timeout(240)
+def test_a_short_soak_maps_every_period_and_closes_the_loop():
+    """A lap and a half: the mapper updates at 5 Hz (35 s x 5 per sample), the back end closes
+    loops once the trail is walked again, and the corrected pose stays within a few cm."""
+    s = load_scenario("blocks")
+    r = run_soak(s, 105.0, sample_s=35.0)
+    assert r["laps"] == 2 and r["lap_s"] == pytest.approx(lap_duration(TrailParams()))
+    got = r["samples"]
+    assert [x["t_s"] for x in got] == [35.0, 70.0, 105.0]
+    assert [x["updates"] for x in got] == [175] * 3
+    assert got[0]["closures_accepted"] == 0 < got[-1]["closures_accepted"]
+    assert all(x["rss_mb"] > 50 and x["position_error_m"] < 0.1 for x in got)
+    assert soak_figures(r)["sim_time_s"] == 105.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(4 * 3600)
+def test_two_hour_soak_memory_flat_and_update_time_steady():
+    """Two simulated hours (110 laps), kinematic, mapper + SLAM back end. Memory: the resident
+    set grows at most RSS_GROWTH_BOUND_MB after the first lap, and the back end keeps under
+    3 MB. Update time: the median of the last quarter is within 1.5 x + 5 ms of the first
+    quarter's (a growth trend, not a speed: the machine's load varies)."""
+    r = run_soak(load_scenario("blocks"), 7200.0, sample_s=60.0)
+    f = soak_figures(r)
+    print(f)
+    assert f["rss_growth_after_first_lap_mb"] <= RSS_GROWTH_BOUND_MB, f
+    assert f["kept_megabytes_end"] < 3.0, f
+    assert f["update_ms_last_quarter"] <= 1.5 * f["update_ms_first_quarter"] + 5.0, f
+    assert f["closures_accepted"] > 100 and f["position_error_end_m"] < 0.1, f
