@@ -31,6 +31,7 @@ def samples(lap_s, t, rss, med):
                 "t_s": a,
                 "rss_mb": b,
                 "update_ms_median": c,
+                "update_cpu_ms_median": c / 2,
                 "kept_megabytes": 1.0,
                 "closures_accepted": 3,
                 "position_error_m": 0.01,
@@ -61,6 +62,7 @@ def test_soak_figures_on_hand_built_samples():
     assert f["rss_slope_after_first_lap_mb_per_h"] == pytest.approx(10.0)
     assert f["rss_growth_after_first_lap_mb"] == pytest.approx(10.0 * 3480 / 3600, abs=0.01)
     assert f["update_ms_first_quarter"] == 10.0 and f["update_ms_last_quarter"] == 12.0
+    assert f["update_cpu_ms_first_quarter"] == 5.0 and f["update_cpu_ms_last_quarter"] == 6.0
     assert f["laps"] == pytest.approx(3600 / 65)
     with pytest.raises(ValueError, match="within its first lap"):
         soak_figures(samples(65.0, [30.0, 60.0], [1.0, 1.0], [1.0, 1.0]))
@@ -76,6 +78,7 @@ def test_a_short_soak_maps_every_period_and_closes_the_loop():
     got = r["samples"]
     assert [x["t_s"] for x in got] == [35.0, 70.0, 105.0]
     assert [x["updates"] for x in got] == [175] * 3
+    assert all(0 < x["update_cpu_ms_median"] <= x["update_ms_median"] * 1.05 for x in got)
     assert got[0]["closures_accepted"] == 0 < got[-1]["closures_accepted"]
     assert all(x["rss_mb"] > 50 and x["position_error_m"] < 0.1 for x in got)
     assert soak_figures(r)["sim_time_s"] == 105.0
@@ -86,12 +89,14 @@ def test_a_short_soak_maps_every_period_and_closes_the_loop():
 def test_two_hour_soak_memory_flat_and_update_time_steady():
     """Two simulated hours (110 laps), kinematic, mapper + SLAM back end. Memory: the resident
     set grows at most RSS_GROWTH_BOUND_MB after the first lap, and the back end keeps under
-    3 MB. Update time: the median of the last quarter is within 1.5 x + 5 ms of the first
-    quarter's (a growth trend, not a speed: the machine's load varies)."""
+    3 MB. Update time: the median CPU time of an update (the mapper's thread: other processes
+    on a loaded machine do not inflate it, as they do the wall time) in the last quarter is
+    within 1.5 x + 5 ms of the first quarter's: a growth trend, not a speed."""
     r = run_soak(load_scenario("blocks"), 7200.0, sample_s=60.0)
     f = soak_figures(r)
     print(f)
     assert f["rss_growth_after_first_lap_mb"] <= RSS_GROWTH_BOUND_MB, f
     assert f["kept_megabytes_end"] < 3.0, f
-    assert f["update_ms_last_quarter"] <= 1.5 * f["update_ms_first_quarter"] + 5.0, f
+    first, last = f["update_cpu_ms_first_quarter"], f["update_cpu_ms_last_quarter"]
+    assert last <= 1.5 * first + 5.0, f
     assert f["closures_accepted"] > 100 and f["position_error_end_m"] < 0.1, f

@@ -24,6 +24,8 @@ def test_timed_subclass_records_every_update_and_keeps_behaviour():
     n = sim.get_context().get_discrete_state(0).get_value()[0]
     assert n == 10  # t = 0, 0.1, ..., 0.9 (the event at t = 1.0 runs in the next step)
     assert len(system.stage_times_ms) == 10
+    cpu = system.stage_times_ms.since(0, cpu=True)
+    assert cpu.size == 10 and np.all(cpu >= 0) and np.all(np.isfinite(cpu))
     assert timed(Counter) is timed(Counter)
 
 

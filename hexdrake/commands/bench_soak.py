@@ -54,7 +54,9 @@ def main(args: argparse.Namespace) -> int:
           f"{f['rss_growth_after_first_lap_mb']:.1f} MB, slope "
           f"{f['rss_slope_after_first_lap_mb_per_h']:.2f} MB/h")  # fmt: skip
     print(f"map update median {f['update_ms_first_quarter']:.1f} ms in the first quarter, "
-          f"{f['update_ms_last_quarter']:.1f} ms in the last; SLAM kept "
+          f"{f['update_ms_last_quarter']:.1f} ms in the last (CPU "
+          f"{f['update_cpu_ms_first_quarter']:.1f} / {f['update_cpu_ms_last_quarter']:.1f} ms); "
+          "SLAM kept "
           f"{f['kept_megabytes_end']:.2f} MB, {f['closures_accepted']} closures, position error "
           f"{100 * f['position_error_end_m']:.1f} cm at the end")  # fmt: skip
     if args.save and not args.from_json:
@@ -71,14 +73,18 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _header() -> str:
-    return (f"{'t [s]':>7} {'wall [s]':>9} {'RSS [MB]':>9} {'update ms':>10} {'max ms':>8} "
+    return (f"{'t [s]':>7} {'wall [s]':>9} {'RSS [MB]':>9} {'update ms':>10} {'cpu ms':>7} "
+            f"{'max ms':>8} "
             f"{'kept MB':>8} {'submaps':>8} {'closures':>9} {'err [cm]':>9}")  # fmt: skip
 
 
 def _row(s: dict) -> str:
     med = s["update_ms_median"] if s["update_ms_median"] is not None else float("nan")
     mx = s["update_ms_max"] if s["update_ms_max"] is not None else float("nan")
-    return (f"{s['t_s']:7.0f} {s['wall_s']:9.0f} {s['rss_mb']:9.1f} {med:10.1f} {mx:8.0f} "
+    cpu = s.get("update_cpu_ms_median")
+    cpu = cpu if cpu is not None else float("nan")
+    return (f"{s['t_s']:7.0f} {s['wall_s']:9.0f} {s['rss_mb']:9.1f} {med:10.1f} {cpu:7.1f} "
+            f"{mx:8.0f} "
             f"{s['kept_megabytes']:8.2f} {s['submaps']:8d} {s['closures_accepted']:9d} "
             f"{100 * s['position_error_m']:9.1f}")  # fmt: skip
 
@@ -103,7 +109,10 @@ def plot_soak(result: dict, path: str) -> None:
     k.set_ylim(bottom=0)
     a.legend(loc="lower right")
     med = [x["update_ms_median"] for x in s]
-    b.plot(t, med, color="tab:orange", label=f"median per {result['sample_s']:.0f} s")
+    b.plot(t, med, color="tab:orange", label=f"median per {result['sample_s']:.0f} s (wall)")
+    if any(x.get("update_cpu_ms_median") is not None for x in s):
+        b.plot(t, [x.get("update_cpu_ms_median") for x in s], color="tab:purple",
+               label="median CPU time")  # fmt: skip
     b.plot(t, [x["update_ms_max"] for x in s], color="tab:red", lw=0.6, alpha=0.5, label="max")
     b.set_yscale("log")
     b.set_ylabel("map update [ms]")

@@ -1,7 +1,8 @@
 """The soak run (issue 16): the soak diagram (hexdrake.diagrams.soak: the trail driver's laps,
 kinematic, mapper + SLAM back end) simulated for hours, sampling every `sample_s` simulated
 seconds the process's resident memory (RSS, /proc/self/statm), the map updates' wall time over
-the interval (the mapper's `_update`, as thesis Table 4 times it, and the Context's state copies),
+the interval (the mapper's `_update`, as thesis Table 4 times it, its CPU time, which other
+processes on a loaded machine do not inflate, and the Context's state copies),
 and the back end's figures from the `slam_stats` port. `soak_figures` reduces the samples to the
 figures the test asserts and `hexdrake bench soak` prints.
 """
@@ -47,6 +48,7 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
         t = min(t + sample_s, duration_s)
         sim.AdvanceTo(t)
         times = mapper.stage_times_ms.since(n_done)
+        cpu = mapper.stage_times_ms.since(n_done, cpu=True)
         copies = np.asarray(mapper.copy_ms[c_done:], dtype=float)
         n_done, c_done = len(mapper.stage_times_ms), len(mapper.copy_ms)
         stats = stats_port.Eval(ctx)
@@ -58,6 +60,7 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
             "updates": int(times.size),
             "update_ms_median": round(float(np.median(times)), 3) if times.size else None,
             "update_ms_max": round(float(times.max()), 3) if times.size else None,
+            "update_cpu_ms_median": round(float(np.median(cpu)), 3) if cpu.size else None,
             "copy_ms_mean": round(float(copies.mean()), 3) if copies.size else None,
             "kept_megabytes": stats["kept_megabytes"],
             "map_megabytes": stats["map_megabytes"],
@@ -80,8 +83,9 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
 
 def soak_figures(result: dict) -> dict:
     """The figures of a soak: RSS after the first lap and its largest growth after it, the
-    least-squares RSS slope after it [MB/h], and the median map update time [ms] in the first and
-    the last quarter of the run (each interval's median, then the median over the quarter)."""
+    least-squares RSS slope after it [MB/h], and the median map update time [ms], wall and CPU,
+    in the first and the last quarter of the run (each interval's median, then the median over
+    the quarter)."""
     s = result["samples"]
     t = np.array([x["t_s"] for x in s])
     rss = np.array([x["rss_mb"] for x in s])
@@ -92,8 +96,17 @@ def soak_figures(result: dict) -> dict:
     base = float(rss[k0])
     tail_t, tail_rss = t[k0:], rss[k0:]
     slope = float(np.polyfit(tail_t / 3600.0, tail_rss, 1)[0]) if tail_t.size >= 3 else 0.0
-    med = np.array([np.nan if x["update_ms_median"] is None else x["update_ms_median"] for x in s])
+
+    def series(key):
+        return np.array([np.nan if x.get(key) is None else x[key] for x in s], dtype=float)
+
+    med, cpu = series("update_ms_median"), series("update_cpu_ms_median")
     q = max(1, len(s) // 4)
+
+    def quarter(a, part):
+        a = a[:q] if part == "first" else a[-q:]
+        return round(float(np.nanmedian(a)), 3) if np.isfinite(a).any() else None
+
     return {
         "sim_time_s": float(t[-1]),
         "laps": float(t[-1] / result["lap_s"]),
@@ -101,8 +114,10 @@ def soak_figures(result: dict) -> dict:
         "rss_end_mb": round(float(rss[-1]), 2),
         "rss_growth_after_first_lap_mb": round(float(tail_rss.max() - base), 2),
         "rss_slope_after_first_lap_mb_per_h": round(slope, 2),
-        "update_ms_first_quarter": round(float(np.nanmedian(med[:q])), 3),
-        "update_ms_last_quarter": round(float(np.nanmedian(med[-q:])), 3),
+        "update_ms_first_quarter": quarter(med, "first"),
+        "update_ms_last_quarter": quarter(med, "last"),
+        "update_cpu_ms_first_quarter": quarter(cpu, "first"),
+        "update_cpu_ms_last_quarter": quarter(cpu, "last"),
         "kept_megabytes_end": s[-1]["kept_megabytes"],
         "closures_accepted": s[-1]["closures_accepted"],
         "position_error_end_m": s[-1]["position_error_m"],

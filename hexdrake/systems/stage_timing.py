@@ -19,19 +19,23 @@ RECENT = 8192  # durations StageTimes keeps (each one a float)
 
 class StageTimes:
     """Wall times [ms] of a stage's updates: count, total, max of all of them, and the last
-    `recent` values (iterating gives those). `len()` is the count of all updates."""
+    `recent` values (iterating gives those). `len()` is the count of all updates. The updates'
+    CPU times (this thread's, so other processes on a loaded machine do not count) are kept for
+    the same recent updates (`since(k, cpu=True)`)."""
 
     def __init__(self, recent: int = RECENT):
         self.count = 0
         self.total_ms = 0.0
         self.max_ms = 0.0
         self._recent: deque[float] = deque(maxlen=recent)
+        self._recent_cpu: deque[float] = deque(maxlen=recent)
 
-    def append(self, ms: float) -> None:
+    def append(self, ms: float, cpu_ms: float = float("nan")) -> None:
         self.count += 1
         self.total_ms += ms
         self.max_ms = max(self.max_ms, ms)
         self._recent.append(ms)
+        self._recent_cpu.append(cpu_ms)
 
     def __len__(self) -> int:
         return self.count
@@ -39,20 +43,23 @@ class StageTimes:
     def __iter__(self):
         return iter(self._recent)
 
-    def since(self, k: int) -> np.ndarray:
-        """The durations of updates k, k + 1, ... (those still kept)."""
-        n = min(self.count - k, len(self._recent))
-        return np.array(list(self._recent)[len(self._recent) - n :] if n > 0 else [], float)
+    def since(self, k: int, cpu: bool = False) -> np.ndarray:
+        """The durations (wall, or CPU) of updates k, k + 1, ... (those still kept)."""
+        kept = self._recent_cpu if cpu else self._recent
+        n = min(self.count - k, len(kept))
+        return np.array(list(kept)[len(kept) - n :] if n > 0 else [], float)
 
 
 @cache
 def timed(cls: type) -> type:
     def _update(self, *args):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             return cls._update(self, *args)
         finally:
-            self.stage_times_ms.append((time.perf_counter() - t0) * 1e3)
+            self.stage_times_ms.append(
+                (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
+            )
 
     def __init__(self, *args, **kwargs):
         self.stage_times_ms = StageTimes()
