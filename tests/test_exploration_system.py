@@ -45,8 +45,8 @@ def test_port_names_and_map_not_arrived():
     sys, ctx, sim = make()
     names_in = {sys.get_input_port(i).get_name() for i in range(sys.num_input_ports())}
     names_out = {sys.get_output_port(i).get_name() for i in range(sys.num_output_ports())}
-    assert names_in == {"map", "pose_estimate", "tilt_alarm"}
-    assert names_out == {"path", "goal", "done", "clear_request"}
+    assert names_in == {"map", "pose_estimate", "tilt_alarm", "operator_command"}
+    assert names_out == {"path", "goal", "done", "clear_request", "status"}
     sim.AdvanceTo(1.0)  # nothing connected: waits
     path, goal, done, clear = outputs(sys, ctx)
     assert path.shape == (0, 2) and np.all(np.isnan(goal)) and done == 0.0 and clear.size == 0

@@ -3,7 +3,12 @@ with a blacklist, the exploration policy and the path-following P-laws. Pure num
 imports no pydrake."""
 
 from hexdrake.planning.astar import GridPlanner, PlanResult, path_cost, plan_path, warmup
-from hexdrake.planning.exploration import ExplorationMode, ExplorationState, Explorer
+from hexdrake.planning.exploration import (
+    ExplorationMode,
+    ExplorationState,
+    Explorer,
+    OperatorRequest,
+)
 from hexdrake.planning.follower import PathFollower, follow_step, p_law, wrap_angle
 from hexdrake.planning.goals import Blacklist, BlacklistEntry, GoalChoice, select_goal
 from hexdrake.planning.params import FollowerParams, PlannerParams
@@ -18,6 +23,7 @@ __all__ = [
     "FollowerParams",
     "GoalChoice",
     "GridPlanner",
+    "OperatorRequest",
     "PathFollower",
     "PlanResult",
     "PlannerParams",

@@ -10,6 +10,11 @@ the cells under it (4.3.6). A tilt alarm of the path
 follower (hexdrake.planning.tilt_guard: the robot tilted dangerously and backed off) blacklists
 the goal it refused and selects another one. Exploration is done when no waypoint has been
 reachable for done_confirm_s.
+
+An operator (hexdrake operator, issue 13) can send the robot to a goal of its own: OPERATOR_GOAL
+plans to it with A* on the map and follows (replanned like a frontier goal) until it is reached
+or found unreachable (the reason is kept), then exploration resumes or the robot WAITS, as the
+command said; PAUSED holds the robot (no path) until a resume.
 """
 
 import copy
@@ -19,6 +24,7 @@ from enum import IntEnum
 import numpy as np
 
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
+from hexdrake.planning.astar import GridPlanner
 from hexdrake.planning.enterable import enterable_codes
 from hexdrake.planning.goals import Blacklist, select_goal
 from hexdrake.planning.params import PlannerParams
@@ -32,6 +38,22 @@ class ExplorationMode(IntEnum):
     CLEARING = 3  # the robot centre is on an untraversable cell: clearing requested
     DONE = 4  # no reachable waypoint left (absorbing)
     ESCAPING = 5  # the robot centre is on an untraversable cell: back to the last safe cell
+    OPERATOR_GOAL = 6  # following a path to the operator's goal
+    PAUSED = 7  # held by the operator (no path) until a resume
+    WAITING = 8  # an operator goal is over and the command said: wait there
+
+
+@dataclass(frozen=True)
+class OperatorRequest:
+    """An operator's command for the explorer; `id` increases with each command received."""
+
+    id: int
+    kind: str  # "goal", "return_to_start", "pause", "resume"
+    goal: tuple[float, float] | None = None  # (x, y) world m, for "goal"
+    wait_at_goal: bool = False  # after the goal: wait (True) or explore again (False)
+
+
+OPERATOR_KINDS = ("goal", "return_to_start", "pause", "resume")
 
 
 def _empty_path() -> np.ndarray:
@@ -54,6 +76,13 @@ class ExplorationState:
     # (K, 2) recent positions on TRAVERSABLE ground, oldest first (ESCAPING walks back to one)
     safe_trail: np.ndarray = field(default_factory=_empty_path)
     escape_since: float = np.inf  # s, since the robot centre left safe ground (inf: on it)
+    start: np.ndarray | None = None  # (2,) the first position seen ("return to start")
+    operator_id: int = -1  # the last OperatorRequest handled
+    operator_command: int = -1  # the request whose goal is (or was last) pursued
+    operator_goal: np.ndarray | None = None  # (2,) while an operator goal is pursued
+    operator_wait: bool = False  # wait at the operator goal instead of exploring again
+    operator_result: str = ""  # "following", "reached", "unreachable: <reason>"
+    resume_mode: ExplorationMode | None = None  # the mode a PAUSED robot resumes
 
 
 def remaining_length(path: np.ndarray, p_W: np.ndarray) -> tuple[float, int]:
@@ -81,13 +110,24 @@ class Explorer:
         p_WB,
         now: float,
         tilt_alarm=None,
+        operator=(),
     ) -> ExplorationState:
-        """tilt_alarm: the follower's [x, y, goal x, goal y] (empty or None: none)."""
+        """tilt_alarm: the follower's [x, y, goal x, goal y] (empty or None: none); operator:
+        OperatorRequests, those newer than the state's operator_id are acted on in order."""
         s = copy.deepcopy(state)
         alarm = np.zeros(0) if tilt_alarm is None else np.asarray(tilt_alarm, float).reshape(-1)
         s.clear_request = np.zeros(0)
         s.event = ""
-        if s.mode == ExplorationMode.DONE:
+        p_now = np.asarray(p_WB, dtype=float).reshape(-1)[:2]
+        if s.start is None and snapshot is not None:
+            s.start = p_now.copy()
+        for req in sorted(operator or (), key=lambda r: r.id):
+            if req.id > s.operator_id:
+                self._operator(s, req)
+        if s.mode in (ExplorationMode.PAUSED, ExplorationMode.WAITING):
+            s.path, s.goal = _empty_path(), None
+            return s
+        if s.mode == ExplorationMode.DONE and s.operator_goal is None:
             return s
         if snapshot is None or snapshot.layers is None or 0 in snapshot.layers.shape:
             s.mode, s.event = ExplorationMode.WAITING_FOR_MAP, "no map"
@@ -118,6 +158,9 @@ class Explorer:
             snapshot = _margin_freed(snapshot, p, prm.clear_radius)
             layers = snapshot.layers
 
+        if s.operator_goal is not None:
+            self._operator_step(s, layers, p, ij, now)
+            return s
         wps = np.asarray(snapshot.waypoints, dtype=float).reshape(-1, 2)
         reason = ""
         if s.mode != ExplorationMode.FOLLOWING or s.goal is None:
@@ -151,6 +194,78 @@ class Explorer:
             self._plan(s, snapshot, p, wps, now)
             s.event = reason if not s.event else f"{reason}: {s.event}"
         return s
+
+    def _operator(self, s: ExplorationState, req: OperatorRequest) -> None:
+        """Acts on one operator request (the mode changes; planning happens in the step)."""
+        s.operator_id = req.id
+        if req.kind in ("goal", "return_to_start"):
+            goal = s.start if req.kind == "return_to_start" else req.goal
+            if goal is None:
+                s.operator_command, s.operator_result = req.id, "unreachable: no start yet"
+                return
+            s.operator_goal = np.asarray(goal, dtype=float).reshape(2).copy()
+            s.operator_command, s.operator_wait = req.id, bool(req.wait_at_goal)
+            s.operator_result = "following"
+            s.mode, s.goal, s.path, s.plan_time = (
+                ExplorationMode.OPERATOR_GOAL,
+                None,
+                _empty_path(),
+                -np.inf,
+            )
+            s.event = f"operator {req.kind.replace('_', ' ')}"
+        elif req.kind == "pause":
+            if s.mode != ExplorationMode.PAUSED:
+                s.resume_mode, s.mode = s.mode, ExplorationMode.PAUSED
+            s.event = "operator pause"
+        elif req.kind == "resume":
+            if s.mode == ExplorationMode.PAUSED:
+                back = s.resume_mode if s.resume_mode is not None else ExplorationMode.SELECTING
+                s.mode = ExplorationMode.SELECTING if back == ExplorationMode.WAITING and (
+                    s.operator_goal is None) else back  # fmt: skip
+                s.resume_mode = None
+            elif s.mode == ExplorationMode.WAITING:
+                s.mode = ExplorationMode.SELECTING
+            s.plan_time = -np.inf  # replan at once
+            s.event = "operator resume"
+        else:
+            raise ValueError(f"unknown operator request kind {req.kind!r}; known: {OPERATOR_KINDS}")
+
+    def _operator_step(self, s: ExplorationState, layers: DenseLayers, p, ij, now: float) -> None:
+        """OPERATOR_GOAL: plan to the operator's goal with A* on the map, follow, replan when
+        the path turns infeasible or every replan_period_s, end reached or unreachable."""
+        prm = self.params
+        was_following = s.mode == ExplorationMode.OPERATOR_GOAL  # not escaping, not paused
+        s.mode = ExplorationMode.OPERATOR_GOAL
+        goal = s.operator_goal
+        if np.linalg.norm(p - goal) <= prm.goal_reached_radius:
+            return self._operator_end(s, "reached", now)
+        replan = not was_following or len(s.path) == 0 or now - s.plan_time >= prm.replan_period_s
+        if not replan:
+            to_go, k = remaining_length(s.path, p)
+            if not path_is_valid(
+                layers, np.vstack([p, s.path[k:]]), enterable_codes(layers.cell_class, ij)
+            ):
+                replan, s.event = True, "operator goal: path infeasible"
+            elif to_go < s.best_to_go - prm.progress_min:
+                s.best_to_go, s.progress_time = to_go, now
+            elif now - s.progress_time >= prm.progress_timeout_s:
+                return self._operator_end(s, "unreachable: no progress", now)
+        if replan:
+            r = GridPlanner(layers, prm).plan(p, goal)
+            if not r.ok:
+                return self._operator_end(s, f"unreachable: {r.reason}", now)
+            first = len(s.path) == 0
+            s.goal, s.path, s.plan_time = goal.copy(), r.smoothed, now
+            if first:
+                s.best_to_go, s.progress_time = remaining_length(s.path, p)[0], now
+            s.event = s.event or "operator goal: planned"
+
+    def _operator_end(self, s: ExplorationState, result: str, now: float) -> None:
+        s.operator_result, s.operator_goal = result, None
+        s.goal, s.path = None, _empty_path()
+        s.mode = ExplorationMode.WAITING if s.operator_wait else ExplorationMode.SELECTING
+        s.no_goal_since, s.plan_time = None, -np.inf
+        s.event = f"operator goal {result}"
 
     def _plan(self, s: ExplorationState, snapshot: MapSnapshot, p, wps, now: float) -> None:
         if s.mode == ExplorationMode.ESCAPING:

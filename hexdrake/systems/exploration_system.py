@@ -19,7 +19,9 @@ class ExplorationSystem(LeafSystem):
     """Inputs `map` (MapSnapshot), `pose_estimate` (RigidTransform X_WB). Outputs `path`
     ((K, 2) array, (0, 2) when none), `goal` (2-vector, NaN when none), `done` (1-vector) and
     `clear_request` ((3,) [x, y, radius] when the robot centre is on an untraversable cell,
-    else an empty array)."""
+    else an empty array). Optional input `operator_command`: the operator's requests (a tuple
+    of hexdrake.planning.OperatorRequest; the new ones are acted on, issue 13); output `status`:
+    a dict of the mode (lower-case name), goal, event and the operator goal's outcome."""
 
     def __init__(self, params: PlannerParams | None = None):
         super().__init__()
@@ -32,6 +34,8 @@ class ExplorationSystem(LeafSystem):
         )
         # [x, y, goal x, goal y] from the follower's tilt guard while it refuses a goal (optional)
         self._tilt = self.DeclareAbstractInputPort("tilt_alarm", AbstractValue.Make(np.zeros(0)))
+        # the operator's requests (hexdrake operator through the command receiver; optional)
+        self._operator = self.DeclareAbstractInputPort("operator_command", AbstractValue.Make(()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(self._explorer.initial_state()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._params.map_period_s, 0.0, self._update)
         deps = {self.abstract_state_ticket(self._state)}
@@ -42,6 +46,9 @@ class ExplorationSystem(LeafSystem):
         self.DeclareVectorOutputPort("done", 1, self._calc_done, deps)
         self.DeclareAbstractOutputPort(
             "clear_request", lambda: AbstractValue.Make(np.zeros(0)), self._calc_clear, deps
+        )
+        self.DeclareAbstractOutputPort(
+            "status", lambda: AbstractValue.Make(dict()), self._calc_status, deps
         )
 
     def exploration_state(self, context: Context) -> ExplorationState:
@@ -56,8 +63,14 @@ class ExplorationSystem(LeafSystem):
         else:
             p_WB = self._pose.Eval(context).translation()[:2]
         alarm = self._tilt.Eval(context) if self._tilt.HasValue(context) else None
+        operator = self._operator.Eval(context) if self._operator.HasValue(context) else ()
         new = self._explorer.step(
-            self.exploration_state(context), snapshot, p_WB, context.get_time(), tilt_alarm=alarm
+            self.exploration_state(context),
+            snapshot,
+            p_WB,
+            context.get_time(),
+            tilt_alarm=alarm,
+            operator=operator,
         )
         state.get_mutable_abstract_state(self._state).set_value(new)
 
@@ -74,3 +87,16 @@ class ExplorationSystem(LeafSystem):
 
     def _calc_clear(self, context: Context, output) -> None:
         output.set_value(np.array(self.exploration_state(context).clear_request, dtype=float))
+
+    def _calc_status(self, context: Context, output) -> None:
+        s = self.exploration_state(context)
+        output.set_value(
+            {
+                "mode": s.mode.name.lower(),
+                "goal": None if s.goal is None else [float(s.goal[0]), float(s.goal[1])],
+                "event": s.event,
+                "operator_command": int(s.operator_command),
+                "operator_result": s.operator_result,
+                "paused": s.mode == ExplorationMode.PAUSED,
+            }
+        )
