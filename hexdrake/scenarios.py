@@ -17,6 +17,7 @@ from hexdrake.locomotion.params import GaitParams
 from hexdrake.mapping.params import MapParams
 from hexdrake.models import SCENARIO_DIR
 from hexdrake.planning.params import FollowerParams, PlannerParams
+from hexdrake.sharing.params import SharingParams
 from hexdrake.terrain.config import TerrainConfig
 
 # A scenario file has a few hundred nodes; YAML aliases may repeat a node, but the document they
@@ -32,6 +33,7 @@ class ScenarioError(ValueError):
 
 @dataclass
 class RobotConfig:
+    name: str = "robot"  # prefixes the robot's LCM channels (<name>/map, ...; issue 13)
     start: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # x [m], y [m], yaw [rad]
     gait: GaitParams = field(default_factory=GaitParams)
 
@@ -83,6 +85,7 @@ class Scenario:
     planning: PlannerParams = field(default_factory=PlannerParams)
     follower: FollowerParams = field(default_factory=FollowerParams)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
+    sharing: SharingParams = field(default_factory=SharingParams)  # map sharing (issue 13)
     time_limit_s: float = 600.0  # s of simulated time
     # Folder that relative paths in the file (e.g. terrain.heightfield) are resolved against.
     base_dir: str = ""
@@ -283,6 +286,13 @@ def validate(s: Scenario, source: str) -> None:
         validate_params(s.mapping)
     except ValueError as e:
         raise ScenarioError(f"{source}: 'mapping': {e}") from e
+    from hexdrake.messages import valid_robot_name
+
+    try:
+        valid_robot_name(s.robot.name)
+        s.sharing.validate()
+    except ValueError as e:
+        raise ScenarioError(f"{source}: {e}") from e
 
 
 def _validate_faults(f: FaultsConfig, source: str) -> None:

@@ -68,6 +68,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="write the outputs so far to --out every S simulated seconds (default 60; 0: never)",
     )
+    parser.add_argument(
+        "--share",
+        default=None,
+        metavar="URL",
+        help="publish the map, pose, path and status and take operator commands over ZeroMQ "
+        "at this URL (tcp://127.0.0.1:PORT; the robot binds it, `hexdrake operator --connect "
+        "URL` connects)",
+    )
+    parser.add_argument(
+        "--log",
+        default=None,
+        metavar="FILE.lcmlog",
+        help="record every message (map updates, pose, path, status, commands, acks) as an LCM "
+        "event log, timestamps in simulated microseconds (`hexdrake replay FILE`)",
+    )
     parser.add_argument("--json", action="store_true", help="print metrics as the last line")
     parser.add_argument(
         "--quiet",
@@ -117,6 +132,13 @@ def main(args: argparse.Namespace) -> int:
         problem = (
             f"--checkpoint-s must be >= 0 simulated seconds (0: none), got {args.checkpoint_s}"
         )
+    if problem is None and args.share:
+        from hexdrake.runs.zmq_bridge import check_url
+
+        try:
+            check_url(args.share)
+        except ValueError as e:
+            problem = f"--share: {e}"
     if problem is None and args.out:
         try:  # before anything starts: a bad --out is found now, not after the run
             check_out_dir(args.out, overwrite=args.overwrite)
@@ -148,9 +170,18 @@ def main(args: argparse.Namespace) -> int:
         meshcat = open_meshcat(show=show, host=args.meshcat_host)
         if show:
             print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    sharing_lcm = None
+    if args.share or args.log:
+        from pydrake.lcm import DrakeLcm
+
+        sharing_lcm = DrakeLcm("memq://")
     try:
         exp = build_exploration_diagram(
-            scenario, meshcat=meshcat, source=args.localization, fidelity=args.fidelity
+            scenario,
+            meshcat=meshcat,
+            source=args.localization,
+            fidelity=args.fidelity,
+            sharing_lcm=sharing_lcm,
         )
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -166,6 +197,15 @@ def main(args: argparse.Namespace) -> int:
     )
     run = ExplorationRun(exp, options)
     run.simulator.set_target_realtime_rate(args.realtime_rate)
+    link = None
+    if sharing_lcm is not None:
+        try:
+            link = _open_link(args, exp, sharing_lcm)
+        except (OSError, ValueError) as e:  # zmq.ZMQError is an OSError: the port is taken
+            print(f"error: --share {args.share}: {e}", file=sys.stderr)
+            return 2
+        run.step_hooks.append(link.pump)
+        run.chunk_hooks.append(link.serve)
     if args.out:
         remove_previous_run(args.out)  # checked above: --overwrite was given
     if meshcat is not None:
@@ -174,13 +214,31 @@ def main(args: argparse.Namespace) -> int:
         # A first SIGINT / SIGTERM stops the run (or, once it is over, is let pass while the
         # outputs are written); a second one aborts.
         with stop_on_signals(run.stop):
-            code = _finish(args, run, run.run(), meshcat)
+            result = run.run()
+            if link is not None:
+                link.flush(run)  # the final map's last changes go out before the end
+                link.close()
+            code = _finish(args, run, result, meshcat)
         if args.keep_serving and meshcat is not None:
             _keep_serving(meshcat)
         return code
     except KeyboardInterrupt:  # a second Ctrl-C: the first one stopped the run cleanly
         print("\nhexdrake explore: aborted", file=sys.stderr)
         return 130
+
+
+def _open_link(args, exp, lcm):
+    from hexdrake.runs.sharing import RobotLink
+
+    bridge = None
+    if args.share:
+        from hexdrake.runs.zmq_bridge import RobotBridge
+
+        bridge = RobotBridge(args.share)
+        print(f"sharing: {bridge.url} (robot {exp.scenario.robot.name!r})", file=sys.stderr)
+    return RobotLink(
+        lcm, exp.scenario.robot.name, log_path=args.log, bridge=bridge, out_dir=args.out or "."
+    )
 
 
 def _keep_serving(meshcat) -> None:

@@ -50,6 +50,7 @@ class ExplorationDiagram:
     visualizer: object | None = None  # MapVisualizer
     robot_visualizer: object | None = None  # MeshcatVisualizer (records the replay)
     correction: object | None = None  # PoseCorrectionSystem of the loop closure (None: off)
+    sharing: object | None = None  # hexdrake.diagrams.sharing.SharingParts (None: not shared)
     # Stage name -> the timed systems whose updates make up that stage (thesis Table 4).
     stages: dict = field(default_factory=dict)
     # The faults injected (scenario `faults:`, hexdrake.diagrams.faults): metrics.json `faults`.
@@ -66,13 +67,16 @@ def build_exploration_diagram(
     explorer_system: type | None = None,
     follower_system: type | None = None,
     meshcat_period_s: float = 0.1,
+    sharing_lcm=None,
 ) -> ExplorationDiagram:
     """Builds the whole exploration loop of a scenario.
 
     `source` and `fidelity` override the scenario's localization.source and
     simulation.fidelity. `*_system` replace a stage by a user's LeafSystem class with the same
     constructor and ports (see examples/custom_stage.py). With a Meshcat, the robot is drawn
-    every meshcat_period_s and the map layers at the map rate.
+    every meshcat_period_s and the map layers at the map rate. With a DrakeLcm `sharing_lcm`
+    the robot publishes its map, pose, path and status and takes operator commands on it
+    (hexdrake.diagrams.sharing; channels prefixed with robot.name).
     """
     source = source or scenario.localization.source
     fidelity = fidelity or scenario.simulation.fidelity
@@ -215,6 +219,18 @@ def build_exploration_diagram(
         from hexdrake.diagrams.faults import inject_faults
 
         faults = inject_faults(builder, scenario.faults, sensors)
+    sharing = None
+    if sharing_lcm is not None:
+        from hexdrake.diagrams.sharing import add_sharing
+
+        sharing = add_sharing(
+            builder, sharing_lcm, scenario.robot.name, scenario.sharing, scenario, mapper,
+            explorer, pose,
+        )  # fmt: skip
+        builder.ExportOutput(sharing.commands.GetOutputPort("messages"), "operator_commands")
+        builder.ExportOutput(sharing.commands.GetOutputPort("rejected"), "rejected_commands")
+    if explorer.HasOutputPort("status"):
+        builder.ExportOutput(explorer.GetOutputPort("status"), "exploration_status")
     builder.ExportOutput(pose, "pose_estimate")
     builder.ExportOutput(source_pose, "pose_localization")  # the source's own, uncorrected
     builder.ExportOutput(X_WB_true, "X_WB_true")
@@ -240,6 +256,7 @@ def build_exploration_diagram(
         follower=follower,
         localization=localization,
         correction=correction,
+        sharing=sharing,
         true_logger=true_logger,
         est_logger=est_logger,
         meshcat=meshcat,

@@ -4,6 +4,7 @@ and clustering by Algorithm 2), plus clearing under the robot and map expansion 
 """
 
 import copy
+import itertools
 import math
 
 import numpy as np
@@ -22,6 +23,7 @@ MAX_TILE_COORD = 2**31 - 1  # tile coordinates are stored as int32 (and so in ma
 # the distance transform's work arrays. A sparse map's dense outputs stay proportional to
 # what was asked; the tiled form of a bigger map is its file (save()).
 MAX_DENSE_CELLS = 2**24
+_instances = itertools.count(1)  # ElevationMap.instance: a new map (a clear) gets a new number
 
 
 class MapTooLargeError(ValueError):
@@ -69,6 +71,7 @@ class ElevationMap:
         self._last_p: np.ndarray | None = None  # robot position at the last process()
         self._shared = False  # storage shared with a copy: copy it before the first write
         self.bounds: np.ndarray | None = None  # (K, 2) exploration bounds polygon (mapping.bounds)
+        self.instance = next(_instances)  # kept by copies: tells a new map from a changed one
 
     # -- copies (the Drake Context copies its state at every update) ---------------------------
     def __deepcopy__(self, memo):

@@ -138,6 +138,10 @@ class ExplorationRun:
         self._paused = False
         self._clicks = dict.fromkeys(BUTTONS, 0)
         self._monitor_error: BaseException | None = None
+        # called with the context after every simulator step, and with the run between chunks
+        # (hexdrake.runs.sharing: the LCM log, the ZeroMQ bridge, operator commands)
+        self.step_hooks: list[Callable] = []
+        self.chunk_hooks: list[Callable] = []
         self.simulator.set_monitor(self._monitor)
         if exp.meshcat is not None:
             for name in BUTTONS:
@@ -154,6 +158,8 @@ class ExplorationRun:
         try:
             self.true_track.sample(context)
             self.est_track.sample(context)
+            for hook in self.step_hooks:
+                hook(context)
         except Exception as e:  # reported as the run's error by run()
             self._monitor_error = e
             return EventStatus.ReachedTermination(self.exp.diagram, f"monitor failed: {e}")
@@ -190,6 +196,8 @@ class ExplorationRun:
             while ctx.get_time() < limit - 1e-9:
                 if self.stop:
                     break
+                for hook in self.chunk_hooks:
+                    hook(self)
                 if meshcat is not None and self._serve_buttons():
                     time.sleep(0.05)
                     continue
@@ -214,6 +222,8 @@ class ExplorationRun:
                     status = "complete"
                     break
                 p = X.translation()[:2]
+                if self._held():  # an operator's pause or wait is not being stuck
+                    anchor_p, anchor_t = p.copy(), t
                 if anchor_p is None or np.linalg.norm(p - anchor_p) > opt.stuck_distance_m:
                     anchor_p, anchor_t = p.copy(), t
                 elif t - anchor_t > opt.stuck_timeout_s:
@@ -240,6 +250,14 @@ class ExplorationRun:
             status = "interrupted"
         wall = time.perf_counter() - wall0
         return self._result(status, falls, wall, error)
+
+    def _held(self) -> bool:
+        """The explorer holds the robot on an operator's command (paused or waiting)."""
+        d = self.exp.diagram
+        if not d.HasOutputPort("exploration_status"):
+            return False
+        mode = d.GetOutputPort("exploration_status").Eval(self.context).get("mode")
+        return mode in ("paused", "waiting")
 
     def write_checkpoint(self, wall: float) -> list[Path]:
         """The outputs so far (metrics.json with status `running`, the map, the trajectories)
