@@ -29,6 +29,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "diagram": ("hexdrake.commands.diagram", "draw the Drake diagram of a scenario as SVG"),
     "report": ("hexdrake.commands.report", "rebuild report.html of an explore --out folder"),
     "map": ("hexdrake.commands.map", "show or convert a saved map file (show, convert)"),
+    "operator": ("hexdrake.commands.operator", "operator station: a robot's shared map, commands"),
+    "replay": ("hexdrake.commands.replay", "play back a recorded run (.lcmlog)"),
 }
 
 BENCHES: dict[str, tuple[str, str]] = {
