@@ -43,6 +43,7 @@ class StationView:
         meshcat.SetObject("station/goal_marker", Sphere(0.08), GOAL_RGBA)
         meshcat.SetObject("station/robot", Box(0.18, 0.10, 0.06), ROBOT_RGBA)
         self._map_time = None
+        self._framed = False
         self._label("status", "status: waiting for the robot")
         self._label("ack", "ack: -")
 
@@ -87,6 +88,9 @@ class StationView:
 
             m.SetTransform("station/robot", RigidTransform(Quaternion(w, x, y, qz), p))
             z = float(p[2]) - 0.1
+            if not self._framed:  # look at the robot from above and behind, once
+                m.SetCameraPose(p + np.array([-2.5, -3.5, 4.0]), p)
+                self._framed = True
         m.SetTransform("station/goal_marker", RigidTransform([gx, gy, z + 0.1]))
         if station.path is not None and station.path.n_points >= 2:
             pts = np.asarray(station.path.points, dtype=float).T
