@@ -42,6 +42,10 @@ BENCHES: dict[str, tuple[str, str]] = {
     "planning": ("hexdrake.commands.bench_planning", "A* and goal selection vs scikit-image"),
     "explore": ("hexdrake.commands.bench_explore", "per-module time breakdown (thesis Table 4)"),
     "terrain": ("hexdrake.commands.bench_terrain", "terrain export, contact and render cost"),
+    "sharing": (
+        "hexdrake.commands.bench_sharing",
+        "map sharing: kbit/s, station vs robot map, convergence under loss",
+    ),
     "slam": (
         "hexdrake.commands.bench_slam",
         "SLAM back end over a synthetic hour; libraries vs ours",
