@@ -23,7 +23,7 @@ ROBOT_RGBA = Rgba(0.2, 0.2, 0.2, 1.0)
 
 
 class StationView:
-    def __init__(self, port: int | None = None, meshcat=None, extent=(-10.0, 10.0)):
+    def __init__(self, port: int | None = None, meshcat=None, extent=(-30.0, 30.0)):
         if meshcat is None:
             from pydrake.geometry import Meshcat
 
@@ -90,6 +90,9 @@ class StationView:
             z = float(p[2]) - 0.1
             if not self._framed:  # look at the robot from above and behind, once
                 m.SetCameraPose(p + np.array([-2.5, -3.5, 4.0]), p)
+                m.SetSliderValue("goal x [m]", float(p[0]))  # the marker starts at the robot
+                m.SetSliderValue("goal y [m]", float(p[1]))
+                gx, gy = self.goal()
                 self._framed = True
         m.SetTransform("station/goal_marker", RigidTransform([gx, gy, z + 0.1]))
         if station.path is not None and station.path.n_points >= 2:
@@ -108,6 +111,11 @@ class StationView:
         elif r.tile_count == 0:
             m.Delete("station/map")
         s = station.status
+        if s is not None and np.all(np.isfinite(s.goal)):  # the robot's own goal, pink
+            m.SetObject("station/robot_goal", Sphere(0.05), PATH_RGBA)
+            m.SetTransform("station/robot_goal", RigidTransform([s.goal[0], s.goal[1], z + 0.05]))
+        elif s is not None:
+            m.Delete("station/robot_goal")
         if s is not None:
             area = f"{s.explored_area_m2:.1f} m2"
             goal = "" if np.isnan(s.goal[0]) else f" goal ({s.goal[0]:.2f}, {s.goal[1]:.2f})"
