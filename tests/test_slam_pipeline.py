@@ -57,8 +57,10 @@ def _run(pipe, st, odom, t0=0.0):
 
 def test_closures_take_the_drift_out_of_a_return():
     truth, odom, path = _out_and_back()
-    # the drift is 5 cm per metre, systematic: widen the gate's drift rate to match
-    lc = LoopClosureParams(min_age=2.0, attempt_period_s=0.0, submap_distance=1.0, drift_xy=0.06)
+    # the drift is 5 cm per metre, systematic: widen the gate's drift rate to match; the
+    # closures alone (the scan matching that holds the drift on the way is the next test)
+    lc = LoopClosureParams(min_age=2.0, attempt_period_s=0.0, submap_distance=1.0, drift_xy=0.06,
+                           match=False)  # fmt: skip
     pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
     st = pipe.initial_state()
     err = []
@@ -79,6 +81,35 @@ def test_closures_take_the_drift_out_of_a_return():
     # the box at (1.0-1.4, 1.8-2.1), 25 cm high, is where it stands in the re-fused map
     L = st.map.dense(0.0, 0.0, 3.0, 3.0)
     assert L.elevation[tuple(L.world_to_index([1.2, 1.95]))] == pytest.approx(0.25, abs=0.02)
+
+
+def test_scan_matching_holds_the_drift_between_visits():
+    """Out along y looking at the wall at +x, the odometry drifting 5 cm per metre in x: once
+    the first submap is closed, each scan matched on it takes out the drift since, so before any
+    revisit the error stops growing at about the first submap's own drift."""
+    truth, odom, path = _out_and_back()
+    out = path <= 1.8 + 1e-9  # the way out, before the first revisit
+    errs = {}
+    for match in (False, True):
+        lc = LoopClosureParams(min_age=2.0, attempt_period_s=0.0, submap_distance=1.0,
+                               drift_xy=0.06, match_drift_xy=0.06, match=match,
+                               match_period_s=0.0)  # fmt: skip
+        pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
+        st = pipe.initial_state()
+        e = []
+        for k, (X, T) in enumerate(zip(odom[: out.sum()], truth, strict=False)):
+            pipe.update(st, float(k), X, _scan(T))
+            e.append(np.linalg.norm((st.correction() @ X)[:2, 3] - T[:2, 3]))
+        errs[match] = np.array(e)
+        stats = pipe.stats(st)
+        assert (stats["match_accepted"] >= 2) == match, stats
+        assert stats["closures_accepted"] == 0  # no earlier visit on the way out
+    drift = 0.05 * path[out]
+    assert np.allclose(errs[False], drift)  # off: the odometry's drift, untouched
+    first = path[out] <= 1.0 + 1e-9  # the first submap: nothing closed to match on yet
+    assert np.allclose(errs[True][first], drift[first])
+    # on: from then the error stays near the first submap's 5 cm while the drift reaches 9
+    assert errs[True][~first].max() < 0.075 and drift[-1] > 0.085
 
 
 def test_refusion_is_spread_over_updates_and_swapped_in_whole():

@@ -167,3 +167,25 @@ def test_registration_spread_over_steps_equals_the_one_call():
         )
     few = RegistrationJob(src[:10], target, pivot, p)
     assert few.step() and not few.result.ok and "too few" in few.result.reason
+
+
+def test_near_points_keeps_every_target_point_a_source_point_can_reach():
+    """Brute force: every target point within the margin of a source point is kept, and none
+    farther than the cube neighbourhood allows (2 sqrt(3) margins)."""
+    from scipy.spatial import cKDTree
+
+    from hexdrake.slam.registration import near_points
+
+    rng = np.random.default_rng(3)
+    target = rng.uniform(-3.0, 3.0, (20000, 3))
+    source = rng.uniform(0.0, 1.0, (300, 3)) + [0.5, -1.0, 0.0]
+    margin = 0.15
+    kept = near_points(target, source, margin)
+    d_all, _ = cKDTree(source).query(target)
+    d_kept, _ = cKDTree(source).query(kept)
+    assert {tuple(p) for p in target[d_all <= margin]} <= {tuple(p) for p in kept}
+    assert d_kept.max() <= 2 * np.sqrt(3) * margin
+    assert len(kept) < 0.2 * len(target)  # the crop is the point of it
+    assert len(near_points(target, source[:0], margin)) == 0
+    with pytest.raises(ValueError, match="margin"):
+        near_points(target, source, 0.0)

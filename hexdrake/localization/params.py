@@ -161,6 +161,26 @@ class LoopClosureParams:
     node_spacing: float = 0.5  # m of path per pose-graph node
     attempt_period_s: float = 1.0  # s between closure attempts
     min_age: float = 3.0  # m of path: scans at least this far back count as an earlier visit
+    # Scan-to-map matching (the local SLAM, as Cartographer's): every match_distance metres of
+    # path, at most once a match_period_s, the scan is registered on what the closed submaps of
+    # the last match_window metres of path hold around its view (match_radius about the view
+    # centre), and the odometry the submaps and the pose graph are built on is corrected by a
+    # Kalman update (docs/slam.md). A T265's heading drift would otherwise bend the submaps, and
+    # no closure against them could take it out; no revisit is needed.
+    match: bool = True
+    match_distance: float = 0.2  # m of path
+    match_period_s: float = 1.0  # s
+    match_window: float = 6.0  # m of path
+    match_radius: float = 2.0  # m
+    match_source_points: int = 800
+    match_distances: list[float] = field(default_factory=lambda: [0.1, 0.05])  # m, ICP stages
+    match_basin_points: int = 300
+    # the matched odometry's drift per sqrt(metre) of path (the Kalman prior of a matching; the
+    # registration's covariance, floored by min_sigma_*, is its measurement noise): a T265's
+    # heading walks about 3 mrad/sqrt(m) and its position 5 mm/sqrt(m)
+    match_drift_yaw: float = 0.004  # rad / sqrt(m)
+    match_drift_xy: float = 0.005  # m / sqrt(m)
+    match_drift_z: float = 0.003  # m / sqrt(m)
     view_distance: float = 1.5  # m, a scan's view centre is this far ahead of its camera
     search_radius: float = 1.0  # m, view centres of an earlier visit within this
     max_view_angle: float = 3.2  # rad, and optical axes within this (default: any; the ground

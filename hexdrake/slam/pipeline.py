@@ -21,6 +21,7 @@ deep copy shares the closed submaps and the map's storage (copy-on-write), so th
 Context holds it cheaply.
 """
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,12 +33,14 @@ from hexdrake.localization.params import LoopClosureParams
 from hexdrake.mapping.elevation_map import ElevationMap
 from hexdrake.mapping.fusion import height_sigma
 from hexdrake.mapping.params import MapParams
-from hexdrake.slam.pose_graph import make_pose_graph
+from hexdrake.slam.pose_graph import delta_transform, make_pose_graph
 from hexdrake.slam.registration import (
     IcpResult,
     RegistrationJob,
     icp_small_gicp,
+    near_points,
     voxel_downsample,
+    voxel_mean,
 )
 from hexdrake.slam.submap import Submap
 
@@ -79,6 +82,21 @@ class ClosureTask:
 
 
 @dataclass
+class MatchTask:
+    """Scan-to-map matching in progress (the local SLAM): the registration job of a scan placed
+    at T @ local @ X, and T, the graph's correction of the node it was placed with."""
+
+    job: RegistrationJob
+    T: np.ndarray  # (4, 4)
+    s: float  # m, path length at its scan
+
+    def __deepcopy__(self, memo):
+        import copy
+
+        return MatchTask(copy.deepcopy(self.job, memo), self.T, self.s)
+
+
+@dataclass
 class SlamState:
     """The mapping stage's whole state (abstract state of the Drake Context)."""
 
@@ -88,6 +106,16 @@ class SlamState:
     open: Submap | None = None
     fused: dict = field(default_factory=dict)  # id -> correction (4x4) it was last fused at
     base: np.ndarray = field(default_factory=lambda: np.eye(4))  # carried over a map clear
+    # the scan matching's correction of the (base-corrected) odometry: local @ base @ X_odom is
+    # the matched odometry the submaps and the pose graph are built on
+    local: np.ndarray = field(default_factory=lambda: np.eye(4))
+    match: "MatchTask | None" = None  # a scan-to-map matching in progress
+    last_match_t: float = -math.inf
+    last_match_s: float = -math.inf  # m, path length at the last matching started
+    matched_s: float = 0.0  # m, path length at the last accepted matching
+    # (4, 4) covariance of the matched odometry's error (yaw, x, y, z) there: the matching is a
+    # Kalman update of `local` (the odometry's drift since against the registration's noise)
+    local_P: np.ndarray = field(default_factory=lambda: np.zeros((4, 4)))
     s: float = 0.0  # m, path length of the (base-corrected) odometry
     last_xy: np.ndarray | None = None
     last_attempt_t: float = -math.inf
@@ -110,6 +138,12 @@ class SlamState:
             open=None if self.open is None else self.open.copy(),
             fused=dict(self.fused),
             base=self.base.copy(),
+            local=self.local.copy(),
+            match=copy.deepcopy(self.match, memo),
+            last_match_t=self.last_match_t,
+            last_match_s=self.last_match_s,
+            matched_s=self.matched_s,
+            local_P=self.local_P.copy(),
             s=self.s,
             last_xy=None if self.last_xy is None else self.last_xy.copy(),
             last_attempt_t=self.last_attempt_t,
@@ -126,8 +160,8 @@ class SlamState:
     def correction(self) -> np.ndarray:
         """The world-frame correction (4x4) to apply to a raw odometry pose now."""
         if self.graph is None or len(self.graph) == 0:
-            return self.base.copy()
-        return self.graph.transform(len(self.graph) - 1) @ self.base
+            return self.local @ self.base
+        return self.graph.transform(len(self.graph) - 1) @ self.local @ self.base
 
     def kept_bytes(self) -> int:
         """Bytes of the arrays the back end holds: submaps (open included), pose graph, jobs;
@@ -166,6 +200,11 @@ class MappingPipeline:
                     "localization.loop_closure.registration must be ours or small_gicp, got "
                     f"{self.lc.registration!r}"
                 )
+        if self.lc is not None:  # the scan matching's registration: fewer, shorter stages
+            self._match_params = dataclasses.replace(
+                self.lc, icp_distances=list(self.lc.match_distances),
+                basin_points=self.lc.match_basin_points,
+            )  # fmt: skip
         self.update_ms: list[float] = []  # wall time of each update (diagnostics, not state)
         self._phase: dict[str, float] = {}  # this update's phases, ms
         self.slowest: dict = {}  # the phases of the slowest update so far, ms
@@ -260,7 +299,7 @@ class MappingPipeline:
 
     def _slam_step(self, st: SlamState, t: float, X_odom: np.ndarray, p_C: np.ndarray):
         p = self.lc
-        X = st.base @ X_odom
+        X = st.local @ st.base @ X_odom  # the matched odometry
         xy = X[:2, 3]
         if st.last_xy is not None:
             st.s += float(np.linalg.norm(xy - st.last_xy))
@@ -287,6 +326,14 @@ class MappingPipeline:
         prm = self.params
         sigma = height_sigma(p_C[keep, 2], prm.noise_a, prm.noise_b, prm.noise_c, prm.noise_lateral)
         t0 = time.perf_counter()
+        if p.match:  # scan-to-map matching: starts on this scan before it joins the submap
+            if st.match is not None:
+                self._advance_match(st)
+            elif (t - st.last_match_t >= p.match_period_s
+                  and st.s - st.last_match_s >= p.match_distance
+                  and keep.sum() >= p.min_pairs):  # fmt: skip
+                self._start_match(st, t, X_corr, p_W[keep], node)
+            t0 = self._tick("match", t0)
         st.open.add_scan(t, st.s, X, self.X_BC, p_C[keep], sigma)
         t0 = self._tick("submap", t0)
         if len(p_C):  # the live map: this scan at the corrected pose (the map filters it too)
@@ -316,6 +363,80 @@ class MappingPipeline:
         d2 = np.sum((p_W[:, :2] - X_WB[:2, 3]) ** 2, axis=1)
         body = (d2 < prm.body_radius**2) & (p_W[:, 2] > X_WC[2, 3] - prm.body_height)
         return ok & ~body
+
+    # -- scan-to-map matching (local SLAM) ----------------------------------------------------
+    def _start_match(self, st: SlamState, t: float, X_corr, p_W, node) -> None:
+        """Starts registering the scan (world points at the corrected pose) on what the closed
+        submaps of the last match_window metres of path hold around its view."""
+        p = self.lc
+        st.last_match_t, st.last_match_s = t, st.s
+        cam = X_corr @ self.X_BC
+        ax = cam[:2, 2] / max(float(np.linalg.norm(cam[:2, 2])), 1e-9)
+        here = cam[:2, 3] + p.view_distance * ax
+        # closed submaps only: the open one holds the scans since the last matching, drifted as
+        # this one is, and would pull the fit back to the odometry
+        near = [sm for sm in st.submaps.values() if sm.s1 >= st.s - p.match_window]
+        parts = [sm.points_W(self._anchor_W(st, sm)) for sm in near if len(sm)]
+        if not parts:
+            return
+        tgt = np.vstack(parts)
+        tgt = tgt[np.sum((tgt[:, :2] - here) ** 2, axis=1) <= p.match_radius**2]
+        src = voxel_mean(p_W, p.icp_voxel)
+        if len(src) > p.match_source_points:
+            rng = np.random.default_rng(st.counts.get("match_attempts", 0))
+            src = src[rng.choice(len(src), p.match_source_points, False)]
+        # only what the source can reach (the first stage's distance and a basin step more)
+        tgt = near_points(tgt, src, p.match_distances[0] + p.basin_step_xy)
+        st.count("match_attempts")
+        job = RegistrationJob(src, tgt, X_corr[:2, 3], self._match_params)
+        st.match = MatchTask(job, st.graph.transform(node).copy(), st.s)
+
+    def _advance_match(self, st: SlamState) -> None:
+        task = st.match
+        for _ in range(max(1, self.lc.closure_steps_per_update)):
+            if task.job.step():
+                break
+        else:
+            return
+        st.match = None
+        res = task.job.result
+        p = self.lc
+        if not res.ok:
+            kinds = {"inlier": "overlap", "residual": "residual"}
+            st.count("match_rejected:" + kinds.get(res.reason.split(" ")[0], "too_few_points"))
+            return
+        informed = res.support >= p.min_support
+        if res.basin is not None:
+            informed[:3] &= res.basin
+        if not informed.any():
+            st.count("match_rejected:unconstrained")
+            return
+        B = res.axes
+        Bi = B[:, informed]
+        z = Bi.T @ res.delta
+        # A Kalman update: the prior is the matched odometry's drift since the last update (a
+        # random walk per metre of path), the measurement the registration (its covariance
+        # with the closures' floor), in the directions the fit pins
+        ds = max(task.s - st.matched_s, 0.0)
+        q = np.array([p.match_drift_yaw, p.match_drift_xy, p.match_drift_xy, p.match_drift_z])
+        P = st.local_P + np.diag(q**2) * ds
+        floor = np.array([p.min_sigma_yaw, p.min_sigma_xy, p.min_sigma_xy, p.min_sigma_z])
+        R = Bi.T @ res.covariance @ Bi + np.diag(floor[informed] ** 2)
+        S = Bi.T @ P @ Bi + R
+        try:
+            m2 = float(z @ np.linalg.solve(S, z))
+            K = P @ Bi @ np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            st.count("match_rejected:singular_information")
+            return
+        if not np.isfinite(m2) or m2 > chi2.ppf(p.gate_probability, int(informed.sum())):
+            st.count("match_rejected:gate")
+            return
+        D = delta_transform(K @ z, task.job.c)
+        st.local = np.linalg.solve(task.T, D @ task.T) @ st.local
+        st.local_P = (np.eye(4) - K @ Bi.T) @ P
+        st.matched_s = task.s
+        st.count("match_accepted")
 
     # -- submaps -------------------------------------------------------------------------------
     def _anchor_W(self, st: SlamState, sm: Submap) -> np.ndarray:
@@ -380,13 +501,12 @@ class MappingPipeline:
         ]  # fmt: skip
         tgt = np.vstack([sm.points_W(self._anchor_W(st, sm)) for sm in visit])
         r2 = (self.params.sensor_range + 0.5) ** 2
-        tgt = voxel_downsample(
-            tgt[np.sum((tgt[:, :2] - cam[:2, 3]) ** 2, axis=1) <= r2], p.icp_voxel
-        )
-        src = voxel_downsample(p_C @ cam[:3, :3].T + cam[:3, 3], p.icp_voxel)
+        tgt = voxel_mean(tgt[np.sum((tgt[:, :2] - cam[:2, 3]) ** 2, axis=1) <= r2], p.icp_voxel)
+        src = voxel_mean(p_C @ cam[:3, :3].T + cam[:3, 3], p.icp_voxel)
         if len(src) > p.max_source_points:
             rng = np.random.default_rng(st.counts.get("attempts", 0))
             src = src[rng.choice(len(src), p.max_source_points, False)]
+        tgt = near_points(tgt, src, p.icp_distances[0] + p.basin_step_xy)
         if p.registration == "small_gicp":
             res = icp_small_gicp(src, tgt, X_corr[:2, 3], p)
             return self._finish_closure(st, res, node, old.node, old.id, X)
@@ -572,6 +692,11 @@ class MappingPipeline:
             "attempts": c.get("attempts", 0),
             "closures_accepted": c.get("accepted", 0),
             "closures_rejected": rejected,
+            "match_attempts": c.get("match_attempts", 0),
+            "match_accepted": c.get("match_accepted", 0),
+            "match_rejected": {
+                k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("match_rejected:")
+            },
             "skipped": skipped,
             "refusions": c.get("refusions", 0),
             "refusions_pending": len(st.jobs),

@@ -41,6 +41,56 @@ def voxel_downsample(points: np.ndarray, voxel: float, return_index: bool = Fals
     return idx if return_index else pts[idx]
 
 
+def voxel_mean(points: np.ndarray, voxel: float) -> np.ndarray:
+    """(M, 3) float64 the mean of the points in each voxel (non-finite points dropped). What a
+    registration should pair: a voxel's highest point (voxel_downsample, the map's rule) sits
+    above the surface by about the depth noise, more at long range, while submaps hold means,
+    so highest-against-mean biases the fit's height and, through the range, its yaw."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+    if not voxel > 0:
+        raise ValueError(f"voxel must be > 0, got {voxel}")
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        return np.zeros((0, 3))
+    k = np.floor(pts / voxel).astype(np.int64)
+    k -= k.min(axis=0)
+    dims = k.max(axis=0) + 1
+    key = (k[:, 0] * dims[1] + k[:, 1]) * dims[2] + k[:, 2]
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    out = np.empty((len(cnt), 3))
+    for d in range(3):
+        out[:, d] = np.bincount(inv, weights=pts[:, d], minlength=len(cnt)) / cnt
+    return out
+
+
+def near_points(target: np.ndarray, source: np.ndarray, margin: float) -> np.ndarray:
+    """The target points that can pair with a source point moved by up to `margin`: those in
+    the cubes of side `margin` that touch a cube holding a source point (so at least every
+    target point within `margin` of one). A k-d tree and normals over only these are what the
+    registration needs; the rest of a submap is work for nothing."""
+    tgt = np.asarray(target)
+    src = np.asarray(source)
+    if len(tgt) == 0 or len(src) == 0:
+        return tgt[:0]
+    if not margin > 0:
+        raise ValueError(f"margin must be > 0, got {margin}")
+    lo = np.minimum(src.min(axis=0), tgt.min(axis=0)) - margin
+    ks = np.floor((src - lo) / margin).astype(np.int64)
+    kt = np.floor((tgt - lo) / margin).astype(np.int64)
+    dims = np.maximum(ks.max(axis=0), kt.max(axis=0)) + 2
+    occ = np.unique(ks[:, 0] * (dims[1] * dims[2]) + ks[:, 1] * dims[2] + ks[:, 2])
+    ox, rem = np.divmod(occ, dims[1] * dims[2])
+    oy, oz = np.divmod(rem, dims[2])
+    d = np.array([-1, 0, 1])
+    dx, dy, dz = (a.ravel() for a in np.meshgrid(d, d, d, indexing="ij"))
+    grown = np.unique(((ox[:, None] + dx) * dims[1] + (oy[:, None] + dy)) * dims[2]
+                      + (oz[:, None] + dz))  # fmt: skip
+    key = (kt[:, 0] * dims[1] + kt[:, 1]) * dims[2] + kt[:, 2]
+    return tgt[np.isin(key, grown)]
+
+
 @numba.njit(cache=True, nogil=True)
 def _highest_per_voxel(pts, inv):  # pragma: no cover - compiled
     n = pts.shape[0]
