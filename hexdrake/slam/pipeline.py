@@ -326,7 +326,9 @@ class MappingPipeline:
         prm = self.params
         sigma = height_sigma(p_C[keep, 2], prm.noise_a, prm.noise_b, prm.noise_c, prm.noise_lateral)
         t0 = time.perf_counter()
-        if p.match:  # scan-to-map matching: starts on this scan before it joins the submap
+        # scan-to-map matching: starts on this scan before it joins the submap; it waits while a
+        # closure is being registered (one registration's steps an update: none stalls)
+        if p.match and st.closure is None:
             if st.match is not None:
                 self._advance_match(st)
             elif (t - st.last_match_t >= p.match_period_s
@@ -565,6 +567,7 @@ class MappingPipeline:
         g.solve()
         self._tick("pose_graph", t0)
         st.count("accepted")
+        st.match = None  # measured against the submaps where they were before the closure
         st.closed_node = node
         if old_id in st.submaps:
             st.closed_on.add(old_id)
