@@ -166,3 +166,36 @@ def test_robot_process_meshcat_buttons_pause_save_and_clear(tmp_path):
 
     assert ElevationMap.load(saved[0]).tile_count == seen["tiles_before"] > 10
     assert seen["tiles_after"] == 0  # cleared, the next update not yet in
+
+
+@pytest.mark.timeout(300)
+def test_station_side_drake_systems_latest_pose_and_every_map_update():
+    """A station diagram on the robot's DrakeLcm: Drake's LcmSubscriberSystem keeps the latest
+    pose only, the LcmQueueReceiver keeps every map update, in order."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
+
+    from hexdrake.messages import pose_t
+    from hexdrake.systems.lcm_queue_receiver import LcmQueueReceiver
+
+    lcm = DrakeLcm("memq://")
+    b = DiagramBuilder()
+    b.AddSystem(LcmInterfaceSystem(lcm))
+    pose_sub = b.AddSystem(LcmSubscriberSystem.Make("robot/pose", pose_t, lcm))
+    maps = b.AddSystem(LcmQueueReceiver(lcm, "robot/map", "map", period_s=0.5, keep=1000))
+    station = b.Build()
+    st_sim = Simulator(station)
+    st_sim.Initialize()
+    s = load_scenario("tiny")
+    exp = build_exploration_diagram(s, fidelity="kinematic", source="truth", sharing_lcm=lcm)
+    run = ExplorationRun(exp, RunOptions(time_limit_s=6, catch_signals=False))
+    run.run()  # the robot's command receiver pumps the DrakeLcm: messages reach both
+    st_sim.AdvanceTo(1.0)
+    st_ctx = st_sim.get_context()
+    pose = pose_sub.get_output_port().Eval(pose_sub.GetMyContextFromRoot(st_ctx))
+    X = exp.diagram.GetOutputPort("pose_estimate").Eval(run.context)
+    assert np.allclose(pose.position, X.translation(), atol=0.05)  # the latest pose only
+    got = maps.GetOutputPort("messages").Eval(maps.GetMyContextFromRoot(st_ctx))
+    seqs = [m.seq for _, m in got]
+    assert seqs == list(range(len(seqs))) and len(seqs) >= 6  # every update, in order
