@@ -127,8 +127,7 @@ class RobotLink:
         if sharing is None:
             return 0
         sys = sharing.system
-        ctx = sys.GetMyMutableContextFromRoot(run.context)
-        st = ctx.get_mutable_abstract_state(0).get_mutable_value()
+        st = sys.mutable_sharing_state(sys.GetMyMutableContextFromRoot(run.context))
         m = run.live_map()
         if st.map_instance is not None and m.instance != st.map_instance:
             st.sender.new_epoch()

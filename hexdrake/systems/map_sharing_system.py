@@ -71,6 +71,10 @@ class MapSharingSystem(LeafSystem):
     def sharing_state(self, context) -> _SharingState:
         return context.get_abstract_state(self._state).get_value()
 
+    def mutable_sharing_state(self, context) -> _SharingState:
+        """The state in `context` (this system's, mutable), for the end of a run's flush."""
+        return context.get_mutable_abstract_state(self._state).get_mutable_value()
+
     def _update(self, context, state) -> None:
         st = state.get_mutable_abstract_state(self._state).get_mutable_value()
         now = context.get_time()
