@@ -170,11 +170,19 @@ def main(args: argparse.Namespace) -> int:
         meshcat = open_meshcat(show=show, host=args.meshcat_host)
         if show:
             print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
-    sharing_lcm = None
+    sharing_lcm = bridge = None
     if args.share or args.log:
         from pydrake.lcm import DrakeLcm
 
         sharing_lcm = DrakeLcm("memq://")
+    if args.share:  # before the diagram is built: a port in use is found at once
+        from hexdrake.runs.zmq_bridge import RobotBridge
+
+        try:
+            bridge = RobotBridge(args.share)
+        except OSError as e:
+            print(f"error: --share {args.share}: {e}", file=sys.stderr)
+            return 2
     try:
         exp = build_exploration_diagram(
             scenario,
@@ -199,11 +207,7 @@ def main(args: argparse.Namespace) -> int:
     run.simulator.set_target_realtime_rate(args.realtime_rate)
     link = None
     if sharing_lcm is not None:
-        try:
-            link = _open_link(args, exp, sharing_lcm)
-        except (OSError, ValueError) as e:  # zmq.ZMQError is an OSError: the port is taken
-            print(f"error: --share {args.share}: {e}", file=sys.stderr)
-            return 2
+        link = _open_link(args, exp, sharing_lcm, bridge)
         run.step_hooks.append(link.pump)
         run.chunk_hooks.append(link.serve)
     if args.out:
@@ -227,14 +231,10 @@ def main(args: argparse.Namespace) -> int:
         return 130
 
 
-def _open_link(args, exp, lcm):
+def _open_link(args, exp, lcm, bridge):
     from hexdrake.runs.sharing import RobotLink
 
-    bridge = None
-    if args.share:
-        from hexdrake.runs.zmq_bridge import RobotBridge
-
-        bridge = RobotBridge(args.share)
+    if bridge is not None:
         print(f"sharing: {bridge.url} (robot {exp.scenario.robot.name!r})", file=sys.stderr)
     return RobotLink(
         lcm, exp.scenario.robot.name, log_path=args.log, bridge=bridge, out_dir=args.out or "."

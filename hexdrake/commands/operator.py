@@ -49,6 +49,10 @@ def main(args: argparse.Namespace) -> int:
         except OSError as e:
             print(f"error: --log {args.log}: {e}", file=sys.stderr)
             return 2
+        if n == 0 and Path(args.log).stat().st_size > 0:
+            print(f"error: --log {args.log}: no LCM event in it (not an LCM event log?)",
+                  file=sys.stderr)  # fmt: skip
+            return 2
         if args.save_map:
             station.save_map(args.save_map)
             print(f"wrote {args.save_map} ({station.receiver.tile_count} tiles)", file=sys.stderr)

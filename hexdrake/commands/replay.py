@@ -54,6 +54,9 @@ def main(args: argparse.Namespace) -> int:
     except OSError as e:
         print(f"error: {args.log}: {e}", file=sys.stderr)
         return 2
+    if n == 0 and Path(args.log).stat().st_size > 0:
+        print(f"error: {args.log}: no LCM event in it (not an LCM event log?)", file=sys.stderr)
+        return 2
     summary = {"events": n, **station.summary()}
     if args.json:
         print(json.dumps(summary))

@@ -35,7 +35,11 @@ class RobotBridge:
         self._sock.setsockopt(zmq.LINGER, 0)
         self._sock.setsockopt(zmq.SNDHWM, QUEUE)
         self._sock.setsockopt(zmq.MAXMSGSIZE, MAX_FRAME_BYTES)
-        self._sock.bind(check_url(url))
+        try:
+            self._sock.bind(check_url(url))
+        except zmq.ZMQError as e:  # the port is taken, the host is not this machine's, ...
+            self._sock.close(0)
+            raise OSError(f"cannot bind {url}: {e}") from e
         self.url = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.peers: set[bytes] = set()
         self.sent_bytes = 0

@@ -1,0 +1,33 @@
+"""The sharing commands refuse what they cannot use, naming it, with exit code 2: a --share URL
+that is not tcp://HOST:PORT or whose port is taken, a station URL likewise, a missing log, a
+file that is not an LCM event log."""
+
+import socket
+
+import pytest
+
+from hexdrake.cli import main
+
+
+@pytest.mark.timeout(120)
+def test_refusals(tmp_path, capsys):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+        explore = ["explore", "--scenario", "tiny", "--fidelity", "kinematic", "--quiet"]
+        assert main([*explore, "--share", busy]) == 2
+        assert "Address already in use" in capsys.readouterr().err
+    for url in ("http://127.0.0.1:5570", "tcp://127.0.0.1"):
+        assert main([*explore, "--share", url]) == 2
+        assert "expected a URL tcp://HOST:PORT" in capsys.readouterr().err
+        assert main(["operator", "--connect", url]) == 2
+        assert "expected a URL tcp://HOST:PORT" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path / "none.lcmlog")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    junk = tmp_path / "junk.lcmlog"
+    junk.write_bytes(b"not an event log " * 20)
+    assert main(["replay", str(junk)]) == 2
+    assert "not an LCM event log" in capsys.readouterr().err
+    assert main(["operator", "--log", str(junk)]) == 2
+    assert "not an LCM event log" in capsys.readouterr().err
