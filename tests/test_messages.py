@@ -162,3 +162,25 @@ def test_robot_names():
     for bad in ("", "a/b", "x y", "a" * 65):
         with pytest.raises(ValueError, match="robot name"):
             valid_robot_name(bad)
+
+
+@pytest.mark.timeout(30)
+def test_station_refuses_garbage_with_a_logged_reason(caplog):
+    import logging
+
+    from hexdrake.runs.station import Station
+
+    st = Station()
+    with caplog.at_level(logging.WARNING, logger="hexdrake.sharing"):
+        assert st.handle("robot/telemetry", b"x", 0.0) is None
+        assert st.handle("other/pose", pose_t().encode(), 0.0) is None
+        assert st.handle("robot/map", b"\x00\x01", 0.0) is None
+        bad = pose_t()
+        bad.position, bad.quaternion = [math.nan, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
+        assert st.handle("robot/pose", bad.encode(), 0.0) is None
+        good = pose_t()
+        good.quaternion = [1.0, 0.0, 0.0, 0.0]
+        assert st.handle("robot/pose", good.encode(), 0.0) == "pose"
+    assert "unknown channel 'robot/telemetry'" in caplog.text
+    assert "not robot 'robot'" in caplog.text and "position must be finite" in caplog.text
+    assert len(st.receiver.stats.rejected) == 4 and st.pose is not None

@@ -113,6 +113,22 @@ def test_robot_and_operator_processes(tmp_path):
         op = Proc(["operator", "--connect", url, "--save-map", str(station_map)],
                   tmp_path / "operator.err", stdin=True)  # fmt: skip
         s = status(op, timeout=60)
+        # garbage from a third peer: refused with the reason in the robot's log, no crash
+        import math
+
+        import zmq
+
+        from hexdrake.messages import command_t
+
+        bad = zmq.Context.instance().socket(zmq.DEALER)
+        bad.setsockopt(zmq.LINGER, 0)
+        bad.connect(url)
+        nan_goal = command_t()
+        nan_goal.id, nan_goal.station, nan_goal.kind = 99, "intruder", command_t.GOAL
+        nan_goal.goal = [math.nan, 1.0]
+        for frames in ([b"robot/telemetry", b"x"], [b"robot/command", b"\x01\x02"],
+                       [b"robot/command", nan_goal.encode()], [b"only one frame"]):  # fmt: skip
+            bad.send_multipart(frames)
         # a goal: planned on the robot's map, followed, reached; the robot waits there
         k = command(op, "goal 2.6 1.6 wait")
         op.wait_for(rf"^ack {k} goal: goal \(2\.60, 1\.60\) accepted \(in progress\)")
@@ -149,6 +165,13 @@ def test_robot_and_operator_processes(tmp_path):
         k = command(op, "resume")
         op.wait_for(rf"^ack {k} resume: resume$")
         assert robot.p.wait(240) == 0
+        err = (tmp_path / "robot.err").read_text()
+        assert "unknown channel 'robot/telemetry'" in err
+        assert "refused a message on command: command: not a command_t" in err or (
+            "truncated" in err
+        )
+        assert "goal must be finite" in err and "refused a frame of 1 parts" in err
+        bad.close(0)
         time.sleep(2.0)  # the last updates reach the station
         op.send("quit")
         assert op.p.wait(30) == 0
