@@ -6,10 +6,12 @@ map_<t>.npz in --out; clear map: a new map and pose graph) and every command is 
 `<robot>/ack`, an operator goal twice: accepted, then reached or unreachable."""
 
 import logging
+import os
 from pathlib import Path
 
 import lcm as lcm_py
 
+from hexdrake.atomic import user_file_mode
 from hexdrake.messages import (
     MessageError,
     ack_t,
@@ -32,9 +34,13 @@ class RobotLink:
         self.counts: dict[str, int] = {}
         self.bytes: dict[str, int] = {}
         self._log = None
-        if log_path is not None:
-            Path(log_path).parent.mkdir(parents=True, exist_ok=True)
-            self._log = lcm_py.EventLog(str(log_path), "w", overwrite=True)
+        self.log_path = None if log_path is None else Path(log_path)
+        if self.log_path is not None:
+            # written as FILE.part and renamed at close (a run killed without warning leaves
+            # the .part, readable up to its last whole event)
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            self._part = self.log_path.with_name(self.log_path.name + ".part")
+            self._log = lcm_py.EventLog(str(self._part), "w", overwrite=True)
         self._handled = 0  # serial of the last command handled
         self._rejected = 0
         self._goals: dict[int, command_t] = {}  # serial -> goal command awaiting its outcome
@@ -152,5 +158,7 @@ class RobotLink:
         if self._log is not None:
             self._log.close()
             self._log = None
+            os.chmod(self._part, user_file_mode())
+            os.replace(self._part, self.log_path)
         if self.bridge is not None:
             self.bridge.close()
