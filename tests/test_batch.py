@@ -311,3 +311,30 @@ def _address(hexaddr: str, v6: bool) -> str:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+@pytest.mark.timeout(300)
+def test_a_worker_without_the_drivers_folder_sends_the_files_back(tmp_path):
+    """A worker on another machine does not see the driver's marker: it writes to a folder of
+    its own and returns the files, which the driver writes into DIR (run in-process here)."""
+    plan = batch.plan_batch(["tiny"], [3], fidelities=["kinematic"])
+    (spec,) = plan.runs
+    out, token = batch.prepare_out_dir(tmp_path / "driver")
+    job = {"spec": dataclasses.asdict(spec), "scenario": plan.scenarios["tiny"],
+           "out_root": str(out), "token": "not-" + token, "timeout_s": 1.0, "command": None}  # fmt: skip
+    saved = dict(os.environ)
+    try:
+        rec = batch.execute_run(job)
+    finally:  # the worker's one-thread settings stay out of this process
+        os.environ.clear()
+        os.environ.update(saved)
+    assert rec["direct"] is False and rec["status"] == "timeout"
+    assert not (out / spec.folder).exists()  # nothing written to DIR by the worker
+    assert {"metrics.json", "run.log", "map.npz", "report.html"} <= set(rec["files"])
+    assert json.loads(rec["files"]["metrics.json"])["interrupted_by"] == "timeout"
+    written = batch._record(out, spec, batch.TaskOutcome(0, value=rec))
+    assert written["status"] == "timeout"
+    folder = out / spec.folder
+    assert json.loads((folder / "metrics.json").read_text())["seed"] == 3
+    assert json.loads((folder / batch.RUN_RECORD).read_text())["direct"] is False
+    assert (folder / "map.npz").read_bytes() == rec["files"]["map.npz"]

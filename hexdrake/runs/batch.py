@@ -392,6 +392,11 @@ def execute_run(job: dict, heightfield: bytes | None = None) -> dict:
             f.write(record["traceback"])
     record["log_tail"] = _log_tail(log_path)
     record["ended"] = time.time()
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)  # the run's process (max_calls=1)
+    record["max_rss_mb"] = round(usage.ru_maxrss / 1024, 1)
+    record["cpu_time_s"] = round(usage.ru_utime + usage.ru_stime, 2)
     if tmp is not None:
         record["files"] = {
             str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()
@@ -477,24 +482,48 @@ def connect_ray(address: str | None, workers: int | None) -> bool:
     import logging
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    if address is None:
+    if address is None or _is_loopback(address):
         # Ray binds its servers to the node's address, and takes the machine's outward address
-        # for it even when told 127.0.0.1, unless clusters are off (its macOS/Windows mode):
-        # then every server of the local instance binds loopback.
+        # for it even when told 127.0.0.1 (a driver too, for the address it joins), unless
+        # clusters are off (its macOS/Windows mode): then everything stays on loopback.
         os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
         from ray._private import ray_constants
 
         ray_constants.ENABLE_RAY_CLUSTER = False
+    if address is None:
         ray.init(
+            address="local",  # a new instance, even when a `ray start` cluster runs here
             num_cpus=workers or os.cpu_count() or 1,
             include_dashboard=False,
             log_to_driver=False,
             logging_level=logging.ERROR,
             object_store_memory=256 * 1024 * 1024,
+            runtime_env=runtime_env(remote=False),
         )
-    else:
-        ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
+        return True
+    with contextlib.suppress(ImportError, AttributeError):  # Ray 2.60's token authentication
+        # the token of ~/.ray/auth_token (or RAY_AUTH_TOKEN), as `ray start` uses it
+        from ray._private.authentication import authentication_token_setup as auth
+
+        auth.maybe_enable_token_auth_if_token_available(warn_if_disabled=False)
+    try:
+        ray.init(
+            address=address,
+            log_to_driver=False,
+            logging_level=logging.ERROR,
+            runtime_env=runtime_env(remote=True),  # the package travels to the workers
+        )
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        raise BatchError(
+            f"--address {address}: cannot join a Ray cluster there ({str(e).strip()[:300]}); "
+            "start one with `ray start --head` (docs/batch.md)"
+        ) from None
     return True
+
+
+def _is_loopback(address: str) -> bool:
+    host = address.rsplit(":", 1)[0].strip("[]") if ":" in address else address
+    return host in ("localhost", "::1") or host.startswith("127.")
 
 
 def local_node_ips() -> list[str]:
@@ -503,7 +532,8 @@ def local_node_ips() -> list[str]:
 
 
 def runtime_env(remote: bool) -> dict:
-    """Each task's runtime environment: one thread, and on a cluster the hexdrake package."""
+    """The job's runtime environment: one thread per worker, and on a cluster the hexdrake
+    package (Ray uploads it once; a task-level environment cannot carry a folder)."""
     env: dict = {"env_vars": dict(THREAD_ENV)}
     if remote:
         import hexdrake
@@ -527,7 +557,6 @@ def run_tasks(
     args: list[tuple],
     *,
     capacity: int,
-    remote_env: bool,
     hard_timeout_s: float | None = None,
     on_done: Callable[[TaskOutcome], None] | None = None,
     progress: Callable[[dict], None] | None = None,
@@ -538,7 +567,9 @@ def run_tasks(
     Ctrl-C cancels the tasks in flight and raises KeyboardInterrupt."""
     ray = _ray()
     task = ray.remote(num_cpus=1, max_calls=1, max_retries=0)(fn)
-    task = task.options(runtime_env=runtime_env(remote_env))
+    job_env = ray.get_runtime_context().runtime_env or {}
+    if not job_env.get("env_vars"):  # a Ray this process did not connect: one thread per task
+        task = task.options(runtime_env={"env_vars": dict(THREAD_ENV)})
     todo = list(range(len(args)))[::-1]
     inflight: dict = {}  # ObjectRef -> (index, submitted)
     outcomes: list[TaskOutcome] = []
@@ -672,8 +703,8 @@ def run_batch(
                 spans.append((rec.get("started") or o.submitted, rec.get("ended") or o.ended))
                 report()
 
-            run_tasks(execute_run, args, capacity=capacity, remote_env=remote,
-                      hard_timeout_s=hard, on_done=done, progress=report)  # fmt: skip
+            run_tasks(execute_run, args, capacity=capacity, hard_timeout_s=hard, on_done=done,
+                      progress=report)  # fmt: skip
         finally:
             if owned:
                 _ray().shutdown()
@@ -732,7 +763,8 @@ def _record(out: Path, spec: RunSpec, o: TaskOutcome) -> dict:
                "started": o.submitted, "ended": o.ended,
                "log_tail": _log_tail(folder / RUN_LOG)}  # fmt: skip
     rec.pop("metrics", None)
-    info = {k: rec.get(k) for k in ("status", "error", "log_tail", "host", "pid", "direct")}
+    keys = ("status", "error", "log_tail", "host", "pid", "direct", "max_rss_mb", "cpu_time_s")
+    info = {k: rec.get(k) for k in keys}
     info |= {"seed": spec.seed, "scenario": spec.scenario, "settings": spec.settings}
     info["wall_time_s"] = round((rec.get("ended") or 0) - (rec.get("started") or 0), 2)
     if rec.get("traceback"):
@@ -814,8 +846,7 @@ def run_trials_on_ray(
     try:
         ray = _ray()
         capacity = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        outcomes = run_tasks(execute_trial, jobs, capacity=capacity,
-                             remote_env=address is not None, progress=progress)  # fmt: skip
+        outcomes = run_tasks(execute_trial, jobs, capacity=capacity, progress=progress)
     finally:
         if owned:
             _ray().shutdown()
