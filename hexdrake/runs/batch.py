@@ -699,12 +699,17 @@ def run_batch(
                     counts["failed"] += 1
                 else:
                     counts["completed"] += 1
-                counts["direct" if rec.get("direct") else "shipped"] += 1
+                if rec.get("direct") is not None:  # a task that returned: where its files went
+                    counts["direct" if rec["direct"] else "shipped"] += 1
                 spans.append((rec.get("started") or o.submitted, rec.get("ended") or o.ended))
                 report()
 
-            run_tasks(execute_run, args, capacity=capacity, hard_timeout_s=hard, on_done=done,
-                      progress=report)  # fmt: skip
+            try:
+                run_tasks(execute_run, args, capacity=capacity, hard_timeout_s=hard,
+                          on_done=done, progress=report)  # fmt: skip
+            except KeyboardInterrupt:  # the summaries of what is done, then the interruption
+                write_summaries(plan, out, command=command)
+                raise
         finally:
             if owned:
                 _ray().shutdown()
