@@ -338,3 +338,25 @@ def test_a_worker_without_the_drivers_folder_sends_the_files_back(tmp_path):
     assert json.loads((folder / "metrics.json").read_text())["seed"] == 3
     assert json.loads((folder / batch.RUN_RECORD).read_text())["direct"] is False
     assert (folder / "map.npz").read_bytes() == rec["files"]["map.npz"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_localization_trials_on_ray_match_the_serial_ones(tmp_path):
+    """`localization-trial --workers 2` gives byte-identical trajectories to the serial run."""
+    args = ["localization-trial", "--trials", "2", "--trails", "1", "--scenario", "flat",
+            "--trail-length", "0.3", "--trail-width", "0.2", "--json", "--quiet"]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")]))  # fmt: skip
+    outs = {}
+    for name, extra in (("serial", []), ("ray", ["--workers", "2"])):
+        r = subprocess.run([sys.executable, "-m", "hexdrake", *args, "--out",
+                            str(tmp_path / name), *extra],
+                           capture_output=True, text=True, timeout=1500, env=env)  # fmt: skip
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs[name] = json.loads(r.stdout.strip().splitlines()[-1])
+    assert outs["ray"] == outs["serial"]
+    for k in (1, 2):
+        for source in ("reference", "vo", "vo_fused", "tracking"):
+            f = f"trial{k}_{source}.tum"
+            assert (tmp_path / "ray" / f).read_bytes() == (tmp_path / "serial" / f).read_bytes()
