@@ -181,6 +181,12 @@ class LoopClosureParams:
     match_drift_yaw: float = 0.004  # rad / sqrt(m)
     match_drift_xy: float = 0.005  # m / sqrt(m)
     match_drift_z: float = 0.003  # m / sqrt(m)
+    # The filter also estimates the odometry's heading drift per metre and takes it out between
+    # matchings (as a VIO filter its gyro bias): its prior sigma (0: not estimated) and walk.
+    # (A scale state too was tried: along corridors it is barely observable and it spoilt the
+    # rate's estimate; docs/slam.md.)
+    match_rate_sigma: float = 0.005  # rad/m (our T265 model draws its rate from this)
+    match_rate_walk: float = 0.0003  # rad/m / sqrt(m)
     view_distance: float = 1.5  # m, a scan's view centre is this far ahead of its camera
     search_radius: float = 1.0  # m, view centres of an earlier visit within this
     max_view_angle: float = 3.2  # rad, and optical axes within this (default: any; the ground

@@ -113,9 +113,12 @@ class SlamState:
     last_match_t: float = -math.inf
     last_match_s: float = -math.inf  # m, path length at the last matching started
     matched_s: float = 0.0  # m, path length at the last accepted matching
-    # (4, 4) covariance of the matched odometry's error (yaw, x, y, z) there: the matching is a
-    # Kalman update of `local` (the odometry's drift since against the registration's noise)
-    local_P: np.ndarray = field(default_factory=lambda: np.zeros((4, 4)))
+    # (5, 5) covariance of the matched odometry's error (yaw, x, y, z, and the heading drift
+    # rate's) there: the matching is a Kalman update of `local` and of `heading_rate` (the
+    # odometry's drift since against the registration's noise)
+    local_P: np.ndarray = field(default_factory=lambda: np.zeros((5, 5)))
+    heading_rate: float = 0.0  # rad/m, the odometry's heading drift per metre of path, taken out
+    match_updates: int = 0
     s: float = 0.0  # m, path length of the (base-corrected) odometry
     last_xy: np.ndarray | None = None
     last_attempt_t: float = -math.inf
@@ -144,6 +147,8 @@ class SlamState:
             last_match_s=self.last_match_s,
             matched_s=self.matched_s,
             local_P=self.local_P.copy(),
+            heading_rate=self.heading_rate,
+            match_updates=self.match_updates,
             s=self.s,
             last_xy=None if self.last_xy is None else self.last_xy.copy(),
             last_attempt_t=self.last_attempt_t,
@@ -302,7 +307,12 @@ class MappingPipeline:
         X = st.local @ st.base @ X_odom  # the matched odometry
         xy = X[:2, 3]
         if st.last_xy is not None:
-            st.s += float(np.linalg.norm(xy - st.last_xy))
+            ds = float(np.linalg.norm(xy - st.last_xy))
+            if st.heading_rate != 0.0 and ds > 0.0:  # the heading drift estimated, taken out
+                st.local = delta_transform([st.heading_rate * ds, 0.0, 0.0, 0.0], xy) @ st.local
+                X = st.local @ st.base @ X_odom
+                xy = X[:2, 3]
+            st.s += ds
         st.last_xy = xy.copy()
         g = st.graph
         new_submap = (
@@ -420,25 +430,41 @@ class MappingPipeline:
         # random walk per metre of path), the measurement the registration (its covariance
         # with the closures' floor), in the directions the fit pins
         ds = max(task.s - st.matched_s, 0.0)
-        q = np.array([p.match_drift_yaw, p.match_drift_xy, p.match_drift_xy, p.match_drift_z])
-        P = st.local_P + np.diag(q**2) * ds
+        q = np.array([p.match_drift_yaw, p.match_drift_xy, p.match_drift_xy, p.match_drift_z,
+                      p.match_rate_walk if p.match_rate_sigma > 0 else 0.0])  # fmt: skip
+        F = np.eye(5)
+        F[0, 4] = ds  # the heading error grows by the rate's error over the path
+        P = F @ self._P(st) @ F.T + np.diag(q**2) * ds
         floor = np.array([p.min_sigma_yaw, p.min_sigma_xy, p.min_sigma_xy, p.min_sigma_z])
         R = Bi.T @ res.covariance @ Bi + np.diag(floor[informed] ** 2)
-        S = Bi.T @ P @ Bi + R
+        H = np.zeros((len(z), 5))
+        H[:, :4] = Bi.T
+        S = H @ P @ H.T + R
         try:
             m2 = float(z @ np.linalg.solve(S, z))
-            K = P @ Bi @ np.linalg.inv(S)
+            K = P @ H.T @ np.linalg.inv(S)
         except np.linalg.LinAlgError:
             st.count("match_rejected:singular_information")
             return
         if not np.isfinite(m2) or m2 > chi2.ppf(p.gate_probability, int(informed.sum())):
             st.count("match_rejected:gate")
             return
-        D = delta_transform(K @ z, task.job.c)
+        x = K @ z
+        D = delta_transform(x[:4], task.job.c)
         st.local = np.linalg.solve(task.T, D @ task.T) @ st.local
-        st.local_P = (np.eye(4) - K @ Bi.T) @ P
+        if p.match_rate_sigma > 0:
+            st.heading_rate += float(x[4])
+        st.local_P = (np.eye(5) - K @ H) @ P
         st.matched_s = task.s
+        st.match_updates += 1
         st.count("match_accepted")
+
+    def _P(self, st: SlamState) -> np.ndarray:
+        """The matching filter's covariance; before the first update, the heading drift rate's
+        prior (match_rate_sigma: 0 leaves the rate out)."""
+        if st.match_updates == 0:
+            return np.diag([0.0, 0.0, 0.0, 0.0, self.lc.match_rate_sigma**2])
+        return st.local_P
 
     # -- submaps -------------------------------------------------------------------------------
     def _anchor_W(self, st: SlamState, sm: Submap) -> np.ndarray:
@@ -696,6 +722,7 @@ class MappingPipeline:
             "closures_accepted": c.get("accepted", 0),
             "closures_rejected": rejected,
             "match_attempts": c.get("match_attempts", 0),
+            "heading_drift_mrad_per_m": round(st.heading_rate * 1e3, 3),
             "match_accepted": c.get("match_accepted", 0),
             "match_rejected": {
                 k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("match_rejected:")
