@@ -14,6 +14,7 @@ from pathlib import Path
 
 from hexdrake.localization.params import LocalizationConfig, SensorsConfig
 from hexdrake.locomotion.params import GaitParams
+from hexdrake.locomotion.skid_steer import TrackedParams
 from hexdrake.mapping.params import MapParams
 from hexdrake.models import SCENARIO_DIR
 from hexdrake.planning.params import FollowerParams, PlannerParams
@@ -34,8 +35,18 @@ class ScenarioError(ValueError):
 @dataclass
 class RobotConfig:
     name: str = "robot"  # prefixes the robot's LCM channels (<name>/map, ...; issue 13)
+    platform: str = "hexapod"  # hexapod | tracked (hexdrake.diagrams.platforms; issue 12)
     start: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # x [m], y [m], yaw [rad]
-    gait: GaitParams = field(default_factory=GaitParams)
+    gait: GaitParams = field(default_factory=GaitParams)  # hexapod only
+    tracked: TrackedParams = field(default_factory=TrackedParams)  # tracked only
+
+
+# The platforms a scenario may ask for (robot.platform), each with the localization sources it
+# has (the first is its default) and the robot.* key only it reads.
+PLATFORMS = {
+    "hexapod": {"sources": ("tracking", "truth", "vo", "vo_fused"), "own_key": "gait"},
+    "tracked": {"sources": ("truth",), "own_key": "tracked"},
+}
 
 
 @dataclass
@@ -231,6 +242,7 @@ def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") 
             "every default), or a built-in scenario: " + ", ".join(builtin_scenarios())
         )
     _check(Scenario, data, "", source)
+    platform = _check_platform(data, source)
     from pydrake.common.yaml import yaml_load_typed
 
     try:
@@ -239,8 +251,47 @@ def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") 
         raise ScenarioError(f"{source}: {_clip(str(e))}") from None
     if not scenario.base_dir:
         scenario.base_dir = base_dir
+    _platform_defaults(scenario, data, platform)
     validate(scenario, source)
     return scenario
+
+
+def _check_platform(data: dict, source: str) -> str:
+    """robot.platform of the YAML data (hexapod when absent); raises ScenarioError naming the key
+    for an unknown platform or another platform's robot.* key."""
+    robot = data.get("robot") or {}
+    platform = robot.get("platform", "hexapod")
+    if platform not in PLATFORMS:
+        raise ScenarioError(
+            f"{source}: 'robot.platform' must be one of {', '.join(PLATFORMS)}, "
+            f"got {_quote(platform)}"
+        )
+    for other, spec in PLATFORMS.items():
+        if other != platform and spec["own_key"] in robot:
+            raise ScenarioError(
+                f"{source}: key 'robot.{spec['own_key']}' is for the {other} platform only; "
+                f"this scenario's robot.platform is {platform}"
+            )
+    return platform
+
+
+def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
+    """The platform's own defaults where the file leaves a key out: its localization source, and
+    for the tracked robot its footprint (mapping.robot_radius = half-width + margin, the rule
+    the metrics use too) and map resolution (thesis Fig. 37: 15 cm)."""
+    if platform == "hexapod":
+        return
+    given_loc = (data.get("localization") or {}).keys()
+    given_map = (data.get("mapping") or {}).keys()
+    if "source" not in given_loc:
+        s.localization.source = PLATFORMS[platform]["sources"][0]
+    t = s.robot.tracked
+    if "robot_radius" not in given_map:
+        s.mapping.robot_radius = t.footprint_radius()
+    if "visited_radius" not in given_map:
+        s.mapping.visited_radius = s.mapping.robot_radius
+    if "resolution" not in given_map:
+        s.mapping.resolution = t.map_resolution
 
 
 def _clip(text: str, limit: int = 4 * QUOTE_CHARS) -> str:
@@ -259,11 +310,27 @@ def validate(s: Scenario, source: str) -> None:
             f"{source}: 'simulation.fidelity' must be dynamic or kinematic, "
             f"got {_quote(s.simulation.fidelity)}"
         )
-    if s.localization.source not in ("truth", "tracking", "vo", "vo_fused"):
+    if s.robot.platform not in PLATFORMS:
         raise ScenarioError(
-            f"{source}: 'localization.source' must be truth, tracking, vo or vo_fused, "
-            f"got {_quote(s.localization.source)}"
+            f"{source}: 'robot.platform' must be one of {', '.join(PLATFORMS)}, "
+            f"got {_quote(s.robot.platform)}"
         )
+    sources = PLATFORMS[s.robot.platform]["sources"]
+    if s.localization.source not in sources:
+        raise ScenarioError(
+            f"{source}: 'localization.source' must be {', '.join(sorted(sources))} for the "
+            f"{s.robot.platform} platform, got {_quote(s.localization.source)}"
+        )
+    if s.robot.platform == "tracked":
+        try:
+            s.robot.tracked.validate()
+        except ValueError as e:
+            raise ScenarioError(f"{source}: 'robot.tracked': {e}") from e
+        if s.mapping.robot_radius < s.robot.tracked.width / 2:
+            raise ScenarioError(
+                f"{source}: 'mapping.robot_radius' {s.mapping.robot_radius} m is less than the "
+                f"tracked robot's half-width {s.robot.tracked.width / 2} m"
+            )
     if len(s.terrain.origin) != 2:
         raise ScenarioError(
             f"{source}: 'terrain.origin' must be [x, y], got {_quote(s.terrain.origin)}"

@@ -1,7 +1,8 @@
-"""The exploration diagram (DESIGN.md "Data flow"): hexapod + terrain -> RGB-D camera and
-localization sensors -> LocalizationSystem -> ElevationMapperSystem (5 Hz) -> ExplorationSystem
--> PathFollowerSystem -> gait -> actuators, for either fidelity (dynamic contact simulation, or
-the kinematic walker over the terrain surface).
+"""The exploration diagram (DESIGN.md "Data flow"): the scenario's platform (robot.platform,
+hexdrake.diagrams.platforms: plant + terrain, drive, sensors, localization) -> its map input
+(RGB-D depth, or the LIDAR's deskewed sweep) -> ElevationMapperSystem (5 Hz) ->
+ExplorationSystem -> PathFollowerSystem -> the platform's `velocity_command`, for either
+fidelity (dynamic contact simulation, or the body moved by the command over the terrain).
 
 The diagram exports the ports a user taps: `pose_estimate`, `pose_localization`, `X_WB_true`,
 `map`, `path`, `goal`, `done`, `velocity_command`, and from the built-in mapper `slam_stats`
@@ -12,16 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import Meshcat
-from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from hexdrake.diagrams.hexapod import add_robot_visualizer
-from hexdrake.diagrams.sensors import (
-    add_rgbd_camera,
-    frame_pose_in_body,
-    rgbd_cameras,
-    start_pose,
-)
+from hexdrake.diagrams.platforms import Station, add_station
+from hexdrake.diagrams.platforms.hexapod import _add_kinematic_localization  # noqa: F401 (soak.py)
 from hexdrake.scenarios import Scenario
 from hexdrake.systems.elevation_mapper_system import ElevationMapperSystem
 from hexdrake.systems.exploration_system import ExplorationSystem
@@ -37,7 +33,7 @@ TRAJECTORY_RATE_HZ = 20.0  # Hz, logged true and estimated poses (the reference'
 class ExplorationDiagram:
     diagram: Diagram
     scenario: Scenario
-    station: object  # HexapodStation (dynamic) or KinematicStation (kinematic)
+    station: Station  # the platform's ports; station.parts its own handles
     fidelity: str
     source: str
     mapper: ElevationMapperSystem
@@ -82,57 +78,20 @@ def build_exploration_diagram(
     fidelity = fidelity or scenario.simulation.fidelity
     if fidelity not in ("dynamic", "kinematic"):
         raise ValueError(f"fidelity must be dynamic or kinematic, got {fidelity!r}")
-    if fidelity == "kinematic" and source == "vo_fused":
-        raise ValueError(
-            "localization source vo_fused needs the IMU of the dynamic simulation; use "
-            "--fidelity dynamic, or truth / tracking / vo with the kinematic fidelity"
-        )
     builder = DiagramBuilder()
+    # The platform (robot.platform) adds the plant, drive, sensors and localization; the stages
+    # below see only its Station's ports (DESIGN.md "Platforms").
+    station = add_station(builder, scenario, fidelity, source)
     stages: dict[str, list] = {
-        "localization": [],
+        "localization": list(station.stages.get("localization", [])),
         "mapping": [],
         "exploration": [],
-        "following": [],
+        "following": list(station.stages.get("following", [])),
     }
     sensors = scenario.sensors
-    use_vo = source in ("vo", "vo_fused")
-
-    if fidelity == "dynamic":
-        from hexdrake.diagrams.hexapod import add_hexapod_station
-        from hexdrake.diagrams.sensors import add_localization, add_localization_sensors
-
-        station = add_hexapod_station(builder, scenario, None, renderer=True)
-        loc_sensors = add_localization_sensors(
-            builder, station, scenario, vo=use_vo, imu=source == "vo_fused"
-        )
-        localization = add_localization(builder, station, scenario, loc_sensors, source)
-        X_WB_true = loc_sensors.true_pose.GetOutputPort("X_WB_true")
-        velocity_input = station.gait.GetInputPort("velocity_command")
-        camera = loc_sensors.camera
-        # The stage's main system first (its rate is the row's rate in Table 4).
-        stages["localization"] += {
-            "truth": [],
-            "tracking": [loc_sensors.tracking],
-            "vo": [loc_sensors.vo],
-            "vo_fused": [loc_sensors.vo, loc_sensors.imu],
-        }[source]
-        stages["following"].append(station.gait)
-    else:
-        from hexdrake.diagrams.kinematic import add_kinematic_station
-
-        station = add_kinematic_station(builder, scenario, None, renderer=True)
-        X_WB_true = station.X_WB_true_output
-        velocity_input = station.velocity_command_input
-        localization, camera, vo, tracking = _add_kinematic_localization(
-            builder, station, scenario, source, X_WB_true
-        )
-        stages["localization"] += [vo] if vo is not None else [tracking]
-        stages["following"].append(station.robot)
-    stages["localization"].append(localization)
-
-    if camera is None:
-        camera = add_rgbd_camera(builder, station, sensors, None, "rgbd_map")
-    _, depth_camera = rgbd_cameras(sensors)
+    localization = station.localization
+    X_WB_true = station.X_WB_true
+    velocity_input = station.velocity_command
     lc_params = scenario.localization.loop_closure
     # The SLAM back end corrects the drifting pose (docs/slam.md). A user's own mapper
     # (mapper_system) keeps its constructor and ports: no back end then, unless it is an
@@ -141,10 +100,9 @@ def build_exploration_diagram(
     use_lc = lc_params.enabled and source != "truth" and own_mapper
     bounds = exploration_bounds(scenario, station.terrain.extent)
     mapper = builder.AddSystem(
-        timed(mapper_system or ElevationMapperSystem)(
+        timed(mapper_system or station.mapper_system)(
             scenario.mapping,
-            depth_camera.core().intrinsics(),
-            frame_pose_in_body(station, "rgbd_optical"),
+            *station.mapper_args,
             period_s=scenario.planning.map_period_s,
             **({"loop_closure": lc_params} if use_lc else {}),
             **({"bounds": bounds} if own_mapper else {}),
@@ -162,7 +120,7 @@ def build_exploration_diagram(
     pose = localization.GetOutputPort("pose_estimate")
     source_pose = pose
     correction = None
-    builder.Connect(camera.depth_image_32F_output_port(), mapper.GetInputPort("depth_image"))
+    builder.Connect(station.map_input, mapper.GetInputPort(station.map_input_name))
     builder.Connect(pose, mapper.GetInputPort("pose_estimate"))
     if use_lc:
         # Loop closure: the mapper maps the odometry through its pose graph; planning, following
@@ -279,41 +237,3 @@ def exploration_bounds(scenario: Scenario, extent) -> np.ndarray:
         where = "planning.bounds" if b else f"the terrain's extent {tuple(extent)}"
         raise ValueError(f"robot.start ({x}, {y}) lies outside {where}")
     return poly
-
-
-def _add_kinematic_localization(builder, station, scenario, source, X_WB_true):
-    """Truth, tracking camera and visual odometry fed by the kinematic body pose (no IMU)."""
-    from hexdrake.systems.tracking_camera import TrackingCamera
-
-    s = scenario.sensors
-    X_WB0: RigidTransform = start_pose(station)
-    localization = builder.AddSystem(LocalizationSystem(scenario.localization, s, X_WB0, source))
-    localization.set_name(f"localization_{source}")
-    builder.Connect(X_WB_true, localization.GetInputPort("X_WB_true"))
-    tracking = builder.AddSystem(timed(TrackingCamera)(s.tracking))
-    tracking.set_name("tracking_camera")
-    builder.Connect(X_WB_true, tracking.GetInputPort("X_WB_true"))
-    builder.Connect(
-        tracking.GetOutputPort("X_WB_tracking"), localization.GetInputPort("X_WB_tracking")
-    )
-    camera = vo = None
-    if source == "vo":
-        from hexdrake.diagrams.sensors import camera_intrinsics
-        from hexdrake.systems.visual_odometry_system import VisualOdometrySystem
-
-        camera = add_rgbd_camera(builder, station, s, None, "rgbd_vo")
-        vo = builder.AddSystem(
-            timed(VisualOdometrySystem)(
-                scenario.localization.vo,
-                camera_intrinsics(s),
-                frame_pose_in_body(station, "rgbd_optical"),
-                X_WB0,
-                s.vo_rate_hz,
-            )
-        )
-        vo.set_name("visual_odometry")
-        builder.Connect(camera.color_image_output_port(), vo.GetInputPort("color_image"))
-        builder.Connect(camera.depth_image_32F_output_port(), vo.GetInputPort("depth_image"))
-        for port in ("X_WB_vo", "vo_tracked", "vo_stamp"):
-            builder.Connect(vo.GetOutputPort(port), localization.GetInputPort(port))
-    return localization, camera, vo, tracking

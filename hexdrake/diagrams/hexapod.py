@@ -30,13 +30,12 @@ from pydrake.multibody.tree import ModelInstanceIndex, RigidBody
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
-from hexdrake.diagrams.terrain import add_terrain
+from hexdrake.diagrams.world import add_world
 from hexdrake.locomotion.geometry import PHANTOMX, joint_names
 from hexdrake.models import HEXAPOD_SDF
 from hexdrake.scenarios import Scenario
 from hexdrake.systems.gait_controller import GaitController
 from hexdrake.systems.stage_timing import timed
-from hexdrake.terrain.generators import make_terrain
 from hexdrake.terrain.heightfield import Heightfield
 
 DROP_HEIGHT = 0.003  # m, start above the highest foothold so no foot starts inside the ground
@@ -60,14 +59,6 @@ class HexapodStation:
     def terrain_height(self, x, y):
         """Terrain surface height under world (x, y) (vectorised)."""
         return self.terrain.height_at(x, y)
-
-
-def add_world(plant: MultibodyPlant, scenario: Scenario) -> Heightfield:
-    """The scenario's terrain on the world body; returns its Heightfield."""
-    friction = float(scenario.terrain.friction)
-    heightfield = make_terrain(scenario.terrain, scenario.base_dir)
-    add_terrain(plant, heightfield, friction=friction)
-    return heightfield
 
 
 def add_hexapod_station(
@@ -228,6 +219,7 @@ def build_walk_diagram(scenario: Scenario, v_cmd, meshcat: Meshcat | None = None
 
 __all__ = [
     "HEXAPOD_SDF",
+    "add_world",
     "PHANTOMX",
     "HexapodStation",
     "add_hexapod_station",

@@ -24,9 +24,9 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from hexdrake.diagrams.hexapod import (
     HEXAPOD_SDF,
     add_robot_visualizer,
-    add_world,
     set_start_pose,
 )
+from hexdrake.diagrams.world import add_world
 from hexdrake.locomotion.kinematic_walker import KinematicWalker
 from hexdrake.scenarios import Scenario
 from hexdrake.systems.gait_controller import GaitController

@@ -1,0 +1,116 @@
+"""The hexapod platform: the PhantomX with its gait (dynamic) or the kinematic walker, the D435
+depth camera for the map, and the tracking camera / visual odometry / IMU localization."""
+
+from pydrake.math import RigidTransform
+
+from hexdrake.diagrams.platforms import Station
+from hexdrake.diagrams.sensors import (
+    add_rgbd_camera,
+    frame_pose_in_body,
+    rgbd_cameras,
+    start_pose,
+)
+from hexdrake.scenarios import Scenario
+from hexdrake.systems.elevation_mapper_system import ElevationMapperSystem
+from hexdrake.systems.localization_system import LocalizationSystem
+from hexdrake.systems.stage_timing import timed
+
+
+def add_station(builder, scenario: Scenario, fidelity: str, source: str) -> Station:
+    if fidelity == "kinematic" and source == "vo_fused":
+        raise ValueError(
+            "localization source vo_fused needs the IMU of the dynamic simulation; use "
+            "--fidelity dynamic, or truth / tracking / vo with the kinematic fidelity"
+        )
+    sensors = scenario.sensors
+    stages: dict[str, list] = {"localization": [], "following": []}
+    if fidelity == "dynamic":
+        from hexdrake.diagrams.hexapod import add_hexapod_station
+        from hexdrake.diagrams.sensors import add_localization, add_localization_sensors
+
+        use_vo = source in ("vo", "vo_fused")
+        parts = add_hexapod_station(builder, scenario, None, renderer=True)
+        loc_sensors = add_localization_sensors(
+            builder, parts, scenario, vo=use_vo, imu=source == "vo_fused"
+        )
+        localization = add_localization(builder, parts, scenario, loc_sensors, source)
+        X_WB_true = loc_sensors.true_pose.GetOutputPort("X_WB_true")
+        velocity_input = parts.gait.GetInputPort("velocity_command")
+        camera = loc_sensors.camera
+        # The stage's main system first (its rate is the row's rate in Table 4).
+        stages["localization"] += {
+            "truth": [],
+            "tracking": [loc_sensors.tracking],
+            "vo": [loc_sensors.vo],
+            "vo_fused": [loc_sensors.vo, loc_sensors.imu],
+        }[source]
+        stages["following"].append(parts.gait)
+    else:
+        from hexdrake.diagrams.kinematic import add_kinematic_station
+
+        parts = add_kinematic_station(builder, scenario, None, renderer=True)
+        X_WB_true = parts.X_WB_true_output
+        velocity_input = parts.velocity_command_input
+        localization, camera, vo, tracking = _add_kinematic_localization(
+            builder, parts, scenario, source, X_WB_true
+        )
+        stages["localization"] += [vo] if vo is not None else [tracking]
+        stages["following"].append(parts.robot)
+    stages["localization"].append(localization)
+    if camera is None:
+        camera = add_rgbd_camera(builder, parts, sensors, None, "rgbd_map")
+    _, depth_camera = rgbd_cameras(sensors)
+    return Station(
+        platform="hexapod",
+        fidelity=fidelity,
+        source=source,
+        velocity_command=velocity_input,
+        X_WB_true=X_WB_true,
+        localization=localization,
+        map_input=camera.depth_image_32F_output_port(),
+        map_input_name="depth_image",
+        mapper_system=ElevationMapperSystem,
+        mapper_args=(depth_camera.core().intrinsics(), frame_pose_in_body(parts, "rgbd_optical")),
+        terrain=parts.terrain,
+        scene_graph=parts.scene_graph,
+        stages=stages,
+        parts=parts,
+    )
+
+
+def _add_kinematic_localization(builder, station, scenario, source, X_WB_true):
+    """Truth, tracking camera and visual odometry fed by the kinematic body pose (no IMU)."""
+    from hexdrake.systems.tracking_camera import TrackingCamera
+
+    s = scenario.sensors
+    X_WB0: RigidTransform = start_pose(station)
+    localization = builder.AddSystem(LocalizationSystem(scenario.localization, s, X_WB0, source))
+    localization.set_name(f"localization_{source}")
+    builder.Connect(X_WB_true, localization.GetInputPort("X_WB_true"))
+    tracking = builder.AddSystem(timed(TrackingCamera)(s.tracking))
+    tracking.set_name("tracking_camera")
+    builder.Connect(X_WB_true, tracking.GetInputPort("X_WB_true"))
+    builder.Connect(
+        tracking.GetOutputPort("X_WB_tracking"), localization.GetInputPort("X_WB_tracking")
+    )
+    camera = vo = None
+    if source == "vo":
+        from hexdrake.diagrams.sensors import camera_intrinsics
+        from hexdrake.systems.visual_odometry_system import VisualOdometrySystem
+
+        camera = add_rgbd_camera(builder, station, s, None, "rgbd_vo")
+        vo = builder.AddSystem(
+            timed(VisualOdometrySystem)(
+                scenario.localization.vo,
+                camera_intrinsics(s),
+                frame_pose_in_body(station, "rgbd_optical"),
+                X_WB0,
+                s.vo_rate_hz,
+            )
+        )
+        vo.set_name("visual_odometry")
+        builder.Connect(camera.color_image_output_port(), vo.GetInputPort("color_image"))
+        builder.Connect(camera.depth_image_32F_output_port(), vo.GetInputPort("depth_image"))
+        for port in ("X_WB_vo", "vo_tracked", "vo_stamp"):
+            builder.Connect(vo.GetOutputPort(port), localization.GetInputPort(port))
+    return localization, camera, vo, tracking

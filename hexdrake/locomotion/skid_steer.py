@@ -1,0 +1,166 @@
+"""The tracked robot (issue 12, thesis 5.6): its dimensions, the skid-steer drive and the
+kinematic fidelity's motion over the terrain (numpy only).
+
+A track of the real robot is modelled as `wheels_per_side` wheels on each side (drake 1.51 has
+no contact surface velocities). The drive turns the same `velocity_command` [v, w] of the path
+follower into left / right track speeds (`track_speeds`), and each wheel's angular speed is its
+track's speed over the wheel radius (`wheel_speeds`). A track at its top speed scales both down
+together, so the commanded curvature w / v is kept.
+
+Frame B of the robot: x forward, z up, origin on the axle line of the wheels, halfway between
+the tracks and between the first and last wheel.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hexdrake.localization.lidar import LidarParams
+
+
+@dataclass
+class TrackedParams:
+    """A small SubT-class tracked robot (issue 12): 0.85 x 0.60 m, 30 kg, five road wheels a
+    side. The mount of the rotating LMS151 sits on top, ahead of the centre."""
+
+    length: float = 0.85  # m, overall, front to back of the tracks
+    width: float = 0.60  # m, overall, outer edge to outer edge of the tracks
+    height: float = 0.45  # m, ground to the top of the LIDAR mount
+    mass: float = 30.0  # kg, with batteries and sensors
+    track_width: float = 0.12  # m, one track's belt
+    wheels_per_side: int = 5  # road wheels modelling one track
+    wheel_radius: float = 0.09  # m
+    max_track_speed: float = 1.0  # m/s, one track's top speed
+    footprint_margin: float = 0.05  # m, added to the half-width when growing obstacles
+    map_resolution: float = 0.15  # m, the tracked robot's map cells (thesis Fig. 37)
+    lidar_mount: list[float] = field(default_factory=lambda: [0.25, 0.0, 0.30])  # m, in B
+    lidar: LidarParams = field(default_factory=LidarParams)
+
+    @property
+    def gauge(self) -> float:
+        """m, distance between the two tracks' centre lines."""
+        return self.width - self.track_width
+
+    def footprint_radius(self) -> float:
+        """m, the radius obstacles are grown by for planning: half-width plus margin."""
+        return self.width / 2 + self.footprint_margin
+
+    def turning_radius(self) -> float:
+        """m, the circumscribed circle (half-diagonal) a turn in place sweeps."""
+        return math.hypot(self.length / 2, self.width / 2)
+
+    def wheel_x(self) -> np.ndarray:
+        """(wheels_per_side,) x in B of the road wheels, first and last at the track's ends."""
+        reach = self.length / 2 - self.wheel_radius
+        return np.linspace(reach, -reach, self.wheels_per_side)
+
+    def contact_points_B(self) -> np.ndarray:
+        """(2 wheels_per_side, 2) (x, y) in B of the wheels' ground contacts, left then right."""
+        x = self.wheel_x()
+        y = np.full_like(x, self.gauge / 2)
+        return np.vstack([np.c_[x, y], np.c_[x, -y]])
+
+    def validate(self) -> None:
+        positive = ("length", "width", "height", "mass", "track_width", "wheel_radius")
+        positive += ("max_track_speed", "map_resolution")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.wheels_per_side, int) and self.wheels_per_side >= 2):
+            raise ValueError(f"wheels_per_side must be an integer >= 2, got {self.wheels_per_side}")
+        if not (0 < self.track_width < self.width / 2):
+            raise ValueError(
+                f"track_width must lie in (0, width / 2 = {self.width / 2}), got {self.track_width}"
+            )
+        if not (0 < 2 * self.wheel_radius < self.length):
+            raise ValueError(f"wheel_radius {self.wheel_radius} does not fit length {self.length}")
+        if not (math.isfinite(self.footprint_margin) and self.footprint_margin >= 0):
+            raise ValueError(f"footprint_margin must be >= 0, got {self.footprint_margin}")
+        m = self.lidar_mount
+        if len(m) != 3 or not all(math.isfinite(v) for v in m):
+            raise ValueError(f"lidar_mount must be three finite numbers [x, y, z] m, got {m}")
+        self.lidar.validate()
+
+
+def track_speeds(cmd, p: TrackedParams) -> tuple[float, float]:
+    """[v, w] -> (left, right) track speeds in m/s, both scaled down together so neither exceeds
+    max_track_speed (the curvature w / v is kept). A non-finite command stops the robot."""
+    v, w = (float(c) for c in np.asarray(cmd, dtype=float).reshape(2))
+    if not (math.isfinite(v) and math.isfinite(w)):
+        return 0.0, 0.0
+    half = p.gauge / 2
+    left, right = v - w * half, v + w * half
+    top = max(abs(left), abs(right))
+    if top > p.max_track_speed:
+        s = p.max_track_speed / top
+        left, right = left * s, right * s
+    return left, right
+
+
+def body_twist(left: float, right: float, p: TrackedParams) -> tuple[float, float]:
+    """(left, right) track speeds -> the body's [v, w] without slip (the track odometry)."""
+    return 0.5 * (left + right), (right - left) / p.gauge
+
+
+def wheel_speeds(cmd, p: TrackedParams) -> np.ndarray:
+    """(2 wheels_per_side,) wheel angular speeds in rad/s, left wheels then right (the wheel-speed
+    controller's targets; a positive speed drives the robot forward)."""
+    left, right = track_speeds(cmd, p)
+    n = p.wheels_per_side
+    return np.r_[np.full(n, left), np.full(n, right)] / p.wheel_radius
+
+
+@dataclass
+class TrackedState:
+    x: float
+    y: float
+    yaw: float
+
+    def to_vector(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.yaw])
+
+    @classmethod
+    def from_vector(cls, v) -> "TrackedState":
+        return cls(float(v[0]), float(v[1]), float(v[2]))
+
+
+class KinematicTracked:
+    """The kinematic fidelity: the body moves by the commanded (speed-limited) twist, and sits
+    on the terrain under its wheels: a plane through the wheels' ground heights, lifted so no
+    wheel sinks into the ground (a track rides on the highest points under it)."""
+
+    def __init__(self, params: TrackedParams, height_at):
+        self.params = params
+        self.height_at = height_at
+        self._contacts = params.contact_points_B()
+
+    def step(self, s: TrackedState, cmd, dt: float) -> TrackedState:
+        v, w = body_twist(*track_speeds(cmd, self.params), self.params)
+        yaw_mid = s.yaw + 0.5 * w * dt  # midpoint rule: exact for a straight or in-place move
+        return TrackedState(
+            s.x + v * dt * math.cos(yaw_mid),
+            s.y + v * dt * math.sin(yaw_mid),
+            math.atan2(math.sin(s.yaw + w * dt), math.cos(s.yaw + w * dt)),
+        )
+
+    def body_pose(self, s: TrackedState) -> tuple[np.ndarray, np.ndarray]:
+        """(R_WB 3x3, p_WB) of the body on the terrain under state s."""
+        c, sn = math.cos(s.yaw), math.sin(s.yaw)
+        R_yaw = np.array([[c, -sn], [sn, c]])
+        xy = self._contacts @ R_yaw.T + [s.x, s.y]
+        z = np.asarray(self.height_at(xy[:, 0], xy[:, 1]), dtype=float)
+        z = np.where(np.isfinite(z), z, np.nanmin(z) if np.any(np.isfinite(z)) else 0.0)
+        # ground plane z = a + b dx + c dy through the contacts, lifted above all of them
+        A = np.c_[np.ones(len(xy)), xy[:, 0] - s.x, xy[:, 1] - s.y]
+        coef, *_ = np.linalg.lstsq(A, z, rcond=None)
+        coef[0] += float(np.max(z - A @ coef))
+        n = np.array([-coef[1], -coef[2], 1.0])
+        z_B = n / np.linalg.norm(n)
+        x_h = np.array([c, sn, 0.0])
+        x_B = x_h - z_B * (x_h @ z_B)
+        x_B /= np.linalg.norm(x_B)
+        R = np.column_stack([x_B, np.cross(z_B, x_B), z_B])
+        p = np.array([s.x, s.y, coef[0]]) + z_B * self.params.wheel_radius
+        return R, p

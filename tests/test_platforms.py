@@ -1,0 +1,55 @@
+"""robot.platform (issue 12): the scenario key, the platform's defaults and its refusals, and the
+exploration builder asking the platform for its station."""
+
+import pytest
+
+from hexdrake.scenarios import ScenarioError, load_scenario_text
+
+
+@pytest.mark.timeout(30)
+def test_hexapod_is_the_default_platform():
+    s = load_scenario_text("name: x\n")
+    assert s.robot.platform == "hexapod"
+    assert s.mapping.robot_radius == 0.25 and s.localization.source == "tracking"
+
+
+@pytest.mark.timeout(30)
+def test_an_unknown_platform_fails_naming_the_key():
+    with pytest.raises(ScenarioError, match=r"'robot.platform'.*hexapod, tracked.*'wheeled'"):
+        load_scenario_text("robot:\n  platform: wheeled\n", "s.yaml")
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("robot:\n  platform: tracked\n  gait:\n    step_height: 0.03\n", "robot.gait"),
+        ("robot:\n  tracked:\n    mass: 25.0\n", "robot.tracked"),
+    ],
+)
+def test_another_platforms_key_is_refused(text, key):
+    with pytest.raises(ScenarioError, match=f"'{key}' is for the .* platform only"):
+        load_scenario_text(text, "s.yaml")
+
+
+@pytest.mark.timeout(30)
+def test_tracked_defaults_footprint_and_resolution():
+    s = load_scenario_text("robot:\n  platform: tracked\n")
+    t = s.robot.tracked
+    # footprint: half of 0.60 m + 0.05 m margin; the turn-in-place circle the half-diagonal
+    assert s.mapping.robot_radius == pytest.approx(0.35)
+    assert t.turning_radius() == pytest.approx((0.425**2 + 0.30**2) ** 0.5)
+    assert s.mapping.resolution == 0.15 and s.localization.source == "truth"
+    # what the file says wins
+    s = load_scenario_text("robot:\n  platform: tracked\nmapping:\n  robot_radius: 0.4\n")
+    assert s.mapping.robot_radius == 0.4
+
+
+@pytest.mark.timeout(30)
+def test_tracked_refuses_a_footprint_below_its_half_width_and_hexapod_sources():
+    with pytest.raises(ScenarioError, match="half-width 0.3"):
+        load_scenario_text("robot:\n  platform: tracked\nmapping:\n  robot_radius: 0.2\n")
+    with pytest.raises(ScenarioError, match="'localization.source'.*tracked.*'vo'"):
+        load_scenario_text("robot:\n  platform: tracked\nlocalization:\n  source: vo\n")
+    with pytest.raises(ScenarioError, match="wheels_per_side"):
+        load_scenario_text("robot:\n  platform: tracked\n  tracked:\n    wheels_per_side: 1\n")
