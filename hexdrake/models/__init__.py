@@ -8,4 +8,5 @@ from pathlib import Path
 
 MODELS_DIR = Path(str(files(__name__)))
 HEXAPOD_SDF = MODELS_DIR / "hexapod.sdf"
+TRACKED_SDF = MODELS_DIR / "tracked.sdf"  # models/make_tracked.py
 SCENARIO_DIR = MODELS_DIR / "scenarios"

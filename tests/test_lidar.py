@@ -1,0 +1,161 @@
+"""The rotating LMS151 (issue 12): exact ray casting against the heightfield (and a roof), beam
+angles and ranges in a known box room, and deskewing a sweep taken while driving and turning."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hexdrake.localization.lidar import (
+    LidarParams,
+    LidarSweep,
+    interpolate_poses,
+    simulate_scan,
+    sweep_points_W,
+)
+from hexdrake.terrain.heightfield import Heightfield
+from hexdrake.terrain.raycast import cast_rays
+
+RES = 0.05
+ROOM = (6.0, 4.0)  # m, inner size; walls one sample thick, 2 m high, floor at 0
+
+
+def box_room(roof: float | None = None):
+    ni, nj = int(ROOM[0] / RES) + 2, int(ROOM[1] / RES) + 2
+    h = np.zeros((ni, nj))
+    h[0, :] = h[-1, :] = h[:, 0] = h[:, -1] = 2.0
+    hf = Heightfield(h, RES, origin=np.array([-RES, -RES]))  # inner room [0, 6] x [0, 4]
+    ceiling = None if roof is None else np.full(h.shape, roof)
+    return hf, ceiling
+
+
+def pose(x, y, z, yaw) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    X = np.eye(4)
+    X[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    X[:3, 3] = [x, y, z]
+    return X
+
+
+@pytest.mark.timeout(60)
+def test_rays_hit_walls_floor_and_roof_where_the_geometry_says():
+    hf, _ = box_room()
+    o = np.array([[2.0, 1.5, 0.5]] * 5)
+    th = math.radians(20.0)
+    d = np.array(
+        [
+            [1, 0, 0],  # to the wall at x = 6
+            [-1, 0, 0],  # to the wall at x = 0
+            [0, 1, 0],  # to the wall at y = 4
+            [math.cos(th), 0, -math.sin(th)],  # to the floor
+            [0, 0, 1],  # up into the open sky
+        ],
+        dtype=float,
+    )
+    r = cast_rays(hf, o, d, 50.0)
+    assert r[:4] == pytest.approx([4.0, 2.0, 2.5, 0.5 / math.sin(th)], abs=1e-9)
+    assert np.isinf(r[4])
+    assert np.isinf(cast_rays(hf, o[:1], d[:1], 3.0))[0]  # beyond max_range: no return
+    hf, roof = box_room(roof=1.8)
+    r = cast_rays(hf, o, d, 50.0, ceiling=roof)
+    assert r[4] == pytest.approx(1.3, abs=1e-9)
+    up = np.array([[math.cos(th), 0, math.sin(th)]])
+    assert cast_rays(hf, o[:1], up, 50.0, ceiling=roof)[0] == pytest.approx(1.3 / math.sin(th))
+
+
+@pytest.mark.timeout(60)
+def test_a_level_scan_in_the_box_room_has_the_closed_form_ranges():
+    p = LidarParams(range_sigma=0.0, systematic_error=0.0)
+    a = p.beam_angles()
+    assert a.size == 541 and a[0] == pytest.approx(-0.75 * math.pi) and a[-1] == -a[0]
+    assert np.diff(a) == pytest.approx(np.radians(0.5))
+    hf, _ = box_room()
+    cx, cy, yaw = 2.0, 1.5, 0.3
+    r = simulate_scan(p, lambda o, d, m: cast_rays(hf, o, d, m), pose(cx, cy, 0.4, yaw),
+                      np.zeros(3), 0.0, 50.0)  # fmt: skip
+    # a level beam at world angle b meets the nearest of the four walls
+    b = a + yaw
+    c, s = np.cos(b), np.sin(b)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, (6 - cx) / c, np.where(c < 0, -cx / c, np.inf))
+        ty = np.where(s > 0, (4 - cy) / s, np.where(s < 0, -cy / s, np.inf))
+    assert r == pytest.approx(np.minimum(tx, ty), abs=1e-9)
+    # servo at 90 deg: the scan plane is vertical; the beam at +90 deg looks up (sky), -90 down
+    r = simulate_scan(p, lambda o, d, m: cast_rays(hf, o, d, m), pose(cx, cy, 0.4, yaw),
+                      np.zeros(3), math.pi / 2, 50.0)  # fmt: skip
+    assert np.isnan(r[np.argmin(abs(a - math.pi / 2))])
+    assert np.isnan(r[np.argmin(abs(a + math.pi / 2))])  # 0.4 m: under min_range 0.5
+    r = simulate_scan(p, lambda o, d, m: cast_rays(hf, o, d, m), pose(cx, cy, 0.8, yaw),
+                      np.zeros(3), math.pi / 2, 50.0)  # fmt: skip
+    assert r[np.argmin(abs(a + math.pi / 2))] == pytest.approx(0.8)
+    # sensor_range caps the scan
+    r = simulate_scan(p, lambda o, d, m: cast_rays(hf, o, d, m), pose(cx, cy, 0.4, yaw),
+                      np.zeros(3), 0.0, 2.2)  # fmt: skip
+    assert np.nanmax(r) <= 2.2 and np.isnan(r).any()
+
+
+@pytest.mark.timeout(60)
+def test_range_noise_has_the_datasheet_sigma():
+    p = LidarParams()
+    hf, _ = box_room()
+    rng = np.random.default_rng(3)
+    X = pose(2.0, 1.5, 0.4, 0.0)
+    cast = lambda o, d, m: cast_rays(hf, o, d, m)  # noqa: E731
+    exact = simulate_scan(LidarParams(range_sigma=0.0), cast, X, np.zeros(3), 0.0, 50.0)
+    err = np.concatenate(
+        [simulate_scan(p, cast, X, np.zeros(3), 0.0, 50.0, rng, 0.01) - exact for _ in range(20)]
+    )
+    assert np.mean(err) == pytest.approx(0.01, abs=0.002)
+    assert np.std(err) == pytest.approx(0.012, rel=0.1)
+
+
+def take_sweep(p: LidarParams, hf, poses: np.ndarray, times) -> LidarSweep:
+    p_BS = np.array([0.25, 0.0, 0.30])
+    cast = lambda o, d, m: cast_rays(hf, o, d, m)  # noqa: E731
+    phis = np.array([p.servo_angle(t) for t in times])
+    ranges = np.array(
+        [simulate_scan(p, cast, X, p_BS, phi, 50.0) for X, phi in zip(poses, phis, strict=True)]
+    )
+    return LidarSweep(np.asarray(times), phis, ranges, p.beam_angles(), p_BS)
+
+
+@pytest.mark.timeout(120)
+def test_a_sweep_while_driving_and_turning_deskews_onto_the_one_at_rest():
+    p = LidarParams(range_sigma=0.0, systematic_error=0.0)
+    hf, _ = box_room()
+    times = np.arange(p.scans_per_sweep()) / p.scan_rate_hz
+    assert len(times) == 50 and times[-1] == pytest.approx(0.98)
+    v, w = 0.8, 0.6  # m/s, rad/s: 0.8 m and 34 deg over the sweep
+    moving = np.array([pose(1.5 + v * t * math.cos(w * t / 2), 1.5 + v * t * math.sin(w * t / 2),
+                            0.09, w * t) for t in times])  # fmt: skip
+    rest = np.array([pose(1.5, 1.5, 0.09, 0.0)] * len(times))
+    cloud_rest = sweep_points_W(take_sweep(p, hf, rest, times), rest)
+    sweep = take_sweep(p, hf, moving, times)
+    deskewed = sweep_points_W(sweep, moving)
+    skewed = sweep_points_W(sweep, np.repeat(moving[-1:], len(times), axis=0))  # one pose only
+
+    # the room's surfaces are known: the floor z = 0 and the walls' inner faces x = 0, 6,
+    # y = 0, 4 (the walls' tops at 2 m are out of the sensor's reach from the middle)
+    def off_surface(c):
+        return np.min(np.abs(np.c_[c[:, 2], c[:, 0], c[:, 0] - 6, c[:, 1], c[:, 1] - 4]), axis=1)
+
+    assert np.max(off_surface(cloud_rest)) < 1e-6
+    assert len(deskewed) > 0.8 * len(cloud_rest)
+    assert np.max(off_surface(deskewed)) < 1e-6  # lands on the surfaces the rest sweep sees
+    print("skewed off-surface fraction > 5 cm", np.mean(off_surface(skewed) > 0.05))
+    assert np.mean(off_surface(skewed) > 0.05) > 0.3  # without deskewing: off the walls
+
+    # and covers the same walls: the points per surface agree within a fifth
+    def per_surface(c):
+        return np.bincount(np.argmin(np.abs(np.c_[c[:, 2], c[:, 0], c[:, 0] - 6, c[:, 1],
+                                                  c[:, 1] - 4]), axis=1), minlength=5)  # fmt: skip
+
+    share_rest = per_surface(cloud_rest) / len(cloud_rest)
+    share_moving = per_surface(deskewed) / len(deskewed)
+    assert share_moving == pytest.approx(share_rest, abs=0.2)
+    # interpolating a pose history at the scan times gives the same poses
+    hist_t = np.arange(0, 1.01, 0.1)
+    hist = np.array([pose(1.5 + v * t, 1.5, 0.09, w * t) for t in hist_t])
+    X = interpolate_poses(times, hist_t, hist)
+    assert X[:, 0, 3] == pytest.approx(1.5 + v * times)
+    assert np.arctan2(X[:, 1, 0], X[:, 0, 0]) == pytest.approx(w * times)

@@ -1,0 +1,144 @@
+"""The tracked platform (issue 12): the model's dimensions and mass, the skid-steer drive, the
+kinematic fidelity moving it by the command, and its LIDAR sweep reaching the map input."""
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexdrake.locomotion.skid_steer import (
+    KinematicTracked,
+    TrackedParams,
+    TrackedState,
+    body_twist,
+    track_speeds,
+    wheel_speeds,
+)
+from hexdrake.scenarios import load_scenario_text
+
+ROOT = Path(__file__).resolve().parent.parent
+FLAT = """
+name: flat-tracked
+terrain: {kind: flat, size: [8.0, 8.0]}
+robot: {platform: tracked, start: [2.0, 4.0, 0.0]}
+mapping: {sensor_range: 6.0}
+"""
+
+
+@pytest.mark.timeout(60)
+def test_the_model_has_the_stated_size_and_mass():
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from hexdrake.models import TRACKED_SDF
+
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModels(str(TRACKED_SDF))
+    plant.Finalize()
+    p = TrackedParams()
+    assert plant.CalcTotalMass(plant.CreateDefaultContext()) == pytest.approx(p.mass)
+    assert 20 <= p.mass <= 40 and p.width == 0.6 and 0.8 <= p.length <= 0.9
+    # 7 floating-base positions, the LIDAR servo, five road wheels a side
+    assert plant.num_positions() == 7 + 1 + 2 * p.wheels_per_side
+    out = subprocess.run([sys.executable, str(ROOT / "models" / "make_tracked.py")],
+                         capture_output=True, text=True, cwd="/tmp")  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    # the committed SDF is the generator's output (the run above rewrote it identically)
+    diff = subprocess.run(["git", "diff", "--quiet", "--", "hexdrake/models/tracked.sdf"],
+                          cwd=ROOT)  # fmt: skip
+    assert diff.returncode == 0
+
+
+@pytest.mark.timeout(30)
+def test_skid_steer_track_and_wheel_speeds():
+    p = TrackedParams()
+    B = p.gauge
+    left, right = track_speeds([0.4, 0.5], p)
+    assert (left, right) == pytest.approx((0.4 - 0.25 * B, 0.4 + 0.25 * B))
+    assert body_twist(left, right, p) == pytest.approx((0.4, 0.5))
+    # a track over its top speed scales both: the curvature w / v is kept
+    left, right = track_speeds([2.0, 1.0], p)
+    assert max(abs(left), abs(right)) == pytest.approx(p.max_track_speed)
+    v, w = body_twist(left, right, p)
+    assert w / v == pytest.approx(0.5)
+    ws = wheel_speeds([0.0, 1.0], p)  # in place: tracks opposite
+    assert ws[: p.wheels_per_side] == pytest.approx(-0.5 * B / p.wheel_radius)
+    assert ws[p.wheels_per_side :] == pytest.approx(0.5 * B / p.wheel_radius)
+    assert track_speeds([math.nan, 0.0], p) == (0.0, 0.0)
+
+
+@pytest.mark.timeout(30)
+def test_kinematic_motion_on_a_ramp_tilts_the_body_with_the_ground():
+    p = TrackedParams()
+    slope = math.radians(15.0)
+    robot = KinematicTracked(p, lambda x, y: np.tan(slope) * np.asarray(x))
+    s = TrackedState(1.0, 0.0, 0.0)
+    for _ in range(100):  # 2 s at 0.5 m/s
+        s = robot.step(s, [0.5, 0.0], 0.02)
+    assert s.x == pytest.approx(2.0)
+    R, pos = robot.body_pose(s)
+    assert math.degrees(math.atan2(R[2, 0], R[0, 0])) == pytest.approx(15.0)
+    # the axle line sits a wheel radius above the ground along the ground's normal
+    ground = np.tan(slope) * pos[0]
+    assert (pos[2] - ground) * math.cos(slope) == pytest.approx(p.wheel_radius)
+
+
+def _run(text: str, cmd, seconds: float):
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from hexdrake.diagrams.platforms import add_station
+
+    s = load_scenario_text(text)
+    builder = DiagramBuilder()
+    station = add_station(builder, s, "kinematic", s.localization.source)
+    src = builder.AddSystem(ConstantVectorSource(np.asarray(cmd, dtype=float)))
+    builder.Connect(src.get_output_port(), station.velocity_command)
+    builder.ExportOutput(station.X_WB_true, "X")
+    builder.ExportOutput(station.map_input, "cloud")
+    d = builder.Build()
+    sim = Simulator(d)
+    sim.AdvanceTo(seconds)
+    ctx = sim.get_context()
+    return station, d.GetOutputPort("X").Eval(ctx), d.GetOutputPort("cloud").Eval(ctx)
+
+
+@pytest.mark.timeout(120)
+def test_kinematic_station_moves_by_the_command_and_its_sweep_lands_on_the_floor():
+    exact = FLAT.replace(
+        "start: [2.0, 4.0, 0.0]",
+        "start: [2.0, 4.0, 0.0], tracked: {lidar: {range_sigma: 0.0, systematic_error: 0.0}}",
+    )
+    station, X, cloud = _run(exact, [0.5, 0.25], 2.0)
+    assert station.platform == "tracked" and station.map_input_name == "point_cloud"
+    # 100 steps of 20 ms: yaw 0.5 rad along an arc of radius 2 m from (2, 4, 0)
+    yaw = 0.5
+    assert X.translation()[:2] == pytest.approx([2.0 + 2.0 * math.sin(yaw),
+                                                 4.0 + 2.0 * (1 - math.cos(yaw))], abs=1e-6)  # fmt: skip
+    assert math.atan2(X.rotation().matrix()[1, 0], X.rotation().matrix()[0, 0]) == pytest.approx(
+        yaw
+    )
+    # the latest sweep (scans 50-99, taken while turning) lies on the flat floor z = 0 or the
+    # border wall; deskewed with the truth its floor points are exact
+    pts = cloud.points_W
+    assert cloud.stamp == pytest.approx(1.98) and len(pts) > 5000
+    low = pts[:, 2] < 0.3  # not the terrain's border wall
+    assert low.mean() > 0.5
+    assert np.abs(pts[low, 2]) == pytest.approx(0.0, abs=1e-6)  # noise off: exactly the floor
+    assert np.linalg.norm(pts[:, :2] - X.translation()[:2], axis=1).max() <= 6.0 + 0.5
+    assert station.parts.lidar.params.scans_per_sweep() == 50
+
+
+@pytest.mark.timeout(60)
+def test_the_tracked_platform_refuses_the_dynamic_fidelity_for_now():
+    from pydrake.systems.framework import DiagramBuilder
+
+    from hexdrake.diagrams.platforms import add_station
+
+    s = load_scenario_text(FLAT)
+    with pytest.raises(ValueError, match="kinematic"):
+        add_station(DiagramBuilder(), s, "dynamic", "truth")
