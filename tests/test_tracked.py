@@ -142,3 +142,26 @@ def test_the_tracked_platform_refuses_the_dynamic_fidelity_for_now():
     s = load_scenario_text(FLAT)
     with pytest.raises(ValueError, match="kinematic"):
         add_station(DiagramBuilder(), s, "dynamic", "truth")
+
+
+@pytest.mark.timeout(300)
+def test_tracked_kinematic_exploration_of_the_small_corridor_completes():
+    from hexdrake.diagrams.exploration import build_exploration_diagram
+    from hexdrake.runs.exploration import ExplorationRun
+    from hexdrake.scenarios import load_scenario
+    from hexdrake.systems.elevation_mapper_system import ElevationMapperSystem
+    from hexdrake.systems.exploration_system import ExplorationSystem
+    from hexdrake.systems.path_follower_system import PathFollowerSystem
+
+    s = load_scenario("corridor-tracked-small")
+    exp = build_exploration_diagram(s)
+    # the stages are the hexapod's classes; only the plant, the sensor and the map input differ
+    assert isinstance(exp.mapper, ElevationMapperSystem)
+    assert isinstance(exp.explorer, ExplorationSystem)
+    assert isinstance(exp.follower, PathFollowerSystem)
+    m = ExplorationRun(exp).run().metrics
+    assert m["status"] == "complete" and m["coverage"] >= 0.95
+    assert m["falls"] == 0 and m["untraversable_entries"] == 0
+    assert m["map_rmse_m"] <= 0.05
+    assert m["traversed_distance_m"] > 4.0
+    assert exp.station.parts.deskewer.empty_sweeps == 0

@@ -32,6 +32,8 @@ class TrackedParams:
     wheels_per_side: int = 5  # road wheels modelling one track
     wheel_radius: float = 0.09  # m
     max_track_speed: float = 1.0  # m/s, one track's top speed
+    cruise_speed: float = 0.5  # m/s, the path follower's v_max unless the scenario sets it
+    cruise_turn_rate: float = 0.8  # rad/s, the path follower's w_max unless set
     footprint_margin: float = 0.05  # m, added to the half-width when growing obstacles
     map_resolution: float = 0.15  # m, the tracked robot's map cells (thesis Fig. 37)
     lidar_mount: list[float] = field(default_factory=lambda: [0.25, 0.0, 0.30])  # m, in B
@@ -63,7 +65,7 @@ class TrackedParams:
 
     def validate(self) -> None:
         positive = ("length", "width", "height", "mass", "track_width", "wheel_radius")
-        positive += ("max_track_speed", "map_resolution")
+        positive += ("max_track_speed", "map_resolution", "cruise_speed", "cruise_turn_rate")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
