@@ -213,11 +213,14 @@ def settings_slug(settings: dict, defaults: dict) -> str:
             parts.append(str(v))
         elif k == "robots":
             parts.append(f"robots{v}")
+        elif isinstance(v, list):
+            parts.append(f"{k}-{'-'.join(str(x) for x in v)}")
         else:
-            parts.append(f"{k}-{json.dumps(v) if not isinstance(v, str) else v}")
-    readable = re.sub(r"[^A-Za-z0-9._-]+", "-", "_".join(parts)).strip("-") or "default"
+            parts.append(f"{k}-{v if isinstance(v, str) else json.dumps(v)}")
+    readable = re.sub(r"[^A-Za-z0-9._-]+", "-", "_".join(parts))
+    readable = re.sub(r"-{2,}", "-", readable).strip("-") or "default"
     digest = hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:8]
-    return f"{readable[:60]}_{digest}"
+    return f"{readable[:80]}_{digest}"
 
 
 @dataclass
