@@ -75,8 +75,13 @@ def test_numeric_metrics_are_flattened():
 
 
 @pytest.mark.timeout(120)
-def test_unknown_scenario_or_key_fails_before_anything_starts(tmp_path, capsys):
+def test_unknown_scenario_or_key_fails_before_anything_starts(tmp_path, capsys, monkeypatch):
     out = tmp_path / "batch"
+
+    def no_ray(*a, **k):
+        raise AssertionError("Ray was started for a batch that must be refused")
+
+    monkeypatch.setattr(batch, "connect_ray", no_ray)
     assert cli_main(["batch", "--scenarios", "tiny,no-such-place", "--seeds", "1", "--out",
                      str(out)]) == 2  # fmt: skip
     assert "no-such-place" in capsys.readouterr().err
@@ -93,7 +98,6 @@ def test_unknown_scenario_or_key_fails_before_anything_starts(tmp_path, capsys):
                      "--localization", "vo_fused", "--out", str(out)]) == 2  # fmt: skip
     assert "vo_fused" in capsys.readouterr().err
     assert not out.exists()  # nothing laid out, no Ray started
-    assert not ray.is_initialized()
 
 
 # -- on Ray ---------------------------------------------------------------------------------------
