@@ -132,7 +132,7 @@ def box_figure(rows: list[dict], key: str, title: str, unit: str, scale: float):
     for ax, scenario in zip(axes[0], scenarios, strict=True):
         slugs = sorted(data[scenario])
         values = [data[scenario][s] for s in slugs]
-        ax.boxplot(values, widths=0.5)
+        ax.boxplot(values, widths=0.5, showfliers=False)  # every run is drawn as a dot
         for k, v in enumerate(values, start=1):
             jitter = np.linspace(-0.08, 0.08, len(v)) if len(v) > 1 else np.zeros(1)
             ax.plot(k + jitter, v, "o", ms=4, color="tab:blue", alpha=0.7)
