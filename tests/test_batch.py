@@ -364,3 +364,55 @@ def test_localization_trials_on_ray_match_the_serial_ones(tmp_path):
         for source in ("reference", "vo", "vo_fused", "tracking"):
             f = f"trial{k}_{source}.tum"
             assert (tmp_path / "ray" / f).read_bytes() == (tmp_path / "serial" / f).read_bytes()
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.skipif(shutil.which("ray") is None, reason="no `ray` command")
+def test_a_batch_joins_a_cluster_started_with_ray_start(tmp_path):
+    """`ray start --head` (on loopback here) and `hexdrake batch --address HOST:PORT` from
+    another process: the package goes in the job's runtime environment, Ray's token is used,
+    and the workers (on this machine) write into DIR directly."""
+    import signal
+    import socket
+    import time
+
+    with socket.socket() as s:  # a free port for the head
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0")
+    head = subprocess.Popen(
+        [shutil.which("ray"), "start", "--head", "--node-ip-address", "127.0.0.1", "--port",
+         str(port), "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
+         "--block"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True,
+    )  # fmt: skip
+    try:
+        root = Path(__file__).resolve().parent.parent
+        denv = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root),
+                                                             os.environ.get("PYTHONPATH", "")]))  # fmt: skip
+        out = tmp_path / "joined"
+        r = None
+        for _ in range(3):  # the head may still be starting
+            r = subprocess.run(
+                [sys.executable, "-m", "hexdrake", "batch", "--scenarios", "tiny", "--seeds", "2",
+                 "--fidelity", "kinematic", "--address", f"127.0.0.1:{port}", "--out", str(out),
+                 "--json", "--quiet"],
+                capture_output=True, text=True, timeout=240, env=denv,
+            )  # fmt: skip
+            if "cannot join" not in r.stderr:
+                break
+            time.sleep(5)
+        assert r.returncode == 0, r.stderr[-3000:]
+        js = json.loads(r.stdout.strip().splitlines()[-1])
+        assert (js["runs"], js["completed"], js["failed"]) == (1, 1, 0)
+        assert "written by the workers straight into --out" in r.stdout
+        (rec,) = out.glob("runs/tiny/*/seed2/" + batch.RUN_RECORD)
+        info = json.loads(rec.read_text())
+        assert info["status"] == "complete" and info["direct"] is True
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)  # the head's group: gcs_server, raylet, agents
+        try:
+            head.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait(10)
