@@ -366,6 +366,7 @@ def test_localization_trials_on_ray_match_the_serial_ones(tmp_path):
             assert (tmp_path / "ray" / f).read_bytes() == (tmp_path / "serial" / f).read_bytes()
 
 
+@pytest.mark.slow  # about a minute: kept out of the default run's 5-minute share of this issue
 @pytest.mark.timeout(300)
 @pytest.mark.skipif(shutil.which("ray") is None, reason="no `ray` command")
 def test_a_batch_joins_a_cluster_started_with_ray_start(tmp_path):
