@@ -22,6 +22,27 @@ LIDAR_MASS = 1.1  # kg, SICK LMS151
 MOUNT_MASS = 1.3  # kg, servo and bracket
 LIDAR_SIZE = (0.105, 0.102, 0.162)  # m, LMS151 housing
 MU = 0.8  # rubber track on rock / concrete
+WHEEL_MODULUS = 5.0e6  # Pa, compliant-hydroelastic rubber road wheel (the terrain is rigid)
+HULL_MODULUS = 1.0e6  # Pa, the hull's shell (a belly landing is real contact)
+WHEEL_RESOLUTION = 0.03  # m, hydroelastic mesh resolution hint of a wheel
+DISSIPATION = 2.0  # s/m, Hunt-Crossley
+RELAXATION_TIME = 0.01  # s, SAP's linear dissipation model
+
+
+def proximity(modulus: float, resolution: float | None = None) -> str:
+    hint = (
+        f"<drake:mesh_resolution_hint>{resolution}</drake:mesh_resolution_hint>"
+        if resolution
+        else ""
+    )
+    return (
+        "<drake:proximity_properties><drake:compliant_hydroelastic/>"
+        f"<drake:hydroelastic_modulus>{modulus:.6g}</drake:hydroelastic_modulus>{hint}"
+        f"<drake:hunt_crossley_dissipation>{DISSIPATION}</drake:hunt_crossley_dissipation>"
+        f"<drake:relaxation_time>{RELAXATION_TIME}</drake:relaxation_time>"
+        f"<drake:mu_dynamic>{MU}</drake:mu_dynamic><drake:mu_static>{MU}</drake:mu_static>"
+        "</drake:proximity_properties>"
+    )
 
 
 def box_inertia(m, x, y, z):
@@ -49,7 +70,7 @@ def make(p: TrackedParams) -> str:
     )
     out.append(
         f'<collision name="hull"><pose>0 0 {hull_z} 0 0 0</pose><geometry>{box}</geometry>'
-        "</collision>"
+        f"{proximity(HULL_MODULUS)}</collision>"
     )
     for side, y in (("left", p.gauge / 2), ("right", -p.gauge / 2)):
         belt = (
@@ -72,7 +93,7 @@ def make(p: TrackedParams) -> str:
     out.append(inertial(mount_m, *box_inertia(mount_m, *LIDAR_SIZE)) + "</link>")
     out.append(
         '<joint name="lidar_servo" type="revolute"><parent>body</parent><child>lidar_mount'
-        "</child><axis><xyz>1 0 0</xyz></axis></joint>"
+        "</child><axis><xyz>1 0 0</xyz><limit><effort>0</effort></limit></axis></joint>"
     )
     r = p.wheel_radius
     iw = WHEEL_MASS * r * r / 2  # solid disc about its axle
@@ -84,12 +105,13 @@ def make(p: TrackedParams) -> str:
             out.append(inertial(WHEEL_MASS, ir, ir, iw))
             cyl = f"<cylinder><radius>{r}</radius><length>{p.track_width}</length></cylinder>"
             out.append(
-                f'<collision name="{name}"><geometry>{cyl}</geometry><surface><friction><ode>'
-                f"<mu>{MU}</mu><mu2>{MU}</mu2></ode></friction></surface></collision></link>"
+                f'<collision name="{name}"><geometry>{cyl}</geometry>'
+                f"{proximity(WHEEL_MODULUS, WHEEL_RESOLUTION)}</collision></link>"
             )
             out.append(
                 f'<joint name="{name}_axle" type="revolute"><parent>body</parent><child>{name}'
-                '</child><axis><xyz expressed_in="body">0 1 0</xyz></axis></joint>'
+                '</child><axis><xyz expressed_in="body">0 1 0</xyz>'
+                "<limit><effort>0</effort></limit></axis></joint>"
             )
     out += ["</model>", "</sdf>", ""]
     return "\n".join(out)

@@ -134,14 +134,17 @@ def test_kinematic_station_moves_by_the_command_and_its_sweep_lands_on_the_floor
 
 
 @pytest.mark.timeout(60)
-def test_the_tracked_platform_refuses_the_dynamic_fidelity_for_now():
+def test_the_dynamic_tracked_robot_needs_a_discrete_plant_and_a_start_on_the_terrain():
     from pydrake.systems.framework import DiagramBuilder
 
     from hexdrake.diagrams.platforms import add_station
 
-    s = load_scenario_text(FLAT)
-    with pytest.raises(ValueError, match="kinematic"):
+    s = load_scenario_text(FLAT + "simulation: {time_step: 0.0}\n")
+    with pytest.raises(ValueError, match="time_step must be positive, got 0"):
         add_station(DiagramBuilder(), s, "dynamic", "truth")
+    s = load_scenario_text(FLAT.replace("[2.0, 4.0, 0.0]", "[9.0, 4.0, 0.0]"))
+    with pytest.raises(ValueError, match=r"robot.start \[9.0, 4.0, 0.0\] is outside the terrain"):
+        add_station(DiagramBuilder(), s, "kinematic", "truth")
 
 
 @pytest.mark.timeout(300)
@@ -165,3 +168,59 @@ def test_tracked_kinematic_exploration_of_the_small_corridor_completes():
     assert m["map_rmse_m"] <= 0.05
     assert m["traversed_distance_m"] > 4.0
     assert exp.station.parts.deskewer.empty_sweeps == 0
+
+
+def _run_dynamic(cmd, seconds: float):
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from hexdrake.diagrams.platforms import add_station
+
+    s = load_scenario_text(FLAT + "simulation: {time_step: 0.004}\n")
+    builder = DiagramBuilder()
+    station = add_station(builder, s, "dynamic", "truth")
+    src = builder.AddSystem(ConstantVectorSource(np.asarray(cmd, dtype=float)))
+    builder.Connect(src.get_output_port(), station.velocity_command)
+    builder.ExportOutput(station.X_WB_true, "X")
+    d = builder.Build()
+    sim = Simulator(d)
+    ctx = sim.get_mutable_context()
+    plant = station.parts.plant
+    poses, odom = [], []
+    for k in range(1, int(seconds / 0.1) + 1):
+        sim.AdvanceTo(0.1 * k)
+        X = d.GetOutputPort("X").Eval(ctx)
+        R = X.rotation().matrix()
+        poses.append([*X.translation(), math.atan2(R[1, 0], R[0, 0])])
+        v = plant.GetVelocities(plant.GetMyContextFromRoot(ctx))
+        odom.append(v[7:])  # after the floating base (6) and the LIDAR servo
+    return station, np.array(poses), np.array(odom)
+
+
+@pytest.mark.timeout(180)
+def test_dynamic_tracks_drive_straight_at_the_commanded_speed():
+    station, poses, wheels = _run_dynamic([0.4, 0.0], 3.0)
+    p = station.parts.plant
+    assert p.num_actuators() == 11  # ten wheel motors and the LIDAR servo
+    # after spin-up (1 s) the body moves at the command within 5 %, straight and level
+    speed = (poses[-1, 0] - poses[9, 0]) / 2.0
+    assert speed == pytest.approx(0.4, rel=0.05)
+    assert abs(poses[-1, 1] - 4.0) < 0.01 and abs(poses[-1, 3]) < 0.01
+    assert poses[-1, 2] == pytest.approx(TrackedParams().wheel_radius, abs=0.01)
+    # the wheel-speed controller holds every wheel at v / r
+    assert wheels[-1] == pytest.approx(0.4 / TrackedParams().wheel_radius, rel=0.03)
+
+
+@pytest.mark.timeout(180)
+def test_dynamic_turn_in_place_skids_so_the_track_odometry_drifts():
+    from hexdrake.locomotion.skid_steer import track_odometry
+
+    p = TrackedParams()
+    _, poses, wheels = _run_dynamic([0.0, 0.5], 3.0)
+    true_rate = (poses[-1, 3] - poses[9, 3]) / 2.0
+    odom_rate = np.mean([track_odometry(w, p)[1] for w in wheels[10:]])
+    print(f"turn in place: true {true_rate:.3f} rad/s, track odometry {odom_rate:.3f} rad/s")
+    assert np.linalg.norm(poses[-1, :2] - [2.0, 4.0]) < 0.05  # it turns on the spot
+    assert 0.1 < true_rate < 0.5  # it turns, slower than commanded: the tracks skid
+    assert odom_rate > 1.3 * true_rate  # and the no-slip odometry over-reports the turn

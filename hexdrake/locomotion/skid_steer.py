@@ -166,3 +166,11 @@ class KinematicTracked:
         R = np.column_stack([x_B, np.cross(z_B, x_B), z_B])
         p = np.array([s.x, s.y, coef[0]]) + z_B * self.params.wheel_radius
         return R, p
+
+
+def track_odometry(wheel_omega, p: TrackedParams) -> tuple[float, float]:
+    """(2 wheels_per_side,) measured wheel speeds, left then right, rad/s -> the body's [v, w]
+    by the no-slip rule (what the tracks' odometry reports; a skidding turn makes it drift)."""
+    w = np.asarray(wheel_omega, dtype=float).reshape(2, p.wheels_per_side)
+    left, right = (float(x) for x in w.mean(axis=1) * p.wheel_radius)
+    return body_twist(left, right, p)

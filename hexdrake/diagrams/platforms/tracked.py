@@ -2,8 +2,11 @@
 rotating LMS151 (LidarSensor, ray cast against the world's grids), the sweeps deskewed with the
 pose estimate (SweepDeskewer) into the mapper's `point_cloud` input (CloudMapperSystem).
 
-Fidelity `kinematic` moves it by the command over the floor (KinematicTracked); the dynamic
-skid-steer plant (wheels under a wheel-speed controller) is not built yet.
+Fidelity `kinematic` moves it by the command over the floor (KinematicTracked); `dynamic` is
+the contact simulation: a discrete MultibodyPlant whose compliant road wheels roll on the rigid
+terrain, each driven by a PD actuator with no position gain (a speed controller, torque-limited)
+whose targets TrackDrive computes from the same velocity_command. The tracks skid on turns, so
+the wheels' odometry drifts from the truth.
 """
 
 from dataclasses import dataclass
@@ -35,11 +38,12 @@ class TrackedParts:
     scene_graph: SceneGraph
     model: object
     body: object
-    robot: KinematicTrackedSystem
-    lidar: LidarSensor
-    deskewer: SweepDeskewer
+    robot: object  # KinematicTrackedSystem, or TrackDrive (dynamic)
+    lidar: LidarSensor | None
+    deskewer: SweepDeskewer | None
     terrain: object
     meshcat: Meshcat | None = None
+    body_geometries: tuple = ()  # the hull's collision geometry (dynamic)
 
 
 def start_pose(robot: KinematicTracked, start) -> RigidTransform:
@@ -47,12 +51,16 @@ def start_pose(robot: KinematicTracked, start) -> RigidTransform:
     return RigidTransform(RotationMatrix(R), p)
 
 
+WHEEL_TORQUE = 12.0  # N m, a road wheel's motor limit (30 kg up 30 deg needs ~1.5 N m a wheel)
+WHEEL_DAMPING = 15.0  # N m s / rad, speed gain of the wheel actuators
+SERVO_GAINS = (40.0, 2.0)  # N m / rad, N m s / rad, the LIDAR servo's PD
+SERVO_TORQUE = 5.0  # N m
+DROP_HEIGHT = 0.005  # m, start above the ground so no wheel starts inside it
+
+
 def add_station(builder, scenario: Scenario, fidelity: str, source: str) -> Station:
-    if fidelity != "kinematic":
-        raise ValueError(
-            "the tracked platform has only the kinematic fidelity so far (the dynamic skid-steer "
-            "plant is not built yet); use --fidelity kinematic"
-        )
+    if fidelity == "dynamic":
+        return _add_dynamic_station(builder, scenario, source)
     params = scenario.robot.tracked
     scene_graph = builder.AddSystem(SceneGraph())
     scene_graph.set_name("scene_graph")
@@ -62,13 +70,7 @@ def add_station(builder, scenario: Scenario, fidelity: str, source: str) -> Stat
     model = Parser(plant).AddModels(str(TRACKED_SDF))[0]
     plant.Finalize()
     body = plant.GetBodyByName("body", model)
-    x, y, _ = scenario.robot.start
-    xmin, ymin, xmax, ymax = terrain.extent
-    if not (xmin <= x < xmax and ymin <= y < ymax):
-        raise ValueError(
-            f"robot.start {list(scenario.robot.start)} is outside the terrain, which covers "
-            f"x {xmin:g}..{xmax:g} m, y {ymin:g}..{ymax:g} m"
-        )
+    _check_start(scenario, terrain)
     kin = KinematicTracked(params, terrain.height_at)
     X_WB0 = start_pose(kin, scenario.robot.start)
     plant.SetDefaultFloatingBaseBodyPose(body, X_WB0)
@@ -85,6 +87,16 @@ def add_station(builder, scenario: Scenario, fidelity: str, source: str) -> Stat
         to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
     )
     X_WB_true = robot.GetOutputPort("X_WB_true")
+    parts = TrackedParts(plant, scene_graph, model, body, robot, None, None, terrain)
+    return _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true,
+                        robot.GetInputPort("velocity_command"), robot)  # fmt: skip
+
+
+def _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true, velocity_input,
+                 drive) -> Station:  # fmt: skip
+    """The localization, the LIDAR and its deskewer on a station's true pose."""
+    params = scenario.robot.tracked
+    terrain, scene_graph = parts.terrain, parts.scene_graph
     localization = builder.AddSystem(
         timed(LocalizationSystem)(scenario.localization, scenario.sensors, X_WB0, source)
     )
@@ -102,12 +114,12 @@ def add_station(builder, scenario: Scenario, fidelity: str, source: str) -> Stat
     builder.Connect(
         localization.GetOutputPort("pose_estimate"), deskewer.GetInputPort("pose_estimate")
     )
-    parts = TrackedParts(plant, scene_graph, model, body, robot, lidar, deskewer, terrain)
+    parts.lidar, parts.deskewer = lidar, deskewer
     return Station(
         platform="tracked",
         fidelity=fidelity,
         source=source,
-        velocity_command=robot.GetInputPort("velocity_command"),
+        velocity_command=velocity_input,
         X_WB_true=X_WB_true,
         localization=localization,
         map_input=deskewer.GetOutputPort("point_cloud"),
@@ -116,6 +128,75 @@ def add_station(builder, scenario: Scenario, fidelity: str, source: str) -> Stat
         mapper_args=(mount_frame(p_BS),),
         terrain=terrain,
         scene_graph=scene_graph,
-        stages={"localization": [lidar, localization], "following": [robot]},
+        stages={"localization": [lidar, localization], "following": [drive]},
         parts=parts,
     )
+
+
+def _add_dynamic_station(builder, scenario: Scenario, source: str) -> Station:
+    from pydrake.geometry import CollisionFilterDeclaration
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+    from pydrake.multibody.tree import PdControllerGains
+
+    from hexdrake.diagrams.hexapod import CONTACT_APPROXIMATION
+    from hexdrake.systems.reference_localization import TruePose
+    from hexdrake.systems.track_drive import TrackDrive
+
+    params = scenario.robot.tracked
+    if scenario.simulation.time_step <= 0:
+        raise ValueError(
+            "the tracked robot's dynamic fidelity needs a discrete plant: simulation.time_step "
+            f"must be positive, got {scenario.simulation.time_step}"
+        )
+    config = MultibodyPlantConfig(
+        time_step=scenario.simulation.time_step,
+        discrete_contact_approximation=CONTACT_APPROXIMATION,
+        contact_model="hydroelastic_with_fallback",
+    )
+    plant, scene_graph = AddMultibodyPlant(config, builder)
+    terrain = add_world(plant, scenario)
+    model = Parser(plant).AddModels(str(TRACKED_SDF))[0]
+    # actuators in TrackDrive's order: wheels left 0..n-1, right 0..n-1, then the LIDAR servo
+    for side in ("left", "right"):
+        for k in range(params.wheels_per_side):
+            joint = plant.GetJointByName(f"wheel_{side}_{k}_axle", model)
+            act = plant.AddJointActuator(f"wheel_{side}_{k}_motor", joint, WHEEL_TORQUE)
+            act.set_controller_gains(PdControllerGains(p=0.0, d=WHEEL_DAMPING))
+    servo = plant.AddJointActuator(
+        "lidar_servo_motor", plant.GetJointByName("lidar_servo", model), SERVO_TORQUE
+    )
+    servo.set_controller_gains(PdControllerGains(p=SERVO_GAINS[0], d=SERVO_GAINS[1]))
+    plant.Finalize()
+    bodies = [plant.get_body(i) for i in plant.GetBodyIndices(model)]
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(plant.CollectRegisteredGeometries(bodies))
+    )
+    body = plant.GetBodyByName("body", model)
+    _check_start(scenario, terrain)
+    kin = KinematicTracked(params, terrain.height_at)
+    X_WB0 = start_pose(kin, scenario.robot.start)
+    X_drop = RigidTransform(X_WB0.rotation(), X_WB0.translation() + [0.0, 0.0, DROP_HEIGHT])
+    plant.SetDefaultFloatingBaseBodyPose(body, X_drop)
+    drive = builder.AddSystem(timed(TrackDrive)(params))
+    drive.set_name("track_drive")
+    builder.Connect(drive.GetOutputPort("desired_state"), plant.get_desired_state_input_port(model))
+    true_pose = builder.AddSystem(TruePose(body.index()))
+    true_pose.set_name("true_pose")
+    builder.Connect(plant.get_body_poses_output_port(), true_pose.get_input_port(0))
+    parts = TrackedParts(
+        plant, scene_graph, model, body, drive, None, None, terrain,
+        body_geometries=tuple(plant.GetCollisionGeometriesForBody(body)),
+    )  # fmt: skip
+    return _add_sensors(builder, scenario, "dynamic", source, parts, X_WB0,
+                        true_pose.GetOutputPort("X_WB_true"),
+                        drive.GetInputPort("velocity_command"), drive)  # fmt: skip
+
+
+def _check_start(scenario: Scenario, terrain) -> None:
+    x, y, _ = scenario.robot.start
+    xmin, ymin, xmax, ymax = terrain.extent
+    if not (xmin <= x < xmax and ymin <= y < ymax):
+        raise ValueError(
+            f"robot.start {list(scenario.robot.start)} is outside the terrain, which covers "
+            f"x {xmin:g}..{xmax:g} m, y {ymin:g}..{ymax:g} m"
+        )
