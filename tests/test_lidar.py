@@ -159,3 +159,26 @@ def test_a_sweep_while_driving_and_turning_deskews_onto_the_one_at_rest():
     X = interpolate_poses(times, hist_t, hist)
     assert X[:, 0, 3] == pytest.approx(1.5 + v * times)
     assert np.arctan2(X[:, 1, 0], X[:, 0, 0]) == pytest.approx(w * times)
+
+
+@pytest.mark.timeout(60)
+def test_a_sweep_with_no_valid_beam_is_an_empty_counted_cloud():
+    from pydrake.math import RigidTransform
+
+    from hexdrake.systems.sweep_deskewer import SweepDeskewer
+
+    p = LidarParams()
+    times = np.arange(p.scans_per_sweep()) / p.scan_rate_hz
+    n = p.beam_angles().size
+    sweep = LidarSweep(times, times * 0.0, np.full((len(times), n), np.nan), p.beam_angles(),
+                       np.zeros(3))  # fmt: skip
+    d = SweepDeskewer(p, np.zeros(3))
+    ctx = d.CreateDefaultContext()
+    d.GetInputPort("lidar_sweep").FixValue(ctx, sweep)
+    d.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform())
+    # no pose recorded yet: nothing to deskew with
+    assert len(d.GetOutputPort("point_cloud").Eval(ctx).points_W) == 0
+    ctx.SetAbstractState(0, (times, np.repeat(np.eye(4)[None], len(times), axis=0)))
+    cloud = d.GetOutputPort("point_cloud").Eval(ctx)
+    assert len(cloud.points_W) == 0 and cloud.stamp == pytest.approx(times[-1])
+    assert d.empty_sweeps == 1
