@@ -20,6 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save", metavar="JSON", help="write the samples and figures")
     parser.add_argument("--from", dest="from_json", metavar="JSON",
                         help="print and plot a saved soak instead of running one")  # fmt: skip
+    parser.add_argument("--malloc-trim", action="store_true",
+                        help="return the C heap's free memory to the OS before each RSS sample "
+                        "(tells memory in use from memory the allocator keeps)")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
 
 
@@ -43,7 +46,8 @@ def main(args: argparse.Namespace) -> int:
             return 2
         print(_header(), file=sys.stderr)
         result = run_soak(scenario, args.duration, sample_s=args.sample_s,
-                          progress=lambda s: print(_row(s), file=sys.stderr, flush=True))  # fmt: skip
+                          progress=lambda s: print(_row(s), file=sys.stderr, flush=True),
+                          malloc_trim=args.malloc_trim)  # fmt: skip
     figures = soak_figures(result)
     result["figures"] = figures
     f = figures

@@ -18,6 +18,17 @@ from hexdrake.diagrams.soak import build_soak_diagram
 from hexdrake.scenarios import Scenario
 
 
+def trim_heap() -> bool:
+    """Returns the C heap's free memory to the OS (glibc malloc_trim), so the RSS read next shows
+    memory in use rather than memory the allocator holds on to; False where there is no glibc."""
+    import ctypes
+
+    try:
+        return bool(ctypes.CDLL("libc.so.6").malloc_trim(0))
+    except (OSError, AttributeError):
+        return False
+
+
 def rss_megabytes() -> float:
     """This process's resident set size [MB = 1e6 bytes] (Linux /proc/self/statm)."""
     with open("/proc/self/statm") as f:
@@ -26,8 +37,10 @@ def rss_megabytes() -> float:
 
 
 def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
-             trail: TrailParams | None = None, progress=None) -> dict:  # fmt: skip
-    """Simulates the soak for duration_s; returns {lap_s, laps, samples: [...], wall_s}."""
+             trail: TrailParams | None = None, progress=None,
+             malloc_trim: bool = False) -> dict:  # fmt: skip
+    """Simulates the soak for duration_s; returns {lap_s, laps, samples: [...], wall_s}. With
+    malloc_trim the C heap's free memory is returned to the OS before each RSS sample."""
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"soak duration must be a positive number of seconds, got {duration_s}")
     if not (np.isfinite(sample_s) and sample_s > 0):
@@ -52,6 +65,8 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
         copies = np.asarray(mapper.copy_ms[c_done:], dtype=float)
         n_done, c_done = len(mapper.stage_times_ms), len(mapper.copy_ms)
         stats = stats_port.Eval(ctx)
+        if malloc_trim:
+            trim_heap()
         err = true_port.Eval(ctx).translation() - est_port.Eval(ctx).translation()
         samples.append({
             "t_s": round(t, 3),
@@ -65,6 +80,7 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
             "kept_megabytes": stats["kept_megabytes"],
             "map_megabytes": stats["map_megabytes"],
             "submaps": stats["submaps"],
+            "nodes": stats.get("nodes"),
             "closures_accepted": stats["closures_accepted"],
             "position_error_m": round(float(np.linalg.norm(err[:2])), 4),
         })  # fmt: skip
@@ -76,6 +92,7 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
         "lap_s": round(soak.lap_s, 3),
         "laps": soak.laps,
         "sample_s": sample_s,
+        "malloc_trim": malloc_trim,
         "samples": samples,
         "wall_s": round(time.perf_counter() - wall0, 1),
     }
@@ -118,6 +135,7 @@ def soak_figures(result: dict) -> dict:
         "update_ms_last_quarter": quarter(med, "last"),
         "update_cpu_ms_first_quarter": quarter(cpu, "first"),
         "update_cpu_ms_last_quarter": quarter(cpu, "last"),
+        "kept_megabytes_after_first_lap": s[k0]["kept_megabytes"],
         "kept_megabytes_end": s[-1]["kept_megabytes"],
         "closures_accepted": s[-1]["closures_accepted"],
         "position_error_end_m": s[-1]["position_error_m"],
