@@ -278,7 +278,8 @@ def _check_platform(data: dict, source: str) -> str:
 def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
     """The platform's own defaults where the file leaves a key out: its localization source, and
     for the tracked robot its footprint (mapping.robot_radius = half-width + margin, the rule
-    the metrics use too), map resolution (thesis Fig. 37: 15 cm) and cruise speeds."""
+    the metrics use too), map resolution (thesis Fig. 37: 15 cm), g_max and slope limit (what it climbs) and
+    cruise speeds."""
     if platform == "hexapod":
         return
     given_loc = (data.get("localization") or {}).keys()
@@ -292,6 +293,10 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.mapping.visited_radius = s.mapping.robot_radius
     if "resolution" not in given_map:
         s.mapping.resolution = t.map_resolution
+    if "max_step" not in given_map:
+        s.mapping.max_step = t.max_step
+    if "max_slope_deg" not in given_map:
+        s.mapping.max_slope_deg = t.max_slope_deg
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed

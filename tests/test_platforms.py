@@ -41,6 +41,7 @@ def test_tracked_defaults_footprint_and_resolution():
     assert t.turning_radius() == pytest.approx((0.425**2 + 0.30**2) ** 0.5)
     assert s.mapping.resolution == 0.15 and s.localization.source == "truth"
     assert (s.follower.v_max, s.follower.w_max) == (0.5, 0.8)
+    assert (s.mapping.max_step, s.mapping.max_slope_deg) == (0.10, 30.0)
     # what the file says wins
     s = load_scenario_text("robot:\n  platform: tracked\nmapping:\n  robot_radius: 0.4\n")
     assert s.mapping.robot_radius == 0.4

@@ -224,3 +224,47 @@ def test_dynamic_turn_in_place_skids_so_the_track_odometry_drifts():
     assert np.linalg.norm(poses[-1, :2] - [2.0, 4.0]) < 0.05  # it turns on the spot
     assert 0.1 < true_rate < 0.5  # it turns, slower than commanded: the tracks skid
     assert odom_rate > 1.3 * true_rate  # and the no-slip odometry over-reports the turn
+
+
+def _climb(tmp_path, terrain: str, start_x: float, seconds: float):
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from hexdrake.diagrams.platforms import add_station
+
+    s = load_scenario_text(
+        f"terrain: {terrain}\nrobot: {{platform: tracked, start: [{start_x}, 1.5, 0.0]}}\n"
+        "simulation: {time_step: 0.004}\n", base_dir=str(tmp_path),
+    )  # fmt: skip
+    builder = DiagramBuilder()
+    station = add_station(builder, s, "dynamic", "truth")
+    src = builder.AddSystem(ConstantVectorSource(np.array([0.3, 0.0])))
+    builder.Connect(src.get_output_port(), station.velocity_command)
+    builder.ExportOutput(station.X_WB_true, "X")
+    d = builder.Build()
+    sim = Simulator(d)
+    sim.AdvanceTo(seconds)
+    return d.GetOutputPort("X").Eval(sim.get_context()).translation(), s
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("step, climbs", [(0.10, True), (0.20, False)])
+def test_dynamic_robot_climbs_the_stated_step_and_stops_at_a_higher_one(tmp_path, step, climbs):
+    h = np.zeros((240, 120))
+    h[120:, :] = step  # a step across the way at x = 3 m
+    np.save(tmp_path / "step.npy", h)
+    p, s = _climb(tmp_path, "{heightfield: step.npy, resolution: 0.025}", 2.0, 6.0)
+    r, half = TrackedParams().wheel_radius, TrackedParams().wheel_x()[0]
+    assert s.mapping.max_step == 0.10  # the platform's g_max: the step it is tested to climb
+    on_top = p[0] - half > 3.0 and p[2] == pytest.approx(step + r, abs=0.015)
+    assert on_top == climbs, p
+
+
+@pytest.mark.timeout(300)
+def test_dynamic_robot_climbs_the_stated_slope(tmp_path):
+    p, s = _climb(tmp_path, "{kind: ramp, size: [8.0, 3.0], ramp: {slope_deg: 30.0, "
+                  "approach: 1.0, height: 1.0}}", 0.5, 10.0)  # fmt: skip
+    # up the 1 m rise of the 30 deg ramp onto the plateau
+    assert s.mapping.max_slope_deg == 30.0
+    assert p[2] == pytest.approx(1.0 + TrackedParams().wheel_radius, abs=0.015)

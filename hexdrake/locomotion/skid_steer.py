@@ -36,6 +36,10 @@ class TrackedParams:
     cruise_turn_rate: float = 0.8  # rad/s, the path follower's w_max unless set
     footprint_margin: float = 0.05  # m, added to the half-width when growing obstacles
     map_resolution: float = 0.15  # m, the tracked robot's map cells (thesis Fig. 37)
+    # What the dynamic robot climbs (tests/test_tracked.py): the map's g_max and slope limit
+    # unless the scenario sets mapping.max_step / mapping.max_slope_deg.
+    max_step: float = 0.10  # m (0.20 m stops it: the hull's nose meets the step)
+    max_slope_deg: float = 30.0  # deg
     lidar_mount: list[float] = field(default_factory=lambda: [0.25, 0.0, 0.30])  # m, in B
     lidar: LidarParams = field(default_factory=LidarParams)
 
@@ -66,6 +70,7 @@ class TrackedParams:
     def validate(self) -> None:
         positive = ("length", "width", "height", "mass", "track_width", "wheel_radius")
         positive += ("max_track_speed", "map_resolution", "cruise_speed", "cruise_turn_rate")
+        positive += ("max_step", "max_slope_deg")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):

@@ -1,5 +1,5 @@
-# The tracked robot (issue 12) in the small corridor (9 x 7.5 m, 2 m corridors): the rotating
-# LMS151 maps at 15 cm, range cut to 3 m (thesis 5.6's basement); kinematic fidelity.
+# The tracked robot (issue 12) in the small corridor (9 x 7.5 m, clean 2 m corridors): the
+# rotating LMS151 maps at 15 cm with its range cut to 5 m; kinematic fidelity (docs/tracked.md).
 name: corridor-tracked-small
 terrain:
   kind: corridor
@@ -13,7 +13,6 @@ robot:
   platform: tracked
   start: [1.7, 2.35, 0.0]
 mapping:
-  max_step: 0.15
   c_min: 3  # cells: 45 cm of frontier at 15 cm cells (the hexapod's 5 cells are 37 cm)
   sensor_range: 5.0
 simulation:
