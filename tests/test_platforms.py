@@ -55,3 +55,17 @@ def test_tracked_refuses_a_footprint_below_its_half_width_and_hexapod_sources():
         load_scenario_text("robot:\n  platform: tracked\nlocalization:\n  source: vo\n")
     with pytest.raises(ScenarioError, match="wheels_per_side"):
         load_scenario_text("robot:\n  platform: tracked\n  tracked:\n    wheels_per_side: 1\n")
+
+
+@pytest.mark.timeout(60)
+def test_hexapod_only_builders_refuse_a_tracked_scenario(tmp_path):
+    from hexdrake.cli import main
+    from hexdrake.diagrams.hexapod import build_walk
+
+    s = load_scenario_text("robot:\n  platform: tracked\n")
+    with pytest.raises(ValueError, match="builds the hexapod.*robot.platform is tracked"):
+        build_walk(s, [0.1, 0.0])
+    assert main(["diagram", "--walk", "--scenario", "corridor-tracked-small",
+                 "--out", str(tmp_path / "d.svg")]) == 2  # fmt: skip
+    assert main(["explore", "--scenario", "corridor-tracked-small", "--localization", "vo",
+                 "--out", str(tmp_path / "run")]) == 2  # fmt: skip

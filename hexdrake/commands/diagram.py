@@ -30,15 +30,19 @@ def main(args: argparse.Namespace) -> int:
         return 2
     from hexdrake.diagrams.drawing import stage_groups, write_diagram
 
-    if args.walk:
-        from hexdrake.diagrams.hexapod import build_walk_diagram
+    try:
+        if args.walk:
+            from hexdrake.diagrams.hexapod import build_walk_diagram
 
-        diagram, groups = build_walk_diagram(scenario, [0.0, 0.0]), None
-    else:
-        from hexdrake.diagrams.exploration import build_exploration_diagram
+            diagram, groups = build_walk_diagram(scenario, [0.0, 0.0]), None
+        else:
+            from hexdrake.diagrams.exploration import build_exploration_diagram
 
-        exp = build_exploration_diagram(scenario, fidelity=args.fidelity)
-        diagram, groups = exp.diagram, stage_groups(exp)
+            exp = build_exploration_diagram(scenario, fidelity=args.fidelity)
+            diagram, groups = exp.diagram, stage_groups(exp)
+    except ValueError as e:  # a scenario the builder refuses (e.g. --walk of a tracked robot)
+        print(f"hexdrake diagram: {e}", file=sys.stderr)
+        return 2
     try:
         out = write_diagram(diagram, args.out, args.depth, groups)
     except RuntimeError as e:  # no Graphviz: the source beside, which any Graphviz renders later

@@ -77,6 +77,7 @@ def add_hexapod_station(
     angles; its `body_quaternion` input gets the plant's true body orientation unless
     true_attitude=False, which leaves it for an estimator (or open, for an open-loop gait).
     """
+    require_hexapod(scenario)
     if scenario.simulation.time_step <= 0:
         raise ValueError(
             "add_hexapod_station needs a discrete plant: simulation.time_step must be positive, "
@@ -140,6 +141,16 @@ def add_hexapod_station(
         visualizer=visualizer,
         body_geometries=tuple(plant.GetCollisionGeometriesForBody(body)),
     )
+
+
+def require_hexapod(scenario: Scenario) -> None:
+    """Raises ValueError unless the scenario's robot is the hexapod (walks, trials and the soak
+    are built for it only; the exploration builder asks the scenario's platform)."""
+    if scenario.robot.platform != "hexapod":
+        raise ValueError(
+            f"this command builds the hexapod, but the scenario's robot.platform is "
+            f"{scenario.robot.platform}; `hexdrake explore` runs the {scenario.robot.platform} robot"
+        )
 
 
 def add_robot_visualizer(

@@ -24,6 +24,7 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from hexdrake.diagrams.hexapod import (
     HEXAPOD_SDF,
     add_robot_visualizer,
+    require_hexapod,
     set_start_pose,
 )
 from hexdrake.diagrams.world import add_world
@@ -66,6 +67,7 @@ def add_kinematic_station(
     *,
     renderer: bool = False,
 ) -> KinematicStation:
+    require_hexapod(scenario)
     scene_graph = builder.AddSystem(SceneGraph())
     scene_graph.set_name("scene_graph")
     if renderer:
