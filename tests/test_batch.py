@@ -106,9 +106,14 @@ def local_ray():
     """One local Ray with 2 CPUs for the module, started as `hexdrake batch` starts it."""
     if ray.is_initialized():
         ray.shutdown()
+    import signal
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     assert batch.connect_ray(None, 2)
     yield
-    ray.shutdown()
+    batch.shutdown_ray()
+    # ray.init's own handlers do not outlive the batch: a later Ctrl-C is this process's again
+    assert {s: signal.getsignal(s) for s in before} == before
 
 
 @pytest.fixture(scope="module")

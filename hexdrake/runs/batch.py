@@ -474,6 +474,22 @@ def _ray():
     return ray
 
 
+_SAVED_SIGNALS: dict = {}  # the handlers ray.init replaced, put back by shutdown_ray
+
+
+def shutdown_ray() -> None:
+    """ray.shutdown(), and the SIGINT / SIGTERM handlers this process had before connect_ray
+    put back (ray.init installs its own and leaves them: a later Ctrl-C or SIGTERM in the same
+    process would go to Ray's)."""
+    import signal
+
+    _ray().shutdown()
+    for sig, handler in _SAVED_SIGNALS.items():
+        with contextlib.suppress(ValueError, TypeError):  # not the main thread / not Python's
+            signal.signal(sig, handler)
+    _SAVED_SIGNALS.clear()
+
+
 def connect_ray(address: str | None, workers: int | None) -> bool:
     """Connects this process to Ray: an existing connection is kept; without an address a
     local Ray starts with `workers` CPUs, bound to 127.0.0.1 only (no dashboard, no usage
@@ -483,6 +499,10 @@ def connect_ray(address: str | None, workers: int | None) -> bool:
     if ray.is_initialized():
         return False
     import logging
+    import signal
+
+    _SAVED_SIGNALS.clear()
+    _SAVED_SIGNALS.update({s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)})
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if address is None or _is_loopback(address):
@@ -715,7 +735,7 @@ def run_batch(
                 raise
         finally:
             if owned:
-                _ray().shutdown()
+                shutdown_ray()
     paths = write_summaries(plan, out, command=command)
     return BatchResult(
         runs=len(plan.runs),
@@ -857,7 +877,7 @@ def run_trials_on_ray(
         outcomes = run_tasks(execute_trial, jobs, capacity=capacity, progress=progress)
     finally:
         if owned:
-            _ray().shutdown()
+            shutdown_ray()
     outcomes.sort(key=lambda o: o.index)
     for o in outcomes:
         if o.error is not None:
