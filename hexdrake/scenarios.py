@@ -440,12 +440,16 @@ def scenario_as_run_yaml(scenario, fidelity: str, source: str) -> str:
     from pydrake.common.yaml import yaml_dump_typed
 
     header = f"# {s.name} as run (fidelity {fidelity}, localization {source})\n"
-    return header + _drop_removed_keys(yaml_dump_typed(s))
+    # the other platforms' own keys too: the loader refuses them beside this platform
+    platform = getattr(s.robot, "platform", "hexapod")
+    other = {f"robot.{p['own_key']}" for name, p in PLATFORMS.items() if name != platform}
+    return header + _drop_removed_keys(yaml_dump_typed(s), set(REMOVED_KEYS) | other)
 
 
-def _drop_removed_keys(text: str) -> str:
-    """Drops from block-style YAML the keys the scenario loader refuses (REMOVED_KEYS) though
-    the schema still dumps them, with anything nested under them."""
+def _drop_removed_keys(text: str, drop=None) -> str:
+    """Drops from block-style YAML the keys the scenario loader refuses (REMOVED_KEYS, or the
+    dotted keys `drop`) though the schema still dumps them, with anything nested under them."""
+    drop = set(REMOVED_KEYS) if drop is None else drop
     out, path, skip_deeper = [], [], None
     for line in text.splitlines():
         stripped = line.lstrip(" ")
@@ -459,7 +463,7 @@ def _drop_removed_keys(text: str) -> str:
         if key is not None:
             depth = indent // 2
             path = path[:depth] + [key]
-            if ".".join(path) in REMOVED_KEYS:
+            if ".".join(path) in drop:
                 skip_deeper = indent
                 continue
         out.append(line)
