@@ -102,3 +102,15 @@ def test_aliases_within_the_bound_still_load():
         "terrain:\n  size: &side [4.0, 3.0]\n  corridor:\n    obstacle_size: *side\n"
     )
     assert s.terrain.size == [4.0, 3.0] and s.terrain.corridor.obstacle_size == [4.0, 3.0]
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("name", ["tiny", "corridor-tracked-small"])
+def test_a_runs_scenario_yaml_loads_again_on_either_platform(name):
+    """The scenario.yaml a run writes carries only its own platform's robot.* key (the loader
+    refuses the other one), so it loads again as the same platform."""
+    from hexdrake.scenarios import load_scenario_text, scenario_as_run_yaml
+
+    s = load_scenario(name)
+    again = load_scenario_text(scenario_as_run_yaml(s, "kinematic", "truth"), source=name)
+    assert again.robot.platform == s.robot.platform
