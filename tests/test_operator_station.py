@@ -129,23 +129,23 @@ def test_robot_and_operator_processes(tmp_path):
         for frames in ([b"robot/telemetry", b"x"], [b"robot/command", b"\x01\x02"],
                        [b"robot/command", nan_goal.encode()], [b"only one frame"]):  # fmt: skip
             bad.send_multipart(frames)
-        # a goal: planned on the robot's map, followed, reached; the robot waits there
-        k = command(op, "goal 2.6 1.6 wait")
-        op.wait_for(rf"^ack {k} goal: goal \(2\.60, 1\.60\) accepted \(in progress\)")
-        op.wait_for(rf"^ack {k} goal: reached$", timeout=120)
-        s = status(op, r"^status waiting ")
-        assert np.hypot(s["xy"][0] - 2.6, s["xy"][1] - 1.6) <= 0.15
-        # resume exploring, then pause: the robot stops
-        k = command(op, "resume")
-        op.wait_for(rf"^ack {k} resume: resume$")
+        # pause while it explores (first: once the goal below is reached, the tiny scenario may
+        # be explored and the run over before a later pause): the robot stops; then resume
         status(op, r"^status (selecting|following) ")
-        time.sleep(2.0)
         k = command(op, "pause")
         op.wait_for(rf"^ack {k} pause: pause$")
         a = status(op, r"^status paused ")
         time.sleep(3.0)  # 9 simulated seconds
         b = status(op, r"^status paused ")
         assert np.hypot(a["xy"][0] - b["xy"][0], a["xy"][1] - b["xy"][1]) < 0.01
+        k = command(op, "resume")
+        op.wait_for(rf"^ack {k} resume: resume$")
+        # a goal: planned on the robot's map, followed, reached; the robot waits there
+        k = command(op, "goal 2.6 1.6 wait")
+        op.wait_for(rf"^ack {k} goal: goal \(2\.60, 1\.60\) accepted \(in progress\)")
+        op.wait_for(rf"^ack {k} goal: reached$", timeout=120)
+        s = status(op, r"^status waiting ")
+        assert np.hypot(s["xy"][0] - 2.6, s["xy"][1] - 1.6) <= 0.15
         # save: the robot's map_<t>.npz in its --out, the station's file
         k = command(op, "save")
         m = op.wait_for(rf"^ack {k} save_map: saved (map_[0-9.]+\.npz)$")
@@ -155,11 +155,11 @@ def test_robot_and_operator_processes(tmp_path):
 
         saved = ElevationMap.load(out / m.group(1))
         assert saved.tile_count > 10
-        # clear: both maps start again (paused, so the new map is what one view sees)
+        # clear: both maps start again (waiting, so the new map is what one view sees)
         before = status(op)
         k = command(op, "clear")
         op.wait_for(rf"^ack {k} clear_map: map cleared$")
-        after = status(op, r"^status paused .* epoch 1 ", timeout=30)
+        after = status(op, r"^status waiting .* epoch 1 ", timeout=30)
         assert after["area"] < 0.6 * before["area"]
         assert after["tiles"] < before["tiles"]
         k = command(op, "resume")

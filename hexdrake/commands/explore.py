@@ -246,11 +246,11 @@ def _keep_serving(meshcat) -> None:
     import signal
     import time
 
-    print(f"run over; Meshcat still at {meshcat.web_url()} until Ctrl-C", file=sys.stderr)
-    sys.stderr.flush()
     stop = []
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
-    try:
+    try:  # the line inside: a Ctrl-C right after it is this loop's, not the run's second one
+        print(f"run over; Meshcat still at {meshcat.web_url()} until Ctrl-C", file=sys.stderr)
+        sys.stderr.flush()
         while not stop:
             time.sleep(0.2)
     except KeyboardInterrupt:
