@@ -88,9 +88,9 @@ def test_a_short_soak_maps_every_period_and_closes_the_loop():
 @pytest.mark.timeout(4 * 3600)
 @pytest.mark.xfail(
     strict=True,
-    reason="at b615cad (README Reliability, Soak) the RSS grows 38.9 MB after the first lap "
-    "(16 MB/h: the SLAM back end's iSAM2 pose graph, a node per 0.5 m and a closure per node, "
-    "never pruned on revisits) and its kept state 0.43 -> 2.9 MB; remove when both are bounded",
+    reason="at 118ec27 (README Reliability, Soak) the RSS grows 43.3 MB after the first lap "
+    "(21 MB/h: the SLAM back end's iSAM2 pose graph, a node per 0.5 m and a closure per node, "
+    "never pruned on revisits) and its kept state 0.43 -> 2.4 MB; remove when both are bounded",
 )
 def test_two_hour_soak_memory_flat_and_update_time_steady():
     """Two simulated hours (110 laps), kinematic, mapper + SLAM back end. Memory: the resident
