@@ -40,8 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--meshcat-host",
         default=None,
         metavar="HOST",
-        help="serve the live view on this address instead of localhost (e.g. 0.0.0.0: anyone "
-        "who can reach this machine can watch and press the buttons); implies --meshcat",
+        help="serve the live view on the address you name instead of localhost (anyone who can "
+        "reach that address can watch and press the buttons); implies --meshcat",
     )
     parser.add_argument(
         "--keep-serving",

@@ -32,8 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--meshcat-host",
         default=None,
         metavar="HOST",
-        help="serve Meshcat on this address instead of localhost (e.g. 0.0.0.0: reachable from "
-        "the network); implies --meshcat",
+        help="serve Meshcat on the address you name instead of localhost (reachable by anyone "
+        "who can reach that address); implies --meshcat",
     )
     parser.add_argument("--record", metavar="FILE.html", help="save a Meshcat HTML replay")
     parser.add_argument(
