@@ -182,32 +182,71 @@ def test_a_copy_of_the_state_is_independent():
     )
 
 
-def test_memory_stays_flat_over_laps_of_a_known_loop():
-    """Eight laps of a 6 m loop in the room: revisits merge into the submaps of the same places,
-    so their number stops growing after the first lap and their memory once they cover the
-    room; the pose graph adds a node per 0.5 m and at most one closure per node."""
-    lc = LoopClosureParams(submap_distance=1.5, attempt_period_s=0.0)
-    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
-    st = pipe.initial_state()
+def _laps(n_laps, drift_x_per_m=0.0):
+    """n_laps of a 6 m square loop in the room, facing along it; the odometry drifts in x by
+    drift_x_per_m per metre of path."""
     corners = np.array([[0.7, 0.7], [2.2, 0.7], [2.2, 2.2], [0.7, 2.2]])
-    poses = []
-    for _lap in range(8):
+    truth = []
+    for _lap in range(n_laps):
         for c in range(4):
             a, b = corners[c], corners[(c + 1) % 4]
             yaw = np.arctan2(*(b - a)[::-1])
             for f in np.arange(0.0, 1.0, 0.1):
-                poses.append(_pose(*(a + f * (b - a)), yaw))
-    per_lap = len(poses) // 8
-    count, sub, graph = [], [], []
+                truth.append(_pose(*(a + f * (b - a)), yaw))
+    s = np.r_[0.0, np.cumsum([np.linalg.norm(b[:2, 3] - a[:2, 3])
+                              for a, b in zip(truth[:-1], truth[1:], strict=True)])]  # fmt: skip
+    odom = [T.copy() for T in truth]
+    for o, si in zip(odom, s, strict=True):
+        o[0, 3] += drift_x_per_m * si
+    return truth, odom, len(truth) // n_laps
+
+
+def test_memory_stays_flat_over_laps_of_a_known_loop():
+    """Eight laps of a 6 m loop in the room: revisits merge into the submaps of the same places,
+    so their number stops growing after the first lap and their memory once they cover the
+    room; the pose graph reuses the first laps' nodes (no node, no closure after lap 2)."""
+    lc = LoopClosureParams(submap_distance=1.5, attempt_period_s=0.0)
+    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
+    st = pipe.initial_state()
+    truth, poses, per_lap = _laps(8)
+    count, sub, graph, nodes = [], [], [], []
     for k, X in enumerate(poses):
         pipe.update(st, 0.5 * k, X, _scan(X))
         if (k + 1) % per_lap == 0:
             count.append(len(st.submaps))
             sub.append(sum(sm.nbytes() for sm in st.submaps.values()))
             graph.append(st.graph_bytes())
+            nodes.append((len(st.graph), len(st.graph.closures)))
     stats = pipe.stats(st)
     assert stats["submaps_absorbed"] >= 10, stats
     assert count[-1] == count[-4] <= 2 * count[0], count  # flat once the room is known
     assert sub[-1] <= 1.1 * sub[-3], sub
     assert len(st.graph.closures) <= len(st.graph)  # one closure per node at most
-    assert (graph[-1] - graph[1]) / 6 < 12_000, graph  # bytes per 6 m lap
+    assert nodes[-1] == nodes[1] and graph[-1] == graph[1], (nodes, graph)
+    assert stats["nodes_reused"] >= 5 * per_lap // 5 and stats["tracking"] is True, stats
+
+
+@pytest.mark.parametrize("reuse", [True, False])
+def test_revisits_with_drift_reuse_the_nodes_and_hold_the_pose(reuse):
+    """The same laps with the odometry drifting 2 cm per metre (four times the matching's drift
+    model): reusing the nodes, the graph stops growing after the second lap and the corrected
+    pose stays within 12 cm of the truth (6 cm on average; measured 10.7 / 5.5) on every later
+    lap, as it does without reuse (9.3 / 5.1 cm, with a node and a closure per 0.5 m: the graph
+    grows by a dozen nodes a lap). The odometry alone is 60 cm off by the end."""
+    lc = LoopClosureParams(submap_distance=1.5, attempt_period_s=0.0, reuse_nodes=reuse)
+    pipe = MappingPipeline(MapParams(resolution=0.05), X_BC, lc)
+    st = pipe.initial_state()
+    truth, odom, per_lap = _laps(6, 0.02)
+    nodes, err = [], []
+    for k, (X, T) in enumerate(zip(odom, truth, strict=True)):
+        pipe.update(st, 0.5 * k, X, _scan(T))
+        if k >= 2 * per_lap:
+            err.append(np.linalg.norm((st.correction() @ X)[:2, 3] - T[:2, 3]))
+        if (k + 1) % per_lap == 0:
+            nodes.append(len(st.graph))
+    assert odom[-1][0, 3] - truth[-1][0, 3] > 0.6  # the drift the back end takes out
+    assert max(err) < 0.12 and np.mean(err) < 0.06, (max(err), np.mean(err))
+    if reuse:
+        assert nodes[-1] == nodes[1] <= nodes[0] + 2, nodes
+    else:
+        assert nodes[-1] - nodes[1] >= 4 * 10, nodes

@@ -151,3 +151,38 @@ def test_make_pose_graph_names_the_choices():
         make_pose_graph(LoopClosureParams(pose_graph="g2o"))
     with pytest.raises(ValueError, match="4x4"):
         GtsamPoseGraph(LoopClosureParams()).add_node(0.0, [1.0, 2.0])
+
+
+@pytest.mark.parametrize("cls", [PoseGraph, GtsamPoseGraph])
+def test_a_node_joined_to_an_earlier_parent_moves_with_its_own_branch(cls):
+    """Node 1 and node 2 both hang off node 0 (the start, anchored): a reused node's branch. An
+    exact closure moving node 2 by 0.1 m in y relative to node 0 moves node 2 alone; chained
+    (node 2 the child of node 1) the same closure drags node 1 along half way (equal drift)."""
+    p = LoopClosureParams(drift_yaw=1e-7)
+    g = cls(p)
+    g.add_node(0.0, _pose(0.0, 0.0))
+    g.add_node(1.0, _pose(1.0, 0.0))
+    g.add_node(2.0, _pose(-1.0, 0.0), parent=0, ds=1.0)
+    assert g.parent == [-1, 0, 0] and g.ds == [0.0, 1.0, 1.0]
+    g.add_closure(2, 0, _pose(-1.0, 0.0), [0.0, 0.0, 0.1, 0.0], np.eye(4) * 1e-10)
+    g.solve()
+    y = g.positions_xy()[:, 1]
+    assert y[2] == pytest.approx(0.1, abs=2e-3) and abs(y[1]) < 1e-4 and abs(y[0]) < 1e-4
+    chained = cls(p)
+    for i, x in enumerate([0.0, 1.0, 2.0]):
+        chained.add_node(float(i), _pose(x, 0.0))
+    assert chained.parent == [-1, 0, 1] and chained.ds == [0.0, 1.0, 1.0]
+    chained.add_closure(2, 0, _pose(2.0, 0.0), [0.0, 0.0, 0.1, 0.0], np.eye(4) * 1e-10)
+    chained.solve()
+    assert chained.positions_xy()[1, 1] == pytest.approx(0.05, abs=2e-3)
+
+
+def test_a_node_with_no_such_parent_or_a_negative_path_is_refused():
+    g = _chain(3)
+    with pytest.raises(ValueError, match="parent must be one of the 3 nodes"):
+        g.add_node(3.0, _pose(3.0, 0.0), parent=5)
+    with pytest.raises(ValueError, match="parent must be one of the 3 nodes"):
+        g.add_node(3.0, _pose(3.0, 0.0), parent=-1)
+    with pytest.raises(ValueError, match="path length >= 0"):
+        g.add_node(3.0, _pose(3.0, 0.0), parent=0, ds=float("nan"))
+    assert len(g) == 3  # nothing added

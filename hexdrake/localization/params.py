@@ -161,6 +161,15 @@ class LoopClosureParams:
     node_spacing: float = 0.5  # m of path per pose-graph node
     attempt_period_s: float = 1.0  # s between closure attempts
     min_age: float = 3.0  # m of path: scans at least this far back count as an earlier visit
+    # Revisits reuse the earlier visit's nodes (a reduced pose graph): once a closure registered
+    # the pose on mapped ground, the pose moves onto the earlier node within reuse_radius
+    # instead of a new one, and is held there by the matching on the earlier visit's submaps;
+    # without a closure or such a matching for reuse_window metres of path, or with no node near,
+    # new nodes follow again. The graph then grows with the area covered, not with the time.
+    # (Needs `match`: it holds the pose on a reused node.)
+    reuse_nodes: bool = True
+    reuse_radius: float = 0.35  # m
+    reuse_window: float = 2.0  # m of path
     # Scan-to-map matching (the local SLAM, as Cartographer's): every match_distance metres of
     # path, at most once a match_period_s, the scan is registered on what the closed submaps of
     # the last match_window metres of path hold around its view (match_radius about the view

@@ -62,7 +62,7 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
         sim.AdvanceTo(t)
         times = mapper.stage_times_ms.since(n_done)
         cpu = mapper.stage_times_ms.since(n_done, cpu=True)
-        copies = np.asarray(mapper.copy_ms[c_done:], dtype=float)
+        copies = mapper.copy_ms.since(c_done)
         n_done, c_done = len(mapper.stage_times_ms), len(mapper.copy_ms)
         stats = stats_port.Eval(ctx)
         if malloc_trim:

@@ -43,6 +43,7 @@ from hexdrake.slam.registration import (
     voxel_mean,
 )
 from hexdrake.slam.submap import Submap
+from hexdrake.timing import StageTimes
 
 
 @dataclass
@@ -73,27 +74,28 @@ class ClosureTask:
     old_node: int
     old_id: int
     X: np.ndarray  # (4, 4) the scan's (base-corrected) odometry pose
+    tracking: bool = False  # started while tracking an earlier visit
 
     def __deepcopy__(self, memo):
         import copy
 
         return ClosureTask(copy.deepcopy(self.job, memo), self.node, self.old_node, self.old_id,
-                           self.X)  # fmt: skip
+                           self.X, self.tracking)  # fmt: skip
 
 
 @dataclass
 class MatchTask:
-    """Scan-to-map matching in progress (the local SLAM): the registration job of a scan placed
-    at T @ local @ X, and T, the graph's correction of the node it was placed with."""
+    """Scan-to-map matching in progress (the local SLAM): the registration job of a scan, the
+    path length at it and the ids of the submaps it is registered on."""
 
     job: RegistrationJob
-    T: np.ndarray  # (4, 4)
     s: float  # m, path length at its scan
+    on: set = field(default_factory=set)
 
     def __deepcopy__(self, memo):
         import copy
 
-        return MatchTask(copy.deepcopy(self.job, memo), self.T, self.s)
+        return MatchTask(copy.deepcopy(self.job, memo), self.s, set(self.on))
 
 
 @dataclass
@@ -120,6 +122,13 @@ class SlamState:
     heading_rate: float = 0.0  # rad/m, the odometry's heading drift per metre of path, taken out
     match_updates: int = 0
     s: float = 0.0  # m, path length of the (base-corrected) odometry
+    # the pose-graph node the pose is on now (its correction applies), the path length when it
+    # became so, and whether it is an earlier visit's node reused on a revisit (tracking: no
+    # nodes are added, the scans are matched on the earlier visit's submaps)
+    node: int = -1
+    node_s: float = 0.0
+    tracking: bool = False
+    localized_s: float = -math.inf  # m, at the last closure (or matching while tracking)
     last_xy: np.ndarray | None = None
     last_attempt_t: float = -math.inf
     next_id: int = 0
@@ -150,6 +159,10 @@ class SlamState:
             heading_rate=self.heading_rate,
             match_updates=self.match_updates,
             s=self.s,
+            node=self.node,
+            node_s=self.node_s,
+            tracking=self.tracking,
+            localized_s=self.localized_s,
             last_xy=None if self.last_xy is None else self.last_xy.copy(),
             last_attempt_t=self.last_attempt_t,
             next_id=self.next_id,
@@ -164,9 +177,9 @@ class SlamState:
 
     def correction(self) -> np.ndarray:
         """The world-frame correction (4x4) to apply to a raw odometry pose now."""
-        if self.graph is None or len(self.graph) == 0:
+        if self.graph is None or self.node < 0:
             return self.local @ self.base
-        return self.graph.transform(len(self.graph) - 1) @ self.local @ self.base
+        return self.graph.transform(self.node) @ self.local @ self.base
 
     def kept_bytes(self) -> int:
         """Bytes of the arrays the back end holds: submaps (open included), pose graph, jobs;
@@ -210,7 +223,7 @@ class MappingPipeline:
                 self.lc, icp_distances=list(self.lc.match_distances),
                 basin_points=self.lc.match_basin_points,
             )  # fmt: skip
-        self.update_ms: list[float] = []  # wall time of each update (diagnostics, not state)
+        self.update_ms = StageTimes()  # wall times of the updates (diagnostics, not state)
         self._phase: dict[str, float] = {}  # this update's phases, ms
         self.slowest: dict = {}  # the phases of the slowest update so far, ms
 
@@ -230,6 +243,7 @@ class MappingPipeline:
         m.process([0.0, 0.0])
         voxel_downsample(p_C, 0.04)
         self.update_ms.clear()
+        self.slowest = {}
 
     # -- state -------------------------------------------------------------------------------
     def initial_state(self) -> SlamState:
@@ -279,7 +293,7 @@ class MappingPipeline:
 
     def _record(self, w0: float) -> None:
         ms = (time.perf_counter() - w0) * 1e3
-        if not self.update_ms or ms > max(self.update_ms):
+        if not self.update_ms.count or ms > self.update_ms.max_ms:
             self.slowest = {"total": round(ms, 2)} | {
                 k: round(v, 2) for k, v in self._phase.items()
             }
@@ -320,9 +334,13 @@ class MappingPipeline:
             or st.s - st.open.s0 >= p.submap_distance
             or t - st.open.t0 >= p.submap_period_s
         )
-        if len(g) == 0 or st.s - g.s[-1] >= p.node_spacing or (new_submap and g.s[-1] < st.s):
-            g.add_node(st.s, X)
-        node = len(g) - 1
+        if st.node < 0:
+            st.node, st.node_s = g.add_node(st.s, X), st.s
+        elif st.s - st.node_s >= p.node_spacing or (
+            new_submap and not st.tracking and st.node_s < st.s
+        ):
+            X = self._next_node(st, X, st.base @ X_odom)
+        node = st.node
         if new_submap:
             self._close_open(st)
             st.open = Submap(st.next_id, node, X.copy(), p.voxel)
@@ -351,7 +369,8 @@ class MappingPipeline:
         if len(p_C):  # the live map: this scan at the corrected pose (the map filters it too)
             st.map.insert(p_W, X_WC[:3, 3], R_WC=X_WC[:3, :3], robot_position_W=X_corr[:3, 3])
         t0 = self._tick("insert", t0)
-        # one closure per node: more add factors (memory) but hardly any information
+        # one closure per node: more add factors (memory) but hardly any information (while
+        # tracking an earlier visit, a closure corrects the pose on its node and adds none)
         due = t - st.last_attempt_t >= p.attempt_period_s and node != st.closed_node
         if st.closure is not None:  # one step of the registration in progress
             if self._advance_closure(st):
@@ -365,6 +384,46 @@ class MappingPipeline:
         self._work(st)
         self._tick("refusion", t0)
         return X_corr
+
+    def _next_node(self, st: SlamState, X: np.ndarray, X_base: np.ndarray) -> np.ndarray:
+        """The pose moves onto a new node, or onto an earlier visit's node where the robot is
+        back on mapped ground and registered there (the reduced pose graph: a revisit adds no
+        nodes). `local` is re-expressed on the reused node, so the corrected pose does not jump.
+        Returns the matched odometry X (re-expressed)."""
+        g = st.graph
+        k = self._reusable(st, g.transform(st.node) @ X)
+        if k is None:
+            st.node = g.add_node(st.s, X, parent=st.node, ds=st.s - st.node_s)
+            if st.tracking:
+                st.count("tracking_left")
+            st.tracking = False
+        else:
+            if k != st.node:
+                st.local = np.linalg.solve(g.transform(k), g.transform(st.node)) @ st.local
+                X = st.local @ X_base
+                st.node = k
+            if not st.tracking:
+                st.count("tracking_entered")
+            st.tracking = True
+            st.count("nodes_reused")
+        st.node_s = st.s
+        return X
+
+    def _reusable(self, st: SlamState, X_corr: np.ndarray) -> int | None:
+        """The earlier visit's node nearest the corrected pose, within reuse_radius, if the pose
+        was registered on mapped ground in the last reuse_window metres of path (a closure, or
+        the matching while tracking) and the node is at least min_age metres of path back. None
+        without the matching: it is what holds the pose on a reused node."""
+        p = self.lc
+        g = st.graph
+        if not (p.reuse_nodes and p.match) or st.s - st.localized_s > p.reuse_window:
+            return None
+        old = np.flatnonzero(np.asarray(g.s) <= st.s - p.min_age)
+        if old.size == 0:
+            return None
+        d = np.linalg.norm(g.positions_xy()[old] - X_corr[:2, 3], axis=1)
+        i = int(np.argmin(d))
+        return int(old[i]) if d[i] <= p.reuse_radius else None
 
     def _keep(self, p_C, p_W, X_WC, X_WB) -> np.ndarray:
         """The points the map would keep: within sensor range, not on the robot body."""
@@ -387,7 +446,12 @@ class MappingPipeline:
         here = cam[:2, 3] + p.view_distance * ax
         # closed submaps only: the open one holds the scans since the last matching, drifted as
         # this one is, and would pull the fit back to the odometry
-        near = [sm for sm in st.submaps.values() if sm.s1 >= st.s - p.match_window]
+        if st.tracking:  # on an earlier visit's node: what that visit's submaps hold there (the
+            # recent ones were built on this pose, drift and all, and would hold it back)
+            near = [sm for sm in st.submaps.values()
+                    if sm.s1 < st.s - p.match_window and self._near(st, sm, here, p.match_radius)]  # fmt: skip
+        else:
+            near = [sm for sm in st.submaps.values() if sm.s1 >= st.s - p.match_window]
         parts = [sm.points_W(self._anchor_W(st, sm)) for sm in near if len(sm)]
         if not parts:
             return
@@ -401,7 +465,7 @@ class MappingPipeline:
         tgt = near_points(tgt, src, p.match_distances[0] + p.basin_step_xy)
         st.count("match_attempts")
         job = RegistrationJob(src, tgt, X_corr[:2, 3], self._match_params)
-        st.match = MatchTask(job, st.graph.transform(node).copy(), st.s)
+        st.match = MatchTask(job, st.s, {sm.id for sm in near})
 
     def _advance_match(self, st: SlamState) -> None:
         task = st.match
@@ -411,27 +475,45 @@ class MappingPipeline:
         else:
             return
         st.match = None
-        res = task.job.result
+        if self._local_update(st, task.job.result, task.job.c, task.s, "match_"):
+            st.count("match_accepted")
+            if st.tracking:  # registered on the earlier visit: still on it
+                st.localized_s = task.s
+                st.closed_on |= task.on & set(st.submaps)
+
+    def _informed(self, st: SlamState, res: IcpResult, prefix: str) -> np.ndarray | None:
+        """The directions (of res.axes) a registration pins, or None (a counted rejection)."""
         p = self.lc
         if not res.ok:
             kinds = {"inlier": "overlap", "residual": "residual"}
-            st.count("match_rejected:" + kinds.get(res.reason.split(" ")[0], "too_few_points"))
-            return
+            st.count(prefix + "rejected:" + kinds.get(res.reason.split(" ")[0], "too_few_points"))
+            return None
         informed = res.support >= p.min_support
         if res.basin is not None:
             informed[:3] &= res.basin
         if not informed.any():
-            st.count("match_rejected:unconstrained")
-            return
-        B = res.axes
-        Bi = B[:, informed]
+            st.count(prefix + "rejected:unconstrained")
+            return None
+        return informed
+
+    def _local_update(self, st: SlamState, res: IcpResult, c, s: float, prefix: str,
+                      drift=None) -> bool:  # fmt: skip
+        """A Kalman update of `local` (and of the heading drift rate) by a registration of the
+        scan taken at path length s (yaw about c): the prior is the matched odometry's drift
+        since the last update (a random walk per metre of path: `drift` (yaw, x, y, z) per
+        sqrt(m), default the match_drift_* model), the measurement the registration (its
+        covariance with the closures' floor), in the directions the fit pins. False if rejected
+        (counted under prefix)."""
+        p = self.lc
+        if drift is None:
+            drift = [p.match_drift_yaw, p.match_drift_xy, p.match_drift_xy, p.match_drift_z]
+        informed = self._informed(st, res, prefix)
+        if informed is None:
+            return False
+        Bi = res.axes[:, informed]
         z = Bi.T @ res.delta
-        # A Kalman update: the prior is the matched odometry's drift since the last update (a
-        # random walk per metre of path), the measurement the registration (its covariance
-        # with the closures' floor), in the directions the fit pins
-        ds = max(task.s - st.matched_s, 0.0)
-        q = np.array([p.match_drift_yaw, p.match_drift_xy, p.match_drift_xy, p.match_drift_z,
-                      p.match_rate_walk if p.match_rate_sigma > 0 else 0.0])  # fmt: skip
+        ds = max(s - st.matched_s, 0.0)
+        q = np.r_[drift, p.match_rate_walk if p.match_rate_sigma > 0 else 0.0]
         F = np.eye(5)
         F[0, 4] = ds  # the heading error grows by the rate's error over the path
         P = F @ self._P(st) @ F.T + np.diag(q**2) * ds
@@ -444,20 +526,21 @@ class MappingPipeline:
             m2 = float(z @ np.linalg.solve(S, z))
             K = P @ H.T @ np.linalg.inv(S)
         except np.linalg.LinAlgError:
-            st.count("match_rejected:singular_information")
-            return
+            st.count(prefix + "rejected:singular_information")
+            return False
         if not np.isfinite(m2) or m2 > chi2.ppf(p.gate_probability, int(informed.sum())):
-            st.count("match_rejected:gate")
-            return
+            st.count(prefix + "rejected:gate")
+            return False
         x = K @ z
-        D = delta_transform(x[:4], task.job.c)
-        st.local = np.linalg.solve(task.T, D @ task.T) @ st.local
+        D = delta_transform(x[:4], c)
+        T = st.graph.transform(st.node)  # a closure would have dropped a matching in flight
+        st.local = np.linalg.solve(T, D @ T) @ st.local
         if p.match_rate_sigma > 0:
             st.heading_rate += float(x[4])
         st.local_P = (np.eye(5) - K @ H) @ P
-        st.matched_s = task.s
+        st.matched_s = s
         st.match_updates += 1
-        st.count("match_accepted")
+        return True
 
     def _P(self, st: SlamState) -> np.ndarray:
         """The matching filter's covariance; before the first update, the heading drift rate's
@@ -469,6 +552,17 @@ class MappingPipeline:
     # -- submaps -------------------------------------------------------------------------------
     def _anchor_W(self, st: SlamState, sm: Submap) -> np.ndarray:
         return st.graph.transform(sm.node) @ sm.X_WA
+
+    def _near(self, st: SlamState, sm: Submap, xy, radius: float) -> bool:
+        """Whether the submap's box (at its anchor) comes within radius of xy."""
+        if len(sm) == 0:
+            return False
+        b = sm.bounds_A()
+        A = self._anchor_W(st, sm)
+        corners = np.array([[b[i, 0], b[j, 1]] for i in (0, 1) for j in (0, 1)])
+        w = corners @ A[:2, :2].T + A[:2, 3]
+        gap = np.maximum(np.maximum(w.min(axis=0) - xy, xy - w.max(axis=0)), 0.0)
+        return float(np.hypot(*gap)) <= radius
 
     def _close_open(self, st: SlamState) -> None:
         sm = st.open
@@ -537,9 +631,10 @@ class MappingPipeline:
         tgt = near_points(tgt, src, p.icp_distances[0] + p.basin_step_xy)
         if p.registration == "small_gicp":
             res = icp_small_gicp(src, tgt, X_corr[:2, 3], p)
-            return self._finish_closure(st, res, node, old.node, old.id, X)
+            return self._finish_closure(st, res, node, old.node, old.id, X, X_corr[:2, 3],
+                                        st.tracking)  # fmt: skip
         st.closure = ClosureTask(RegistrationJob(src, tgt, X_corr[:2, 3], p), node, old.node,
-                                 old.id, X.copy())  # fmt: skip
+                                 old.id, X.copy(), st.tracking)  # fmt: skip
         return False
 
     def _advance_closure(self, st: SlamState) -> bool:
@@ -551,21 +646,29 @@ class MappingPipeline:
             return False
         st.closure = None
         return self._finish_closure(st, task.job.result, task.node, task.old_node, task.old_id,
-                                    task.X)  # fmt: skip
+                                    task.X, task.job.c, task.tracking)  # fmt: skip
 
-    def _finish_closure(self, st: SlamState, res: IcpResult, node, o, old_id, X) -> bool:
-        """Accepts or rejects a registration's result; True if the closure was accepted."""
+    def _finish_closure(self, st: SlamState, res: IcpResult, node, o, old_id, X, c,
+                        tracking=False) -> bool:  # fmt: skip
+        """Accepts or rejects a registration's result; True if the closure was accepted. One
+        registered while tracking an earlier visit corrects the pose on its node, as a matching
+        does (the earlier nodes are not moved for the drift since), and adds no factor."""
         p = self.lc
         g = st.graph
-        if not res.ok:
-            kinds = {"inlier": "overlap", "residual": "residual"}
-            st.count("rejected:" + kinds.get(res.reason.split(" ")[0], "too_few_points"))
+        if tracking:
+            st.closed_node = node
+            # the prior: the graph's drift model, as a closure's gate (wider than the matching's)
+            drift = [p.drift_yaw, p.drift_xy, p.drift_xy, p.drift_z]
+            if self._local_update(st, res, c, st.s, "tracking_", drift):
+                st.count("tracking_accepted")
+                st.localized_s = st.s
+                st.match = None  # measured before this correction
+                if old_id in st.submaps:
+                    st.closed_on.add(old_id)
+                return True
             return False
-        informed = res.support >= p.min_support
-        if res.basin is not None:
-            informed[:3] &= res.basin
-        if not informed.any():
-            st.count("rejected:unconstrained")
+        informed = self._informed(st, res, "")
+        if informed is None:
             return False
         B = res.axes
         floor = np.array([p.min_sigma_yaw, p.min_sigma_xy, p.min_sigma_xy, p.min_sigma_z])
@@ -593,6 +696,7 @@ class MappingPipeline:
         g.solve()
         self._tick("pose_graph", t0)
         st.count("accepted")
+        st.localized_s = st.s
         st.match = None  # measured against the submaps where they were before the closure
         st.closed_node = node
         if old_id in st.submaps:
@@ -710,7 +814,7 @@ class MappingPipeline:
         c = st.counts
         rejected = {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("rejected:")}
         skipped = {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("skipped:")}
-        ms = np.asarray(self.update_ms, dtype=float)
+        ms = self.update_ms
         return {
             "enabled": self.lc is not None,
             "submaps": len(st.submaps) + (st.open is not None),
@@ -718,6 +822,13 @@ class MappingPipeline:
             "submaps_absorbed": c.get("absorbed", 0),
             "submaps_trimmed": c.get("trimmed", 0),
             "nodes": 0 if st.graph is None else len(st.graph),
+            "nodes_reused": c.get("nodes_reused", 0),
+            "tracking": st.tracking,
+            "tracking_entered": c.get("tracking_entered", 0),
+            "tracking_accepted": c.get("tracking_accepted", 0),
+            "tracking_rejected": {
+                k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("tracking_rejected:")
+            },
             "attempts": c.get("attempts", 0),
             "closures_accepted": c.get("accepted", 0),
             "closures_rejected": rejected,
@@ -733,9 +844,9 @@ class MappingPipeline:
             "kept_megabytes": round(st.kept_bytes() / 1e6, 3),
             "graph_megabytes": round(st.graph_bytes() / 1e6, 3),
             "map_megabytes": round(st.map.memory_bytes() / 1e6, 3),
-            "max_update_ms": round(float(ms.max()), 2) if ms.size else 0.0,
-            "mean_update_ms": round(float(ms.mean()), 2) if ms.size else 0.0,
-            "updates": int(ms.size),
+            "max_update_ms": round(ms.max_ms, 2),
+            "mean_update_ms": round(ms.mean_ms, 2),
+            "updates": int(ms.count),
             "slowest_update_ms": dict(self.slowest),
             "registration": None if self.lc is None else self.lc.registration,
             "pose_graph": None if self.lc is None else self.lc.pose_graph,

@@ -1,6 +1,11 @@
 """Pose graphs over the travelled path for loop closure (not in the thesis): one node per
-`node_spacing` metres, odometry edges whose noise is the drift per sqrt(metre), and closures
-that measure how the current node should move relative to an earlier one.
+`node_spacing` metres of new ground, odometry edges whose noise is the drift per sqrt(metre),
+and closures that measure how the current node should move relative to an earlier one.
+
+Each node has a parent (the node the robot was on when it was added: the previous one, or an
+earlier visit's node the back end reused on a revisit, the reduced pose graph of Johannsson et
+al. 2013), and its odometry edge joins it to that parent over `ds` metres of path. A revisited
+place then adds no nodes, so the graph grows with the area covered, not with the time.
 
 Two solvers with one interface, measured side by side by `hexdrake bench slam`:
 - `GtsamPoseGraph` (default): GTSAM's Pose3 graph (BetweenFactorPose3 odometry edges, Huber-
@@ -12,6 +17,8 @@ Two solvers with one interface, measured side by side by `hexdrake bench slam`:
 
 Both give each node's world-frame correction C_i (4x4): the node's corrected pose is C_i X_odom.
 """
+
+import math
 
 import gtsam
 import numpy as np
@@ -31,6 +38,8 @@ class PoseGraph:
     def __init__(self, params: LoopClosureParams):
         self.params = params
         self.s: list[float] = []  # path length at each node, m
+        self.parent: list[int] = []  # the node each one's odometry edge starts from (-1: none)
+        self.ds: list[float] = []  # m of path along that edge
         self.pivot: list[np.ndarray] = []  # (2,) odometry xy
         self.C = np.zeros((0, 4))
         self.closures: list[tuple[int, int, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -39,17 +48,22 @@ class PoseGraph:
         return len(self.s)
 
     def memory_bytes(self) -> int:
-        return int(self.C.nbytes + 32 * len(self.s) + 200 * len(self.closures))
+        return int(self.C.nbytes + 48 * len(self.s) + 200 * len(self.closures))
 
-    def add_node(self, s: float, X_WB_odom) -> int:
+    def add_node(self, s: float, X_WB_odom, parent: int | None = None,
+                 ds: float | None = None) -> int:  # fmt: skip
         """A new node at path length s and odometry pose X_WB_odom (4x4; a (2,) or (3,) position
-        also works: this model uses only its xy, the node's pivot); it starts with the previous
-        node's correction."""
+        also works: this model uses only its xy, the node's pivot), joined to `parent` (default
+        the previous node) by `ds` metres of path (default the path lengths' difference); it
+        starts with its parent's correction. The odometry pose is the one whose error the parent's
+        correction takes out (the back end re-expresses it when it moves onto a reused node)."""
         piv = _position(X_WB_odom)[:2].copy()
-        last = self.at(len(self.s) - 1, piv) if self.s else np.zeros(4)
+        parent, ds = _edge(self.s, parent, s, ds)
         self.s.append(float(s))
+        self.parent.append(parent)
+        self.ds.append(ds)
+        self.C = np.vstack([self.C, self.at(parent, piv) if parent >= 0 else np.zeros(4)])
         self.pivot.append(piv)
-        self.C = np.vstack([self.C, last])
         return len(self.s) - 1
 
     def at(self, i: int, pivot_xy) -> np.ndarray:
@@ -81,6 +95,12 @@ class PoseGraph:
         T[:, 1, 3] = piv[:, 1] + self.C[:, 2] - (s * piv[:, 0] + c * piv[:, 1])
         T[:, 2, 3] = self.C[:, 3]
         return T
+
+    def positions_xy(self) -> np.ndarray:
+        """(n, 2) every node's corrected position (its pivot moved by its correction)."""
+        if not self.s:
+            return np.zeros((0, 2))
+        return np.asarray(self.pivot) + self.C[:, 1:3]
 
     def predicted_sigma(self, a: int, o: int) -> np.ndarray:
         """1-sigma of the odometry's drift between nodes o and a (yaw, x, y, z)."""
@@ -120,14 +140,15 @@ class PoseGraph:
 
         for d in range(4):
             add([(d, 1.0)], 0.0, 1e-6)  # the start is where the odometry starts
-        for i in range(n - 1):
-            ds = max(self.s[i + 1] - self.s[i], 1e-3)
-            Jd = _J @ (self.pivot[i + 1] - self.pivot[i])
+        for j in range(1, n):
+            i = self.parent[j]  # the edge i -> j: C_j = C_i about j's pivot, within the drift
+            ds = max(self.ds[j], 1e-3)
+            Jd = _J @ (self.pivot[j] - self.pivot[i])
             sig = np.sqrt(ds) * np.array([p.drift_yaw, p.drift_xy, p.drift_xy, p.drift_z])
-            add([(4 * i + 4, 1.0), (4 * i, -1.0)], 0.0, sig[0])
+            add([(4 * j, 1.0), (4 * i, -1.0)], 0.0, sig[0])
             for a in range(2):
-                add([(4 * i + 5 + a, 1.0), (4 * i + 1 + a, -1.0), (4 * i, -Jd[a])], 0.0, sig[1 + a])
-            add([(4 * i + 7, 1.0), (4 * i + 3, -1.0)], 0.0, sig[3])
+                add([(4 * j + 1 + a, 1.0), (4 * i + 1 + a, -1.0), (4 * i, -Jd[a])], 0.0, sig[1 + a])
+            add([(4 * j + 3, 1.0), (4 * i + 3, -1.0)], 0.0, sig[3])
         for a, o, piv, z, cov in self.closures:
             # whiten with the closure's covariance: L^-1 (M x - z) where cov = L L^T
             da, do = _J @ (piv - self.pivot[a]), _J @ (piv - self.pivot[o])
@@ -145,6 +166,20 @@ class PoseGraph:
         b = np.asarray(rhs)
         x = spsolve((A.T @ A).tocsc(), A.T @ b)
         self.C = np.asarray(x).reshape(n, 4)
+
+
+def _edge(s: list, parent, s_new: float, ds) -> tuple[int, float]:
+    """The (parent, ds) of a new node's odometry edge, with their defaults checked."""
+    n = len(s)
+    parent = n - 1 if parent is None else int(parent)
+    if not (-1 <= parent < n) or (n and parent < 0):
+        raise ValueError(f"a new node's parent must be one of the {n} nodes, got {parent}")
+    if ds is None:
+        ds = float(s_new) - s[parent] if parent >= 0 else 0.0
+    ds = float(ds)
+    if not (math.isfinite(ds) and ds >= 0.0):
+        raise ValueError(f"a node's odometry edge needs a path length >= 0 m, got {ds}")
+    return parent, ds
 
 
 def _position(X) -> np.ndarray:
@@ -178,6 +213,8 @@ class GtsamPoseGraph:
     def __init__(self, params: LoopClosureParams):
         self.params = params
         self.s: list[float] = []
+        self.parent: list[int] = []  # the node each one's odometry edge starts from (-1: none)
+        self.ds: list[float] = []  # m of path along that edge
         self.odom: list[np.ndarray] = []  # (4, 4) odometry pose of each node
         self.X = np.zeros((0, 4, 4))  # current estimate of each node's corrected pose
         self.closures: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # a, o, Z_oa, cov6
@@ -191,6 +228,8 @@ class GtsamPoseGraph:
         g = GtsamPoseGraph.__new__(GtsamPoseGraph)
         g.params = self.params
         g.s = list(self.s)
+        g.parent = list(self.parent)
+        g.ds = list(self.ds)
         g.odom = list(self.odom)  # the arrays are never written after they are added
         g.X = self.X.copy()
         g.closures = list(self.closures)
@@ -199,25 +238,27 @@ class GtsamPoseGraph:
         return g
 
     def memory_bytes(self) -> int:
-        return int(self.X.nbytes + 136 * len(self.odom) + 420 * len(self.closures))
+        return int(self.X.nbytes + 152 * len(self.odom) + 420 * len(self.closures))
 
     def _factor(self, key) -> None:
         prev = self._chain[-1] if self._chain else 0
         self._chain.append(hash((prev, key)))
 
-    def add_node(self, s: float, X_WB_odom) -> int:
+    def add_node(self, s: float, X_WB_odom, parent: int | None = None,
+                 ds: float | None = None) -> int:  # fmt: skip
+        """As PoseGraph.add_node; the odometry pose must be 4x4."""
         X = np.asarray(X_WB_odom, dtype=float)
         if X.shape != (4, 4):
             raise ValueError(f"GtsamPoseGraph.add_node needs a 4x4 odometry pose, got {X.shape}")
         X = X.copy()
-        if self.s:
-            guess = self.X[-1] @ np.linalg.solve(self.odom[-1], X)
-        else:
-            guess = X
+        parent, ds = _edge(self.s, parent, s, ds)
+        guess = self.X[parent] @ np.linalg.solve(self.odom[parent], X) if parent >= 0 else X
         self.s.append(float(s))
+        self.parent.append(parent)
+        self.ds.append(ds)
         self.odom.append(X)
         self.X = np.concatenate([self.X, guess[None]], axis=0)
-        self._factor(("node", float(s), X.tobytes()))
+        self._factor(("node", float(s), parent, ds, X.tobytes()))
         return len(self.s) - 1
 
     def transform(self, i: int) -> np.ndarray:
@@ -230,6 +271,10 @@ class GtsamPoseGraph:
 
     def at(self, i: int, pivot_xy) -> np.ndarray:
         return correction_about(self.transform(i), pivot_xy)
+
+    def positions_xy(self) -> np.ndarray:
+        """(n, 2) every node's corrected position."""
+        return self.X[:, :2, 3].copy()
 
     def predicted_sigma(self, a: int, o: int) -> np.ndarray:
         p = self.params
@@ -258,16 +303,17 @@ class GtsamPoseGraph:
         self._factor(("closure", int(a), int(o), Z.tobytes(), cov.tobytes()))
 
     # -- solving ------------------------------------------------------------------------------
-    def _odometry_noise(self, i: int):
+    def _odometry_noise(self, j: int):
+        """The noise of node j's odometry edge (from its parent)."""
         p = self.params
-        ds = max(self.s[i + 1] - self.s[i], 1e-3)
+        ds = max(self.ds[j], 1e-3)
         sig = np.sqrt(ds) * np.array(
             [p.drift_tilt, p.drift_tilt, p.drift_yaw, p.drift_xy, p.drift_xy, p.drift_z]
         )
         return gtsam.noiseModel.Diagonal.Sigmas(sig)
 
     def _factors(self, n0: int, n1: int, c0: int, c1: int):
-        """The factors of nodes [n0, n1) (with their edges to the previous node) and closures
+        """The factors of nodes [n0, n1) (with their odometry edges from their parents) and closures
         [c0, c1), and the initial values of those nodes."""
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
@@ -281,10 +327,11 @@ class GtsamPoseGraph:
                     )
                 )
             else:
-                rel = np.linalg.solve(self.odom[i - 1], self.odom[i])
+                k = self.parent[i]
+                rel = np.linalg.solve(self.odom[k], self.odom[i])
                 graph.add(
                     gtsam.BetweenFactorPose3(
-                        key(i - 1), key(i), gtsam.Pose3(rel), self._odometry_noise(i - 1)
+                        key(k), key(i), gtsam.Pose3(rel), self._odometry_noise(i)
                     )
                 )
         huber = gtsam.noiseModel.mEstimator.Huber.Create(self.params.robust_kernel)

@@ -27,6 +27,7 @@ from hexdrake.mapping import MapParams, MapSnapshot
 from hexdrake.mapping.depth import depth_to_points_C
 from hexdrake.mapping.layers import empty_snapshot
 from hexdrake.slam.pipeline import MappingPipeline, SlamState
+from hexdrake.timing import StageTimes
 
 
 class ElevationMapperSystem(LeafSystem):
@@ -53,7 +54,12 @@ class ElevationMapperSystem(LeafSystem):
         self._stride = lc.depth_stride if lc is not None else stride
         self.pipeline = MappingPipeline(params, self._X_BC.GetAsMatrix4(), lc, bounds)
         self.pipeline.warmup()  # compile the kernels now, not at the first map update
-        self.copy_ms: list[float] = []  # wall time of the state copies (diagnostics)
+        # wall times of the Context's state copies and of whole updates (the callback plus the
+        # copies since the last one: pydrake makes two around every unrestricted update),
+        # bounded records for the figures
+        self.copy_ms = StageTimes()
+        self.update_total_ms = StageTimes()
+        self._copies_seen_ms = 0.0
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         self.DeclareAbstractInputPort("pose_estimate", AbstractValue.Make(RigidTransform()))
         # [x, y, radius] from the exploration stage: clear untraversable cells there (4.3.6).
@@ -100,6 +106,9 @@ class ElevationMapperSystem(LeafSystem):
         self.pipeline.update(
             st, context.get_time(), X_WB.GetAsMatrix4(), self._points_C(context), clear
         )
+        copies = self.copy_ms.total_ms - self._copies_seen_ms
+        self._copies_seen_ms = self.copy_ms.total_ms
+        self.update_total_ms.append(self.pipeline.update_ms.last + copies)
         snapshot: MapSnapshot = st.map.snapshot() if st.map._window is not None else None
         if snapshot is not None:
             state.get_mutable_abstract_state(self._snapshot_index).set_value(snapshot)
@@ -110,18 +119,11 @@ class ElevationMapperSystem(LeafSystem):
     def _calc_stats(self, context, output) -> None:
         st = self.slam_state(context)
         stats = self.pipeline.stats(st)
-        ms = np.asarray(self.pipeline.update_ms, dtype=float)
-        cp = np.asarray(self.copy_ms, dtype=float)
-        if ms.size:
-            # an update's wall time includes the Context's two copies of the state around it
-            per = cp.reshape(-1)[: 2 * ms.size]
-            copies = np.zeros(ms.size)
-            k = min(ms.size, per.size // 2)
-            copies[:k] = per[: 2 * k].reshape(k, 2).sum(axis=1)
-            total = ms + copies
-            stats["max_update_ms"] = round(float(total.max()), 2)
-            stats["mean_update_ms"] = round(float(total.mean()), 2)
-            stats["mean_copy_ms"] = round(float(cp.mean()), 4) if cp.size else 0.0
+        total = self.update_total_ms
+        if total.count:  # an update's wall time includes the Context's copies of the state
+            stats["max_update_ms"] = round(total.max_ms, 2)
+            stats["mean_update_ms"] = round(total.mean_ms, 2)
+            stats["mean_copy_ms"] = round(self.copy_ms.mean_ms, 4)
         output.set_value(stats)
 
     def _calc_map(self, context, output) -> None:
@@ -146,9 +148,9 @@ class ElevationMapperSystem(LeafSystem):
 
 class _TimedState:
     """The SlamState as the Context holds it: its deep copy (pydrake makes two around every
-    unrestricted update) is timed into a shared list, for the figures only."""
+    unrestricted update) is timed into a shared record, for the figures only."""
 
-    def __init__(self, state: SlamState, copy_ms: list):
+    def __init__(self, state: SlamState, copy_ms: StageTimes):
         self.state = state
         self._copy_ms = copy_ms
 

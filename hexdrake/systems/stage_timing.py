@@ -9,45 +9,11 @@ count, total and maximum of all updates and only the most recent ones, so a syst
 """
 
 import time
-from collections import deque
 from functools import cache
 
 import numpy as np
 
-RECENT = 8192  # durations StageTimes keeps (each one a float)
-
-
-class StageTimes:
-    """Wall times [ms] of a stage's updates: count, total, max of all of them, and the last
-    `recent` values (iterating gives those). `len()` is the count of all updates. The updates'
-    CPU times (this thread's, so other processes on a loaded machine do not count) are kept for
-    the same recent updates (`since(k, cpu=True)`)."""
-
-    def __init__(self, recent: int = RECENT):
-        self.count = 0
-        self.total_ms = 0.0
-        self.max_ms = 0.0
-        self._recent: deque[float] = deque(maxlen=recent)
-        self._recent_cpu: deque[float] = deque(maxlen=recent)
-
-    def append(self, ms: float, cpu_ms: float = float("nan")) -> None:
-        self.count += 1
-        self.total_ms += ms
-        self.max_ms = max(self.max_ms, ms)
-        self._recent.append(ms)
-        self._recent_cpu.append(cpu_ms)
-
-    def __len__(self) -> int:
-        return self.count
-
-    def __iter__(self):
-        return iter(self._recent)
-
-    def since(self, k: int, cpu: bool = False) -> np.ndarray:
-        """The durations (wall, or CPU) of updates k, k + 1, ... (those still kept)."""
-        kept = self._recent_cpu if cpu else self._recent
-        n = min(self.count - k, len(kept))
-        return np.array(list(kept)[len(kept) - n :] if n > 0 else [], float)
+from hexdrake.timing import RECENT, StageTimes  # noqa: F401  (re-exported: the stages' record)
 
 
 @cache
