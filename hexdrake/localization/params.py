@@ -170,6 +170,8 @@ class LoopClosureParams:
     reuse_nodes: bool = True
     reuse_radius: float = 0.35  # m
     reuse_window: float = 2.0  # m of path
+    reuse_new_fraction: float = 0.5  # while tracking, a submap is kept only if this share of
+    # its voxels is new (the earlier visit's submaps hold the rest)
     # Scan-to-map matching (the local SLAM, as Cartographer's): every match_distance metres of
     # path, at most once a match_period_s, the scan is registered on what the closed submaps of
     # the last match_window metres of path hold around its view (match_radius about the view

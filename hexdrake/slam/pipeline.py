@@ -584,17 +584,24 @@ class MappingPipeline:
         mine = sm.tiles_W(A_new, tile_m)
         lo, hi = mine.min(axis=0), mine.max(axis=0)
         rest = sm
+        known = bool(st.closed_on) or st.tracking  # registered on earlier submaps
         for oid in sorted(st.submaps):
             old = st.submaps[oid]
             recent = old.s1 >= sm.s0 - p.submap_distance - p.node_spacing
-            if not (recent or st.closed_on):
+            if not (recent or known):
                 continue
             A_old = self._anchor_W(st, old)
             c = old.tiles_W(A_old, tile_m)
             if np.any(np.all((c >= lo) & (c <= hi), axis=1)):
                 rest = rest.without(old, np.linalg.solve(A_new, A_old))
-        if len(rest) == 0 or (st.closed_on and len(rest) < (1.0 - p.merge_overlap) * len(sm)):
-            st.fused.pop(sm.id, None)  # a revisit of known places: nothing new to keep
+        # on an earlier visit's ground (tracking) only a view that is mostly new is kept: the
+        # rest of what a revisit adds is the edges of the views and what the depth noise
+        # scatters into new voxels, lap after lap (merged into the earlier submaps it would
+        # carry the tracking's error into them: measured, it doubled the error)
+        new_share = p.reuse_new_fraction if st.tracking else (1.0 - p.merge_overlap)
+        absorbed = len(rest) == 0 or (known and len(rest) < new_share * len(sm))
+        if absorbed:
+            st.fused.pop(sm.id, None)  # a revisit of known places: nothing new to keep apart
             st.count("absorbed")
             for job in st.jobs:
                 job.order = [i for i in job.order if i != sm.id]
