@@ -45,7 +45,7 @@ class RobotConfig:
 # has (the first is its default) and the robot.* key only it reads.
 PLATFORMS = {
     "hexapod": {"sources": ("tracking", "truth", "vo", "vo_fused"), "own_key": "gait"},
-    "tracked": {"sources": ("truth",), "own_key": "tracked"},
+    "tracked": {"sources": ("lidar", "odometry", "truth"), "own_key": "tracked"},
 }
 
 

@@ -39,7 +39,7 @@ def test_tracked_defaults_footprint_and_resolution():
     # footprint: half of 0.60 m + 0.05 m margin; the turn-in-place circle the half-diagonal
     assert s.mapping.robot_radius == pytest.approx(0.35)
     assert t.turning_radius() == pytest.approx((0.425**2 + 0.30**2) ** 0.5)
-    assert s.mapping.resolution == 0.15 and s.localization.source == "truth"
+    assert s.mapping.resolution == 0.15 and s.localization.source == "lidar"
     assert (s.follower.v_max, s.follower.w_max) == (0.5, 0.8)
     assert (s.mapping.max_step, s.mapping.max_slope_deg) == (0.10, 30.0)
     # what the file says wins

@@ -95,7 +95,7 @@ def _run(text: str, cmd, seconds: float):
 
     s = load_scenario_text(text)
     builder = DiagramBuilder()
-    station = add_station(builder, s, "kinematic", s.localization.source)
+    station = add_station(builder, s, "kinematic", "truth")
     src = builder.AddSystem(ConstantVectorSource(np.asarray(cmd, dtype=float)))
     builder.Connect(src.get_output_port(), station.velocity_command)
     builder.ExportOutput(station.X_WB_true, "X")
@@ -162,12 +162,21 @@ def test_tracked_kinematic_exploration_of_the_small_corridor_completes():
     assert isinstance(exp.mapper, ElevationMapperSystem)
     assert isinstance(exp.explorer, ExplorationSystem)
     assert isinstance(exp.follower, PathFollowerSystem)
-    m = ExplorationRun(exp).run().metrics
+    assert exp.source == "lidar"  # the tracked platform's default source
+    result = ExplorationRun(exp).run()
+    m = result.metrics
     assert m["status"] == "complete" and m["coverage"] >= 0.95
     assert m["falls"] == 0 and m["untraversable_entries"] == 0
     assert m["map_rmse_m"] <= 0.05
     assert m["traversed_distance_m"] > 4.0
     assert exp.station.parts.deskewer.empty_sweeps == 0
+    from hexdrake.localization.metrics import MetricsParams, evaluate
+    from hexdrake.localization.trajectory import Trajectory
+
+    ate = evaluate(Trajectory(*result.true_trajectory), Trajectory(*result.est_trajectory),
+                   MetricsParams(align="none"))  # fmt: skip
+    print(f"lidar odometry on the small corridor: ATE {ate['ate_t_rmse']:.4f} m")
+    assert ate["ate_t_rmse"] < 0.05 and ate["track_lost"] == 0
 
 
 def _run_dynamic(cmd, seconds: float):

@@ -22,9 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="seed of all sensor noise")
     parser.add_argument(
         "--localization",
-        choices=("truth", "tracking", "vo", "vo_fused"),
+        choices=("truth", "tracking", "vo", "vo_fused", "lidar", "odometry"),
         default=None,
-        help="pose source (default: the scenario's, normally tracking)",
+        help="pose source (default: the scenario's, normally tracking; tracked robot: lidar, "
+        "odometry or truth)",
     )
     parser.add_argument(
         "--fidelity",

@@ -173,6 +173,22 @@ class PositionKF:
         H = np.hstack([np.zeros((3, 3)), np.eye(3)])
         return self._correct(H, np.asarray(z_dr, float), sigma**2 * np.eye(3), gate)
 
+    def advance_by(self, t: float, D_W, sigma: float) -> None:
+        """Dead reckoning: the position moves by a measured displacement D_W [m] (wheel
+        odometry as the motion input) from the filter's time to t, and its covariance grows by
+        sigma^2 I; dr becomes that displacement per step t_s. Nothing else is predicted."""
+        dt = float(t) - self.t
+        if dt <= 0.0:
+            return
+        D = np.asarray(D_W, float).reshape(3)
+        self.x[:3] += D
+        self.x[3:] = D * (self.prm.step_s / dt)
+        self.P[:3, :3] += sigma**2 * np.eye(3)
+        self.P[3:, :] = 0.0
+        self.P[:, 3:] = 0.0
+        self.P[3:, 3:] = (sigma * self.prm.step_s / dt) ** 2 * np.eye(3)
+        self.t = float(t)
+
     def force_from_command(self, v_W) -> np.ndarray:
         """f of eq. (16) that relaxes the velocity dr / t_s towards the commanded v_W [m/s]."""
         v = self.x[3:] / self.prm.step_s

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hexdrake.localization.lidar import LidarParams
+from hexdrake.localization.lidar_odometry import LidarOdometryParams
+from hexdrake.localization.tracked_fusion import TrackOdometryParams
 
 
 @dataclass
@@ -42,6 +44,8 @@ class TrackedParams:
     max_slope_deg: float = 30.0  # deg
     lidar_mount: list[float] = field(default_factory=lambda: [0.25, 0.0, 0.30])  # m, in B
     lidar: LidarParams = field(default_factory=LidarParams)
+    odometry: TrackOdometryParams = field(default_factory=TrackOdometryParams)  # the tracks'
+    lidar_odometry: LidarOdometryParams = field(default_factory=LidarOdometryParams)  # KISS-ICP
 
     @property
     def gauge(self) -> float:
@@ -89,6 +93,8 @@ class TrackedParams:
         if len(m) != 3 or not all(math.isfinite(v) for v in m):
             raise ValueError(f"lidar_mount must be three finite numbers [x, y, z] m, got {m}")
         self.lidar.validate()
+        self.odometry.validate()
+        self.lidar_odometry.validate()
 
 
 def track_speeds(cmd, p: TrackedParams) -> tuple[float, float]:

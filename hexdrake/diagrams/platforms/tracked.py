@@ -15,6 +15,7 @@ from pydrake.geometry import Meshcat, SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.primitives import PassThrough
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from hexdrake.diagrams.platforms import Station
@@ -28,6 +29,7 @@ from hexdrake.systems.lidar_sensor import LidarSensor
 from hexdrake.systems.localization_system import LocalizationSystem
 from hexdrake.systems.stage_timing import timed
 from hexdrake.systems.sweep_deskewer import SweepDeskewer
+from hexdrake.systems.tracked_localization import TrackedLocalizationSystem
 
 KINEMATIC_PERIOD_S = 0.02  # s, 50 Hz body update (the LIDAR's scan rate)
 
@@ -88,26 +90,51 @@ def add_station(builder, scenario: Scenario, fidelity: str, source: str) -> Stat
     )
     X_WB_true = robot.GetOutputPort("X_WB_true")
     parts = TrackedParts(plant, scene_graph, model, body, robot, None, None, terrain)
+    # the command reaches the robot, its wheels' odometry and the kinematic IMU
+    command = builder.AddSystem(PassThrough(2))
+    command.set_name("velocity_command")
+    builder.Connect(command.get_output_port(), robot.GetInputPort("velocity_command"))
     return _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true,
-                        robot.GetInputPort("velocity_command"), robot)  # fmt: skip
+                        command.get_input_port(), robot,
+                        command=command.get_output_port())  # fmt: skip
 
 
 def _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true, velocity_input,
-                 drive) -> Station:  # fmt: skip
-    """The localization, the LIDAR and its deskewer on a station's true pose."""
+                 drive, command=None) -> Station:  # fmt: skip
+    """The localization, the LIDAR and its deskewer on a station's true pose; `command`: the
+    velocity command's output (kinematic), None for the dynamic plant."""
     params = scenario.robot.tracked
     terrain, scene_graph = parts.terrain, parts.scene_graph
-    localization = builder.AddSystem(
-        timed(LocalizationSystem)(scenario.localization, scenario.sensors, X_WB0, source)
-    )
-    localization.set_name(f"localization_{source}")
-    builder.Connect(X_WB_true, localization.GetInputPort("X_WB_true"))
     p_BS = params.lidar_mount
     lidar = builder.AddSystem(
         timed(LidarSensor)(params.lidar, terrain, p_BS, scenario.mapping.sensor_range)
     )
     lidar.set_name("lidar")
     builder.Connect(X_WB_true, lidar.GetInputPort("X_WB"))
+    loc_stage = [lidar]
+    if source == "truth":
+        localization = builder.AddSystem(
+            timed(LocalizationSystem)(scenario.localization, scenario.sensors, X_WB0, source)
+        )
+    else:
+        max_range = min(params.lidar.max_range, scenario.mapping.sensor_range)
+        localization = builder.AddSystem(
+            timed(TrackedLocalizationSystem)(
+                scenario.localization, scenario.sensors, params, X_WB0, source, max_range
+            )  # fmt: skip
+        )
+        odometry, imu = _add_odometry_and_imu(builder, scenario, parts, X_WB_true, command)
+        for port in ("track_twist", "track_stamp"):
+            builder.Connect(odometry.GetOutputPort(port), localization.GetInputPort(port))
+        for port in ("angular_velocity", "linear_acceleration", "imu_stamp"):
+            builder.Connect(imu.GetOutputPort(port), localization.GetInputPort(port))
+        if source == "lidar":
+            builder.Connect(
+                lidar.GetOutputPort("lidar_sweep"), localization.GetInputPort("lidar_sweep")
+            )
+        loc_stage = [localization, lidar, odometry, imu]
+    localization.set_name(f"localization_{source}")
+    builder.Connect(X_WB_true, localization.GetInputPort("X_WB_true"))
     deskewer = builder.AddSystem(SweepDeskewer(params.lidar, p_BS))
     deskewer.set_name("sweep_deskewer")
     builder.Connect(lidar.GetOutputPort("lidar_sweep"), deskewer.GetInputPort("lidar_sweep"))
@@ -128,7 +155,7 @@ def _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true, v
         mapper_args=(mount_frame(p_BS),),
         terrain=terrain,
         scene_graph=scene_graph,
-        stages={"localization": [lidar, localization], "following": [drive]},
+        stages={"localization": loc_stage, "following": [drive]},
         parts=parts,
     )
 
@@ -190,6 +217,56 @@ def _add_dynamic_station(builder, scenario: Scenario, source: str) -> Station:
     return _add_sensors(builder, scenario, "dynamic", source, parts, X_WB0,
                         true_pose.GetOutputPort("X_WB_true"),
                         drive.GetInputPort("velocity_command"), drive)  # fmt: skip
+
+
+def _add_odometry_and_imu(builder, scenario: Scenario, parts: TrackedParts, X_WB_true, command):
+    """The tracks' odometry and the IMU (ImuNoise over the true rate and specific force: Drake's
+    Gyroscope and Accelerometer on the hull at the dynamic fidelity, KinematicImuTruth at the
+    kinematic one)."""
+    from hexdrake.systems.imu import ImuNoise
+    from hexdrake.systems.track_odometry import TrackOdometry
+
+    params = scenario.robot.tracked
+    imu = builder.AddSystem(timed(ImuNoise)(scenario.sensors.imu))
+    imu.set_name("imu")
+    if command is not None:
+        from hexdrake.systems.kinematic_imu import KinematicImuTruth
+
+        odometry = builder.AddSystem(TrackOdometry(params))
+        builder.Connect(command, odometry.GetInputPort("velocity_command"))
+        truth = builder.AddSystem(KinematicImuTruth(params))
+        truth.set_name("imu_truth")
+        builder.Connect(X_WB_true, truth.GetInputPort("X_WB_true"))
+        builder.Connect(command, truth.GetInputPort("velocity_command"))
+        w_true = truth.GetOutputPort("angular_velocity_true")
+        a_true = truth.GetOutputPort("acceleration_true")
+    else:
+        from pydrake.systems.sensors import Accelerometer, Gyroscope
+
+        plant, body = parts.plant, parts.body
+        odometry = builder.AddSystem(TrackOdometry(params, plant, parts.model))
+        builder.Connect(plant.get_state_output_port(), odometry.GetInputPort("plant_state"))
+        gyro = builder.AddSystem(Gyroscope(body, RigidTransform()))
+        accel = builder.AddSystem(
+            Accelerometer(body, RigidTransform(), plant.gravity_field().gravity_vector())
+        )
+        gyro.set_name("imu_gyroscope")
+        accel.set_name("imu_accelerometer")
+        for s in (gyro, accel):
+            builder.Connect(plant.get_body_poses_output_port(), s.get_body_poses_input_port())
+            builder.Connect(
+                plant.get_body_spatial_velocities_output_port(), s.get_body_velocities_input_port()
+            )
+        builder.Connect(
+            plant.get_body_spatial_accelerations_output_port(),
+            accel.get_body_accelerations_input_port(),
+        )
+        w_true = gyro.get_measurement_output_port()
+        a_true = accel.get_measurement_output_port()
+    odometry.set_name("track_odometry")
+    builder.Connect(w_true, imu.GetInputPort("angular_velocity_true"))
+    builder.Connect(a_true, imu.GetInputPort("acceleration_true"))
+    return odometry, imu
 
 
 def _check_start(scenario: Scenario, terrain) -> None:

@@ -1,0 +1,165 @@
+"""LIDAR odometry on the deskewed sweeps (issue 12): each sweep registered on a local map of the
+sweeps before it, from the pose the fusion predicts.
+
+The sweeps arrive already deskewed (motion-compensated with the fused track + IMU motion over
+the sweep) and expressed in the body frame B at the sweep's last scan. Two registrations:
+
+- `small_gicp` (the default): Generalized-ICP (Segal et al. 2009; Koide's small_gicp) of the
+  sweep, voxel-downsampled with local covariances, on the last `local_sweeps` registered sweeps.
+- `kiss_icp`: KISS-ICP (Vizzo et al. 2023, the `kiss-icp` package) step by step, its own
+  deskewing off and one thread, its constant-velocity guess replaced by ours. Its point-to-point
+  ICP is biased here: the rotating 2-D scanner samples the floor along rings that move with the
+  robot, and matching points to points on those rings pulls each sweep back towards the last
+  one (measured: 3 % of the motion per sweep, tests/test_lidar_odometry.py). GICP matches
+  planes to planes, which the rings do not bias.
+
+Either way the initial guess is the fused pose at the sweep's time (the tracks and the IMU, a
+few cm off over 1 s), not a constant-velocity extrapolation, so a turn started between two
+sweeps does not start the registration half a radian off. Poses are in the world frame: the
+odometry's frame is the world at the first sweep (its first pose is the guess given with it).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+METHODS = ("small_gicp", "kiss_icp")
+
+
+@dataclass
+class LidarOdometryParams:
+    method: str = "small_gicp"  # small_gicp (GICP) | kiss_icp (see the module docstring)
+    voxel_size: float = 0.0  # m, downsampling voxel; 0: sensor range / 50, at least 0.05 m
+    local_sweeps: int = 8  # small_gicp: registered sweeps in the local map
+    neighbours: int = 10  # small_gicp: points in a local covariance
+    max_iterations: int = 30  # registration's iterations at most
+    kiss_initial_threshold: float = 0.3  # m, KISS-ICP's adaptive threshold at the start (its
+    # default 2 m is for its constant-velocity guess; ours is a few cm off)
+    deskew_passes: int = 2  # registrations per sweep, each deskewing with the last's pose
+    min_points: int = 200  # fewer valid returns in a sweep: skipped (counted), no correction
+    position_sigma: float = 0.01  # m, 1-sigma of a registered sweep's position (fusion)
+    angle_sigma: float = 0.005  # rad, 1-sigma of its orientation (fusion)
+    max_correction: float = 0.5  # m, a registration this far from the prediction is refused
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(
+                f"lidar_odometry.method must be one of {', '.join(METHODS)}, got {self.method!r}"
+            )
+        for name in ("position_sigma", "angle_sigma", "max_correction", "kiss_initial_threshold"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
+                raise ValueError(f"lidar_odometry.{name} must be a finite number > 0, got {v!r}")
+        v = self.voxel_size
+        if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
+            raise ValueError(f"lidar_odometry.voxel_size must be >= 0 m, got {v!r}")
+        for name in ("local_sweeps", "neighbours", "min_points", "max_iterations", "deskew_passes"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"lidar_odometry.{name} must be an integer >= 1, got {v!r}")
+
+
+class LidarOdometry:
+    """Sweep-to-local-map registration of body-frame sweeps from an external initial guess."""
+
+    def __init__(self, params: LidarOdometryParams, max_range: float, min_range: float = 0.0):
+        params.validate()
+        self.params = params
+        self.voxel_size = params.voxel_size or max(0.05, float(max_range) / 50.0)
+        self._max_range, self._min_range = float(max_range), float(min_range)
+        self._icp = None  # KISS-ICP's pipeline (kiss_icp)
+        self._local: list[np.ndarray] = []  # small_gicp: registered sweeps, downsampled, in W
+        self._X_WV = None  # KISS-ICP's frame V (its first pose = I) in W
+        self.sweeps = 0  # registered
+        self.skipped = 0  # too few returns
+        self.refused = 0  # registered too far from the prediction
+
+    def register(self, points_B: np.ndarray, guess_WB: np.ndarray, commit: bool = True):
+        """The body pose X_WB (4x4) of a sweep whose points (N, 3) are in B, from the initial
+        guess X_WB (4x4); None when the sweep is skipped (too few points) or refused (the
+        registration lands more than max_correction from the guess). With commit false the
+        sweep does not join the local map (a first pass, to deskew again with its pose)."""
+        pts = np.asarray(points_B, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        guess_WB = np.asarray(guess_WB, dtype=float)
+        if len(pts) < self.params.min_points:
+            self.skipped += 1
+            return None
+        if self.params.method == "kiss_icp":
+            X = self._register_kiss(pts, guess_WB, commit)
+        else:
+            X = self._register_gicp(pts, guess_WB, commit)
+        if X is not None and commit:
+            self.sweeps += 1
+        return X
+
+    def _refuse(self, X_WB, guess_WB) -> bool:
+        if np.linalg.norm(X_WB[:3, 3] - guess_WB[:3, 3]) > self.params.max_correction:
+            self.refused += 1
+            return True
+        return False
+
+    def _register_gicp(self, pts, guess_WB, commit: bool):
+        import small_gicp
+
+        v, k = self.voxel_size, self.params.neighbours
+        src, _ = small_gicp.preprocess_points(pts, downsampling_resolution=v, num_neighbors=k)
+        X = guess_WB
+        if self._local:
+            tgt, tree = small_gicp.preprocess_points(
+                np.vstack(self._local), downsampling_resolution=v, num_neighbors=k
+            )
+            res = small_gicp.align(
+                tgt, src, tree, init_T_target_source=guess_WB, registration_type="GICP",
+                max_correspondence_distance=3 * v, num_threads=1,
+                max_iterations=self.params.max_iterations,
+            )  # fmt: skip
+            X = np.array(res.T_target_source)
+            if self._refuse(X, guess_WB):
+                return None
+        if not commit:
+            return X
+        P = src.points()[:, :3]
+        self._local.append(P @ X[:3, :3].T + X[:3, 3])
+        del self._local[: -self.params.local_sweeps]
+        return X
+
+    def _register_kiss(self, pts, guess_WB, commit: bool):
+        if self._icp is None:
+            from kiss_icp.config import KISSConfig
+            from kiss_icp.kiss_icp import KissICP
+
+            config = KISSConfig()
+            config.data.deskew = False  # our sweeps come deskewed
+            config.data.max_range, config.data.min_range = self._max_range, self._min_range
+            config.mapping.voxel_size = self.voxel_size
+            config.registration.max_num_threads = 1
+            config.registration.max_num_iterations = self.params.max_iterations
+            config.adaptive_threshold.initial_threshold = self.params.kiss_initial_threshold
+            self._icp = KissICP(config)
+            self._X_WV = guess_WB.copy()
+        icp = self._icp
+        guess_V = np.linalg.inv(self._X_WV) @ guess_WB
+        # KissICP.register_frame step by step (no deskewing), with our initial guess in place
+        # of its constant-velocity one, and its map updated only with an accepted pose
+        source, frame_down = icp.voxelize(pts)
+        sigma = icp.adaptive_threshold.get_threshold()
+        pose_V = guess_V
+        if not icp.local_map.empty():
+            pose_V = icp.registration.align_points_to_map(
+                points=source,
+                voxel_map=icp.local_map,
+                initial_guess=guess_V,
+                max_correspondance_distance=3 * sigma,
+                kernel=sigma,
+            )
+        X_WB = self._X_WV @ pose_V
+        if self._refuse(X_WB, guess_WB):
+            return None
+        if not commit:
+            return X_WB
+        icp.adaptive_threshold.update_model_deviation(np.linalg.inv(guess_V) @ pose_V)
+        icp.local_map.update(frame_down, pose_V)
+        icp.last_delta = np.linalg.inv(icp.last_pose) @ pose_V
+        icp.last_pose = pose_V
+        return X_WB

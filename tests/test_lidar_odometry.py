@@ -1,0 +1,248 @@
+"""LIDAR odometry and the tracked robot's fusion (issue 12): registration of simulated sweeps in
+a hand-built room against the known poses, the fusion's closed forms, and the `lidar` /
+`odometry` sources on the kinematic station."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hexdrake.localization.lidar import LidarParams, LidarSweep, simulate_scan, sweep_points_W
+from hexdrake.localization.lidar_odometry import LidarOdometry, LidarOdometryParams
+from hexdrake.terrain.heightfield import Heightfield
+from hexdrake.terrain.raycast import cast_rays
+
+RES = 0.05
+P_BS = np.array([0.25, 0.0, 0.30])
+
+
+def room() -> Heightfield:
+    """8 x 6 m, 2 m walls, three blocks on the floor (z = 0)."""
+    h = np.zeros((162, 122))
+    h[0, :] = h[-1, :] = h[:, 0] = h[:, -1] = 2.0
+    h[40:50, 30:40] = 0.5
+    h[100:104, 80:110] = 1.0
+    h[120:140, 20:25] = 0.3
+    return Heightfield(h, RES, origin=np.array([-RES, -RES]))
+
+
+def pose(x, y, yaw, z=0.09) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    X = np.eye(4)
+    X[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    X[:3, 3] = [x, y, z]
+    return X
+
+
+def yaw_of(X) -> float:
+    return math.atan2(X[1, 0], X[0, 0])
+
+
+def arc(t):
+    """The true path: 0.4 m/s on an arc turning at 0.15 rad/s from (1.5, 1.0)."""
+    return pose(1.5 + 0.4 * t * math.cos(0.15 * t), 1.0 + 0.4 * t * math.sin(0.15 * t), 0.15 * t)
+
+
+def sweeps(n: int, seed: int = 0):
+    """n consecutive 1 s sweeps along the arc (noise and bias on), each deskewed with the true
+    poses into the body frame at its last scan, with that pose."""
+    hf = room()
+    p = LidarParams(seed=seed)
+    rng = np.random.default_rng(seed)
+    cast = lambda o, d, m: cast_rays(hf, o, d, m)  # noqa: E731
+    out = []
+    for k in range(n):
+        times = k + np.arange(50) * 0.02
+        X = [arc(t) for t in times]
+        r = [simulate_scan(p, cast, X[i], P_BS, p.servo_angle(times[i]), 5.0, rng, 0.01)
+             for i in range(50)]  # fmt: skip
+        sw = LidarSweep(times, p.servo_angle(times), np.array(r), p.beam_angles(), P_BS)
+        X_K = X[-1]
+        out.append((sweep_points_W(sw, np.array([np.linalg.inv(X_K) @ x for x in X])), X_K))
+    return out
+
+
+def _errors(method: str, data) -> tuple[np.ndarray, np.ndarray]:
+    """Position and yaw errors of each registered sweep's motion since the first, from guesses
+    10 cm and 3 deg off the truth."""
+    lo = LidarOdometry(LidarOdometryParams(method=method), 5.0)
+    dp, dy = [], []
+    X0 = None
+    for k, (pts, X_true) in enumerate(data):
+        guess = X_true.copy()
+        if k:
+            guess = guess @ pose(0.08, -0.06, math.radians(3.0), 0.0)
+        X = lo.register(pts, guess)
+        assert X is not None
+        if k == 0:
+            X0 = X
+            continue
+        rel_est, rel_true = np.linalg.inv(X0) @ X, np.linalg.inv(data[0][1]) @ X_true
+        dp.append(np.linalg.norm(rel_est[:3, 3] - rel_true[:3, 3]))
+        dy.append(abs(yaw_of(rel_est) - yaw_of(rel_true)))
+    return np.array(dp), np.array(dy)
+
+
+@pytest.fixture(scope="module")
+def room_sweeps():
+    return sweeps(7)
+
+
+@pytest.mark.timeout(120)
+def test_gicp_registers_each_sweep_at_its_true_pose_from_a_guess_10_cm_and_3_deg_off(room_sweeps):
+    dp, dy = _errors("small_gicp", room_sweeps)
+    print(f"small_gicp: position {dp.round(4)} m, yaw {dy.round(5)} rad")
+    assert dp.max() < 0.015 and dy.max() < 0.002
+
+
+@pytest.mark.timeout(120)
+def test_kiss_icp_is_pulled_back_by_the_floor_rings_and_gicp_is_not(room_sweeps):
+    dp_g, dy_g = _errors("small_gicp", room_sweeps)
+    dp_k, dy_k = _errors("kiss_icp", room_sweeps)
+    print(f"kiss_icp: position {dp_k.round(4)} m, yaw {dy_k.round(5)} rad")
+    assert dp_k.mean() > 2 * dp_g.mean() and dy_k.mean() > 2 * dy_g.mean()
+
+
+@pytest.mark.timeout(60)
+def test_a_sweep_with_too_few_returns_is_skipped_and_counted():
+    lo = LidarOdometry(LidarOdometryParams(min_points=200), 5.0)
+    assert lo.register(np.full((150, 3), 1.0), np.eye(4)) is None
+    assert lo.register(np.full((300, 3), np.nan), np.eye(4)) is None  # no valid beam
+    assert lo.skipped == 2 and lo.sweeps == 0
+    with pytest.raises(ValueError, match="lidar_odometry.method must be one of .*got 'icp'"):
+        LidarOdometry(LidarOdometryParams(method="icp"), 5.0)
+
+
+def _fusion():
+    from hexdrake.localization.params import FusionParams, ImuParams
+    from hexdrake.localization.tracked_fusion import (
+        TrackedFusion,
+        TrackOdometryParams,
+        tracked_fusion_params,
+    )
+
+    prm = tracked_fusion_params(FusionParams(), 0.02, 30.0, 1.0)
+    q0 = np.array([0.0, 0.0, math.sin(0.15), math.cos(0.15)])  # yaw 0.3
+    return TrackedFusion(prm, ImuParams(), TrackOdometryParams(), np.zeros(3), q0)
+
+
+@pytest.mark.timeout(60)
+def test_fused_tracks_and_gyro_integrate_the_closed_form_straight_line():
+    fz = _fusion()
+    for k in range(501):  # 10 s of 0.5 m/s readings at 50 Hz, the gyro at rest
+        t = 0.02 * k
+        fz.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+        fz.on_tracks(t, 0.5)
+    p, _, _ = fz.estimate(10.0)
+    assert p == pytest.approx([5.0 * math.cos(0.3), 5.0 * math.sin(0.3), 0.0], abs=0.01)
+
+
+@pytest.mark.timeout(60)
+def test_lidar_poses_hold_the_fusion_on_track_while_the_tracks_over_report_by_10_percent():
+    fz, odo = _fusion(), _fusion()
+    u = np.array([math.cos(0.3), math.sin(0.3), 0.0])
+    for k in range(501):
+        t = 0.02 * k
+        for f in (fz, odo):
+            f.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+            f.on_tracks(t, 0.55)  # true 0.5 m/s
+        if k and k % 50 == 0:  # a registered sweep each second, at the true pose
+            X = pose(*(0.5 * t * u[:2]), 0.3, 0.0)
+            fz.on_lidar(t, X, 0.02, 0.005)
+    true = 5.0 * u
+    err_odo = np.linalg.norm(odo.estimate(10.0)[0] - true)
+    err = np.linalg.norm(fz.estimate(10.0)[0] - true)
+    assert err_odo == pytest.approx(0.5, abs=0.02)  # 10 % of 5 m
+    print(f"odometry {err_odo:.3f} m, fused {err:.3f} m")
+    assert err < 0.03
+
+
+TRACKED_CORRIDOR = """
+name: tracked-lidar-odometry
+terrain:
+  kind: corridor
+  size: [9.0, 7.5]
+  seed: 0
+  corridor: {width: 2.0, pitch: 2.8, obstacles_per_m: 0.0}
+robot:
+  platform: tracked
+  start: [1.7, 2.35, 0.0]
+  tracked: {odometry: {scale_error_sigma: 0.1, seed: 15}}
+mapping: {sensor_range: 5.0}
+"""
+
+
+def _drive(source: str, seconds: float):
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from hexdrake.diagrams.platforms import add_station
+    from hexdrake.scenarios import load_scenario_text
+
+    s = load_scenario_text(TRACKED_CORRIDOR)
+    builder = DiagramBuilder()
+    station = add_station(builder, s, "kinematic", source)
+    # at rest during the first sweep (it anchors the LIDAR odometry), then [0.3 m/s, 0.1 rad/s]
+    cmd = PiecewisePolynomial.ZeroOrderHold([0.0, 1.0, 100.0], [[0.0, 0.3, 0.3], [0.0, 0.1, 0.1]])
+    src = builder.AddSystem(TrajectorySource(cmd))
+    builder.Connect(src.get_output_port(), station.velocity_command)
+    builder.ExportOutput(station.X_WB_true, "X")
+    builder.ExportOutput(station.localization.GetOutputPort("pose_estimate"), "E")
+    d = builder.Build()
+    sim = Simulator(d)
+    sim.AdvanceTo(seconds)
+    ctx = sim.get_context()
+    X = d.GetOutputPort("X").Eval(ctx).GetAsMatrix4()
+    E = d.GetOutputPort("E").Eval(ctx).GetAsMatrix4()
+    odometry = next(s for s in station.stages["localization"] if s.get_name() == "track_odometry")
+    return station, X, E, odometry
+
+
+@pytest.mark.timeout(120)
+def test_lidar_source_holds_the_pose_where_the_tracks_odometry_drifts_by_its_scale_error():
+    _, X, E_odo, odometry = _drive("odometry", 5.0)
+    scale = odometry._scale
+    assert abs(scale - 1) > 0.1  # the seed's draw: the tracks over- or under-report by 14 %
+    dist = 0.3 * 4.0
+    err_odo = np.linalg.norm(E_odo[:2, 3] - X[:2, 3])
+    # along the track by the scale error (plus the one step, 6 mm, the estimate lags the truth)
+    assert err_odo == pytest.approx(abs(scale - 1) * dist, abs=0.03)
+    station, X2, E_lidar, _ = _drive("lidar", 5.0)
+    assert X2 == pytest.approx(X)  # the same true motion
+    err = np.linalg.norm(E_lidar[:2, 3] - X[:2, 3])
+    print(f"after {dist} m: odometry {err_odo:.3f} m, lidar {err:.3f} m")
+    assert err < 0.03 and abs(yaw_of(E_lidar) - yaw_of(X)) < 0.01
+    loc = station.localization
+    assert len(loc.register_ms) == 5  # one registration per sweep (sweeps end at 0.98 ... 4.98 s)
+
+
+@pytest.mark.timeout(30)
+def test_lidar_and_odometry_are_the_tracked_robots_sources_only():
+    from hexdrake.scenarios import ScenarioError, load_scenario_text
+
+    for source in ("lidar", "odometry"):
+        with pytest.raises(ScenarioError, match=f"'localization.source'.*hexapod.*'{source}'"):
+            load_scenario_text(f"localization:\n  source: {source}\n")
+        s = load_scenario_text(f"robot:\n  platform: tracked\nlocalization:\n  source: {source}\n")
+        assert s.localization.source == source
+    with pytest.raises(ScenarioError, match="lidar_odometry.method must be one of.*'icp'"):
+        load_scenario_text("robot:\n  platform: tracked\n  tracked:\n    lidar_odometry:\n"
+                           "      method: icp\n")  # fmt: skip
+
+
+@pytest.mark.timeout(30)
+def test_dead_reckoning_moves_the_position_and_grows_its_covariance_by_the_closed_form():
+    from hexdrake.localization.kalman import PositionKF
+    from hexdrake.localization.params import FusionParams
+
+    kf = PositionKF(FusionParams(step_s=0.02), [1.0, 2.0, 0.0])
+    P0 = kf.P[0, 0]
+    for k in range(1, 4):
+        kf.advance_by(0.02 * k, [0.01, -0.005, 0.0], 0.002)
+    assert kf.p == pytest.approx([1.03, 1.985, 0.0])
+    assert kf.P[0, 0] == pytest.approx(P0 + 3 * 0.002**2)
+    assert kf.dr == pytest.approx([0.01, -0.005, 0.0])
+    kf.advance_by(0.06, [1.0, 0.0, 0.0], 0.002)  # not after the filter's time: nothing
+    assert kf.p == pytest.approx([1.03, 1.985, 0.0])
