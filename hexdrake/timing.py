@@ -21,6 +21,8 @@ class StageTimes:
         self.count = 0
         self.total_ms = 0.0
         self.max_ms = 0.0
+        self.total_cpu_ms = 0.0  # nan once an update came without its CPU time
+        self.max_cpu_ms = 0.0
         self._recent: deque[float] = deque(maxlen=recent)
         self._recent_cpu: deque[float] = deque(maxlen=recent)
 
@@ -28,6 +30,8 @@ class StageTimes:
         self.count += 1
         self.total_ms += ms
         self.max_ms = max(self.max_ms, ms)
+        self.total_cpu_ms += cpu_ms
+        self.max_cpu_ms = max(self.max_cpu_ms, cpu_ms) if cpu_ms == cpu_ms else float("nan")
         self._recent.append(ms)
         self._recent_cpu.append(cpu_ms)
 
@@ -49,8 +53,17 @@ class StageTimes:
         return self._recent[-1] if self._recent else float("nan")
 
     @property
+    def last_cpu(self) -> float:
+        """The latest CPU duration [ms] (nan before any)."""
+        return self._recent_cpu[-1] if self._recent_cpu else float("nan")
+
+    @property
     def mean_ms(self) -> float:
         return self.total_ms / self.count if self.count else 0.0
+
+    @property
+    def mean_cpu_ms(self) -> float:
+        return self.total_cpu_ms / self.count if self.count else 0.0
 
     def clear(self) -> None:
         """Forgets every update (e.g. the warm-up's)."""

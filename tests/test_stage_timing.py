@@ -54,3 +54,22 @@ def test_stage_times_keep_all_figures_in_bounded_memory():
     assert st.since(10_000).size == 0
     assert stage_summary(st, 100.0, 50.0) == pytest.approx(stage_summary(values, 100.0, 50.0))
     assert total_ms(st) == total_ms(values)
+
+
+def test_stage_times_cpu_figures_mean_last_and_clear():
+    """Wall k ms and CPU k / 2 ms for k = 1..10: means 5.5 / 2.75, maxima 10 / 5, last 10 / 5;
+    an update without its CPU time makes the CPU figures nan (not a wrong mean); clear forgets."""
+    import math
+
+    from hexdrake.timing import StageTimes
+
+    st = StageTimes(recent=4)
+    for k in range(1, 11):
+        st.append(float(k), k / 2.0)
+    assert (st.mean_ms, st.mean_cpu_ms, st.max_ms, st.max_cpu_ms) == (5.5, 2.75, 10.0, 5.0)
+    assert (st.last, st.last_cpu) == (10.0, 5.0)
+    assert list(st.since(8, cpu=True)) == [4.5, 5.0]
+    st.append(1.0)
+    assert math.isnan(st.mean_cpu_ms) and math.isnan(st.max_cpu_ms) and st.max_ms == 10.0
+    st.clear()
+    assert len(st) == 0 and st.mean_ms == 0.0 and math.isnan(st.last) and st._recent.maxlen == 4

@@ -263,7 +263,7 @@ class MappingPipeline:
     def update(self, st: SlamState, t: float, X_WB_odom, points_C, clear=None) -> None:
         """One map update at time t from the source's pose (4x4) and a depth cloud (N, 3) in
         the camera frame; `clear` [x, y, radius] or None. Mutates st."""
-        w0 = time.perf_counter()
+        w0 = (time.perf_counter(), time.thread_time())
         X = np.asarray(X_WB_odom, dtype=float)
         p_C = np.asarray(points_C, dtype=np.float64).reshape(-1, 3)
         if X.shape != (4, 4) or not np.all(np.isfinite(X)):
@@ -291,13 +291,14 @@ class MappingPipeline:
         self._phase[name] = self._phase.get(name, 0.0) + (now - t0) * 1e3
         return now
 
-    def _record(self, w0: float) -> None:
-        ms = (time.perf_counter() - w0) * 1e3
+    def _record(self, w0: tuple[float, float]) -> None:
+        ms = (time.perf_counter() - w0[0]) * 1e3
+        cpu_ms = (time.thread_time() - w0[1]) * 1e3
         if not self.update_ms.count or ms > self.update_ms.max_ms:
             self.slowest = {"total": round(ms, 2)} | {
                 k: round(v, 2) for k, v in self._phase.items()
             }
-        self.update_ms.append(ms)
+        self.update_ms.append(ms, cpu_ms)
         self._phase = {}
 
     def _finish(self, st: SlamState, t: float, p_W, clear) -> None:
@@ -853,6 +854,10 @@ class MappingPipeline:
             "map_megabytes": round(st.map.memory_bytes() / 1e6, 3),
             "max_update_ms": round(ms.max_ms, 2),
             "mean_update_ms": round(ms.mean_ms, 2),
+            # the same in this thread's CPU time (what other processes on the machine do not
+            # inflate; wall time is the figure the budget is set in)
+            "max_update_cpu_ms": round(ms.max_cpu_ms, 2),
+            "mean_update_cpu_ms": round(ms.mean_cpu_ms, 2),
             "updates": int(ms.count),
             "slowest_update_ms": dict(self.slowest),
             "registration": None if self.lc is None else self.lc.registration,

@@ -59,7 +59,7 @@ class ElevationMapperSystem(LeafSystem):
         # bounded records for the figures
         self.copy_ms = StageTimes()
         self.update_total_ms = StageTimes()
-        self._copies_seen_ms = 0.0
+        self._copies_seen = (0.0, 0.0)  # the copies' wall and CPU ms counted so far
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         self.DeclareAbstractInputPort("pose_estimate", AbstractValue.Make(RigidTransform()))
         # [x, y, radius] from the exploration stage: clear untraversable cells there (4.3.6).
@@ -106,9 +106,14 @@ class ElevationMapperSystem(LeafSystem):
         self.pipeline.update(
             st, context.get_time(), X_WB.GetAsMatrix4(), self._points_C(context), clear
         )
-        copies = self.copy_ms.total_ms - self._copies_seen_ms
-        self._copies_seen_ms = self.copy_ms.total_ms
-        self.update_total_ms.append(self.pipeline.update_ms.last + copies)
+        c = self.copy_ms
+        copies, copies_cpu = (
+            c.total_ms - self._copies_seen[0],
+            c.total_cpu_ms - self._copies_seen[1],
+        )
+        self._copies_seen = (c.total_ms, c.total_cpu_ms)
+        u = self.pipeline.update_ms
+        self.update_total_ms.append(u.last + copies, u.last_cpu + copies_cpu)
         snapshot: MapSnapshot = st.map.snapshot() if st.map._window is not None else None
         if snapshot is not None:
             state.get_mutable_abstract_state(self._snapshot_index).set_value(snapshot)
@@ -123,6 +128,8 @@ class ElevationMapperSystem(LeafSystem):
         if total.count:  # an update's wall time includes the Context's copies of the state
             stats["max_update_ms"] = round(total.max_ms, 2)
             stats["mean_update_ms"] = round(total.mean_ms, 2)
+            stats["max_update_cpu_ms"] = round(total.max_cpu_ms, 2)
+            stats["mean_update_cpu_ms"] = round(total.mean_cpu_ms, 2)
             stats["mean_copy_ms"] = round(self.copy_ms.mean_ms, 4)
         output.set_value(stats)
 
@@ -155,9 +162,9 @@ class _TimedState:
         self._copy_ms = copy_ms
 
     def __deepcopy__(self, memo):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         new = _TimedState(copy.deepcopy(self.state, memo), self._copy_ms)
-        self._copy_ms.append((time.perf_counter() - t0) * 1e3)
+        self._copy_ms.append((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3)
         return new
 
 
