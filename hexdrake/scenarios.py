@@ -297,6 +297,10 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.mapping.max_step = t.max_step
     if "max_slope_deg" not in given_map:
         s.mapping.max_slope_deg = t.max_slope_deg
+    if "min_clearance" not in given_map:  # roofs: its height plus a margin (issue 12)
+        s.mapping.min_clearance = t.height + t.clearance_margin
+    if "max_height_above_robot" not in given_map:
+        s.mapping.max_height_above_robot = t.max_height_above_robot
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed

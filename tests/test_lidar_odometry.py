@@ -213,7 +213,9 @@ def test_lidar_source_holds_the_pose_where_the_tracks_odometry_drifts_by_its_sca
     assert X2 == pytest.approx(X)  # the same true motion
     err = np.linalg.norm(E_lidar[:2, 3] - X[:2, 3])
     print(f"after {dist} m: odometry {err_odo:.3f} m, lidar {err:.3f} m")
-    assert err < 0.03 and abs(yaw_of(E_lidar) - yaw_of(X)) < 0.01
+    # down the corridor the sweeps constrain x weakly (its end walls only): the fusion weighs
+    # the registration by that, so some of the tracks' 14 % stays there
+    assert err < 0.04 and err < 0.25 * err_odo and abs(yaw_of(E_lidar) - yaw_of(X)) < 0.01
     loc = station.localization
     assert len(loc.register_ms) == 5  # one registration per sweep (sweeps end at 0.98 ... 4.98 s)
 
@@ -246,3 +248,26 @@ def test_dead_reckoning_moves_the_position_and_grows_its_covariance_by_the_close
     assert kf.dr == pytest.approx([0.01, -0.005, 0.0])
     kf.advance_by(0.06, [1.0, 0.0, 0.0], 0.002)  # not after the filter's time: nothing
     assert kf.p == pytest.approx([1.03, 1.985, 0.0])
+
+
+@pytest.mark.timeout(60)
+def test_a_sweep_down_a_long_corridor_weighs_its_position_along_the_corridor_weakly():
+    """Walls along x only within range: GICP's information along x is the floor's texture-less
+    plane and nothing else, so the position covariance along x is far larger than across."""
+    h = np.zeros((600, 42))
+    h[:, 0] = h[:, -1] = 2.0  # a 30 m corridor, 2 m wide, no end wall within 5 m
+    hf = Heightfield(h, RES, origin=np.array([0.0, -RES]))
+    p = LidarParams(seed=0)
+    cast = lambda o, d, m: cast_rays(hf, o, d, m)  # noqa: E731
+    rng = np.random.default_rng(0)
+    lo = LidarOdometry(LidarOdometryParams(), 5.0)
+    for k in range(2):
+        times = k + np.arange(50) * 0.02
+        X = pose(10.0 + 0.3 * k, 1.0, 0.0)
+        r = [simulate_scan(p, cast, X, P_BS, p.servo_angle(t), 5.0, rng, 0.0) for t in times]
+        sw = LidarSweep(times, p.servo_angle(times), np.array(r), p.beam_angles(), P_BS)
+        assert lo.register(sweep_points_W(sw, np.repeat(np.eye(4)[None], 50, 0)), X) is not None
+    cov = lo.position_covariance(X)
+    print(f"sigma along {math.sqrt(cov[0, 0]):.3f} m, across {math.sqrt(cov[1, 1]):.3f} m")
+    assert cov[1, 1] == pytest.approx(0.01**2, rel=0.01)
+    assert cov[0, 0] > 25 * cov[1, 1]

@@ -26,13 +26,15 @@ def add_terrain(
     friction: float = 0.8,
     params: MeshParams | None = None,
     name: str = "terrain",
+    X_WG=None,
 ) -> TerrainMeshFiles:
     """Adds the terrain's geometry to `plant` (before plant.Finalize()) and returns the mesh files.
 
     One collision Mesh per tile (role proximity, rigid hydroelastic, Coulomb friction `friction`)
     and one textured Mesh of the whole terrain for the cameras (perception role; the OBJ's
     materials carry the textures) and its copy with the walls' textures toned for the viewers
-    (illustration role)."""
+    (illustration role). X_WG: the meshes' pose in the world (default identity; a roof is a
+    heightfield turned upside down)."""
     from pydrake.geometry import (
         AddContactMaterial,
         AddRigidHydroelasticProperties,
@@ -51,7 +53,7 @@ def add_terrain(
         raise ValueError(f"terrain friction must be positive, got {friction}")
     files = export_terrain(heightfield, cache_dir, params)
     world = plant.world_body()
-    X_WG = RigidTransform()  # the tile vertices are in world coordinates
+    X_WG = RigidTransform() if X_WG is None else X_WG  # tile vertices: world coordinates
     for k, col in enumerate(files.collision):
         props = ProximityProperties()
         # A Mesh is never tessellated for rigid hydroelastics: no resolution hint; the

@@ -62,12 +62,15 @@ def truth_grid(
     g_max: float,
     samples_per_cell: int = 4,
     rule: SlopeRule | None = None,
+    min_clearance: float = 0.0,
 ) -> TruthGrid:
     """Resamples a heightfield (anything with `extent` and vectorised `height_at`) onto the map
     lattice, taking the highest point in each cell (exact for a Heightfield, else the highest
     of samples_per_cell^2 points), and classifies it by
     eq. (24) with g_max and, with a rule (traversability.slope_rule of the map's MapParams),
-    the slope and roughness filters, as the map does."""
+    the slope and roughness filters, as the map does. With min_clearance and a heightfield
+    with a roof (`ceiling`), cells whose roof is lower than that above their floor are
+    untraversable too."""
     origin, (ni, nj) = lattice_bounds(heightfield.extent, resolution)
     if all(hasattr(heightfield, a) for a in ("heights", "resolution", "origin")):
         heights = _cell_max(heightfield, origin, (ni, nj), resolution)
@@ -80,9 +83,24 @@ def truth_grid(
         z = np.asarray(heightfield.height_at(X, Y), dtype=float).reshape(ni, s, nj, s)
         heights = z.max(axis=(1, 3))
     steps = ~step_traversable(heights, g_max)
+    ceiling = getattr(heightfield, "ceiling", None)
+    if min_clearance > 0 and ceiling is not None and hasattr(heightfield, "heights"):
+        # roofs (issue 12): the lowest roof over a cell less its highest floor point; a cell
+        # the robot does not fit under is untraversable, kept from as a step
+        roof = np.where(np.isfinite(ceiling), ceiling, np.inf)
+        low = -_cell_max(_Grid(-roof, heightfield.resolution, heightfield.origin), origin,
+                         (ni, nj), resolution)  # fmt: skip
+        steps |= (low - heights) < min_clearance
     steep = slope_untraversable(heights, steps, rule) & ~steps
     margin = 0.0 if rule is None else rule.margin
     return TruthGrid(heights, ~steps & ~steep, origin, resolution, steps, margin)
+
+
+@dataclass
+class _Grid:
+    heights: np.ndarray
+    resolution: float
+    origin: np.ndarray
 
 
 def _cell_max(hf, origin, shape, resolution: float) -> np.ndarray:

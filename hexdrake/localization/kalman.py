@@ -161,11 +161,14 @@ class PositionKF:
             self.P = IKH @ self.P @ IKH.T + K @ Q @ K.T  # eq. (14), Joseph form
         return res
 
-    def correct_position(self, t: float, z_p, sigma: float, f=None, gate: bool = True):
-        """Absolute position z_p (GNSS, reference) with H = [I 0], Q_p = sigma^2 I."""
+    def correct_position(self, t: float, z_p, sigma, f=None, gate: bool = True):
+        """Absolute position z_p (GNSS, reference) with H = [I 0], Q_p = sigma^2 I (sigma a
+        number), or Q_p = sigma given as a (3, 3) covariance."""
         self.predict(t, f)
         H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        return self._correct(H, np.asarray(z_p, float), sigma**2 * np.eye(3), gate)
+        Q = np.asarray(sigma, float)
+        Q = Q * Q * np.eye(3) if Q.ndim == 0 else Q.reshape(3, 3)
+        return self._correct(H, np.asarray(z_p, float), Q, gate)
 
     def correct_displacement(self, t: float, z_dr, sigma: float, f=None, gate: bool = False):
         """Position difference over one step t_s, in the world frame, with H = [0 I]."""

@@ -40,13 +40,17 @@ class LidarOdometryParams:
     position_sigma: float = 0.01  # m, 1-sigma of a registered sweep's position (fusion)
     angle_sigma: float = 0.005  # rad, 1-sigma of its orientation (fusion)
     max_correction: float = 0.5  # m, a registration this far from the prediction is refused
+    # small_gicp: a direction the sweep constrains weakly (along a corridor) gets the position
+    # sigma scaled by sqrt(information ratio), at most this (the fusion then keeps the tracks')
+    max_position_sigma: float = 0.5  # m
 
     def validate(self) -> None:
         if self.method not in METHODS:
             raise ValueError(
                 f"lidar_odometry.method must be one of {', '.join(METHODS)}, got {self.method!r}"
             )
-        for name in ("position_sigma", "angle_sigma", "max_correction", "kiss_initial_threshold"):
+        for name in ("position_sigma", "angle_sigma", "max_correction", "kiss_initial_threshold",
+                     "max_position_sigma"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
                 raise ValueError(f"lidar_odometry.{name} must be a finite number > 0, got {v!r}")
@@ -70,6 +74,7 @@ class LidarOdometry:
         self._icp = None  # KISS-ICP's pipeline (kiss_icp)
         self._local: list[np.ndarray] = []  # small_gicp: registered sweeps, downsampled, in W
         self._X_WV = None  # KISS-ICP's frame V (its first pose = I) in W
+        self._last = None  # the last registration's (downsampled points in B, Hessian or None)
         self.sweeps = 0  # registered
         self.skipped = 0  # too few returns
         self.refused = 0  # registered too far from the prediction
@@ -78,7 +83,7 @@ class LidarOdometry:
         """The body pose X_WB (4x4) of a sweep whose points (N, 3) are in B, from the initial
         guess X_WB (4x4); None when the sweep is skipped (too few points) or refused (the
         registration lands more than max_correction from the guess). With commit false the
-        sweep does not join the local map (a first pass, to deskew again with its pose)."""
+        sweep does not join the local map yet (add_to_map: at the fused pose)."""
         pts = np.asarray(points_B, dtype=np.float64).reshape(-1, 3)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         guess_WB = np.asarray(guess_WB, dtype=float)
@@ -93,6 +98,49 @@ class LidarOdometry:
             self.sweeps += 1
         return X
 
+    def position_covariance(self, X_WB: np.ndarray) -> np.ndarray:
+        """(3, 3) world-frame covariance of the last registered position: position_sigma^2 in
+        the best-constrained horizontal direction and in z, larger in a horizontal direction
+        where the sweep's information (GICP's Hessian, rotation marginalised out) is weaker
+        (by the ratio), capped at max_position_sigma^2; isotropic without a Hessian (KISS-ICP,
+        the first sweep)."""
+        prm = self.params
+        H = None if self._last is None else self._last[1]
+        if H is None:
+            return prm.position_sigma**2 * np.eye(3)
+        H = 0.5 * (H + H.T)
+        Hrr, Hrt, Htt = H[:3, :3], H[:3, 3:], H[3:, 3:]
+        S = Htt - Hrt.T @ np.linalg.solve(Hrr + 1e-12 * np.eye(3), Hrt)
+        R = np.asarray(X_WB)[:3, :3]
+        S_W = R @ (0.5 * (S + S.T)) @ R.T
+        # the floor makes z by far the best-constrained direction: the horizontal directions
+        # are weighed against the best horizontal one, z on its own
+        w, V = np.linalg.eigh(S_W[:2, :2])
+        w = np.maximum(w, 1e-12 * max(w.max(), 1e-12))
+        var = np.minimum(prm.position_sigma**2 * w.max() / w, prm.max_position_sigma**2)
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = (V * var) @ V.T
+        cov[2, 2] = prm.position_sigma**2
+        return cov
+
+    def add_to_map(self, X_WB: np.ndarray) -> None:
+        """The last registered sweep joins the local map at the pose X_WB (the fused one: a
+        sweep that slid along a corridor does not bend the map the next ones register on)."""
+        if self._last is None or self._last[0] is None:
+            return  # nothing registered since the last call
+        P = self._last[0]
+        X = np.asarray(X_WB, dtype=float)
+        if self.params.method == "kiss_icp":
+            icp = self._icp
+            pose_V = np.linalg.inv(self._X_WV) @ X
+            icp.local_map.update(P, pose_V)
+            icp.last_delta = np.linalg.inv(icp.last_pose) @ pose_V
+            icp.last_pose = pose_V
+        else:
+            self._local.append(P @ X[:3, :3].T + X[:3, 3])
+            del self._local[: -self.params.local_sweeps]
+        self._last = (None, self._last[1])  # its information stays (position_covariance)
+
     def _refuse(self, X_WB, guess_WB) -> bool:
         if np.linalg.norm(X_WB[:3, 3] - guess_WB[:3, 3]) > self.params.max_correction:
             self.refused += 1
@@ -104,7 +152,7 @@ class LidarOdometry:
 
         v, k = self.voxel_size, self.params.neighbours
         src, _ = small_gicp.preprocess_points(pts, downsampling_resolution=v, num_neighbors=k)
-        X = guess_WB
+        X, H = guess_WB, None
         if self._local:
             tgt, tree = small_gicp.preprocess_points(
                 np.vstack(self._local), downsampling_resolution=v, num_neighbors=k
@@ -114,14 +162,12 @@ class LidarOdometry:
                 max_correspondence_distance=3 * v, num_threads=1,
                 max_iterations=self.params.max_iterations,
             )  # fmt: skip
-            X = np.array(res.T_target_source)
+            X, H = np.array(res.T_target_source), np.array(res.H)
             if self._refuse(X, guess_WB):
                 return None
-        if not commit:
-            return X
-        P = src.points()[:, :3]
-        self._local.append(P @ X[:3, :3].T + X[:3, 3])
-        del self._local[: -self.params.local_sweeps]
+        self._last = (np.array(src.points()[:, :3]), H)
+        if commit:
+            self.add_to_map(X)
         return X
 
     def _register_kiss(self, pts, guess_WB, commit: bool):
@@ -156,10 +202,8 @@ class LidarOdometry:
         X_WB = self._X_WV @ pose_V
         if self._refuse(X_WB, guess_WB):
             return None
-        if not commit:
-            return X_WB
-        icp.adaptive_threshold.update_model_deviation(np.linalg.inv(guess_V) @ pose_V)
-        icp.local_map.update(frame_down, pose_V)
-        icp.last_delta = np.linalg.inv(icp.last_pose) @ pose_V
-        icp.last_pose = pose_V
+        self._last = (frame_down, None)
+        if commit:
+            icp.adaptive_threshold.update_model_deviation(np.linalg.inv(guess_V) @ pose_V)
+            self.add_to_map(X_WB)
         return X_WB

@@ -98,9 +98,9 @@ class TrackedFusion:
         sigma = o.track_sigma_floor + o.track_drift * float(np.sqrt(np.linalg.norm(D_W)))
         self.kf.advance_by(t, D_W, sigma)
 
-    def on_lidar(self, t: float, X_WB: np.ndarray, position_sigma: float,
-                 angle_sigma: float) -> None:  # fmt: skip
-        """A registered sweep's body pose X_WB (4x4) at time t."""
+    def on_lidar(self, t: float, X_WB: np.ndarray, position_sigma, angle_sigma: float) -> None:
+        """A registered sweep's body pose X_WB (4x4) at time t; position_sigma: a 1-sigma [m]
+        or a (3, 3) world-frame covariance."""
         q = qt.from_rotation_matrix(np.asarray(X_WB)[:3, :3])
         tilt = (
             max(angle_sigma, self.prm.vo_tilt_sigma) if self.prm.use_accelerometer else angle_sigma

@@ -42,6 +42,10 @@ class TrackedParams:
     # unless the scenario sets mapping.max_step / mapping.max_slope_deg.
     max_step: float = 0.10  # m (0.20 m stops it: the hull's nose meets the step)
     max_slope_deg: float = 30.0  # deg
+    # Roofs (issue 12): mapping.min_clearance = height + clearance_margin and
+    # mapping.max_height_above_robot unless the scenario sets them
+    clearance_margin: float = 0.05  # m
+    max_height_above_robot: float = 1.5  # m above the base frame origin: higher points ignored
     lidar_mount: list[float] = field(default_factory=lambda: [0.25, 0.0, 0.30])  # m, in B
     lidar: LidarParams = field(default_factory=LidarParams)
     odometry: TrackOdometryParams = field(default_factory=TrackOdometryParams)  # the tracks'
@@ -74,7 +78,7 @@ class TrackedParams:
     def validate(self) -> None:
         positive = ("length", "width", "height", "mass", "track_width", "wheel_radius")
         positive += ("max_track_speed", "map_resolution", "cruise_speed", "cruise_turn_rate")
-        positive += ("max_step", "max_slope_deg")
+        positive += ("max_step", "max_slope_deg", "max_height_above_robot")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -87,6 +91,8 @@ class TrackedParams:
             )
         if not (0 < 2 * self.wheel_radius < self.length):
             raise ValueError(f"wheel_radius {self.wheel_radius} does not fit length {self.length}")
+        if not (math.isfinite(self.clearance_margin) and self.clearance_margin >= 0):
+            raise ValueError(f"clearance_margin must be >= 0, got {self.clearance_margin}")
         if not (math.isfinite(self.footprint_margin) and self.footprint_margin >= 0):
             raise ValueError(f"footprint_margin must be >= 0, got {self.footprint_margin}")
         m = self.lidar_mount

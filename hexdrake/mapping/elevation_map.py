@@ -210,6 +210,14 @@ class ElevationMap:
         if pts.shape[0] == 0:
             return 0
         p = self.params
+        if (
+            p_WR is not None
+            and p_WR.size == 3
+            and (p.max_height_above_robot > 0 or p.min_clearance > 0)
+        ):
+            pts = self._split_overhead(pts, p_WS, float(p_WR[2]))
+            if pts.shape[0] == 0:
+                return 0
         i, j, z, depth, _ = fusion.highest_per_cell(
             pts,
             p_WS,
@@ -249,6 +257,62 @@ class ElevationMap:
         p_W = transform_points(X[:3, :3], X[:3, 3], pts)
         return self.insert(p_W, X[:3, 3], R_WC=X[:3, :3], robot_position_W=robot_position_W)
 
+    def _split_overhead(self, pts: np.ndarray, p_WS: np.ndarray, z_base: float) -> np.ndarray:
+        """Roofs (issue 12): drops the points higher than max_height_above_robot above the
+        robot's base frame origin (z_base); with a clearance layer, the points higher than the
+        floor cut (z_base + max_step) are overhead: the lowest per cell (within sensor_range)
+        lowers the cell's overhead height. Returns the floor's candidates."""
+        p = self.params
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if p.max_height_above_robot > 0:
+            pts = pts[pts[:, 2] <= z_base + p.max_height_above_robot]
+        if p.min_clearance <= 0:
+            return pts
+        above = pts[:, 2] > z_base + p.max_step
+        over = pts[above]
+        over = over[np.linalg.norm(over - p_WS, axis=1) <= p.sensor_range]
+        self._lower_overhead(over)
+        return pts[~above]
+
+    def _lower_overhead(self, over: np.ndarray) -> None:
+        """The overhead layer takes the lowest of its value and of these points (N, 3) per cell."""
+        if len(over) == 0:
+            return
+        ij = np.floor(over[:, :2] / self.params.resolution).astype(np.int64)
+        flat = self._cells_to_flat(ij[:, 0], ij[:, 1], allocate=True)
+        u, inv = np.unique(flat, return_inverse=True)
+        low = np.full(len(u), np.inf)
+        np.minimum.at(low, inv, over[:, 2])
+        pool = self._tree.ensure_overhead()
+        old = pool.get_flat(u)
+        new = np.minimum(old, low).astype(np.float32)
+        changed = new < old
+        if changed.any():
+            pool.set_flat(u[changed], new[changed])
+            self._tree.mark_dirty(
+                u[changed] // (self._tree.T**2), math.ceil(self.margin_cells / self._tree.T)
+            )
+            self._version += 1
+
+    def _split_by_gap(self, pts: np.ndarray, var: np.ndarray):
+        """Roofs without the robot's height (insert_fused): per cell, the points above the
+        lowest vertical gap of at least min_clearance are overhead (the lowest of them lowers
+        the overhead layer); the ones below are the floor's. Returns (floor points, variances)."""
+        res = self.params.resolution
+        ij = np.floor(pts[:, :2] / res).astype(np.int64)
+        key = ij[:, 0] * (2**32) + ij[:, 1]
+        order = np.lexsort((pts[:, 2], key))
+        k, z = key[order], pts[order, 2]
+        same = np.r_[False, k[1:] == k[:-1]]
+        start = same & (np.r_[0.0, np.diff(z)] >= self.params.min_clearance)
+        cell = np.cumsum(~same) - 1  # cell number of each sorted point
+        first = np.flatnonzero(~same)
+        cs = np.cumsum(start)
+        above = (cs - cs[first][cell]) > 0  # at or after the cell's first wide gap
+        self._lower_overhead(pts[order[above & start]])
+        keep = order[~above]
+        return pts[keep], var[keep]
+
     def insert_fused(self, points_W, variance) -> int:
         """Fuse already-fused points (N, 3) with their height variances (N,) m^2 (a submap's
         cloud, hexdrake.slam.submap): the highest point per cell by eq. (22)-(23), no range or
@@ -261,6 +325,10 @@ class ElevationMap:
                              f"{pts.shape} and {var.shape}")  # fmt: skip
         if len(pts) == 0:
             return 0
+        if self.params.min_clearance > 0:
+            pts, var = self._split_by_gap(pts, var)
+            if len(pts) == 0:
+                return 0
         i, j, z, _, _, k = fusion.highest_per_cell(
             pts, np.zeros(3), self.params.resolution, np.inf, return_index=True
         )
@@ -348,6 +416,9 @@ class ElevationMap:
         dst = self._tree.ensure_tiles(tiles[:, 0], tiles[:, 1])
         for name in ("elevation", "variance", "visited"):
             getattr(self._tree, name)[dst] = getattr(source._tree, name)[src]
+        if source._tree.overhead is not None or self._tree.overhead is not None:
+            src_over = source._tree.ensure_overhead()
+            self._tree.ensure_overhead()[dst] = src_over[src]
         self._tree.mark_dirty(dst, math.ceil(self.margin_cells / self._tree.T))
         self._version += 1
 
@@ -375,6 +446,9 @@ class ElevationMap:
         )
         N, m = n * T, self.margin_cells
         valid = ids > 0
+        overhead = None
+        if prm.min_clearance > 0 and self._tree.overhead is not None:
+            overhead = self._gather(t0i, t0j, n, n, ("overhead",))[1]
         if visit:
             self._grow_variance(ids[valid], p_W)
         # tile flags: 1 = heights/visits changed since the last process(), 2 = only its cells in
@@ -399,7 +473,7 @@ class ElevationMap:
                 changed = rect
                 origin = np.array([t0i * T * res, t0j * T * res])
                 stored[rect[0] : rect[1], rect[2] : rect[3]] = self._classes(
-                    elev, visited, rect, m, origin
+                    elev, visited, rect, m, origin, overhead
                 )
             kt = math.ceil(m / T)  # tiles wholly inside the inner part are now up to date
             done = np.zeros_like(dirty)
@@ -450,11 +524,12 @@ class ElevationMap:
                     self.process([x, y], full=True, visit=False)
         self.process(robot_position_W, time=time, full=True)
 
-    def _classes(self, elev, visited, rect, m, origin=None) -> np.ndarray:
+    def _classes(self, elev, visited, rect, m, origin=None, overhead=None) -> np.ndarray:
         """Classes of the window cells rect = (r0, r1, c0, c1), computed from the heights within
         m cells of it (clipped to the window and to the known part plus one unknown cell, beyond
         which every cell is UNKNOWN). With bounds (and the window's origin), cells outside them
-        are UNTRAVERSABLE and those within robot_radius of them GROWN, before frontiers."""
+        are UNTRAVERSABLE and those within robot_radius of them GROWN, before frontiers. With
+        the overhead layer, cells whose clearance is below min_clearance are UNTRAVERSABLE."""
         prm = self.params
         r0, r1, c0, c1 = rect
         out = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
@@ -467,11 +542,17 @@ class ElevationMap:
         cols = np.flatnonzero(known.any(axis=0))
         s0, s1 = max(s0 + rows[0] - 1, s0), min(s0 + rows[-1] + 2, s1)
         q0, q1 = max(q0 + cols[0] - 1, q0), min(q0 + cols[-1] + 2, q1)
+        low_roof = None
+        if overhead is not None:
+            e = elev[s0:s1, q0:q1]
+            with np.errstate(invalid="ignore"):
+                low_roof = (overhead[s0:s1, q0:q1] - e) < prm.min_clearance
         c = traversability.classify(
             elev[s0:s1, q0:q1],
             prm.max_step,
             prm.robot_radius / prm.resolution,
             traversability.slope_rule(prm),
+            low_roof,
         )
         outside = None
         if self.bounds is not None and origin is not None:

@@ -48,6 +48,13 @@ class MapParams:
     # m, too steep or rough cells grow by this (the path follower's error), not robot_radius:
     # their judgement spans the footprint already
     slope_margin: float = 0.1
+    # Roofs (issue 12; ETH elevation_mapping's ignore_points_above): points higher than this
+    # above the robot's base frame origin are ignored (0: none is). With min_clearance > 0 the
+    # map keeps per cell the floor (the highest point up to the base origin's height plus
+    # max_step) and the lowest overhead point above it; a cell whose clearance (overhead -
+    # floor) is below min_clearance is untraversable (grown as a step). 0: no clearance layer.
+    max_height_above_robot: float = 0.0  # m
+    min_clearance: float = 0.0  # m, the platform's height plus a margin
 
 
 def validate_params(p: MapParams) -> None:
@@ -59,7 +66,7 @@ def validate_params(p: MapParams) -> None:
             raise ValueError(f"MapParams.{name} must be a finite number > 0, got {v!r}")
     non_negative = ("robot_radius", "d_obs", "visited_radius", "body_radius", "body_height")
     non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
-    non_negative += ("conflict_gate",)
+    non_negative += ("conflict_gate", "max_height_above_robot", "min_clearance")
     for name in non_negative:
         v = getattr(p, name)
         if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):

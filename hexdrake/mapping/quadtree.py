@@ -151,6 +151,9 @@ class TileQuadtree:
         self.variance = TilePool(t, np.float32, np.inf, 1)  # m^2
         self.cell_class = TilePool(t, np.uint8, 0, 1)  # CellClass values
         self.visited = TilePool(t, np.uint8, 0, 1)  # 1: robot centre has been close
+        # m, the lowest overhead point above each cell's floor (inf: none seen); made by the
+        # first map that keeps a clearance layer (mapping.min_clearance, issue 12)
+        self.overhead: TilePool | None = None
         self.tile_coords = np.zeros((16, 2), dtype=np.int32)  # (ti, tj) of each tile
         self.dirty = np.zeros(16, dtype=np.uint8)  # 1: classes of the tile need recomputing
         self.n_tiles = 1  # tile 0: the unknown tile
@@ -282,7 +285,14 @@ class TileQuadtree:
 
     # ---------------------------------------------------------------------------------------
     def pools(self) -> tuple[TilePool, ...]:
-        return (self.elevation, self.variance, self.cell_class, self.visited)
+        base = (self.elevation, self.variance, self.cell_class, self.visited)
+        return base if self.overhead is None else (*base, self.overhead)
+
+    def ensure_overhead(self) -> TilePool:
+        """The overhead layer, made (all inf) on first use."""
+        if self.overhead is None:
+            self.overhead = TilePool(self.T, np.float32, np.inf, self.elevation.capacity)
+        return self.overhead
 
     def memory_bytes(self) -> int:
         """Bytes held by the node table, the tile tables and pools (allocated capacity)."""

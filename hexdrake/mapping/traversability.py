@@ -316,11 +316,15 @@ def classify(
     max_step: float,
     grow_radius_cells: float,
     rule: SlopeRule | None = None,
+    low_roof: np.ndarray | None = None,
 ) -> np.ndarray:
     """Cell classes UNKNOWN / TRAVERSABLE / UNTRAVERSABLE / GROWN of a dense elevation array
-    (eq. (24), plus the slope and roughness filters of `rule`)."""
+    (eq. (24), plus the slope and roughness filters of `rule`). low_roof: (same shape) bool,
+    known cells whose clearance is below the robot's: untraversable, grown as steps."""
     known = np.isfinite(elevation)
     step, steep = untraversable_cells(elevation, max_step, rule)
+    if low_roof is not None:
+        step = step | (low_roof & known)
     untrav = step | steep
     grown = grown_mask(known, step, grow_radius_cells)
     if steep.any():

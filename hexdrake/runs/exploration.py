@@ -122,6 +122,7 @@ class ExplorationRun:
             s.mapping.resolution,
             s.mapping.max_step,
             rule=slope_rule(s.mapping),
+            min_clearance=s.mapping.min_clearance,
         )
         # the map's exploration bounds apply to the truth too (outside: untraversable)
         self.truth = bounded_truth(self.truth, exploration_bounds(s, exp.station.terrain.extent))

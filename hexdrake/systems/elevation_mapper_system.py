@@ -1,8 +1,9 @@
 """ElevationMapperSystem: the mapping stage of the exploration diagram (thesis 4.1, 4.3) with the
 SLAM back end (hexdrake.slam, not in the thesis).
 
-At the map rate (5 Hz) it back-projects the depth image and hands the cloud and the source's pose
-to hexdrake.slam.pipeline.MappingPipeline, which inserts, closes loops, re-fuses moved submaps
+At the map rate (5 Hz) it back-projects the depth image (or takes the `point_cloud` input's
+sweep, issue 12; points higher than mapping.max_height_above_robot above the robot are dropped)
+and hands the cloud and the source's pose to hexdrake.slam.pipeline.MappingPipeline, which inserts, closes loops, re-fuses moved submaps
 and processes the cache window. Its whole state (the map, submaps, pose graph, queued work) is
 one abstract state of the Context (`SlamState`), so two contexts of one diagram are independent
 and an update is a function of its context; the map snapshot and the pose correction are state
@@ -27,6 +28,7 @@ from hexdrake.mapping import MapParams, MapSnapshot
 from hexdrake.mapping.depth import depth_to_points_C
 from hexdrake.mapping.layers import empty_snapshot
 from hexdrake.slam.pipeline import MappingPipeline, SlamState
+from hexdrake.systems.sweep_deskewer import StampedCloud
 from hexdrake.timing import StageTimes
 
 
@@ -61,6 +63,10 @@ class ElevationMapperSystem(LeafSystem):
         self.update_total_ms = StageTimes()
         self._copies_seen = (0.0, 0.0)  # the copies' wall and CPU ms counted so far
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
+        # or a cloud of world points (a deskewed LIDAR sweep, issue 12): connect one of the two
+        self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(StampedCloud()))
+        self._period_s = period_s
+        self.sweeps_inserted = 0
         self.DeclareAbstractInputPort("pose_estimate", AbstractValue.Make(RigidTransform()))
         # [x, y, radius] from the exploration stage: clear untraversable cells there (4.3.6).
         self.DeclareAbstractInputPort("clear_request", AbstractValue.Make(np.zeros(0)))
@@ -137,9 +143,37 @@ class ElevationMapperSystem(LeafSystem):
         output.set_value(self.slam_state(context).map)
 
     def _points_C(self, context) -> np.ndarray:
+        p_C = self._depth_points_C(context)
+        if p_C is None:
+            p_C = self._cloud_points_C(context)
+        h = self.params.max_height_above_robot
+        if h > 0 and len(p_C):  # ETH's ignore_points_above: over the robot's base origin
+            X_WB = self.GetInputPort("pose_estimate").Eval(context)
+            X_WC = (X_WB @ self._X_BC).GetAsMatrix4()
+            z_W = p_C @ X_WC[2, :3] + X_WC[2, 3]
+            p_C = p_C[z_W <= X_WB.translation()[2] + h]
+        return p_C
+
+    def _cloud_points_C(self, context) -> np.ndarray:
+        """The `point_cloud` input's sweep completed since the last map update (stamp in
+        (t - period, t]; a sweep is so inserted once, however many updates it spans), in C by
+        the current pose estimate (the pipeline maps it back by the same pose)."""
+        port = self.GetInputPort("point_cloud")
+        if not port.HasValue(context):
+            return np.zeros((0, 3))
+        cloud = port.Eval(context)
+        t = context.get_time()
+        if not (t - self._period_s < cloud.stamp <= t + 1e-9) or len(cloud.points_W) == 0:
+            return np.zeros((0, 3))
+        X_CW = (self.GetInputPort("pose_estimate").Eval(context) @ self._X_BC).inverse()
+        X = X_CW.GetAsMatrix4()
+        self.sweeps_inserted += 1
+        return cloud.points_W @ X[:3, :3].T + X[:3, 3]
+
+    def _depth_points_C(self, context) -> np.ndarray | None:
         depth_port = self.GetInputPort("depth_image")
         if not depth_port.HasValue(context):
-            return np.zeros((0, 3))
+            return None
         fx, fy, cx, cy = self._intrinsics
         return depth_to_points_C(
             depth_port.Eval(context).data,

@@ -132,7 +132,9 @@ class TrackedLocalizationSystem(LeafSystem):
         so a registration's pose is used to deskew again (`deskew_passes` in all): the fused
         poses over the sweep are corrected by a world-frame correction growing linearly in time
         from none at the sweep's start to the one the registration found at its end, and the
-        sweep so deskewed is registered from that pose; the last pass joins the local map."""
+        sweep so deskewed is registered from that pose. The fusion weighs the registered
+        position by the sweep's information (weak along a corridor), and the sweep joins the
+        local map at the fused pose."""
         times, poses = holder.history()
         if len(times) == 0 or len(sweep.times) == 0:
             return
@@ -147,8 +149,8 @@ class TrackedLocalizationSystem(LeafSystem):
         s = (sweep.times - sweep.times[0]) / max(sweep.times[-1] - sweep.times[0], 1e-9)
         X = X_W[-1]
         X_scans = X_W
-        for k in range(passes):
-            X = lo.register(_in_last_body(sweep, X_scans), X, commit=k == passes - 1)
+        for _ in range(passes):
+            X = lo.register(_in_last_body(sweep, X_scans), X, commit=False)
             if X is None:
                 break
             # the fused pose at the sweep's start was corrected by the last sweep already
@@ -157,8 +159,9 @@ class TrackedLocalizationSystem(LeafSystem):
             X_scans = C @ X_W
         self.register_ms.append((time.perf_counter() - t0) * 1e3)
         if X is not None:
-            p = self.params.lidar_odometry
-            holder.fusion.on_lidar(t, X, p.position_sigma, p.angle_sigma)
+            fz = holder.fusion
+            fz.on_lidar(t, X, lo.position_covariance(X), self.params.lidar_odometry.angle_sigma)
+            lo.add_to_map(fz.pose(t))  # the sweep joins the local map at the fused pose
 
     def _calc_pose(self, context, output):
         x = self._x(context)

@@ -107,6 +107,9 @@ class TerrainConfig:
     # given
     kind: str = "flat"
     heightfield: str = ""  # .npy of heights [i, j] in m; relative to the scenario file's folder
+    # .npy of the roof's underside [i, j] in m on the heightfield's lattice (NaN: open sky), or
+    # empty (issue 12: mines have roofs); relative to the scenario file's folder
+    ceiling: str = ""
     resolution: float = 0.025  # m per heightfield sample
     origin: list[float] = field(default_factory=lambda: [0.0, 0.0])  # world (x, y) of sample [0, 0]
     size: list[float] = field(default_factory=lambda: [6.0, 6.0])  # m, generated terrain extent

@@ -27,7 +27,7 @@ def make_terrain(config: TerrainConfig, base_dir: str = "") -> Heightfield:
             p = Path(base_dir or ".") / p
         hf = Heightfield.from_npy(p, config.resolution, config.origin, config.file_surface)
         hf.mesh_params = config.mesh
-        return hf
+        return _with_ceiling(hf, config, base_dir)
     kind = config.kind.strip().lower()
     if kind not in KINDS:
         raise ValueError(
@@ -45,14 +45,38 @@ def make_terrain(config: TerrainConfig, base_dir: str = "") -> Heightfield:
             "use a coarser resolution"
         )
     rng = np.random.default_rng(config.seed)
-    heights, surface, start = _GENERATORS[kind](config, shape, rng)
+    heights, surface, start, *roof = _GENERATORS[kind](config, shape, rng)
     if config.height_quantum > 0:
         heights = np.round(heights / config.height_quantum) * config.height_quantum
     x0, y0 = float(config.origin[0]), float(config.origin[1])
     start_hint = (x0 + float(start[0]), y0 + float(start[1]), float(start[2]))
-    return Heightfield(
-        heights, config.resolution, config.origin, surface.astype(np.uint8), start_hint, config.mesh
-    )
+    hf = Heightfield(
+        heights, config.resolution, config.origin, surface.astype(np.uint8), start_hint, config.mesh,
+        roof[0] if roof else None,
+    )  # fmt: skip
+    return _with_ceiling(hf, config, base_dir)
+
+
+def _with_ceiling(hf: Heightfield, config: TerrainConfig, base_dir: str) -> Heightfield:
+    """hf with the roof of `config.ceiling` (a .npy on hf's lattice), if one is given; it
+    replaces a generated roof."""
+    from hexdrake.terrain.heightfield import check_ceiling
+
+    if not config.ceiling:
+        return hf
+    p = Path(config.ceiling)
+    if not p.is_absolute():
+        p = Path(base_dir or ".") / p
+    if not p.is_file():
+        raise ValueError(f"terrain.ceiling file not found: {p}")
+    try:
+        c = np.load(p, allow_pickle=False)
+    except (ValueError, OSError) as e:
+        raise ValueError(f"{p}: not a plain .npy array of roof heights ({e})") from None
+    if not isinstance(c, np.ndarray):
+        raise ValueError(f"{p}: holds {type(c).__name__}, expected one 2-D float array (.npy)")
+    hf.ceiling = check_ceiling(c, hf.heights, f"terrain.ceiling {p}")
+    return hf
 
 
 # ----------------------------------------------------------------------------- helpers

@@ -19,6 +19,32 @@ MAX_SAMPLES = 25_000_000
 MAX_ABS_HEIGHT = 1.0e4  # m
 
 
+def check_ceiling(ceiling, heights: np.ndarray, name: str = "ceiling") -> np.ndarray:
+    """The roof grid as float64, or a ValueError naming the problem: another lattice than the
+    heightfield's (shape), values that are neither NaN (open sky) nor finite, or a roof at or
+    below the floor."""
+    c = np.asarray(ceiling)
+    if c.shape != heights.shape:
+        raise ValueError(
+            f"{name} has shape {c.shape}, but the heightfield's lattice is {heights.shape}: the "
+            "roof must be given on the same samples"
+        )
+    if not np.issubdtype(c.dtype, np.floating):
+        raise ValueError(f"{name} must be float heights in metres (NaN: open sky), got {c.dtype}")
+    c = np.ascontiguousarray(c, dtype=np.float64)
+    if np.isinf(c).any():
+        bad = tuple(int(k) for k in np.argwhere(np.isinf(c))[0])
+        raise ValueError(f"{name} sample {bad} is {c[bad]}; use NaN for open sky")
+    low = np.isfinite(c) & (c <= heights)
+    if low.any():
+        bad = tuple(int(k) for k in np.argwhere(low)[0])
+        raise ValueError(
+            f"{name} sample {bad} is {c[bad]:g} m, at or below the floor there ({heights[bad]:g} "
+            f"m); {int(low.sum())} samples are"
+        )
+    return c
+
+
 class Surface(IntEnum):
     """Surface kind of a sample: chooses the texture and tells the truth what the ground is."""
 
@@ -51,6 +77,9 @@ class Heightfield:
     start_hint: tuple[float, float, float] | None = None
     # Mesh export parameters (hexdrake.terrain.config.MeshParams) from the scenario, or None.
     mesh_params: object | None = None
+    # (I, J) roof underside heights in m on the same lattice (NaN: open sky), or None (issue 12:
+    # mines have roofs). Checked by check_ceiling.
+    ceiling: np.ndarray | None = None
 
     def __post_init__(self):
         h = np.asarray(self.heights)
@@ -97,6 +126,14 @@ class Heightfield:
                 f"got range {s.min()}..{s.max()}"
             )
         self.surface = np.ascontiguousarray(s, dtype=np.uint8)
+        if self.ceiling is not None:
+            self.ceiling = check_ceiling(self.ceiling, self.heights)
+
+    def clearance(self) -> np.ndarray:
+        """(I, J) m between the floor and the roof per sample (inf under open sky)."""
+        if self.ceiling is None:
+            return np.full(self.heights.shape, np.inf)
+        return np.where(np.isfinite(self.ceiling), self.ceiling - self.heights, np.inf)
 
     @classmethod
     def from_npy(

@@ -107,7 +107,9 @@ def _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true, v
     terrain, scene_graph = parts.terrain, parts.scene_graph
     p_BS = params.lidar_mount
     lidar = builder.AddSystem(
-        timed(LidarSensor)(params.lidar, terrain, p_BS, scenario.mapping.sensor_range)
+        timed(LidarSensor)(
+            params.lidar, terrain, p_BS, scenario.mapping.sensor_range, ceiling=terrain.ceiling
+        )  # fmt: skip
     )
     lidar.set_name("lidar")
     builder.Connect(X_WB_true, lidar.GetInputPort("X_WB"))
