@@ -13,12 +13,14 @@ from hexdrake.diagrams.soak import lap_duration
 from hexdrake.runs.soak import run_soak, soak_figures
 from hexdrake.scenarios import load_scenario
 
-# Memory the soak may add after its first lap over two hours (MB). What is allowed to grow: the
-# back end's pose graph, a node per 0.5 m (0.43 MB an hour, docs/slam.md), the mapper's own lists
-# of update and copy times (three floats per update, 36 000 updates: about 3.5 MB), and the
-# allocator's slack around the depth images (1.2 MB each) and map tiles; 20 MB is twice that
-# with room to spare. A leak of one depth cloud per update (~100 kB) would pass it in 40 s of
-# simulated time, one of a kilobyte per update (36 MB) within the two hours.
+# Memory the soak may add after its first lap over two hours (MB). Nothing of the stack should
+# grow on a revisited trail: the back end reuses the first lap's pose-graph nodes (docs/slam.md,
+# step 6a) and its timing records are bounded. What still moves is outside it: the allocator's
+# slack around the depth images (1.2 MB each) and map tiles, and the renderer's, which with the
+# back end off grew 16 MB in the first 15 simulated minutes and then levelled (measured; the
+# camera alone: 8.5 MB in 10 minutes). 20 MB leaves room for that. A leak of one depth cloud
+# per update (~100 kB) would pass it in 40 s of simulated time, one of a kilobyte per update
+# (36 MB) within the two hours.
 RSS_GROWTH_BOUND_MB = 20.0
 
 
@@ -86,12 +88,6 @@ def test_a_short_soak_maps_every_period_and_closes_the_loop():
 
 @pytest.mark.slow
 @pytest.mark.timeout(4 * 3600)
-@pytest.mark.xfail(
-    strict=True,
-    reason="at 118ec27 (README Reliability, Soak) the RSS grows 43.3 MB after the first lap "
-    "(21 MB/h: the SLAM back end's iSAM2 pose graph, a node per 0.5 m and a closure per node, "
-    "never pruned on revisits) and its kept state 0.43 -> 2.4 MB; remove when both are bounded",
-)
 def test_two_hour_soak_memory_flat_and_update_time_steady():
     """Two simulated hours (110 laps), kinematic, mapper + SLAM back end. Memory: the resident
     set grows at most RSS_GROWTH_BOUND_MB after the first lap; the back end's kept state stays
@@ -99,13 +95,17 @@ def test_two_hour_soak_memory_flat_and_update_time_steady():
     (at most 0.5 MB above its value after the first lap). Update time: the median CPU time of
     an update (the mapper's thread: other processes on a loaded machine do not inflate it, as
     they do the wall time) in the last quarter is within 1.5 x + 5 ms of the first quarter's: a
-    growth trend, not a speed."""
+    growth trend, not a speed. The pose graph stops growing once the trail is known (its
+    nodes are reused) while the back end keeps registering the pose on it, and the corrected
+    pose stays within 10 cm."""
     r = run_soak(load_scenario("blocks"), 7200.0, sample_s=60.0)
     f = soak_figures(r)
     print(f)
     first, last = f["update_cpu_ms_first_quarter"], f["update_cpu_ms_last_quarter"]
     assert last <= 1.5 * first + 5.0, f
-    assert f["closures_accepted"] > 100, f
+    assert f["closures_accepted"] + f["tracking_accepted"] > 100, f
+    assert f["nodes_end"] <= f["nodes_after_first_lap"] + 5, f
+    assert max(x["position_error_m"] for x in r["samples"]) < 0.10, f
     path_m = 4.0 * f["laps"]  # the 1.2 x 0.8 m trail
     assert f["kept_megabytes_end"] <= max(5.0, 10.0 * path_m / 100.0), f
     assert f["kept_megabytes_end"] <= f["kept_megabytes_after_first_lap"] + 0.5, f

@@ -61,8 +61,10 @@ def main(args: argparse.Namespace) -> int:
           f"{f['update_ms_last_quarter']:.1f} ms in the last (CPU "
           f"{f['update_cpu_ms_first_quarter']:.1f} / {f['update_cpu_ms_last_quarter']:.1f} ms); "
           "SLAM kept "
-          f"{f['kept_megabytes_end']:.2f} MB, {f['closures_accepted']} closures, position error "
-          f"{100 * f['position_error_end_m']:.1f} cm at the end")  # fmt: skip
+          f"{f['kept_megabytes_end']:.2f} MB, {f['closures_accepted']} closures, "
+          f"{f.get('tracking_accepted', 0)} registrations on the known trail, pose-graph nodes "
+          f"{f.get('nodes_after_first_lap')} after the first lap and {f.get('nodes_end')} at the "
+          f"end, position error {100 * f['position_error_end_m']:.1f} cm at the end")  # fmt: skip
     if args.save and not args.from_json:
         write_text(args.save, json.dumps(result, indent=1) + "\n")
     if args.plot:
@@ -79,7 +81,7 @@ def main(args: argparse.Namespace) -> int:
 def _header() -> str:
     return (f"{'t [s]':>7} {'wall [s]':>9} {'RSS [MB]':>9} {'update ms':>10} {'cpu ms':>7} "
             f"{'max ms':>8} "
-            f"{'kept MB':>8} {'submaps':>8} {'closures':>9} {'err [cm]':>9}")  # fmt: skip
+            f"{'kept MB':>8} {'submaps':>8} {'nodes':>6} {'closures':>9} {'err [cm]':>9}")  # fmt: skip
 
 
 def _row(s: dict) -> str:
@@ -89,7 +91,8 @@ def _row(s: dict) -> str:
     cpu = cpu if cpu is not None else float("nan")
     return (f"{s['t_s']:7.0f} {s['wall_s']:9.0f} {s['rss_mb']:9.1f} {med:10.1f} {cpu:7.1f} "
             f"{mx:8.0f} "
-            f"{s['kept_megabytes']:8.2f} {s['submaps']:8d} {s['closures_accepted']:9d} "
+            f"{s['kept_megabytes']:8.2f} {s['submaps']:8d} {s.get('nodes') or 0:6d} "
+            f"{s['closures_accepted']:9d} "
             f"{100 * s['position_error_m']:9.1f}")  # fmt: skip
 
 

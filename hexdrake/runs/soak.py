@@ -82,6 +82,7 @@ def run_soak(scenario: Scenario, duration_s: float, *, sample_s: float = 60.0,
             "submaps": stats["submaps"],
             "nodes": stats.get("nodes"),
             "closures_accepted": stats["closures_accepted"],
+            "tracking_accepted": stats.get("tracking_accepted", 0),
             "position_error_m": round(float(np.linalg.norm(err[:2])), 4),
         })  # fmt: skip
         if progress is not None:
@@ -138,6 +139,9 @@ def soak_figures(result: dict) -> dict:
         "kept_megabytes_after_first_lap": s[k0]["kept_megabytes"],
         "kept_megabytes_end": s[-1]["kept_megabytes"],
         "closures_accepted": s[-1]["closures_accepted"],
+        "tracking_accepted": s[-1].get("tracking_accepted", 0),
+        "nodes_after_first_lap": s[k0].get("nodes"),
+        "nodes_end": s[-1].get("nodes"),
         "position_error_end_m": s[-1]["position_error_m"],
         "wall_s": result["wall_s"],
     }
