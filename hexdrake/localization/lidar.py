@@ -142,6 +142,7 @@ def interpolate_poses(t_query, times, X: np.ndarray) -> np.ndarray:
 
 
 def _R_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """The rotation vector (axis times angle) of a rotation matrix."""
     c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
     th = math.acos(c)
     if th < 1e-9:

@@ -14,6 +14,7 @@ Source `odometry` uses the first two only. All in the world frame; the LIDAR odo
 the world at its first sweep.
 """
 
+import copy
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -74,6 +75,19 @@ class TrackedFusion:
         self.n_rejected = 0
         self.n_lidar = 0
 
+    def __deepcopy__(self, memo):
+        """The filter's numbers copied, its parameter sets shared (they never change): the
+        Context copies it twice around every update, at the IMU's rate."""
+        new = copy.copy(self)
+        new.kf, new.ekf = copy.copy(self.kf), copy.copy(self.ekf)
+        new.kf.x, new.kf.P = self.kf.x.copy(), self.kf.P.copy()
+        new.ekf.q, new.ekf.b, new.ekf.P = self.ekf.q.copy(), self.ekf.b.copy(), self.ekf.P.copy()
+        for f in (new.kf, new.ekf):
+            f.gate = copy.copy(f.gate)
+            f.gate._rejected = list(f.gate._rejected)
+        memo[id(self)] = new
+        return new
+
     def on_imu(self, t: float, w_B, a_B=None) -> None:
         dt = float(t) - self.t_imu
         if dt > 0:
@@ -102,10 +116,8 @@ class TrackedFusion:
         """A registered sweep's body pose X_WB (4x4) at time t; position_sigma: a 1-sigma [m]
         or a (3, 3) world-frame covariance."""
         q = qt.from_rotation_matrix(np.asarray(X_WB)[:3, :3])
-        tilt = (
-            max(angle_sigma, self.prm.vo_tilt_sigma) if self.prm.use_accelerometer else angle_sigma
-        )
-        if self.ekf.correct_orientation(q, (tilt, tilt, angle_sigma)).accepted is False:
+        # the sweep's floor and walls fix the tilt as well as the heading
+        if self.ekf.correct_orientation(q, angle_sigma).accepted is False:
             self.n_rejected += 1
         # at the tracks' last reading (dead reckoning predicts nothing past it)
         p_W = np.asarray(X_WB)[:3, 3]

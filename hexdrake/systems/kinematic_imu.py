@@ -2,38 +2,54 @@
 for ImuNoise, which samples them like Drake's Gyroscope and Accelerometer at the dynamic
 fidelity.
 
-The kinematic body moves by the commanded twist over the floor (KinematicTracked), so its
-angular velocity is the no-slip yaw rate about the world's vertical, seen in B, and its specific
-force is gravity's reaction (its accelerations are not modelled). Inputs `X_WB_true`,
-`velocity_command`; outputs `angular_velocity_true`, `acceleration_true` (B, rad/s, m/s^2).
+The kinematic body moves in steps of `period_s` (KinematicTracked: by the command, seated on
+the ground under its wheels, so it rolls and pitches over rails and rubble). Just after each
+step this system takes the body's rotation over it, R_prev^T R_now, and gives its rate
+log(R_prev^T R_now) / period_s in B until the next step: integrated, the gyro turns exactly as
+the body did (one step late). The specific force is gravity's reaction in B (the body's own
+accelerations are not modelled). Input `X_WB_true`; outputs `angular_velocity_true`,
+`acceleration_true` (B, rad/s, m/s^2).
 """
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem
 
-from hexdrake.locomotion.skid_steer import TrackedParams, body_twist, track_speeds
+from hexdrake.localization.lidar import _R_to_rotvec
 
 G = 9.81  # m/s^2
+AFTER_STEP_S = 1e-6  # s, the rate is taken this long after the body's step
 
 
 class KinematicImuTruth(LeafSystem):
-    def __init__(self, params: TrackedParams):
+    def __init__(self, period_s: float, X_WB0: RigidTransform):
         super().__init__()
-        self.params = params
+        self._period = float(period_s)
         self.DeclareAbstractInputPort("X_WB_true", AbstractValue.Make(RigidTransform()))
-        self.DeclareVectorInputPort("velocity_command", 2)
-        self.DeclareVectorOutputPort("angular_velocity_true", 3, self._calc_w)
-        self.DeclareVectorOutputPort("acceleration_true", 3, self._calc_a)
+        R0 = X_WB0.rotation().matrix()
+        # [w_B (3), R_now (9, row-major)]
+        self._state = self.DeclareDiscreteState(BasicVector(np.r_[np.zeros(3), R0.ravel()]))
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period, AFTER_STEP_S, self._update)
+        tick = {self.discrete_state_ticket(self._state)}
+        self.DeclareVectorOutputPort(
+            "angular_velocity_true", 3, self._calc_w, prerequisites_of_calc=tick
+        )
+        self.DeclareVectorOutputPort(
+            "acceleration_true", 3, self._calc_a, prerequisites_of_calc=tick
+        )
 
-    def _R_WB(self, context) -> np.ndarray:
-        return self.get_input_port(0).Eval(context).rotation().matrix()
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._state).get_value()
+        R_prev = x[3:].reshape(3, 3)
+        R_now = self.get_input_port(0).Eval(context).rotation().matrix()
+        dR = R_prev.T @ R_now
+        w = _R_to_rotvec(dR) / self._period
+        discrete_state.get_mutable_vector(self._state).set_value(np.r_[w, R_now.ravel()])
 
     def _calc_w(self, context, output):
-        _, w = body_twist(*track_speeds(self.get_input_port(1).Eval(context), self.params),
-                          self.params)  # fmt: skip
-        output.SetFromVector(self._R_WB(context).T @ np.array([0.0, 0.0, w]))
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[:3])
 
     def _calc_a(self, context, output):
-        output.SetFromVector(self._R_WB(context).T @ np.array([0.0, 0.0, G]))
+        R = context.get_discrete_state(self._state).get_value()[3:].reshape(3, 3)
+        output.SetFromVector(R.T @ np.array([0.0, 0.0, G]))

@@ -29,6 +29,14 @@ class _Taking:
         self.ranges: list = []
         self.last = last
 
+    def __deepcopy__(self, memo):
+        """The lists copied, their arrays and the last sweep shared (never written in place):
+        the Context copies this state twice around every scan."""
+        new = copy.copy(self)
+        new.times, new.servo, new.ranges = list(self.times), list(self.servo), list(self.ranges)
+        memo[id(self)] = new
+        return new
+
 
 class LidarSensor(LeafSystem):
     def __init__(self, params: LidarParams, terrain, p_BS, sensor_range: float, ceiling=None):

@@ -196,8 +196,5 @@ class _Filter:
         return np.asarray(self._times), np.asarray(self._poses).reshape(-1, 4, 4)
 
     def __deepcopy__(self, memo):
-        f = self.fusion
-        for params in (f.prm, f.odo, f.kf.prm, f.ekf.prm):
-            memo[id(params)] = params
-        return _Filter(copy.deepcopy(f, memo), self.odometry, list(self._times),
+        return _Filter(copy.deepcopy(self.fusion, memo), self.odometry, list(self._times),
                        list(self._poses))  # fmt: skip

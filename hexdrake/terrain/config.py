@@ -91,6 +91,32 @@ class TunnelParams:
 
 
 @dataclass
+class MineParams:
+    """A room-and-pillar mine with a roof (issue 12, thesis 5.6: the SubT STIX mine): a main
+    drift along x with rails, parallel side drifts, crosscuts joining them, rubble, a rough floor
+    and a roof 2-3 m above it. Rock (wall_height) everywhere else."""
+
+    main_width: float = 3.0  # m
+    drift_width: list[float] = field(default_factory=lambda: [2.0, 2.6])  # m, side drifts
+    crosscut_width: list[float] = field(default_factory=lambda: [1.8, 2.4])  # m
+    drift_spacing: float = 10.0  # m between the main and the side drifts' centre lines
+    crosscut_spacing: float = 12.0  # m between crosscuts (each placed within +-20 %)
+    crosscut_probability: float = 0.8  # a crosscut between two drifts at each place
+    wall_jitter: float = 0.25  # m, the drifts' walls wander by up to this
+    roof: list[float] = field(default_factory=lambda: [2.0, 3.0])  # m above the floor
+    floor_slope: float = 0.02  # rise per m along x
+    roughness: float = 0.02  # m, standard deviation of the rough floor
+    roughness_size: float = 0.5  # m, its correlation length
+    quantum: float = 0.01  # m, floor heights rounded to this step
+    rubble_per_m2: float = 0.02  # piles in the drifts
+    rubble_size: list[float] = field(default_factory=lambda: [0.3, 1.2])  # m across
+    rubble_height: list[float] = field(default_factory=lambda: [0.15, 0.6])  # m
+    rails: bool = True  # along the main drift
+    rail_height: float = 0.05  # m (the tracked robot's g_max is 0.10 m)
+    rail_gauge: float = 0.6  # m
+
+
+@dataclass
 class RampParams:
     """A smooth ramp rising along +x between a flat approach and a plateau (slope tests: what
     the gait holds, what the map's slope filter refuses)."""
@@ -103,7 +129,7 @@ class RampParams:
 
 @dataclass
 class TerrainConfig:
-    # flat | blocks | corridor | chimney | yard | tunnel | ramp, or empty when `heightfield` is
+    # flat | blocks | corridor | chimney | yard | tunnel | ramp | mine, or empty when `heightfield` is
     # given
     kind: str = "flat"
     heightfield: str = ""  # .npy of heights [i, j] in m; relative to the scenario file's folder
@@ -127,4 +153,5 @@ class TerrainConfig:
     chimney: ChimneyParams = field(default_factory=ChimneyParams)
     yard: YardParams = field(default_factory=YardParams)
     tunnel: TunnelParams = field(default_factory=TunnelParams)
+    mine: MineParams = field(default_factory=MineParams)
     ramp: RampParams = field(default_factory=RampParams)

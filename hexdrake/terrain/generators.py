@@ -15,7 +15,7 @@ from scipy import ndimage
 from hexdrake.terrain.config import TerrainConfig
 from hexdrake.terrain.heightfield import MAX_SAMPLES, Heightfield, Surface
 
-KINDS = ("flat", "blocks", "corridor", "chimney", "yard", "tunnel", "ramp")
+KINDS = ("flat", "blocks", "corridor", "chimney", "yard", "tunnel", "ramp", "mine")
 
 
 def make_terrain(config: TerrainConfig, base_dir: str = "") -> Heightfield:
@@ -498,6 +498,87 @@ def _ramp(cfg: TerrainConfig, shape, rng):
     return heights, surface, start
 
 
+def _mine(cfg: TerrainConfig, shape, rng):
+    """The room-and-pillar mine of MineParams (issue 12): drifts along x at drift_spacing
+    (the main one in the middle, with rails), crosscuts along y between neighbours, rubble
+    piles, a rough floor rising along x, and a roof 2-3 m above it (the fourth value: the
+    ceiling grid, NaN over the rock). Start hint: the main drift's west end, facing east."""
+    p = cfg.mine
+    res = cfg.resolution
+    ext = np.array(shape) * res
+    X, Y = _grid(shape, res)
+    margin = cfg.border_wall + 0.3
+    y_main = ext[1] / 2
+    half_main = p.main_width / 2
+    if ext[1] < 2 * (margin + half_main) or ext[0] < 2 * margin + 4.0:
+        raise ValueError(
+            f"terrain.size {cfg.size} is too small for a mine with a {p.main_width} m main drift"
+        )
+    rows = [y_main]  # drift centre lines (y)
+    k = 1
+    while True:
+        added = False
+        for y in (y_main - k * p.drift_spacing, y_main + k * p.drift_spacing):
+            if margin + p.drift_width[1] / 2 <= y <= ext[1] - margin - p.drift_width[1] / 2:
+                rows.append(y)
+                added = True
+        if not added:
+            break
+        k += 1
+    rows.sort()
+    x0, x1 = margin, ext[0] - margin
+    floor = np.zeros(shape, dtype=bool)
+    for y in rows:  # drifts: walls wandering along x
+        w = p.main_width if y == y_main else rng.uniform(*p.drift_width)
+        wander = p.wall_jitter * _smooth_noise((shape[0], 1), res, 3.0, rng)[:, 0] / 2
+        lo = y - w / 2 + np.clip(wander, -p.wall_jitter, p.wall_jitter)
+        hi = y + w / 2 + np.clip(-wander, -p.wall_jitter, p.wall_jitter)
+        floor |= (Y >= lo[:, None]) & (Y <= hi[:, None]) & (X >= x0) & (X <= x1)
+    for a, b in zip(rows[:-1], rows[1:], strict=True):  # crosscuts between neighbours
+        x = x0 + 2.0
+        while x < x1 - 2.0:
+            xc = x + rng.uniform(-0.2, 0.2) * p.crosscut_spacing
+            if rng.uniform() < p.crosscut_probability and x0 + 1.5 < xc < x1 - 1.5:
+                w = rng.uniform(*p.crosscut_width)
+                floor |= (np.abs(X - xc) <= w / 2) & (Y >= a) & (Y <= b)
+            x += p.crosscut_spacing
+    if len(rows) == 1:  # no side drift fits: a crosscut stub each side of the main drift
+        for xc in (ext[0] / 3, 2 * ext[0] / 3):
+            w = rng.uniform(*p.crosscut_width)
+            floor |= (np.abs(X - xc) <= w / 2) & (Y >= margin) & (Y <= ext[1] - margin)
+    base = p.floor_slope * X + p.roughness * _smooth_noise(shape, res, p.roughness_size, rng)
+    if p.quantum > 0:
+        base = np.round(base / p.quantum) * p.quantum
+    heights = np.where(floor, base, 0.0)
+    start = (x0 + 1.0, y_main, 0.0)
+    s_xy = np.array(start[:2])
+    if p.rails:
+        for side in (-1, 1):
+            yr = y_main + side * p.rail_gauge / 2
+            rail = floor & (np.abs(Y - yr) <= 0.035)
+            heights[rail] = base[rail] + p.rail_height
+    floor_idx = np.argwhere(floor)
+    n_rub = rng.poisson(p.rubble_per_m2 * len(floor_idx) * res * res)
+    for _ in range(n_rub):
+        c = (floor_idx[rng.integers(len(floor_idx))] + 0.5) * res
+        if np.hypot(*(c - s_xy)) < cfg.start_clear + p.rubble_size[1]:
+            continue
+        r = rng.uniform(*p.rubble_size) / 2
+        top = rng.uniform(*p.rubble_height)
+        d = np.hypot(X - c[0], Y - c[1])
+        pile = floor & (d <= r)
+        # a mound: highest at its centre, stepped by the quantum like the floor
+        heights[pile] = np.maximum(heights[pile], base[pile] + top * (1 - (d[pile] / r) ** 2))
+    roof_h = p.roof[0] + (p.roof[1] - p.roof[0]) * (
+        0.5 + 0.5 * np.tanh(_smooth_noise(shape, res, 6.0, rng))
+    )
+    ceiling = np.where(floor, base + roof_h, np.nan)
+    rock_top = float(np.nanmax(ceiling)) + 0.2 if floor.any() else cfg.wall_height
+    heights[~floor] = max(cfg.wall_height, rock_top)
+    surface = np.full(shape, Surface.ROCK, dtype=np.uint8)
+    return heights, surface, start, ceiling
+
+
 _GENERATORS = {
     "flat": _flat,
     "blocks": _blocks,
@@ -506,4 +587,5 @@ _GENERATORS = {
     "yard": _yard,
     "tunnel": _tunnel,
     "ramp": _ramp,
+    "mine": _mine,
 }

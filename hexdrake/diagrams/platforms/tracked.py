@@ -125,7 +125,7 @@ def _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true, v
                 scenario.localization, scenario.sensors, params, X_WB0, source, max_range
             )  # fmt: skip
         )
-        odometry, imu = _add_odometry_and_imu(builder, scenario, parts, X_WB_true, command)
+        odometry, imu = _add_odometry_and_imu(builder, scenario, parts, X_WB_true, command, X_WB0)
         for port in ("track_twist", "track_stamp"):
             builder.Connect(odometry.GetOutputPort(port), localization.GetInputPort(port))
         for port in ("angular_velocity", "linear_acceleration", "imu_stamp"):
@@ -221,7 +221,8 @@ def _add_dynamic_station(builder, scenario: Scenario, source: str) -> Station:
                         drive.GetInputPort("velocity_command"), drive)  # fmt: skip
 
 
-def _add_odometry_and_imu(builder, scenario: Scenario, parts: TrackedParts, X_WB_true, command):
+def _add_odometry_and_imu(builder, scenario: Scenario, parts: TrackedParts, X_WB_true, command,
+                          X_WB0):  # fmt: skip
     """The tracks' odometry and the IMU (ImuNoise over the true rate and specific force: Drake's
     Gyroscope and Accelerometer on the hull at the dynamic fidelity, KinematicImuTruth at the
     kinematic one)."""
@@ -236,10 +237,9 @@ def _add_odometry_and_imu(builder, scenario: Scenario, parts: TrackedParts, X_WB
 
         odometry = builder.AddSystem(TrackOdometry(params))
         builder.Connect(command, odometry.GetInputPort("velocity_command"))
-        truth = builder.AddSystem(KinematicImuTruth(params))
+        truth = builder.AddSystem(KinematicImuTruth(KINEMATIC_PERIOD_S, X_WB0))
         truth.set_name("imu_truth")
         builder.Connect(X_WB_true, truth.GetInputPort("X_WB_true"))
-        builder.Connect(command, truth.GetInputPort("velocity_command"))
         w_true = truth.GetOutputPort("angular_velocity_true")
         a_true = truth.GetOutputPort("acceleration_true")
     else:

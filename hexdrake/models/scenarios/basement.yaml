@@ -1,0 +1,25 @@
+# The basement (issue 12, thesis 5.6): indoor corridors with obstacles standing against the walls,
+# some in pairs leaving a 0.85 m narrowing; the LIDAR's range cut to 3 m (a tiled floor's low
+# remission, as in the thesis). The tracked robot at 5 cm cells: at 15 cm the wall's neighbour
+# cell and the 0.32 m growth close a 0.85 m passage (docs/tracked.md).
+name: basement
+terrain:
+  kind: corridor
+  size: [12.0, 9.0]
+  seed: 2
+  corridor:
+    width: 1.8
+    pitch: 3.0
+    obstacles_per_m: 0.3
+    min_passage: 0.85
+robot:
+  platform: tracked
+  start: [3.0, 3.0, 0.0]
+  tracked: {footprint_margin: 0.02}
+mapping:
+  resolution: 0.05
+  c_min: 6
+  sensor_range: 3.0
+simulation:
+  fidelity: kinematic
+time_limit_s: 1800
