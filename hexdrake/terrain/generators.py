@@ -549,13 +549,16 @@ def _mine(cfg: TerrainConfig, shape, rng):
     base = p.floor_slope * X + p.roughness * _smooth_noise(shape, res, p.roughness_size, rng)
     if p.quantum > 0:
         base = np.round(base / p.quantum) * p.quantum
-    heights = np.where(floor, base, 0.0)
     start = (x0 + 1.0, y_main, 0.0)
     s_xy = np.array(start[:2])
+    # a level pad at the start (the rails end before it)
+    pad = floor & (np.hypot(X - s_xy[0], Y - s_xy[1]) <= cfg.start_clear)
+    base = np.where(pad, base[int(s_xy[0] / res), int(s_xy[1] / res)], base)
+    heights = np.where(floor, base, 0.0)
     if p.rails:
         for side in (-1, 1):
             yr = y_main + side * p.rail_gauge / 2
-            rail = floor & (np.abs(Y - yr) <= 0.035)
+            rail = floor & (np.abs(Y - yr) <= 0.035) & (X > s_xy[0] + cfg.start_clear)
             heights[rail] = base[rail] + p.rail_height
     floor_idx = np.argwhere(floor)
     n_rub = rng.poisson(p.rubble_per_m2 * len(floor_idx) * res * res)
