@@ -98,10 +98,9 @@ def test_slam_back_end_in_the_loop():
         def __init__(self, params, camera_info, X_BC, period_s=0.2):
             self.inner = ElevationMapperSystem(params, camera_info, X_BC, period_s=period_s)
             super().__init__()
-            self.DeclareAbstractInputPort("depth_image", self.inner.get_input_port(0).Allocate())
-            self.DeclareAbstractInputPort("pose_estimate", self.inner.get_input_port(1).Allocate())
-            self.DeclareAbstractInputPort("clear_request", self.inner.get_input_port(2).Allocate())
-            self.DeclareAbstractOutputPort("map", lambda: self.inner.get_output_port(0).Allocate(),
+            for name in ("depth_image", "pose_estimate", "clear_request"):
+                self.DeclareAbstractInputPort(name, self.inner.GetInputPort(name).Allocate())
+            self.DeclareAbstractOutputPort("map", lambda: self.inner.GetOutputPort("map").Allocate(),
                                            lambda c, o: None)  # fmt: skip
 
     exp = build_exploration_diagram(s, fidelity="kinematic", mapper_system=PlainMapper)

@@ -176,8 +176,11 @@ def test_depth_and_vo_gates_reach_every_consumer():
 # -- runs that survive each fault --------------------------------------------------------------
 @pytest.mark.timeout(300)
 def test_run_survives_a_lost_tracking_camera_and_a_depth_camera_without_frames_or_depth():
-    """Tracking camera lost over [3, 7): the estimate freezes, so its error at the window's end is
-    the distance the body moved meanwhile, and recovers once the camera is back. Depth camera
+    """Tracking camera lost over [3, 7): the estimate freezes and the localization declares itself
+    lost 0.1 s later (lost_after_s), so the follower brakes: the body moves only what the
+    detection and the braking take (0.1 m/s for 0.1 s, then at most 0.1 m/s over the braking),
+    the estimate's error at the window's end is that distance, and the robot walks on once the
+    camera is back (before this stop it drove on the frozen pose: 5-6 cm in the window). Depth camera
     without frames over [8, 10) and all NaN over [11, 13): the map does not grow in either
     window, and grows again after."""
     s = tiny("{tracking_lost: [3, 7], depth_no_frames: [8, 10], depth_nan: [11, 13]}")
@@ -191,7 +194,8 @@ def test_run_survives_a_lost_tracking_camera_and_a_depth_camera_without_frames_o
     assert lost["window"] == [3.0, 7.0] and lost["active_s"] == 4.0 and lost["reached"] == "whole"
     k0, k1 = np.searchsorted(t, 3.0), np.searchsorted(t, 7.0) - 1  # t0 and the last sample < t1
     moved = float(np.linalg.norm(p[k1] - p[k0]))
-    assert moved > 0.05  # the robot walks meanwhile
+    assert moved < 0.03  # it stopped
+    assert float(np.linalg.norm(p[-1] - p[k1])) > 0.1  # and walks on once the camera is back
     err = lost["position_error_m"]
     assert err["t0"] < 0.02 and err["end"] < 0.03
     assert err["t1"] == pytest.approx(moved, abs=0.03)  # frozen at the pose of t0
@@ -207,7 +211,9 @@ def test_run_survives_a_lost_tracking_camera_and_a_depth_camera_without_frames_o
 @pytest.mark.timeout(300)
 def test_run_survives_the_visual_odometry_losing_track_and_relocalizes():
     """Black frames over [3, 6): the odometry itself declares the track lost (its vo_lost
-    output), the estimate is held, and after the window it relocalizes on its keyframes."""
+    output), the estimate is held, the follower stops the robot (localization_ok is 0: it walked
+    5 cm and more on the held pose before), and after the window it relocalizes on its
+    keyframes."""
     lost_seen = []
 
     def watch(r, sample):
@@ -224,7 +230,7 @@ def test_run_survives_the_visual_odometry_losing_track_and_relocalizes():
     assert any(v > 0.5 for t, v in lost_seen if 3.0 < t < 6.0), lost_seen
     assert all(v < 0.5 for t, v in lost_seen if t < 3.0 or t > 7.0), lost_seen
     assert f["position_error_m"]["end"] < 0.03
-    assert f["walked_in_window_m"] > 0.05
+    assert f["walked_in_window_m"] < 0.03
 
 
 @pytest.mark.timeout(300)

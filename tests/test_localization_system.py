@@ -206,3 +206,20 @@ def test_gnss_fix_weights_height_by_the_vertical_noise():
     _, P, _ = _outputs(loc, ctx)
     vertical = SensorsConfig().gnss.vertical_noise_sigma  # 0.6 m, what GnssSensor draws on z
     assert P[2, 2] == pytest.approx(vertical**2, rel=1e-3)
+
+
+@pytest.mark.timeout(30)
+def test_tracking_source_is_lost_once_its_newest_pose_is_older_than_lost_after_s():
+    """The tracking camera's stamp at 2.0 s: ok at 2.0 and at 2.1 s (age 0.1 = lost_after_s),
+    lost at 2.1001 s; without the stamp connected the source is always ok (no age to judge)."""
+    sensors = SensorsConfig()
+    assert sensors.tracking.lost_after_s == 0.1
+    sys = LocalizationSystem(LocalizationConfig(), sensors, RigidTransform(), "tracking")
+    ctx = sys.CreateDefaultContext()
+    sys.GetInputPort("X_WB_tracking").FixValue(ctx, RigidTransform())
+    ok = sys.GetOutputPort("localization_ok")
+    assert ok.Eval(ctx)[0] == 1.0  # unconnected stamp
+    sys.GetInputPort("tracking_stamp").FixValue(ctx, [2.0])
+    for t, expect in ((2.0, 1.0), (2.1, 1.0), (2.1001, 0.0), (5.0, 0.0)):
+        ctx.SetTime(t)
+        assert ok.Eval(ctx)[0] == expect, t

@@ -194,9 +194,8 @@ def add_localization(builder, station, scenario, sensors: LocalizationSensors,
     )
     loc.set_name(name or f"localization_{loc.source}")
     builder.Connect(sensors.true_pose.GetOutputPort("X_WB_true"), loc.GetInputPort("X_WB_true"))
-    builder.Connect(
-        sensors.tracking.GetOutputPort("X_WB_tracking"), loc.GetInputPort("X_WB_tracking")
-    )
+    for port in ("X_WB_tracking", "tracking_stamp"):
+        builder.Connect(sensors.tracking.GetOutputPort(port), loc.GetInputPort(port))
     if sensors.imu is not None:
         for port in ("angular_velocity", "linear_acceleration", "imu_stamp"):
             builder.Connect(sensors.imu.GetOutputPort(port), loc.GetInputPort(port))

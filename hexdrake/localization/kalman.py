@@ -163,11 +163,12 @@ class PositionKF:
 
     def correct_position(self, t: float, z_p, sigma, f=None, gate: bool = True):
         """Absolute position z_p (GNSS, reference) with H = [I 0], Q_p = sigma^2 I (sigma a
-        number), or Q_p = sigma given as a (3, 3) covariance."""
+        number), diag(sigma^2) (sigma per axis, (3,)), or Q_p = sigma given as a (3, 3)
+        covariance."""
         self.predict(t, f)
         H = np.hstack([np.eye(3), np.zeros((3, 3))])
         Q = np.asarray(sigma, float)
-        Q = Q * Q * np.eye(3) if Q.ndim == 0 else Q.reshape(3, 3)
+        Q = Q * Q * np.eye(3) if Q.ndim <= 1 else Q.reshape(3, 3)
         return self._correct(H, np.asarray(z_p, float), Q, gate)
 
     def correct_displacement(self, t: float, z_dr, sigma: float, f=None, gate: bool = False):

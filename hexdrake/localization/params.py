@@ -50,6 +50,9 @@ class TrackingCameraParams:
     position_noise_sigma: float = 0.002  # m, white noise per axis
     angle_noise_sigma: float = 0.002  # rad, white noise per axis
     seed: int = 13
+    # the tracking source counts as lost (localization_ok 0: the follower stops) once the
+    # camera's newest pose is older than this (a T265 that lost track stops publishing)
+    lost_after_s: float = 0.1  # s
 
 
 @dataclass

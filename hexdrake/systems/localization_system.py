@@ -42,7 +42,7 @@ class LocalizationSystem(LeafSystem):
         }
         for name, n in (("vo_tracked", 1), ("vo_stamp", 1), ("angular_velocity", 3),
                         ("linear_acceleration", 3), ("imu_stamp", 1), ("gnss_position", 3),
-                        ("gnss_valid", 1),
+                        ("gnss_valid", 1), ("tracking_stamp", 1),
                         ("gnss_stamp", 1), ("velocity_command", 2)):  # fmt: skip
             self._in[name] = self.DeclareVectorInputPort(name, n)
         deps = {self.all_input_ports_ticket()}
@@ -66,8 +66,8 @@ class LocalizationSystem(LeafSystem):
         self.DeclareVectorOutputPort(
             "pose_covariance", 36, self._calc_cov, prerequisites_of_calc=deps
         )
-        self.DeclareVectorOutputPort(
-            "localization_ok", 1, self._calc_ok, prerequisites_of_calc=deps
+        self.DeclareVectorOutputPort(  # (the tracking source's age of its newest pose: time)
+            "localization_ok", 1, self._calc_ok, prerequisites_of_calc=deps | {self.time_ticket()}
         )
         self.DeclareVectorOutputPort(
             "estimate_time", 1, self._calc_time, prerequisites_of_calc=deps | {self.time_ticket()}
@@ -159,6 +159,11 @@ class LocalizationSystem(LeafSystem):
             ok = context.get_discrete_state(self._state).GetAtIndex(43)
         elif self.source == "vo":
             ok = float(self._in["vo_tracked"].Eval(context)[0] > 0.5)
+        elif self.source == "tracking" and self._in["tracking_stamp"].HasValue(context):
+            # lost while the camera's newest pose is older than lost_after_s (its own rate's
+            # period is the normal age)
+            age = context.get_time() - float(self._in["tracking_stamp"].Eval(context)[0])
+            ok = float(age <= self.sensors.tracking.lost_after_s + 1e-9)
         else:
             ok = 1.0
         output.SetAtIndex(0, ok)

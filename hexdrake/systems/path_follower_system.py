@@ -23,8 +23,10 @@ def yaw_of(X_WB: RigidTransform) -> float:
 
 
 class PathFollowerSystem(LeafSystem):
-    """Inputs `path` ((K, 2) array, world m), `pose_estimate` (RigidTransform X_WB) and the
-    optional `map` (MapSnapshot, for slowing down near obstacles). Outputs `velocity_command`
+    """Inputs `path` ((K, 2) array, world m), `pose_estimate` (RigidTransform X_WB), the
+    optional `map` (MapSnapshot, for slowing down near obstacles) and the optional
+    `localization_ok` (1 or 0: while 0 the robot brakes to a stop and holds its path, since the
+    pose it would follow is not to be trusted; `stopped_updates` counts those updates). Outputs `velocity_command`
     [v_forward, w_yaw] and `tilt_alarm` ([x, y, goal x, goal y] while the tilt guard refuses
     the path's goal, else empty; the explorer blacklists that goal). A path that differs from
     the last one restarts waypoint popping.
@@ -45,6 +47,8 @@ class PathFollowerSystem(LeafSystem):
             "pose_estimate", AbstractValue.Make(RigidTransform())
         )
         self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(empty_snapshot()))
+        self._ok = self.DeclareVectorInputPort("localization_ok", 1)
+        self.stopped_updates = 0  # updates spent stopped for a lost localization (figures)
         self._command = self.DeclareDiscreteState(2)
         self._follower = self.DeclareAbstractState(AbstractValue.Make(PathFollower(self._params)))
         self._guard = self.DeclareAbstractState(AbstractValue.Make(TiltGuard(self._params)))
@@ -84,7 +88,10 @@ class PathFollowerSystem(LeafSystem):
         else:
             follower.set_path(np.zeros((0, 2)))
         guard = self.tilt_guard(context).copy()
-        if self._pose.HasValue(context):
+        lost = self._ok.HasValue(context) and self._ok.Eval(context)[0] < 0.5
+        if lost:
+            self.stopped_updates += 1
+        if self._pose.HasValue(context) and not lost:
             X_WB = self._pose.Eval(context)
             p_W = X_WB.translation()[:2]
             v0, w0 = follower.v, follower.w
@@ -94,7 +101,7 @@ class PathFollowerSystem(LeafSystem):
             override = guard.update(p_W, yaw_of(X_WB), roll, pitch, follower.path, v0, w0, dt)
             if override is not None:
                 follower.v, follower.w = override
-        else:  # no pose: brake within the acceleration limits
+        else:  # no pose, or one not to be trusted: brake within the acceleration limits
             follower.v, follower.w = limit_rates(
                 0.0, 0.0, follower.v, follower.w, self._params.period_s, self._params
             )

@@ -90,9 +90,8 @@ def _add_kinematic_localization(builder, station, scenario, source, X_WB_true):
     tracking = builder.AddSystem(timed(TrackingCamera)(s.tracking))
     tracking.set_name("tracking_camera")
     builder.Connect(X_WB_true, tracking.GetInputPort("X_WB_true"))
-    builder.Connect(
-        tracking.GetOutputPort("X_WB_tracking"), localization.GetInputPort("X_WB_tracking")
-    )
+    for port in ("X_WB_tracking", "tracking_stamp"):
+        builder.Connect(tracking.GetOutputPort(port), localization.GetInputPort(port))
     camera = vo = None
     if source == "vo":
         from hexdrake.diagrams.sensors import camera_intrinsics
