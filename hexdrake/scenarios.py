@@ -306,6 +306,10 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.follower.v_max = t.cruise_speed
     if "w_max" not in given_follow:
         s.follower.w_max = t.cruise_turn_rate
+    if "turn_radius" not in given_follow:  # turns in place only where its circle is free
+        s.follower.turn_radius = t.turning_radius()
+    if "backoff_speed" not in given_follow:  # tracks reverse as fast as they go forward
+        s.follower.backoff_speed = t.backoff_speed
 
 
 def _clip(text: str, limit: int = 4 * QUOTE_CHARS) -> str:

@@ -170,6 +170,9 @@ def test_tracked_kinematic_exploration_of_the_small_corridor_completes():
     assert m["map_rmse_m"] <= 0.05
     assert m["traversed_distance_m"] > 4.0
     assert exp.station.parts.deskewer.empty_sweeps == 0
+    lidar = m["lidar"]  # metrics.json: the ray casting's and the registration's cost per sweep
+    assert lidar["sweeps"] >= int(m["exploration_time_s"]) - 1 and lidar["empty_sweeps"] == 0
+    assert lidar["registered"] == lidar["sweeps"] and lidar["cast_ms_per_sweep_mean"] > 0
     from hexdrake.localization.metrics import MetricsParams, evaluate
     from hexdrake.localization.trajectory import Trajectory
 

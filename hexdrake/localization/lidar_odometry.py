@@ -75,7 +75,7 @@ class LidarOdometry:
         self._local: list[np.ndarray] = []  # small_gicp: registered sweeps, downsampled, in W
         self._X_WV = None  # KISS-ICP's frame V (its first pose = I) in W
         self._last = None  # the last registration's (downsampled points in B, Hessian or None)
-        self.sweeps = 0  # registered
+        self.sweeps = 0  # registered sweeps added to the local map
         self.skipped = 0  # too few returns
         self.refused = 0  # registered too far from the prediction
 
@@ -94,8 +94,6 @@ class LidarOdometry:
             X = self._register_kiss(pts, guess_WB, commit)
         else:
             X = self._register_gicp(pts, guess_WB, commit)
-        if X is not None and commit:
-            self.sweeps += 1
         return X
 
     def position_covariance(self, X_WB: np.ndarray) -> np.ndarray:
@@ -140,6 +138,7 @@ class LidarOdometry:
             self._local.append(P @ X[:3, :3].T + X[:3, 3])
             del self._local[: -self.params.local_sweeps]
         self._last = (None, self._last[1])  # its information stays (position_covariance)
+        self.sweeps += 1
 
     def _refuse(self, X_WB, guess_WB) -> bool:
         if np.linalg.norm(X_WB[:3, 3] - guess_WB[:3, 3]) > self.params.max_correction:

@@ -36,6 +36,7 @@ class TrackedParams:
     max_track_speed: float = 1.0  # m/s, one track's top speed
     cruise_speed: float = 0.5  # m/s, the path follower's v_max unless the scenario sets it
     cruise_turn_rate: float = 0.8  # rad/s, the path follower's w_max unless set
+    backoff_speed: float = 0.15  # m/s, the follower's reversing speed unless set
     footprint_margin: float = 0.05  # m, added to the half-width when growing obstacles
     map_resolution: float = 0.15  # m, the tracked robot's map cells (thesis Fig. 37)
     # What the dynamic robot climbs (tests/test_tracked.py): the map's g_max and slope limit
@@ -78,6 +79,7 @@ class TrackedParams:
     def validate(self) -> None:
         positive = ("length", "width", "height", "mass", "track_width", "wheel_radius")
         positive += ("max_track_speed", "map_resolution", "cruise_speed", "cruise_turn_rate")
+        positive += ("backoff_speed",)
         positive += ("max_step", "max_slope_deg", "max_height_above_robot")
         for name in positive:
             v = getattr(self, name)

@@ -80,6 +80,8 @@ class PathFollower:
     index: int = 0
     v: float = 0.0
     w: float = 0.0
+    backed: float = 0.0  # m backed off for the turn now wanted (turn_radius)
+    cramped_turns: int = 0  # turns in place made with the circle not free (after turn_backoff)
 
     def set_path(self, path_W) -> bool:
         """Take a path; a different path restarts waypoint popping. Returns True if new."""
@@ -90,18 +92,36 @@ class PathFollower:
             raise ValueError("path must be a (K, 2) array of finite world points")
         self.path = path.copy()
         self.index = 0
+        self.backed = 0.0
         return True
 
     @property
     def done(self) -> bool:
         return self.index >= len(self.path)
 
-    def update(self, p_W, yaw: float, dt: float | None = None, cost: float = 0.0):
-        """One control step from the robot pose (x, y, yaw): returns the command (v, w)."""
+    def update(self, p_W, yaw: float, dt: float | None = None, cost: float = 0.0,
+               turn_free: bool = True, back_free: bool = True):  # fmt: skip
+        """One control step from the robot pose (x, y, yaw): returns the command (v, w).
+        turn_free: the circle of turn_radius around the robot holds no obstacle (a turn in
+        place is allowed); else a wanted turn in place first backs the robot off, while
+        back_free (the ground just behind it is known and traversable)."""
         dt = self.params.period_s if dt is None else dt
+        v0, w0 = self.v, self.w
         self.v, self.w, self.index = follow_step(
             self.path, self.index, p_W, yaw, self.v, self.w, dt, self.params, cost
         )
+        prm = self.params
+        turning = self.index < len(self.path) and self.v <= 0.0 and abs(self.w) > 0.0
+        if prm.turn_radius > 0 and turning and not turn_free:
+            if self.backed < prm.turn_backoff and back_free:
+                self.v, self.w = limit_rates(-prm.backoff_speed, 0.0, v0, w0, dt, prm)
+                self.backed += abs(self.v) * dt
+                return self.v, self.w
+            if self.backed < prm.turn_backoff + 1.0:
+                self.cramped_turns += 1
+                self.backed = prm.turn_backoff + 1.0  # counted once per turn
+        elif not turning:
+            self.backed = 0.0
         return self.v, self.w
 
 

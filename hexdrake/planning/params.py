@@ -66,12 +66,20 @@ class FollowerParams:
     backoff_speed: float = 0.05  # m/s
     trail_spacing: float = 0.05  # m, between the recorded trail points
     tilt_refuse_radius: float = 0.3  # m, a goal this close to the refused one stays refused
+    # Turning in place (issue 12): a robot whose turn sweeps a circle wider than its footprint
+    # (the tracked robot: its half-diagonal, 0.52 m) turns in place only where no untraversable
+    # cell lies within turn_radius; elsewhere it backs straight off (backoff_speed, at most
+    # turn_backoff m per turn) until the circle is free, then turns (past that: it turns
+    # anyway, counted). 0: turns anywhere (the hexapod).
+    turn_radius: float = 0.0  # m
+    turn_backoff: float = 0.4  # m
 
     def validate(self) -> "FollowerParams":
         """Raise ValueError naming the first field out of its range; returns self."""
         _positive(self, "period_s", "beta_reach", "v_max", "w_max", "a_max", "dw_max")
         _non_negative(self, "alpha_t_deg", "k_w", "k_v", "slow_gain", "slow_cost_ref", "slow_min")
         _non_negative(self, "tilt_stop_deg", "backoff_distance", "tilt_refuse_radius")
+        _non_negative(self, "turn_radius", "turn_backoff")
         _positive(self, "backoff_speed", "trail_spacing")
         return self
 

@@ -388,6 +388,10 @@ class ExplorationRun:
             metrics["faults"] = fault_outcomes(
                 exp.faults, true, est, self.samples, t_end, scores.explored_area_m2, error
             )
+        if exp.station.platform == "tracked":  # the LIDAR's cost and odometry (issue 12)
+            from hexdrake.diagrams.platforms.tracked import lidar_stats
+
+            metrics["lidar"] = lidar_stats(exp.station, self.context)
         try:
             slam = self.slam_stats()  # the SLAM back end (hexdrake.slam)
             if slam is not None:

@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import Context, LeafSystem, State
 
-from hexdrake.mapping.layers import DenseLayers, empty_snapshot
+from hexdrake.mapping.layers import CellClass, DenseLayers, empty_snapshot
 from hexdrake.planning import FollowerParams, PathFollower
 from hexdrake.planning.follower import limit_rates
 from hexdrake.planning.tilt_guard import TiltGuard
@@ -80,6 +80,46 @@ class PathFollowerSystem(LeafSystem):
         ij = layers.world_to_index(p_W)
         return float(layers.cost[ij[0], ij[1]]) if layers.contains_index(ij) else 0.0
 
+    def _turn_free(self, context: Context, p_W: np.ndarray) -> bool:
+        """No UNTRAVERSABLE cell of the map within turn_radius of p_W (always with
+        turn_radius 0 or no map)."""
+        r = self._params.turn_radius
+        if r <= 0 or not self._map.HasValue(context):
+            return True
+        layers = self._map.Eval(context).layers
+        if 0 in layers.shape:
+            return True
+        res = layers.resolution
+        lo = np.floor((p_W - r - layers.origin) / res).astype(int)
+        hi = np.floor((p_W + r - layers.origin) / res).astype(int) + 1
+        lo, hi = np.maximum(lo, 0), np.minimum(hi, layers.shape)
+        if np.any(hi <= lo):
+            return True
+        c = layers.cell_class[lo[0] : hi[0], lo[1] : hi[1]]
+        i, j = np.meshgrid(np.arange(lo[0], hi[0]), np.arange(lo[1], hi[1]), indexing="ij")
+        centre = layers.origin + (np.stack([i, j], -1) + 0.5) * res
+        near = np.linalg.norm(centre - p_W, axis=-1) <= r
+        return not np.any(near & (c == CellClass.UNTRAVERSABLE))
+
+    def _back_free(self, context: Context, p_W: np.ndarray, yaw: float) -> bool:
+        """The ground a turn_radius behind the robot centre, across 0.6 turn_radius either
+        side, is known and not untraversable (it may back off onto it)."""
+        r = self._params.turn_radius
+        if r <= 0 or not self._map.HasValue(context):
+            return True
+        layers = self._map.Eval(context).layers
+        if 0 in layers.shape:
+            return False
+        back = -np.array([np.cos(yaw), np.sin(yaw)])
+        side = np.array([-back[1], back[0]])
+        pts = [p_W + (r + 0.05) * back + s * 0.6 * r * side for s in np.linspace(-1, 1, 7)]
+        ij = layers.world_to_index(np.array(pts))
+        inside = np.all((ij >= 0) & (ij < np.array(layers.shape)), axis=1)
+        if not inside.all():
+            return False
+        c = layers.cell_class[ij[:, 0], ij[:, 1]]
+        return not np.any((c == CellClass.UNTRAVERSABLE) | (c == CellClass.UNKNOWN))
+
     def _update(self, context: Context, state: State) -> None:
         follower = PathFollower(**vars(self.follower(context)))  # a copy, not the context's
         follower.path = follower.path.copy()
@@ -96,7 +136,9 @@ class PathFollowerSystem(LeafSystem):
             p_W = X_WB.translation()[:2]
             v0, w0 = follower.v, follower.w
             dt = self._params.period_s
-            follower.update(p_W, yaw_of(X_WB), dt, self._cost_at(context, p_W))
+            yaw = yaw_of(X_WB)
+            follower.update(p_W, yaw, dt, self._cost_at(context, p_W),
+                            self._turn_free(context, p_W), self._back_free(context, p_W, yaw))  # fmt: skip
             roll, pitch, _ = RollPitchYaw(X_WB.rotation()).vector()
             override = guard.update(p_W, yaw_of(X_WB), roll, pitch, follower.path, v0, w0, dt)
             if override is not None:

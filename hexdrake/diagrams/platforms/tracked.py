@@ -279,3 +279,29 @@ def _check_start(scenario: Scenario, terrain) -> None:
             f"robot.start {list(scenario.robot.start)} is outside the terrain, which covers "
             f"x {xmin:g}..{xmax:g} m, y {ymin:g}..{ymax:g} m"
         )
+
+
+def lidar_stats(station: Station, root_context) -> dict:
+    """metrics.json `lidar`: the ray casting's wall time per sweep (the scans of a sweep
+    summed), the LIDAR odometry's registration time per sweep and its counts."""
+    import numpy as np
+
+    parts = station.parts
+    n = parts.lidar.params.scans_per_sweep()
+    scans = np.asarray(parts.lidar.scan_ms, dtype=float)
+    k = len(scans) // n
+    out = {"sweeps": k, "empty_sweeps": parts.deskewer.empty_sweeps}
+    if k:
+        per = scans[: k * n].reshape(k, n).sum(axis=1)
+        out.update(cast_ms_per_sweep_mean=round(float(per.mean()), 2),
+                   cast_ms_per_sweep_max=round(float(per.max()), 2))  # fmt: skip
+    loc = station.localization
+    if isinstance(loc, TrackedLocalizationSystem):
+        reg = np.asarray(loc.register_ms, dtype=float)
+        if reg.size:
+            out.update(registration_ms_mean=round(float(reg.mean()), 2),
+                       registration_ms_max=round(float(reg.max()), 2))  # fmt: skip
+        lo = loc.lidar_odometry(loc.GetMyContextFromRoot(root_context))
+        if lo is not None:
+            out.update(registered=lo.sweeps, skipped=lo.skipped, refused=lo.refused)
+    return out
