@@ -301,6 +301,8 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.mapping.min_clearance = t.height + t.clearance_margin
     if "max_height_above_robot" not in given_map:
         s.mapping.max_height_above_robot = t.max_height_above_robot
+    if "floor_cut_slope" not in given_map:
+        s.mapping.floor_cut_slope = t.floor_cut_slope
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed

@@ -47,7 +47,7 @@ def classes_under_beams(m: ElevationMap) -> dict:
 def roof_params(**kw) -> MapParams:
     base = dict(resolution=RES, max_step=0.10, robot_radius=0.05, sensor_range=10.0,
                 window_size=20.0, slope_filter=False, min_clearance=0.50,
-                max_height_above_robot=1.5)  # fmt: skip
+                max_height_above_robot=1.5, floor_cut_slope=0.05)  # fmt: skip
     base.update(kw)
     return MapParams(**base)
 
@@ -194,3 +194,20 @@ def test_the_truth_counts_a_roof_the_robot_does_not_fit_under_as_untraversable(t
     assert not t.traversable[i_low, j] and t.traversable[i_high, j]
     t0 = truth_grid(hf, 0.15, 0.10)  # no clearance rule: the floor alone
     assert t0.traversable[i_low, j]
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("slope, traversable", [(0.0, False), (0.05, True)])
+def test_a_floor_rising_ahead_stays_floor_with_the_cut_rising_too(slope, traversable):
+    """A drift rising 3 % with its roof 2 m above: 8-9 m ahead the floor is 0.24-0.27 m above
+    the robot's floor, above a level cut (base + max_step = 0.19 m) but below one rising 5 cm/m."""
+    x, y = np.meshgrid(np.arange(0, 10, 0.02) + 0.01, np.arange(0, 2, 0.02) + 0.01)
+    floor = np.c_[x.ravel(), y.ravel(), 0.03 * x.ravel()]
+    roof = floor + [0.0, 0.0, 2.0]
+    m = ElevationMap(roof_params(floor_cut_slope=slope))
+    base = np.array([0.5, 1.0, 0.015 + 0.09])
+    m.insert(np.vstack([floor, roof]), base + [0.25, 0.0, 0.30], robot_position_W=base)
+    m.process(base, full=True, visit=False)
+    layers = m.dense(0.0, 0.0, 10.0, 2.0)
+    far = layers.cell_class[int(8.5 / RES) : int(9.5 / RES), int(0.8 / RES) : int(1.2 / RES)]
+    assert np.all(far == CellClass.TRAVERSABLE) == traversable

@@ -47,6 +47,7 @@ class TrackedParams:
     # mapping.max_height_above_robot unless the scenario sets them
     clearance_margin: float = 0.05  # m
     max_height_above_robot: float = 1.5  # m above the base frame origin: higher points ignored
+    floor_cut_slope: float = 0.05  # the map's floor cut rises 5 cm per m from the robot
     lidar_mount: list[float] = field(default_factory=lambda: [0.25, 0.0, 0.30])  # m, in B
     lidar: LidarParams = field(default_factory=LidarParams)
     odometry: TrackOdometryParams = field(default_factory=TrackOdometryParams)  # the tracks'

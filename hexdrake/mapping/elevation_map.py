@@ -215,7 +215,7 @@ class ElevationMap:
             and p_WR.size == 3
             and (p.max_height_above_robot > 0 or p.min_clearance > 0)
         ):
-            pts = self._split_overhead(pts, p_WS, float(p_WR[2]))
+            pts = self._split_overhead(pts, p_WS, p_WR)
             if pts.shape[0] == 0:
                 return 0
         i, j, z, depth, _ = fusion.highest_per_cell(
@@ -257,18 +257,23 @@ class ElevationMap:
         p_W = transform_points(X[:3, :3], X[:3, 3], pts)
         return self.insert(p_W, X[:3, 3], R_WC=X[:3, :3], robot_position_W=robot_position_W)
 
-    def _split_overhead(self, pts: np.ndarray, p_WS: np.ndarray, z_base: float) -> np.ndarray:
+    def _split_overhead(self, pts: np.ndarray, p_WS: np.ndarray, p_WR: np.ndarray) -> np.ndarray:
         """Roofs (issue 12): drops the points higher than max_height_above_robot above the
-        robot's base frame origin (z_base); with a clearance layer, the points higher than the
-        floor cut (z_base + max_step) are overhead: the lowest per cell (within sensor_range)
+        robot's base frame origin p_WR; with a clearance layer, the points higher than the
+        floor cut (its z + max_step + floor_cut_slope times the horizontal distance: a floor
+        rising ahead stays floor) are overhead: the lowest per cell (within sensor_range)
         lowers the cell's overhead height. Returns the floor's candidates."""
         p = self.params
+        z_base = float(p_WR[2])
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if p.max_height_above_robot > 0:
             pts = pts[pts[:, 2] <= z_base + p.max_height_above_robot]
         if p.min_clearance <= 0:
             return pts
-        above = pts[:, 2] > z_base + p.max_step
+        cut = z_base + p.max_step
+        if p.floor_cut_slope > 0:
+            cut = cut + p.floor_cut_slope * np.hypot(pts[:, 0] - p_WR[0], pts[:, 1] - p_WR[1])
+        above = pts[:, 2] > cut
         over = pts[above]
         over = over[np.linalg.norm(over - p_WS, axis=1) <= p.sensor_range]
         self._lower_overhead(over)

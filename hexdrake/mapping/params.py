@@ -55,6 +55,9 @@ class MapParams:
     # floor) is below min_clearance is untraversable (grown as a step). 0: no clearance layer.
     max_height_above_robot: float = 0.0  # m
     min_clearance: float = 0.0  # m, the platform's height plus a margin
+    # the floor cut rises by this per metre from the robot (a mine's grade: its floor 10 m ahead
+    # is not overhead); below the cut a low beam far off is a block, its edges steps
+    floor_cut_slope: float = 0.0
 
 
 def validate_params(p: MapParams) -> None:
@@ -67,6 +70,7 @@ def validate_params(p: MapParams) -> None:
     non_negative = ("robot_radius", "d_obs", "visited_radius", "body_radius", "body_height")
     non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
     non_negative += ("conflict_gate", "max_height_above_robot", "min_clearance")
+    non_negative += ("floor_cut_slope",)
     for name in non_negative:
         v = getattr(p, name)
         if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
