@@ -211,9 +211,9 @@ def test_run_survives_a_lost_tracking_camera_and_a_depth_camera_without_frames_o
 @pytest.mark.timeout(300)
 def test_run_survives_the_visual_odometry_losing_track_and_relocalizes():
     """Black frames over [3, 6): the odometry itself declares the track lost (its vo_lost
-    output), the estimate is held, the follower stops the robot (localization_ok is 0: it walked
-    5 cm and more on the held pose before), and after the window it relocalizes on its
-    keyframes."""
+    output), the estimate is held, and after the window it relocalizes on its keyframes. The
+    robot walks on meanwhile: only a source that stops delivering stops it (a lost visual
+    odometry facing a featureless view could not relocalize standing still)."""
     lost_seen = []
 
     def watch(r, sample):
@@ -230,7 +230,7 @@ def test_run_survives_the_visual_odometry_losing_track_and_relocalizes():
     assert any(v > 0.5 for t, v in lost_seen if 3.0 < t < 6.0), lost_seen
     assert all(v < 0.5 for t, v in lost_seen if t < 3.0 or t > 7.0), lost_seen
     assert f["position_error_m"]["end"] < 0.03
-    assert f["walked_in_window_m"] < 0.03
+    assert f["walked_in_window_m"] > 0.05
 
 
 @pytest.mark.timeout(300)

@@ -211,15 +211,26 @@ def test_gnss_fix_weights_height_by_the_vertical_noise():
 @pytest.mark.timeout(30)
 def test_tracking_source_is_lost_once_its_newest_pose_is_older_than_lost_after_s():
     """The tracking camera's stamp at 2.0 s: ok at 2.0 and at 2.1 s (age 0.1 = lost_after_s),
-    lost at 2.1001 s; without the stamp connected the source is always ok (no age to judge)."""
+    lost at 2.1001 s (localization_ok 0, localization_lost 1); without the stamp connected, or
+    before the camera's first sample (stamp -1), it is not lost. lost_after_s <= 0 is refused."""
     sensors = SensorsConfig()
     assert sensors.tracking.lost_after_s == 0.1
     sys = LocalizationSystem(LocalizationConfig(), sensors, RigidTransform(), "tracking")
     ctx = sys.CreateDefaultContext()
     sys.GetInputPort("X_WB_tracking").FixValue(ctx, RigidTransform())
-    ok = sys.GetOutputPort("localization_ok")
-    assert ok.Eval(ctx)[0] == 1.0  # unconnected stamp
+    ok, lost = sys.GetOutputPort("localization_ok"), sys.GetOutputPort("localization_lost")
+    assert ok.Eval(ctx)[0] == 1.0 and lost.Eval(ctx)[0] == 0.0  # unconnected stamp
+    sys.GetInputPort("tracking_stamp").FixValue(ctx, [-1.0])
+    ctx.SetTime(0.5)
+    assert ok.Eval(ctx)[0] == 1.0 and lost.Eval(ctx)[0] == 0.0  # no sample yet
     sys.GetInputPort("tracking_stamp").FixValue(ctx, [2.0])
     for t, expect in ((2.0, 1.0), (2.1, 1.0), (2.1001, 0.0), (5.0, 0.0)):
         ctx.SetTime(t)
-        assert ok.Eval(ctx)[0] == expect, t
+        assert ok.Eval(ctx)[0] == expect and lost.Eval(ctx)[0] == 1.0 - expect, t
+    import dataclasses
+
+    bad = dataclasses.replace(
+        sensors, tracking=dataclasses.replace(sensors.tracking, lost_after_s=0.0)
+    )
+    with pytest.raises(ValueError, match="lost_after_s must be a number > 0"):
+        LocalizationSystem(LocalizationConfig(), bad, RigidTransform(), "tracking")

@@ -24,7 +24,7 @@ def test_ports_and_first_command_is_acceleration_limited():
         "path",
         "pose_estimate",
         "map",
-        "localization_ok",
+        "localization_lost",
     }
     ctx = sys.CreateDefaultContext()
     sys.GetInputPort("path").FixValue(ctx, np.array([[1.0, 0.0], [2.0, 0.0]]))
@@ -111,22 +111,22 @@ def test_closed_loop_unicycle_follows_l_path_to_within_beta_reach():
 
 @pytest.mark.timeout(30)
 def test_a_lost_localization_brakes_to_a_stop_and_resumes():
-    """Full speed along a straight path, then localization_ok 0: the speed drops by a_max per
+    """Full speed along a straight path, then localization_lost 1: the speed drops by a_max per
     period to 0 (a v_max / (a_max period) update stop) and stays there with the path kept;
-    ok again: it accelerates along the same path."""
+    found again: it accelerates along the same path."""
     prm = FollowerParams()
     sys = PathFollowerSystem(prm)
     ctx = sys.CreateDefaultContext()
     sys.GetInputPort("path").FixValue(ctx, np.array([[5.0, 0.0], [10.0, 0.0]]))
     sys.GetInputPort("pose_estimate").FixValue(ctx, pose(0.0, 0.0))
-    ok = sys.GetInputPort("localization_ok")
-    ok.FixValue(ctx, [1.0])
+    lost = sys.GetInputPort("localization_lost")
+    lost.FixValue(ctx, [0.0])
     out = sys.GetOutputPort("velocity_command")
     sim = Simulator(sys, ctx)
     t = 2.0 + prm.period_s / 2  # between two updates
     sim.AdvanceTo(t)
     assert out.Eval(ctx)[0] == pytest.approx(prm.v_max)
-    ok.FixValue(ctx, [0.0])
+    lost.FixValue(ctx, [1.0])
     n0 = sys.stopped_updates
     sim.AdvanceTo(t + prm.period_s)  # one update
     assert out.Eval(ctx)[0] == pytest.approx(prm.v_max - prm.a_max * prm.period_s)
@@ -134,6 +134,6 @@ def test_a_lost_localization_brakes_to_a_stop_and_resumes():
     np.testing.assert_allclose(out.Eval(ctx), [0.0, 0.0])
     assert sys.stopped_updates - n0 == pytest.approx(2.0 / prm.period_s, abs=1)
     assert len(sys.follower(ctx).path) == 2  # the path is kept
-    ok.FixValue(ctx, [1.0])
+    lost.FixValue(ctx, [0.0])
     sim.AdvanceTo(4.0 + prm.period_s)
     assert out.Eval(ctx)[0] == pytest.approx(prm.a_max * prm.period_s)

@@ -143,10 +143,11 @@ def build_exploration_diagram(
         builder.Connect(follower.GetOutputPort("tilt_alarm"), explorer.GetInputPort("tilt_alarm"))
     builder.Connect(pose, follower.GetInputPort("pose_estimate"))
     builder.Connect(mapper.GetOutputPort("map"), follower.GetInputPort("map"))
-    if localization.HasOutputPort("localization_ok") and follower.HasInputPort("localization_ok"):
-        # a lost localization stops the robot (it would drive on a frozen pose)
-        ok = localization.GetOutputPort("localization_ok")
-        builder.Connect(ok, follower.GetInputPort("localization_ok"))
+    if localization.HasOutputPort("localization_lost") and follower.HasInputPort(
+        "localization_lost"
+    ):  # a source that stopped delivering stops the robot (it would drive on a frozen pose)
+        lost = localization.GetOutputPort("localization_lost")
+        builder.Connect(lost, follower.GetInputPort("localization_lost"))
     command = follower.GetOutputPort("velocity_command")
     builder.Connect(command, velocity_input)
     if localization.HasInputPort("velocity_command"):

@@ -91,11 +91,12 @@ class MatchTask:
     job: RegistrationJob
     s: float  # m, path length at its scan
     on: set = field(default_factory=set)
+    tracking: bool = False  # started while tracking an earlier visit
 
     def __deepcopy__(self, memo):
         import copy
 
-        return MatchTask(copy.deepcopy(self.job, memo), self.s, set(self.on))
+        return MatchTask(copy.deepcopy(self.job, memo), self.s, set(self.on), self.tracking)
 
 
 @dataclass
@@ -217,6 +218,19 @@ class MappingPipeline:
                 raise ValueError(
                     "localization.loop_closure.registration must be ours or small_gicp, got "
                     f"{self.lc.registration!r}"
+                )
+        if self.lc is not None:
+            lc = self.lc
+            for key in ("reuse_radius", "reuse_window"):
+                if not (math.isfinite(getattr(lc, key)) and getattr(lc, key) >= 0):
+                    raise ValueError(
+                        f"localization.loop_closure.{key} must be a number >= 0, got "
+                        f"{getattr(lc, key)!r}"
+                    )
+            if not (0.0 <= lc.reuse_new_fraction <= 1.0):
+                raise ValueError(
+                    "localization.loop_closure.reuse_new_fraction must be within [0, 1], got "
+                    f"{lc.reuse_new_fraction!r}"
                 )
         if self.lc is not None:  # the scan matching's registration: fewer, shorter stages
             self._match_params = dataclasses.replace(
@@ -365,7 +379,14 @@ class MappingPipeline:
                   and keep.sum() >= p.min_pairs):  # fmt: skip
                 self._start_match(st, t, X_corr, p_W[keep], node)
             t0 = self._tick("match", t0)
-        st.open.add_scan(t, st.s, X, self.X_BC, p_C[keep], sigma)
+        # the scan in the frame of the open submap's node (the pose may have moved onto a reused
+        # node since the submap began: X is then the matched odometry on that node)
+        X_sm = (
+            X
+            if st.open.node == node
+            else np.linalg.solve(g.transform(st.open.node), g.transform(node)) @ X
+        )
+        st.open.add_scan(t, st.s, X_sm, self.X_BC, p_C[keep], sigma)
         t0 = self._tick("submap", t0)
         if len(p_C):  # the live map: this scan at the corrected pose (the map filters it too)
             st.map.insert(p_W, X_WC[:3, 3], R_WC=X_WC[:3, :3], robot_position_W=X_corr[:3, 3])
@@ -419,6 +440,8 @@ class MappingPipeline:
         g = st.graph
         if not (p.reuse_nodes and p.match) or st.s - st.localized_s > p.reuse_window:
             return None
+        if st.closure is not None and not st.closure.tracking:
+            return None  # its factor goes on the current node: the pose stays on it till then
         old = np.flatnonzero(np.asarray(g.s) <= st.s - p.min_age)
         if old.size == 0:
             return None
@@ -466,7 +489,7 @@ class MappingPipeline:
         tgt = near_points(tgt, src, p.match_distances[0] + p.basin_step_xy)
         st.count("match_attempts")
         job = RegistrationJob(src, tgt, X_corr[:2, 3], self._match_params)
-        st.match = MatchTask(job, st.s, {sm.id for sm in near})
+        st.match = MatchTask(job, st.s, {sm.id for sm in near}, st.tracking)
 
     def _advance_match(self, st: SlamState) -> None:
         task = st.match
@@ -478,7 +501,7 @@ class MappingPipeline:
         st.match = None
         if self._local_update(st, task.job.result, task.job.c, task.s, "match_"):
             st.count("match_accepted")
-            if st.tracking:  # registered on the earlier visit: still on it
+            if task.tracking and st.tracking:  # registered on the earlier visit: still on it
                 st.localized_s = task.s
                 st.closed_on |= task.on & set(st.submaps)
 
@@ -620,7 +643,7 @@ class MappingPipeline:
         old = self._earlier_submap(st, X_corr)
         if old is None:
             return False
-        st.count("attempts")
+        st.count("tracking_attempts" if st.tracking else "attempts")
         cam = X_corr @ self.X_BC
         # the visit: the submap found and those of the same stretch of path (they hold the rest
         # of what was seen there, each placed by its own anchor)
@@ -833,6 +856,7 @@ class MappingPipeline:
             "nodes_reused": c.get("nodes_reused", 0),
             "tracking": st.tracking,
             "tracking_entered": c.get("tracking_entered", 0),
+            "tracking_attempts": c.get("tracking_attempts", 0),
             "tracking_accepted": c.get("tracking_accepted", 0),
             "tracking_rejected": {
                 k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("tracking_rejected:")

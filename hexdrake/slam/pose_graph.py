@@ -103,9 +103,10 @@ class PoseGraph:
         return np.asarray(self.pivot) + self.C[:, 1:3]
 
     def predicted_sigma(self, a: int, o: int) -> np.ndarray:
-        """1-sigma of the odometry's drift between nodes o and a (yaw, x, y, z)."""
+        """1-sigma of the odometry's drift between nodes o and a (yaw, x, y, z), over the path
+        between them along the odometry edges (tree_path)."""
         p = self.params
-        ds = abs(self.s[a] - self.s[o])
+        ds = tree_path(self.parent, self.ds, a, o)
         return np.sqrt(ds) * np.array([p.drift_yaw, p.drift_xy, p.drift_xy, p.drift_z])
 
     def add_closure(self, a: int, o: int, X_WB_odom, delta, covariance) -> None:
@@ -166,6 +167,23 @@ class PoseGraph:
         b = np.asarray(rhs)
         x = spsolve((A.T @ A).tocsc(), A.T @ b)
         self.C = np.asarray(x).reshape(n, 4)
+
+
+def tree_path(parent: list, ds: list, a: int, o: int) -> float:
+    """Metres of path between nodes a and o along the odometry edges (up from each to their
+    nearest common ancestor): on a revisit whose nodes were reused this is the path since the
+    visit was last registered, not the path length since o (which grows with every lap)."""
+    up = {}
+    d, i = 0.0, int(a)
+    while i >= 0:
+        up[i] = d
+        d += ds[i]
+        i = parent[i]
+    d, i = 0.0, int(o)
+    while i not in up:
+        d += ds[i]
+        i = parent[i]
+    return float(up[i] + d)
 
 
 def _edge(s: list, parent, s_new: float, ds) -> tuple[int, float]:
@@ -278,7 +296,7 @@ class GtsamPoseGraph:
 
     def predicted_sigma(self, a: int, o: int) -> np.ndarray:
         p = self.params
-        ds = abs(self.s[a] - self.s[o])
+        ds = tree_path(self.parent, self.ds, a, o)
         return np.sqrt(ds) * np.array([p.drift_yaw, p.drift_xy, p.drift_xy, p.drift_z])
 
     def add_closure(self, a: int, o: int, X_WB_odom, delta, covariance) -> None:

@@ -66,9 +66,20 @@ class LocalizationSystem(LeafSystem):
         self.DeclareVectorOutputPort(
             "pose_covariance", 36, self._calc_cov, prerequisites_of_calc=deps
         )
-        self.DeclareVectorOutputPort(  # (the tracking source's age of its newest pose: time)
+        self.DeclareVectorOutputPort(
             "localization_ok", 1, self._calc_ok, prerequisites_of_calc=deps | {self.time_ticket()}
         )
+        # 1 while the source has stopped delivering (the tracking camera's newest pose older than
+        # sensors.tracking.lost_after_s): the follower stops rather than drive on a frozen pose
+        self.DeclareVectorOutputPort(
+            "localization_lost", 1, self._calc_lost,
+            prerequisites_of_calc=deps | {self.time_ticket()},
+        )  # fmt: skip
+        lost_after = sensors.tracking.lost_after_s
+        if not (np.isfinite(lost_after) and lost_after > 0):
+            raise ValueError(
+                f"sensors.tracking.lost_after_s must be a number > 0 (s), got {lost_after!r}"
+            )
         self.DeclareVectorOutputPort(
             "estimate_time", 1, self._calc_time, prerequisites_of_calc=deps | {self.time_ticket()}
         )
@@ -159,14 +170,24 @@ class LocalizationSystem(LeafSystem):
             ok = context.get_discrete_state(self._state).GetAtIndex(43)
         elif self.source == "vo":
             ok = float(self._in["vo_tracked"].Eval(context)[0] > 0.5)
-        elif self.source == "tracking" and self._in["tracking_stamp"].HasValue(context):
-            # lost while the camera's newest pose is older than lost_after_s (its own rate's
-            # period is the normal age)
-            age = context.get_time() - float(self._in["tracking_stamp"].Eval(context)[0])
-            ok = float(age <= self.sensors.tracking.lost_after_s + 1e-9)
+        elif self.source == "tracking":
+            ok = 1.0 - self._tracking_stale(context)
         else:
             ok = 1.0
         output.SetAtIndex(0, ok)
+
+    def _tracking_stale(self, context) -> float:
+        """1.0 if the tracking camera's newest pose is older than lost_after_s (its own period is
+        the normal age; before its first sample, stamp < 0, the pose is the start's: not stale)."""
+        port = self._in["tracking_stamp"]
+        if not port.HasValue(context):
+            return 0.0
+        stamp = float(port.Eval(context)[0])
+        age = context.get_time() - stamp
+        return float(stamp >= 0.0 and age > self.sensors.tracking.lost_after_s + 1e-9)
+
+    def _calc_lost(self, context, output):
+        output.SetAtIndex(0, self._tracking_stale(context) if self.source == "tracking" else 0.0)
 
 
 class _Filter:

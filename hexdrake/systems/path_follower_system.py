@@ -25,8 +25,9 @@ def yaw_of(X_WB: RigidTransform) -> float:
 class PathFollowerSystem(LeafSystem):
     """Inputs `path` ((K, 2) array, world m), `pose_estimate` (RigidTransform X_WB), the
     optional `map` (MapSnapshot, for slowing down near obstacles) and the optional
-    `localization_ok` (1 or 0: while 0 the robot brakes to a stop and holds its path, since the
-    pose it would follow is not to be trusted; `stopped_updates` counts those updates). Outputs `velocity_command`
+    `localization_lost` (1 while the localization source has stopped delivering: the robot
+    brakes to a stop and holds its path rather than drive on a frozen pose; `stopped_updates`
+    counts those updates). Outputs `velocity_command`
     [v_forward, w_yaw] and `tilt_alarm` ([x, y, goal x, goal y] while the tilt guard refuses
     the path's goal, else empty; the explorer blacklists that goal). A path that differs from
     the last one restarts waypoint popping.
@@ -47,7 +48,7 @@ class PathFollowerSystem(LeafSystem):
             "pose_estimate", AbstractValue.Make(RigidTransform())
         )
         self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(empty_snapshot()))
-        self._ok = self.DeclareVectorInputPort("localization_ok", 1)
+        self._lost = self.DeclareVectorInputPort("localization_lost", 1)
         self.stopped_updates = 0  # updates spent stopped for a lost localization (figures)
         self._command = self.DeclareDiscreteState(2)
         self._follower = self.DeclareAbstractState(AbstractValue.Make(PathFollower(self._params)))
@@ -128,7 +129,7 @@ class PathFollowerSystem(LeafSystem):
         else:
             follower.set_path(np.zeros((0, 2)))
         guard = self.tilt_guard(context).copy()
-        lost = self._ok.HasValue(context) and self._ok.Eval(context)[0] < 0.5
+        lost = self._lost.HasValue(context) and self._lost.Eval(context)[0] > 0.5
         if lost:
             self.stopped_updates += 1
         if self._pose.HasValue(context) and not lost:
