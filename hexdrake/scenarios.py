@@ -19,6 +19,7 @@ from hexdrake.mapping.params import MapParams
 from hexdrake.models import SCENARIO_DIR
 from hexdrake.planning.params import FollowerParams, PlannerParams
 from hexdrake.sharing.params import SharingParams
+from hexdrake.team.params import MultiConfig
 from hexdrake.terrain.config import TerrainConfig
 
 # A scenario file has a few hundred nodes; YAML aliases may repeat a node, but the document they
@@ -97,6 +98,9 @@ class Scenario:
     follower: FollowerParams = field(default_factory=FollowerParams)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
     sharing: SharingParams = field(default_factory=SharingParams)  # map sharing (issue 13)
+    # a team (issue 14): each entry takes robot's keys plus name; empty: the one robot above
+    robots: list[RobotConfig] = field(default_factory=list)
+    multi: MultiConfig = field(default_factory=MultiConfig)  # the team's link and coordination
     time_limit_s: float = 600.0  # s of simulated time
     # Folder that relative paths in the file (e.g. terrain.heightfield) are resolved against.
     base_dir: str = ""
@@ -378,8 +382,32 @@ def validate(s: Scenario, source: str) -> None:
     try:
         valid_robot_name(s.robot.name)
         s.sharing.validate()
+        s.multi.validate()
     except ValueError as e:
         raise ScenarioError(f"{source}: {e}") from e
+    _validate_robots(s, source)
+
+
+def _validate_robots(s: Scenario, source: str) -> None:
+    """The `robots:` entries (issue 14): each a valid start and name, the names distinct."""
+    from hexdrake.messages import valid_robot_name
+
+    names = set()
+    for k, r in enumerate(s.robots):
+        where = f"{source}: 'robots[{k}]"
+        if len(r.start) != 3 or not all(math.isfinite(v) for v in r.start):
+            raise ScenarioError(f"{where}.start' must be three finite numbers [x m, y m, yaw "
+                                f"rad], got {_quote(r.start)}")  # fmt: skip
+        if r.platform != s.robot.platform:
+            raise ScenarioError(f"{where}.platform' {_quote(r.platform)}: a team has the "
+                                f"platform of robot.platform ({s.robot.platform}) so far")  # fmt: skip
+        try:
+            valid_robot_name(r.name)
+        except ValueError as e:
+            raise ScenarioError(f"{where}.name': {e}") from e
+        if r.name in names:
+            raise ScenarioError(f"{where}.name' {_quote(r.name)} is given twice")
+        names.add(r.name)
 
 
 def _validate_faults(f: FaultsConfig, source: str) -> None:
@@ -453,6 +481,9 @@ def scenario_as_run_yaml(scenario, fidelity: str, source: str) -> str:
     # the other platforms' own keys too: the loader refuses them beside this platform
     platform = getattr(s.robot, "platform", "hexapod")
     other = {f"robot.{p['own_key']}" for name, p in PLATFORMS.items() if name != platform}
+    # a single robot's file stays as it was before teams (issue 14)
+    other |= {"robots"} if not s.robots else set()
+    other |= {"multi"} if s.multi == MultiConfig() else set()
     return header + _drop_removed_keys(yaml_dump_typed(s), set(REMOVED_KEYS) | other)
 
 

@@ -82,83 +82,19 @@ def build_exploration_diagram(
     # The platform (robot.platform) adds the plant, drive, sensors and localization; the stages
     # below see only its Station's ports (DESIGN.md "Platforms").
     station = add_station(builder, scenario, fidelity, source)
-    stages: dict[str, list] = {
-        "localization": list(station.stages.get("localization", [])),
-        "mapping": [],
-        "exploration": [],
-        "following": list(station.stages.get("following", [])),
-    }
-    sensors = scenario.sensors
-    localization = station.localization
-    X_WB_true = station.X_WB_true
-    velocity_input = station.velocity_command
-    lc_params = scenario.localization.loop_closure
-    # The SLAM back end corrects the drifting pose (docs/slam.md). A user's own mapper
-    # (mapper_system) keeps its constructor and ports: no back end then, unless it is an
-    # ElevationMapperSystem subclass.
-    own_mapper = mapper_system is None or issubclass(mapper_system, ElevationMapperSystem)
-    use_lc = lc_params.enabled and source != "truth" and own_mapper
-    bounds = exploration_bounds(scenario, station.terrain.extent)
-    mapper = builder.AddSystem(
-        timed(mapper_system or station.mapper_system)(
-            scenario.mapping,
-            *station.mapper_args,
-            period_s=scenario.planning.map_period_s,
-            **({"loop_closure": lc_params} if use_lc else {}),
-            **({"bounds": bounds} if own_mapper else {}),
-        )
+    r = add_exploration_stages(
+        builder, scenario, station, source, mapper_system=mapper_system,
+        explorer_system=explorer_system, follower_system=follower_system,
+    )  # fmt: skip
+    sensors, stages, localization, X_WB_true = (
+        scenario.sensors,
+        r.stages,
+        r.localization,
+        r.X_WB_true,
     )
-    mapper.set_name("elevation_mapper")
-    explorer = builder.AddSystem(timed(explorer_system or ExplorationSystem)(scenario.planning))
-    explorer.set_name("exploration")
-    follower = builder.AddSystem(timed(follower_system or PathFollowerSystem)(scenario.follower))
-    follower.set_name("path_follower")
-    stages["mapping"].append(mapper)
-    stages["exploration"].append(explorer)
-    stages["following"].insert(0, follower)
-
-    pose = localization.GetOutputPort("pose_estimate")
-    source_pose = pose
-    correction = None
-    builder.Connect(station.map_input, mapper.GetInputPort(station.map_input_name))
-    builder.Connect(pose, mapper.GetInputPort("pose_estimate"))
-    if use_lc:
-        # Loop closure: the mapper maps the odometry through its pose graph; planning, following
-        # and the logs use the odometry corrected by it.
-        from hexdrake.systems.pose_correction import PoseCorrectionSystem
-
-        correction = builder.AddSystem(PoseCorrectionSystem())
-        correction.set_name("pose_correction")
-        builder.Connect(pose, correction.GetInputPort("pose_odometry"))
-        builder.Connect(
-            mapper.GetOutputPort("pose_correction"), correction.GetInputPort("pose_correction")
-        )
-        pose = correction.GetOutputPort("pose_estimate")
-    builder.Connect(explorer.GetOutputPort("clear_request"), mapper.GetInputPort("clear_request"))
-    builder.Connect(mapper.GetOutputPort("map"), explorer.GetInputPort("map"))
-    builder.Connect(pose, explorer.GetInputPort("pose_estimate"))
-    builder.Connect(explorer.GetOutputPort("path"), follower.GetInputPort("path"))
-    if follower.HasOutputPort("tilt_alarm") and explorer.HasInputPort("tilt_alarm"):
-        # the tilt guard's refused goal is blacklisted by the explorer
-        builder.Connect(follower.GetOutputPort("tilt_alarm"), explorer.GetInputPort("tilt_alarm"))
-    builder.Connect(pose, follower.GetInputPort("pose_estimate"))
-    builder.Connect(mapper.GetOutputPort("map"), follower.GetInputPort("map"))
-    if localization.HasOutputPort("localization_lost") and follower.HasInputPort(
-        "localization_lost"
-    ):  # a source that stopped delivering stops the robot (it would drive on a frozen pose)
-        lost = localization.GetOutputPort("localization_lost")
-        builder.Connect(lost, follower.GetInputPort("localization_lost"))
-    command = follower.GetOutputPort("velocity_command")
-    builder.Connect(command, velocity_input)
-    if localization.HasInputPort("velocity_command"):
-        builder.Connect(command, localization.GetInputPort("velocity_command"))
-
-    true_logger = builder.AddSystem(PoseLogger(TRAJECTORY_RATE_HZ, "X_WB_true"))
-    true_logger.set_name("true_trajectory")
-    est_logger = builder.AddSystem(PoseLogger(TRAJECTORY_RATE_HZ, "pose_estimate"))
-    est_logger.set_name("estimated_trajectory")
-    builder.Connect(X_WB_true, true_logger.get_input_port(0))
-    builder.Connect(pose, est_logger.get_input_port(0))
+    mapper, explorer, follower, correction = r.mapper, r.explorer, r.follower, r.correction
+    pose, source_pose, command = r.pose, r.source_pose, r.command
+    true_logger, est_logger = r.true_logger, r.est_logger
 
     visualizer = robot_visualizer = None
     if meshcat is not None:
@@ -228,6 +164,126 @@ def build_exploration_diagram(
         stages=stages,
         faults=faults,
     )
+
+
+@dataclass
+class RobotStages:
+    """One robot's stages on a builder (add_exploration_stages)."""
+
+    mapper: object
+    explorer: object
+    follower: object
+    localization: object
+    X_WB_true: object  # OutputPort
+    pose: object  # OutputPort: the corrected pose estimate
+    source_pose: object  # OutputPort: the localization source's own
+    correction: object | None
+    command: object  # OutputPort: the follower's velocity_command
+    true_logger: PoseLogger
+    est_logger: PoseLogger
+    stages: dict
+
+
+def add_exploration_stages(
+    builder: DiagramBuilder,
+    scenario: Scenario,
+    station: Station,
+    source: str,
+    *,
+    mapper_system: type | None = None,
+    explorer_system: type | None = None,
+    follower_system: type | None = None,
+    mapper_kwargs: dict | None = None,
+    explorer_kwargs: dict | None = None,
+) -> RobotStages:
+    """The mapper (with the SLAM back end), explorer, follower and trajectory loggers of one
+    robot over its platform's Station, wired to each other and to the station (a team calls it
+    once per robot, hexdrake.diagrams.team). *_kwargs: extra keyword arguments of the stages."""
+    stages: dict[str, list] = {
+        "localization": list(station.stages.get("localization", [])),
+        "mapping": [],
+        "exploration": [],
+        "following": list(station.stages.get("following", [])),
+    }
+    localization = station.localization
+    X_WB_true = station.X_WB_true
+    velocity_input = station.velocity_command
+    lc_params = scenario.localization.loop_closure
+    # The SLAM back end corrects the drifting pose (docs/slam.md). A user's own mapper
+    # (mapper_system) keeps its constructor and ports: no back end then, unless it is an
+    # ElevationMapperSystem subclass.
+    own_mapper = mapper_system is None or issubclass(mapper_system, ElevationMapperSystem)
+    use_lc = lc_params.enabled and source != "truth" and own_mapper
+    bounds = exploration_bounds(scenario, station.terrain.extent)
+    mapper = builder.AddSystem(
+        timed(mapper_system or station.mapper_system)(
+            scenario.mapping,
+            *station.mapper_args,
+            period_s=scenario.planning.map_period_s,
+            **({"loop_closure": lc_params} if use_lc else {}),
+            **({"bounds": bounds} if own_mapper else {}),
+            **(mapper_kwargs or {}),
+        )
+    )
+    mapper.set_name("elevation_mapper")
+    explorer = builder.AddSystem(
+        timed(explorer_system or ExplorationSystem)(scenario.planning, **(explorer_kwargs or {}))
+    )
+    explorer.set_name("exploration")
+    follower = builder.AddSystem(timed(follower_system or PathFollowerSystem)(scenario.follower))
+    follower.set_name("path_follower")
+    stages["mapping"].append(mapper)
+    stages["exploration"].append(explorer)
+    stages["following"].insert(0, follower)
+
+    pose = localization.GetOutputPort("pose_estimate")
+    source_pose = pose
+    correction = None
+    builder.Connect(station.map_input, mapper.GetInputPort(station.map_input_name))
+    builder.Connect(pose, mapper.GetInputPort("pose_estimate"))
+    if use_lc:
+        # Loop closure: the mapper maps the odometry through its pose graph; planning, following
+        # and the logs use the odometry corrected by it.
+        from hexdrake.systems.pose_correction import PoseCorrectionSystem
+
+        correction = builder.AddSystem(PoseCorrectionSystem())
+        correction.set_name("pose_correction")
+        builder.Connect(pose, correction.GetInputPort("pose_odometry"))
+        builder.Connect(
+            mapper.GetOutputPort("pose_correction"), correction.GetInputPort("pose_correction")
+        )
+        pose = correction.GetOutputPort("pose_estimate")
+    builder.Connect(explorer.GetOutputPort("clear_request"), mapper.GetInputPort("clear_request"))
+    builder.Connect(mapper.GetOutputPort("map"), explorer.GetInputPort("map"))
+    builder.Connect(pose, explorer.GetInputPort("pose_estimate"))
+    builder.Connect(explorer.GetOutputPort("path"), follower.GetInputPort("path"))
+    if follower.HasOutputPort("tilt_alarm") and explorer.HasInputPort("tilt_alarm"):
+        # the tilt guard's refused goal is blacklisted by the explorer
+        builder.Connect(follower.GetOutputPort("tilt_alarm"), explorer.GetInputPort("tilt_alarm"))
+    builder.Connect(pose, follower.GetInputPort("pose_estimate"))
+    builder.Connect(mapper.GetOutputPort("map"), follower.GetInputPort("map"))
+    if localization.HasOutputPort("localization_lost") and follower.HasInputPort(
+        "localization_lost"
+    ):  # a source that stopped delivering stops the robot (it would drive on a frozen pose)
+        lost = localization.GetOutputPort("localization_lost")
+        builder.Connect(lost, follower.GetInputPort("localization_lost"))
+    command = follower.GetOutputPort("velocity_command")
+    builder.Connect(command, velocity_input)
+    if localization.HasInputPort("velocity_command"):
+        builder.Connect(command, localization.GetInputPort("velocity_command"))
+
+    true_logger = builder.AddSystem(PoseLogger(TRAJECTORY_RATE_HZ, "X_WB_true"))
+    true_logger.set_name("true_trajectory")
+    est_logger = builder.AddSystem(PoseLogger(TRAJECTORY_RATE_HZ, "pose_estimate"))
+    est_logger.set_name("estimated_trajectory")
+    builder.Connect(X_WB_true, true_logger.get_input_port(0))
+    builder.Connect(pose, est_logger.get_input_port(0))
+
+    return RobotStages(
+        mapper=mapper, explorer=explorer, follower=follower, localization=localization,
+        X_WB_true=X_WB_true, pose=pose, source_pose=source_pose, correction=correction,
+        command=command, true_logger=true_logger, est_logger=est_logger, stages=stages,
+    )  # fmt: skip
 
 
 def exploration_bounds(scenario: Scenario, extent) -> np.ndarray:

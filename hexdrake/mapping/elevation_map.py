@@ -693,6 +693,19 @@ class ElevationMap:
         self._tree.mark_dirty(flat // (self._tree.T**2))
         self._version += 1
 
+    def mark_visited_cells(self, i, j) -> None:
+        """Sets the visited flag of exactly the cells (i, j) (int arrays; a teammate's visited
+        cells merged into this map, issue 14)."""
+        i = np.asarray(i, dtype=np.int64).reshape(-1)
+        j = np.asarray(j, dtype=np.int64).reshape(-1)
+        if i.size == 0:
+            return
+        self._own()
+        flat = self._cells_to_flat(i, j, allocate=True)
+        self._tree.visited.set_flat(flat, 1)
+        self._tree.mark_dirty(flat // (self._tree.T**2))
+        self._version += 1
+
     def clear_untraversable(self, center_W, radius: float) -> int:
         """Temporarily mark UNTRAVERSABLE and GROWN cells within `radius` of center_W as
         TRAVERSABLE (4.3.6) so a path out can be planned; the next process() covering them

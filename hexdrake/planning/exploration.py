@@ -267,6 +267,11 @@ class Explorer:
         s.no_goal_since, s.plan_time = None, -np.inf
         s.event = f"operator goal {result}"
 
+    def select_goal(self, layers: DenseLayers, p, wps, *, exclude=None, failures=None):
+        """The goal among the waypoints (thesis 4.1: hexdrake.planning.goals.select_goal); a
+        team's explorer weighs its teammates' claims here (hexdrake.team.coordination)."""
+        return select_goal(layers, p, wps, self.params, exclude=exclude, failures=failures)
+
     def _plan(self, s: ExplorationState, snapshot: MapSnapshot, p, wps, now: float) -> None:
         if s.mode == ExplorationMode.ESCAPING:
             s.mode = ExplorationMode.SELECTING  # back on safe ground
@@ -275,14 +280,14 @@ class Explorer:
         failures: list = []
         s.blacklist.purge(now)
         mask = s.blacklist.mask(wps, now)
-        choice = select_goal(layers, p, wps, prm, exclude=mask, failures=failures)
+        choice = self.select_goal(layers, p, wps, exclude=mask, failures=failures)
         for w, why in failures:
             s.blacklist.add(w, why, now)
         if choice is None and np.any(mask):
             # Nothing else is left: retry the waypoints that are out only for a while rather
             # than give up early (their failures are not counted again).
             permanent = s.blacklist.mask(wps, now, permanent_only=True)
-            choice = select_goal(layers, p, wps, prm, exclude=permanent)
+            choice = self.select_goal(layers, p, wps, exclude=permanent)
         if choice is None:
             s.goal, s.path = None, _empty_path()
             known = np.any(layers.cell_class != CellClass.UNKNOWN)

@@ -1,0 +1,181 @@
+"""A robot's side of the team's messages (issue 14), pure: what it sends its teammates (map
+updates of hexdrake.sharing.MapSender, its pose, its claimed goal; RESEND / REFRESH requests
+for updates it missed) and what it makes of what it receives (each teammate's map through a
+hexdrake.sharing.MapReceiver, the tiles to merge, the teammates' poses and claims). Every
+message is encoded bytes on a channel "<sender>/<suffix>" (hexdrake.messages)."""
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hexdrake.messages import command_t, path_t, pose_t
+from hexdrake.messages.codec import MessageError, channel, decode
+from hexdrake.sharing import MapSender, SharingParams
+from hexdrake.sharing.receiver import MapReceiver
+from hexdrake.sharing.tiles import unpack
+from hexdrake.team.link import Packet
+from hexdrake.team.params import MultiConfig
+
+STALE_S = 3.0  # s: a teammate's pose older than this is not used (out of range, link down)
+
+
+@dataclass
+class ReceivedTiles:
+    """One map update's tiles from a teammate, to merge (hexdrake.team.merge)."""
+
+    src: str
+    q: object  # QuantizedTiles
+    height_step: float
+
+
+@dataclass
+class CommsState:
+    sender: MapSender
+    receivers: dict  # teammate -> MapReceiver
+    poses: dict = field(default_factory=dict)  # teammate -> (t, (3,) position)
+    claims: dict = field(default_factory=dict)  # teammate -> (t, (2,) goal or None)
+    heard: dict = field(default_factory=dict)  # teammate -> when last heard
+    map_instance: int | None = None
+    next_map: float = 0.0
+    next_pose: float = 0.0
+    next_claim: float = 0.0
+    command_id: int = 0
+    rejected: int = 0  # messages refused by the codec
+    log: dict = field(default_factory=dict)  # counts of what was sent and received
+
+    def __deepcopy__(self, memo):
+        new = copy.copy(self)
+        new.sender = copy.deepcopy(self.sender, memo)
+        new.receivers = copy.deepcopy(self.receivers, memo)
+        new.poses, new.claims, new.log = dict(self.poses), dict(self.claims), dict(self.log)
+        new.heard = dict(self.heard)
+        return new
+
+
+class TeamComms:
+    def __init__(self, name: str, teammates, multi: MultiConfig, sharing: SharingParams,
+                 resolution: float, tile_cells: int):  # fmt: skip
+        self.name = name
+        self.teammates = [t for t in teammates if t != name]
+        names = list(teammates)
+        # the teammates listed before this robot: it yields to them
+        self.higher = names[: names.index(name)] if name in names else []
+        self.multi = multi
+        link_rate = multi.link.bandwidth_kbps * 1000.0 / 8.0
+        self.sharing = copy.deepcopy(sharing)
+        self.sharing.rate_bytes_s = min(sharing.rate_bytes_s, multi.map_share_fraction * link_rate)
+        self.sharing.burst_bytes = min(sharing.burst_bytes, multi.link.burst_bytes * 0.75)
+        self.resolution, self.tile_cells = float(resolution), int(tile_cells)
+
+    def initial_state(self) -> CommsState:
+        return CommsState(
+            MapSender(self.sharing, self.resolution, self.tile_cells),
+            {t: MapReceiver(self.sharing) for t in self.teammates},
+        )
+
+    def receive(self, st: CommsState, packets, now: float) -> list[ReceivedTiles]:
+        """Applies received packets; returns the map tiles to merge."""
+        tiles = []
+        for pkt in packets:
+            src, _, suffix = pkt.channel.rpartition("/")
+            if src == self.name or (pkt.dst is not None and pkt.dst != self.name):
+                continue
+            try:
+                msg = decode(suffix, pkt.data)
+            except MessageError:
+                st.rejected += 1
+                continue
+            st.log[f"rx_{suffix}"] = st.log.get(f"rx_{suffix}", 0) + 1
+            last = st.heard.get(src)
+            if last is not None and now - last > STALE_S and src in st.receivers:
+                st.receivers[src].need_refresh = True  # back after a silence: ask for it all
+            st.heard[src] = now
+            if suffix == "map" and src in st.receivers:
+                if msg.seq < 0:
+                    continue
+                r = st.receivers[src]
+                if r.apply(msg, now) == "applied":
+                    q = unpack(np.c_[msg.tile_i, msg.tile_j], msg.base, msg.data, msg.tile_cells)
+                    if len(q):
+                        tiles.append(ReceivedTiles(src, q, msg.height_step))
+            elif suffix == "pose":
+                st.poses[src] = (now, np.array(msg.position, dtype=float))
+            elif suffix == "path":
+                g = np.array(msg.goal, dtype=float)
+                st.claims[src] = (now, g if np.all(np.isfinite(g)) else None)
+            elif suffix == "command" and pkt.dst == self.name:
+                if msg.kind == command_t.RESEND:
+                    st.sender.request_resend(msg.seqs)
+                elif msg.kind == command_t.REFRESH:
+                    st.sender.request_refresh()
+        return tiles
+
+    def send(self, st: CommsState, now: float, m, X_WB, goal) -> list[Packet]:
+        """What is due now: the requests of the receivers, a map update, the pose, the claim."""
+        out = []
+        for src, r in st.receivers.items():
+            seqs, refresh = r.requests(now)
+            if refresh:
+                out.append(self._command(st, now, src, command_t.REFRESH, []))
+                r.refresh_answered()  # the link has no acknowledgements: asked once
+            if seqs:
+                out.append(self._command(st, now, src, command_t.RESEND, seqs))
+                r.resend_answered(seqs)
+        if now >= st.next_map - 1e-9 and m is not None and hasattr(m, "read_tiles"):
+            st.next_map = now + self.sharing.map_period_s
+            if st.map_instance is not None and m.instance != st.map_instance:
+                st.sender.new_epoch()
+            st.map_instance = m.instance
+            msg = st.sender.update(m, X_WB[:3], now)
+            if msg is not None:
+                out.append(Packet(self.name, channel(self.name, "map"), msg.encode()))
+        if now >= st.next_pose - 1e-9:
+            st.next_pose = now + self.multi.pose_period_s
+            p = pose_t()
+            p.utime = int(round(now * 1e6))
+            p.position = [float(v) for v in X_WB[:3]]
+            p.quaternion = [1.0, 0.0, 0.0, 0.0]
+            out.append(Packet(self.name, channel(self.name, "pose"), p.encode()))
+        if now >= st.next_claim - 1e-9:
+            st.next_claim = now + self.multi.claim_period_s
+            c = path_t()
+            c.utime = int(round(now * 1e6))
+            g = np.asarray(goal, dtype=float).reshape(-1)
+            c.goal = [float(g[0]), float(g[1])] if np.all(np.isfinite(g[:2])) else [math.nan] * 2
+            c.n_points, c.points = 0, []
+            out.append(Packet(self.name, channel(self.name, "path"), c.encode()))
+        for pkt in out:
+            key = f"tx_{pkt.channel.rpartition('/')[2]}"
+            st.log[key] = st.log.get(key, 0) + 1
+        return out
+
+    def _command(self, st: CommsState, now: float, dst: str, kind: int, seqs) -> Packet:
+        c = command_t()
+        c.utime = int(round(now * 1e6))
+        st.command_id += 1
+        c.id = st.command_id
+        c.station = self.name
+        c.kind = kind
+        c.goal = [0.0, 0.0]
+        c.wait_at_goal = False
+        c.seqs = [int(s) for s in seqs][:4096]
+        c.n_seqs = len(c.seqs)
+        return Packet(self.name, channel(dst, "command"), c.encode(), dst=dst)
+
+    @staticmethod
+    def teammates_now(st: CommsState, now: float) -> np.ndarray:
+        """(M, 3) positions of the teammates heard from within STALE_S."""
+        rows = [p for t, p in st.poses.values() if now - t <= STALE_S]
+        return np.array(rows, dtype=float).reshape(-1, 3)
+
+    def higher_now(self, st: CommsState, now: float) -> np.ndarray:
+        """(K, 3) positions of the teammates of higher priority heard within STALE_S."""
+        rows = [p for n, (t, p) in st.poses.items() if n in self.higher and now - t <= STALE_S]
+        return np.array(rows, dtype=float).reshape(-1, 3)
+
+    @staticmethod
+    def claims_now(st: CommsState, now: float) -> np.ndarray:
+        rows = [g for t, g in st.claims.values() if g is not None and now - t <= STALE_S]
+        return np.array(rows, dtype=float).reshape(-1, 2)

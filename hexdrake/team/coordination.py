@@ -1,0 +1,161 @@
+"""Coordinated goals of a team (issue 14), after Burgard et al., "Coordinated multi-robot
+exploration" (IEEE T-RO 2005): a robot chooses the frontier of highest utility = expected new
+area - cost_weight * A* path cost, where the unknown cells a teammate's claimed goal will
+uncover count only claim_discount of themselves and a frontier nearer to a teammate than to the
+robot is discounted by closer_discount. Robots keep apart: each plans around its teammates'
+footprints, and a robot yields (holds) while a teammate listed before it is near and in its
+way, so two robots never drive into each other (narrow passages)."""
+
+import numpy as np
+
+from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
+from hexdrake.planning.astar import GridPlanner
+from hexdrake.planning.goals import GoalChoice
+from hexdrake.planning.params import PlannerParams
+from hexdrake.planning.smoothing import smooth_path
+from hexdrake.team.params import MultiConfig
+
+
+def expected_gain(layers: DenseLayers, goals_W, radius: float, claims_W=(), discount=0.1):
+    """(K,) expected new area (m^2) at each goal (K, 2): the UNKNOWN cells within `radius`,
+    those also within `radius` of a claimed goal (M, 2) counting `discount` of a cell each."""
+    g = np.asarray(goals_W, dtype=float).reshape(-1, 2)
+    c = np.asarray(claims_W, dtype=float).reshape(-1, 2)
+    res = layers.resolution
+    r_cells = int(np.ceil(radius / res))
+    unknown = layers.cell_class == CellClass.UNKNOWN
+    out = np.zeros(len(g))
+    for k, p in enumerate(g):
+        ij = layers.world_to_index(p)
+        lo = np.maximum(ij - r_cells, 0)
+        hi = np.minimum(ij + r_cells + 1, layers.shape)
+        if np.any(hi <= lo):
+            continue
+        ii, jj = np.mgrid[lo[0] : hi[0], lo[1] : hi[1]]
+        centres = layers.index_to_world(np.stack([ii, jj], axis=-1))
+        near = np.linalg.norm(centres - p, axis=-1) <= radius
+        cells = near & unknown[lo[0] : hi[0], lo[1] : hi[1]]
+        weight = np.ones(cells.shape)
+        for q in c:
+            weight[np.linalg.norm(centres - q, axis=-1) <= radius] = discount
+        out[k] = float(np.sum(weight[cells])) * res * res
+    return out
+
+
+def utilities(gains, costs, goals_W, robot_W, teammates_W, multi: MultiConfig):
+    """(K,) utility of each goal: gain (discounted when a teammate is nearer to the goal than
+    the robot, straight line) - cost_weight * path cost."""
+    g = np.asarray(goals_W, dtype=float).reshape(-1, 2)
+    gains = np.array(gains, dtype=float)
+    t = np.asarray(teammates_W, dtype=float).reshape(-1, 2)
+    if len(t):
+        mine = np.linalg.norm(g - np.asarray(robot_W, float)[:2], axis=1)
+        theirs = np.min(np.linalg.norm(g[:, None, :] - t[None, :, :], axis=2), axis=1)
+        gains[theirs < mine] *= multi.closer_discount
+    return gains - multi.cost_weight * np.asarray(costs, dtype=float)
+
+
+def select_team_goal(
+    layers: DenseLayers,
+    robot_W,
+    waypoints_W,
+    params: PlannerParams,
+    multi: MultiConfig,
+    *,
+    claims_W=(),
+    teammates_W=(),
+    exclude=None,
+    failures: list | None = None,
+) -> GoalChoice | None:
+    """The reachable waypoint of highest utility among the n_candidates nearest reachable ones
+    (select_goal's candidates, at most max_goal_attempts A* runs)."""
+    wps = np.asarray(waypoints_W, dtype=float).reshape(-1, 2)
+    if len(wps) == 0:
+        return None
+    p = np.asarray(robot_W, dtype=float).reshape(-1)[:2]
+    order = np.argsort(np.linalg.norm(wps - p, axis=1), kind="stable")
+    if exclude is not None:
+        order = order[~np.asarray(exclude, dtype=bool).reshape(-1)[order]]
+    if len(order) == 0:
+        return None
+    planner = GridPlanner(layers, params)
+    found, failed = [], []
+    for attempt, k in enumerate(order):
+        if len(found) >= params.n_candidates or attempt >= params.max_goal_attempts:
+            break
+        r = planner.plan(p, wps[k], smooth=False)
+        if r.reason.startswith("start"):
+            break
+        if not r.ok:
+            failed.append((wps[k].copy(), r.reason))
+            continue
+        found.append((int(k), r))
+    if failures is not None:
+        failures.extend(failed)
+    if not found:
+        return None
+    idx = np.array([k for k, _ in found])
+    costs = np.array([r.cost for _, r in found])
+    gains = expected_gain(layers, wps[idx], multi.gain_radius_m, claims_W, multi.claim_discount)
+    u = utilities(gains, costs, wps[idx], p, teammates_W, multi)
+    best = int(np.argmax(u))
+    k, r = found[best]
+    r.smoothed, r.window = smooth_path(
+        layers, r.path, params.smoothing_window, codes=planner.codes(p)
+    )
+    return GoalChoice(wps[k].copy(), r.smoothed, r.cost, k, r, failed)
+
+
+def with_teammates(snapshot: MapSnapshot, teammates_W, radius: float) -> MapSnapshot:
+    """The snapshot with the cells within `radius` of each teammate (M, 2) UNTRAVERSABLE (a
+    copy), so a plan keeps the robot's centre that far from every teammate's."""
+    t = np.asarray(teammates_W, dtype=float).reshape(-1, 2)
+    L = snapshot.layers
+    if len(t) == 0 or L is None or 0 in L.shape:
+        return snapshot
+    cls = L.cell_class.copy()
+    r = int(np.ceil(radius / L.resolution))
+    for q in t:
+        ij = L.world_to_index(q)
+        lo = np.maximum(ij - r, 0)
+        hi = np.minimum(ij + r + 1, L.shape)
+        if np.any(hi <= lo):
+            continue
+        ii, jj = np.mgrid[lo[0] : hi[0], lo[1] : hi[1]]
+        near = np.linalg.norm(L.index_to_world(np.stack([ii, jj], -1)) - q, axis=-1) <= radius
+        box = cls[lo[0] : hi[0], lo[1] : hi[1]]
+        box[near & (box != CellClass.UNKNOWN)] = CellClass.UNTRAVERSABLE
+    layers = DenseLayers(L.elevation, L.variance, cls, L.cost, L.origin, L.resolution)
+    return MapSnapshot(layers, snapshot.waypoints, snapshot.time)
+
+
+def must_yield(p_W, path_W, higher_W, radius: float, clearance: float) -> bool:
+    """Whether a robot at p_W (2,) following path_W (K, 2) holds for the teammates listed before
+    it (M, 2): one is within `radius` and either ahead of it along the path's first leg or
+    within `clearance` of the path's part within `radius`."""
+    p = np.asarray(p_W, dtype=float).reshape(2)
+    h = np.asarray(higher_W, dtype=float).reshape(-1, 2)
+    path = np.asarray(path_W, dtype=float).reshape(-1, 2)
+    if len(h) == 0 or len(path) == 0:
+        return False
+    pts = np.vstack([p, path])
+    near_path = pts[np.cumsum(np.r_[0, np.linalg.norm(np.diff(pts, axis=0), axis=1)]) <= radius]
+    ahead = path[np.argmax(np.linalg.norm(path - p, axis=1) > 0.05)] - p
+    for q in h:
+        d = q - p
+        dist = float(np.linalg.norm(d))
+        if dist > radius:
+            continue
+        if float(np.dot(d, ahead)) > 0 or _segment_distance(near_path, q) <= clearance:
+            return True
+    return False
+
+
+def _segment_distance(poly: np.ndarray, q: np.ndarray) -> float:
+    if len(poly) == 1:
+        return float(np.linalg.norm(poly[0] - q))
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab),
+                                                              1e-12), 0, 1)  # fmt: skip
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - q, axis=1)))

@@ -1,0 +1,101 @@
+"""Parameters of a team (issue 14), the scenario's `multi:` section."""
+
+import math
+from dataclasses import dataclass, field
+
+COORDINATIONS = ("none", "claims")
+
+
+@dataclass
+class LinkParams:
+    """The simulated radio between the robots (hexdrake.team.link)."""
+
+    bandwidth_kbps: float = 100.0  # kbit/s each robot may send (its radio's share)
+    burst_bytes: float = 4000.0  # B a robot may send at once above the rate (token bucket size)
+    latency_s: float = 0.05  # s from sending to delivery
+    loss: float = 0.0  # probability that a receiver misses a message (each receiver drawn apart)
+    range_m: float = 40.0  # m, beyond it nothing is heard
+    line_of_sight: bool = True  # the straight line between the antennas must clear the terrain
+    antenna_height_m: float = 0.25  # m above the body origin
+    period_s: float = 0.05  # s, the link delivers at this rate
+    seed: int = 0  # of the loss draws
+    # windows [t0, t1, ...] of simulated seconds in which the link carries nothing (a radio
+    # failure; tests): pairs of numbers, t0 < t1
+    down: list[float] = field(default_factory=list)
+
+    def validate(self) -> "LinkParams":
+        for name in ("bandwidth_kbps", "burst_bytes", "range_m", "period_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"multi.link.{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise ValueError(f"multi.link.latency_s must be >= 0 s, got {self.latency_s!r}")
+        if not (0.0 <= self.loss <= 1.0):
+            raise ValueError(f"multi.link.loss must be a probability in [0, 1], got {self.loss!r}")
+        d = self.down
+        if (
+            len(d) % 2
+            or any(not math.isfinite(v) for v in d)
+            or any(d[k] >= d[k + 1] for k in range(0, len(d), 2))
+        ):
+            raise ValueError(f"multi.link.down must be pairs t0 < t1 of seconds, got {d!r}")
+        return self
+
+    def is_down(self, t: float) -> bool:
+        d = self.down
+        return any(d[k] <= t < d[k + 1] for k in range(0, len(d), 2))
+
+
+@dataclass
+class MultiConfig:
+    """A team's settings (scenario `multi:`): the link, the coordination, the start poses."""
+
+    coordination: str = "claims"  # none | claims (Burgard-style utility with teammates' claims)
+    # the robots know where the others started (their maps share the world frame); false: the
+    # relative pose must be found by registering the maps (not built yet: refused)
+    known_start_poses: bool = True
+    link: LinkParams = field(default_factory=LinkParams)
+    # start offsets [dx, dy] (m, in the start's frame) of robots 2, 3, ... when the scenario
+    # lists no `robots:` (robot 1 starts at robot.start)
+    offsets: list[list[float]] = field(
+        default_factory=lambda: [[0.0, 0.8], [0.0, -0.8], [-0.8, 0.0], [-0.8, 0.8]]
+    )
+    # claims: a frontier's expected new area counts the unknown cells within this radius
+    # (the sensor's useful reach); a cell within it of a teammate's claimed goal counts
+    # claim_discount of itself, and a frontier nearer (straight line) to a teammate than to
+    # the robot is discounted by closer_discount
+    gain_radius_m: float = 1.5
+    claim_discount: float = 0.1
+    closer_discount: float = 0.5
+    cost_weight: float = 0.5  # m^2 of expected area a unit of A* path cost is worth
+    # a robot yields (holds) while a teammate of higher priority (listed earlier) is within
+    # yield_radius_m and ahead of it, or its path passes within it of the teammate
+    yield_radius_m: float = 1.2
+    footprint_radius_m: float = 0.25  # m, a teammate's footprint (masking, contacts, planning)
+    mask_height_m: float = 0.6  # m, cloud points this high above a teammate's body are masked
+    pose_period_s: float = 0.2  # s between pose messages
+    claim_period_s: float = 1.0  # s between claims (path_t: the goal)
+    map_share_fraction: float = 0.75  # of the link's rate the map updates may use
+
+    def validate(self) -> "MultiConfig":
+        if self.coordination not in COORDINATIONS:
+            raise ValueError(
+                f"multi.coordination must be one of {', '.join(COORDINATIONS)}, got "
+                f"{self.coordination!r}"
+            )
+        self.link.validate()
+        for k, o in enumerate(self.offsets):
+            if len(o) != 2 or not all(math.isfinite(v) for v in o):
+                raise ValueError(f"multi.offsets[{k}] must be [dx, dy] metres, got {o!r}")
+        for name in ("gain_radius_m", "yield_radius_m", "footprint_radius_m", "pose_period_s",
+                     "claim_period_s", "mask_height_m"):  # fmt: skip
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"multi.{name} must be a finite number > 0, got {v!r}")
+        for name in ("claim_discount", "closer_discount", "map_share_fraction"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise ValueError(f"multi.{name} must be in [0, 1], got {v!r}")
+        if not (math.isfinite(self.cost_weight) and self.cost_weight >= 0):
+            raise ValueError(f"multi.cost_weight must be >= 0, got {self.cost_weight!r}")
+        return self

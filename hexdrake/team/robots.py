@@ -1,0 +1,54 @@
+"""The robots of a team (issue 14): a scenario's `robots:` entries, or N robots at the documented
+offsets (`multi.offsets`, in the start pose's frame) from `robot.start` when it lists none."""
+
+import dataclasses
+import math
+
+from hexdrake.scenarios import RobotConfig, Scenario
+
+
+def team_robots(scenario: Scenario, n: int | None = None) -> list[RobotConfig]:
+    """The first n robots of the scenario (all of `robots:` when n is None; one robot, `robot:`,
+    when it lists none). Without `robots:`, robot k > 1 is named robot<k> (the first keeps
+    robot.name) and starts at multi.offsets[k - 2] from robot.start, with its yaw."""
+    listed = list(scenario.robots)
+    if n is None:
+        n = len(listed) or 1
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"--robots must be a positive number of robots, got {n!r}")
+    if listed:
+        if n > len(listed):
+            raise ValueError(
+                f"--robots {n}: scenario {scenario.name} lists {len(listed)} robots "
+                f"({', '.join(r.name for r in listed)})"
+            )
+        return listed[:n]
+    offsets = scenario.multi.offsets
+    if n - 1 > len(offsets):
+        raise ValueError(
+            f"--robots {n}: scenario {scenario.name} lists no robots and multi.offsets gives "
+            f"starts for {len(offsets) + 1}; list them under robots:"
+        )
+    base = scenario.robot
+    x, y, yaw = base.start
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = [base]
+    for k in range(1, n):
+        dx, dy = offsets[k - 1]
+        start = [x + c * dx - s * dy, y + s * dx + c * dy, yaw]
+        name = f"{base.name}{k + 1}"
+        out.append(dataclasses.replace(base, name=name, start=start))
+    return out
+
+
+def robot_scenario(scenario: Scenario, robot: RobotConfig, index: int) -> Scenario:
+    """The scenario as robot `index` of the team sees it: its robot section, and its own sensor
+    noise (each robot drifts on its own: seeds offset by 100 per robot after the first)."""
+    s = dataclasses.replace(scenario, robot=robot, robots=[])
+    if index:
+        sensors = dataclasses.replace(scenario.sensors)
+        for name in ("imu", "gnss", "tracking", "reference"):
+            sub = getattr(sensors, name)
+            setattr(sensors, name, dataclasses.replace(sub, seed=sub.seed + 100 * index))
+        s.sensors = sensors
+    return s
