@@ -9,7 +9,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "hexdrake"
 PURE = ("terrain", "locomotion", "localization", "mapping", "planning", "slam", "evaluation")
-PURE += ("messages", "sharing")
+PURE += ("messages", "sharing", "team")
 
 
 def _modules() -> dict[str, Path]:

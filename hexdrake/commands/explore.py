@@ -84,6 +84,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="record every message (map updates, pose, path, status, commands, acks) as an LCM "
         "event log, timestamps in simulated microseconds (`hexdrake replay FILE`)",
     )
+    parser.add_argument(
+        "--robots",
+        type=int,
+        default=None,
+        metavar="N",
+        help="a team of N robots (the scenario's first N `robots:`, or N at multi.offsets from "
+        "its start; kinematic fidelity): one diagram, a simulated radio between them "
+        "(docs/multi.md)",
+    )
     parser.add_argument("--json", action="store_true", help="print metrics as the last line")
     parser.add_argument(
         "--quiet",
@@ -165,6 +174,10 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if args.seed is not None:
         apply_seed(scenario, args.seed)
+    if args.robots is not None or scenario.robots:  # a team (issue 14)
+        from hexdrake.commands.team_explore import main_team
+
+        return main_team(args, scenario)
     show = args.meshcat or args.meshcat_host is not None or args.keep_serving
     meshcat = None
     if show or args.out:  # without a live view only to record the replay: loopback, quiet

@@ -9,7 +9,7 @@ positions of the teammates of higher priority)."""
 import numpy as np
 from pydrake.common.value import AbstractValue
 
-from hexdrake.planning import Explorer
+from hexdrake.planning import ExplorationMode, Explorer
 from hexdrake.systems.exploration_system import ExplorationSystem
 from hexdrake.team.coordination import must_yield, select_team_goal, with_teammates
 
@@ -22,6 +22,7 @@ class TeamExplorer(Explorer):
         self.multi = multi
         self.claims = np.zeros((0, 2))
         self.teammates = np.zeros((0, 2))
+        self.busy = False  # a waypoint was left out because a teammate stands on it
 
     def step(self, state, snapshot, p_WB, now, tilt_alarm=None, operator=()):
         if snapshot is not None and len(self.teammates):
@@ -31,9 +32,23 @@ class TeamExplorer(Explorer):
             # cell must stay free)
             far = np.linalg.norm(self.teammates - p, axis=1) > r + 0.2
             snapshot = with_teammates(snapshot, self.teammates[far], r)
-        return super().step(state, snapshot, p_WB, now, tilt_alarm=tilt_alarm, operator=operator)
+        self.busy = False
+        new = super().step(state, snapshot, p_WB, now, tilt_alarm=tilt_alarm, operator=operator)
+        if new.mode == ExplorationMode.DONE and state.mode != ExplorationMode.DONE and self.busy:
+            # only waypoints under teammates are left: not done, they move on
+            new.mode, new.no_goal_since, new.event = ExplorationMode.SELECTING, now, "teammate"
+        return new
 
     def select_goal(self, layers, p, wps, *, exclude=None, failures=None):
+        # a waypoint under a teammate's footprint is not tried (it would fail as blocked and be
+        # blacklisted, though the teammate moves on)
+        wps = np.asarray(wps, dtype=float).reshape(-1, 2)
+        if len(self.teammates) and len(wps):
+            r = 2 * self.multi.footprint_radius_m + 0.1
+            d = np.linalg.norm(wps[:, None] - self.teammates[None], axis=2)
+            busy = np.any(d <= r, axis=1)
+            self.busy = self.busy or bool(busy.any())
+            exclude = busy if exclude is None else (np.asarray(exclude, bool) | busy)
         if self.multi.coordination != "claims":
             return super().select_goal(layers, p, wps, exclude=exclude, failures=failures)
         return select_team_goal(

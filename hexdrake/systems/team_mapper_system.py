@@ -16,15 +16,16 @@ from hexdrake.team.merge import mask_teammates, merge_received
 
 
 class _MergeState:
-    def __init__(self, seen=0, tiles=None, refusions=0, cells=0, masked=0):
+    def __init__(self, seen=0, tiles=None, refusions=0, cells=0, own=None):
         self.seen = seen  # team_tiles messages merged so far
         self.tiles = tiles if tiles is not None else {}  # (src, ti, tj) -> (q of one tile, step)
         self.refusions = refusions
         self.cells = cells  # cells filled from teammates
-        self.masked = masked  # points masked out
+        self.own = own  # (I, J) bool over the bounds' box: cells this robot's own cloud hit
 
     def __deepcopy__(self, memo):
-        return _MergeState(self.seen, dict(self.tiles), self.refusions, self.cells, self.masked)
+        own = None if self.own is None else self.own.copy()
+        return _MergeState(self.seen, dict(self.tiles), self.refusions, self.cells, own)
 
 
 class TeamMapperSystem(ElevationMapperSystem):
@@ -37,7 +38,20 @@ class TeamMapperSystem(ElevationMapperSystem):
             "teammates", AbstractValue.Make(np.zeros((0, 3)))
         )
         self._tiles_in = self.DeclareAbstractInputPort("team_tiles", AbstractValue.Make(Mailbox()))
-        self._merge_index = self.DeclareAbstractState(AbstractValue.Make(_MergeState()))
+        # the cells the robot's own cloud hit (the team's overlap figure), on the lattice over
+        # the exploration bounds' box
+        res = self.params.resolution
+        own = None
+        self._own_origin = np.zeros(2)
+        b = kwargs.get("bounds")
+        if b is not None:
+            b = np.asarray(b, dtype=float).reshape(-1, 2)
+            lo = np.floor(b.min(axis=0) / res).astype(int)
+            hi = np.ceil(b.max(axis=0) / res).astype(int)
+            self._own_origin = lo * res
+            own = np.zeros(tuple(hi - lo), dtype=bool)
+        self._merge_index = self.DeclareAbstractState(AbstractValue.Make(_MergeState(own=own)))
+        self._hit: np.ndarray | None = None  # the cells of the cloud being inserted (transient)
 
     def merge_state(self, context) -> _MergeState:
         return context.get_abstract_state(self._merge_index).get_value()
@@ -58,7 +72,19 @@ class TeamMapperSystem(ElevationMapperSystem):
                 for k in range(len(rt.q)):
                     key = (rt.src, int(rt.q.coords[k, 0]), int(rt.q.coords[k, 1]))
                     ms.tiles[key] = (rt.q.take([k]), rt.height_step)
+        self._hit = None
         super()._update(context, state)
+        if self._hit is not None and ms.own is not None and len(self._hit):
+            ij = self._hit - np.rint(self._own_origin / self.params.resolution).astype(int)
+            ok = np.all((ij >= 0) & (ij < ms.own.shape), axis=1)
+            ms.own[ij[ok, 0], ij[ok, 1]] = True
+        self._hit = None
+
+    def own_cells(self, context):
+        """(grid (I, J) bool of the cells this robot's own cloud hit, its origin (2,) m), or
+        None without bounds."""
+        own = self.merge_state(context).own
+        return None if own is None else (own, self._own_origin)
 
     @staticmethod
     def _kept(ms: _MergeState):
@@ -68,15 +94,18 @@ class TeamMapperSystem(ElevationMapperSystem):
 
     def _points_C(self, context) -> np.ndarray:
         p_C = super()._points_C(context)
-        if len(p_C) == 0 or not self._mates.HasValue(context):
-            return p_C
-        mates = np.asarray(self._mates.Eval(context), dtype=float).reshape(-1, 3)
-        if len(mates) == 0:
+        if len(p_C) == 0:
             return p_C
         X_WC = self.GetInputPort("pose_estimate").Eval(context).GetAsMatrix4() @ (
             self._X_BC.GetAsMatrix4()
         )
         p_W = transform_points(X_WC[:3, :3], X_WC[:3, 3], p_C)
-        keep = mask_teammates(p_W, mates, self.multi.footprint_radius_m + 0.1,
-                              self.multi.mask_height_m)  # fmt: skip
-        return p_C[keep]
+        mates = np.zeros((0, 3))
+        if self._mates.HasValue(context):
+            mates = np.asarray(self._mates.Eval(context), dtype=float).reshape(-1, 3)
+        if len(mates):
+            keep = mask_teammates(p_W, mates, self.multi.footprint_radius_m + 0.1,
+                                  self.multi.mask_height_m)  # fmt: skip
+            p_C, p_W = p_C[keep], p_W[keep]
+        self._hit = np.unique(np.floor(p_W[:, :2] / self.params.resolution).astype(int), axis=0)
+        return p_C

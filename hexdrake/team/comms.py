@@ -171,11 +171,21 @@ class TeamComms:
         return np.array(rows, dtype=float).reshape(-1, 3)
 
     def higher_now(self, st: CommsState, now: float) -> np.ndarray:
-        """(K, 3) positions of the teammates of higher priority heard within STALE_S."""
-        rows = [p for n, (t, p) in st.poses.items() if n in self.higher and now - t <= STALE_S]
+        """(K, 3) positions of the teammates of higher priority heard within STALE_S that are
+        going somewhere (their last claim has a goal): a robot yields to them, and plans around
+        those that stand."""
+        rows = [
+            p for n, (t, p) in st.poses.items()
+            if n in self.higher and now - t <= STALE_S and _has_goal(st, n, now)
+        ]  # fmt: skip
         return np.array(rows, dtype=float).reshape(-1, 3)
 
     @staticmethod
     def claims_now(st: CommsState, now: float) -> np.ndarray:
         rows = [g for t, g in st.claims.values() if g is not None and now - t <= STALE_S]
         return np.array(rows, dtype=float).reshape(-1, 2)
+
+
+def _has_goal(st: CommsState, name: str, now: float) -> bool:
+    c = st.claims.get(name)
+    return c is not None and c[1] is not None and now - c[0] <= STALE_S

@@ -131,8 +131,8 @@ def with_teammates(snapshot: MapSnapshot, teammates_W, radius: float) -> MapSnap
 
 def must_yield(p_W, path_W, higher_W, radius: float, clearance: float) -> bool:
     """Whether a robot at p_W (2,) following path_W (K, 2) holds for the teammates listed before
-    it (M, 2): one is within `radius` and either ahead of it along the path's first leg or
-    within `clearance` of the path's part within `radius`."""
+    it (M, 2): one is within `radius` and either within `clearance` of the path's part within
+    `radius`, or within 45 deg of the path's first leg (straight ahead)."""
     p = np.asarray(p_W, dtype=float).reshape(2)
     h = np.asarray(higher_W, dtype=float).reshape(-1, 2)
     path = np.asarray(path_W, dtype=float).reshape(-1, 2)
@@ -140,13 +140,21 @@ def must_yield(p_W, path_W, higher_W, radius: float, clearance: float) -> bool:
         return False
     pts = np.vstack([p, path])
     near_path = pts[np.cumsum(np.r_[0, np.linalg.norm(np.diff(pts, axis=0), axis=1)]) <= radius]
-    ahead = path[np.argmax(np.linalg.norm(path - p, axis=1) > 0.05)] - p
+    far = np.linalg.norm(path - p, axis=1) > 0.05
+    ahead = (path[np.argmax(far)] - p) if far.any() else np.zeros(2)
+    ahead_n = float(np.linalg.norm(ahead))
     for q in h:
         d = q - p
         dist = float(np.linalg.norm(d))
         if dist > radius:
             continue
-        if float(np.dot(d, ahead)) > 0 or _segment_distance(near_path, q) <= clearance:
+        if _segment_distance(near_path, q) <= clearance:
+            return True
+        if (
+            ahead_n > 0
+            and dist > 0
+            and float(np.dot(d, ahead)) >= np.cos(np.pi / 4) * dist * ahead_n
+        ):
             return True
     return False
 

@@ -1,0 +1,200 @@
+"""The team's pure layer (issue 14): line of sight over hand-built terrain, the link's cap,
+latency, loss and range, claims on a hand-built frontier set, yielding, masking, merging, the
+scenario's robots, and the team systems through their ports."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hexdrake.mapping.elevation_map import ElevationMap
+from hexdrake.mapping.layers import CellClass, DenseLayers
+from hexdrake.planning.goals import select_goal
+from hexdrake.planning.params import PlannerParams
+from hexdrake.scenarios import ScenarioError, load_scenario_text
+from hexdrake.sharing.tiles import quantize
+from hexdrake.team.coordination import expected_gain, must_yield, select_team_goal
+from hexdrake.team.link import Packet, RadioLink, line_of_sight
+from hexdrake.team.merge import mask_teammates, merge_received
+from hexdrake.team.params import LinkParams, MultiConfig
+from hexdrake.team.robots import robot_scenario, team_robots
+from hexdrake.terrain.heightfield import Heightfield
+
+
+def _wall_world():
+    """10 x 4 m flat ground at 0 with a 1 m high wall across x in [5, 5.2), y in [0, 2)."""
+    h = np.zeros((100, 40))
+    h[50:52, :20] = 1.0
+    return Heightfield(h, 0.1)
+
+
+@pytest.mark.timeout(30)
+def test_line_of_sight_over_a_hand_built_wall_and_under_a_roof():
+    hf = _wall_world()
+    assert not line_of_sight(hf, [2.0, 1.0, 0.3], [8.0, 1.0, 0.3])  # through the wall
+    assert line_of_sight(hf, [2.0, 1.0, 1.5], [8.0, 1.0, 1.5])  # over its top
+    assert line_of_sight(hf, [2.0, 3.0, 0.3], [8.0, 3.0, 0.3])  # beside it
+    # the ray from (2, 1, 0.3) to (8, 1, z): over the wall's far top edge (x = 5.2) at height
+    # 0.3 + (z - 0.3) * 3.2 / 6 > 1 <=> z > 1.6125; the near edge (x = 5) needs z > 1.7
+    assert not line_of_sight(hf, [2.0, 1.0, 0.3], [8.0, 1.0, 1.69])
+    assert line_of_sight(hf, [2.0, 1.0, 0.3], [8.0, 1.0, 1.71])
+    assert not line_of_sight(hf, [2.0, 1.0, -0.1], [3.0, 1.0, 0.3])  # an antenna underground
+    roof = np.full(hf.heights.shape, np.nan)
+    roof[10:40, 25:35] = 0.6  # a roof's underside at 0.6 m over x 1..4, y 2.5..3.5
+    assert line_of_sight(hf, [1.5, 3.0, 0.3], [3.5, 3.0, 0.3], roof)  # both under it
+    assert not line_of_sight(hf, [2.0, 3.0, 0.3], [2.0, 3.0, 2.0], roof)  # up through it
+    assert not line_of_sight(hf, [2.0, 3.0, 0.3], [6.0, 3.0, 1.5], roof)  # out through it
+    assert line_of_sight(hf, [3.0, 3.0, 0.3], [6.0, 3.0, 0.5], roof)  # out under its edge
+
+
+@pytest.mark.timeout(30)
+def test_the_link_drops_exactly_what_its_cap_implies():
+    """1000 B every 10 ms (800 kbit/s) for 10 s through a 100 kbit/s cap with a 4000 B burst:
+    the bucket pays 4000 B at once and 12 500 B/s after, so 4 + floor(12500 * t / 1000)
+    messages by time t, the rest dropped at the sender."""
+    p = LinkParams(bandwidth_kbps=100.0, burst_bytes=4000.0, latency_s=0.0, loss=0.0)
+    link = RadioLink(["a", "b"], p)
+    n = 1000
+    for k in range(n):
+        link.send(Packet("a", "a/pose", bytes(1000)), 0.01 * k)
+    t_last = 0.01 * (n - 1)
+    expected = 4 + int(np.floor(12500.0 * t_last / 1000.0 + 1e-9))
+    assert link.stats.sent == expected
+    assert link.stats.dropped_cap == n - expected
+    assert link.stats.sent_bytes <= 4000 + 12500 * t_last
+    got = link.deliver(t_last, {"a": np.zeros(3), "b": np.ones(3)})
+    assert len(got["b"]) == expected and got["a"] == []
+    mean, peak = link.kbps("a", 10.0)
+    assert mean == pytest.approx(8.0 * expected / 10.0, rel=1e-9)  # 8 kbit per message
+    assert peak <= 100.0 + 8 * 4.0 + 1e-9  # a second's worth of rate plus the burst
+
+
+@pytest.mark.timeout(30)
+def test_latency_loss_range_and_down_windows():
+    hf = _wall_world()
+    p = LinkParams(latency_s=0.2, loss=0.3, seed=4, range_m=5.0, down=[10.0, 20.0],
+                   burst_bytes=1e6)  # fmt: skip
+    link = RadioLink(["a", "b", "c"], p, hf)
+    pos = {"a": np.array([1.0, 3.0, 0.3]), "b": np.array([4.0, 3.0, 0.3]),
+           "c": np.array([1.0, 1.0, 0.3])}  # fmt: skip
+    link.send(Packet("a", "a/pose", b"x" * 10), 0.0)
+    assert link.deliver(0.19, pos) == {"a": [], "b": [], "c": []}  # not yet: latency
+    n = 2000
+    for _k in range(n):
+        link.send(Packet("a", "a/pose", b"x" * 10), 1.0)
+    got = link.deliver(1.2, pos)
+    for who in ("b", "c"):  # each receiver draws its own losses: binomial(2001, 0.7)
+        sd = np.sqrt((n + 1) * 0.3 * 0.7)
+        assert abs(len(got[who]) - 0.7 * (n + 1)) < 4 * sd
+    assert link.stats.lost_random == 2 * (n + 1) - len(got["b"]) - len(got["c"])
+    pos["b"] = np.array([8.0, 3.0, 0.3])  # 7 m away: beyond range
+    pos["c"] = np.array([4.0, 1.0, 0.3])  # 3 m, but behind... no wall between x 1 and 4: heard
+    link.params = dataclasses.replace(p, loss=0.0)
+    link.send(Packet("a", "a/pose", b"y"), 2.0)
+    got = link.deliver(2.5, pos)
+    assert got["b"] == [] and len(got["c"]) == 1 and link.stats.lost_range == 1
+    pos["a"], pos["c"] = np.array([4.0, 1.0, 0.3]), np.array([6.0, 1.0, 0.3])  # wall between
+    link.send(Packet("a", "a/pose", b"z", dst="c"), 3.0)
+    assert link.deliver(3.5, pos)["c"] == [] and link.stats.lost_sight == 1
+    pos["c"] = np.array([4.5, 3.5, 0.3])
+    link.send(Packet("a", "a/pose", b"w", dst="c"), 12.0)
+    assert link.deliver(12.5, pos)["c"] == [] and link.stats.lost_down == 1
+
+
+def _frontier_layers():
+    """4 x 4 m at 0.1 m: known traversable for x in [1.2, 2.8), unknown beyond on both sides."""
+    shape = (40, 40)
+    cls = np.full(shape, CellClass.UNKNOWN, dtype=np.uint8)
+    cls[12:28, :] = CellClass.TRAVERSABLE
+    elev = np.where(cls == CellClass.TRAVERSABLE, 0.0, np.nan)
+    var = np.where(cls == CellClass.TRAVERSABLE, 1e-4, np.inf)
+    return DenseLayers(elev, var, cls, np.zeros(shape), np.zeros(2), 0.1)
+
+
+@pytest.mark.timeout(60)
+def test_a_claimed_frontier_is_left_to_the_teammate():
+    L = _frontier_layers()
+    wps = np.array([[1.25, 2.0], [2.75, 2.0]])  # on the known edge of either unknown side
+    robot = [1.9, 2.0]  # nearer the first: 0.65 m against 0.85 m
+    params = PlannerParams()
+    multi = MultiConfig()
+    # the same unknown area (up to the map's edge) lies within reach of both
+    g = expected_gain(L, wps, multi.gain_radius_m)
+    assert g[0] == pytest.approx(g[1], rel=0.05) and g[0] > 1.0
+    assert np.allclose(select_goal(L, robot, wps, params).goal, wps[0])
+    alone = select_team_goal(L, robot, wps, params, multi)
+    assert np.allclose(alone.goal, wps[0])  # utility: equal gains, the lower path cost
+    claimed = select_team_goal(L, robot, wps, params, multi, claims_W=[[1.0, 2.0]])
+    assert np.allclose(claimed.goal, wps[1])
+    # a teammate nearer the first frontier than this robot has it too
+    nearer = select_team_goal(L, robot, wps, params, multi, teammates_W=[[1.5, 2.0]])
+    assert np.allclose(nearer.goal, wps[1])
+    # ... but not when it is farther from it than this robot
+    farther = select_team_goal(L, robot, wps, params, multi, teammates_W=[[2.6, 3.9]])
+    assert np.allclose(farther.goal, wps[0])
+
+
+@pytest.mark.timeout(30)
+def test_yielding_to_a_teammate_ahead_but_not_behind_or_far():
+    path = np.array([[1.0, 0.0], [3.0, 0.0]])
+    p = [0.0, 0.0]
+    assert must_yield(p, path, [[0.8, 0.1]], 1.2, 0.7)  # just ahead
+    assert not must_yield(p, path, [[-0.8, 0.0]], 1.2, 0.7)  # behind, off the path
+    assert not must_yield(p, path, [[2.5, 0.0]], 1.2, 0.7)  # ahead but far
+    assert not must_yield(p, path, np.zeros((0, 2)), 1.2, 0.7)
+    assert not must_yield(p, np.zeros((0, 2)), [[0.5, 0.0]], 1.2, 0.7)  # standing: no path
+
+
+@pytest.mark.timeout(30)
+def test_masking_removes_a_teammate_and_nothing_else():
+    pts = np.array([[1.0, 1.0, 0.1], [1.2, 1.0, 0.3], [1.0, 1.0, 1.5], [2.0, 1.0, 0.1]])
+    keep = mask_teammates(pts, [[1.05, 1.0, 0.12]], 0.35, 0.6)
+    assert keep.tolist() == [False, False, True, True]
+    assert mask_teammates(pts, np.zeros((0, 3)), 0.35, 0.6).all()
+
+
+@pytest.mark.timeout(60)
+def test_merging_fills_only_what_the_robot_does_not_know():
+    own = ElevationMap()
+    res = own.params.resolution
+    a = np.array([[0.5 * res, 0.5 * res, 0.10]])  # cell (0, 0)
+    own.insert_fused(a, np.array([1e-4]))
+    other = ElevationMap()
+    b = np.array([[0.5 * res, 0.5 * res, 0.30], [1.5 * res, 0.5 * res, 0.20]])  # (0, 0), (1, 0)
+    other.insert_fused(b, np.array([1e-4, 1e-4]))
+    other.mark_visited_cells([1], [0])
+    coords, elev, var, cls, vis = other.read_tiles(0, 0, 1, 1)
+    q = quantize(coords, elev, var, cls, vis, 0.005)
+    assert merge_received(own, q, 0.005) == 1
+    _, e2, _, _, v2 = own.read_tiles(0, 0, 1, 1)
+    assert e2[0, 0, 0] == pytest.approx(0.10, abs=1e-6)  # its own measurement kept
+    assert e2[0, 1, 0] == pytest.approx(0.20, abs=0.0025)  # filled, within the 5 mm quantum
+    assert v2[0, 1, 0] == 1 and v2[0, 0, 0] == 0  # the teammate's visited mark copied
+    assert merge_received(own, q, 0.005) == 0  # nothing new the second time
+
+
+@pytest.mark.timeout(30)
+def test_scenario_robots_and_the_documented_offsets():
+    s = load_scenario_text("name: x\nrobot:\n  start: [2.0, 3.0, 1.5707963267948966]\n")
+    rs = team_robots(s, 3)
+    assert [r.name for r in rs] == ["robot", "robot2", "robot3"]
+    # offsets [0, 0.8] and [0, -0.8] in the start's frame, yaw 90 deg: -x and +x in the world
+    assert np.allclose(rs[1].start, [2.0 - 0.8, 3.0, np.pi / 2])
+    assert np.allclose(rs[2].start, [2.8, 3.0, np.pi / 2])
+    assert team_robots(s)[0] is s.robot  # no robots: the one robot as before
+    s2 = load_scenario_text(
+        "name: x\nrobots:\n  - {name: a, start: [1, 1, 0]}\n  - {name: b, start: [2, 1, 0]}\n"
+    )
+    assert [r.name for r in team_robots(s2, 2)] == ["a", "b"]
+    with pytest.raises(ValueError, match="lists 2 robots"):
+        team_robots(s2, 3)
+    one = robot_scenario(s2, s2.robots[1], 1)
+    assert one.robot.name == "b" and one.sensors.tracking.seed == s2.sensors.tracking.seed + 100
+    with pytest.raises(ScenarioError, match=r"robots\[1\].name' 'a' is given twice"):
+        load_scenario_text("robots:\n  - {name: a}\n  - {name: a}\n")
+    with pytest.raises(ScenarioError, match=r"robots\[0\].start"):
+        load_scenario_text("robots:\n  - {name: a, start: [1, 2]}\n")
+    with pytest.raises(ScenarioError, match="multi.coordination"):
+        load_scenario_text("multi: {coordination: greedy}\n")
+    with pytest.raises(ScenarioError, match="multi.link.loss"):
+        load_scenario_text("multi: {link: {loss: 1.5}}\n")
