@@ -50,6 +50,10 @@ BENCHES: dict[str, tuple[str, str]] = {
         "hexdrake.commands.bench_slam",
         "SLAM back end over a synthetic hour; libraries vs ours",
     ),
+    "multi": (
+        "hexdrake.commands.bench_multi",
+        "a team of robots: time to 95 % coverage, speedup, overlap, link use, contacts",
+    ),
     "soak": (
         "hexdrake.commands.bench_soak",
         "memory and map update time over two simulated hours of laps (kinematic)",

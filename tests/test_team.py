@@ -178,9 +178,9 @@ def test_scenario_robots_and_the_documented_offsets():
     s = load_scenario_text("name: x\nrobot:\n  start: [2.0, 3.0, 1.5707963267948966]\n")
     rs = team_robots(s, 3)
     assert [r.name for r in rs] == ["robot", "robot2", "robot3"]
-    # offsets [0, 0.8] and [0, -0.8] in the start's frame, yaw 90 deg: -x and +x in the world
-    assert np.allclose(rs[1].start, [2.0 - 0.8, 3.0, np.pi / 2])
-    assert np.allclose(rs[2].start, [2.8, 3.0, np.pi / 2])
+    # offsets [0.8, 0] and [1.6, 0] in the start's frame (ahead), yaw 90 deg: +y in the world
+    assert np.allclose(rs[1].start, [2.0, 3.8, np.pi / 2])
+    assert np.allclose(rs[2].start, [2.0, 4.6, np.pi / 2])
     assert team_robots(s)[0] is s.robot  # no robots: the one robot as before
     s2 = load_scenario_text(
         "name: x\nrobots:\n  - {name: a, start: [1, 1, 0]}\n  - {name: b, start: [2, 1, 0]}\n"

@@ -8,8 +8,9 @@ TeamMapperSystem (teammates masked out of the cloud, received tiles merged), the
 TeamExplorationSystem (claims, yielding). Kinematic fidelity only so far.
 
 Exported per robot: `<robot>/pose_estimate`, `<robot>/X_WB_true`, `<robot>/map`,
-`<robot>/elevation_map`, `<robot>/path`, `<robot>/goal`, `<robot>/done`, `<robot>/slam_stats`;
-and `link_stats`.
+`<robot>/elevation_map`, `<robot>/path`, `<robot>/goal`, `<robot>/done`, `<robot>/slam_stats`,
+`<robot>/exploration_status`, and `link_stats`; input per robot `<robot>/operator_command` (a
+tuple of hexdrake.planning.OperatorRequest, as the single robot's explorer takes).
 """
 
 from dataclasses import dataclass, field
@@ -65,6 +66,7 @@ class TeamDiagram:
     meshcat: Meshcat | None = None
     robot_visualizer: object | None = None
     stages: dict = field(default_factory=dict)  # stage -> systems of every robot
+    visualizers: list = field(default_factory=list)  # MapVisualizer per robot (with a Meshcat)
 
     @property
     def names(self) -> list[str]:
@@ -118,6 +120,7 @@ def build_team_diagram(
         raise ValueError(f"a team of {scenario.robot.platform} robots is not built yet (hexapod)")
     robots = team_robots(scenario, n_robots)
     names = [r.name for r in robots]
+    check_team_starts(scenario, robots)
     builder = DiagramBuilder()
     scene_graph = builder.AddSystem(SceneGraph())
     scene_graph.set_name("scene_graph")
@@ -131,6 +134,11 @@ def build_team_diagram(
     bodies = [plant.GetBodyByName("body", m) for m in models]
     for model, body, s in zip(models, bodies, scenarios, strict=True):
         set_start_pose(plant, model, body, GaitController(s.robot.gait), s, terrain)
+    plant_context = plant.CreateDefaultContext()
+    starts = {
+        n: plant.EvalBodyPoseInWorld(plant_context, b).translation()
+        for n, b in zip(names, bodies, strict=True)
+    }
     positions = builder.AddSystem(_TeamPositions(plant, models))
     positions.set_name("team_positions")
     to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
@@ -187,7 +195,8 @@ def build_team_diagram(
                     scenario.sharing,
                     s.mapping.resolution,
                     s.mapping.tile_cells,
-                ),  # fmt: skip
+                    starts,
+                ),
                 COMMS_PERIOD_S,
             )
         )
@@ -220,11 +229,56 @@ def build_team_diagram(
             ("exploration_status", explorer.GetOutputPort("status")),
         ):  # fmt: skip
             builder.ExportOutput(out, f"{name}/{port}")
+    for r in team:  # an operator's goals per robot (hexdrake.planning.OperatorRequest tuples)
+        builder.ExportInput(
+            r.stages.explorer.GetInputPort("operator_command"), f"{r.name}/operator_command"
+        )
     builder.ExportOutput(link.GetOutputPort("link_stats"), "link_stats")
     robot_visualizer = None
+    visualizers = []
     if meshcat is not None:
+        from hexdrake.systems.map_visualizer import MapVisualizer
+
         robot_visualizer = add_robot_visualizer(builder, scene_graph, meshcat, meshcat_period_s)
+        for k, r in enumerate(team):  # the first robot's merged map; every robot's paths
+            v = builder.AddSystem(MapVisualizer(meshcat, period_s=scenario.planning.map_period_s,
+                                                prefix=f"exploration/{r.name}"))  # fmt: skip
+            v.set_name(f"{r.name}/map_visualizer")
+            if k == 0:
+                builder.Connect(r.stages.mapper.GetOutputPort("map"), v.GetInputPort("map"))
+            builder.Connect(r.stages.explorer.GetOutputPort("path"), v.GetInputPort("path"))
+            builder.Connect(r.stages.X_WB_true, v.GetInputPort("X_WB_true"))
+            builder.Connect(r.stages.pose, v.GetInputPort("pose_estimate"))
+            visualizers.append(v)
     diagram = builder.Build()
     diagram.set_name(f"team_exploration_{scenario.name}")
     return TeamDiagram(diagram, scenario, team, link, fidelity, source, terrain, scene_graph,
-                       meshcat, robot_visualizer, all_stages)  # fmt: skip
+                       meshcat, robot_visualizer, all_stages, visualizers)  # fmt: skip
+
+
+def check_team_starts(scenario: Scenario, robots) -> None:
+    """Raises ValueError naming the robot when a start is not on truly walkable ground with
+    the robot's radius clear around it (the scenario's map rule), or two starts are closer than
+    two footprints."""
+    from hexdrake.evaluation.exploration import reachable_cells, truth_grid
+    from hexdrake.mapping.traversability import slope_rule
+    from hexdrake.terrain.generators import make_terrain
+
+    m = scenario.mapping
+    hf = make_terrain(scenario.terrain, scenario.base_dir)
+    truth = truth_grid(hf, m.resolution, m.max_step, rule=slope_rule(m))
+    starts = np.array([r.start[:2] for r in robots], dtype=float)
+    for k, r in enumerate(robots):
+        for j in range(k):
+            d = float(np.linalg.norm(starts[k] - starts[j]))
+            if d < 2 * scenario.multi.footprint_radius_m:
+                raise ValueError(f"robot {r.name} starts {d:.2f} m from {robots[j].name}: "
+                                 "their footprints overlap; list the starts under robots:")  # fmt: skip
+        ij = np.floor((starts[k] - truth.origin) / truth.resolution).astype(int)
+        inside = np.all(ij >= 0) and np.all(ij < truth.heights.shape)
+        if not inside or not reachable_cells(truth, starts[k], m.robot_radius)[ij[0], ij[1]]:
+            raise ValueError(
+                f"robot {r.name} would start at ({starts[k][0]:.2f}, {starts[k][1]:.2f}), "
+                f"which is not walkable ground {m.robot_radius} m clear of obstacles; list the "
+                "team's starts under robots: (or change multi.offsets)"
+            )

@@ -402,3 +402,33 @@ def write_team_outputs(run: TeamRun, result: TeamResult, out_dir) -> list[Path]:
     written.append(write_coverage_csv(out / "coverage.csv", result.samples))
     written.append(write_text(out / "metrics.json", json.dumps(result.metrics, indent=2) + "\n"))
     return written
+
+
+def start_team_replay(td: TeamDiagram) -> None:
+    """Frames the terrain and starts recording the robots and the first robot's map."""
+    from hexdrake.runs.replay import frame_terrain
+
+    frame_terrain(td.meshcat, td.terrain.extent)
+    td.robot_visualizer.StartRecording()
+    if td.visualizers:
+        td.visualizers[0].start_history()
+
+
+def team_replay_html(run: TeamRun) -> str:
+    """The recording of all robots as one HTML page, the final merged map and every path."""
+    from hexdrake.systems.map_visualizer import with_path_legend
+
+    td = run.td
+    if td.visualizers and td.visualizers[0].history is not None:
+        td.visualizers[0].finish_history(run.context.get_time())
+    td.robot_visualizer.StopRecording()
+    td.robot_visualizer.PublishRecording()
+    for v in td.visualizers:
+        v.ForcedPublish(v.GetMyContextFromRoot(run.context))
+    try:
+        snap = run.port[(run.names[0], "elevation_map")].Eval(run.context).snapshot()
+    except ValueError:
+        snap = None
+    if snap is not None and td.visualizers:
+        td.visualizers[0].draw_map(snap)
+    return with_path_legend(td.meshcat.StaticHtml())

@@ -2,7 +2,7 @@
 hexdrake.team.comms.TeamComms. Inputs `elevation_map` (the robot's live map), `pose_estimate`,
 `goal` (the explorer's, its claim) and `rx` (a Mailbox of the link's packets for it); outputs
 `tx` (a Mailbox of its packets for the link), `team_tiles` (a Mailbox of the teammates' map
-tiles to merge), `teammates` ((M, 3) positions heard within 3 s) and `claims` ((M, 2) their
+tiles to merge), `teammates` ((M, 4) [x, y, z, going] of those heard within 3 s) and `claims` ((M, 2) their
 claimed goals), `higher` ((K, 3) the teammates listed before it). The state (sender, receivers, what was heard) lives in the Context."""
 
 import numpy as np
@@ -46,7 +46,7 @@ class TeamCommsSystem(LeafSystem):
             "team_tiles", lambda: AbstractValue.Make(Mailbox()), self._calc_tiles, deps
         )
         self.DeclareAbstractOutputPort(
-            "teammates", lambda: AbstractValue.Make(np.zeros((0, 3))), self._calc_mates, deps
+            "teammates", lambda: AbstractValue.Make(np.zeros((0, 4))), self._calc_mates, deps
         )
         self.DeclareAbstractOutputPort(
             "claims", lambda: AbstractValue.Make(np.zeros((0, 2))), self._calc_claims, deps

@@ -1,17 +1,31 @@
 """TeamExplorationSystem: the exploration stage of a team's robot (issue 14): the single robot's
 ExplorationSystem whose goal choice, with `multi.coordination: claims`, weighs the teammates'
 claims and positions (hexdrake.team.coordination.select_team_goal), whose plans keep clear of
-the teammates' footprints, and which holds the robot (an empty `path`, its plan kept) while a
-teammate listed before it is near and in its way. Extra inputs `teammates` ((M, 3) positions
-heard over the link, in team order of the others), `claims` ((M, 2)) and `higher` ((K, 3) the
-positions of the teammates of higher priority)."""
+the teammates' footprints, and which keeps the robot from driving into a teammate:
+
+- a robot yields to a teammate listed before it that is going somewhere and is near and in its
+  way (coordination.must_yield): it steps aside (give_way_spot: a free cell beside the line to
+  the teammate, so in a corridor it makes room) and holds there, its plan kept;
+- any robot holds while a teammate stands within guard distance in front of it;
+- a waypoint that only a teammate's footprint makes unreachable (a narrow passage) is neither
+  blacklisted nor reason to be done.
+
+Extra inputs `teammates` ((M, 3) positions heard over the link), `claims` ((M, 2)) and `higher`
+((K, 3) the positions of the teammates listed before it that are going somewhere)."""
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 
 from hexdrake.planning import ExplorationMode, Explorer
+from hexdrake.planning.astar import GridPlanner
 from hexdrake.systems.exploration_system import ExplorationSystem
-from hexdrake.team.coordination import must_yield, select_team_goal, with_teammates
+from hexdrake.team.coordination import (
+    give_way_spot,
+    in_front,
+    must_yield,
+    select_team_goal,
+    with_teammates,
+)
 
 
 class TeamExplorer(Explorer):
@@ -22,39 +36,66 @@ class TeamExplorer(Explorer):
         self.multi = multi
         self.claims = np.zeros((0, 2))
         self.teammates = np.zeros((0, 2))
-        self.busy = False  # a waypoint was left out because a teammate stands on it
+        self.going = np.zeros(0, dtype=bool)  # per teammate: it is going somewhere
+        self.busy = False  # a waypoint was left out because a moving teammate is on or before it
+        self._raw = None  # the layers without the teammates' footprints
+
+    def keep_out_radius(self) -> float:
+        return 2 * self.multi.footprint_radius_m + 0.1
 
     def step(self, state, snapshot, p_WB, now, tilt_alarm=None, operator=()):
-        if snapshot is not None and len(self.teammates):
-            r = 2 * self.multi.footprint_radius_m + 0.1
+        self._raw = None
+        if snapshot is not None and snapshot.layers is not None and len(self.teammates):
+            self._raw = snapshot.layers
+            r = self.keep_out_radius()
             p = np.asarray(p_WB, dtype=float).reshape(-1)[:2]
-            # a teammate too near to plan around is left to the yielding (the robot's own
-            # cell must stay free)
-            far = np.linalg.norm(self.teammates - p, axis=1) > r + 0.2
-            snapshot = with_teammates(snapshot, self.teammates[far], r)
+            # plans go around every teammate; the robot's own cell stays free (a teammate
+            # nearer than r: the plan leaves it, yielding and the guard do the rest)
+            snapshot = with_teammates(snapshot, self.teammates, r, p, 0.15)
         self.busy = False
         new = super().step(state, snapshot, p_WB, now, tilt_alarm=tilt_alarm, operator=operator)
         if new.mode == ExplorationMode.DONE and state.mode != ExplorationMode.DONE and self.busy:
-            # only waypoints under teammates are left: not done, they move on
+            # what is left lies under or beyond teammates: not done, they move on
             new.mode, new.no_goal_since, new.event = ExplorationMode.SELECTING, now, "teammate"
         return new
 
     def select_goal(self, layers, p, wps, *, exclude=None, failures=None):
-        # a waypoint under a teammate's footprint is not tried (it would fail as blocked and be
-        # blacklisted, though the teammate moves on)
         wps = np.asarray(wps, dtype=float).reshape(-1, 2)
         if len(self.teammates) and len(wps):
-            r = 2 * self.multi.footprint_radius_m + 0.1
+            # a waypoint under a teammate's footprint is not tried (it would fail as blocked
+            # and be blacklisted, though the teammate moves on)
             d = np.linalg.norm(wps[:, None] - self.teammates[None], axis=2)
-            busy = np.any(d <= r, axis=1)
-            self.busy = self.busy or bool(busy.any())
+            busy = np.any(d <= self.keep_out_radius(), axis=1)
+            going = self.going if len(self.going) == len(self.teammates) else np.ones(
+                len(self.teammates), dtype=bool)  # fmt: skip
+            under_going = np.any(d[:, going] <= self.keep_out_radius(), axis=1)
+            self.busy = self.busy or bool(under_going.any())
             exclude = busy if exclude is None else (np.asarray(exclude, bool) | busy)
-        if self.multi.coordination != "claims":
-            return super().select_goal(layers, p, wps, exclude=exclude, failures=failures)
-        return select_team_goal(
-            layers, p, wps, self.params, self.multi, claims_W=self.claims,
-            teammates_W=self.teammates, exclude=exclude, failures=failures,
-        )  # fmt: skip
+        failed: list = []
+        if self.multi.coordination == "claims":
+            choice = select_team_goal(
+                layers, p, wps, self.params, self.multi, claims_W=self.claims,
+                teammates_W=self.teammates, exclude=exclude, failures=failed,
+            )  # fmt: skip
+        else:
+            choice = super().select_goal(layers, p, wps, exclude=exclude, failures=failed)
+        if failed and self._raw is not None:
+            # unreachable only because of a teammate's footprint (a narrow passage): not a
+            # failure of the waypoint
+            planner = GridPlanner(self._raw, self.params)
+            kept = []
+            blocked_by_going = bool(np.any(self.going)) if len(self.going) else True
+            for w, why in failed:
+                if planner.plan(p, w, smooth=False).ok:
+                    # a moving teammate will clear the way; a standing (done) one will not:
+                    # then the waypoint is let go (not done for it, not blacklisted either)
+                    self.busy = self.busy or blocked_by_going
+                else:
+                    kept.append((w, why))
+            failed = kept
+        if failures is not None:
+            failures.extend(failed)
+        return choice
 
 
 class TeamExplorationSystem(ExplorationSystem):
@@ -65,12 +106,13 @@ class TeamExplorationSystem(ExplorationSystem):
         self.multi = multi or MultiConfig()
         self._explorer = TeamExplorer(self._params, self.multi)
         self._mates = self.DeclareAbstractInputPort(
-            "teammates", AbstractValue.Make(np.zeros((0, 3)))
+            "teammates", AbstractValue.Make(np.zeros((0, 4)))
         )
         self._claims = self.DeclareAbstractInputPort("claims", AbstractValue.Make(np.zeros((0, 2))))
         self._higher = self.DeclareAbstractInputPort("higher", AbstractValue.Make(np.zeros((0, 3))))
+        # None: the explorer's path goes out; else (path out, the explorer's path it stands for)
         self._hold = self.DeclareAbstractState(AbstractValue.Make(None))
-        self.holds = 0  # updates spent yielding (diagnostics)
+        self.holds = 0  # updates spent yielding or guarding (diagnostics)
 
     def _arr(self, port, context, cols):
         if not port.HasValue(context):
@@ -78,31 +120,49 @@ class TeamExplorationSystem(ExplorationSystem):
         return np.asarray(port.Eval(context), dtype=float).reshape(-1, cols)
 
     def _update(self, context, state) -> None:
-        mates = self._arr(self._mates, context, 3)
+        heard = self._arr(self._mates, context, 4)
+        mates = heard[:, :2]
         self._explorer.claims = self._arr(self._claims, context, 2)
-        self._explorer.teammates = mates[:, :2]
+        self._explorer.teammates = mates
+        self._explorer.going = heard[:, 3] > 0.5
         super()._update(context, state)
         s = state.get_abstract_state(self._state).get_value()
-        hold = False
         higher = self._arr(self._higher, context, 3)[:, :2]
         p = self._pose.Eval(context).translation()[:2] if self._pose.HasValue(context) else None
-        if p is not None and len(s.path):
-            hold = must_yield(p, s.path, higher, self.multi.yield_radius_m,
-                              2 * self.multi.footprint_radius_m + 0.2)  # fmt: skip
-        # the path output: the explorer's (None), nothing while holding, or after a hold the
-        # explorer's path from its vertex nearest the robot (the follower restarts on it)
+        m = self.multi
+        guard_r = 2 * m.footprint_radius_m + 0.2
         old = context.get_abstract_state(self._hold).get_value()
-        if hold:
-            self.holds += 1
-            new = (np.zeros((0, 2)), s.path.copy())
-        elif old is not None and old[1].shape == s.path.shape and np.array_equal(old[1], s.path):
-            if len(old[0]) == 0 and p is not None:  # released now
-                k = int(np.argmin(np.linalg.norm(s.path - p, axis=1)))
-                new = (s.path[k:].copy(), old[1])
-            else:
-                new = old
-        else:
-            new = None
+        new = None
+        if p is not None and len(s.path):
+            yields = must_yield(p, s.path, higher, m.yield_radius_m, guard_r)
+            guard = in_front(p, s.path, mates, guard_r)
+            if yields:
+                self.holds += 1
+                if old is not None and len(old[0]) and old[2] == "aside":
+                    new = old  # keep stepping aside to the same spot
+                else:
+                    snap = self._map.Eval(context) if self._map.HasValue(context) else None
+                    q = higher[np.argmin(np.linalg.norm(higher - p, axis=1))]
+                    spot = None
+                    if snap is not None and snap.layers is not None:
+                        spot = give_way_spot(snap.layers, p, q, mates, m.footprint_radius_m)
+                    out = np.zeros((0, 2)) if spot is None else np.array([p, spot])
+                    new = (out, s.path.copy(), "aside" if spot is not None else "hold")
+                if len(new[0]) and in_front(p, new[0], mates, guard_r):
+                    new = (np.zeros((0, 2)), s.path.copy(), "hold")  # the way aside is taken
+            elif guard:
+                self.holds += 1
+                new = (np.zeros((0, 2)), s.path.copy(), "hold")
+            elif old is not None and old[1].shape == s.path.shape and np.array_equal(old[1],
+                                                                                   s.path):  # fmt: skip
+                if old[2] != "resumed":  # released now: from the path's vertex nearest the robot
+                    k = int(np.argmin(np.linalg.norm(s.path - p, axis=1)))
+                    new = (s.path[k:].copy(), old[1], "resumed")
+                else:
+                    new = old
+        if new is not None and new[2] in ("hold", "aside"):
+            # holding for a teammate is not being stuck: the progress clock waits too
+            s.progress_time = context.get_time()
         state.get_mutable_abstract_state(self._hold).set_value(new)
 
     def _calc_path(self, context, output) -> None:

@@ -9,14 +9,16 @@ end rebuilt tiles of the map (which drops what was merged there)."""
 import numpy as np
 from pydrake.common.value import AbstractValue
 
-from hexdrake.mapping.depth import transform_points
 from hexdrake.systems.elevation_mapper_system import ElevationMapperSystem
 from hexdrake.team.link import Mailbox
 from hexdrake.team.merge import mask_teammates, merge_received
 
+REMERGE_UPDATES = 10  # map updates (2 s) between merges of all the tiles kept
+
 
 class _MergeState:
-    def __init__(self, seen=0, tiles=None, refusions=0, cells=0, own=None):
+    def __init__(self, seen=0, tiles=None, refusions=0, cells=0, own=None, updates=0):
+        self.updates = updates
         self.seen = seen  # team_tiles messages merged so far
         self.tiles = tiles if tiles is not None else {}  # (src, ti, tj) -> (q of one tile, step)
         self.refusions = refusions
@@ -25,7 +27,8 @@ class _MergeState:
 
     def __deepcopy__(self, memo):
         own = None if self.own is None else self.own.copy()
-        return _MergeState(self.seen, dict(self.tiles), self.refusions, self.cells, own)
+        return _MergeState(self.seen, dict(self.tiles), self.refusions, self.cells, own,
+                           self.updates)  # fmt: skip
 
 
 class TeamMapperSystem(ElevationMapperSystem):
@@ -35,7 +38,7 @@ class TeamMapperSystem(ElevationMapperSystem):
 
         self.multi = multi or MultiConfig()
         self._mates = self.DeclareAbstractInputPort(
-            "teammates", AbstractValue.Make(np.zeros((0, 3)))
+            "teammates", AbstractValue.Make(np.zeros((0, 4)))
         )
         self._tiles_in = self.DeclareAbstractInputPort("team_tiles", AbstractValue.Make(Mailbox()))
         # the cells the robot's own cloud hit (the team's overlap figure), on the lattice over
@@ -64,11 +67,18 @@ class TeamMapperSystem(ElevationMapperSystem):
             new = box.since(ms.seen)
             ms.seen = box.end
             refusions = int(st.counts.get("refusions", 0))
-            if refusions != ms.refusions:  # the back end rebuilt tiles: merge everything again
+            ms.updates += 1
+            # everything kept is merged again after the back end rebuilt tiles, and every
+            # REMERGE_UPDATES updates (cells left out under the robot's footprint then)
+            if refusions != ms.refusions or ms.updates % REMERGE_UPDATES == 0:
                 ms.refusions = refusions
                 new = [*self._kept(ms), *new]
+            keep_out = None
+            if self.GetInputPort("pose_estimate").HasValue(context):
+                p = self.GetInputPort("pose_estimate").Eval(context).translation()
+                keep_out = (p[0], p[1], self.multi.mask_radius_m)
             for rt in new:
-                ms.cells += merge_received(st.map, rt.q, rt.height_step)
+                ms.cells += merge_received(st.map, rt.q, rt.height_step, keep_out)
                 for k in range(len(rt.q)):
                     key = (rt.src, int(rt.q.coords[k, 0]), int(rt.q.coords[k, 1]))
                     ms.tiles[key] = (rt.q.take([k]), rt.height_step)
@@ -99,13 +109,15 @@ class TeamMapperSystem(ElevationMapperSystem):
         X_WC = self.GetInputPort("pose_estimate").Eval(context).GetAsMatrix4() @ (
             self._X_BC.GetAsMatrix4()
         )
-        p_W = transform_points(X_WC[:3, :3], X_WC[:3, 3], p_C)
+        R, t = X_WC[:3, :3].astype(p_C.dtype), X_WC[:3, 3].astype(p_C.dtype)
         mates = np.zeros((0, 3))
         if self._mates.HasValue(context):
-            mates = np.asarray(self._mates.Eval(context), dtype=float).reshape(-1, 3)
+            mates = np.asarray(self._mates.Eval(context), dtype=float).reshape(-1, 4)[:, :3]
         if len(mates):
-            keep = mask_teammates(p_W, mates, self.multi.footprint_radius_m + 0.1,
-                                  self.multi.mask_height_m)  # fmt: skip
-            p_C, p_W = p_C[keep], p_W[keep]
-        self._hit = np.unique(np.floor(p_W[:, :2] / self.params.resolution).astype(int), axis=0)
+            p_W = p_C @ R.T + t
+            keep = mask_teammates(p_W, mates, self.multi.mask_radius_m, self.multi.mask_height_m)
+            p_C = p_C[keep]
+        # the cells of this robot's own cloud (every 4th point: the cells are far coarser)
+        sub = p_C[::4] @ R.T + t
+        self._hit = np.floor(sub[:, :2] / self.params.resolution).astype(np.int64)
         return p_C

@@ -56,8 +56,13 @@ class CommsState:
 
 class TeamComms:
     def __init__(self, name: str, teammates, multi: MultiConfig, sharing: SharingParams,
-                 resolution: float, tile_cells: int):  # fmt: skip
+                 resolution: float, tile_cells: int, starts: dict | None = None):  # fmt: skip
+        """starts: the teammates' known start positions (name -> (3,) body position in W),
+        taken as heard at time 0 (known start poses: a teammate is masked out of the first
+        clouds, before its first pose message arrives)."""
         self.name = name
+        self.starts = {k: np.asarray(v, dtype=float).reshape(3) for k, v in (starts or {}).items()
+                       if k != name}  # fmt: skip
         self.teammates = [t for t in teammates if t != name]
         names = list(teammates)
         # the teammates listed before this robot: it yields to them
@@ -73,13 +78,14 @@ class TeamComms:
         return CommsState(
             MapSender(self.sharing, self.resolution, self.tile_cells),
             {t: MapReceiver(self.sharing) for t in self.teammates},
+            poses={k: (0.0, v.copy()) for k, v in self.starts.items()},
         )
 
     def receive(self, st: CommsState, packets, now: float) -> list[ReceivedTiles]:
         """Applies received packets; returns the map tiles to merge."""
         tiles = []
         for pkt in packets:
-            src, _, suffix = pkt.channel.rpartition("/")
+            src, suffix = pkt.src, pkt.channel.rpartition("/")[2]
             if src == self.name or (pkt.dst is not None and pkt.dst != self.name):
                 continue
             try:
@@ -89,13 +95,15 @@ class TeamComms:
                 continue
             st.log[f"rx_{suffix}"] = st.log.get(f"rx_{suffix}", 0) + 1
             last = st.heard.get(src)
-            if last is not None and now - last > STALE_S and src in st.receivers:
-                st.receivers[src].need_refresh = True  # back after a silence: ask for it all
+            if (last is None or now - last > STALE_S) and src in st.receivers:
+                st.receivers[src].need_refresh = True  # first heard, or back: ask for it all
             st.heard[src] = now
             if suffix == "map" and src in st.receivers:
                 if msg.seq < 0:
                     continue
                 r = st.receivers[src]
+                if msg.full:
+                    r.refresh_answered()  # the refresh asked for is coming
                 if r.apply(msg, now) == "applied":
                     q = unpack(np.c_[msg.tile_i, msg.tile_j], msg.base, msg.data, msg.tile_cells)
                     if len(q):
@@ -118,8 +126,9 @@ class TeamComms:
         for src, r in st.receivers.items():
             seqs, refresh = r.requests(now)
             if refresh:
+                # asked again every resend_timeout_s until a full update comes (the link
+                # has no acknowledgements)
                 out.append(self._command(st, now, src, command_t.REFRESH, []))
-                r.refresh_answered()  # the link has no acknowledgements: asked once
             if seqs:
                 out.append(self._command(st, now, src, command_t.RESEND, seqs))
                 r.resend_answered(seqs)
@@ -166,9 +175,11 @@ class TeamComms:
 
     @staticmethod
     def teammates_now(st: CommsState, now: float) -> np.ndarray:
-        """(M, 3) positions of the teammates heard from within STALE_S."""
-        rows = [p for t, p in st.poses.values() if now - t <= STALE_S]
-        return np.array(rows, dtype=float).reshape(-1, 3)
+        """(M, 4) [x, y, z, going] of the teammates heard within STALE_S: their positions,
+        and 1 when their last claim has a goal (they are going somewhere), else 0."""
+        rows = [[*p, float(_has_goal(st, n, now))] for n, (t, p) in st.poses.items()
+                if now - t <= STALE_S]  # fmt: skip
+        return np.array(rows, dtype=float).reshape(-1, 4)
 
     def higher_now(self, st: CommsState, now: float) -> np.ndarray:
         """(K, 3) positions of the teammates of higher priority heard within STALE_S that are

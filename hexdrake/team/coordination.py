@@ -106,9 +106,11 @@ def select_team_goal(
     return GoalChoice(wps[k].copy(), r.smoothed, r.cost, k, r, failed)
 
 
-def with_teammates(snapshot: MapSnapshot, teammates_W, radius: float) -> MapSnapshot:
-    """The snapshot with the cells within `radius` of each teammate (M, 2) UNTRAVERSABLE (a
-    copy), so a plan keeps the robot's centre that far from every teammate's."""
+def with_teammates(snapshot: MapSnapshot, teammates_W, radius: float, free_W=None,
+                   free_radius: float = 0.0) -> MapSnapshot:  # fmt: skip
+    """The snapshot with the known cells within `radius` of each teammate (M, 2) UNTRAVERSABLE
+    (a copy), so a plan keeps the robot's centre that far from every teammate's; the cells
+    within free_radius of free_W (the robot itself) are left as they are."""
     t = np.asarray(teammates_W, dtype=float).reshape(-1, 2)
     L = snapshot.layers
     if len(t) == 0 or L is None or 0 in L.shape:
@@ -122,7 +124,10 @@ def with_teammates(snapshot: MapSnapshot, teammates_W, radius: float) -> MapSnap
         if np.any(hi <= lo):
             continue
         ii, jj = np.mgrid[lo[0] : hi[0], lo[1] : hi[1]]
-        near = np.linalg.norm(L.index_to_world(np.stack([ii, jj], -1)) - q, axis=-1) <= radius
+        centres = L.index_to_world(np.stack([ii, jj], -1))
+        near = np.linalg.norm(centres - q, axis=-1) <= radius
+        if free_W is not None:
+            near &= np.linalg.norm(centres - np.asarray(free_W)[:2], axis=-1) > free_radius
         box = cls[lo[0] : hi[0], lo[1] : hi[1]]
         box[near & (box != CellClass.UNKNOWN)] = CellClass.UNTRAVERSABLE
     layers = DenseLayers(L.elevation, L.variance, cls, L.cost, L.origin, L.resolution)
@@ -157,6 +162,67 @@ def must_yield(p_W, path_W, higher_W, radius: float, clearance: float) -> bool:
         ):
             return True
     return False
+
+
+def in_front(p_W, path_W, teammates_W, radius: float, half_angle: float = np.pi / 3) -> bool:
+    """Whether a teammate (M, 2) stands within `radius` of p_W and within half_angle of the
+    direction the path (K, 2) leaves in: driving on would run into it."""
+    p = np.asarray(p_W, dtype=float).reshape(2)
+    t = np.asarray(teammates_W, dtype=float).reshape(-1, 2)
+    path = np.asarray(path_W, dtype=float).reshape(-1, 2)
+    if len(t) == 0 or len(path) == 0:
+        return False
+    far = np.linalg.norm(path - p, axis=1) > 0.05
+    if not far.any():
+        return False
+    a = path[np.argmax(far)] - p
+    a /= np.linalg.norm(a)
+    for q in t:
+        d = q - p
+        n = float(np.linalg.norm(d))
+        if 0 < n <= radius and float(np.dot(d, a)) >= np.cos(half_angle) * n:
+            return True
+    return False
+
+
+def give_way_spot(layers: DenseLayers, p_W, other_W, teammates_W, footprint: float):
+    """Where a robot at p_W steps aside for a teammate at other_W: the TRAVERSABLE cell
+    0.3-0.9 m to either side of the line between them, of least distance cost (farthest from
+    obstacles), reached in a straight line over known free cells, that keeps two footprints
+    and 0.1 m from every teammate; None when there is none."""
+    p = np.asarray(p_W, dtype=float).reshape(2)
+    q = np.asarray(other_W, dtype=float).reshape(2)
+    t = np.asarray(teammates_W, dtype=float).reshape(-1, 2)
+    u = p - q
+    n = float(np.linalg.norm(u))
+    u = u / n if n > 1e-9 else np.array([1.0, 0.0])
+    side = np.array([-u[1], u[0]])
+    best, best_cost = None, np.inf
+    for d in (0.3, 0.45, 0.6, 0.75, 0.9):
+        for v in (side, -side):  # never along the line: the teammate comes that way
+            c = p + d * v
+            ij = layers.world_to_index(c)
+            if not layers.contains_index(ij):
+                continue
+            if layers.cell_class[ij[0], ij[1]] != CellClass.TRAVERSABLE:
+                continue
+            if len(t) and np.min(np.linalg.norm(t - c, axis=1)) < 2 * footprint + 0.1:
+                continue
+            # straight-line clear of obstacles from p (sampled at the cell size)
+            k = max(2, int(np.ceil(d / layers.resolution)) + 1)
+            line = p + np.linspace(0, 1, k)[:, None] * (c - p)
+            line = line[np.linalg.norm(line - p, axis=1) > footprint]  # under itself: unseen
+            lij = layers.world_to_index(line)
+            inside = layers.contains_index(lij)
+            cls = layers.cell_class[lij[inside, 0], lij[inside, 1]]
+            if not inside.all() or np.any(
+                (cls == CellClass.UNTRAVERSABLE) | (cls == CellClass.UNKNOWN)
+            ):
+                continue
+            cost = float(layers.cost[ij[0], ij[1]]) - 0.05 * d  # prefer room, then distance
+            if cost < best_cost:
+                best, best_cost = c, cost
+    return best
 
 
 def _segment_distance(poly: np.ndarray, q: np.ndarray) -> float:

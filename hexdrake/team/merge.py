@@ -46,11 +46,16 @@ def unknown_in(m, points_W) -> np.ndarray:
     return ~known[i - lo_i * T, j - lo_j * T]
 
 
-def merge_received(m, q: QuantizedTiles, height_step: float) -> int:
+def merge_received(m, q: QuantizedTiles, height_step: float, keep_out=None) -> int:
     """Fuses the received tiles' known cells into the cells of `m` it does not know yet, and
-    copies their visited marks. Returns the cells filled."""
+    copies their visited marks. keep_out: (x, y, radius) of a disc left alone (the robot's own
+    footprint: a teammate's view of it is its body, not the ground). Returns the cells filled."""
     pts, var, visited = received_cells(q, height_step, m.params.resolution)
     n = 0
+    if len(pts) and keep_out is not None:
+        x, y, r = keep_out
+        far = (pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2 > r * r
+        pts, var = pts[far], var[far]
     if len(pts):
         new = unknown_in(m, pts)
         if new.any():

@@ -55,10 +55,11 @@ class MultiConfig:
     # relative pose must be found by registering the maps (not built yet: refused)
     known_start_poses: bool = True
     link: LinkParams = field(default_factory=LinkParams)
-    # start offsets [dx, dy] (m, in the start's frame) of robots 2, 3, ... when the scenario
-    # lists no `robots:` (robot 1 starts at robot.start)
+    # start offsets [dx, dy] (m, in the start's frame: x ahead, y left) of robots 2, 3, ...
+    # when the scenario lists no `robots:` (robot 1 starts at robot.start): in a line ahead
+    # first, which fits a corridor, then to the left
     offsets: list[list[float]] = field(
-        default_factory=lambda: [[0.0, 0.8], [0.0, -0.8], [-0.8, 0.0], [-0.8, 0.8]]
+        default_factory=lambda: [[0.8, 0.0], [1.6, 0.0], [0.0, 0.8], [0.8, 0.8]]
     )
     # claims: a frontier's expected new area counts the unknown cells within this radius
     # (the sensor's useful reach); a cell within it of a teammate's claimed goal counts
@@ -72,7 +73,11 @@ class MultiConfig:
     # yield_radius_m and ahead of it, or its path passes within it of the teammate
     yield_radius_m: float = 1.2
     footprint_radius_m: float = 0.25  # m, a teammate's footprint (masking, contacts, planning)
-    mask_height_m: float = 0.6  # m, cloud points this high above a teammate's body are masked
+    # cloud points within mask_radius_m (horizontally) of a teammate's body and up to
+    # mask_height_m above it are masked out (its legs reach 0.25 m and swing ahead; its pose
+    # comes a pose period late)
+    mask_radius_m: float = 0.45
+    mask_height_m: float = 0.6
     pose_period_s: float = 0.2  # s between pose messages
     claim_period_s: float = 1.0  # s between claims (path_t: the goal)
     map_share_fraction: float = 0.75  # of the link's rate the map updates may use
@@ -88,7 +93,7 @@ class MultiConfig:
             if len(o) != 2 or not all(math.isfinite(v) for v in o):
                 raise ValueError(f"multi.offsets[{k}] must be [dx, dy] metres, got {o!r}")
         for name in ("gain_radius_m", "yield_radius_m", "footprint_radius_m", "pose_period_s",
-                     "claim_period_s", "mask_height_m"):  # fmt: skip
+                     "claim_period_s", "mask_height_m", "mask_radius_m"):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"multi.{name} must be a finite number > 0, got {v!r}")

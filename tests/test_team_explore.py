@@ -1,0 +1,238 @@
+"""A team exploring (issue 14), end to end at the kinematic fidelity: two robots reach
+`complete` with the same merged map; a link cut leaves each robot exploring alone and the maps
+merge again when it returns; two robots meeting head on in a corridor pass without contact; the
+explorer holds for a teammate in its way (through its ports); `explore --robots` and `bench
+multi` on the command line."""
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+
+from hexdrake.diagrams.team import build_team_diagram
+from hexdrake.evaluation.exploration import ground_cells
+from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
+from hexdrake.runs.exploration import RunOptions
+from hexdrake.runs.team import TeamRun
+from hexdrake.scenarios import load_scenario, load_scenario_text
+
+
+def _tiny(source="truth"):
+    s = load_scenario("tiny")
+    s.localization.source = source
+    return s
+
+
+@pytest.mark.timeout(400)
+def test_two_robots_complete_with_the_same_merged_map():
+    td = build_team_diagram(_tiny(), 2, fidelity="kinematic")
+    run = TeamRun(td, RunOptions(catch_signals=False))
+    res = run.run()
+    m = res.metrics
+    assert m["status"] == "complete"
+    assert m["team"]["contacts"] == 0 and m["team"]["falls"] == 0
+    assert m["team"]["messages_lost"] == 0 and m["team"]["messages_dropped_cap"] == 0
+    a, b = (res.layers[n] for n in run.names)
+    known_a, known_b = (run.known_on_truth(x) for x in (a, b))
+    assert (known_a ^ known_b).sum() <= 0.01 * (known_a | known_b).sum()
+    # heights agree on the ground (a wall's face has no single height: each robot keeps its
+    # own view of it): within the 5 mm quantum but for sensor noise
+    ground = np.zeros(a.shape, dtype=bool)
+    from hexdrake.evaluation.exploration import _overlap
+
+    sa, sb = _overlap(a, run.truth)
+    ground[sa] = ground_cells(run.truth, run.reachable)[sb]
+    both = np.isfinite(a.elevation) & np.isfinite(b.elevation) & ground
+    d = np.abs(a.elevation - b.elevation)[both]
+    assert both.sum() > 500
+    assert np.mean(d <= 0.005) >= 0.99 and d.max() <= 0.015
+    # each robot mapped cells the other did not see itself: the merge gave them to it
+    own = [run.own_on_truth(n) & run.reachable for n in run.names]
+    only_b = own[1] & ~own[0] & run.known_on_truth(b)
+    assert only_b.sum() > 20 and known_a[only_b].mean() >= 0.98
+
+
+@pytest.mark.timeout(400)
+def test_a_cut_link_leaves_each_robot_alone_and_the_maps_merge_when_it_returns():
+    s = _tiny()
+    s.multi.link.down = [0.0, 14.0]
+    td = build_team_diagram(s, 2, fidelity="kinematic")
+    run = TeamRun(td, RunOptions(catch_signals=False))
+    sim, ctx = run.simulator, run.context
+    sim.Initialize()
+    sim.AdvanceTo(13.5)
+    mapper = td.robots[0].stages.mapper
+    assert mapper.merge_state(mapper.GetMyContextFromRoot(ctx)).cells == 0  # nothing merged
+    stats = td.diagram.GetOutputPort("link_stats").Eval(ctx)
+    assert stats["total"]["delivered"] == 0 and stats["total"]["lost_down"] > 0
+    # robot explored on its own meanwhile
+    comms = td.robots[0].comms
+    mates = comms.GetOutputPort("teammates").Eval(comms.GetMyContextFromRoot(ctx))
+    assert len(mates) == 0  # it hears no teammate
+    sim.AdvanceTo(30.0)
+    assert mapper.merge_state(mapper.GetMyContextFromRoot(ctx)).cells > 20
+    a = run.known_on_truth(run.layers("robot"))
+    # what robot2 mapped itself (and kept) reached robot again
+    b_own = run.own_on_truth("robot2") & run.known_on_truth(run.layers("robot2")) & run.reachable
+    assert b_own.sum() > 100 and a[b_own].mean() >= 0.98
+
+
+def _corridor_scenario(tmp_path):
+    """A straight corridor 2 m wide (the narrowest whose frontier clusters the map keeps,
+    docs/exploration.md) and 6 m long inside 0.3 m walls; two robots 2 m apart face each
+    other in it."""
+    res = 0.025
+    h = np.zeros((int(6.6 / res), int(2.6 / res)))
+    w = round(0.3 / res)
+    h[:, :w] = h[:, -w:] = h[:w, :] = h[-w:, :] = 0.5
+    np.save(tmp_path / "corridor.npy", h)
+    text = f"""
+name: head-on
+terrain:
+  heightfield: {tmp_path / "corridor.npy"}
+  resolution: {res}
+  border_wall: 0.0
+robots:
+  - {{name: east, start: [2.3, 1.3, 0.0]}}
+  - {{name: west, start: [4.3, 1.3, 3.14159]}}
+multi:
+  coordination: none
+mapping:
+  resolution: 0.075
+  max_step: 0.08
+  sensor_range: 2.5
+localization:
+  source: truth
+time_limit_s: 300
+"""
+    return load_scenario_text(text, base_dir=str(tmp_path))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_two_robots_meeting_head_on_in_a_corridor_give_way_and_pass(tmp_path):
+    """The corridor explored, each robot is sent to the other's end: head on. west (listed
+    second) steps aside and holds, east passes, then west goes on; no contact."""
+    from hexdrake.planning.exploration import OperatorRequest
+
+    td = build_team_diagram(_corridor_scenario(tmp_path), None, fidelity="kinematic")
+    run = TeamRun(td, RunOptions(catch_signals=False))
+    sim, ctx, d = run.simulator, run.context, td.diagram
+    sim.Initialize()
+    for n in td.names:
+        d.GetInputPort(f"{n}/operator_command").FixValue(ctx, ())
+    t = 0.0
+    while t < 60.0 and not all(d.GetOutputPort(f"{n}/done").Eval(ctx)[0] for n in td.names):
+        t += 5.0
+        sim.AdvanceTo(t)
+    assert run.team_coverage() >= 0.9
+    goals = {"east": (5.8, 1.3), "west": (0.8, 1.3)}
+    for n, g in goals.items():
+        d.GetInputPort(f"{n}/operator_command").FixValue(
+            ctx, (OperatorRequest(1, "goal", g, True),)
+        )
+    status = {}
+    while t < 250.0:
+        t += 5.0
+        sim.AdvanceTo(t)
+        status = {n: d.GetOutputPort(f"{n}/exploration_status").Eval(ctx) for n in td.names}
+        if all(s["operator_result"] != "following" for s in status.values()):
+            break
+    assert {n: s["operator_result"] for n, s in status.items()} == {"east": "reached",
+                                                                   "west": "reached"}  # fmt: skip
+    assert run.contacts == 0 and run.min_separation >= 2 * td.scenario.multi.footprint_radius_m
+    west_explorer = td.robots[1].stages.explorer
+    assert west_explorer.holds > 0  # west gave way
+    p = {n: d.GetOutputPort(f"{n}/X_WB_true").Eval(ctx).translation()[0] for n in td.names}
+    assert p["east"] > 5.5 and p["west"] < 1.1  # they passed each other
+
+
+def _open_snapshot():
+    shape = (80, 40)
+    cls = np.full(shape, CellClass.TRAVERSABLE, dtype=np.uint8)
+    cls[70:, :] = CellClass.FRONTIER
+    cls[72:, :] = CellClass.UNKNOWN
+    elev = np.where(cls == CellClass.UNKNOWN, np.nan, 0.0)
+    var = np.where(cls == CellClass.UNKNOWN, np.inf, 1e-4)
+    L = DenseLayers(elev, var, cls, np.zeros(shape), np.zeros(2), 0.075)
+    return MapSnapshot(L, np.array([[5.3, 1.5]]), 0.0)
+
+
+@pytest.mark.timeout(120)
+def test_the_explorer_holds_for_a_moving_teammate_in_its_way():
+    from hexdrake.planning.params import PlannerParams
+    from hexdrake.systems.team_exploration_system import TeamExplorationSystem
+
+    ex = TeamExplorationSystem(PlannerParams())
+    ctx = ex.CreateDefaultContext()
+    sim = Simulator(ex, ctx)
+    ex.GetInputPort("map").FixValue(ctx, _open_snapshot())
+    ex.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([1.0, 1.5, 0.0]))
+    ex.GetInputPort("teammates").FixValue(ctx, np.zeros((0, 4)))
+    ex.GetInputPort("claims").FixValue(ctx, np.zeros((0, 2)))
+    ex.GetInputPort("higher").FixValue(ctx, np.zeros((0, 3)))
+    sim.AdvanceTo(0.1)  # no teammate: a path to the frontier
+    path = ex.GetOutputPort("path").Eval(ctx)
+    assert len(path) >= 2 and np.linalg.norm(path[-1] - [5.3, 1.5]) < 0.1
+    # a teammate of higher priority (going somewhere) 0.8 m ahead on that path: the robot
+    # steps aside (across the line to the teammate, 0.3-0.9 m) or holds
+    ex.GetInputPort("higher").FixValue(ctx, np.array([[1.8, 1.5, 0.1]]))
+    ex.GetInputPort("teammates").FixValue(ctx, np.array([[1.8, 1.5, 0.1, 1.0]]))
+    sim.AdvanceTo(0.3)
+    aside = ex.GetOutputPort("path").Eval(ctx)
+    assert len(aside) in (0, 2)
+    if len(aside):
+        step = aside[-1] - aside[0]
+        assert 0.3 - 1e-9 <= np.linalg.norm(step) <= 0.9 + 1e-9 and abs(step[0]) < 1e-9
+    # it moved on (3 m away): go on, from the path's vertex nearest the robot
+    ex.GetInputPort("higher").FixValue(ctx, np.array([[1.0, 4.5, 0.1]]))
+    ex.GetInputPort("teammates").FixValue(ctx, np.array([[1.0, 4.5, 0.1, 1.0]]))
+    sim.AdvanceTo(0.5)
+    after = ex.GetOutputPort("path").Eval(ctx)
+    assert len(after) >= 2 and np.linalg.norm(after[-1] - [5.3, 1.5]) < 0.1
+
+
+@pytest.mark.timeout(300)
+def test_explore_robots_on_the_command_line(tmp_path, capsys):
+    from hexdrake.cli import main
+
+    out = tmp_path / "team"
+    code = main(["explore", "--scenario", "tiny", "--robots", "2", "--localization", "truth",
+                 "--time-limit", "20", "--quiet", "--json", "--out", str(out)])  # fmt: skip
+    assert code == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(m["robots"]) == {"robot", "robot2"}
+    for key in ("coverage", "time_to_95_s", "distance_m", "overlap_fraction", "mean_kbps",
+                "peak_kbps", "messages_lost", "contacts", "falls", "untraversable_entries",
+                "map_rmse_mean_m", "map_rmse_worst_m"):  # fmt: skip
+        assert key in m["team"], key
+    assert m["team"]["mean_kbps"] <= 100.0 and m["team"]["peak_kbps"] <= 100.0 + 32.0
+    for f in ("metrics.json", "map.png", "coverage.csv", "robots/robot2/metrics.json",
+              "robots/robot/map.npz", "robots/robot2/trajectory_true.tum"):  # fmt: skip
+        assert (out / f).is_file(), f
+    assert main(["explore", "--scenario", "tiny", "--robots", "9", "--quiet"]) == 2
+    assert main(["explore", "--scenario", "tiny", "--robots", "2", "--fidelity", "dynamic",
+                 "--quiet"]) == 2  # fmt: skip
+
+
+@pytest.mark.timeout(30)
+def test_bench_multi_summary_keys_and_speedup():
+    from hexdrake.commands.bench_multi import summarize
+
+    runs = {}
+    for seed in (1, 2):
+        runs[(1, seed)] = {"time_to_95_s": 100.0 + seed, "distance_m": 10.0, "overlap_fraction": 0,
+                           "mean_kbps": 20.0, "contacts": 0, "falls": 0}  # fmt: skip
+        runs[(2, seed)] = {"time_to_95_s": 50.0 + seed, "distance_m": 12.0,
+                           "overlap_fraction": 0.3, "mean_kbps": 30.0, "contacts": 0,
+                           "falls": 0}  # fmt: skip
+    out = summarize("yard-small", [1, 2], [1, 2], runs)
+    assert set(out) == {"scenario", "seeds", "teams"} and set(out["teams"]) == {"1", "2"}
+    assert set(out["teams"]["2"]) == {"time_to_95_s", "distance_m", "overlap_fraction",
+                                      "mean_kbps", "contacts", "falls", "speedup"}  # fmt: skip
+    assert out["teams"]["2"]["speedup"] == pytest.approx(101.5 / 51.5, abs=1e-4)
+    assert out["teams"]["1"]["speedup"] == 1.0
+    runs[(2, 2)]["time_to_95_s"] = None  # a run that never reached 95 %
+    assert summarize("x", [1, 2], [2], runs)["teams"]["2"]["speedup"] is None
