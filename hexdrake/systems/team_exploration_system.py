@@ -130,7 +130,7 @@ class TeamExplorationSystem(ExplorationSystem):
         higher = self._arr(self._higher, context, 3)[:, :2]
         p = self._pose.Eval(context).translation()[:2] if self._pose.HasValue(context) else None
         m = self.multi
-        guard_r = 2 * m.footprint_radius_m + 0.2
+        guard_r = 2 * m.footprint_radius_m + 0.1  # hold rather than come nearer
         old = context.get_abstract_state(self._hold).get_value()
         new = None
         if p is not None and len(s.path):

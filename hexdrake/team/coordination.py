@@ -187,9 +187,9 @@ def in_front(p_W, path_W, teammates_W, radius: float, half_angle: float = np.pi 
 
 def give_way_spot(layers: DenseLayers, p_W, other_W, teammates_W, footprint: float):
     """Where a robot at p_W steps aside for a teammate at other_W: the TRAVERSABLE cell
-    0.3-0.9 m to either side of the line between them, of least distance cost (farthest from
-    obstacles), reached in a straight line over known free cells, that keeps two footprints
-    and 0.1 m from every teammate; None when there is none."""
+    0.3-0.9 m to either side of the line between them (else 0.3-0.6 m back, away from it), of
+    least distance cost (farthest from obstacles), reached in a straight line over known free
+    cells, that keeps two footprints and 0.1 m from every teammate; None when there is none."""
     p = np.asarray(p_W, dtype=float).reshape(2)
     q = np.asarray(other_W, dtype=float).reshape(2)
     t = np.asarray(teammates_W, dtype=float).reshape(-1, 2)
@@ -198,30 +198,37 @@ def give_way_spot(layers: DenseLayers, p_W, other_W, teammates_W, footprint: flo
     u = u / n if n > 1e-9 else np.array([1.0, 0.0])
     side = np.array([-u[1], u[0]])
     best, best_cost = None, np.inf
-    for d in (0.3, 0.45, 0.6, 0.75, 0.9):
-        for v in (side, -side):  # never along the line: the teammate comes that way
-            c = p + d * v
-            ij = layers.world_to_index(c)
-            if not layers.contains_index(ij):
-                continue
-            if layers.cell_class[ij[0], ij[1]] != CellClass.TRAVERSABLE:
-                continue
-            if len(t) and np.min(np.linalg.norm(t - c, axis=1)) < 2 * footprint + 0.1:
-                continue
-            # straight-line clear of obstacles from p (sampled at the cell size)
-            k = max(2, int(np.ceil(d / layers.resolution)) + 1)
-            line = p + np.linspace(0, 1, k)[:, None] * (c - p)
-            line = line[np.linalg.norm(line - p, axis=1) > footprint]  # under itself: unseen
-            lij = layers.world_to_index(line)
-            inside = layers.contains_index(lij)
-            cls = layers.cell_class[lij[inside, 0], lij[inside, 1]]
-            if not inside.all() or np.any(
-                (cls == CellClass.UNTRAVERSABLE) | (cls == CellClass.UNKNOWN)
-            ):
-                continue
-            cost = float(layers.cost[ij[0], ij[1]]) - 0.05 * d  # prefer room, then distance
-            if cost < best_cost:
-                best, best_cost = c, cost
+    # to either side first (never along the line: the teammate comes that way); back, away
+    # from it, only when neither side has room
+    tries = [(d, v) for d in (0.3, 0.45, 0.6, 0.75, 0.9) for v in (side, -side)]
+    tries += [(None, None)] + [(d, u) for d in (0.3, 0.45, 0.6)]
+    for d, v in tries:
+        if d is None:
+            if best is not None:
+                break
+            continue
+        c = p + d * v
+        ij = layers.world_to_index(c)
+        if not layers.contains_index(ij):
+            continue
+        if layers.cell_class[ij[0], ij[1]] != CellClass.TRAVERSABLE:
+            continue
+        if len(t) and np.min(np.linalg.norm(t - c, axis=1)) < 2 * footprint + 0.1:
+            continue
+        # straight-line clear of obstacles from p (sampled at the cell size)
+        k = max(2, int(np.ceil(d / layers.resolution)) + 1)
+        line = p + np.linspace(0, 1, k)[:, None] * (c - p)
+        line = line[np.linalg.norm(line - p, axis=1) > footprint]  # under itself: unseen
+        lij = layers.world_to_index(line)
+        inside = layers.contains_index(lij)
+        cls = layers.cell_class[lij[inside, 0], lij[inside, 1]]
+        if not inside.all() or np.any(
+            (cls == CellClass.UNTRAVERSABLE) | (cls == CellClass.UNKNOWN)
+        ):
+            continue
+        cost = float(layers.cost[ij[0], ij[1]]) - 0.05 * d  # prefer room, then distance
+        if cost < best_cost:
+            best, best_cost = c, cost
     return best
 
 
