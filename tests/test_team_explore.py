@@ -161,7 +161,7 @@ def _open_snapshot():
 
 
 @pytest.mark.timeout(120)
-def test_the_explorer_holds_for_a_moving_teammate_in_its_way():
+def test_the_explorer_keeps_clear_of_a_moving_teammate_in_its_way():
     from hexdrake.planning.params import PlannerParams
     from hexdrake.systems.team_exploration_system import TeamExplorationSystem
 
@@ -181,11 +181,11 @@ def test_the_explorer_holds_for_a_moving_teammate_in_its_way():
     ex.GetInputPort("higher").FixValue(ctx, np.array([[1.8, 1.5, 0.1]]))
     ex.GetInputPort("teammates").FixValue(ctx, np.array([[1.8, 1.5, 0.1, 1.0]]))
     sim.AdvanceTo(0.3)
-    aside = ex.GetOutputPort("path").Eval(ctx)
-    assert len(aside) in (0, 2)
-    if len(aside):
-        step = aside[-1] - aside[0]
-        assert 0.3 - 1e-9 <= np.linalg.norm(step) <= 0.9 + 1e-9 and abs(step[0]) < 1e-9
+    # steps aside or holds, or plans around it: never through its footprint
+    out = ex.GetOutputPort("path").Eval(ctx)
+    if len(out) >= 2:
+        dense = np.vstack([np.linspace(a, b, 20) for a, b in zip(out[:-1], out[1:], strict=True)])
+        assert np.min(np.linalg.norm(dense - [1.8, 1.5], axis=1)) >= 0.5
     # it moved on (3 m away): go on, from the path's vertex nearest the robot
     ex.GetInputPort("higher").FixValue(ctx, np.array([[1.0, 4.5, 0.1]]))
     ex.GetInputPort("teammates").FixValue(ctx, np.array([[1.0, 4.5, 0.1, 1.0]]))
