@@ -265,6 +265,9 @@ def test_keep_serving_keeps_the_page_until_ctrl_c(tmp_path):
          "kinematic", "--localization", "truth", "--time-limit", "2", "--quiet",
          "--keep-serving"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path,
+        # Ctrl-C as a terminal delivers it, whatever this process's disposition (an ignored
+        # SIGINT is inherited, and Python then leaves it ignored)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     try:
         lines = []

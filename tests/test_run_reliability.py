@@ -164,6 +164,10 @@ def test_cli_refuses_meaningless_time_flags(flags, expect, capsys):
 # -- signals ------------------------------------------------------------------------------------
 @pytest.mark.timeout(30)
 def test_first_signal_asks_a_stop_and_the_second_is_not_softened():
+    # Python's own handlers to start from, as a fresh `hexdrake` process has them (another
+    # test's library may have left others: the conftest fixture puts them back after it)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     stop = StopRequest()
     with stop_on_signals(stop):
         os.kill(os.getpid(), signal.SIGINT)
