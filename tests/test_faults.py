@@ -184,8 +184,19 @@ def test_run_survives_a_lost_tracking_camera_and_a_depth_camera_without_frames_o
     without frames over [8, 10) and all NaN over [11, 13): the map does not grow in either
     window, and grows again after."""
     s = tiny("{tracking_lost: [3, 7], depth_no_frames: [8, 10], depth_nan: [11, 13]}")
-    r, result = run(s, "tracking", 16.0)
+    events = []
+
+    def explorer_event(r, sample):  # every 2 s: what the explorer did last
+        status = r.exp.diagram.GetOutputPort("exploration_status").Eval(r.context)
+        events.append((sample["sim_time_s"], status["event"]))
+
+    r, result = run(s, "tracking", 16.0, progress=explorer_event)
     m = result.metrics
+    # lost from 0.1 s after t0 (lost_after_s) until the camera is back at t1; the explorer
+    # holds meanwhile (its clocks stopped), and only then
+    assert m["localization_lost_s"] == pytest.approx(3.9, abs=0.02)
+    held = [t for t, e in events if e == "held: localization lost"]
+    assert held and all(3.1 < t <= 7.0 + 0.2 for t in held), events  # + the update at t1
     assert m["status"] == "time_limit" and "error" not in m
     f = by_name(m)
     assert set(f) == {"tracking_lost", "depth_no_frames", "depth_nan"}

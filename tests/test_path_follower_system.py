@@ -127,12 +127,10 @@ def test_a_lost_localization_brakes_to_a_stop_and_resumes():
     sim.AdvanceTo(t)
     assert out.Eval(ctx)[0] == pytest.approx(prm.v_max)
     lost.FixValue(ctx, [1.0])
-    n0 = sys.stopped_updates
     sim.AdvanceTo(t + prm.period_s)  # one update
     assert out.Eval(ctx)[0] == pytest.approx(prm.v_max - prm.a_max * prm.period_s)
     sim.AdvanceTo(4.0 - prm.period_s / 2)
     np.testing.assert_allclose(out.Eval(ctx), [0.0, 0.0])
-    assert sys.stopped_updates - n0 == pytest.approx(2.0 / prm.period_s, abs=1)
     assert len(sys.follower(ctx).path) == 2  # the path is kept
     lost.FixValue(ctx, [0.0])
     sim.AdvanceTo(4.0 + prm.period_s)

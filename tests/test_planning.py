@@ -533,6 +533,45 @@ def test_explorer_blacklists_goal_without_progress_and_picks_another():
     assert s.blacklist.entries[0].reason == "no progress"
 
 
+def test_explorer_held_for_a_lost_localization_keeps_its_goal():
+    """A robot that stands for a lost localization does not run down the no-progress clock:
+    1 s of progress clock used, then held 10 s (longer than progress_timeout_s 2 s), then
+    stuck again: the goal is blacklisted 1 s after the hold ends (2 s of unheld standing), not
+    at once; goal, path and mode stay through the hold. Without the hold: at t = 2 s."""
+    prm = PlannerParams(progress_timeout_s=2.0)
+    ex = Explorer(prm)
+    layers = make_layers(np.full((30, 30), T))
+    a, b = c(layers, 2, 20), c(layers, 25, 2)
+    robot = c(layers, 2, 2)
+    s = ex.step(ex.initial_state(), snapshot(layers, [a, b]), robot, 0.0)
+    t = 0.0
+    for _ in range(5):
+        t += 0.2
+        s = ex.step(s, snapshot(layers, [a, b]), robot, t)
+    path, planned = s.path.copy(), s.plan_time
+    for _ in range(50):  # 10 s held
+        t += 0.2
+        held = ex.hold(s, 0.2)
+        assert held is not s and held.event == "held: localization lost"
+        s = held
+    assert s.mode == ExplorationMode.FOLLOWING and np.allclose(s.goal, a)
+    np.testing.assert_array_equal(s.path, path)
+    assert s.plan_time == pytest.approx(planned + 10.0) and s.escape_since == np.inf
+    t_free = t
+    while np.allclose(s.goal, a) and t < t_free + 5.0:
+        t += 0.2
+        s = ex.step(s, snapshot(layers, [a, b]), robot, t)
+    assert s.event.startswith("no progress")
+    assert t_free + 1.0 - 1e-9 <= t <= t_free + 1.2 + 1e-9
+    # no goal: the done clock stops as well
+    s2 = ex.step(ex.initial_state(), snapshot(layers, []), robot, 0.0)
+    assert s2.no_goal_since == 0.0
+    for _ in range(100):
+        s2 = ex.hold(s2, 0.2)
+    assert s2.no_goal_since == pytest.approx(20.0)
+    assert ex.step(s2, snapshot(layers, []), robot, 20.2).mode != ExplorationMode.DONE
+
+
 def test_explorer_retries_blacklisted_waypoint_before_giving_up():
     prm = PlannerParams(progress_timeout_s=2.0, done_confirm_s=1.0)
     ex = Explorer(prm)

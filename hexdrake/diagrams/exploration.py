@@ -138,6 +138,8 @@ def build_exploration_diagram(
     builder.ExportOutput(explorer.GetOutputPort("goal"), "goal")
     builder.ExportOutput(explorer.GetOutputPort("done"), "done")
     builder.ExportOutput(command, "velocity_command")
+    if localization.HasOutputPort("localization_lost"):  # metrics.json localization_lost_s
+        builder.ExportOutput(localization.GetOutputPort("localization_lost"), "localization_lost")
     if mapper.HasOutputPort("slam_stats"):
         builder.ExportOutput(mapper.GetOutputPort("slam_stats"), "slam_stats")
     if mapper.HasOutputPort("elevation_map"):
@@ -267,6 +269,8 @@ def add_exploration_stages(
     ):  # a source that stopped delivering stops the robot (it would drive on a frozen pose)
         lost = localization.GetOutputPort("localization_lost")
         builder.Connect(lost, follower.GetInputPort("localization_lost"))
+        if explorer.HasInputPort("localization_lost"):  # and the explorer's clocks stop
+            builder.Connect(lost, explorer.GetInputPort("localization_lost"))
     command = follower.GetOutputPort("velocity_command")
     builder.Connect(command, velocity_input)
     if localization.HasInputPort("velocity_command"):

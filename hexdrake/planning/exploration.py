@@ -9,7 +9,8 @@ centre on an untraversable cell walks straight back to where it last stood on tr
 the cells under it (4.3.6). A tilt alarm of the path
 follower (hexdrake.planning.tilt_guard: the robot tilted dangerously and backed off) blacklists
 the goal it refused and selects another one. Exploration is done when no waypoint has been
-reachable for done_confirm_s.
+reachable for done_confirm_s. While the localization is lost (the follower stands) the explorer
+holds: its clocks stop (Explorer.hold).
 
 An operator (hexdrake operator, issue 13) can send the robot to a goal of its own: OPERATOR_GOAL
 plans to it with A* on the map and follows (replanned like a frontier goal) until it is reached
@@ -193,6 +194,21 @@ class Explorer:
                 s.goal = None  # a retry of the same waypoint is a new attempt
             self._plan(s, snapshot, p, wps, now)
             s.event = reason if not s.event else f"{reason}: {s.event}"
+        return s
+
+    def hold(self, state: ExplorationState, dt: float) -> ExplorationState:
+        """One update of dt seconds while the robot is held (its localization is lost: the
+        follower stands). The mode, goal and path stay; the clocks that measure the robot's
+        progress (no progress, escape, no goal, replan) stop, so standing still for a loss
+        never blacklists the goal or ends the exploration. The input state is not modified."""
+        s = copy.deepcopy(state)
+        s.progress_time += dt
+        s.plan_time += dt
+        s.escape_since += dt  # inf stays inf
+        if s.no_goal_since is not None:
+            s.no_goal_since += dt
+        s.clear_request = np.zeros(0)
+        s.event = "held: localization lost"
         return s
 
     def _operator(self, s: ExplorationState, req: OperatorRequest) -> None:

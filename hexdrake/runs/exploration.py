@@ -107,6 +107,24 @@ class PoseTrack:
         return np.array(self.t), a[:, :3], a[:, 3:]
 
 
+class LostClock:
+    """Simulated time during which a `localization_lost` port read 1, fed by the simulator's
+    monitor after every step: a step counts as lost when the port was 1 at its start (the value
+    holds between the localization's updates, which bound the steps)."""
+
+    def __init__(self, port):
+        self.port = port
+        self.total_s = 0.0
+        self._t: float | None = None
+        self._lost = False
+
+    def sample(self, context) -> None:
+        t = context.get_time()
+        if self._t is not None and self._lost:
+            self.total_s += max(0.0, t - self._t)
+        self._t, self._lost = t, bool(self.port.Eval(context)[0] > 0.5)
+
+
 class ExplorationRun:
     """Owns the Simulator of an ExplorationDiagram and runs it to completion."""
 
@@ -130,6 +148,8 @@ class ExplorationRun:
         self.ports = {
             name: d.GetOutputPort(name) for name in ("done", "X_WB_true", "pose_estimate", "map")
         }
+        self.lost = LostClock(d.GetOutputPort("localization_lost")) if d.HasOutputPort(
+            "localization_lost") else None  # fmt: skip
         self.true_track = PoseTrack(self.ports["X_WB_true"], TRAJECTORY_RATE_HZ)
         self.est_track = PoseTrack(self.ports["pose_estimate"], TRAJECTORY_RATE_HZ)
         self.stop = StopRequest()
@@ -159,6 +179,8 @@ class ExplorationRun:
         try:
             self.true_track.sample(context)
             self.est_track.sample(context)
+            if self.lost is not None:
+                self.lost.sample(context)
             for hook in self.step_hooks:
                 hook(context)
         except Exception as e:  # reported as the run's error by run()
@@ -382,6 +404,8 @@ class ExplorationRun:
             "real_time_factor": round(t_end / wall, 3) if wall > 0 else None,
             "modules": self._modules(t_end, wall),
         }
+        if self.lost is not None:  # the robot stood this long for a lost localization
+            metrics["localization_lost_s"] = round(self.lost.total_s, 3)
         if self.stop and status == "interrupted":
             metrics["interrupted_by"] = self.stop.reason
         if exp.faults:  # the scenario's `faults:` and what they did

@@ -19,7 +19,8 @@ class ExplorationSystem(LeafSystem):
     """Inputs `map` (MapSnapshot), `pose_estimate` (RigidTransform X_WB). Outputs `path`
     ((K, 2) array, (0, 2) when none), `goal` (2-vector, NaN when none), `done` (1-vector) and
     `clear_request` ((3,) [x, y, radius] when the robot centre is on an untraversable cell,
-    else an empty array). Optional input `operator_command`: the operator's requests (a tuple
+    else an empty array). Optional input `localization_lost` (1-vector: while 1 the explorer
+    holds, Explorer.hold). Optional input `operator_command`: the operator's requests (a tuple
     of hexdrake.planning.OperatorRequest; the new ones are acted on, issue 13); output `status`:
     a dict of the mode (lower-case name), goal, event and the operator goal's outcome."""
 
@@ -34,6 +35,9 @@ class ExplorationSystem(LeafSystem):
         )
         # [x, y, goal x, goal y] from the follower's tilt guard while it refuses a goal (optional)
         self._tilt = self.DeclareAbstractInputPort("tilt_alarm", AbstractValue.Make(np.zeros(0)))
+        # 1 while the localization source has stopped delivering (the follower stands): the
+        # explorer holds, its clocks stopped (optional)
+        self._lost = self.DeclareVectorInputPort("localization_lost", 1)
         # the operator's requests (hexdrake operator through the command receiver; optional)
         self._operator = self.DeclareAbstractInputPort("operator_command", AbstractValue.Make(()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(self._explorer.initial_state()))
@@ -56,6 +60,10 @@ class ExplorationSystem(LeafSystem):
         return context.get_abstract_state(self._state).get_value()
 
     def _update(self, context: Context, state: State) -> None:
+        if self._lost.HasValue(context) and self._lost.Eval(context)[0] > 0.5:
+            held = self._explorer.hold(self.exploration_state(context), self._params.map_period_s)
+            state.get_mutable_abstract_state(self._state).set_value(held)
+            return
         snapshot = self._map.Eval(context) if self._map.HasValue(context) else None
         if not self._pose.HasValue(context):
             snapshot = None  # without a pose there is nothing to plan from

@@ -26,8 +26,8 @@ class PathFollowerSystem(LeafSystem):
     """Inputs `path` ((K, 2) array, world m), `pose_estimate` (RigidTransform X_WB), the
     optional `map` (MapSnapshot, for slowing down near obstacles) and the optional
     `localization_lost` (1 while the localization source has stopped delivering: the robot
-    brakes to a stop and holds its path rather than drive on a frozen pose; `stopped_updates`
-    counts those updates). Outputs `velocity_command`
+    brakes to a stop and holds its path rather than drive on a frozen pose; the run reports the
+    time as metrics.json `localization_lost_s`). Outputs `velocity_command`
     [v_forward, w_yaw] and `tilt_alarm` ([x, y, goal x, goal y] while the tilt guard refuses
     the path's goal, else empty; the explorer blacklists that goal). A path that differs from
     the last one restarts waypoint popping.
@@ -49,7 +49,6 @@ class PathFollowerSystem(LeafSystem):
         )
         self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(empty_snapshot()))
         self._lost = self.DeclareVectorInputPort("localization_lost", 1)
-        self.stopped_updates = 0  # updates spent stopped for a lost localization (figures)
         self._command = self.DeclareDiscreteState(2)
         self._follower = self.DeclareAbstractState(AbstractValue.Make(PathFollower(self._params)))
         self._guard = self.DeclareAbstractState(AbstractValue.Make(TiltGuard(self._params)))
@@ -130,8 +129,6 @@ class PathFollowerSystem(LeafSystem):
             follower.set_path(np.zeros((0, 2)))
         guard = self.tilt_guard(context).copy()
         lost = self._lost.HasValue(context) and self._lost.Eval(context)[0] > 0.5
-        if lost:
-            self.stopped_updates += 1
         if self._pose.HasValue(context) and not lost:
             X_WB = self._pose.Eval(context)
             p_W = X_WB.translation()[:2]
