@@ -252,3 +252,50 @@ def test_revisits_with_drift_reuse_the_nodes_and_hold_the_pose(reuse):
         assert nodes[-1] == nodes[2] <= 3 * nodes[0], nodes
     else:
         assert nodes[-1] - nodes[1] >= 4 * 10, nodes
+
+
+def _blocks_drive(match_z: bool):
+    """The true poses along 6 m of a blocks floor (1-6 cm blocks on half of it, the thesis's Fig.
+    30b), depth clouds ray-cast from them (occlusion included: the ground behind a block is
+    hidden from afar): the pipeline with the scan matching on, and the map scored against the
+    floor's true highest point per cell."""
+    from hexdrake.evaluation.exploration import _overlap, truth_grid
+    from hexdrake.terrain.config import TerrainConfig
+    from hexdrake.terrain.generators import make_terrain
+    from hexdrake.terrain.raycast import cast_rays
+
+    hf = make_terrain(TerrainConfig(kind="blocks", size=[8.0, 3.0], resolution=0.025, seed=3))
+    u, v = np.meshgrid((np.arange(96) - 47.5) / 50.0, (np.arange(64) - 31.5) / 50.0)
+    rays_C = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], 1)
+    rays_C /= np.linalg.norm(rays_C, axis=1, keepdims=True)
+    pipe = MappingPipeline(MapParams(resolution=0.075), X_BC, LoopClosureParams(match_z=match_z))
+    st = pipe.initial_state()
+    for k, x in enumerate(np.arange(0.5, 6.5, 0.02)):  # 0.1 m/s, a scan at 5 Hz
+        X_WB = _pose(x, 1.5, 0.0, 0.3)
+        X_WC = X_WB @ X_BC
+        d = rays_C @ X_WC[:3, :3].T
+        r = cast_rays(hf, np.repeat(X_WC[None, :3, 3], len(d), 0), d, 3.0)
+        ok = np.isfinite(r)
+        pipe.update(st, 0.2 * k, X_WB, rays_C[ok] * r[ok, None])
+    truth = truth_grid(hf, 0.075, 0.08)
+    layers = st.map.dense_all()
+    sa, sb = _overlap(layers, truth)
+    known = np.isfinite(layers.elevation[sa])
+    return pipe.stats(st), st.correction(), (layers.elevation[sa] - truth.heights[sb])[known]
+
+
+@pytest.mark.timeout(120)
+def test_the_matching_does_not_lift_the_map_on_ground_seen_from_afar():
+    """With the true poses, nothing is to be corrected. The scan matching registers each scan
+    on submaps built from farther back, which saw less of the ground behind each block: their
+    voxel means sit higher, and a fit that uses the height lifts the pose a little each time
+    (match_z true: the map's mean error rises above 0.5 mm over these 6 m; replayed on the
+    corridor with the true poses, 2 cm over 25 m). By default the height is not taken from
+    the recent submaps: the correction's height stays 0 and the map keeps the truth's level."""
+    stats, C, err = _blocks_drive(match_z=False)
+    assert stats["match_accepted"] >= 10, stats
+    assert C[2, 3] == 0.0
+    assert abs(err.mean()) < 0.0005 and np.sqrt(np.mean(err**2)) < 0.0045, (err.mean(), err.std())
+    stats_z, C_z, err_z = _blocks_drive(match_z=True)
+    assert stats_z["match_accepted"] >= 10, stats_z
+    assert C_z[2, 3] > 0.001 and err_z.mean() > 0.0005, (C_z[2, 3], err_z.mean())

@@ -189,6 +189,12 @@ class LoopClosureParams:
     match_source_points: int = 800
     match_distances: list[float] = field(default_factory=lambda: [0.1, 0.05])  # m, ICP stages
     match_basin_points: int = 300
+    # The matching's height (z) on the recent submaps: off. Those were seen from farther back,
+    # where the ground behind each bump is hidden, so their voxel means sit higher than a
+    # nearer scan's and the fit lifts the pose by a little every time: replayed with the true
+    # poses on the corridor, the map rose 2 cm over 25 m with it (1.45 cm RMSE; 0.35 without).
+    # On an earlier visit (tracking) the reference is fixed and the height is used.
+    match_z: bool = False
     # the matched odometry's drift per sqrt(metre) of path (the Kalman prior of a matching; the
     # registration's covariance, floored by min_sigma_*, is its measurement noise): a T265's
     # heading walks about 3 mrad/sqrt(m) and its position 5 mm/sqrt(m)

@@ -499,14 +499,20 @@ class MappingPipeline:
         else:
             return
         st.match = None
-        if self._local_update(st, task.job.result, task.job.c, task.s, "match_"):
+        # the height only on an earlier visit (a fixed reference): on the recent submaps the
+        # fit's height is biased by the view (LoopClosureParams.match_z) and would integrate
+        use_z = self.lc.match_z or task.tracking
+        if self._local_update(st, task.job.result, task.job.c, task.s, "match_", use_z=use_z):
             st.count("match_accepted")
             if task.tracking and st.tracking:  # registered on the earlier visit: still on it
                 st.localized_s = task.s
                 st.closed_on |= task.on & set(st.submaps)
 
-    def _informed(self, st: SlamState, res: IcpResult, prefix: str) -> np.ndarray | None:
-        """The directions (of res.axes) a registration pins, or None (a counted rejection)."""
+    def _informed(
+        self, st: SlamState, res: IcpResult, prefix: str, use_z: bool = True
+    ) -> np.ndarray | None:
+        """The directions (of res.axes) a registration pins, or None (a counted rejection);
+        use_z False leaves the height out."""
         p = self.lc
         if not res.ok:
             kinds = {"inlier": "overlap", "residual": "residual"}
@@ -515,13 +521,15 @@ class MappingPipeline:
         informed = res.support >= p.min_support
         if res.basin is not None:
             informed[:3] &= res.basin
+        if not use_z:
+            informed[3] = False
         if not informed.any():
             st.count(prefix + "rejected:unconstrained")
             return None
         return informed
 
     def _local_update(self, st: SlamState, res: IcpResult, c, s: float, prefix: str,
-                      drift=None) -> bool:  # fmt: skip
+                      drift=None, use_z: bool = True) -> bool:  # fmt: skip
         """A Kalman update of `local` (and of the heading drift rate) by a registration of the
         scan taken at path length s (yaw about c): the prior is the matched odometry's drift
         since the last update (a random walk per metre of path: `drift` (yaw, x, y, z) per
@@ -531,7 +539,7 @@ class MappingPipeline:
         p = self.lc
         if drift is None:
             drift = [p.match_drift_yaw, p.match_drift_xy, p.match_drift_xy, p.match_drift_z]
-        informed = self._informed(st, res, prefix)
+        informed = self._informed(st, res, prefix, use_z)
         if informed is None:
             return False
         Bi = res.axes[:, informed]
