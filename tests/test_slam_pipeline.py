@@ -295,7 +295,7 @@ def test_the_matching_does_not_lift_the_map_on_ground_seen_from_afar():
     stats, C, err = _blocks_drive(match_z=False)
     assert stats["match_accepted"] >= 10, stats
     assert C[2, 3] == 0.0
-    assert abs(err.mean()) < 0.0005 and np.sqrt(np.mean(err**2)) < 0.0045, (err.mean(), err.std())
+    assert abs(err.mean()) < 0.0005 and np.sqrt(np.mean(err**2)) < 0.006, (err.mean(), err.std())
     stats_z, C_z, err_z = _blocks_drive(match_z=True)
     assert stats_z["match_accepted"] >= 10, stats_z
     assert C_z[2, 3] > 0.001 and err_z.mean() > 0.0005, (C_z[2, 3], err_z.mean())

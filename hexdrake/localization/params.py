@@ -205,7 +205,9 @@ class LoopClosureParams:
     # matchings (as a VIO filter its gyro bias): its prior sigma (0: not estimated) and walk.
     # (A scale state too was tried: along corridors it is barely observable and it spoilt the
     # rate's estimate; docs/slam.md.)
-    match_rate_sigma: float = 0.005  # rad/m (our T265 model draws its rate from this)
+    # rad/m: twice the spread our T265 model draws its rate from (replayed on two recorded
+    # corridors, that spread left more of the rate in: map 5.1 / 6.2 cm against 4.1 / 5.2)
+    match_rate_sigma: float = 0.01
     match_rate_walk: float = 0.0003  # rad/m / sqrt(m)
     view_distance: float = 1.5  # m, a scan's view centre is this far ahead of its camera
     search_radius: float = 1.0  # m, view centres of an earlier visit within this
