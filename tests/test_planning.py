@@ -516,13 +516,25 @@ def test_explorer_walks_back_to_safe_ground_from_an_untraversable_cell():
     assert 1.0 + prm.progress_timeout_s - 1e-9 <= t <= 1.0 + prm.progress_timeout_s + 0.21
 
 
-def test_explorer_blacklists_goal_without_progress_and_picks_another():
-    prm = PlannerParams(progress_timeout_s=2.0)
-    ex = Explorer(prm)
+def _stuck_with_two_goals():
+    """An explorer (no-progress timeout 2 s) on an open 30 x 30 map with waypoints a, b, its
+    robot at a corner that never moves, and the state after the first step (goal a)."""
+    ex = Explorer(PlannerParams(progress_timeout_s=2.0))
     layers = make_layers(np.full((30, 30), T))
     a, b = c(layers, 2, 20), c(layers, 25, 2)
     robot = c(layers, 2, 2)
-    s = ex.step(ex.initial_state(), snapshot(layers, [a, b]), robot, 0.0)
+    return (
+        ex,
+        layers,
+        a,
+        b,
+        robot,
+        ex.step(ex.initial_state(), snapshot(layers, [a, b]), robot, 0.0),
+    )
+
+
+def test_explorer_blacklists_goal_without_progress_and_picks_another():
+    ex, layers, a, b, robot, s = _stuck_with_two_goals()
     assert np.allclose(s.goal, a)
     t = 0.0
     while np.allclose(s.goal, a) and t < 5.0:  # the robot is stuck
@@ -538,12 +550,7 @@ def test_explorer_held_for_a_lost_localization_keeps_its_goal():
     1 s of progress clock used, then held 10 s (longer than progress_timeout_s 2 s), then
     stuck again: the goal is blacklisted 1 s after the hold ends (2 s of unheld standing), not
     at once; goal, path and mode stay through the hold. Without the hold: at t = 2 s."""
-    prm = PlannerParams(progress_timeout_s=2.0)
-    ex = Explorer(prm)
-    layers = make_layers(np.full((30, 30), T))
-    a, b = c(layers, 2, 20), c(layers, 25, 2)
-    robot = c(layers, 2, 2)
-    s = ex.step(ex.initial_state(), snapshot(layers, [a, b]), robot, 0.0)
+    ex, layers, a, b, robot, s = _stuck_with_two_goals()
     t = 0.0
     for _ in range(5):
         t += 0.2
