@@ -13,7 +13,13 @@ from hexdrake.planning.goals import select_goal
 from hexdrake.planning.params import PlannerParams
 from hexdrake.scenarios import ScenarioError, load_scenario_text
 from hexdrake.sharing.tiles import quantize
-from hexdrake.team.coordination import expected_gain, must_yield, select_team_goal
+from hexdrake.team.comms import TeamComms, heading_of, path_ahead
+from hexdrake.team.coordination import (
+    expected_gain,
+    goal_conflicts,
+    must_yield,
+    select_team_goal,
+)
 from hexdrake.team.link import Packet, RadioLink, line_of_sight
 from hexdrake.team.merge import mask_teammates, merge_received
 from hexdrake.team.params import LinkParams, MultiConfig
@@ -132,6 +138,15 @@ def test_a_claimed_frontier_is_left_to_the_teammate():
     # ... but not when it is farther from it than this robot
     farther = select_team_goal(L, robot, wps, params, multi, teammates_W=[[2.6, 3.9]])
     assert np.allclose(farther.goal, wps[0])
+    # one candidate only: the nearest untaken waypoint is it (a goal taken by a teammate
+    # listed before pushes its waypoints behind all others, even with no discount at all)
+    one = dataclasses.replace(params, n_candidates=1)
+    flat = dataclasses.replace(multi, claim_discount=1.0, closer_discount=1.0)
+    assert np.allclose(select_team_goal(L, robot, wps, one, flat).goal, wps[0])
+    taken = select_team_goal(L, robot, wps, one, flat, taken_W=[[1.0, 2.2]])
+    assert np.allclose(taken.goal, wps[1])
+    everything = select_team_goal(L, robot, wps, one, flat, taken_W=[[1.0, 2.2], [2.9, 2.0]])
+    assert np.allclose(everything.goal, wps[0])  # all taken: the nearest again
 
 
 @pytest.mark.timeout(30)
@@ -143,6 +158,57 @@ def test_yielding_to_a_teammate_ahead_but_not_behind_or_far():
     assert not must_yield(p, path, [[2.5, 0.0]], 1.2, 0.7)  # ahead but far
     assert not must_yield(p, path, np.zeros((0, 2)), 1.2, 0.7)
     assert not must_yield(p, np.zeros((0, 2)), [[0.5, 0.0]], 1.2, 0.7)  # standing: no path
+
+
+@pytest.mark.timeout(30)
+def test_no_yielding_while_the_two_draw_apart():
+    """A column going the same way: neither the one behind (the leader goes away from it)
+    nor, with the priorities swapped, the one ahead (its path leaves the other behind)
+    yields; head on and across it does."""
+    path = np.array([[1.0, 0.0], [3.0, 0.0]])
+    p = [0.0, 0.0]
+    ahead_going_on = [[1.0, 0.0]]  # heading +x, away from the robot
+    assert must_yield(p, path, [[0.8, 0.0]], 1.2, 0.6)  # heading unknown: as before
+    assert not must_yield(p, path, [[0.8, 0.0]], 1.2, 0.6, ahead_going_on)
+    assert must_yield(p, path, [[0.8, 0.0]], 1.2, 0.6, [[-1.0, 0.0]])  # head on
+    assert must_yield(p, path, [[0.8, 0.1]], 1.2, 0.6, [[0.0, -1.0]])  # across the path
+    # the teammate behind, 0.5 m (within the clearance), coming after it: the robot's path
+    # leaves it behind, no yielding; standing still on the path (no heading) ahead: yield
+    assert not must_yield(p, path, [[-0.5, 0.0]], 1.2, 0.6, ahead_going_on)
+    assert must_yield(p, path, [[0.5, 0.0]], 1.2, 0.6, [[0.0, 0.0]])
+    # a claim's path ahead, resampled, and the heading it gives
+    pts = path_ahead([0.0, 0.1], np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 3.0]]))
+    assert np.allclose(pts[0], [0.0, 0.0]) and np.allclose(pts[-1], [1.0, 1.0])
+    assert np.allclose(np.linalg.norm(np.diff(pts, axis=0), axis=1), 0.25)
+    assert np.allclose(heading_of([0.0, 0.1], pts), np.array([0.5, -0.1]) / np.hypot(0.5, 0.1))
+    assert np.allclose(heading_of([0.0, 0.0], np.zeros((0, 2))), 0.0)
+
+
+@pytest.mark.timeout(30)
+def test_a_goal_claimed_by_a_teammate_listed_before_is_given_up():
+    hit = goal_conflicts([2.0, 2.0], [[2.5, 3.0], [5.0, 2.0], [np.nan, np.nan]], 1.5)
+    assert hit.tolist() == [True, False, False]
+
+
+@pytest.mark.timeout(30)
+def test_a_claim_carries_the_path_ahead_and_the_higher_teammate_its_heading():
+    """Robot b hears a's claim (goal and the next 2 m of its path): a is listed before b, so
+    b's higher row has a's position, its heading along the path, and its goal."""
+    from hexdrake.sharing import SharingParams
+
+    multi = MultiConfig()
+    starts = {"a": [0.0, 0.0, 0.1], "b": [3.0, 0.0, 0.1]}
+    ca = TeamComms("a", ["a", "b"], multi, SharingParams(), 0.075, 32, starts)
+    cb = TeamComms("b", ["a", "b"], multi, SharingParams(), 0.075, 32, starts)
+    sa, sb = ca.initial_state(), cb.initial_state()
+    path = np.array([[0.0, 0.0], [0.0, 4.0]])
+    out = ca.send(sa, 0.0, None, np.array([0.0, 0.0, 0.1]), np.array([0.0, 4.0]), path)
+    assert cb.receive(sb, out, 0.05) == []
+    row = cb.higher_now(sb, 0.1)
+    assert row.shape == (1, 7)
+    assert np.allclose(row[0, :3], [0.0, 0.0, 0.1])
+    assert np.allclose(row[0, 3:5], [0.0, 1.0]) and np.allclose(row[0, 5:], [0.0, 4.0])
+    assert ca.higher_now(sa, 0.1).shape == (0, 7)  # a yields to nobody
 
 
 @pytest.mark.timeout(30)
@@ -198,3 +264,58 @@ def test_scenario_robots_and_the_documented_offsets():
         load_scenario_text("multi: {coordination: greedy}\n")
     with pytest.raises(ScenarioError, match="multi.link.loss"):
         load_scenario_text("multi: {link: {loss: 1.5}}\n")
+
+
+@pytest.mark.timeout(60)
+def test_the_robot_listed_later_gives_up_a_goal_a_teammate_claims():
+    """Through the explorer system's ports: alone the robot goes to the nearer frontier; once
+    a teammate listed before it claims that one, it chooses again at once (not at the next
+    periodic replan, 8 s on) and takes the other; the same claim does not make it choose again."""
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+
+    from hexdrake.mapping.layers import MapSnapshot
+    from hexdrake.systems.team_exploration_system import TeamExplorationSystem
+
+    wps = np.array([[1.25, 2.0], [2.75, 2.0]])
+    ex = TeamExplorationSystem(PlannerParams())
+    ctx = ex.CreateDefaultContext()
+    sim = Simulator(ex, ctx)
+    ex.GetInputPort("map").FixValue(ctx, MapSnapshot(_frontier_layers(), wps, 0.0))
+    ex.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([1.9, 2.0, 0.0]))
+    ex.GetInputPort("teammates").FixValue(ctx, np.zeros((0, 4)))
+    ex.GetInputPort("claims").FixValue(ctx, np.zeros((0, 2)))
+    ex.GetInputPort("higher").FixValue(ctx, np.zeros((0, 7)))
+    sim.AdvanceTo(0.1)
+    assert np.allclose(ex.GetOutputPort("goal").Eval(ctx), wps[0])
+    mate = [2.0, 3.6, 0.1]  # in the known band, as near to either frontier
+    ex.GetInputPort("teammates").FixValue(ctx, np.array([[*mate, 1.0]]))
+    ex.GetInputPort("claims").FixValue(ctx, np.array([[1.3, 2.1]]))
+    ex.GetInputPort("higher").FixValue(ctx, np.array([[*mate, 0.0, -1.0, 1.3, 2.1]]))
+    sim.AdvanceTo(0.3)
+    assert np.allclose(ex.GetOutputPort("goal").Eval(ctx), wps[1])
+    assert ex._explorer.conflicts == 1
+    sim.AdvanceTo(1.3)
+    assert ex._explorer.conflicts == 1 and np.allclose(ex.GetOutputPort("goal").Eval(ctx), wps[1])
+
+
+@pytest.mark.timeout(30)
+def test_giving_way_moves_off_the_teammate_s_line_of_travel():
+    """In a corridor (free for y in [0.6, 2.0)), a teammate coming along y = 1.6 heading +x:
+    the robot at y = 1.0 steps towards the lower wall, off its line, not into the middle."""
+    from hexdrake.team.coordination import give_way_spot
+
+    shape = (80, 26)
+    cls = np.full(shape, CellClass.UNTRAVERSABLE, dtype=np.uint8)
+    cls[:, 6:20] = CellClass.TRAVERSABLE
+    y = (np.arange(shape[1]) + 0.5) * 0.1
+    cost = np.tile(1.0 / np.maximum(np.minimum(y - 0.6, 2.0 - y), 0.05), (shape[0], 1))
+    L = DenseLayers(np.zeros(shape), np.full(shape, 1e-4), cls, cost, np.zeros(2), 0.1)
+    p, q = np.array([3.6, 1.0]), np.array([3.0, 1.6])
+    spot = give_way_spot(L, p, q, [q], 0.25, [1.0, 0.0])
+    assert spot is not None and spot[1] < p[1] - 0.2  # towards the wall it is nearer
+    assert abs(spot[1] - 1.6) > abs(p[1] - 1.6)  # farther from the teammate's line
+    # without a heading the old rule: the cell farthest from obstacles, across the line
+    # between the two
+    old = give_way_spot(L, p, q, [q], 0.25)
+    assert old is not None

@@ -49,9 +49,19 @@ def test_two_robots_complete_with_the_same_merged_map():
     assert both.sum() > 500
     assert np.mean(d <= 0.005) >= 0.99 and d.max() <= 0.015
     # each robot mapped cells the other did not see itself: the merge gave them to it
+    # (but under a's own footprint, mask_radius_m about where it stands: its teammate's view
+    # of that is its body)
     own = [run.own_on_truth(n) & run.reachable for n in run.names]
     only_b = own[1] & ~own[0] & run.known_on_truth(b)
-    assert only_b.sum() > 20 and known_a[only_b].mean() >= 0.98
+    p_a = td.diagram.GetOutputPort(f"{run.names[0]}/pose_estimate").Eval(run.context).translation()
+    t = run.truth
+    ci = (np.arange(t.heights.shape[0]) + 0.5) * t.resolution + t.origin[0]
+    cj = (np.arange(t.heights.shape[1]) + 0.5) * t.resolution + t.origin[1]
+    under_a = np.hypot(*np.meshgrid(ci - p_a[0], cj - p_a[1], indexing="ij")) <= (
+        td.scenario.multi.mask_radius_m + t.resolution
+    )
+    only_b &= ~under_a
+    assert only_b.sum() > 20 and known_a[only_b].mean() >= 0.99
 
 
 @pytest.mark.timeout(400)
@@ -236,3 +246,32 @@ def test_bench_multi_summary_keys_and_speedup():
     assert out["teams"]["1"]["speedup"] == 1.0
     runs[(2, 2)]["time_to_95_s"] = None  # a run that never reached 95 %
     assert summarize("x", [1, 2], [2], runs)["teams"]["2"]["speedup"] is None
+
+
+@pytest.mark.timeout(30)
+def test_bench_multi_baseline_file(tmp_path, capsys):
+    from hexdrake.cli import main
+    from hexdrake.commands.bench_multi import read_baseline, summarize
+
+    f = tmp_path / "one.txt"
+    f.write_text('table\n{"scenario": "yard-small", "seeds": [1, 2], "teams": {"1": '
+                 '{"time_to_95_s": 120.0, "speedup": 1.0}}}\n')  # fmt: skip
+    assert read_baseline(f, "yard-small", [1, 2]) == 120.0
+    with pytest.raises(ValueError, match="not 'yard' seeds"):
+        read_baseline(f, "yard", [1, 2])
+    with pytest.raises(ValueError, match="No such file"):
+        read_baseline(tmp_path / "missing.txt", "yard-small", [1, 2])
+    (tmp_path / "table.txt").write_text("robots t95\n")
+    with pytest.raises(ValueError, match="no bench multi JSON"):
+        read_baseline(tmp_path / "table.txt", "yard-small", [1, 2])
+    runs = {(3, s): {"time_to_95_s": 40.0 + 20 * s, "distance_m": 1.0, "overlap_fraction": 0,
+                     "mean_kbps": 1.0, "contacts": 0, "falls": 0} for s in (1, 2)}  # fmt: skip
+    out = summarize("yard-small", [1, 2], [3], runs, base=120.0)
+    assert out["teams"]["3"]["speedup"] == pytest.approx(120.0 / 70.0, abs=1e-4)
+    # one robot and a baseline file for it: refused, naming both
+    assert main(["bench", "multi", "--scenario", "yard-small", "--robots", "1,3", "--seeds",
+                 "1,2", "--baseline", str(f)]) == 2  # fmt: skip
+    assert "leave 1 out of --robots" in capsys.readouterr().err
+    assert main(["bench", "multi", "--scenario", "yard", "--robots", "3", "--seeds", "1,2",
+                 "--baseline", str(f)]) == 2  # fmt: skip
+    assert "not 'yard' seeds" in capsys.readouterr().err

@@ -4,13 +4,21 @@ time to 95 % team coverage, the distance walked by all robots, the overlap (cell
 more than one robot over the cells mapped), the link use per robot (mean kbit/s sent),
 robot-robot contacts and falls, and the speedup: the mean time to 95 % of one robot over that
 of the team (same scenario and seeds; one robot is run for it when --robots leaves it out).
-A run that never reached 95 % makes its size's time_to_95_s and speedup null."""
+A run that never reached 95 % makes its size's time_to_95_s and speedup null.
+
+--baseline FILE takes the one robot's figures from an earlier `bench multi --json` of the same
+scenario and seeds (its last line) instead of running one robot again (one robot is not
+coordinated, so a `--coordination none` bench shares the `claims` one's baseline). The JSON
+object also lists every run (`runs`: size, seed, status, time to 95 %, coverage, ...)."""
 
 import argparse
 import json
 import sys
+from pathlib import Path
 
 KEYS = ("time_to_95_s", "distance_m", "overlap_fraction", "mean_kbps", "contacts", "falls")
+RUN_KEYS = ("time_to_95_s", "coverage", "distance_m", "overlap_fraction", "mean_kbps",
+            "peak_kbps", "messages_dropped_cap", "contacts", "min_separation_m", "falls")  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--coordination", choices=("none", "claims"), default="claims")
     parser.add_argument("--localization", choices=("truth", "tracking", "vo"), default=None)
     parser.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
+    parser.add_argument("--baseline", default=None, metavar="FILE",
+                        help="the one robot's figures from this earlier bench multi --json output "
+                        "(same scenario and seeds) instead of running one robot")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
 
 
@@ -39,10 +50,13 @@ def mean_or_none(values):
     return None if not values or any(v is None for v in values) else sum(values) / len(values)
 
 
-def summarize(scenario: str, seeds: list[int], sizes: list[int], runs: dict) -> dict:
-    """The bench's JSON object from runs[(size, seed)] = the team metrics of that run."""
+def summarize(scenario: str, seeds: list[int], sizes: list[int], runs: dict,
+              base: float | None = None) -> dict:  # fmt: skip
+    """The bench's JSON object from runs[(size, seed)] = the team metrics of that run; base:
+    the one robot's mean time to 95 % (default: from runs[(1, seed)])."""
     teams = {}
-    base = mean_or_none([runs[(1, s)]["time_to_95_s"] for s in seeds])
+    if base is None:
+        base = mean_or_none([runs[(1, s)]["time_to_95_s"] for s in seeds])
     for n in sizes:
         row = {k: mean_or_none([runs[(n, s)][k] for s in seeds]) for k in KEYS}
         t = row["time_to_95_s"]
@@ -72,8 +86,19 @@ def main(args: argparse.Namespace) -> int:
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    runs = {}
-    for n in sorted(set(sizes) | {1}):
+    base = None
+    if args.baseline is not None:
+        if 1 in sizes:
+            print(f"error: --baseline {args.baseline} stands for one robot: leave 1 out of "
+                  f"--robots (got {args.robots})", file=sys.stderr)  # fmt: skip
+            return 2
+        try:
+            base = read_baseline(args.baseline, args.scenario, seeds)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    runs, listed = {}, []
+    for n in sorted(set(sizes) | ({1} if base is None else set())):
         for seed in seeds:
             s = load_scenario(args.scenario)
             apply_seed(s, seed)
@@ -87,11 +112,17 @@ def main(args: argparse.Namespace) -> int:
             r = TeamRun(td, RunOptions(time_limit_s=args.time_limit)).run()
             m = r.metrics
             runs[(n, seed)] = m["team"]
+            listed.append({"robots": n, "seed": seed, "status": m["status"],
+                           "exploration_time_s": m["exploration_time_s"],
+                           **{k: m["team"][k] for k in RUN_KEYS}})  # fmt: skip
             print(f"{args.scenario} robots {n} seed {seed}: {m['status']} in "
                   f"{m['exploration_time_s']:.0f} s, coverage {m['team']['coverage']:.3f}, "
                   f"95 % at {m['team']['time_to_95_s']} s, contacts {m['team']['contacts']}, "
                   f"wall {m['wall_time_s']:.0f} s", file=sys.stderr)  # fmt: skip
-    out = summarize(args.scenario, seeds, sizes, runs)
+    out = summarize(args.scenario, seeds, sizes, runs, base)
+    if args.baseline is not None:
+        out["baseline"] = {"file": str(args.baseline), "time_to_95_s": round(base, 4)}
+    out["runs"] = listed
     print(f"{'robots':>6} {'t95 [s]':>8} {'speedup':>8} {'dist [m]':>9} {'overlap':>8} "
           f"{'kbit/s':>7} {'contacts':>9} {'falls':>6}")  # fmt: skip
     for n, row in out["teams"].items():
@@ -105,3 +136,29 @@ def main(args: argparse.Namespace) -> int:
 
 def _f(v, w: int = 8) -> str:
     return f"{'-':>{w}}" if v is None else f"{v:>{w}.3g}"
+
+
+def read_baseline(path, scenario: str, seeds: list[int]) -> float:
+    """The one robot's mean time to 95 % from an earlier bench multi --json output (its last
+    line that is a JSON object) of the same scenario and seeds."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError as e:
+        raise ValueError(f"--baseline {path}: {e.strerror}") from None
+    obj = None
+    for line in reversed(lines):
+        if line.startswith("{"):
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            break
+    if not isinstance(obj, dict) or "teams" not in obj:
+        raise ValueError(f"--baseline {path}: no bench multi JSON object in it")
+    if obj.get("scenario") != scenario or obj.get("seeds") != seeds:
+        raise ValueError(f"--baseline {path}: it is scenario {obj.get('scenario')!r} seeds "
+                         f"{obj.get('seeds')}, not {scenario!r} seeds {seeds}")  # fmt: skip
+    t = (obj["teams"].get("1") or {}).get("time_to_95_s")
+    if t is None:
+        raise ValueError(f"--baseline {path}: no one-robot time to 95 % in it")
+    return float(t)

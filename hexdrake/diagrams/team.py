@@ -205,6 +205,7 @@ def build_team_diagram(
         builder.Connect(mapper.GetOutputPort("elevation_map"), comms.GetInputPort("elevation_map"))
         builder.Connect(stages.pose, comms.GetInputPort("pose_estimate"))
         builder.Connect(explorer.GetOutputPort("goal"), comms.GetInputPort("goal"))
+        builder.Connect(explorer.GetOutputPort("path"), comms.GetInputPort("path"))
         builder.Connect(link.GetOutputPort(f"rx_{name}"), comms.GetInputPort("rx"))
         builder.Connect(comms.GetOutputPort("tx"), link.GetInputPort(f"tx_{name}"))
         builder.Connect(X_WB_true, link.GetInputPort(f"X_WB_{name}"))

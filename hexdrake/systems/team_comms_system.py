@@ -3,7 +3,8 @@ hexdrake.team.comms.TeamComms. Inputs `elevation_map` (the robot's live map), `p
 `goal` (the explorer's, its claim) and `rx` (a Mailbox of the link's packets for it); outputs
 `tx` (a Mailbox of its packets for the link), `team_tiles` (a Mailbox of the teammates' map
 tiles to merge), `teammates` ((M, 4) [x, y, z, going] of those heard within 3 s) and `claims` ((M, 2) their
-claimed goals), `higher` ((K, 3) the teammates listed before it). The state (sender, receivers, what was heard) lives in the Context."""
+claimed goals), `higher` ((K, 7) the teammates listed before it that are going somewhere: position,
+heading, claimed goal; hexdrake.team.comms.TeamComms.higher_now). The state (sender, receivers, what was heard) lives in the Context."""
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -36,6 +37,8 @@ class TeamCommsSystem(LeafSystem):
             "pose_estimate", AbstractValue.Make(RigidTransform())
         )
         self._goal = self.DeclareVectorInputPort("goal", 2)
+        # the explorer's path (optional): its next metres go with the claim
+        self._path = self.DeclareAbstractInputPort("path", AbstractValue.Make(np.zeros((0, 2))))
         self._rx = self.DeclareAbstractInputPort("rx", AbstractValue.Make(Mailbox()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(_State(comms.initial_state())))
         deps = {self.abstract_state_ticket(self._state)}
@@ -52,7 +55,7 @@ class TeamCommsSystem(LeafSystem):
             "claims", lambda: AbstractValue.Make(np.zeros((0, 2))), self._calc_claims, deps
         )
         self.DeclareAbstractOutputPort(
-            "higher", lambda: AbstractValue.Make(np.zeros((0, 3))), self._calc_higher, deps
+            "higher", lambda: AbstractValue.Make(np.zeros((0, 7))), self._calc_higher, deps
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
 
@@ -72,7 +75,8 @@ class TeamCommsSystem(LeafSystem):
         m = self._map.Eval(context) if self._map.HasValue(context) else None
         X = self._pose.Eval(context) if self._pose.HasValue(context) else RigidTransform()
         goal = self._goal.Eval(context) if self._goal.HasValue(context) else np.full(2, np.nan)
-        out = self.comms.send(st.comms, now, m, X.translation(), goal)
+        path = self._path.Eval(context) if self._path.HasValue(context) else None
+        out = self.comms.send(st.comms, now, m, X.translation(), goal, path)
         if out:
             st.tx = st.tx.appended(out)
 

@@ -13,6 +13,8 @@ the teammates' footprints, and which keeps the robot from driving into a teammat
 Extra inputs `teammates` ((M, 3) positions heard over the link), `claims` ((M, 2)) and `higher`
 ((K, 3) the positions of the teammates listed before it that are going somewhere)."""
 
+import copy
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 
@@ -21,6 +23,7 @@ from hexdrake.planning.astar import GridPlanner
 from hexdrake.systems.exploration_system import ExplorationSystem
 from hexdrake.team.coordination import (
     give_way_spot,
+    goal_conflicts,
     in_front,
     must_yield,
     select_team_goal,
@@ -37,8 +40,11 @@ class TeamExplorer(Explorer):
         self.claims = np.zeros((0, 2))
         self.teammates = np.zeros((0, 2))
         self.going = np.zeros(0, dtype=bool)  # per teammate: it is going somewhere
+        self.higher_goals = np.zeros((0, 2))  # the goals claimed by the teammates listed before
         self.busy = False  # a waypoint was left out because a moving teammate is on or before it
         self._raw = None  # the layers without the teammates' footprints
+        self._given_up = np.zeros((0, 2))  # the claims this robot last gave its goal up for
+        self.conflicts = 0  # goals given up for a claim of a teammate listed before (diagnostics)
 
     def keep_out_radius(self) -> float:
         return 2 * self.multi.footprint_radius_m + 0.1
@@ -53,6 +59,25 @@ class TeamExplorer(Explorer):
             # nearer than r: the plan leaves it, yielding and the guard do the rest)
             snapshot = with_teammates(snapshot, self.teammates, r, p, 0.15)
         self.busy = False
+        if (
+            self.multi.coordination == "claims"
+            and state.mode == ExplorationMode.FOLLOWING
+            and state.goal is not None
+            and len(self.higher_goals)
+        ):
+            hit = goal_conflicts(state.goal, self.higher_goals, self.multi.gain_radius_m)
+            claims = self.higher_goals[hit]
+            new_claim = len(claims) and (
+                len(self._given_up) == 0
+                or np.min(np.linalg.norm(claims[:, None] - self._given_up[None], axis=2)) > 0.3
+            )
+            if new_claim:
+                # a teammate listed before claimed (nearly) this goal: choose again now, its
+                # claim discounted (once per claim: if the choice stays, it stays)
+                state = copy.copy(state)
+                state.plan_time = -np.inf
+                self._given_up = claims.copy()
+                self.conflicts += 1
         new = super().step(state, snapshot, p_WB, now, tilt_alarm=tilt_alarm, operator=operator)
         if new.mode == ExplorationMode.DONE and state.mode != ExplorationMode.DONE and self.busy:
             # what is left lies under or beyond teammates: not done, they move on
@@ -75,7 +100,8 @@ class TeamExplorer(Explorer):
         if self.multi.coordination == "claims":
             choice = select_team_goal(
                 layers, p, wps, self.params, self.multi, claims_W=self.claims,
-                teammates_W=self.teammates, exclude=exclude, failures=failed,
+                teammates_W=self.teammates, taken_W=self.higher_goals, exclude=exclude,
+                failures=failed,
             )  # fmt: skip
         else:
             choice = super().select_goal(layers, p, wps, exclude=exclude, failures=failed)
@@ -109,7 +135,7 @@ class TeamExplorationSystem(ExplorationSystem):
             "teammates", AbstractValue.Make(np.zeros((0, 4)))
         )
         self._claims = self.DeclareAbstractInputPort("claims", AbstractValue.Make(np.zeros((0, 2))))
-        self._higher = self.DeclareAbstractInputPort("higher", AbstractValue.Make(np.zeros((0, 3))))
+        self._higher = self.DeclareAbstractInputPort("higher", AbstractValue.Make(np.zeros((0, 7))))
         # None: the explorer's path goes out; else (path out, the explorer's path it stands for)
         self._hold = self.DeclareAbstractState(AbstractValue.Make(None))
         self.holds = 0  # updates spent yielding or guarding (diagnostics)
@@ -119,22 +145,36 @@ class TeamExplorationSystem(ExplorationSystem):
             return np.zeros((0, cols))
         return np.asarray(port.Eval(context), dtype=float).reshape(-1, cols)
 
+    def _higher_rows(self, context) -> np.ndarray:
+        """(K, 7) [x, y, z, hx, hy, gx, gy] of the higher teammates (hexdrake.team.comms
+        TeamComms.higher_now); a (K, 3) input (positions only) gets no heading and no goal."""
+        if not self._higher.HasValue(context):
+            return np.zeros((0, 7))
+        a = np.asarray(self._higher.Eval(context), dtype=float)
+        a = a.reshape(len(a), -1) if a.size else np.zeros((0, 7))
+        out = np.zeros((len(a), 7))
+        out[:, 5:7] = np.nan
+        out[:, : min(a.shape[1], 7)] = a[:, :7]
+        return out
+
     def _update(self, context, state) -> None:
         heard = self._arr(self._mates, context, 4)
         mates = heard[:, :2]
         self._explorer.claims = self._arr(self._claims, context, 2)
         self._explorer.teammates = mates
         self._explorer.going = heard[:, 3] > 0.5
+        hi = self._higher_rows(context)
+        self._explorer.higher_goals = hi[:, 5:7]
         super()._update(context, state)
         s = state.get_abstract_state(self._state).get_value()
-        higher = self._arr(self._higher, context, 3)[:, :2]
+        higher, headings = hi[:, :2], hi[:, 3:5]
         p = self._pose.Eval(context).translation()[:2] if self._pose.HasValue(context) else None
         m = self.multi
         guard_r = 2 * m.footprint_radius_m + 0.1  # hold rather than come nearer
         old = context.get_abstract_state(self._hold).get_value()
         new = None
         if p is not None and len(s.path):
-            yields = must_yield(p, s.path, higher, m.yield_radius_m, guard_r)
+            yields = must_yield(p, s.path, higher, m.yield_radius_m, guard_r, headings)
             guard = in_front(p, s.path, mates, guard_r)
             if yields:
                 self.holds += 1
@@ -142,10 +182,11 @@ class TeamExplorationSystem(ExplorationSystem):
                     new = old  # keep stepping aside to the same spot
                 else:
                     snap = self._map.Eval(context) if self._map.HasValue(context) else None
-                    q = higher[np.argmin(np.linalg.norm(higher - p, axis=1))]
+                    k = int(np.argmin(np.linalg.norm(higher - p, axis=1)))
                     spot = None
                     if snap is not None and snap.layers is not None:
-                        spot = give_way_spot(snap.layers, p, q, mates, m.footprint_radius_m)
+                        spot = give_way_spot(snap.layers, p, higher[k], mates,
+                                             m.footprint_radius_m, headings[k])  # fmt: skip
                     out = np.zeros((0, 2)) if spot is None else np.array([p, spot])
                     new = (out, s.path.copy(), "aside" if spot is not None else "hold")
                 if len(new[0]) and in_front(p, new[0], mates, guard_r):

@@ -19,6 +19,8 @@ from hexdrake.team.link import Packet
 from hexdrake.team.params import MultiConfig
 
 STALE_S = 3.0  # s: a teammate's pose older than this is not used (out of range, link down)
+CLAIM_AHEAD_M = 2.0  # m of the path ahead sent with a claim
+CLAIM_STEP_M = 0.25  # m between the points sent
 
 
 @dataclass
@@ -36,6 +38,7 @@ class CommsState:
     receivers: dict  # teammate -> MapReceiver
     poses: dict = field(default_factory=dict)  # teammate -> (t, (3,) position)
     claims: dict = field(default_factory=dict)  # teammate -> (t, (2,) goal or None)
+    ahead: dict = field(default_factory=dict)  # teammate -> (t, (K, 2) its path's next metres)
     heard: dict = field(default_factory=dict)  # teammate -> when last heard
     map_instance: int | None = None
     next_map: float = 0.0
@@ -50,7 +53,7 @@ class CommsState:
         new.sender = copy.deepcopy(self.sender, memo)
         new.receivers = copy.deepcopy(self.receivers, memo)
         new.poses, new.claims, new.log = dict(self.poses), dict(self.claims), dict(self.log)
-        new.heard = dict(self.heard)
+        new.heard, new.ahead = dict(self.heard), dict(self.ahead)
         return new
 
 
@@ -113,6 +116,8 @@ class TeamComms:
             elif suffix == "path":
                 g = np.array(msg.goal, dtype=float)
                 st.claims[src] = (now, g if np.all(np.isfinite(g)) else None)
+                pts = np.array(msg.points, dtype=float).reshape(-1, 2)
+                st.ahead[src] = (now, pts)
             elif suffix == "command" and pkt.dst == self.name:
                 if msg.kind == command_t.RESEND:
                     st.sender.request_resend(msg.seqs)
@@ -120,8 +125,10 @@ class TeamComms:
                     st.sender.request_refresh()
         return tiles
 
-    def send(self, st: CommsState, now: float, m, X_WB, goal) -> list[Packet]:
-        """What is due now: the requests of the receivers, a map update, the pose, the claim."""
+    def send(self, st: CommsState, now: float, m, X_WB, goal, path=None) -> list[Packet]:
+        """What is due now: the requests of the receivers, a map update, the pose, the claim
+        (the goal and the path's next CLAIM_AHEAD_M from the robot, every CLAIM_STEP_M: where
+        it is going now, for the teammates' yielding)."""
         out = []
         for src, r in st.receivers.items():
             seqs, refresh = r.requests(now)
@@ -153,7 +160,9 @@ class TeamComms:
             c.utime = int(round(now * 1e6))
             g = np.asarray(goal, dtype=float).reshape(-1)
             c.goal = [float(g[0]), float(g[1])] if np.all(np.isfinite(g[:2])) else [math.nan] * 2
-            c.n_points, c.points = 0, []
+            pts = [] if path is None else path_ahead(X_WB[:2], path)
+            c.points = [[float(x), float(y)] for x, y in pts]
+            c.n_points = len(c.points)
             out.append(Packet(self.name, channel(self.name, "path"), c.encode()))
         for pkt in out:
             key = f"tx_{pkt.channel.rpartition('/')[2]}"
@@ -182,14 +191,19 @@ class TeamComms:
         return np.array(rows, dtype=float).reshape(-1, 4)
 
     def higher_now(self, st: CommsState, now: float) -> np.ndarray:
-        """(K, 3) positions of the teammates of higher priority heard within STALE_S that are
-        going somewhere (their last claim has a goal): a robot yields to them, and plans around
-        those that stand."""
-        rows = [
-            p for n, (t, p) in st.poses.items()
-            if n in self.higher and now - t <= STALE_S and _has_goal(st, n, now)
-        ]  # fmt: skip
-        return np.array(rows, dtype=float).reshape(-1, 3)
+        """(K, 7) [x, y, z, hx, hy, gx, gy] of the teammates of higher priority heard within
+        STALE_S that are going somewhere (their last claim has a goal): the position, the unit
+        direction it is going in now (heading_of its claimed path from that position; zeros
+        when unknown) and its claimed goal. A robot yields to them, and gives up a goal one of
+        them claimed."""
+        rows = []
+        for n, (t, p) in st.poses.items():
+            if n not in self.higher or now - t > STALE_S or not _has_goal(st, n, now):
+                continue
+            ta, pts = st.ahead.get(n, (None, np.zeros((0, 2))))
+            h = heading_of(p[:2], pts) if ta is not None and now - ta <= STALE_S else np.zeros(2)
+            rows.append([*p, *h, *st.claims[n][1]])
+        return np.array(rows, dtype=float).reshape(-1, 7)
 
     @staticmethod
     def claims_now(st: CommsState, now: float) -> np.ndarray:
@@ -200,3 +214,41 @@ class TeamComms:
 def _has_goal(st: CommsState, name: str, now: float) -> bool:
     c = st.claims.get(name)
     return c is not None and c[1] is not None and now - c[0] <= STALE_S
+
+
+def path_ahead(p_W, path_W, ahead: float = CLAIM_AHEAD_M, step: float = CLAIM_STEP_M):
+    """(K, 2) the path (N, 2) from its vertex segment nearest p_W on, `ahead` m of it
+    resampled every `step` m (the first point the nearest point of the path)."""
+    path = np.asarray(path_W, dtype=float).reshape(-1, 2)
+    p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
+    if len(path) == 0:
+        return np.zeros((0, 2))
+    if len(path) == 1:
+        return path.copy()
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / L2, 0, 1)
+    near = a + t[:, None] * ab
+    k = int(np.argmin(np.linalg.norm(near - p, axis=1)))
+    pts = np.vstack([near[k], path[k + 1 :]])
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    want = np.arange(0.0, min(ahead, s[-1]) + 1e-9, step)
+    if s[-1] > want[-1] + 1e-9 and s[-1] <= ahead:
+        want = np.r_[want, s[-1]]
+    return np.c_[np.interp(want, s, pts[:, 0]), np.interp(want, s, pts[:, 1])]
+
+
+def heading_of(p_W, ahead_W, lookahead: float = 0.5) -> np.ndarray:
+    """(2,) the unit direction from p_W to the first point of ahead_W (K, 2) at least
+    `lookahead` m from it (else the farthest one); zeros when none is 5 cm away."""
+    p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
+    pts = np.asarray(ahead_W, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.zeros(2)
+    d = np.linalg.norm(pts - p, axis=1)
+    far = d >= lookahead
+    k = int(np.argmax(far)) if far.any() else int(np.argmax(d))
+    if d[k] < 0.05:
+        return np.zeros(2)
+    return (pts[k] - p) / d[k]

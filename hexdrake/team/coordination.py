@@ -64,24 +64,37 @@ def select_team_goal(
     *,
     claims_W=(),
     teammates_W=(),
+    taken_W=(),
     exclude=None,
     failures: list | None = None,
 ) -> GoalChoice | None:
     """The reachable waypoint of highest utility among the n_candidates nearest reachable ones
-    (select_goal's candidates, at most max_goal_attempts A* runs)."""
+    (select_goal's candidates, at most max_goal_attempts A* runs). The waypoints within
+    gain_radius_m of a goal in taken_W (M, 2: those claimed by the teammates listed before the
+    robot) come after all the others: the nearest untaken ones are the candidates (one robot
+    alone has the same as before)."""
     wps = np.asarray(waypoints_W, dtype=float).reshape(-1, 2)
     if len(wps) == 0:
         return None
     p = np.asarray(robot_W, dtype=float).reshape(-1)[:2]
-    order = np.argsort(np.linalg.norm(wps - p, axis=1), kind="stable")
+    dist = np.linalg.norm(wps - p, axis=1)
+    c = np.asarray(taken_W, dtype=float).reshape(-1, 2)
+    c = c[np.all(np.isfinite(c), axis=1)]
+    if len(c):
+        claimed = np.min(np.linalg.norm(wps[:, None] - c[None], axis=2), axis=1) <= (
+            multi.gain_radius_m
+        )
+        dist = dist + np.where(claimed, 1e6, 0.0)  # after every unclaimed one
+    order = np.argsort(dist, kind="stable")
     if exclude is not None:
         order = order[~np.asarray(exclude, dtype=bool).reshape(-1)[order]]
     if len(order) == 0:
         return None
     planner = GridPlanner(layers, params)
     found, failed = [], []
+    n_cand = params.n_candidates
     for attempt, k in enumerate(order):
-        if len(found) >= params.n_candidates or attempt >= params.max_goal_attempts:
+        if len(found) >= n_cand or attempt >= params.max_goal_attempts:
             break
         r = planner.plan(p, wps[k], smooth=False)
         if r.reason.startswith("start"):
@@ -134,25 +147,35 @@ def with_teammates(snapshot: MapSnapshot, teammates_W, radius: float, free_W=Non
     return MapSnapshot(layers, snapshot.waypoints, snapshot.time)
 
 
-def must_yield(p_W, path_W, higher_W, radius: float, clearance: float) -> bool:
+def must_yield(p_W, path_W, higher_W, radius: float, clearance: float, headings=None) -> bool:
     """Whether a robot at p_W (2,) following path_W (K, 2) holds for the teammates listed before
     it (M, 2): one is within `radius` and either within `clearance` of the path's part within
-    `radius`, or within 45 deg of the path's first leg (straight ahead)."""
+    `radius`, or within 45 deg of the path's first leg (straight ahead). headings (M, 2): the
+    unit directions the teammates are going in (zeros: unknown); a teammate is not yielded to
+    while the two draw apart: it goes away from the robot (its heading within 60 deg of the
+    direction from the robot to it) or the robot's path leaves it behind (the path's first leg
+    within 60 deg of the direction from it to the robot). A column going the same way does not
+    stop; head on, or across, the robot yields."""
     p = np.asarray(p_W, dtype=float).reshape(2)
     h = np.asarray(higher_W, dtype=float).reshape(-1, 2)
     path = np.asarray(path_W, dtype=float).reshape(-1, 2)
     if len(h) == 0 or len(path) == 0:
         return False
+    hd = np.zeros_like(h) if headings is None else np.asarray(headings, float).reshape(-1, 2)
     pts = np.vstack([p, path])
     near_path = pts[np.cumsum(np.r_[0, np.linalg.norm(np.diff(pts, axis=0), axis=1)]) <= radius]
-    far = np.linalg.norm(path - p, axis=1) > 0.05
-    ahead = (path[np.argmax(far)] - p) if far.any() else np.zeros(2)
+    ahead = _first_leg(p, path)
     ahead_n = float(np.linalg.norm(ahead))
-    for q in h:
+    apart = np.cos(np.pi / 3)
+    for q, v in zip(h, hd, strict=True):
         d = q - p
         dist = float(np.linalg.norm(d))
         if dist > radius:
             continue
+        if dist > 0 and np.linalg.norm(v) > 0.5 and float(np.dot(v, d)) >= apart * dist:
+            continue  # it goes away from the robot
+        if dist > 0 and ahead_n > 0 and float(np.dot(ahead, -d)) >= apart * dist * ahead_n:
+            continue  # the robot goes away from it
         if _segment_distance(near_path, q) <= clearance:
             return True
         if (
@@ -162,6 +185,22 @@ def must_yield(p_W, path_W, higher_W, radius: float, clearance: float) -> bool:
         ):
             return True
     return False
+
+
+def _first_leg(p: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """The vector from p to the path's first vertex more than 5 cm from it (zeros: none)."""
+    far = np.linalg.norm(path - p, axis=1) > 0.05
+    return (path[np.argmax(far)] - p) if far.any() else np.zeros(2)
+
+
+def goal_conflicts(goal_W, higher_goals_W, radius: float) -> np.ndarray:
+    """(M,) whether each claimed goal of a teammate listed before the robot (M, 2) lies
+    within `radius` of the robot's goal (2,): their expected new areas overlap, and the robot
+    listed later gives its goal up (chooses again, the claim discounted)."""
+    g = np.asarray(goal_W, dtype=float).reshape(2)
+    h = np.asarray(higher_goals_W, dtype=float).reshape(-1, 2)
+    ok = np.all(np.isfinite(h), axis=1)
+    return ok & (np.linalg.norm(np.where(ok[:, None], h, 0.0) - g, axis=1) <= radius)
 
 
 def in_front(p_W, path_W, teammates_W, radius: float, half_angle: float = np.pi / 3) -> bool:
@@ -185,23 +224,41 @@ def in_front(p_W, path_W, teammates_W, radius: float, half_angle: float = np.pi 
     return False
 
 
-def give_way_spot(layers: DenseLayers, p_W, other_W, teammates_W, footprint: float):
-    """Where a robot at p_W steps aside for a teammate at other_W: the TRAVERSABLE cell
-    0.3-0.9 m to either side of the line between them (else 0.3-0.6 m back, away from it), of
-    least distance cost (farthest from obstacles), reached in a straight line over known free
-    cells, that keeps two footprints and 0.1 m from every teammate; None when there is none."""
+def give_way_spot(layers: DenseLayers, p_W, other_W, teammates_W, footprint: float,
+                  heading=None):  # fmt: skip
+    """Where a robot at p_W steps aside for a teammate at other_W: a TRAVERSABLE cell 0.3-0.9 m
+    to either side of the line between them (else 0.3-0.6 m back, away from it), reached in a
+    straight line over known free cells, that keeps two footprints and 0.1 m from every
+    teammate; None when there is none. Without the teammate's heading the cell of least
+    distance cost (farthest from obstacles) is taken; with it (the unit direction the teammate
+    is going in, (2,)) the cell farthest from the line it is coming along, on the side the
+    robot already is (in a corridor: against the wall it is nearer, not into the middle)."""
     p = np.asarray(p_W, dtype=float).reshape(2)
     q = np.asarray(other_W, dtype=float).reshape(2)
     t = np.asarray(teammates_W, dtype=float).reshape(-1, 2)
+    h = None if heading is None else np.asarray(heading, dtype=float).reshape(2)
+    if h is not None and np.linalg.norm(h) < 0.5:
+        h = None
     u = p - q
     n = float(np.linalg.norm(u))
     u = u / n if n > 1e-9 else np.array([1.0, 0.0])
     side = np.array([-u[1], u[0]])
+    if h is not None:
+        # across its line of travel, to the robot's side of it (both when on the line)
+        lat = np.array([-h[1], h[0]])
+        sgn = float(np.sign(np.dot(lat, p - q)))
+        sides = (lat,) if sgn > 0 else (-lat,) if sgn < 0 else (lat, -lat)
+        tries = [(d, v) for d in (0.3, 0.45, 0.6, 0.75, 0.9) for v in sides]
+        tries += [(d, (v + h) / np.sqrt(2)) for d in (0.3, 0.45, 0.6) for v in sides]
+        tries += [(None, None)] + [(d, v) for d in (0.3, 0.45, 0.6, 0.75, 0.9)
+                                   for v in ((-s_ for s_ in sides) if sgn else ())]  # fmt: skip
+        tries += [(None, None)] + [(d, u) for d in (0.3, 0.45, 0.6)]
+    else:
+        # to either side first (never along the line: the teammate comes that way); back,
+        # away from it, only when neither side has room
+        tries = [(d, v) for d in (0.3, 0.45, 0.6, 0.75, 0.9) for v in (side, -side)]
+        tries += [(None, None)] + [(d, u) for d in (0.3, 0.45, 0.6)]
     best, best_cost = None, np.inf
-    # to either side first (never along the line: the teammate comes that way); back, away
-    # from it, only when neither side has room
-    tries = [(d, v) for d in (0.3, 0.45, 0.6, 0.75, 0.9) for v in (side, -side)]
-    tries += [(None, None)] + [(d, u) for d in (0.3, 0.45, 0.6)]
     for d, v in tries:
         if d is None:
             if best is not None:
@@ -226,7 +283,11 @@ def give_way_spot(layers: DenseLayers, p_W, other_W, teammates_W, footprint: flo
             (cls == CellClass.UNTRAVERSABLE) | (cls == CellClass.UNKNOWN)
         ):
             continue
-        cost = float(layers.cost[ij[0], ij[1]]) - 0.05 * d  # prefer room, then distance
+        if h is not None:  # farthest from its line of travel; then room
+            cost = -abs(float(np.dot(np.array([-h[1], h[0]]), c - q)))
+            cost += 0.01 * float(layers.cost[ij[0], ij[1]])
+        else:
+            cost = float(layers.cost[ij[0], ij[1]]) - 0.05 * d  # prefer room, then distance
         if cost < best_cost:
             best, best_cost = c, cost
     return best
