@@ -307,6 +307,12 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.mapping.max_height_above_robot = t.max_height_above_robot
     if "floor_cut_slope" not in given_map:
         s.mapping.floor_cut_slope = t.floor_cut_slope
+    if "noise_model" not in given_map:  # its LMS151's range errors, not the D435's depth model
+        s.mapping.noise_model = "lidar"
+        if "lidar_range_sigma" not in given_map:
+            s.mapping.lidar_range_sigma = t.lidar.range_sigma
+        if "lidar_systematic" not in given_map:
+            s.mapping.lidar_systematic = t.lidar.systematic_error
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed

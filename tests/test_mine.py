@@ -38,6 +38,47 @@ def test_the_mine_has_drifts_rails_and_a_roof_two_to_three_metres_above_its_floo
 
 
 @pytest.mark.timeout(60)
+def test_rubble_piles_are_cones_at_their_angle_of_repose_and_plainly_untraversable():
+    # issue 12: paraboloid mounds of 0.25 m over 1 m passed the tracked robot's rules (steps of
+    # 7 cm per 15 cm cell, 3 x 3 planes under 30 deg) while their feet stood at 45 deg; the map's
+    # noise on the flanks then boxed the robot in on top of one. Piles of broken rock stand at
+    # 40-45 deg (rubble_slope_deg): none of their cells higher than g_max can be reached.
+    from hexdrake.evaluation.exploration import reachable_cells, truth_grid
+    from hexdrake.mapping.traversability import slope_rule
+
+    s = load_scenario("mine-small")
+    mp, m = s.terrain.mine, s.mapping
+    mp.roughness, mp.rails, mp.rubble_per_m2 = 0.0, False, 0.1  # the floor is its grade alone
+    hf = make_terrain(s.terrain, s.base_dir)
+    res = hf.resolution
+    x = (np.arange(hf.heights.shape[0]) + 0.5) * res
+    base = np.round(mp.floor_slope * x / mp.quantum)[:, None] * mp.quantum
+    rise = np.where(np.isfinite(hf.ceiling), hf.heights - base, 0.0)
+    pile = rise > 0.03
+    gy, gx = np.gradient(hf.heights, res)
+    flank = np.degrees(np.arctan(np.hypot(gx, gy)))
+    inner = pile & (rise > 0.06)
+    for axis in (0, 1):
+        for shift in (1, -1):
+            inner &= np.roll(pile, shift, axis)
+    assert inner.sum() > 500  # several piles
+    lo, mid, hi = np.percentile(flank[inner], [5, 50, 95])
+    assert 36.0 < lo and 40.0 <= mid <= 45.0 and hi < 47.0, (lo, mid, hi)
+    assert 0.5 < rise.max() <= max(mp.rubble_height) + 1e-9
+    t = truth_grid(hf, m.resolution, m.max_step, rule=slope_rule(m), min_clearance=m.min_clearance)
+    cx = t.origin[0] + (np.arange(t.heights.shape[0]) + 1) * m.resolution
+    high = (t.heights < 1.0) & (
+        t.heights - (mp.floor_slope * cx[:, None] + mp.quantum) > m.max_step
+    )
+    assert high.sum() > 50
+    reach = reachable_cells(t, s.robot.start[:2], m.robot_radius)
+    assert reach.sum() * m.resolution**2 > 40.0 and not np.any(reach & high)
+    with pytest.raises(ValueError, match="rubble_slope_deg"):
+        mp.rubble_slope_deg = [40.0, 95.0]
+        make_terrain(s.terrain)
+
+
+@pytest.mark.timeout(60)
 def test_the_built_in_mines_and_the_basement_are_tracked_scenarios_of_the_stated_size():
     for name, size in (("mine", (60, 40)), ("mine-small", (15, 12)), ("basement", None)):
         s = load_scenario(name)

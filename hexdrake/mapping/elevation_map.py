@@ -185,7 +185,8 @@ class ElevationMap:
         body_radius of robot_position_W, default the sensor, and above sensor z - body_height);
         keeps the highest point per cell and fuses it by eq. (22)-(23). The measurement noise
         (ERRATA 3) uses the depth along the camera's optical axis (+z of C) when R_WC (3, 3) is
-        given, else the range. Returns the number of cells updated.
+        given, else the range; with noise_model "lidar", the range and the beam's vertical
+        component (fusion.lidar_height_sigma). Returns the number of cells updated.
         """
         self._own()
         pts = np.asarray(points_W)
@@ -218,12 +219,13 @@ class ElevationMap:
             pts = self._split_overhead(pts, p_WS, p_WR)
             if pts.shape[0] == 0:
                 return 0
+        lidar = p.noise_model == "lidar"
         i, j, z, depth, _ = fusion.highest_per_cell(
             pts,
             p_WS,
             p.resolution,
             p.sensor_range,
-            optical_axis_W=axis,
+            optical_axis_W=None if lidar else axis,  # the LIDAR's model takes the range
             p_WR=p_WR,
             body_radius=p.body_radius,
             body_height=p.body_height,
@@ -231,7 +233,13 @@ class ElevationMap:
         if i.size == 0:
             return 0
         depth = np.maximum(depth, 0.0)
-        sigma = fusion.height_sigma(depth, p.noise_a, p.noise_b, p.noise_c, p.noise_lateral)
+        if lidar:  # the range along the beam, its vertical part from the heights (issue 12)
+            up = (z - p_WS[2]) / np.maximum(depth, 1e-9)
+            sigma = fusion.lidar_height_sigma(
+                depth, up, p.lidar_range_sigma, p.lidar_systematic, p.lidar_angular_sigma
+            )
+        else:
+            sigma = fusion.height_sigma(depth, p.noise_a, p.noise_b, p.noise_c, p.noise_lateral)
         var_z = np.maximum(sigma * sigma, 1e-12)
         flat = self._cells_to_flat(i, j, allocate=True)
         elev, var = self._tree.elevation, self._tree.variance

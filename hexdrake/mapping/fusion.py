@@ -2,7 +2,9 @@
 
 A cloud is filtered (non-finite, beyond range, on the robot body), reduced to its highest point per
 map cell in one compiled pass, and each such point is fused into its cell with the D435 noise
-model sigma = a + b (d - c)^2 + lateral d of the ETH elevation mapping.
+model sigma = a + b (d - c)^2 + lateral d of the ETH elevation mapping, or (MapParams.noise_model
+"lidar", the tracked robot's LMS151) the range error along the beam and the pointing error across
+it (lidar_height_sigma).
 """
 
 import numba
@@ -13,6 +15,44 @@ def height_sigma(depth, a: float, b: float, c: float, lateral: float):
     """Standard deviation (m) of a height measured at depth `depth` (m): ERRATA 3."""
     depth = np.asarray(depth)
     return a + b * (depth - c) ** 2 + lateral * depth
+
+
+NOISE_MODELS = ("d435", "lidar")
+_MIN_SIGMA = 1e-3  # m: no height is known better than this
+
+
+def lidar_height_sigma(rng, up, range_sigma: float, systematic: float, angular_sigma: float):
+    """Standard deviation (m) of the height of a LIDAR return at range `rng` (m) whose beam's
+    unit direction has the vertical component `up` (issue 12: the SICK LMS151). The range error
+    lies along the beam: 1-sigma range_sigma (the datasheet's statistical error) and a bias
+    within +-systematic (uniform: variance systematic^2 / 3), seen in the height as up times
+    it; the pointing error (angular_sigma, rad: the pose's attitude error) moves the return
+    across the beam by rng angular_sigma, seen in the height as sqrt(1 - up^2) times it. A
+    beam straight down measures the height to range_sigma, a level one to rng angular_sigma."""
+    rng = np.asarray(rng, dtype=np.float64)
+    up = np.clip(np.asarray(up, dtype=np.float64), -1.0, 1.0)
+    var_r = range_sigma * range_sigma + systematic * systematic / 3.0
+    var = up * up * var_r + (1.0 - up * up) * (rng * angular_sigma) ** 2
+    return np.maximum(np.sqrt(var), _MIN_SIGMA)
+
+
+def cloud_height_sigma(params, p_C, R_WC) -> np.ndarray:
+    """Height 1-sigma (N,) of a cloud (N, 3) in the sensor frame C seen with the world rotation
+    R_WC (3, 3), by the MapParams' noise_model: "d435" the depth camera's model on the depth
+    along C's z (ERRATA 3; exactly height_sigma(p_C[:, 2])), "lidar" lidar_height_sigma on the
+    range |p_C| and the beam's vertical component (R_WC p_C)_z / |p_C| (a point behind the
+    robot is as good as one ahead)."""
+    p_C = np.asarray(p_C)
+    if getattr(params, "noise_model", "d435") != "lidar":
+        return height_sigma(
+            p_C[:, 2], params.noise_a, params.noise_b, params.noise_c, params.noise_lateral
+        )
+    rng = np.linalg.norm(p_C, axis=1)
+    R = np.asarray(R_WC, dtype=np.float64)
+    up = (p_C @ R[2, :]) / np.maximum(rng, 1e-9)
+    return lidar_height_sigma(
+        rng, up, params.lidar_range_sigma, params.lidar_systematic, params.lidar_angular_sigma
+    )
 
 
 def fuse(h_prior, var_prior, z, var_z, conflict_gate: float = 0.0):

@@ -23,6 +23,13 @@ class MapParams:
     noise_b: float = 0.003587  # 1/m
     noise_c: float = 0.3515  # m
     noise_lateral: float = 0.01576  # m per m of depth
+    # The sensor's noise model (issue 12): "d435" the depth camera's above, "lidar" a LIDAR's
+    # range error along the beam and pointing error across it (fusion.lidar_height_sigma; the
+    # tracked platform's default, from its LMS151's range_sigma and systematic_error).
+    noise_model: str = "d435"
+    lidar_range_sigma: float = 0.012  # m, 1-sigma statistical range error (LMS151 datasheet)
+    lidar_systematic: float = 0.03  # m, +- systematic range error (a bias)
+    lidar_angular_sigma: float = 0.003  # rad, the beam's pointing error: the pose's attitude
     # Self-filter: points within body_radius (horizontally) of the robot centre and higher than
     # body_height below the sensor are the robot's own body and legs (dropped).
     body_radius: float = 0.2  # m
@@ -70,7 +77,8 @@ def validate_params(p: MapParams) -> None:
     non_negative = ("robot_radius", "d_obs", "visited_radius", "body_radius", "body_height")
     non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
     non_negative += ("conflict_gate", "max_height_above_robot", "min_clearance")
-    non_negative += ("floor_cut_slope",)
+    non_negative += ("floor_cut_slope", "lidar_range_sigma", "lidar_systematic")
+    non_negative += ("lidar_angular_sigma",)
     for name in non_negative:
         v = getattr(p, name)
         if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
@@ -83,6 +91,12 @@ def validate_params(p: MapParams) -> None:
         raise ValueError(
             f"MapParams.tile_cells must be at most {MAX_TILE_CELLS} (cells per tile side), "
             f"got {p.tile_cells}"
+        )
+    from hexdrake.mapping.fusion import NOISE_MODELS
+
+    if p.noise_model not in NOISE_MODELS:
+        raise ValueError(
+            f"MapParams.noise_model must be one of {', '.join(NOISE_MODELS)}, got {p.noise_model!r}"
         )
     if not isinstance(p.slope_filter, bool):
         raise ValueError(f"MapParams.slope_filter must be true or false, got {p.slope_filter!r}")

@@ -2,8 +2,15 @@
 
 At each map update (5 Hz) the current path is checked for feasibility and the goal replanned at
 once when it is not; otherwise it is replanned every replan_period_s. A robot centre in the grown
-margin of an obstacle plans out of it: the GROWN cells within clear_radius of it are enterable
-for that plan (the map is not touched, so the path cannot cross the obstacle itself). A robot
+margin of an obstacle plans out of it: the GROWN cells within clear_radius of it that are no nearer
+to an obstacle than its own cell are enterable for that plan (the map is not touched, so the path
+cannot cross the obstacle itself, nor head for it: issue 12's robot on a rubble mound planned
+over the mound's top). A robot whose plans all fail while it cannot leave the margin (its map
+changed around it: the cells it can enter hold no waypoint and lie within escape_max_m of it) is
+boxed in, which is a failure of its start, not of the waypoints: none is blacklisted, the
+exploration is not done, and it ESCAPES over the margin (never an UNTRAVERSABLE cell), nearest
+to its obstacles last, to the nearest traversable ground that leads on; with no such way it asks
+the map to clear the cells under it (4.3.6) and the run's stuck rule judges it. A robot
 centre on an untraversable cell walks straight back to where it last stood on traversable ground
 (within escape_max_m; the cells beyond it would be crossed otherwise), else asks the map to clear
 the cells under it (4.3.6). A tilt alarm of the path
@@ -25,6 +32,7 @@ from enum import IntEnum
 import numpy as np
 
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
+from hexdrake.mapping.traversability import squared_distance
 from hexdrake.planning.astar import GridPlanner
 from hexdrake.planning.enterable import enterable_codes
 from hexdrake.planning.goals import Blacklist, select_goal
@@ -38,7 +46,7 @@ class ExplorationMode(IntEnum):
     FOLLOWING = 2  # a goal and a feasible path
     CLEARING = 3  # the robot centre is on an untraversable cell: clearing requested
     DONE = 4  # no reachable waypoint left (absorbing)
-    ESCAPING = 5  # the robot centre is on an untraversable cell: back to the last safe cell
+    ESCAPING = 5  # back to safe ground: the last safe cell, or out of a margin it is boxed in
     OPERATOR_GOAL = 6  # following a path to the operator's goal
     PAUSED = 7  # held by the operator (no path) until a resume
     WAITING = 8  # an operator goal is over and the command said: wait there
@@ -84,6 +92,8 @@ class ExplorationState:
     operator_wait: bool = False  # wait at the operator goal instead of exploring again
     operator_result: str = ""  # "following", "reached", "unreachable: <reason>"
     resume_mode: ExplorationMode | None = None  # the mode a PAUSED robot resumes
+    boxed: int = 0  # selections that failed because the robot was boxed in (start failures)
+    escapes: int = 0  # escapes out of a margin planned for them
 
 
 def remaining_length(path: np.ndarray, p_W: np.ndarray) -> tuple[float, int]:
@@ -155,7 +165,8 @@ class Explorer:
             s.mode, s.event = ExplorationMode.CLEARING, "robot on untraversable cell"
             s.clear_request = np.array([p[0], p[1], prm.clear_radius])
             return s  # keep the path: the robot walks on while the map is cleared (4.3.6)
-        elif here == CellClass.GROWN:
+        raw = snapshot  # the map as the mapper made it (the escape's ground)
+        if here == CellClass.GROWN:
             snapshot = _margin_freed(snapshot, p, prm.clear_radius)
             layers = snapshot.layers
 
@@ -192,7 +203,7 @@ class Explorer:
         if reason:
             if reason in ("goal reached", "no progress", "tilt"):
                 s.goal = None  # a retry of the same waypoint is a new attempt
-            self._plan(s, snapshot, p, wps, now)
+            self._plan(s, snapshot, p, wps, now, raw)
             s.event = reason if not s.event else f"{reason}: {s.event}"
         return s
 
@@ -288,8 +299,11 @@ class Explorer:
         team's explorer weighs its teammates' claims here (hexdrake.team.coordination)."""
         return select_goal(layers, p, wps, self.params, exclude=exclude, failures=failures)
 
-    def _plan(self, s: ExplorationState, snapshot: MapSnapshot, p, wps, now: float) -> None:
-        if s.mode == ExplorationMode.ESCAPING:
+    def _plan(
+        self, s: ExplorationState, snapshot: MapSnapshot, p, wps, now: float, raw=None
+    ) -> None:
+        escaping = s.mode == ExplorationMode.ESCAPING
+        if escaping:
             s.mode = ExplorationMode.SELECTING  # back on safe ground
         prm = self.params
         layers = snapshot.layers
@@ -297,6 +311,30 @@ class Explorer:
         s.blacklist.purge(now)
         mask = s.blacklist.mask(wps, now)
         choice = self.select_goal(layers, p, wps, exclude=mask, failures=failures)
+        escape, boxed = None, False
+        if choice is None and boxed_in(layers, p, wps, prm.escape_max_m):
+            # the start failed, not the waypoints: boxed in where a way out over the margin
+            # exists, or with the robot centre in a margin (its map changed around it)
+            ground = (raw or snapshot).layers
+            if escaping and _escape_still_valid(ground, s.path, wps, prm.escape_max_m):
+                escape = s.path  # the same path: the follower keeps its place on it
+            else:
+                escape = escape_path(ground, p, wps, prm.escape_max_m)
+            ij = ground.world_to_index(p)
+            boxed = escape is not None or ground.cell_class[ij[0], ij[1]] == CellClass.GROWN
+        if boxed:
+            s.boxed += 1
+            s.goal, s.no_goal_since = None, None  # not done: the start failed
+            if escape is not None:
+                new = escape is not s.path
+                s.mode, s.path = ExplorationMode.ESCAPING, escape
+                s.event = "boxed in: escape" if new else "boxed in: escaping"
+                s.escapes += int(new)
+            else:
+                s.mode, s.path = ExplorationMode.CLEARING, _empty_path()
+                s.event = "boxed in: no escape, clearing"
+                s.clear_request = np.array([p[0], p[1], prm.clear_radius])
+            return
         for w, why in failures:
             s.blacklist.add(w, why, now)
         if choice is None and np.any(mask):
@@ -346,16 +384,143 @@ _SAFE_TRAIL = 20  # positions kept
 
 
 def _margin_freed(snapshot: MapSnapshot, p_W: np.ndarray, radius: float) -> MapSnapshot:
-    """The snapshot with the GROWN cells within `radius` of p_W made TRAVERSABLE (a copy): a
-    robot in an obstacle's grown margin may plan out of it, never through the obstacle."""
+    """The snapshot with the GROWN cells within `radius` of p_W that are no nearer to an
+    UNTRAVERSABLE cell than the cell of p_W made TRAVERSABLE (a copy): a robot in an obstacle's
+    grown margin may plan out of it, never through the obstacle nor towards it."""
     L = snapshot.layers
     cls = L.cell_class.copy()
+    here = L.world_to_index(p_W[:2])
     lo = np.maximum(L.world_to_index(p_W[:2] - radius), 0)
     hi = np.minimum(L.world_to_index(p_W[:2] + radius) + 1, L.shape)
-    if np.all(hi > lo):
+    if np.all(hi > lo) and L.contains_index(here):
         ij = np.indices(tuple(hi - lo)).transpose(1, 2, 0) + lo
         near = np.linalg.norm(L.index_to_world(ij) - p_W[:2], axis=-1) <= radius
         box = cls[lo[0] : hi[0], lo[1] : hi[1]]
-        box[near & (box == CellClass.GROWN)] = CellClass.TRAVERSABLE
+        d2 = _obstacle_distance2(L.cell_class, lo, hi, radius / L.resolution)
+        d_here = d2[tuple(here - lo)]
+        box[near & (box == CellClass.GROWN) & (d2 >= d_here - 1e-9)] = CellClass.TRAVERSABLE
     layers = DenseLayers(L.elevation, L.variance, cls, L.cost, L.origin, L.resolution)
     return MapSnapshot(layers, snapshot.waypoints, snapshot.time)
+
+
+def _obstacle_distance2(cell_class: np.ndarray, lo, hi, reach_cells: float) -> np.ndarray:
+    """Squared distance, in cells, from each cell of cell_class[lo:hi] to the nearest
+    UNTRAVERSABLE cell, those up to a grown margin plus reach_cells beyond the box counted
+    (a GROWN cell's obstacle is within its margin; inf beyond)."""
+    pad = int(np.ceil(reach_cells)) + _MARGIN_PAD
+    a = np.maximum(np.asarray(lo) - pad, 0)
+    b = np.minimum(np.asarray(hi) + pad, cell_class.shape)
+    untrav = cell_class[a[0] : b[0], a[1] : b[1]] == CellClass.UNTRAVERSABLE
+    d2 = squared_distance(untrav)
+    return d2[lo[0] - a[0] : hi[0] - a[0], lo[1] - a[1] : hi[1] - a[1]]
+
+
+_MARGIN_PAD = 8  # cells: a grown margin is at most robot_radius / resolution (0.35 / 0.05 = 7)
+_ENTER = (CellClass.TRAVERSABLE, CellClass.FRONTIER)
+
+
+def _open_components(cell_class: np.ndarray, p_W, wps, reach: float, L: DenseLayers):
+    """8-connected components of TRAVERSABLE / FRONTIER cells: (labels, open) where open[k]
+    says component k leads on: it holds a waypoint or reaches farther than `reach` from p_W."""
+    from scipy import ndimage
+
+    lab, n = ndimage.label(np.isin(cell_class, _ENTER), structure=np.ones((3, 3), bool))
+    is_open = np.zeros(n + 1, dtype=bool)
+    if n == 0:
+        return lab, is_open
+    wij = L.world_to_index(np.asarray(wps, dtype=float).reshape(-1, 2))
+    inside = np.all((wij >= 0) & (wij < np.array(L.shape)), axis=1)
+    is_open[lab[wij[inside, 0], wij[inside, 1]]] = True
+    # farther than reach: every cell outside the box of half-side reach + 1 cell around p_W
+    lo = np.maximum(L.world_to_index(np.asarray(p_W)[:2] - reach) - 1, 0)
+    hi = np.minimum(L.world_to_index(np.asarray(p_W)[:2] + reach) + 2, L.shape)
+    far = np.ones(lab.shape, dtype=bool)
+    far[lo[0] : hi[0], lo[1] : hi[1]] = False
+    is_open[np.unique(lab[far])] = True
+    is_open[0] = False
+    return lab, is_open
+
+
+def boxed_in(layers: DenseLayers, p_W, wps, reach: float) -> bool:
+    """The robot at p_W cannot leave where it is: the cells of `layers` it can enter
+    (TRAVERSABLE / FRONTIER, 8-connected to its own cell) hold no waypoint and lie within
+    `reach` of it. False on an unknown or blocked own cell (other rules handle those). Also
+    true in a world no wider than 2 reach: the explorer then escapes only where a way over a
+    margin leads on, or when its centre is in a margin."""
+    ij = layers.world_to_index(np.asarray(p_W, dtype=float).reshape(-1)[:2])
+    if not layers.contains_index(ij) or layers.cell_class[ij[0], ij[1]] not in _ENTER:
+        return False
+    lab, is_open = _open_components(layers.cell_class, p_W, wps, reach, layers)
+    return not is_open[lab[ij[0], ij[1]]]
+
+
+def escape_path(layers: DenseLayers, p_W, wps, reach: float) -> np.ndarray | None:
+    """The way out for a boxed-in robot (issue 12): the cheapest 8-connected path from the
+    cell of p_W over GROWN, TRAVERSABLE and FRONTIER cells (never UNTRAVERSABLE or UNKNOWN)
+    within `reach` of p_W to the nearest cell of a traversable component that leads on
+    (hexdrake.planning.exploration.boxed_in). A step onto a GROWN cell costs its length times
+    2 + 4 (1 - d / d_max), d its distance to the nearest UNTRAVERSABLE cell: the robot keeps as
+    far from its obstacles as the margin allows. (K, 2) world points from p_W, or None."""
+    import heapq
+
+    p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
+    L = layers
+    s = L.world_to_index(p)
+    if not L.contains_index(s):
+        return None
+    lab, is_open = _open_components(L.cell_class, p, wps, reach, L)
+    own = lab[s[0], s[1]]
+    if is_open[own]:
+        return None  # not boxed in: nothing to escape from
+    lo = np.maximum(L.world_to_index(p - reach) - 1, 0)
+    hi = np.minimum(L.world_to_index(p + reach) + 2, L.shape)
+    cls = L.cell_class[lo[0] : hi[0], lo[1] : hi[1]]
+    lab_box = lab[lo[0] : hi[0], lo[1] : hi[1]]
+    target = is_open[lab_box] & (lab_box != own)
+    ij = np.indices(cls.shape).transpose(1, 2, 0) + lo
+    within = np.linalg.norm(L.index_to_world(ij) - p, axis=-1) <= reach
+    ok = within & (np.isin(cls, _ENTER) | (cls == CellClass.GROWN))
+    d = np.sqrt(_obstacle_distance2(L.cell_class, lo, hi, 0.0))
+    d_max = max(float(np.max(d[cls == CellClass.GROWN], initial=1.0)), 1.0)
+    factor = np.where(cls == CellClass.GROWN, 2.0 + 4.0 * (1.0 - np.minimum(d, d_max) / d_max), 1.0)
+    start = (int(s[0] - lo[0]), int(s[1] - lo[1]))
+    best = {start: 0.0}
+    parent = {start: None}
+    heap = [(0.0, start)]
+    while heap:
+        g, u = heapq.heappop(heap)
+        if g > best[u]:
+            continue
+        if target[u]:
+            cells = []
+            while u is not None:
+                cells.append(u)
+                u = parent[u]
+            cells = np.array(cells[::-1][1:], dtype=np.int64).reshape(-1, 2) + lo
+            return np.vstack([p, L.index_to_world(cells)])
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                v = (u[0] + di, u[1] + dj)
+                if (di or dj) and 0 <= v[0] < cls.shape[0] and 0 <= v[1] < cls.shape[1] and ok[v]:
+                    gv = g + (1.4142135623730951 if di and dj else 1.0) * factor[v]
+                    if gv < best.get(v, np.inf):
+                        best[v], parent[v] = gv, u
+                        heapq.heappush(heap, (gv, v))
+    return None
+
+
+def _escape_still_valid(layers: DenseLayers, path: np.ndarray, wps, reach: float) -> bool:
+    """The escape path being followed still crosses no UNTRAVERSABLE or UNKNOWN cell and
+    still ends on traversable ground that leads on."""
+    if len(path) < 2:
+        return False
+    ij = layers.world_to_index(path)
+    if not np.all((ij >= 0) & (ij < np.array(layers.shape))):
+        return False
+    c = layers.cell_class[ij[:, 0], ij[:, 1]]
+    if np.any((c == CellClass.UNTRAVERSABLE) | (c == CellClass.UNKNOWN)):
+        return False
+    if c[-1] not in _ENTER:
+        return False
+    lab, is_open = _open_components(layers.cell_class, path[0], wps, reach, layers)
+    return bool(is_open[lab[ij[-1, 0], ij[-1, 1]]])

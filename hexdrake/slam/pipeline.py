@@ -31,7 +31,7 @@ from scipy.stats import chi2
 
 from hexdrake.localization.params import LoopClosureParams
 from hexdrake.mapping.elevation_map import ElevationMap
-from hexdrake.mapping.fusion import height_sigma
+from hexdrake.mapping.fusion import cloud_height_sigma
 from hexdrake.mapping.params import MapParams
 from hexdrake.slam.pose_graph import delta_transform, make_pose_graph
 from hexdrake.slam.registration import (
@@ -367,7 +367,7 @@ class MappingPipeline:
         p_W = p_C @ X_WC[:3, :3].T + X_WC[:3, 3]
         keep = self._keep(p_C, p_W, X_WC, X_corr)
         prm = self.params
-        sigma = height_sigma(p_C[keep, 2], prm.noise_a, prm.noise_b, prm.noise_c, prm.noise_lateral)
+        sigma = cloud_height_sigma(prm, p_C[keep], X_WC[:3, :3])  # the sensor's model
         t0 = time.perf_counter()
         # scan-to-map matching: starts on this scan before it joins the submap; it waits while a
         # closure is being registered (one registration's steps an update: none stalls)

@@ -109,8 +109,12 @@ class MineParams:
     roughness_size: float = 0.5  # m, its correlation length
     quantum: float = 0.01  # m, floor heights rounded to this step
     rubble_per_m2: float = 0.02  # piles in the drifts
-    rubble_size: list[float] = field(default_factory=lambda: [0.3, 1.2])  # m across
+    # A pile of broken rock is a cone whose flanks stand at its angle of repose (35-45 deg for
+    # angular rock); it is as wide as its height and flank angle make it (0.3-1.2 m across at
+    # the defaults). Steeper than the tracked robot climbs (30 deg; a 15 cm cell of a 40 deg
+    # flank rises 13 cm > g_max 10 cm): plainly untraversable, not a hump at the rules' limits.
     rubble_height: list[float] = field(default_factory=lambda: [0.15, 0.6])  # m
+    rubble_slope_deg: list[float] = field(default_factory=lambda: [40.0, 45.0])  # deg, flanks
     rails: bool = True  # along the main drift
     rail_height: float = 0.05  # m (the tracked robot's g_max is 0.10 m)
     rail_gauge: float = 0.6  # m

@@ -7,6 +7,7 @@ Every generator is pure numpy, returns a `Heightfield`, and depends only on the 
 same terrain). `make_terrain` dispatches on `config.kind` or loads `config.heightfield`.
 """
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -504,6 +505,12 @@ def _mine(cfg: TerrainConfig, shape, rng):
     piles, a rough floor rising along x, and a roof 2-3 m above it (the fourth value: the
     ceiling grid, NaN over the rock). Start hint: the main drift's west end, facing east."""
     p = cfg.mine
+    lo_deg, hi_deg = (list(p.rubble_slope_deg) + [None, None])[:2]
+    if len(p.rubble_slope_deg) != 2 or not 0 < lo_deg <= hi_deg < 90:
+        raise ValueError(
+            "terrain.mine.rubble_slope_deg must be [low, high] deg with 0 < low <= high < 90, "
+            f"got {p.rubble_slope_deg}"
+        )
     res = cfg.resolution
     ext = np.array(shape) * res
     X, Y = _grid(shape, res)
@@ -562,16 +569,17 @@ def _mine(cfg: TerrainConfig, shape, rng):
             heights[rail] = base[rail] + p.rail_height
     floor_idx = np.argwhere(floor)
     n_rub = rng.poisson(p.rubble_per_m2 * len(floor_idx) * res * res)
+    widest = max(p.rubble_height) / math.tan(math.radians(min(p.rubble_slope_deg)))
     for _ in range(n_rub):
         c = (floor_idx[rng.integers(len(floor_idx))] + 0.5) * res
-        if np.hypot(*(c - s_xy)) < cfg.start_clear + p.rubble_size[1]:
+        if np.hypot(*(c - s_xy)) < cfg.start_clear + widest:
             continue
-        r = rng.uniform(*p.rubble_size) / 2
         top = rng.uniform(*p.rubble_height)
+        r = top / math.tan(math.radians(rng.uniform(*p.rubble_slope_deg)))
         d = np.hypot(X - c[0], Y - c[1])
         pile = floor & (d <= r)
-        # a mound: highest at its centre, stepped by the quantum like the floor
-        heights[pile] = np.maximum(heights[pile], base[pile] + top * (1 - (d[pile] / r) ** 2))
+        # a cone of broken rock at its angle of repose, highest at its centre
+        heights[pile] = np.maximum(heights[pile], base[pile] + top * (1 - d[pile] / r))
     roof_h = p.roof[0] + (p.roof[1] - p.roof[0]) * (
         0.5 + 0.5 * np.tanh(_smooth_noise(shape, res, 6.0, rng))
     )
