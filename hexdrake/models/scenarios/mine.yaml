@@ -14,6 +14,11 @@ robot:
 mapping:
   c_min: 3
   sensor_range: 10.0
+  # The explorer plans over the robot-centred cache window (4.3.1): a frontier outside it fails
+  # `goal outside map`. With the default 20 m window the mine's far frontiers all did (the
+  # exploration ended at coverage 0.55 with them blacklisted), with 70 m those at the other end
+  # (0.925). 130 m holds the whole mine from anywhere in it: 867 cells a side at 15 cm.
+  window_size: 130.0
 simulation:
   fidelity: kinematic
 time_limit_s: 3600
