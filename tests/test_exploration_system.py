@@ -45,7 +45,13 @@ def test_port_names_and_map_not_arrived():
     sys, ctx, sim = make()
     names_in = {sys.get_input_port(i).get_name() for i in range(sys.num_input_ports())}
     names_out = {sys.get_output_port(i).get_name() for i in range(sys.num_output_ports())}
-    assert names_in == {"map", "pose_estimate", "tilt_alarm", "operator_command"}
+    assert names_in == {
+        "map",
+        "pose_estimate",
+        "tilt_alarm",
+        "operator_command",
+        "localization_lost",
+    }
     assert names_out == {"path", "goal", "done", "clear_request", "status"}
     sim.AdvanceTo(1.0)  # nothing connected: waits
     path, goal, done, clear = outputs(sys, ctx)
@@ -94,6 +100,34 @@ def test_done_on_map_without_waypoints():
     sim.AdvanceTo(prm.done_confirm_s + 0.1)
     path, goal, done, _ = outputs(sys, ctx)
     assert done == 1.0 and path.shape == (0, 2) and np.all(np.isnan(goal))
+
+
+def test_a_lost_localization_holds_the_goal_past_the_no_progress_timeout():
+    """localization_lost 1 on the port: the explorer holds (status event says so), its goal and
+    path kept and its no-progress clock stopped: 5 s lost with a 2 s timeout blacklist nothing;
+    found again and still not moving, the goal goes 2 s later for no progress."""
+    prm = PlannerParams(progress_timeout_s=2.0)
+    sys, ctx, sim = make(prm)
+    a, b = centre(2, 17), centre(17, 2)
+    sys.GetInputPort("map").FixValue(ctx, snap(np.full((20, 20), T), [a, b]))
+    sys.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([*centre(2, 2), 0.15]))
+    lost = sys.GetInputPort("localization_lost")
+    lost.FixValue(ctx, [0.0])
+    sim.AdvanceTo(1.05)
+    np.testing.assert_allclose(outputs(sys, ctx)[1], a)
+    lost.FixValue(ctx, [1.0])
+    sim.AdvanceTo(6.05)
+    st = sys.exploration_state(ctx)
+    assert st.event == "held: localization lost" and st.mode == ExplorationMode.FOLLOWING
+    np.testing.assert_allclose(outputs(sys, ctx)[1], a)
+    assert sys.GetOutputPort("status").Eval(ctx)["event"] == "held: localization lost"
+    lost.FixValue(ctx, [0.0])
+    sim.AdvanceTo(6.85)  # 1 s of the clock before the loss + 0.8 s after: not yet
+    np.testing.assert_allclose(outputs(sys, ctx)[1], a)
+    sim.AdvanceTo(7.45)
+    st = sys.exploration_state(ctx)
+    np.testing.assert_allclose(outputs(sys, ctx)[1], b)
+    assert st.blacklist.entries[0].reason == "no progress"
 
 
 def test_clear_request_when_robot_centre_is_on_untraversable_cell():
