@@ -119,6 +119,10 @@ def main(args: argparse.Namespace) -> int:
                   f"{m['exploration_time_s']:.0f} s, coverage {m['team']['coverage']:.3f}, "
                   f"95 % at {m['team']['time_to_95_s']} s, contacts {m['team']['contacts']}, "
                   f"wall {m['wall_time_s']:.0f} s", file=sys.stderr)  # fmt: skip
+            if m["status"] == "interrupted":  # SIGINT / SIGTERM: the bench stops, no figures
+                print(f"error: interrupted ({m.get('interrupted_by', 'signal')}); no figures",
+                      file=sys.stderr)  # fmt: skip
+                return 1
     out = summarize(args.scenario, seeds, sizes, runs, base)
     if args.baseline is not None:
         out["baseline"] = {"file": str(args.baseline), "time_to_95_s": round(base, 4)}

@@ -39,6 +39,7 @@ from hexdrake.systems.team_comms_system import TeamCommsSystem
 from hexdrake.systems.team_exploration_system import TeamExplorationSystem
 from hexdrake.systems.team_mapper_system import TeamMapperSystem
 from hexdrake.team.comms import TeamComms
+from hexdrake.team.frames import Pose2
 from hexdrake.team.robots import robot_scenario, team_robots
 
 COMMS_PERIOD_S = 0.1  # s, each robot's message handling
@@ -110,11 +111,6 @@ def build_team_diagram(
         raise ValueError(
             f"a team runs at the kinematic fidelity only so far (got {fidelity!r}); use "
             "--fidelity kinematic"
-        )
-    if not scenario.multi.known_start_poses:
-        raise ValueError(
-            "multi.known_start_poses: false (maps registered to find the relative start poses) "
-            "is not built yet; the team needs known start poses"
         )
     if scenario.robot.platform != "hexapod":
         raise ValueError(f"a team of {scenario.robot.platform} robots is not built yet (hexapod)")
@@ -196,6 +192,7 @@ def build_team_diagram(
                     s.mapping.resolution,
                     s.mapping.tile_cells,
                     starts,
+                    frame=Pose2.of_start(s.robot.start, float(starts[name][2])),
                 ),
                 COMMS_PERIOD_S,
             )

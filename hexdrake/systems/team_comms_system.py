@@ -76,6 +76,9 @@ class TeamCommsSystem(LeafSystem):
         X = self._pose.Eval(context) if self._pose.HasValue(context) else RigidTransform()
         goal = self._goal.Eval(context) if self._goal.HasValue(context) else np.full(2, np.nan)
         path = self._path.Eval(context) if self._path.HasValue(context) else None
+        found = self.comms.register(st.comms, m, X.translation(), now)  # unknown start poses
+        if found:
+            st.tiles = st.tiles.appended(found, keep=500 + len(found))
         out = self.comms.send(st.comms, now, m, X.translation(), goal, path)
         if out:
             st.tx = st.tx.appended(out)
@@ -87,10 +90,10 @@ class TeamCommsSystem(LeafSystem):
         output.set_value(context.get_abstract_state(self._state).get_value().tiles)
 
     def _calc_mates(self, context, output) -> None:
-        output.set_value(TeamComms.teammates_now(self.comms_state(context), context.get_time()))
+        output.set_value(self.comms.teammates_now(self.comms_state(context), context.get_time()))
 
     def _calc_claims(self, context, output) -> None:
-        output.set_value(TeamComms.claims_now(self.comms_state(context), context.get_time()))
+        output.set_value(self.comms.claims_now(self.comms_state(context), context.get_time()))
 
     def _calc_higher(self, context, output) -> None:
         output.set_value(self.comms.higher_now(self.comms_state(context), context.get_time()))

@@ -20,7 +20,8 @@ class _MergeState:
     def __init__(self, seen=0, tiles=None, refusions=0, cells=0, own=None, updates=0):
         self.updates = updates
         self.seen = seen  # team_tiles messages merged so far
-        self.tiles = tiles if tiles is not None else {}  # (src, ti, tj) -> (q of one tile, step)
+        # (src, ti, tj) -> (q of one tile, step, the sender's frame in the robot's or None)
+        self.tiles = tiles if tiles is not None else {}
         self.refusions = refusions
         self.cells = cells  # cells filled from teammates
         self.own = own  # (I, J) bool over the bounds' box: cells this robot's own cloud hit
@@ -78,10 +79,10 @@ class TeamMapperSystem(ElevationMapperSystem):
                 p = self.GetInputPort("pose_estimate").Eval(context).translation()
                 keep_out = (p[0], p[1], self.multi.mask_radius_m)
             for rt in new:
-                ms.cells += merge_received(st.map, rt.q, rt.height_step, keep_out)
+                ms.cells += merge_received(st.map, rt.q, rt.height_step, keep_out, rt.X)
                 for k in range(len(rt.q)):
                     key = (rt.src, int(rt.q.coords[k, 0]), int(rt.q.coords[k, 1]))
-                    ms.tiles[key] = (rt.q.take([k]), rt.height_step)
+                    ms.tiles[key] = (rt.q.take([k]), rt.height_step, rt.X)
         self._hit = None
         super()._update(context, state)
         if self._hit is not None and ms.own is not None and len(self._hit):
@@ -100,7 +101,7 @@ class TeamMapperSystem(ElevationMapperSystem):
     def _kept(ms: _MergeState):
         from hexdrake.team.comms import ReceivedTiles
 
-        return [ReceivedTiles(src, q, step) for (src, _, _), (q, step) in ms.tiles.items()]
+        return [ReceivedTiles(src, q, step, X) for (src, _, _), (q, step, X) in ms.tiles.items()]
 
     def _points_C(self, context) -> np.ndarray:
         p_C = super()._points_C(context)

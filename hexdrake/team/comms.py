@@ -15,7 +15,9 @@ from hexdrake.messages.codec import MessageError, channel, decode
 from hexdrake.sharing import MapSender, SharingParams
 from hexdrake.sharing.receiver import MapReceiver
 from hexdrake.sharing.tiles import unpack
+from hexdrake.team.frames import FramedMap, FrameSearchParams, Pose2, TeammateFrame
 from hexdrake.team.link import Packet
+from hexdrake.team.merge import received_cells
 from hexdrake.team.params import MultiConfig
 
 STALE_S = 3.0  # s: a teammate's pose older than this is not used (out of range, link down)
@@ -30,6 +32,7 @@ class ReceivedTiles:
     src: str
     q: object  # QuantizedTiles
     height_step: float
+    X: object = None  # Pose2 of the sender's frame in the robot's (unknown start poses), or None
 
 
 @dataclass
@@ -39,6 +42,10 @@ class CommsState:
     poses: dict = field(default_factory=dict)  # teammate -> (t, (3,) position)
     claims: dict = field(default_factory=dict)  # teammate -> (t, (2,) goal or None)
     ahead: dict = field(default_factory=dict)  # teammate -> (t, (K, 2) its path's next metres)
+    # unknown start poses: per teammate what is known of its frame, and its tiles waiting for
+    # it ((ti, tj) -> ReceivedTiles of one tile)
+    frames: dict = field(default_factory=dict)
+    waiting: dict = field(default_factory=dict)
     heard: dict = field(default_factory=dict)  # teammate -> when last heard
     map_instance: int | None = None
     next_map: float = 0.0
@@ -54,18 +61,29 @@ class CommsState:
         new.receivers = copy.deepcopy(self.receivers, memo)
         new.poses, new.claims, new.log = dict(self.poses), dict(self.claims), dict(self.log)
         new.heard, new.ahead = dict(self.heard), dict(self.ahead)
+        new.frames = copy.deepcopy(self.frames, memo)
+        new.waiting = {k: dict(v) for k, v in self.waiting.items()}
         return new
 
 
 class TeamComms:
     def __init__(self, name: str, teammates, multi: MultiConfig, sharing: SharingParams,
-                 resolution: float, tile_cells: int, starts: dict | None = None):  # fmt: skip
+                 resolution: float, tile_cells: int, starts: dict | None = None,
+                 frame: Pose2 | None = None, search: FrameSearchParams | None = None):  # fmt: skip
         """starts: the teammates' known start positions (name -> (3,) body position in W),
         taken as heard at time 0 (known start poses: a teammate is masked out of the first
-        clouds, before its first pose message arrives)."""
+        clouds, before its first pose message arrives). Unknown start poses
+        (multi.known_start_poses false): `frame` is this robot's own frame in W (its start
+        pose, hexdrake.team.frames), everything it sends is in it, the starts are not used,
+        and a teammate's frame is found by registering its map (`search`)."""
         self.name = name
+        self.known = multi.known_start_poses
+        if not self.known and frame is None:
+            raise ValueError("unknown start poses: the robot's own frame (its start) is needed")
+        self.frame = frame
+        self.search = search or FrameSearchParams()
         self.starts = {k: np.asarray(v, dtype=float).reshape(3) for k, v in (starts or {}).items()
-                       if k != name}  # fmt: skip
+                       if k != name and self.known}  # fmt: skip
         self.teammates = [t for t in teammates if t != name]
         names = list(teammates)
         # the teammates listed before this robot: it yields to them
@@ -82,6 +100,7 @@ class TeamComms:
             MapSender(self.sharing, self.resolution, self.tile_cells),
             {t: MapReceiver(self.sharing) for t in self.teammates},
             poses={k: (0.0, v.copy()) for k, v in self.starts.items()},
+            frames={} if self.known else {t: TeammateFrame() for t in self.teammates},
         )
 
     def receive(self, st: CommsState, packets, now: float) -> list[ReceivedTiles]:
@@ -110,7 +129,7 @@ class TeamComms:
                 if r.apply(msg, now) == "applied":
                     q = unpack(np.c_[msg.tile_i, msg.tile_j], msg.base, msg.data, msg.tile_cells)
                     if len(q):
-                        tiles.append(ReceivedTiles(src, q, msg.height_step))
+                        tiles.extend(self._arrived(st, ReceivedTiles(src, q, msg.height_step)))
             elif suffix == "pose":
                 st.poses[src] = (now, np.array(msg.position, dtype=float))
             elif suffix == "path":
@@ -125,10 +144,75 @@ class TeamComms:
                     st.sender.request_refresh()
         return tiles
 
+    def _arrived(self, st: CommsState, rt: ReceivedTiles) -> list[ReceivedTiles]:
+        """Known start poses: the tiles as they are. Unknown: their cells join what is known
+        of the sender's map (in its frame); moved by its frame once found, else kept waiting."""
+        if self.known:
+            return [rt]
+        tf = st.frames[rt.src]
+        pts, _, _ = received_cells(rt.q, rt.height_step, self.resolution)
+        tf.add(pts, self.resolution)
+        if tf.X_WF is not None:
+            return [ReceivedTiles(rt.src, rt.q, rt.height_step, tf.X_WF)]
+        box = st.waiting.setdefault(rt.src, {})
+        for k in range(len(rt.q)):
+            key = (int(rt.q.coords[k, 0]), int(rt.q.coords[k, 1]))
+            box[key] = ReceivedTiles(rt.src, rt.q.take([k]), rt.height_step)
+        return []
+
+    def register(self, st: CommsState, m, p_W, now: float) -> list[ReceivedTiles]:
+        """Unknown start poses: a registration attempt on each teammate whose frame is not
+        found yet and is due (hexdrake.team.frames.TeammateFrame.attempt: its map's cells
+        within search_radius_m of its last pose against the robot's own map's within it of
+        the robot); returns the tiles that waited for a frame found now, moved into the
+        robot's frame."""
+        if self.known or m is None or not hasattr(m, "read_tiles"):
+            return []
+        out = []
+        own = None
+        for src, tf in st.frames.items():
+            if tf.X_WF is not None or now < tf.next_attempt or len(tf.points) < 200:
+                continue
+            if own is None:
+                own = _map_points(m, p_W, self.search_radius_m)
+            cloud = tf.cloud()
+            last = st.poses.get(src)
+            if last is not None:
+                near = np.hypot(*(cloud[:, :2] - last[1][:2]).T) <= self.search_radius_m
+                cloud = cloud[near]
+            if tf.attempt_on(own, cloud, now, self.search):
+                out.extend(ReceivedTiles(src, rt.q, rt.height_step, tf.X_WF)
+                           for rt in st.waiting.pop(src, {}).values())  # fmt: skip
+        return out
+
+    search_radius_m = 7.0  # m about each robot of the maps registered
+
+    def _own(self, st: CommsState, src: str, pts):
+        """The teammate's points (N, >= 2) in the robot's frame; None while its frame is not
+        known (unknown start poses)."""
+        if self.known:
+            return np.asarray(pts, dtype=float)
+        tf = st.frames.get(src)
+        if tf is None or tf.X_WF is None:
+            return None
+        return tf.X_WF.apply(np.asarray(pts, dtype=float))
+
     def send(self, st: CommsState, now: float, m, X_WB, goal, path=None) -> list[Packet]:
         """What is due now: the requests of the receivers, a map update, the pose, the claim
         (the goal and the path's next CLAIM_AHEAD_M from the robot, every CLAIM_STEP_M: where
-        it is going now, for the teammates' yielding)."""
+        it is going now, for the teammates' yielding). Unknown start poses: all of it in the
+        robot's own frame (the map re-gridded on its lattice, hexdrake.team.frames.FramedMap)."""
+        X_WB = np.asarray(X_WB, dtype=float).reshape(-1)[:3]
+        goal = np.asarray(goal, dtype=float).reshape(-1)[:2]
+        if not self.known:
+            inv = self.frame.inverse()
+            if m is not None and hasattr(m, "read_tiles"):
+                m = FramedMap(m, self.frame)
+            X_WB = inv.apply(X_WB)
+            if np.all(np.isfinite(goal)):
+                goal = inv.apply(goal)
+            if path is not None and len(path):
+                path = inv.apply(np.asarray(path, dtype=float).reshape(-1, 2))
         out = []
         for src, r in st.receivers.items():
             seqs, refresh = r.requests(now)
@@ -182,12 +266,15 @@ class TeamComms:
         c.n_seqs = len(c.seqs)
         return Packet(self.name, channel(dst, "command"), c.encode(), dst=dst)
 
-    @staticmethod
-    def teammates_now(st: CommsState, now: float) -> np.ndarray:
-        """(M, 4) [x, y, z, going] of the teammates heard within STALE_S: their positions,
-        and 1 when their last claim has a goal (they are going somewhere), else 0."""
-        rows = [[*p, float(_has_goal(st, n, now))] for n, (t, p) in st.poses.items()
-                if now - t <= STALE_S]  # fmt: skip
+    def teammates_now(self, st: CommsState, now: float) -> np.ndarray:
+        """(M, 4) [x, y, z, going] of the teammates heard within STALE_S (and, unknown start
+        poses, whose frame is found): their positions, and 1 when their last claim has a goal
+        (they are going somewhere), else 0."""
+        rows = []
+        for n, (t, p) in st.poses.items():
+            q = self._own(st, n, np.asarray(p).reshape(1, 3)) if now - t <= STALE_S else None
+            if q is not None:
+                rows.append([*q[0], float(_has_goal(st, n, now))])
         return np.array(rows, dtype=float).reshape(-1, 4)
 
     def higher_now(self, st: CommsState, now: float) -> np.ndarray:
@@ -200,15 +287,42 @@ class TeamComms:
         for n, (t, p) in st.poses.items():
             if n not in self.higher or now - t > STALE_S or not _has_goal(st, n, now):
                 continue
+            q = self._own(st, n, np.asarray(p).reshape(1, 3))
+            if q is None:
+                continue
             ta, pts = st.ahead.get(n, (None, np.zeros((0, 2))))
-            h = heading_of(p[:2], pts) if ta is not None and now - ta <= STALE_S else np.zeros(2)
-            rows.append([*p, *h, *st.claims[n][1]])
+            h = np.zeros(2)
+            if ta is not None and now - ta <= STALE_S and len(pts):
+                h = heading_of(q[0, :2], self._own(st, n, pts))
+            g = self._own(st, n, np.asarray(st.claims[n][1]).reshape(1, 2))[0]
+            rows.append([*q[0], *h, *g])
         return np.array(rows, dtype=float).reshape(-1, 7)
 
-    @staticmethod
-    def claims_now(st: CommsState, now: float) -> np.ndarray:
-        rows = [g for t, g in st.claims.values() if g is not None and now - t <= STALE_S]
+    def claims_now(self, st: CommsState, now: float) -> np.ndarray:
+        rows = []
+        for n, (t, g) in st.claims.items():
+            if g is not None and now - t <= STALE_S:
+                q = self._own(st, n, np.asarray(g).reshape(1, 2))
+                if q is not None:
+                    rows.append(q[0])
         return np.array(rows, dtype=float).reshape(-1, 2)
+
+
+def _map_points(m, p_W, radius: float) -> np.ndarray:
+    """(N, 3) the known cells' centres and heights of map m within `radius` of p_W (x, y)."""
+    res, T = m.params.resolution, m.params.tile_cells
+    tile_m = res * T
+    p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
+    lo = np.floor((p - radius) / tile_m).astype(int)
+    hi = np.floor((p + radius) / tile_m).astype(int)
+    coords, elev = m.read_tiles(int(lo[0]), int(lo[1]), *(hi - lo + 1).tolist())[:2]
+    if len(coords) == 0:
+        return np.zeros((0, 3))
+    k, a, b = np.nonzero(np.isfinite(elev))
+    x = (coords[k, 0] * T + a + 0.5) * res
+    y = (coords[k, 1] * T + b + 0.5) * res
+    pts = np.c_[x, y, elev[k, a, b]]
+    return pts[np.hypot(x - p[0], y - p[1]) <= radius]
 
 
 def _has_goal(st: CommsState, name: str, now: float) -> bool:

@@ -46,11 +46,19 @@ def unknown_in(m, points_W) -> np.ndarray:
     return ~known[i - lo_i * T, j - lo_j * T]
 
 
-def merge_received(m, q: QuantizedTiles, height_step: float, keep_out=None) -> int:
+def merge_received(m, q: QuantizedTiles, height_step: float, keep_out=None, X=None) -> int:
     """Fuses the received tiles' known cells into the cells of `m` it does not know yet, and
     copies their visited marks. keep_out: (x, y, radius) of a disc left alone (the robot's own
-    footprint: a teammate's view of it is its body, not the ground). Returns the cells filled."""
-    pts, var, visited = received_cells(q, height_step, m.params.resolution)
+    footprint: a teammate's view of it is its body, not the ground). X: the pose of the
+    sender's frame in the robot's (hexdrake.team.frames.Pose2; unknown start poses), the
+    tiles' cell centres are moved by it (None: the frames are one). Returns the cells filled."""
+    res = m.params.resolution
+    pts, var, visited = received_cells(q, height_step, res)
+    if X is not None:
+        pts = X.apply(pts)
+        if len(visited):
+            c = X.apply((visited + 0.5) * res)
+            visited = np.floor(c / res).astype(np.int64)
     n = 0
     if len(pts) and keep_out is not None:
         x, y, r = keep_out

@@ -51,8 +51,9 @@ class MultiConfig:
     """A team's settings (scenario `multi:`): the link, the coordination, the start poses."""
 
     coordination: str = "claims"  # none | claims (Burgard-style utility with teammates' claims)
-    # the robots know where the others started (their maps share the world frame); false: the
-    # relative pose must be found by registering the maps (not built yet: refused)
+    # the robots know where the others started (their maps share the world frame); false: each
+    # speaks in its own start frame, and a teammate's frame is found by registering its map
+    # on the robot's own; its tiles wait until then (hexdrake.team.frames)
     known_start_poses: bool = True
     link: LinkParams = field(default_factory=LinkParams)
     # start offsets [dx, dy] (m, in the start's frame: x ahead, y left) of robots 2, 3, ...
