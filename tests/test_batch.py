@@ -93,7 +93,10 @@ def test_unknown_scenario_or_key_fails_before_anything_starts(tmp_path, capsys, 
     assert "mapping.resolution" in capsys.readouterr().err
     assert cli_main(["batch", "--scenarios", "tiny", "--seeds", "1", "--robots", "1,2",
                      "--out", str(out)]) == 2  # fmt: skip
-    assert "--robots" in capsys.readouterr().err
+    assert "--robots 2: a team runs at the kinematic fidelity" in capsys.readouterr().err
+    assert cli_main(["batch", "--scenarios", "tiny", "--seeds", "1", "--robots", "9",
+                     "--fidelity", "kinematic", "--out", str(out)]) == 2  # fmt: skip
+    assert "at most 6 robots" in capsys.readouterr().err
     assert cli_main(["batch", "--scenarios", "tiny", "--seeds", "1", "--fidelity", "kinematic",
                      "--localization", "vo_fused", "--out", str(out)]) == 2  # fmt: skip
     assert "vo_fused" in capsys.readouterr().err
@@ -347,6 +350,34 @@ def test_a_worker_without_the_drivers_folder_sends_the_files_back(tmp_path):
     assert json.loads((folder / "metrics.json").read_text())["seed"] == 3
     assert json.loads((folder / batch.RUN_RECORD).read_text())["direct"] is False
     assert (folder / "map.npz").read_bytes() == rec["files"]["map.npz"]
+
+
+@pytest.mark.timeout(600)
+def test_a_team_run_in_a_batch_writes_the_team_s_metrics(tmp_path):
+    """--robots 2 (run in-process here): the team's metrics.json (team, robots, link) and each
+    robot's files; the summary flattens the team's figures (team.coverage ...)."""
+    plan = batch.plan_batch(["tiny"], [1], fidelities=["kinematic"], localizations=["truth"],
+                            robots=[2])  # fmt: skip
+    (spec,) = plan.runs
+    assert spec.robots == 2 and "robots2" in spec.folder
+    out, token = batch.prepare_out_dir(tmp_path / "driver")
+    job = {"spec": dataclasses.asdict(spec), "scenario": plan.scenarios["tiny"],
+           "out_root": str(out), "token": token, "timeout_s": None, "command": None}  # fmt: skip
+    saved = dict(os.environ)
+    try:
+        rec = batch.execute_run(job)
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    assert rec["status"] == "complete", rec.get("error")
+    folder = out / spec.folder
+    m = json.loads((folder / "metrics.json").read_text())
+    assert set(m["robots"]) == {"robot", "robot2"} and m["seed"] == 1
+    assert (folder / "robots" / "robot2" / "map.npz").exists()
+    (row,) = batch.summary_rows(plan, out)
+    assert row["status"] == "complete" and row["robots"] == 2
+    assert row["metrics"]["team.coverage"] == m["team"]["coverage"]
+    assert row["metrics"]["team.contacts"] == 0
 
 
 @pytest.mark.slow

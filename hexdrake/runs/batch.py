@@ -58,7 +58,7 @@ THREAD_ENV = {
 }
 FIDELITIES = ("dynamic", "kinematic")
 LOCALIZATIONS = ("truth", "tracking", "vo", "vo_fused")
-MAX_ROBOTS = 1  # until the multi-robot issue (14) lands
+MAX_ROBOTS = 6  # a team of more needs robots: entries (multi.offsets gives 5 besides the first)
 # A final metrics.json: the run ended on its own (a stage's error included: it would again).
 NOT_FINAL = ("running", "interrupted")
 HARD_TIMEOUT_GRACE_S = 120.0  # past --timeout-s plus this a task that did not stop is killed
@@ -111,10 +111,7 @@ def parse_robots(text: str) -> list[int]:
     if not vals or min(vals) < 1:
         raise BatchError(f"--robots {text!r}: robot counts must be positive integers")
     if max(vals) > MAX_ROBOTS:
-        raise BatchError(
-            f"--robots {text!r}: only single-robot runs exist so far (--robots 1); teams come "
-            "with the multi-robot issue (14)"
-        )
+        raise BatchError(f"--robots {text!r}: at most {MAX_ROBOTS} robots per run")
     return list(dict.fromkeys(vals))
 
 
@@ -278,6 +275,19 @@ def plan_batch(
                         "not with --fidelity kinematic"
                     )
                 for n in robots:
+                    if n > 1 and fid != "kinematic":
+                        raise BatchError(
+                            f"--robots {n}: a team runs at the kinematic fidelity only so far "
+                            f"({label} would run {fid}); add --fidelity kinematic"
+                        )
+                    if n > 1:
+                        from hexdrake.diagrams.team import check_team_starts
+                        from hexdrake.team.robots import team_robots
+
+                        try:
+                            check_team_starts(s, team_robots(s, n))
+                        except ValueError as e:
+                            raise BatchError(f"--robots {n}: {label}: {e}") from None
                     settings = {"fidelity": fid, "localization": loc, "robots": n, **overrides}
                     slug = settings_slug(settings, defaults)
                     for seed in seeds:
@@ -408,6 +418,35 @@ def execute_run(job: dict, heightfield: bytes | None = None) -> dict:
     return record
 
 
+def _run_team(job, spec: RunSpec, scenario, out: Path, started: float) -> dict:
+    """A run of spec.robots robots (issue 14: hexdrake.runs.team; kinematic only): the team's
+    metrics.json (`team`, `robots`, `link`: the summary flattens them, `team.coverage` ...) and
+    outputs, no replay, no checkpoints."""
+    from hexdrake.diagrams.team import build_team_diagram
+    from hexdrake.runs.exploration import RunOptions
+    from hexdrake.runs.team import TeamRun, write_team_outputs
+
+    td = build_team_diagram(scenario, spec.robots, source=spec.localization,
+                            fidelity=spec.fidelity)  # fmt: skip
+    run = TeamRun(td, RunOptions(catch_signals=False))
+    timer = None
+    if job.get("timeout_s"):
+        left = job["timeout_s"] - (time.time() - started)
+        timer = threading.Timer(max(0.0, left), run.stop.request, ("timeout",))
+        timer.daemon = True
+        timer.start()
+    try:
+        result = run.run()
+    finally:
+        if timer is not None:
+            timer.cancel()
+    m = result.metrics
+    m["seed"] = spec.seed
+    write_team_outputs(run, result, out)
+    print(f"hexdrake batch: {spec.folder}: {m['status']} at t = {m['exploration_time_s']} s")
+    return m
+
+
 def _run_exploration(job, spec: RunSpec, out: Path, heightfield, started: float) -> dict:
     from hexdrake.diagrams.exploration import build_exploration_diagram
     from hexdrake.localization.metrics import MetricsParams, evaluate
@@ -422,6 +461,9 @@ def _run_exploration(job, spec: RunSpec, out: Path, heightfield, started: float)
         write_bytes(hf, heightfield)
         scenario.terrain = dataclasses.replace(scenario.terrain, heightfield=str(hf))
     apply_seed(scenario, spec.seed)
+    if spec.robots > 1:
+        scenario.multi.link.seed = spec.seed
+        return _run_team(job, spec, scenario, out, started)
     meshcat = open_meshcat(show=False)  # for the replay only: 127.0.0.1, a free port
     exp = build_exploration_diagram(
         scenario, meshcat=meshcat, source=spec.localization, fidelity=spec.fidelity
