@@ -220,6 +220,26 @@ def test_run_survives_a_lost_tracking_camera_and_a_depth_camera_without_frames_o
 
 
 @pytest.mark.timeout(300)
+def test_a_long_localization_loss_is_not_being_stuck():
+    """The tracking camera lost for 17 s with the run's stuck timeout at 8 s: the robot stands
+    while the explorer holds, and the run does not end as stuck; it walks on afterwards."""
+    from hexdrake.diagrams.exploration import build_exploration_diagram
+    from hexdrake.runs.exploration import ExplorationRun, RunOptions
+
+    exp = build_exploration_diagram(tiny("{tracking_lost: [3, 20]}"), fidelity="kinematic",
+                                    source="tracking")  # fmt: skip
+    opts = RunOptions(time_limit_s=26.0, checkpoint_s=0, catch_signals=False, stuck_timeout_s=8.0)
+    result = ExplorationRun(exp, opts).run()
+    m = result.metrics
+    assert m["status"] in ("time_limit", "complete"), m["status"]
+    assert m["localization_lost_s"] == pytest.approx(16.9, abs=0.05)
+    t, p, _ = result.true_trajectory
+    k0, k1 = np.searchsorted(t, 3.2), np.searchsorted(t, 20.0) - 1
+    assert float(np.linalg.norm(p[k1] - p[k0])) < 0.01  # it stood
+    assert float(np.linalg.norm(p[-1] - p[k1])) > 0.1  # and walked on
+
+
+@pytest.mark.timeout(300)
 def test_run_survives_the_visual_odometry_losing_track_and_relocalizes():
     """Black frames over [3, 6): the odometry itself declares the track lost (its vo_lost
     output), the estimate is held, and after the window it relocalizes on its keyframes. The

@@ -18,6 +18,7 @@ from hexdrake.planning import (
     wrap_angle,
 )
 from hexdrake.planning.enterable import enterable_codes
+from hexdrake.planning.exploration import ExplorationState, OperatorRequest
 from hexdrake.planning.follower import advance_index, follow_step, p_law, speed_factor
 from hexdrake.planning.smoothing import polyline_cells, sliding_average
 
@@ -577,6 +578,17 @@ def test_explorer_held_for_a_lost_localization_keeps_its_goal():
         s2 = ex.hold(s2, 0.2)
     assert s2.no_goal_since == pytest.approx(20.0)
     assert ex.step(s2, snapshot(layers, []), robot, 20.2).mode != ExplorationMode.DONE
+    # escaping: its clock stops too
+    s3 = ExplorationState(mode=ExplorationMode.ESCAPING, escape_since=1.0)
+    for _ in range(50):
+        s3 = ex.hold(s3, 0.2)
+    assert s3.mode == ExplorationMode.ESCAPING and s3.escape_since == pytest.approx(11.0)
+    # an operator's pause is taken while held (the event says both), and only once
+    pause = OperatorRequest(id=0, kind="pause")
+    s4 = ex.hold(s, 0.2, operator=(pause,))
+    assert s4.mode == ExplorationMode.PAUSED and s4.operator_id == 0
+    assert s4.event == "held: localization lost: operator pause"
+    assert ex.hold(s4, 0.2, operator=(pause,)).event == "held: localization lost"
 
 
 def test_explorer_retries_blacklisted_waypoint_before_giving_up():

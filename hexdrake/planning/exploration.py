@@ -207,19 +207,25 @@ class Explorer:
             s.event = reason if not s.event else f"{reason}: {s.event}"
         return s
 
-    def hold(self, state: ExplorationState, dt: float) -> ExplorationState:
+    def hold(self, state: ExplorationState, dt: float, operator=()) -> ExplorationState:
         """One update of dt seconds while the robot is held (its localization is lost: the
         follower stands). The mode, goal and path stay; the clocks that measure the robot's
         progress (no progress, escape, no goal, replan) stop, so standing still for a loss
-        never blacklists the goal or ends the exploration. The input state is not modified."""
+        never blacklists the goal or ends the exploration. New operator requests are taken (a
+        pause or a goal changes the mode now; the planning waits for the pose). The input state
+        is not modified."""
         s = copy.deepcopy(state)
+        s.event = ""
+        for req in sorted(operator or (), key=lambda r: r.id):
+            if req.id > s.operator_id:
+                self._operator(s, req)
         s.progress_time += dt
         s.plan_time += dt
         s.escape_since += dt  # inf stays inf
         if s.no_goal_since is not None:
             s.no_goal_since += dt
         s.clear_request = np.zeros(0)
-        s.event = "held: localization lost"
+        s.event = f"held: localization lost{': ' + s.event if s.event else ''}"
         return s
 
     def _operator(self, s: ExplorationState, req: OperatorRequest) -> None:

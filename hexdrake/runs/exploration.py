@@ -245,7 +245,7 @@ class ExplorationRun:
                     status = "complete"
                     break
                 p = X.translation()[:2]
-                if self._held():  # an operator's pause or wait is not being stuck
+                if self._held():  # an operator's pause or wait, a lost localization: not stuck
                     anchor_p, anchor_t = p.copy(), t
                 if anchor_p is None or np.linalg.norm(p - anchor_p) > opt.stuck_distance_m:
                     anchor_p, anchor_t = p.copy(), t
@@ -275,8 +275,12 @@ class ExplorationRun:
         return self._result(status, falls, wall, error)
 
     def _held(self) -> bool:
-        """The explorer holds the robot on an operator's command (paused or waiting)."""
+        """The explorer holds the robot: on an operator's command (paused or waiting), or while
+        the localization is lost (the robot stands until it is back; a loss that never ends
+        ends the run at its time limit, not as stuck)."""
         d = self.exp.diagram
+        if self.lost is not None and self.lost.port.Eval(self.context)[0] > 0.5:
+            return True
         if not d.HasOutputPort("exploration_status"):
             return False
         mode = d.GetOutputPort("exploration_status").Eval(self.context).get("mode")

@@ -60,8 +60,11 @@ class ExplorationSystem(LeafSystem):
         return context.get_abstract_state(self._state).get_value()
 
     def _update(self, context: Context, state: State) -> None:
+        operator = self._operator.Eval(context) if self._operator.HasValue(context) else ()
         if self._lost.HasValue(context) and self._lost.Eval(context)[0] > 0.5:
-            held = self._explorer.hold(self.exploration_state(context), self._params.map_period_s)
+            held = self._explorer.hold(
+                self.exploration_state(context), self._params.map_period_s, operator
+            )
             state.get_mutable_abstract_state(self._state).set_value(held)
             return
         snapshot = self._map.Eval(context) if self._map.HasValue(context) else None
@@ -71,7 +74,6 @@ class ExplorationSystem(LeafSystem):
         else:
             p_WB = self._pose.Eval(context).translation()[:2]
         alarm = self._tilt.Eval(context) if self._tilt.HasValue(context) else None
-        operator = self._operator.Eval(context) if self._operator.HasValue(context) else ()
         new = self._explorer.step(
             self.exploration_state(context),
             snapshot,
