@@ -110,7 +110,7 @@ class MineParams:
     quantum: float = 0.01  # m, floor heights rounded to this step
     rubble_per_m2: float = 0.02  # piles in the drifts
     # A pile of broken rock is a cone whose flanks stand at its angle of repose (35-45 deg for
-    # angular rock); it is as wide as its height and flank angle make it (0.3-1.2 m across at
+    # angular rock); it is as wide as its height and flank angle make it (0.3-1.4 m across at
     # the defaults). Steeper than the tracked robot climbs (30 deg; a 15 cm cell of a 40 deg
     # flank rises 13 cm > g_max 10 cm): plainly untraversable, not a hump at the rules' limits.
     rubble_height: list[float] = field(default_factory=lambda: [0.15, 0.6])  # m
