@@ -319,3 +319,29 @@ def test_giving_way_moves_off_the_teammate_s_line_of_travel():
     # between the two
     old = give_way_spot(L, p, q, [q], 0.25)
     assert old is not None
+
+
+@pytest.mark.timeout(60)
+def test_the_robot_holds_while_a_teammate_listed_before_is_not_registered():
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+
+    from hexdrake.mapping.layers import MapSnapshot
+    from hexdrake.systems.team_exploration_system import TeamExplorationSystem
+
+    multi = MultiConfig(known_start_poses=False, register_wait_s=1.0)
+    ex = TeamExplorationSystem(PlannerParams(), multi=multi)
+    ctx = ex.CreateDefaultContext()
+    sim = Simulator(ex, ctx)
+    wps = np.array([[1.25, 2.0], [2.75, 2.0]])
+    ex.GetInputPort("map").FixValue(ctx, MapSnapshot(_frontier_layers(), wps, 0.0))
+    ex.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([1.9, 2.0, 0.0]))
+    ex.GetInputPort("frames_pending").FixValue(ctx, [1.0])
+    sim.AdvanceTo(0.5)
+    assert len(ex.GetOutputPort("path").Eval(ctx)) == 0  # holds: a teammate not found yet
+    ex.GetInputPort("frames_pending").FixValue(ctx, [0.0])
+    sim.AdvanceTo(0.7)
+    assert len(ex.GetOutputPort("path").Eval(ctx)) >= 2  # found: goes
+    ex.GetInputPort("frames_pending").FixValue(ctx, [1.0])
+    sim.AdvanceTo(1.5)  # past register_wait_s: explores, teammate or not
+    assert len(ex.GetOutputPort("path").Eval(ctx)) >= 2

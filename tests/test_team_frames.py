@@ -168,6 +168,9 @@ def test_unknown_start_poses_the_merge_waits_for_the_registered_frame(yard):
         t += 0.1
     tf = sa.frames["b"]
     assert tf.X_WF is not None and tf.attempts >= 2, tf.reason
+    # b hears a, listed before it, whose frame it has not looked for: b holds (pending 1);
+    # a yields to nobody
+    assert cb.pending_higher(sb, t) == 1 and ca.pending_higher(sa, t) == 0
     dm, dyaw = tf.X_WF.distance(fb)  # a's frame is the world here: b's frame in W
     assert dm < 0.03 and dyaw < np.deg2rad(0.5)
     # b's position and claim now reach a, in a's (the world) frame

@@ -211,6 +211,8 @@ def build_team_diagram(
         builder.Connect(comms.GetOutputPort("teammates"), explorer.GetInputPort("teammates"))
         builder.Connect(comms.GetOutputPort("claims"), explorer.GetInputPort("claims"))
         builder.Connect(comms.GetOutputPort("higher"), explorer.GetInputPort("higher"))
+        builder.Connect(comms.GetOutputPort("frames_pending"),
+                        explorer.GetInputPort("frames_pending"))  # fmt: skip
         for system in builder.GetSystems():  # "<robot>/<stage>": one diagram, unique names
             if id(system) not in before:
                 system.set_name(f"{name}/{system.get_name()}")

@@ -57,6 +57,8 @@ class TeamCommsSystem(LeafSystem):
         self.DeclareAbstractOutputPort(
             "higher", lambda: AbstractValue.Make(np.zeros((0, 7))), self._calc_higher, deps
         )
+        # unknown start poses: the teammates listed before it heard whose frame is not found
+        self.DeclareVectorOutputPort("frames_pending", 1, self._calc_pending, deps)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
 
     def comms_state(self, context):
@@ -94,6 +96,10 @@ class TeamCommsSystem(LeafSystem):
 
     def _calc_claims(self, context, output) -> None:
         output.set_value(self.comms.claims_now(self.comms_state(context), context.get_time()))
+
+    def _calc_pending(self, context, output) -> None:
+        n = self.comms.pending_higher(self.comms_state(context), context.get_time())
+        output.SetFromVector([float(n)])
 
     def _calc_higher(self, context, output) -> None:
         output.set_value(self.comms.higher_now(self.comms_state(context), context.get_time()))

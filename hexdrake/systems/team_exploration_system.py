@@ -136,6 +136,8 @@ class TeamExplorationSystem(ExplorationSystem):
         )
         self._claims = self.DeclareAbstractInputPort("claims", AbstractValue.Make(np.zeros((0, 2))))
         self._higher = self.DeclareAbstractInputPort("higher", AbstractValue.Make(np.zeros((0, 7))))
+        # unknown start poses: teammates listed before it heard but not registered (optional)
+        self._pending = self.DeclareVectorInputPort("frames_pending", 1)
         # None: the explorer's path goes out; else (path out, the explorer's path it stands for)
         self._hold = self.DeclareAbstractState(AbstractValue.Make(None))
         self.holds = 0  # updates spent yielding or guarding (diagnostics)
@@ -173,7 +175,13 @@ class TeamExplorationSystem(ExplorationSystem):
         guard_r = 2 * m.footprint_radius_m + 0.1  # hold rather than come nearer
         old = context.get_abstract_state(self._hold).get_value()
         new = None
-        if p is not None and len(s.path):
+        pending = self._pending.Eval(context)[0] if self._pending.HasValue(context) else 0.0
+        if pending > 0 and context.get_time() < m.register_wait_s:
+            # a teammate listed before it is heard, its frame not found: neither knows where
+            # the other is; holding still, the robot is an obstacle the other one maps
+            self.holds += 1
+            new = (np.zeros((0, 2)), s.path.copy(), "hold")
+        elif p is not None and len(s.path):
             yields = must_yield(p, s.path, higher, m.yield_radius_m, guard_r, headings)
             guard = in_front(p, s.path, mates, guard_r)
             if yields:

@@ -298,6 +298,14 @@ class TeamComms:
             rows.append([*q[0], *h, *g])
         return np.array(rows, dtype=float).reshape(-1, 7)
 
+    def pending_higher(self, st: CommsState, now: float) -> int:
+        """Unknown start poses: how many teammates listed before this robot it hears (within
+        STALE_S) without knowing their frame yet (0 with known start poses)."""
+        if self.known:
+            return 0
+        return sum(1 for n in self.higher if now - st.heard.get(n, -np.inf) <= STALE_S
+                   and st.frames[n].X_WF is None)  # fmt: skip
+
     def claims_now(self, st: CommsState, now: float) -> np.ndarray:
         rows = []
         for n, (t, g) in st.claims.items():

@@ -55,6 +55,10 @@ class MultiConfig:
     # speaks in its own start frame, and a teammate's frame is found by registering its map
     # on the robot's own; its tiles wait until then (hexdrake.team.frames)
     known_start_poses: bool = True
+    # unknown start poses: a robot holds still while it hears a teammate listed before it whose
+    # frame it has not found yet, for at most this long (s of simulated time): until then
+    # neither knows where the other is, and a still robot is an obstacle the other one maps
+    register_wait_s: float = 60.0
     link: LinkParams = field(default_factory=LinkParams)
     # start offsets [dx, dy] (m, in the start's frame: x ahead, y left) of robots 2, 3, ...
     # when the scenario lists no `robots:` (robot 1 starts at robot.start): in a line ahead
@@ -93,6 +97,8 @@ class MultiConfig:
         for k, o in enumerate(self.offsets):
             if len(o) != 2 or not all(math.isfinite(v) for v in o):
                 raise ValueError(f"multi.offsets[{k}] must be [dx, dy] metres, got {o!r}")
+        if not (math.isfinite(self.register_wait_s) and self.register_wait_s >= 0):
+            raise ValueError(f"multi.register_wait_s must be >= 0 s, got {self.register_wait_s!r}")
         for name in ("gain_radius_m", "yield_radius_m", "footprint_radius_m", "pose_period_s",
                      "claim_period_s", "mask_height_m", "mask_radius_m"):  # fmt: skip
             v = getattr(self, name)
