@@ -294,9 +294,19 @@ def test_the_robot_listed_later_gives_up_a_goal_a_teammate_claims():
     ex.GetInputPort("higher").FixValue(ctx, np.array([[*mate, 0.0, -1.0, 1.3, 2.1]]))
     sim.AdvanceTo(0.3)
     assert np.allclose(ex.GetOutputPort("goal").Eval(ctx), wps[1])
-    assert ex._explorer.conflicts == 1
+    assert ex.exploration_state(ctx).conflicts == 1
     sim.AdvanceTo(1.3)
-    assert ex._explorer.conflicts == 1 and np.allclose(ex.GetOutputPort("goal").Eval(ctx), wps[1])
+    assert ex.exploration_state(ctx).conflicts == 1
+    assert np.allclose(ex.GetOutputPort("goal").Eval(ctx), wps[1])
+    # the memory of that claim is the context's: a fresh context of the same system gives the
+    # goal up again
+    ctx2 = ex.CreateDefaultContext()
+    for name in ("map", "pose_estimate", "teammates", "claims", "higher"):
+        ex.GetInputPort(name).FixValue(ctx2, ex.GetInputPort(name).Eval(ctx))
+    sim2 = Simulator(ex, ctx2)
+    sim2.AdvanceTo(0.3)
+    assert ex.exploration_state(ctx2).conflicts == 1
+    assert np.allclose(ex.GetOutputPort("goal").Eval(ctx2), wps[1])
 
 
 @pytest.mark.timeout(30)

@@ -92,6 +92,10 @@ class ExplorationState:
     operator_wait: bool = False  # wait at the operator goal instead of exploring again
     operator_result: str = ""  # "following", "reached", "unreachable: <reason>"
     resume_mode: ExplorationMode | None = None  # the mode a PAUSED robot resumes
+    # a team's explorer (hexdrake.systems.team_exploration_system): the teammates' claims this
+    # robot last gave its goal up for, and how many times it gave a goal up
+    given_up: np.ndarray = field(default_factory=_empty_path)
+    conflicts: int = 0
     boxed: int = 0  # selections that failed because the robot was boxed in (start failures)
     escapes: int = 0  # escapes out of a margin planned for them
 

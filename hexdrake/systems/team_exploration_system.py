@@ -43,8 +43,6 @@ class TeamExplorer(Explorer):
         self.higher_goals = np.zeros((0, 2))  # the goals claimed by the teammates listed before
         self.busy = False  # a waypoint was left out because a moving teammate is on or before it
         self._raw = None  # the layers without the teammates' footprints
-        self._given_up = np.zeros((0, 2))  # the claims this robot last gave its goal up for
-        self.conflicts = 0  # goals given up for a claim of a teammate listed before (diagnostics)
 
     def keep_out_radius(self) -> float:
         return 2 * self.multi.footprint_radius_m + 0.1
@@ -67,17 +65,18 @@ class TeamExplorer(Explorer):
         ):
             hit = goal_conflicts(state.goal, self.higher_goals, self.multi.gain_radius_m)
             claims = self.higher_goals[hit]
+            given_up = state.given_up  # in the state: a second context starts afresh
             new_claim = len(claims) and (
-                len(self._given_up) == 0
-                or np.min(np.linalg.norm(claims[:, None] - self._given_up[None], axis=2)) > 0.3
+                len(given_up) == 0
+                or np.min(np.linalg.norm(claims[:, None] - given_up[None], axis=2)) > 0.3
             )
             if new_claim:
                 # a teammate listed before claimed (nearly) this goal: choose again now, its
                 # claim discounted (once per claim: if the choice stays, it stays)
                 state = copy.copy(state)
                 state.plan_time = -np.inf
-                self._given_up = claims.copy()
-                self.conflicts += 1
+                state.given_up = claims.copy()
+                state.conflicts += 1
         new = super().step(state, snapshot, p_WB, now, tilt_alarm=tilt_alarm, operator=operator)
         if new.mode == ExplorationMode.DONE and state.mode != ExplorationMode.DONE and self.busy:
             # what is left lies under or beyond teammates: not done, they move on
