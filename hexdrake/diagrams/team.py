@@ -95,6 +95,22 @@ class _TeamPositions(LeafSystem):
         output.SetFromVector(q)
 
 
+def check_team_scenario(scenario: Scenario, n_robots: int | None, fidelity: str) -> list:
+    """The team's robots (team_robots), or ValueError naming what a team cannot be yet (a
+    fidelity other than kinematic, a platform other than the hexapod) or the robot whose start
+    does not fit (check_team_starts). Called before anything is built (batch, explore)."""
+    if fidelity != "kinematic":
+        raise ValueError(
+            f"a team runs at the kinematic fidelity only so far (got {fidelity!r}); use "
+            "--fidelity kinematic"
+        )
+    if scenario.robot.platform != "hexapod":
+        raise ValueError(f"a team of {scenario.robot.platform} robots is not built yet (hexapod)")
+    robots = team_robots(scenario, n_robots)
+    check_team_starts(scenario, robots)
+    return robots
+
+
 def build_team_diagram(
     scenario: Scenario,
     n_robots: int | None = None,
@@ -107,16 +123,8 @@ def build_team_diagram(
     """The team exploration diagram of the scenario's first n_robots robots (team_robots)."""
     source = source or scenario.localization.source
     fidelity = fidelity or scenario.simulation.fidelity
-    if fidelity != "kinematic":
-        raise ValueError(
-            f"a team runs at the kinematic fidelity only so far (got {fidelity!r}); use "
-            "--fidelity kinematic"
-        )
-    if scenario.robot.platform != "hexapod":
-        raise ValueError(f"a team of {scenario.robot.platform} robots is not built yet (hexapod)")
-    robots = team_robots(scenario, n_robots)
+    robots = check_team_scenario(scenario, n_robots, fidelity)
     names = [r.name for r in robots]
-    check_team_starts(scenario, robots)
     builder = DiagramBuilder()
     scene_graph = builder.AddSystem(SceneGraph())
     scene_graph.set_name("scene_graph")

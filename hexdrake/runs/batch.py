@@ -275,17 +275,11 @@ def plan_batch(
                         "not with --fidelity kinematic"
                     )
                 for n in robots:
-                    if n > 1 and fid != "kinematic":
-                        raise BatchError(
-                            f"--robots {n}: a team runs at the kinematic fidelity only so far "
-                            f"({label} would run {fid}); add --fidelity kinematic"
-                        )
-                    if n > 1:
-                        from hexdrake.diagrams.team import check_team_starts
-                        from hexdrake.team.robots import team_robots
+                    if n > 1:  # what a team cannot be yet, refused before anything starts
+                        from hexdrake.diagrams.team import check_team_scenario
 
                         try:
-                            check_team_starts(s, team_robots(s, n))
+                            check_team_scenario(s, n, fid)
                         except ValueError as e:
                             raise BatchError(f"--robots {n}: {label}: {e}") from None
                     settings = {"fidelity": fid, "localization": loc, "robots": n, **overrides}
