@@ -423,17 +423,7 @@ def _run_team(job, spec: RunSpec, scenario, out: Path, started: float) -> dict:
     td = build_team_diagram(scenario, spec.robots, source=spec.localization,
                             fidelity=spec.fidelity)  # fmt: skip
     run = TeamRun(td, RunOptions(catch_signals=False))
-    timer = None
-    if job.get("timeout_s"):
-        left = job["timeout_s"] - (time.time() - started)
-        timer = threading.Timer(max(0.0, left), run.stop.request, ("timeout",))
-        timer.daemon = True
-        timer.start()
-    try:
-        result = run.run()
-    finally:
-        if timer is not None:
-            timer.cancel()
+    result = _run_with_timeout(job, started, run.stop.request, run.run)
     m = result.metrics
     m["seed"] = spec.seed
     write_team_outputs(run, result, out)
@@ -467,18 +457,9 @@ def _run_exploration(job, spec: RunSpec, out: Path, heightfield, started: float)
         command=job.get("command"),
     )  # fmt: skip
     run = ExplorationRun(exp, options)
-    timer = None
-    if job.get("timeout_s"):
-        left = job["timeout_s"] - (time.time() - started)
-        timer = threading.Timer(max(0.0, left), run.request_stop, ("timeout",))
-        timer.daemon = True
-        timer.start()
-    start_replay(run)
-    try:
-        result = run.run()
-    finally:
-        if timer is not None:
-            timer.cancel()
+    result = _run_with_timeout(
+        job, started, run.request_stop, run.run, before=lambda: start_replay(run)
+    )
     m = result.metrics
     m["seed"] = spec.seed
     t, p, q = result.true_trajectory
@@ -493,6 +474,25 @@ def _run_exploration(job, spec: RunSpec, out: Path, heightfield, started: float)
         write_text(out / "replay.html", replay)
     print(f"hexdrake batch: {spec.folder}: {m['status']} at t = {m['exploration_time_s']} s")
     return m
+
+
+def _run_with_timeout(job, started: float, request_stop, run, before=None):
+    """run() with the job's timeout_s (from `started`, wall clock): a timer asks the run to stop
+    (reason "timeout": it ends interrupted, its outputs kept); before() runs once the timer is
+    set, ahead of the run."""
+    timer = None
+    if job.get("timeout_s"):
+        left = job["timeout_s"] - (time.time() - started)
+        timer = threading.Timer(max(0.0, left), request_stop, ("timeout",))
+        timer.daemon = True
+        timer.start()
+    if before is not None:
+        before()
+    try:
+        return run()
+    finally:
+        if timer is not None:
+            timer.cancel()
 
 
 def _finite(x):
