@@ -107,6 +107,15 @@ class PoseTrack:
         return np.array(self.t), a[:, :3], a[:, 3:]
 
 
+def scenario_truth(s, terrain):
+    """The truth a run scores its map against: the terrain on the map's lattice by the map's
+    own rule (eq. (24), the slope filter, the clearance under a roof), outside the
+    exploration bounds untraversable."""
+    truth = truth_grid(terrain, s.mapping.resolution, s.mapping.max_step,
+                       rule=slope_rule(s.mapping), min_clearance=s.mapping.min_clearance)  # fmt: skip
+    return bounded_truth(truth, exploration_bounds(s, terrain.extent))
+
+
 class LostClock:
     """Simulated time during which a `localization_lost` port read 1, fed by the simulator's
     monitor after every step: a step counts as lost when the port was 1 at its start (the value
@@ -135,15 +144,7 @@ class ExplorationRun:
         self.simulator = Simulator(d)
         self.context = self.simulator.get_mutable_context()
         s = exp.scenario
-        self.truth = truth_grid(  # the map's own rule: eq. (24) and the slope filter
-            exp.station.terrain,
-            s.mapping.resolution,
-            s.mapping.max_step,
-            rule=slope_rule(s.mapping),
-            min_clearance=s.mapping.min_clearance,
-        )
-        # the map's exploration bounds apply to the truth too (outside: untraversable)
-        self.truth = bounded_truth(self.truth, exploration_bounds(s, exp.station.terrain.extent))
+        self.truth = scenario_truth(s, exp.station.terrain)
         self.reachable = reachable_cells(self.truth, s.robot.start[:2], s.mapping.robot_radius)
         self.ports = {
             name: d.GetOutputPort(name) for name in ("done", "X_WB_true", "pose_estimate", "map")

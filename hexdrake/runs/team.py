@@ -22,19 +22,16 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from hexdrake.atomic import write_text
-from hexdrake.diagrams.exploration import TRAJECTORY_RATE_HZ, exploration_bounds
+from hexdrake.diagrams.exploration import TRAJECTORY_RATE_HZ
 from hexdrake.diagrams.team import TeamDiagram
-from hexdrake.evaluation.bounds import bounded_truth
 from hexdrake.evaluation.exploration import (
     _overlap,
     reachable_cells,
     score_map,
-    truth_grid,
     untraversable_entries,
 )
 from hexdrake.mapping.layers import CellClass
-from hexdrake.mapping.traversability import slope_rule
-from hexdrake.runs.exploration import FALL_TILT_RAD, PoseTrack, RunOptions
+from hexdrake.runs.exploration import FALL_TILT_RAD, PoseTrack, RunOptions, scenario_truth
 from hexdrake.runs.interrupt import StopRequest, stop_on_signals
 
 COVERAGE_PERIOD_S = 1.0  # s of simulated time between team coverage samples
@@ -57,9 +54,7 @@ class TeamRun:
         self.simulator = Simulator(d)
         self.context = self.simulator.get_mutable_context()
         s = td.scenario
-        self.truth = truth_grid(td.terrain, s.mapping.resolution, s.mapping.max_step,
-                                rule=slope_rule(s.mapping))  # fmt: skip
-        self.truth = bounded_truth(self.truth, exploration_bounds(s, td.terrain.extent))
+        self.truth = scenario_truth(s, td.terrain)
         # reachable from any robot's start (they may start in different rooms)
         self.reachable = np.zeros(self.truth.heights.shape, dtype=bool)
         for r in td.robots:
