@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hexdrake.mapping import CellClass, ElevationMap, MapParams
-from hexdrake.mapping.fusion import fuse, height_sigma, highest_per_cell
+from hexdrake.mapping.fusion import fuse, height_sigma, highest_per_cell, place_cloud
 
 P = MapParams(resolution=0.1, body_radius=0.0)
 DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # camera looking straight down
@@ -258,3 +258,20 @@ def test_highest_per_cell_filters_and_depths_by_hand(axis):
     assert highest_per_cell(pts, p_WS, 0.1, 1.0)[4] == 5
     empty = highest_per_cell(np.full((4, 3), np.nan), p_WS, 0.1, 1.0)
     assert [a.size for a in empty[:4]] == [0, 0, 0, 0] and empty[4] == 0
+
+
+def test_a_placed_cloud_keeps_what_the_map_keeps():
+    """place_cloud against numpy: the world points, and the mask of points within range and off
+    the robot's body (the hand-built body point and far point are dropped)."""
+    rng = np.random.default_rng(2)
+    p_C = np.r_[rng.uniform(-2, 2, (500, 3)), [[0.0, 0.0, 5.0]]]
+    X = np.eye(4)
+    X[:3, :3] = DOWN
+    X[:3, 3] = [1.0, 2.0, 0.4]
+    p_W, keep = place_cloud(p_C, X, 3.0, [1.0, 2.0], 0.2, 0.25)
+    np.testing.assert_allclose(p_W, p_C @ DOWN.T + X[:3, 3], atol=1e-12)
+    body = (np.sum((p_W[:, :2] - [1.0, 2.0]) ** 2, axis=1) < 0.04) & (p_W[:, 2] > 0.15)
+    assert np.array_equal(keep, (np.linalg.norm(p_C, axis=1) <= 3.0) & ~body)
+    assert not keep[-1] and body.any() and not keep[body].any()
+    leg = place_cloud(np.array([[0.05, 0.0, 0.1]]), X, 3.0, [1.0, 2.0], 0.2, 0.25)[1]
+    assert leg.tolist() == [False]  # 0.1 m below a sensor 0.4 m up, 5 cm from the centre

@@ -11,8 +11,13 @@ from hexdrake.slam.submap import (
     FILE_VERSION,
     Submap,
     SubmapFileError,
+    _thin,
+    _thin_add,
+    _thin_views,
+    _thin_views_add,
     load_submap,
     save_submap,
+    scan_voxel_sums,
     submap_bytes,
     voxel_keys,
 )
@@ -156,3 +161,40 @@ def test_voxel_keys_are_distinct_per_voxel_and_refuse_far_points():
     assert k[0] == k[1] and len(set(k.tolist())) == 3
     with pytest.raises(ValueError, match="anchor"):
         voxel_keys(np.array([[1e6, 0.0, 0.0]]), 0.1)
+
+
+def test_a_scans_voxel_sums_are_the_brute_force_sums():
+    """The compiled grouping (a hash table, then a sort of the distinct keys) against np.unique
+    and bincount on a placed cloud, with repeated voxels, and the far-point refusal."""
+    rng = np.random.default_rng(4)
+    p_C = np.r_[rng.uniform(-1.0, 1.0, (3000, 3)), np.zeros((50, 3))]  # 50 in one voxel
+    w = rng.uniform(0.5, 2.0, len(p_C))
+    X = _pose(0.3, -0.2, 0.7, 0.25)
+    u, sw, swp = scan_voxel_sums(p_C, X, w, 0.04)
+    p_A = p_C @ X[:3, :3].T + X[:3, 3]
+    keys, inv = np.unique(voxel_keys(p_A, 0.04), return_inverse=True)
+    assert np.array_equal(u, keys) and np.all(np.diff(u) > 0)
+    np.testing.assert_allclose(sw, np.bincount(inv, weights=w), rtol=1e-12)
+    for d in range(3):
+        np.testing.assert_allclose(swp[:, d], np.bincount(inv, weights=p_A[:, d] * w), atol=1e-9)
+    assert sw.max() >= 50 * 0.5  # the 50 repeated points share one voxel
+    e = scan_voxel_sums(np.zeros((0, 3)), X, np.zeros(0), 0.04)
+    assert [len(a) for a in e] == [0, 0, 0]
+    with pytest.raises(ValueError, match="beyond"):
+        scan_voxel_sums(np.array([[1e6, 0.0, 0.0]]), np.eye(4), np.ones(1), 0.04)
+
+
+def test_the_incremental_thinning_is_the_batch_thinning():
+    """Adding one visit mark or view at a time gives what thinning the whole sequence gives."""
+    rng = np.random.default_rng(5)
+    path = np.cumsum(rng.normal(0, 0.04, (400, 3)), axis=0)
+    got = np.zeros((0, 3))
+    for x in path:
+        got = _thin_add(got, x)
+    assert np.array_equal(got, _thin(path, 0.1))
+    ang = rng.uniform(-np.pi, np.pi, 400)
+    views = np.c_[rng.uniform(0, 1.5, (400, 2)), np.cos(ang), np.sin(ang), np.arange(400.0)]
+    got = np.zeros((0, 5))
+    for v in views:
+        got = _thin_views_add(got, v)
+    assert np.array_equal(got, _thin_views(views)) and len(got) < 400

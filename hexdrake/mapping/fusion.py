@@ -211,3 +211,34 @@ def highest_per_cell(
         1.0 / float(resolution),
     )
     return out if return_index else out[:5]
+
+
+@numba.njit(cache=True, nogil=True)
+def _place_cloud(p_C, R, t, range2, body_xy, body_r2, body_zmin):  # pragma: no cover - compiled
+    n = p_C.shape[0]
+    p_W = np.empty((n, 3))
+    keep = np.empty(n, np.bool_)
+    for k in range(n):
+        x, y, z = p_C[k, 0], p_C[k, 1], p_C[k, 2]
+        for d in range(3):
+            p_W[k, d] = R[d, 0] * x + R[d, 1] * y + R[d, 2] * z + t[d]
+        bx = p_W[k, 0] - body_xy[0]
+        by = p_W[k, 1] - body_xy[1]
+        body = bx * bx + by * by < body_r2 and p_W[k, 2] > body_zmin
+        keep[k] = x * x + y * y + z * z <= range2 and not body
+    return p_W, keep
+
+
+def place_cloud(points_C, X_WC, sensor_range: float, robot_xy, body_radius: float,
+                body_height: float):  # fmt: skip
+    """A cloud (N, 3) in the sensor frame placed in the world by X_WC (4, 4), and which points
+    the map keeps (highest_per_cell's rule): within sensor_range of the sensor and not on the
+    robot body (within body_radius of robot_xy and higher than body_height below the sensor).
+    Returns (p_W (N, 3), keep (N,) bool) in one compiled pass."""
+    X = np.asarray(X_WC, dtype=np.float64)
+    return _place_cloud(
+        np.ascontiguousarray(points_C, dtype=np.float64), np.ascontiguousarray(X[:3, :3]),
+        np.ascontiguousarray(X[:3, 3]), float(sensor_range) ** 2,
+        np.ascontiguousarray(np.asarray(robot_xy, dtype=np.float64)[:2]), float(body_radius) ** 2,
+        float(X[2, 3] - body_height),
+    )  # fmt: skip

@@ -31,7 +31,7 @@ from scipy.stats import chi2
 
 from hexdrake.localization.params import LoopClosureParams
 from hexdrake.mapping.elevation_map import ElevationMap
-from hexdrake.mapping.fusion import cloud_height_sigma
+from hexdrake.mapping.fusion import cloud_height_sigma, place_cloud
 from hexdrake.mapping.params import MapParams
 from hexdrake.slam.pose_graph import delta_transform, make_pose_graph
 from hexdrake.slam.registration import (
@@ -364,9 +364,10 @@ class MappingPipeline:
             st.count("submaps")
         X_corr = g.transform(node) @ X
         X_WC = X_corr @ self.X_BC
-        p_W = p_C @ X_WC[:3, :3].T + X_WC[:3, 3]
-        keep = self._keep(p_C, p_W, X_WC, X_corr)
         prm = self.params
+        p_W, keep = place_cloud(
+            p_C, X_WC, prm.sensor_range, X_corr[:2, 3], prm.body_radius, prm.body_height
+        )
         sigma = cloud_height_sigma(prm, p_C[keep], X_WC[:3, :3])  # the sensor's model
         t0 = time.perf_counter()
         # scan-to-map matching: starts on this scan before it joins the submap; it waits while a
@@ -448,16 +449,6 @@ class MappingPipeline:
         d = np.linalg.norm(g.positions_xy()[old] - X_corr[:2, 3], axis=1)
         i = int(np.argmin(d))
         return int(old[i]) if d[i] <= p.reuse_radius else None
-
-    def _keep(self, p_C, p_W, X_WC, X_WB) -> np.ndarray:
-        """The points the map would keep: within sensor range, not on the robot body."""
-        prm = self.params
-        if len(p_C) == 0:
-            return np.zeros(0, bool)
-        ok = np.einsum("ij,ij->i", p_C, p_C) <= prm.sensor_range**2
-        d2 = np.sum((p_W[:, :2] - X_WB[:2, 3]) ** 2, axis=1)
-        body = (d2 < prm.body_radius**2) & (p_W[:, 2] > X_WC[2, 3] - prm.body_height)
-        return ok & ~body
 
     # -- scan-to-map matching (local SLAM) ----------------------------------------------------
     def _start_match(self, st: SlamState, t: float, X_corr, p_W, node) -> None:

@@ -21,6 +21,7 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 
 MAGIC = "hexdrake-submap"
@@ -83,21 +84,16 @@ class Submap:
             self.s0, self.t0 = float(s), float(t)
         self.s1, self.t1 = float(s), float(t)
         self.scans += 1
-        self.path_A = _thin(np.vstack([self.path_A, X_AB[:3, 3]]), _PATH_CELL)
+        self.path_A = _thin_add(self.path_A, X_AB[:3, 3])
         axis = X_AC[:2, 2] / max(float(np.linalg.norm(X_AC[:2, 2])), 1e-9)
-        self.views_A = _thin_views(np.vstack([self.views_A, np.r_[X_AC[:2, 3], axis, s]]))
+        self.views_A = _thin_views_add(self.views_A, np.r_[X_AC[:2, 3], axis, s])
         p = np.asarray(points_C, dtype=np.float64)
         if len(p) == 0:
             return len(self._keys)
-        p_A = p @ X_AC[:3, :3].T + X_AC[:3, 3]
         w = 1.0 / np.maximum(np.asarray(sigma_C, dtype=np.float64) ** 2, 1e-12)
         # this scan's sums per voxel, then merged into the sorted accumulators (new arrays:
         # copies of an open submap share them, so they are never written in place)
-        u, inv = np.unique(voxel_keys(p_A, self.voxel), return_inverse=True)
-        sw = np.bincount(inv, weights=w, minlength=len(u))
-        swp = np.stack(
-            [np.bincount(inv, weights=p_A[:, d] * w, minlength=len(u)) for d in range(3)], axis=1
-        )
+        u, sw, swp = scan_voxel_sums(p, X_AC, w, self.voxel)
         pos = np.searchsorted(self._keys, u)
         hit = pos < len(self._keys)
         hit[hit] = self._keys[pos[hit]] == u[hit]
@@ -248,6 +244,103 @@ def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     return (v[:, 0] << 42) | (v[:, 1] << 21) | v[:, 2]
 
 
+@numba.njit(cache=True, nogil=True)
+def _scan_voxel_sums(p_C, R, t, w, inv_voxel, off):  # pragma: no cover - compiled
+    n = p_C.shape[0]
+    keys = np.empty(n, np.int64)
+    p_A = np.empty((n, 3))
+    bad = False
+    for k in range(n):
+        for d in range(3):
+            p_A[k, d] = R[d, 0] * p_C[k, 0] + R[d, 1] * p_C[k, 1] + R[d, 2] * p_C[k, 2] + t[d]
+        a = np.int64(np.floor(p_A[k, 0] * inv_voxel)) + off
+        b = np.int64(np.floor(p_A[k, 1] * inv_voxel)) + off
+        c = np.int64(np.floor(p_A[k, 2] * inv_voxel)) + off
+        if a < 0 or b < 0 or c < 0 or a >= 2 * off or b >= 2 * off or c >= 2 * off:
+            bad = True
+        keys[k] = (a << 42) | (b << 21) | c
+    # group by an open-addressing hash table (no sort of the N points), sums in index order
+    # (bincount's), then only the M distinct keys are sorted
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    table = np.full(size, -1, np.int64)
+    group = np.empty(n, np.int64)
+    first = np.empty(n, np.int64)
+    m = 0
+    for k in range(n):
+        h = (keys[k] * np.int64(-7046029254386353131)) >> np.int64(20)
+        h = h & (size - 1)
+        while True:
+            g = table[h]
+            if g < 0:
+                table[h] = m
+                first[m] = keys[k]
+                group[k] = m
+                m += 1
+                break
+            if first[g] == keys[k]:
+                group[k] = g
+                break
+            h = (h + 1) & (size - 1)
+    sw0 = np.zeros(m)
+    swp0 = np.zeros((m, 3))
+    for k in range(n):
+        g = group[k]
+        sw0[g] += w[k]
+        for d in range(3):
+            swp0[g, d] += p_A[k, d] * w[k]
+    order = np.argsort(first[:m])
+    u = first[:m][order]
+    sw = sw0[order]
+    swp = np.empty((m, 3))
+    for g in range(m):
+        for d in range(3):
+            swp[g, d] = swp0[order[g], d]
+    return u, sw, swp, bad
+
+
+def scan_voxel_sums(points_C, X_AC, weights, voxel: float):
+    """A scan's points (N, 3) in the camera frame placed in the anchor frame by X_AC (4, 4) and
+    summed per voxel: (sorted voxel keys (M,) as voxel_keys packs them, sum of the weights (M,),
+    weighted sums of the points (M, 3)). One compiled pass and one sort (np.unique plus four
+    bincounts measured 1.8 ms at 23 k points, this 0.6 ms)."""
+    X = np.asarray(X_AC, dtype=np.float64)
+    u, sw, swp, bad = _scan_voxel_sums(
+        np.ascontiguousarray(points_C, dtype=np.float64), np.ascontiguousarray(X[:3, :3]),
+        np.ascontiguousarray(X[:3, 3]), np.ascontiguousarray(weights, dtype=np.float64),
+        1.0 / float(voxel), _OFF,
+    )  # fmt: skip
+    if bad:
+        raise ValueError(
+            f"points beyond +-{_OFF * voxel:.0f} m of a submap's anchor cannot be stored"
+        )
+    return u, sw, swp
+
+
+def _thin_add(p: np.ndarray, x: np.ndarray, cell: float = _PATH_CELL) -> np.ndarray:
+    """_thin(vstack([p, x])) of an already thinned p and one point x: x replaces p's point in its
+    cell (the last one given is kept)."""
+    k = np.floor(np.asarray(p)[:, :2] / cell)
+    same = np.all(k == np.floor(np.asarray(x)[:2] / cell), axis=1)
+    return np.vstack([np.asarray(p)[~same], x])
+
+
+def _view_key(v: np.ndarray) -> np.ndarray:
+    k = np.floor(v[:, :2] / _VIEW_CELL).astype(np.int64)
+    octant = np.floor((np.arctan2(v[:, 3], v[:, 2]) + np.pi) / (np.pi / 4)).astype(np.int64) % 8
+    return np.c_[k, octant]
+
+
+def _thin_views_add(v: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """_thin_views(vstack([v, x])) of already thinned views v and one view x: x is kept only if
+    its cell and octant hold no view yet (the oldest one is kept)."""
+    v = np.asarray(v)
+    if len(v) and np.any(np.all(_view_key(v) == _view_key(x[None, :]), axis=1)):
+        return v
+    return np.vstack([v, x])
+
+
 def _thin(p: np.ndarray, cell: float) -> np.ndarray:
     """One point per horizontal cell (the last one given)."""
     if len(p) < 2:
@@ -262,10 +355,7 @@ def _thin_views(v: np.ndarray) -> np.ndarray:
     oldest one: an earlier visit must be old enough to close a loop on)."""
     if len(v) < 2:
         return v
-    k = np.floor(v[:, :2] / _VIEW_CELL).astype(np.int64)
-    octant = np.floor((np.arctan2(v[:, 3], v[:, 2]) + np.pi) / (np.pi / 4)).astype(np.int64) % 8
-    key = np.c_[k, octant]
-    _, idx = np.unique(key, axis=0, return_index=True)
+    _, idx = np.unique(_view_key(v), axis=0, return_index=True)
     return v[np.sort(idx)]
 
 
