@@ -62,6 +62,7 @@ class ElevationMapperSystem(LeafSystem):
         self.copy_ms = StageTimes()
         self.update_total_ms = StageTimes()
         self._copies_seen = (0.0, 0.0)  # the copies' wall and CPU ms counted so far
+        self._render = (0.0, 0.0)  # the last update's depth render (wall, CPU ms): not its own
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         # or a cloud of world points (a deskewed LIDAR sweep, issue 12): connect one of the two
         self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(StampedCloud()))
@@ -109,9 +110,14 @@ class ElevationMapperSystem(LeafSystem):
             req = np.asarray(clear_port.Eval(context), dtype=float)
             clear = req if req.size == 3 else None
         st = state.get_mutable_abstract_state(self._state_index).get_mutable_value().state
-        self.pipeline.update(
-            st, context.get_time(), X_WB.GetAsMatrix4(), self._points_C(context), clear
+        self._render = (0.0, 0.0)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        p_C = self._points_C(context)
+        prep = (  # the cloud from the sensor's data, without the render (the sensor's time)
+            (time.perf_counter() - t0) * 1e3 - self._render[0],
+            (time.thread_time() - c0) * 1e3 - self._render[1],
         )
+        self.pipeline.update(st, context.get_time(), X_WB.GetAsMatrix4(), p_C, clear)
         c = self.copy_ms
         copies, copies_cpu = (
             c.total_ms - self._copies_seen[0],
@@ -119,7 +125,8 @@ class ElevationMapperSystem(LeafSystem):
         )
         self._copies_seen = (c.total_ms, c.total_cpu_ms)
         u = self.pipeline.update_ms
-        self.update_total_ms.append(u.last + copies, u.last_cpu + copies_cpu)
+        # the update: the cloud, the pipeline, and the Context's copies of the state
+        self.update_total_ms.append(u.last + copies + prep[0], u.last_cpu + copies_cpu + prep[1])
         snapshot: MapSnapshot = st.map.snapshot() if st.map._window is not None else None
         if snapshot is not None:
             state.get_mutable_abstract_state(self._snapshot_index).set_value(snapshot)
@@ -175,16 +182,13 @@ class ElevationMapperSystem(LeafSystem):
         if not depth_port.HasValue(context):
             return None
         fx, fy, cx, cy = self._intrinsics
+        t0, c0 = time.perf_counter(), time.thread_time()
+        image = depth_port.Eval(context).data  # renders the image (the sensor's time)
+        self._render = ((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3)
         return depth_to_points_C(
-            depth_port.Eval(context).data,
-            fx,
-            fy,
-            cx,
-            cy,
-            min_depth=self._min_depth,
-            max_depth=self.params.sensor_range,
-            stride=self._stride,
-        )
+            image, fx, fy, cx, cy, min_depth=self._min_depth,
+            max_depth=self.params.sensor_range, stride=self._stride,
+        )  # fmt: skip
 
 
 class _TimedState:
