@@ -166,9 +166,15 @@ class ElevationMapperSystem(LeafSystem):
         (t - period, t]; a sweep is so inserted once, however many updates it spans), in C by
         the current pose estimate (the pipeline maps it back by the same pose)."""
         port = self.GetInputPort("point_cloud")
-        if not port.HasValue(context):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        cloud = port.Eval(context) if port.HasValue(context) else None  # the sweep: the sensor's
+        r = self._render
+        self._render = (
+            r[0] + (time.perf_counter() - t0) * 1e3,
+            r[1] + (time.thread_time() - c0) * 1e3,
+        )
+        if cloud is None:
             return np.zeros((0, 3))
-        cloud = port.Eval(context)
         t = context.get_time()
         if not (t - self._period_s < cloud.stamp <= t + 1e-9) or len(cloud.points_W) == 0:
             return np.zeros((0, 3))
@@ -179,12 +185,13 @@ class ElevationMapperSystem(LeafSystem):
 
     def _depth_points_C(self, context) -> np.ndarray | None:
         depth_port = self.GetInputPort("depth_image")
-        if not depth_port.HasValue(context):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        # HasValue evaluates the port: the render happens there (the sensor's time, not ours)
+        image = depth_port.Eval(context).data if depth_port.HasValue(context) else None
+        self._render = ((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3)
+        if image is None:
             return None
         fx, fy, cx, cy = self._intrinsics
-        t0, c0 = time.perf_counter(), time.thread_time()
-        image = depth_port.Eval(context).data  # renders the image (the sensor's time)
-        self._render = ((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3)
         return depth_to_points_C(
             image, fx, fy, cx, cy, min_depth=self._min_depth,
             max_depth=self.params.sensor_range, stride=self._stride,
