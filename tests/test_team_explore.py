@@ -153,8 +153,7 @@ def test_two_robots_meeting_head_on_in_a_corridor_give_way_and_pass(tmp_path):
     assert {n: s["operator_result"] for n, s in status.items()} == {"east": "reached",
                                                                    "west": "reached"}  # fmt: skip
     assert run.contacts == 0 and run.min_separation >= 2 * td.scenario.multi.footprint_radius_m
-    west_explorer = td.robots[1].stages.explorer
-    assert west_explorer.holds > 0  # west gave way
+    assert status["west"]["holds"] > 0  # west gave way (the Context's count)
     p = {n: d.GetOutputPort(f"{n}/X_WB_true").Eval(ctx).translation()[0] for n in td.names}
     assert p["east"] > 5.5 and p["west"] < 1.1  # they passed each other
 
@@ -275,3 +274,21 @@ def test_bench_multi_baseline_file(tmp_path, capsys):
     assert main(["bench", "multi", "--scenario", "yard", "--robots", "3", "--seeds", "1,2",
                  "--baseline", str(f)]) == 2  # fmt: skip
     assert "not 'yard' seeds" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(300)
+def test_each_robots_lost_localization_is_timed_in_its_metrics():
+    """The tracking camera loses track over [3, 7) s (the scenario's `faults:`, for every
+    robot): each robot's metrics hold the 3.9 s its localization read lost (from 0.1 s after
+    the window opens, lost_after_s, until the camera is back), through the team diagram's
+    `<robot>/localization_lost` ports."""
+    s = _tiny("tracking")
+    s.faults.tracking_lost = [3.0, 7.0]
+    td = build_team_diagram(s, 2, fidelity="kinematic")
+    run = TeamRun(td, RunOptions(catch_signals=False, time_limit_s=10.0, checkpoint_s=0.0))
+    m = run.run().metrics
+    for name in run.names:
+        assert m["robots"][name]["localization_lost_s"] == pytest.approx(3.9, abs=0.02), name
+    (f,) = m["faults"]
+    assert f["fault"] == "tracking_lost" and f["window"] == [3.0, 7.0]
+    assert {x.split("/")[0] for x in f["systems"]} == set(run.names)  # every robot's consumers

@@ -27,9 +27,10 @@ class InjectedFault(RuntimeError):
     """The exception a stage raises when the scenario's faults.stage_raises says so."""
 
 
-def inject_faults(builder, faults: FaultsConfig, sensors) -> list[dict]:
+def inject_faults(builder, faults: FaultsConfig, sensors, prefixes=("",)) -> list[dict]:
     """Inserts the gates and the raising event of `faults` into `builder` (not yet built).
-    `sensors` is the scenario's SensorsConfig (rates, image size). Returns one record per fault:
+    `sensors` is the scenario's SensorsConfig (rates, image size); `prefixes` the robots' name
+    prefixes (a team's "<robot>/": every robot gets the faults). Returns one record per fault:
     {fault, what, window | at_s, systems (the consumers or the stage)}. Raises ValueError naming
     the fault when the diagram has no such sensor or stage."""
     systems = {s.get_name(): s for s in builder.GetSystems()}
@@ -61,8 +62,9 @@ def inject_faults(builder, faults: FaultsConfig, sensors) -> list[dict]:
         record(name, consumers, window=list(window))
 
     if faults.vo_lost:
-        vo = systems.get("visual_odometry")
-        if vo is None:
+        vos = [(x, systems[x + "visual_odometry"]) for x in prefixes
+               if x + "visual_odometry" in systems]  # fmt: skip
+        if not vos:
             raise ValueError(
                 "faults.vo_lost: this run has no visual odometry (localization source vo or "
                 "vo_fused has one)"
@@ -70,12 +72,15 @@ def inject_faults(builder, faults: FaultsConfig, sensors) -> list[dict]:
         black = ImageRgba8U(sensors.rgbd_width, sensors.rgbd_height)
         black.mutable_data[:] = 0
         black.mutable_data[..., 3] = 255
-        src = _source_of(builder, vo.GetInputPort("color_image"))
-        consumers = _interpose(
-            builder, src,
-            lambda port: FaultGate(port.Allocate(), faults.vo_lost, "replace", replacement=black),
-            "fault_vo_lost", only={vo},
-        )  # fmt: skip
+        consumers = []
+        for x, vo in vos:
+            src = _source_of(builder, vo.GetInputPort("color_image"))
+            consumers += _interpose(
+                builder, src,
+                lambda port: FaultGate(port.Allocate(), faults.vo_lost, "replace",
+                                       replacement=black),
+                f"{x}fault_vo_lost", only={vo},
+            )  # fmt: skip
         record("vo_lost", consumers, window=list(faults.vo_lost))
 
     for name, system, ports, rate in (
@@ -87,17 +92,17 @@ def inject_faults(builder, faults: FaultsConfig, sensors) -> list[dict]:
         window = getattr(faults, name)
         if not window:
             continue
-        sensor = systems.get(system)
-        if sensor is None:
+        found = [(x, systems[x + system]) for x in prefixes if x + system in systems]
+        if not found:
             hint = " (the dynamic simulation with localization vo_fused has one)"
             raise ValueError(f"faults.{name}: this run has no {system}" + hint * (system == "imu"))
         consumers = []
-        for port_name in ports:
+        for (x, sensor), port_name in ((f, q) for f in found for q in ports):
             port = sensor.GetOutputPort(port_name)
             consumers += _interpose(
                 builder, port,
                 lambda p, w=window, r=rate: FaultGate(_model(p), w, "hold", hold_period_s=1.0 / r),
-                f"fault_{name}_{port_name}",
+                f"{x}fault_{name}_{port_name}",
             )  # fmt: skip
         record(name, sorted(set(consumers)), window=list(window))
 

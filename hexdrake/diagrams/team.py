@@ -68,6 +68,7 @@ class TeamDiagram:
     robot_visualizer: object | None = None
     stages: dict = field(default_factory=dict)  # stage -> systems of every robot
     visualizers: list = field(default_factory=list)  # MapVisualizer per robot (with a Meshcat)
+    faults: list = field(default_factory=list)  # the scenario's `faults:` injected (every robot)
 
     @property
     def names(self) -> list[str]:
@@ -237,11 +238,20 @@ def build_team_diagram(
             ("exploration_status", explorer.GetOutputPort("status")),
         ):  # fmt: skip
             builder.ExportOutput(out, f"{name}/{port}")
+        if stages.localization.HasOutputPort("localization_lost"):  # its localization_lost_s
+            builder.ExportOutput(stages.localization.GetOutputPort("localization_lost"),
+                                 f"{name}/localization_lost")  # fmt: skip
     for r in team:  # an operator's goals per robot (hexdrake.planning.OperatorRequest tuples)
         builder.ExportInput(
             r.stages.explorer.GetInputPort("operator_command"), f"{r.name}/operator_command"
         )
     builder.ExportOutput(link.GetOutputPort("link_stats"), "link_stats")
+    faults = []
+    if scenario.faults.active():  # every robot gets them (its sensors' outputs gated)
+        from hexdrake.diagrams.faults import inject_faults
+
+        faults = inject_faults(builder, scenario.faults, scenario.sensors,
+                               prefixes=[f"{n}/" for n in names])  # fmt: skip
     robot_visualizer = None
     visualizers = []
     if meshcat is not None:
@@ -261,7 +271,7 @@ def build_team_diagram(
     diagram = builder.Build()
     diagram.set_name(f"team_exploration_{scenario.name}")
     return TeamDiagram(diagram, scenario, team, link, fidelity, source, terrain, scene_graph,
-                       meshcat, robot_visualizer, all_stages, visualizers)  # fmt: skip
+                       meshcat, robot_visualizer, all_stages, visualizers, faults)  # fmt: skip
 
 
 def check_team_starts(scenario: Scenario, robots) -> None:

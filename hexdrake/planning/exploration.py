@@ -98,6 +98,7 @@ class ExplorationState:
     conflicts: int = 0
     boxed: int = 0  # selections that failed because the robot was boxed in (start failures)
     escapes: int = 0  # escapes out of a margin planned for them
+    holds: int = 0  # updates a team robot spent yielding or holding for a teammate
 
 
 def remaining_length(path: np.ndarray, p_W: np.ndarray) -> tuple[float, int]:

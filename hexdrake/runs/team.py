@@ -31,7 +31,13 @@ from hexdrake.evaluation.exploration import (
     untraversable_entries,
 )
 from hexdrake.mapping.layers import CellClass
-from hexdrake.runs.exploration import FALL_TILT_RAD, PoseTrack, RunOptions, scenario_truth
+from hexdrake.runs.exploration import (
+    FALL_TILT_RAD,
+    LostClock,
+    PoseTrack,
+    RunOptions,
+    scenario_truth,
+)
 from hexdrake.runs.interrupt import StopRequest, stop_on_signals
 
 COVERAGE_PERIOD_S = 1.0  # s of simulated time between team coverage samples
@@ -67,6 +73,9 @@ class TeamRun:
                             for n in self.names}  # fmt: skip
         self.est_tracks = {n: PoseTrack(self.port[(n, "pose_estimate")], TRAJECTORY_RATE_HZ)
                            for n in self.names}  # fmt: skip
+        # simulated time each robot's localization was lost (its `localization_lost` port)
+        self.lost = {n: LostClock(d.GetOutputPort(f"{n}/localization_lost")) for n in self.names
+                     if d.HasOutputPort(f"{n}/localization_lost")}  # fmt: skip
         self.contact_radius = 2.0 * s.multi.footprint_radius_m
         self.contacts = 0  # samples with two footprints overlapping
         self.min_separation = math.inf
@@ -82,6 +91,8 @@ class TeamRun:
             for n in self.names:
                 self.true_tracks[n].sample(context)
                 self.est_tracks[n].sample(context)
+            for clock in self.lost.values():
+                clock.sample(context)
             t = context.get_time()
             if t >= self._next_contact - 1e-9 and len(self.names) > 1:
                 self._next_contact = t + 1.0 / TRAJECTORY_RATE_HZ
@@ -284,6 +295,8 @@ class TeamRun:
                 "messages_lost": pr["lost"],
                 "messages_received": pr["received"],
             }  # fmt: skip
+            if name in self.lost:
+                robots[name]["localization_lost_s"] = round(self.lost[name].total_s, 3)
         n_reach = max(int(self.reachable.sum()), 1)
         seen = own_count > 0
         team = {
@@ -321,6 +334,8 @@ class TeamRun:
             "robots": robots,
             "link": {"params": _link_params(s.multi.link), **link["total"]},
         }
+        if self.td.faults:  # the scenario's `faults:`, injected into every robot
+            metrics["faults"] = self.td.faults
         if self.stop and status == "interrupted":
             metrics["interrupted_by"] = self.stop.reason
         if error is not None:

@@ -108,5 +108,6 @@ class ExplorationSystem(LeafSystem):
                 "operator_command": int(s.operator_command),
                 "operator_result": s.operator_result,
                 "paused": s.mode == ExplorationMode.PAUSED,
+                "holds": int(s.holds),  # a team robot's updates spent giving way
             }
         )

@@ -139,7 +139,6 @@ class TeamExplorationSystem(ExplorationSystem):
         self._pending = self.DeclareVectorInputPort("frames_pending", 1)
         # None: the explorer's path goes out; else (path out, the explorer's path it stands for)
         self._hold = self.DeclareAbstractState(AbstractValue.Make(None))
-        self.holds = 0  # updates spent yielding or guarding (diagnostics)
 
     def _arr(self, port, context, cols):
         if not port.HasValue(context):
@@ -178,13 +177,13 @@ class TeamExplorationSystem(ExplorationSystem):
         if pending > 0 and context.get_time() < m.register_wait_s:
             # a teammate listed before it is heard, its frame not found: neither knows where
             # the other is; holding still, the robot is an obstacle the other one maps
-            self.holds += 1
+            s.holds += 1
             new = (np.zeros((0, 2)), s.path.copy(), "hold")
         elif p is not None and len(s.path):
             yields = must_yield(p, s.path, higher, m.yield_radius_m, guard_r, headings)
             guard = in_front(p, s.path, mates, guard_r)
             if yields:
-                self.holds += 1
+                s.holds += 1
                 if old is not None and len(old[0]) and old[2] == "aside":
                     new = old  # keep stepping aside to the same spot
                 else:
@@ -199,7 +198,7 @@ class TeamExplorationSystem(ExplorationSystem):
                 if len(new[0]) and in_front(p, new[0], mates, guard_r):
                     new = (np.zeros((0, 2)), s.path.copy(), "hold")  # the way aside is taken
             elif guard:
-                self.holds += 1
+                s.holds += 1
                 new = (np.zeros((0, 2)), s.path.copy(), "hold")
             elif old is not None and old[1].shape == s.path.shape and np.array_equal(old[1],
                                                                                    s.path):  # fmt: skip
