@@ -368,7 +368,8 @@ class MappingPipeline:
         p_W, keep = place_cloud(
             p_C, X_WC, prm.sensor_range, X_corr[:2, 3], prm.body_radius, prm.body_height
         )
-        sigma = cloud_height_sigma(prm, p_C[keep], X_WC[:3, :3])  # the sensor's model
+        kept_C, n_kept = p_C[keep], int(keep.sum())
+        sigma = cloud_height_sigma(prm, kept_C, X_WC[:3, :3])  # the sensor's model
         t0 = time.perf_counter()
         # scan-to-map matching: starts on this scan before it joins the submap; it waits while a
         # closure is being registered (one registration's steps an update: none stalls)
@@ -377,7 +378,7 @@ class MappingPipeline:
                 self._advance_match(st)
             elif (t - st.last_match_t >= p.match_period_s
                   and st.s - st.last_match_s >= p.match_distance
-                  and keep.sum() >= p.min_pairs):  # fmt: skip
+                  and n_kept >= p.min_pairs):  # fmt: skip
                 self._start_match(st, t, X_corr, p_W[keep], node)
             t0 = self._tick("match", t0)
         # the scan in the frame of the open submap's node (the pose may have moved onto a reused
@@ -387,7 +388,7 @@ class MappingPipeline:
             if st.open.node == node
             else np.linalg.solve(g.transform(st.open.node), g.transform(node)) @ X
         )
-        st.open.add_scan(t, st.s, X_sm, self.X_BC, p_C[keep], sigma)
+        st.open.add_scan(t, st.s, X_sm, self.X_BC, kept_C, sigma)
         t0 = self._tick("submap", t0)
         if len(p_C):  # the live map: this scan at the corrected pose (the map filters it too)
             st.map.insert(p_W, X_WC[:3, 3], R_WC=X_WC[:3, :3], robot_position_W=X_corr[:3, 3])
@@ -399,9 +400,9 @@ class MappingPipeline:
             if self._advance_closure(st):
                 X_corr = g.transform(node) @ X
             t0 = self._tick("closure", t0)
-        elif due and keep.sum() >= p.min_pairs:
+        elif due and n_kept >= p.min_pairs:
             st.last_attempt_t = t
-            if self._start_closure(st, X, X_corr, p_C[keep], node):
+            if self._start_closure(st, X, X_corr, kept_C, node):
                 X_corr = g.transform(node) @ X
             t0 = self._tick("closure", t0)
         self._work(st)
