@@ -70,6 +70,30 @@ def test_the_start_check_against_a_hand_made_terrain():
         check_start_on_terrain([1.0, 2.1, 0.0], feet + [1.0, 2.1], hf)  # a foot at y 1.95
 
 
+@pytest.mark.timeout(120)
+def test_a_start_on_an_obstacle_is_refused_before_the_run(tmp_path, capsys):
+    """A 0.3 m box 0.4 m across on a flat floor: a start on it, or with the box's edge under the
+    robot's footprint (robot_radius 0.25 m), is refused with one line naming the start and the
+    step; 0.5 m off the box, it is not (checked directly: the run itself is not started)."""
+    from hexdrake.evaluation.exploration import check_start_clear, truth_grid
+
+    z = np.zeros((60, 60))
+    z[20:28, 20:28] = 0.3  # x, y 1.0..1.4 m at 5 cm
+    np.save(tmp_path / "h.npy", z)
+    for start in ("[1.2, 1.2, 0.0]", "[1.55, 1.2, 0.0]"):
+        (tmp_path / "s.yaml").write_text(
+            "name: x\nterrain:\n  heightfield: h.npy\n  resolution: 0.05\n"
+            f"robot:\n  start: {start}\n"
+        )
+        _refused(capsys, ["explore", "--scenario", str(tmp_path / "s.yaml"), "--quiet",
+                          "--fidelity", "kinematic"], "robot.start (", "on an obstacle",
+                 "step of more than 0.08 m", "..0.30 m")  # fmt: skip
+    truth = truth_grid(Heightfield(z, 0.05), 0.075, 0.08)
+    check_start_clear(truth, [1.95, 1.2], 0.25, 0.08)  # 0.55 m off the box's edge: fine
+    with pytest.raises(ValueError, match="on an obstacle"):
+        check_start_clear(truth, [1.6, 1.2], 0.25, 0.08)  # the edge 0.2 m away, under it
+
+
 @pytest.mark.timeout(60)
 def test_heights_beyond_ten_kilometres_are_refused(tmp_path, capsys):
     z = np.zeros((60, 60))

@@ -217,7 +217,11 @@ def main(args: argparse.Namespace) -> int:
         catch_signals=False,  # caught below, over the run and the writing of its outputs
         command=getattr(args, "command_line", None),
     )
-    run = ExplorationRun(exp, options)
+    try:
+        run = ExplorationRun(exp, options)
+    except ValueError as e:  # a start on an obstacle
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     run.simulator.set_target_realtime_rate(args.realtime_rate)
     link = None
     if sharing_lcm is not None:

@@ -153,6 +153,30 @@ def reachable_cells(truth: TruthGrid, start_W, robot_radius: float) -> np.ndarra
     return labels == labels[i, j]
 
 
+def check_start_clear(truth: TruthGrid, start, robot_radius: float, max_step: float) -> None:
+    """Raises ValueError when the robot would start on an obstacle: a step cell of the truth
+    (higher than max_step over a neighbour: an obstacle or its edge; walls too) lies under its
+    footprint, the disc of robot_radius about the start (x, y). Such a robot stands on a
+    block's edge or top and walks off it (issue 16: it "fell" at 9.5 s)."""
+    steps = ~truth.traversable if truth.steps is None else truth.steps
+    x, y = (float(v) for v in np.asarray(start, dtype=float)[:2])
+    res = truth.resolution
+    c = (np.arange(steps.shape[0]) + 0.5) * res + truth.origin[0]
+    d = (np.arange(steps.shape[1]) + 0.5) * res + truth.origin[1]
+    i = (c >= x - robot_radius - res) & (c <= x + robot_radius + res)
+    j = (d >= y - robot_radius - res) & (d <= y + robot_radius + res)
+    sub = steps[np.ix_(i, j)]
+    near = np.hypot(c[i][:, None] - x, d[j][None, :] - y) <= robot_radius
+    if np.any(sub & near):
+        h = truth.heights[np.ix_(i, j)][near]
+        raise ValueError(
+            f"robot.start ({x:g}, {y:g}): the ground under the robot (within its radius "
+            f"{robot_radius:g} m) holds a step of more than {max_step:g} m (heights "
+            f"{np.nanmin(h):.2f}..{np.nanmax(h):.2f} m): it would start on an obstacle or its "
+            "edge; move the start to open ground"
+        )
+
+
 def ground_cells(truth: TruthGrid, reachable: np.ndarray) -> np.ndarray:
     """The walkable ground: the 8-connected components of truly traversable cells that the
     reachable area lies in (floors up to the foot of the walls, but not flat wall tops)."""

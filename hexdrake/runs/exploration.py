@@ -33,6 +33,7 @@ from hexdrake.diagrams.exploration import (
 )
 from hexdrake.evaluation.bounds import bounded_truth
 from hexdrake.evaluation.exploration import (
+    check_start_clear,
     reachable_cells,
     score_map,
     truth_grid,
@@ -145,6 +146,8 @@ class ExplorationRun:
         self.context = self.simulator.get_mutable_context()
         s = exp.scenario
         self.truth = scenario_truth(s, exp.station.terrain)
+        # a robot on an obstacle (or its edge) walks off it: refused before anything runs
+        check_start_clear(self.truth, s.robot.start, s.mapping.robot_radius, s.mapping.max_step)
         self.reachable = reachable_cells(self.truth, s.robot.start[:2], s.mapping.robot_radius)
         self.ports = {
             name: d.GetOutputPort(name) for name in ("done", "X_WB_true", "pose_estimate", "map")
