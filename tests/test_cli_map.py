@@ -72,3 +72,54 @@ def test_map_command_refuses_bad_files_clearly(tmp_path, capsys):
     ):
         assert main(["map", "show", str(tmp_path / name)]) == 2
         assert expect in capsys.readouterr().err
+
+
+def _npy(shape, dtype=np.float32, data=b"") -> bytes:
+    """A .npy member: a header declaring `shape`, followed by `data` (not the declared size)."""
+    import io
+
+    f = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        f,
+        {
+            "descr": np.lib.format.dtype_to_descr(np.dtype(dtype)),
+            "fortran_order": False,
+            "shape": shape,
+        },  # fmt: skip
+    )
+    return f.getvalue() + data
+
+
+@pytest.mark.timeout(60)
+def test_dense_layers_are_checked_from_their_headers(tmp_path, capsys):
+    """Dense layers whose header declares 200000^2 cells (a 1 kB file; allocating them would
+    take 149 GB) or whose members disagree are refused in one line, exit 2, before any array
+    is allocated; honest ones round-trip through map show."""
+    import zipfile
+
+    def dense(path, grid_shape, full=False, cost_shape=None):
+        def member(shape, dtype):
+            return _npy(shape, dtype, np.zeros(shape, dtype).tobytes() if full else b"")
+
+        with zipfile.ZipFile(path, "w") as zf:
+            for name in ("elevation", "variance", "cost"):
+                shape = cost_shape if name == "cost" and cost_shape else grid_shape
+                zf.writestr(name + ".npy", member(shape, np.float32))
+            zf.writestr("cell_class.npy", member(grid_shape, np.uint8))
+            zf.writestr("origin.npy", _npy((2,), np.float64, np.zeros(2).tobytes()))
+            zf.writestr("resolution.npy", _npy((), np.float64, np.float64(0.1).tobytes()))
+
+    dense(tmp_path / "huge.npz", (200000, 200000))
+    assert (tmp_path / "huge.npz").stat().st_size < 2000
+    assert main(["map", "show", str(tmp_path / "huge.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "200000 x 200000 cells, more than" in err[0], err
+    dense(tmp_path / "short.npz", (4, 4))  # headers fine, data missing
+    assert main(["map", "show", str(tmp_path / "short.npz")]) == 2
+    assert "declares" in capsys.readouterr().err
+    dense(tmp_path / "odd.npz", (4, 4), True, cost_shape=(4, 5))
+    assert main(["map", "show", str(tmp_path / "odd.npz")]) == 2
+    assert "cost is (4, 5), the other layers (4, 4)" in capsys.readouterr().err
+    dense(tmp_path / "fine.npz", (4, 4), True)
+    assert main(["map", "show", str(tmp_path / "fine.npz")]) == 0
+    assert "dense layers" in capsys.readouterr().out

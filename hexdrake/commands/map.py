@@ -11,7 +11,7 @@ import sys
 import zipfile
 from pathlib import Path
 
-DENSE_MEMBERS = ("elevation", "variance", "cell_class", "cost", "origin", "resolution")
+from hexdrake.mapping.mapfile import DENSE_MEMBERS, load_dense_layers
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,7 +51,7 @@ class MapInput:
         elif set(DENSE_MEMBERS) <= names:
             self.map = None
             self.kind = "dense layers (DenseLayers arrays)"
-            self.layers = _read_dense(path)
+            self.layers = load_dense_layers(path)
             self.waypoints = None
             self.time = None
         else:
@@ -59,31 +59,6 @@ class MapInput:
                 f"{path}: neither a map file (no 'magic' member) nor dense layers "
                 f"(needs {', '.join(DENSE_MEMBERS)}); it holds {', '.join(sorted(names))}"
             )
-
-
-def _read_dense(path: Path):
-    import numpy as np
-
-    from hexdrake.mapping.layers import DenseLayers
-
-    with np.load(path, allow_pickle=False) as z:
-        a = {k: z[k] for k in DENSE_MEMBERS}
-    if a["cell_class"].ndim != 2 or a["origin"].shape != (2,) or a["resolution"].shape != ():
-        raise ValueError(
-            f"{path}: cell_class must be 2-D, origin (2,) and resolution a scalar; got shapes "
-            f"{a['cell_class'].shape}, {a['origin'].shape}, {a['resolution'].shape}"
-        )
-    try:
-        return DenseLayers(
-            a["elevation"].astype(float),
-            a["variance"].astype(float),
-            a["cell_class"].astype(np.uint8),
-            a["cost"].astype(float),
-            a["origin"].astype(float),
-            float(a["resolution"]),
-        )
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
 
 
 def describe(m: MapInput) -> str:
