@@ -198,3 +198,30 @@ def test_the_incremental_thinning_is_the_batch_thinning():
     for v in views:
         got = _thin_views_add(got, v)
     assert np.array_equal(got, _thin_views(views)) and len(got) < 400
+
+
+def test_trimming_on_several_older_submaps_is_the_brute_force_set_difference():
+    """without_all (bounding box, hash set, compiled) against voxel_keys and np.isin applied
+    one older submap after another, in their frames."""
+    rng = np.random.default_rng(6)
+    X_BC = np.eye(4)
+
+    def closed(i, X, n):
+        sm = Submap(i, i, X, 0.04)
+        sm.add_scan(0.0, 0.0, X, X_BC, rng.uniform(-1.0, 1.0, (n, 3)), np.full(n, 0.01))
+        return sm.close()
+
+    new = closed(0, _pose(0.0, 0.0), 6000)
+    olds = [closed(1, _pose(0.5, 0.2, 0.3), 5000), closed(2, _pose(-0.8, 0.4, -1.0, 0.1), 5000),
+            closed(3, _pose(9.0, 9.0), 3000)]  # fmt: skip  # the last one far off
+    pairs = [(o, np.linalg.solve(new.X_WA, o.X_WA)) for o in olds]
+    got = new.without_all(pairs)
+    p = np.asarray(new.points_A, dtype=np.float64)
+    keep = np.ones(len(p), dtype=bool)
+    for o, X in pairs:
+        T = np.linalg.inv(X)
+        mine = voxel_keys(p @ T[:3, :3].T + T[:3, 3], o.voxel)
+        keep &= ~np.isin(mine, voxel_keys(np.asarray(o.points_A, dtype=np.float64), o.voxel))
+    assert 0 < keep.sum() < len(p)  # some voxels are dropped, some kept
+    np.testing.assert_array_equal(np.asarray(got.points_A), np.asarray(new.points_A)[keep])
+    assert got.closed and len(new.without(olds[2], pairs[2][1])) == len(new)

@@ -256,6 +256,10 @@ class MappingPipeline:
         m.insert_fused(p_C, np.full(len(p_C), 1e-4))
         m.process([0.0, 0.0])
         voxel_downsample(p_C, 0.04)
+        sm = Submap(0, 0, np.eye(4), 0.04)
+        sm.add_scan(0.0, 0.0, X, self.X_BC, p_C, np.full(len(p_C), 0.01))
+        sm = sm.close()
+        sm.without_all([(sm, np.eye(4))])  # a closing submap's trim
         self.update_ms.clear()
         self.slowest = {}
 
@@ -344,6 +348,7 @@ class MappingPipeline:
             st.s += ds
         st.last_xy = xy.copy()
         g = st.graph
+        t0 = time.perf_counter()
         new_submap = (
             st.open is None
             or st.s - st.open.s0 >= p.submap_distance
@@ -356,12 +361,14 @@ class MappingPipeline:
         ):
             X = self._next_node(st, X, st.base @ X_odom)
         node = st.node
+        t0 = self._tick("node", t0)
         if new_submap:
             self._close_open(st)
             st.open = Submap(st.next_id, node, X.copy(), p.voxel)
             st.fused[st.next_id] = g.transform(node)
             st.next_id += 1
             st.count("submaps")
+            t0 = self._tick("close_submap", t0)
         X_corr = g.transform(node) @ X
         X_WC = X_corr @ self.X_BC
         prm = self.params
@@ -370,7 +377,7 @@ class MappingPipeline:
         )
         kept_C, n_kept = p_C[keep], int(keep.sum())
         sigma = cloud_height_sigma(prm, kept_C, X_WC[:3, :3])  # the sensor's model
-        t0 = time.perf_counter()
+        t0 = self._tick("place", t0)
         # scan-to-map matching: starts on this scan before it joins the submap; it waits while a
         # closure is being registered (one registration's steps an update: none stalls)
         if p.match and st.closure is None:
@@ -607,8 +614,8 @@ class MappingPipeline:
         tile_m = st.map._tree.T * self.params.resolution
         mine = sm.tiles_W(A_new, tile_m)
         lo, hi = mine.min(axis=0), mine.max(axis=0)
-        rest = sm
         known = bool(st.closed_on) or st.tracking  # registered on earlier submaps
+        overlapping = []
         for oid in sorted(st.submaps):
             old = st.submaps[oid]
             recent = old.s1 >= sm.s0 - p.submap_distance - p.node_spacing
@@ -617,7 +624,8 @@ class MappingPipeline:
             A_old = self._anchor_W(st, old)
             c = old.tiles_W(A_old, tile_m)
             if np.any(np.all((c >= lo) & (c <= hi), axis=1)):
-                rest = rest.without(old, np.linalg.solve(A_new, A_old))
+                overlapping.append((old, np.linalg.solve(A_new, A_old)))
+        rest = sm.without_all(overlapping) if overlapping else sm
         # on an earlier visit's ground (tracking) only a view that is mostly new is kept: the
         # rest of what a revisit adds is the edges of the views and what the depth noise
         # scatters into new voxels, lap after lap (merged into the earlier submaps it would

@@ -168,13 +168,30 @@ class Submap:
         anchor sits at X_A_other in this one's frame): what a revisit adds to a place an older
         submap holds. The older one stays the reference: nothing is averaged into it, so later
         closures still register on what was seen the first time."""
-        if len(self) == 0 or len(other) == 0:
-            return self.copy().close()
-        T = np.linalg.inv(np.asarray(X_A_other, dtype=float))  # this frame -> other's
+        return self.without_all([(other, X_A_other)])
+
+    def without_all(self, others) -> "Submap":
+        """without() of each (other, X_A_other) in turn, in one pass: each other's voxels are
+        taken only within this submap's box (in the other's frame, a voxel's margin), and the
+        test is a binary search in their sorted keys (a chain of without() calls over 25 older
+        submaps took up to 100 ms: one map update)."""
         p = np.asarray(self.points_A, dtype=np.float64)
-        mine = voxel_keys(p @ T[:3, :3].T + T[:3, 3], other.voxel)
-        theirs = voxel_keys(np.asarray(other.points_A, dtype=np.float64), other.voxel)
-        keep = ~np.isin(mine, theirs)
+        keep = np.ones(len(p), dtype=bool)
+        for other, X_A_other in others:
+            if not keep.any():
+                break
+            if len(other) == 0:
+                continue
+            T = np.linalg.inv(np.asarray(X_A_other, dtype=float))  # this frame -> other's
+            bad = _drop_on(
+                p, keep, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
+                np.asarray(other.points_A, dtype=np.float64), 1.0 / other.voxel, _OFF,
+            )  # fmt: skip
+            if bad:
+                raise ValueError(
+                    f"points beyond +-{_OFF * other.voxel:.0f} m of a submap's anchor cannot be "
+                    "stored"
+                )
         out = Submap(
             self.id, self.node, self.X_WA, self.voxel, p[keep],
             np.sqrt(np.asarray(self.variance, dtype=np.float64)[keep]), self.path_A,
@@ -242,6 +259,60 @@ def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
             f"points beyond +-{_OFF * voxel:.0f} m of a submap's anchor cannot be stored"
         )
     return (v[:, 0] << 42) | (v[:, 1] << 21) | v[:, 2]
+
+
+@numba.njit(cache=True, nogil=True)
+def _drop_on(p, keep, R, t, o, inv_voxel, off):  # pragma: no cover - compiled
+    """Clears keep[k] where point k (placed by R, t in the other's frame) falls in a voxel of the
+    other's points o. Returns whether a point fell beyond the key's range."""
+    n = p.shape[0]
+    mk = np.empty(n, np.int64)
+    lo = np.full(3, 1 << 62)
+    hi = np.full(3, -(1 << 62))
+    v = np.empty(3, np.int64)
+    bad = False
+    for k in range(n):
+        if not keep[k]:
+            continue
+        for d in range(3):
+            q = R[d, 0] * p[k, 0] + R[d, 1] * p[k, 1] + R[d, 2] * p[k, 2] + t[d]
+            v[d] = np.int64(np.floor(q * inv_voxel)) + off
+            lo[d] = min(lo[d], v[d])
+            hi[d] = max(hi[d], v[d])
+            if v[d] < 0 or v[d] >= 2 * off:
+                bad = True
+        mk[k] = (v[0] << 42) | (v[1] << 21) | v[2]
+    if lo[0] > hi[0]:
+        return bad
+    m = o.shape[0]
+    size = 1
+    while size < 2 * m:
+        size *= 2
+    table = np.full(size, -1, np.int64)
+    for k in range(m):
+        inside = True
+        for d in range(3):
+            v[d] = np.int64(np.floor(o[k, d] * inv_voxel)) + off
+            if v[d] < lo[d] or v[d] > hi[d]:
+                inside = False
+        if not inside:
+            continue
+        key = (v[0] << 42) | (v[1] << 21) | v[2]
+        h = ((key * np.int64(-7046029254386353131)) >> np.int64(20)) & (size - 1)
+        while table[h] >= 0 and table[h] != key:
+            h = (h + 1) & (size - 1)
+        table[h] = key
+    for k in range(n):
+        if not keep[k]:
+            continue
+        key = mk[k]
+        h = ((key * np.int64(-7046029254386353131)) >> np.int64(20)) & (size - 1)
+        while table[h] >= 0:
+            if table[h] == key:
+                keep[k] = False
+                break
+            h = (h + 1) & (size - 1)
+    return bad
 
 
 @numba.njit(cache=True, nogil=True)
