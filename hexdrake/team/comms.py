@@ -163,7 +163,7 @@ class TeamComms:
     def register(self, st: CommsState, m, p_W, now: float) -> list[ReceivedTiles]:
         """Unknown start poses: a registration attempt on each teammate whose frame is not
         found yet and is due (hexdrake.team.frames.TeammateFrame.attempt: its map's cells
-        within search_radius_m of its last pose against the robot's own map's within it of
+        within multi.register_radius_m of its last pose against the robot's own map's within it of
         the robot); returns the tiles that waited for a frame found now, moved into the
         robot's frame."""
         if self.known or m is None or not hasattr(m, "read_tiles"):
@@ -174,18 +174,16 @@ class TeamComms:
             if tf.X_WF is not None or now < tf.next_attempt or len(tf.points) < 200:
                 continue
             if own is None:
-                own = _map_points(m, p_W, self.search_radius_m)
+                own = _map_points(m, p_W, self.multi.register_radius_m)
             cloud = tf.cloud()
             last = st.poses.get(src)
             if last is not None:
-                near = np.hypot(*(cloud[:, :2] - last[1][:2]).T) <= self.search_radius_m
+                near = np.hypot(*(cloud[:, :2] - last[1][:2]).T) <= self.multi.register_radius_m
                 cloud = cloud[near]
             if tf.attempt_on(own, cloud, now, self.search):
                 out.extend(ReceivedTiles(src, rt.q, rt.height_step, tf.X_WF)
                            for rt in st.waiting.pop(src, {}).values())  # fmt: skip
         return out
-
-    search_radius_m = 7.0  # m about each robot of the maps registered
 
     def _own(self, st: CommsState, src: str, pts):
         """The teammate's points (N, >= 2) in the robot's frame; None while its frame is not

@@ -59,6 +59,9 @@ class MultiConfig:
     # frame it has not found yet, for at most this long (s of simulated time): until then
     # neither knows where the other is, and a still robot is an obstacle the other one maps
     register_wait_s: float = 60.0
+    # unknown start poses: the maps registered are each robot's cells within this of its last
+    # pose (the teammate's, as it last reported it, and the robot's own)
+    register_radius_m: float = 7.0
     link: LinkParams = field(default_factory=LinkParams)
     # start offsets [dx, dy] (m, in the start's frame: x ahead, y left) of robots 2, 3, ...
     # when the scenario lists no `robots:` (robot 1 starts at robot.start): in a line ahead
@@ -100,7 +103,8 @@ class MultiConfig:
         if not (math.isfinite(self.register_wait_s) and self.register_wait_s >= 0):
             raise ValueError(f"multi.register_wait_s must be >= 0 s, got {self.register_wait_s!r}")
         for name in ("gain_radius_m", "yield_radius_m", "footprint_radius_m", "pose_period_s",
-                     "claim_period_s", "mask_height_m", "mask_radius_m"):  # fmt: skip
+                     "claim_period_s", "mask_height_m", "mask_radius_m",
+                     "register_radius_m"):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"multi.{name} must be a finite number > 0, got {v!r}")
