@@ -120,6 +120,14 @@ def test_dense_layers_are_checked_from_their_headers(tmp_path, capsys):
     dense(tmp_path / "odd.npz", (4, 4), True, cost_shape=(4, 5))
     assert main(["map", "show", str(tmp_path / "odd.npz")]) == 2
     assert "cost is (4, 5), the other layers (4, 4)" in capsys.readouterr().err
+    with zipfile.ZipFile(tmp_path / "badclass.npz", "w") as zf:  # a class that is none
+        for name in ("elevation", "variance", "cost"):
+            zf.writestr(name + ".npy", _npy((2, 2), np.float32, np.zeros(4, np.float32).tobytes()))
+        zf.writestr("cell_class.npy", _npy((2, 2), np.uint8, bytes([0, 1, 2, 200])))
+        zf.writestr("origin.npy", _npy((2,), np.float64, np.zeros(2).tobytes()))
+        zf.writestr("resolution.npy", _npy((), np.float64, np.float64(0.1).tobytes()))
+    assert main(["map", "show", str(tmp_path / "badclass.npz")]) == 2
+    assert "cell_class holds values outside" in capsys.readouterr().err
     dense(tmp_path / "fine.npz", (4, 4), True)
     assert main(["map", "show", str(tmp_path / "fine.npz")]) == 0
     assert "dense layers" in capsys.readouterr().out

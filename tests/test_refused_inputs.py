@@ -87,11 +87,16 @@ def test_a_start_on_an_obstacle_is_refused_before_the_run(tmp_path, capsys):
         )
         _refused(capsys, ["explore", "--scenario", str(tmp_path / "s.yaml"), "--quiet",
                           "--fidelity", "kinematic"], "robot.start (", "on an obstacle",
-                 "step of more than 0.08 m", "..0.30 m")  # fmt: skip
+                 "more than max_step 0.08 m", "..0.30 m")  # fmt: skip
     truth = truth_grid(Heightfield(z, 0.05), 0.075, 0.08)
     check_start_clear(truth, [1.95, 1.2], 0.25, 0.08)  # 0.55 m off the box's edge: fine
     with pytest.raises(ValueError, match="on an obstacle"):
         check_start_clear(truth, [1.6, 1.2], 0.25, 0.08)  # the edge 0.2 m away, under it
+    # untraversable cells that are no rise (bounds, a low roof) are not an obstacle: the same
+    # flat floor with every cell near the start marked untraversable passes
+    flat = truth_grid(Heightfield(np.zeros((60, 60)), 0.05), 0.075, 0.08)
+    flat.traversable[:20, :] = False
+    check_start_clear(flat, [1.0, 1.2], 0.25, 0.08)
 
 
 @pytest.mark.timeout(60)

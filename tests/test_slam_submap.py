@@ -163,16 +163,22 @@ def test_voxel_keys_are_distinct_per_voxel_and_refuse_far_points():
         voxel_keys(np.array([[1e6, 0.0, 0.0]]), 0.1)
 
 
-def test_a_scans_voxel_sums_are_the_brute_force_sums():
+@pytest.mark.parametrize("voxel", [0.04, 0.03])
+def test_a_scans_voxel_sums_are_the_brute_force_sums(voxel):
     """The compiled grouping (a hash table, then a sort of the distinct keys) against np.unique
-    and bincount on a placed cloud, with repeated voxels, and the far-point refusal."""
+    and bincount on a placed cloud, with repeated voxels, points on voxel boundaries (mm-rounded
+    at a 3 cm voxel: floor(x / v) and floor(x * (1 / v)) part there), and the far-point
+    refusal."""
     rng = np.random.default_rng(4)
     p_C = np.r_[rng.uniform(-1.0, 1.0, (3000, 3)), np.zeros((50, 3))]  # 50 in one voxel
     w = rng.uniform(0.5, 2.0, len(p_C))
-    X = _pose(0.3, -0.2, 0.7, 0.25)
-    u, sw, swp = scan_voxel_sums(p_C, X, w, 0.04)
+    X = _pose(0.3, -0.2, 0.7, 0.25) if voxel == 0.04 else np.eye(4)
+    if voxel != 0.04:
+        p_C = np.r_[np.round(p_C * 1000.0) / 1000.0, np.arange(-300, 300)[:, None] * [0.03, 0, 0]]
+        w = rng.uniform(0.5, 2.0, len(p_C))
+    u, sw, swp = scan_voxel_sums(p_C, X, w, voxel)
     p_A = p_C @ X[:3, :3].T + X[:3, 3]
-    keys, inv = np.unique(voxel_keys(p_A, 0.04), return_inverse=True)
+    keys, inv = np.unique(voxel_keys(p_A, voxel), return_inverse=True)
     assert np.array_equal(u, keys) and np.all(np.diff(u) > 0)
     np.testing.assert_allclose(sw, np.bincount(inv, weights=w), rtol=1e-12)
     for d in range(3):
@@ -200,20 +206,26 @@ def test_the_incremental_thinning_is_the_batch_thinning():
     assert np.array_equal(got, _thin_views(views)) and len(got) < 400
 
 
-def test_trimming_on_several_older_submaps_is_the_brute_force_set_difference():
+@pytest.mark.parametrize("voxel", [0.04, 0.03])
+def test_trimming_on_several_older_submaps_is_the_brute_force_set_difference(voxel):
     """without_all (bounding box, hash set, compiled) against voxel_keys and np.isin applied
-    one older submap after another, in their frames."""
+    one older submap after another, in their frames; an empty older submap changes nothing,
+    and trimmed on itself a submap keeps nothing."""
     rng = np.random.default_rng(6)
     X_BC = np.eye(4)
 
     def closed(i, X, n):
-        sm = Submap(i, i, X, 0.04)
-        sm.add_scan(0.0, 0.0, X, X_BC, rng.uniform(-1.0, 1.0, (n, 3)), np.full(n, 0.01))
+        sm = Submap(i, i, X, voxel)
+        pts = rng.uniform(-1.0, 1.0, (n, 3))
+        if voxel != 0.04:  # on the voxels' boundaries too
+            pts[: n // 2] = rng.integers(-33, 33, (n // 2, 3)) * voxel
+        sm.add_scan(0.0, 0.0, X, X_BC, pts, np.full(n, 0.01))
         return sm.close()
 
     new = closed(0, _pose(0.0, 0.0), 6000)
     olds = [closed(1, _pose(0.5, 0.2, 0.3), 5000), closed(2, _pose(-0.8, 0.4, -1.0, 0.1), 5000),
-            closed(3, _pose(9.0, 9.0), 3000)]  # fmt: skip  # the last one far off
+            closed(3, _pose(9.0, 9.0), 3000),  # far off
+            closed(4, _pose(0.0, 0.0), 800)]  # fmt: skip  # the same frame: boundaries meet
     pairs = [(o, np.linalg.solve(new.X_WA, o.X_WA)) for o in olds]
     got = new.without_all(pairs)
     p = np.asarray(new.points_A, dtype=np.float64)
@@ -225,3 +237,6 @@ def test_trimming_on_several_older_submaps_is_the_brute_force_set_difference():
     assert 0 < keep.sum() < len(p)  # some voxels are dropped, some kept
     np.testing.assert_array_equal(np.asarray(got.points_A), np.asarray(new.points_A)[keep])
     assert got.closed and len(new.without(olds[2], pairs[2][1])) == len(new)
+    empty = Submap(9, 9, _pose(0.0, 0.0), voxel).close()
+    assert len(new.without(empty, np.eye(4))) == len(new)
+    assert len(new.without_all([(new, np.eye(4)), *pairs])) == 0  # all dropped by the first

@@ -160,6 +160,7 @@ def main(args: argparse.Namespace) -> int:
 
     from hexdrake.commands.progress import ProgressPrinter
     from hexdrake.diagrams.exploration import build_exploration_diagram
+    from hexdrake.evaluation.exploration import StartNotClearError
     from hexdrake.runs.exploration import ExplorationRun, RunOptions
     from hexdrake.runs.interrupt import stop_on_signals
     from hexdrake.runs.meshcat import open_meshcat
@@ -219,7 +220,7 @@ def main(args: argparse.Namespace) -> int:
     )
     try:
         run = ExplorationRun(exp, options)
-    except ValueError as e:  # a start on an obstacle
+    except StartNotClearError as e:  # a start on an obstacle
         print(f"error: {e}", file=sys.stderr)
         return 2
     run.simulator.set_target_realtime_rate(args.realtime_rate)

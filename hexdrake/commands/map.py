@@ -11,7 +11,9 @@ import sys
 import zipfile
 from pathlib import Path
 
-from hexdrake.mapping.mapfile import DENSE_MEMBERS, load_dense_layers
+# the dense layers' members (hexdrake.mapping.mapfile.DENSE_MEMBERS; not imported here: every
+# command's parser is built at start-up, and the mapping package loads numba)
+DENSE_MEMBERS = ("elevation", "variance", "cell_class", "cost", "origin", "resolution")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,6 +53,8 @@ class MapInput:
         elif set(DENSE_MEMBERS) <= names:
             self.map = None
             self.kind = "dense layers (DenseLayers arrays)"
+            from hexdrake.mapping.mapfile import load_dense_layers
+
             self.layers = load_dense_layers(path)
             self.waypoints = None
             self.time = None

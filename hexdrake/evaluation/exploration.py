@@ -153,27 +153,38 @@ def reachable_cells(truth: TruthGrid, start_W, robot_radius: float) -> np.ndarra
     return labels == labels[i, j]
 
 
+class StartNotClearError(ValueError):
+    """The robot would start on an obstacle or its edge (check_start_clear)."""
+
+
 def check_start_clear(truth: TruthGrid, start, robot_radius: float, max_step: float) -> None:
-    """Raises ValueError when the robot would start on an obstacle: a step cell of the truth
-    (higher than max_step over a neighbour: an obstacle or its edge; walls too) lies under its
-    footprint, the disc of robot_radius about the start (x, y). Such a robot stands on a
-    block's edge or top and walks off it (issue 16: it "fell" at 9.5 s)."""
+    """Raises StartNotClearError when the robot would start on an obstacle: a step cell of the
+    truth under its footprint (the disc of robot_radius about the start (x, y)) with the ground
+    there, that cell's neighbours included, rising more than max_step. Such a robot stands on a
+    block's edge or top and walks off it (issue 16: it "fell" at 9.5 s). Untraversable cells
+    that are not a rise (the exploration bounds, a low roof) are not obstacles here."""
     steps = ~truth.traversable if truth.steps is None else truth.steps
     x, y = (float(v) for v in np.asarray(start, dtype=float)[:2])
     res = truth.resolution
     c = (np.arange(steps.shape[0]) + 0.5) * res + truth.origin[0]
     d = (np.arange(steps.shape[1]) + 0.5) * res + truth.origin[1]
-    i = (c >= x - robot_radius - res) & (c <= x + robot_radius + res)
-    j = (d >= y - robot_radius - res) & (d <= y + robot_radius + res)
-    sub = steps[np.ix_(i, j)]
-    near = np.hypot(c[i][:, None] - x, d[j][None, :] - y) <= robot_radius
-    if np.any(sub & near):
-        h = truth.heights[np.ix_(i, j)][near]
-        raise ValueError(
+    i = np.flatnonzero((c >= x - robot_radius - 2 * res) & (c <= x + robot_radius + 2 * res))
+    j = np.flatnonzero((d >= y - robot_radius - 2 * res) & (d <= y + robot_radius + 2 * res))
+    if i.size == 0 or j.size == 0:
+        return
+    dist = np.hypot(c[i][:, None] - x, d[j][None, :] - y)
+    under = steps[np.ix_(i, j)] & (dist <= robot_radius)
+    h = truth.heights[np.ix_(i, j)]
+    ring = dist <= robot_radius + 1.5 * res  # the footprint and the cells beside it
+    if not under.any() or not np.any(np.isfinite(h[ring])):
+        return
+    lo, hi = float(np.nanmin(h[ring])), float(np.nanmax(h[ring]))
+    if hi - lo > max_step:
+        raise StartNotClearError(
             f"robot.start ({x:g}, {y:g}): the ground under the robot (within its radius "
-            f"{robot_radius:g} m) holds a step of more than {max_step:g} m (heights "
-            f"{np.nanmin(h):.2f}..{np.nanmax(h):.2f} m): it would start on an obstacle or its "
-            "edge; move the start to open ground"
+            f"{robot_radius:g} m) rises {hi - lo:.2f} m, more than max_step {max_step:g} m "
+            f"(heights {lo:.2f}..{hi:.2f} m): it would start on an obstacle or its edge; move "
+            "the start to open ground"
         )
 
 

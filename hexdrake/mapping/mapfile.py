@@ -242,7 +242,7 @@ def _build(path, a: dict[str, np.ndarray], new_map):
 DENSE_MEMBERS = ("elevation", "variance", "cell_class", "cost", "origin", "resolution")
 
 
-def load_dense_layers(path, max_cells: int = MAX_FILE_CELLS):
+def load_dense_layers(path, max_cells: int | None = MAX_FILE_CELLS):
     """The DenseLayers arrays an `explore` run writes when its map has no tiles (the dense
     `map.npz`, `map convert --dense`): each member read as load() reads a map file's, its header
     checked before anything is allocated (shape, kind, at most max_cells cells, the declared
@@ -255,24 +255,30 @@ def load_dense_layers(path, max_cells: int = MAX_FILE_CELLS):
 
             def grid(name, kinds):
                 def check(sh, dtype):
-                    _expect(path, name, 2, kinds)(sh, dtype)
-                    _check(math.prod(sh) <= max_cells, path,
+                    _expect(path, name, 2, kinds, max_itemsize=8)(sh, dtype)
+                    _check(max_cells is None or math.prod(sh) <= max_cells, path,
                            f"{name} declares {sh[0]} x {sh[1]} cells, more than {max_cells}")  # fmt: skip
                     _check(shape.setdefault("grid", sh) == sh, path,
                            f"{name} is {sh}, the other layers {shape['grid']}")  # fmt: skip
 
                 return _member(zf, path, name, check)
 
-            a = {n: grid(n, "fiu") for n in ("cell_class", "elevation", "variance", "cost")}
+            a = {"cell_class": grid("cell_class", "iu")}
+            a |= {n: grid(n, "fiu") for n in ("elevation", "variance", "cost")}
             origin = _member(zf, path, "origin", _expect(path, "origin", 1, "fi", shape=(2,)))
             res = _member(zf, path, "resolution", _expect(path, "resolution", 0, "fi", shape=()))
     except MapFileError:
         raise
     except FileNotFoundError:
         raise
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, NotImplementedError,
-            zlib.error) as e:  # fmt: skip
+    except (OSError, ValueError, EOFError, KeyError, MemoryError, zipfile.BadZipFile,
+            NotImplementedError, zlib.error) as e:  # fmt: skip
         raise MapFileError(f"{path}: truncated, corrupted or not dense layers ({e})") from e
+    from hexdrake.mapping.layers import CellClass
+
+    cls = a["cell_class"]
+    _check(cls.size == 0 or (int(cls.min()) >= 0 and int(cls.max()) < len(CellClass)), path,
+           f"cell_class holds values outside 0..{len(CellClass) - 1}")  # fmt: skip
     try:
         return DenseLayers(
             a["elevation"].astype(float), a["variance"].astype(float),

@@ -171,10 +171,10 @@ class Submap:
         return self.without_all([(other, X_A_other)])
 
     def without_all(self, others) -> "Submap":
-        """without() of each (other, X_A_other) in turn, in one pass: each other's voxels are
-        taken only within this submap's box (in the other's frame, a voxel's margin), and the
-        test is a binary search in their sorted keys (a chain of without() calls over 25 older
-        submaps took up to 100 ms: one map update)."""
+        """without() of each (other, X_A_other) in turn: compiled, per other, this submap's
+        remaining voxels placed in the other's frame, the other's voxels inside their box put in
+        a hash set, and those found there dropped (a chain of without() calls over 25 older
+        submaps took up to 103 ms of one map update; sorted keys and a binary search, 64)."""
         p = np.asarray(self.points_A, dtype=np.float64)
         keep = np.ones(len(p), dtype=bool)
         for other, X_A_other in others:
@@ -185,7 +185,7 @@ class Submap:
             T = np.linalg.inv(np.asarray(X_A_other, dtype=float))  # this frame -> other's
             bad = _drop_on(
                 p, keep, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
-                np.asarray(other.points_A, dtype=np.float64), 1.0 / other.voxel, _OFF,
+                np.asarray(other.points_A, dtype=np.float64), float(other.voxel), _OFF,
             )  # fmt: skip
             if bad:
                 raise ValueError(
@@ -262,7 +262,20 @@ def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _drop_on(p, keep, R, t, o, inv_voxel, off):  # pragma: no cover - compiled
+def _slot(key, size):  # pragma: no cover - compiled
+    """The hash table slot of a packed voxel key (splitmix64's finaliser: every bit of the key,
+    the x field's too, moves the slot; size a power of two)."""
+    h = np.uint64(key)
+    h ^= h >> np.uint64(33)
+    h *= np.uint64(0xFF51AFD7ED558CCD)
+    h ^= h >> np.uint64(33)
+    h *= np.uint64(0xC4CEB9FE1A85EC53)
+    h ^= h >> np.uint64(33)
+    return np.int64(h & np.uint64(size - 1))
+
+
+@numba.njit(cache=True, nogil=True)
+def _drop_on(p, keep, R, t, o, voxel, off):  # pragma: no cover - compiled
     """Clears keep[k] where point k (placed by R, t in the other's frame) falls in a voxel of the
     other's points o. Returns whether a point fell beyond the key's range."""
     n = p.shape[0]
@@ -276,7 +289,7 @@ def _drop_on(p, keep, R, t, o, inv_voxel, off):  # pragma: no cover - compiled
             continue
         for d in range(3):
             q = R[d, 0] * p[k, 0] + R[d, 1] * p[k, 1] + R[d, 2] * p[k, 2] + t[d]
-            v[d] = np.int64(np.floor(q * inv_voxel)) + off
+            v[d] = np.int64(np.floor(q / voxel)) + off  # as voxel_keys
             lo[d] = min(lo[d], v[d])
             hi[d] = max(hi[d], v[d])
             if v[d] < 0 or v[d] >= 2 * off:
@@ -292,13 +305,13 @@ def _drop_on(p, keep, R, t, o, inv_voxel, off):  # pragma: no cover - compiled
     for k in range(m):
         inside = True
         for d in range(3):
-            v[d] = np.int64(np.floor(o[k, d] * inv_voxel)) + off
+            v[d] = np.int64(np.floor(o[k, d] / voxel)) + off
             if v[d] < lo[d] or v[d] > hi[d]:
                 inside = False
         if not inside:
             continue
         key = (v[0] << 42) | (v[1] << 21) | v[2]
-        h = ((key * np.int64(-7046029254386353131)) >> np.int64(20)) & (size - 1)
+        h = _slot(key, size)
         while table[h] >= 0 and table[h] != key:
             h = (h + 1) & (size - 1)
         table[h] = key
@@ -306,7 +319,7 @@ def _drop_on(p, keep, R, t, o, inv_voxel, off):  # pragma: no cover - compiled
         if not keep[k]:
             continue
         key = mk[k]
-        h = ((key * np.int64(-7046029254386353131)) >> np.int64(20)) & (size - 1)
+        h = _slot(key, size)
         while table[h] >= 0:
             if table[h] == key:
                 keep[k] = False
@@ -316,7 +329,7 @@ def _drop_on(p, keep, R, t, o, inv_voxel, off):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _scan_voxel_sums(p_C, R, t, w, inv_voxel, off):  # pragma: no cover - compiled
+def _scan_voxel_sums(p_C, R, t, w, voxel, off):  # pragma: no cover - compiled
     n = p_C.shape[0]
     keys = np.empty(n, np.int64)
     p_A = np.empty((n, 3))
@@ -324,9 +337,9 @@ def _scan_voxel_sums(p_C, R, t, w, inv_voxel, off):  # pragma: no cover - compil
     for k in range(n):
         for d in range(3):
             p_A[k, d] = R[d, 0] * p_C[k, 0] + R[d, 1] * p_C[k, 1] + R[d, 2] * p_C[k, 2] + t[d]
-        a = np.int64(np.floor(p_A[k, 0] * inv_voxel)) + off
-        b = np.int64(np.floor(p_A[k, 1] * inv_voxel)) + off
-        c = np.int64(np.floor(p_A[k, 2] * inv_voxel)) + off
+        a = np.int64(np.floor(p_A[k, 0] / voxel)) + off  # as voxel_keys
+        b = np.int64(np.floor(p_A[k, 1] / voxel)) + off
+        c = np.int64(np.floor(p_A[k, 2] / voxel)) + off
         if a < 0 or b < 0 or c < 0 or a >= 2 * off or b >= 2 * off or c >= 2 * off:
             bad = True
         keys[k] = (a << 42) | (b << 21) | c
@@ -340,8 +353,7 @@ def _scan_voxel_sums(p_C, R, t, w, inv_voxel, off):  # pragma: no cover - compil
     first = np.empty(n, np.int64)
     m = 0
     for k in range(n):
-        h = (keys[k] * np.int64(-7046029254386353131)) >> np.int64(20)
-        h = h & (size - 1)
+        h = _slot(keys[k], size)
         while True:
             g = table[h]
             if g < 0:
@@ -380,7 +392,7 @@ def scan_voxel_sums(points_C, X_AC, weights, voxel: float):
     u, sw, swp, bad = _scan_voxel_sums(
         np.ascontiguousarray(points_C, dtype=np.float64), np.ascontiguousarray(X[:3, :3]),
         np.ascontiguousarray(X[:3, 3]), np.ascontiguousarray(weights, dtype=np.float64),
-        1.0 / float(voxel), _OFF,
+        float(voxel), _OFF,
     )  # fmt: skip
     if bad:
         raise ValueError(

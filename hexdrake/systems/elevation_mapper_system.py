@@ -62,7 +62,6 @@ class ElevationMapperSystem(LeafSystem):
         self.copy_ms = StageTimes()
         self.update_total_ms = StageTimes()
         self._copies_seen = (0.0, 0.0)  # the copies' wall and CPU ms counted so far
-        self._render = (0.0, 0.0)  # the last update's depth render (wall, CPU ms): not its own
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         # or a cloud of world points (a deskewed LIDAR sweep, issue 12): connect one of the two
         self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(StampedCloud()))
@@ -110,12 +109,11 @@ class ElevationMapperSystem(LeafSystem):
             req = np.asarray(clear_port.Eval(context), dtype=float)
             clear = req if req.size == 3 else None
         st = state.get_mutable_abstract_state(self._state_index).get_mutable_value().state
-        self._render = (0.0, 0.0)
         t0, c0 = time.perf_counter(), time.thread_time()
-        p_C = self._points_C(context)
+        p_C, sensor = self._points_C(context)
         prep = (  # the cloud from the sensor's data, without the render (the sensor's time)
-            (time.perf_counter() - t0) * 1e3 - self._render[0],
-            (time.thread_time() - c0) * 1e3 - self._render[1],
+            (time.perf_counter() - t0) * 1e3 - sensor[0],
+            (time.thread_time() - c0) * 1e3 - sensor[1],
         )
         self.pipeline.update(st, context.get_time(), X_WB.GetAsMatrix4(), p_C, clear)
         c = self.copy_ms
@@ -149,53 +147,52 @@ class ElevationMapperSystem(LeafSystem):
     def _calc_map(self, context, output) -> None:
         output.set_value(self.slam_state(context).map)
 
-    def _points_C(self, context) -> np.ndarray:
-        p_C = self._depth_points_C(context)
+    def _points_C(self, context) -> tuple[np.ndarray, tuple[float, float]]:
+        """The cloud in C, and the (wall, CPU) ms its sensor's evaluation took (the render, the
+        sweep: the sensor's time, not the update's)."""
+        p_C, sensor = self._depth_points_C(context)
         if p_C is None:
-            p_C = self._cloud_points_C(context)
+            p_C, more = self._cloud_points_C(context)
+            sensor = (sensor[0] + more[0], sensor[1] + more[1])
         h = self.params.max_height_above_robot
         if h > 0 and len(p_C):  # ETH's ignore_points_above: over the robot's base origin
             X_WB = self.GetInputPort("pose_estimate").Eval(context)
             X_WC = (X_WB @ self._X_BC).GetAsMatrix4()
             z_W = p_C @ X_WC[2, :3] + X_WC[2, 3]
             p_C = p_C[z_W <= X_WB.translation()[2] + h]
-        return p_C
+        return p_C, sensor
 
-    def _cloud_points_C(self, context) -> np.ndarray:
+    def _cloud_points_C(self, context) -> tuple[np.ndarray, tuple[float, float]]:
         """The `point_cloud` input's sweep completed since the last map update (stamp in
         (t - period, t]; a sweep is so inserted once, however many updates it spans), in C by
         the current pose estimate (the pipeline maps it back by the same pose)."""
         port = self.GetInputPort("point_cloud")
         t0, c0 = time.perf_counter(), time.thread_time()
         cloud = port.Eval(context) if port.HasValue(context) else None  # the sweep: the sensor's
-        r = self._render
-        self._render = (
-            r[0] + (time.perf_counter() - t0) * 1e3,
-            r[1] + (time.thread_time() - c0) * 1e3,
-        )
+        sensor = ((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3)
         if cloud is None:
-            return np.zeros((0, 3))
+            return np.zeros((0, 3)), sensor
         t = context.get_time()
         if not (t - self._period_s < cloud.stamp <= t + 1e-9) or len(cloud.points_W) == 0:
-            return np.zeros((0, 3))
+            return np.zeros((0, 3)), sensor
         X_CW = (self.GetInputPort("pose_estimate").Eval(context) @ self._X_BC).inverse()
         X = X_CW.GetAsMatrix4()
         self.sweeps_inserted += 1
-        return cloud.points_W @ X[:3, :3].T + X[:3, 3]
+        return cloud.points_W @ X[:3, :3].T + X[:3, 3], sensor
 
-    def _depth_points_C(self, context) -> np.ndarray | None:
+    def _depth_points_C(self, context) -> tuple[np.ndarray | None, tuple[float, float]]:
         depth_port = self.GetInputPort("depth_image")
         t0, c0 = time.perf_counter(), time.thread_time()
         # HasValue evaluates the port: the render happens there (the sensor's time, not ours)
         image = depth_port.Eval(context).data if depth_port.HasValue(context) else None
-        self._render = ((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3)
+        render = ((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3)
         if image is None:
-            return None
+            return None, render
         fx, fy, cx, cy = self._intrinsics
         return depth_to_points_C(
             image, fx, fy, cx, cy, min_depth=self._min_depth,
             max_depth=self.params.sensor_range, stride=self._stride,
-        )  # fmt: skip
+        ), render  # fmt: skip
 
 
 class _TimedState:

@@ -166,7 +166,7 @@ class TeamExplorationSystem(ExplorationSystem):
         hi = self._higher_rows(context)
         self._explorer.higher_goals = hi[:, 5:7]
         super()._update(context, state)
-        s = state.get_abstract_state(self._state).get_value()
+        s = state.get_mutable_abstract_state(self._state).get_mutable_value()
         higher, headings = hi[:, :2], hi[:, 3:5]
         p = self._pose.Eval(context).translation()[:2] if self._pose.HasValue(context) else None
         m = self.multi

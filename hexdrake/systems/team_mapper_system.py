@@ -103,10 +103,10 @@ class TeamMapperSystem(ElevationMapperSystem):
 
         return [ReceivedTiles(src, q, step, X) for (src, _, _), (q, step, X) in ms.tiles.items()]
 
-    def _points_C(self, context) -> np.ndarray:
-        p_C = super()._points_C(context)
+    def _points_C(self, context):
+        p_C, sensor = super()._points_C(context)
         if len(p_C) == 0:
-            return p_C
+            return p_C, sensor
         X_WC = self.GetInputPort("pose_estimate").Eval(context).GetAsMatrix4() @ (
             self._X_BC.GetAsMatrix4()
         )
@@ -121,4 +121,4 @@ class TeamMapperSystem(ElevationMapperSystem):
         # the cells of this robot's own cloud (every 4th point: the cells are far coarser)
         sub = p_C[::4] @ R.T + t
         self._hit = np.floor(sub[:, :2] / self.params.resolution).astype(np.int64)
-        return p_C
+        return p_C, sensor
