@@ -116,6 +116,9 @@ def test_files_round_trip_and_refuse_bad_ones(tmp_path):
     sm.close()
     f = tmp_path / "s.npz"
     save_submap(sm, f)
+    from hexdrake.atomic import user_file_mode
+
+    assert f.stat().st_mode & 0o777 == user_file_mode()  # not mkstemp's 0600
     back = load_submap(f)
     assert back.closed and back.id == 4 and back.node == 2 and back.voxel == 0.04
     assert np.allclose(back.points_A, sm.points_A) and np.allclose(back.X_WA, sm.X_WA)

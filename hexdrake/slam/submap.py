@@ -15,11 +15,8 @@ arrays): closed submaps are shared between copies of the back end's state. Files
 
 import io
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numba
 import numpy as np
@@ -489,18 +486,11 @@ def submap_bytes(sm: Submap) -> bytes:
 
 
 def save_submap(sm: Submap, path) -> None:
-    """Writes the submap to `path` (.npz, versioned) atomically."""
-    path = Path(path)
-    data = submap_bytes(sm)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Writes the submap to `path` (.npz, versioned) atomically, with the user's file mode
+    (hexdrake.atomic.write_bytes)."""
+    from hexdrake.atomic import write_bytes
+
+    write_bytes(path, submap_bytes(sm))
 
 
 def load_submap(path_or_bytes) -> Submap:
