@@ -11,10 +11,6 @@ import sys
 import zipfile
 from pathlib import Path
 
-# the dense layers' members (hexdrake.mapping.mapfile.DENSE_MEMBERS; not imported here: every
-# command's parser is built at start-up, and the mapping package loads numba)
-DENSE_MEMBERS = ("elevation", "variance", "cell_class", "cost", "origin", "resolution")
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="map_command", metavar="ACTION", required=True)
@@ -34,7 +30,7 @@ class MapInput:
 
     def __init__(self, path: Path):
         from hexdrake.mapping.elevation_map import ElevationMap
-        from hexdrake.mapping.mapfile import MAGIC
+        from hexdrake.mapping.mapfile import DENSE_MEMBERS, MAGIC, load_dense_layers
 
         self.path = path
         if not path.is_file():
@@ -53,8 +49,6 @@ class MapInput:
         elif set(DENSE_MEMBERS) <= names:
             self.map = None
             self.kind = "dense layers (DenseLayers arrays)"
-            from hexdrake.mapping.mapfile import load_dense_layers
-
             self.layers = load_dense_layers(path)
             self.waypoints = None
             self.time = None

@@ -81,6 +81,13 @@ def fuse(h_prior, var_prior, z, var_z, conflict_gate: float = 0.0):
 
 
 @numba.njit(cache=True, nogil=True)
+def _kept(range_sq, bx, by, z, range2, body_r2, body_zmin):  # pragma: no cover - compiled
+    """The map's point filter: within sensor range (range_sq, the squared distance from the
+    sensor) and not on the robot's body (bx, by from its centre, z above body_zmin)."""
+    return range_sq <= range2 and not (bx * bx + by * by < body_r2 and z > body_zmin)
+
+
+@numba.njit(cache=True, nogil=True)
 def _highest_per_cell(
     points, origin, axis, use_axis, range2, body_xy, body_r2, body_zmin, inv_res
 ):  # pragma: no cover - compiled
@@ -99,11 +106,8 @@ def _highest_per_cell(
         dx = x - origin[0]
         dy = y - origin[1]
         dz = z - origin[2]
-        if dx * dx + dy * dy + dz * dz > range2:
-            continue
-        bx = x - body_xy[0]
-        by = y - body_xy[1]
-        if bx * bx + by * by < body_r2 and z > body_zmin:
+        if not _kept(dx * dx + dy * dy + dz * dz, x - body_xy[0], y - body_xy[1], z, range2,
+                     body_r2, body_zmin):  # fmt: skip
             continue
         i = np.int64(np.floor(x * inv_res))
         j = np.int64(np.floor(y * inv_res))
@@ -222,10 +226,8 @@ def _place_cloud(p_C, R, t, range2, body_xy, body_r2, body_zmin):  # pragma: no 
         x, y, z = p_C[k, 0], p_C[k, 1], p_C[k, 2]
         for d in range(3):
             p_W[k, d] = R[d, 0] * x + R[d, 1] * y + R[d, 2] * z + t[d]
-        bx = p_W[k, 0] - body_xy[0]
-        by = p_W[k, 1] - body_xy[1]
-        body = bx * bx + by * by < body_r2 and p_W[k, 2] > body_zmin
-        keep[k] = x * x + y * y + z * z <= range2 and not body
+        keep[k] = _kept(x * x + y * y + z * z, p_W[k, 0] - body_xy[0], p_W[k, 1] - body_xy[1],
+                        p_W[k, 2], range2, body_r2, body_zmin)  # fmt: skip
     return p_W, keep
 
 

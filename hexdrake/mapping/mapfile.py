@@ -256,8 +256,8 @@ def load_dense_layers(path, max_cells: int | None = MAX_FILE_CELLS):
             def grid(name, kinds):
                 def check(sh, dtype):
                     _expect(path, name, 2, kinds, max_itemsize=8)(sh, dtype)
-                    _check(max_cells is None or math.prod(sh) <= max_cells, path,
-                           f"{name} declares {sh[0]} x {sh[1]} cells, more than {max_cells}")  # fmt: skip
+                    too_many = f"{name} declares {sh[0]} x {sh[1]} cells, more than {max_cells}"
+                    _check(max_cells is None or math.prod(sh) <= max_cells, path, too_many)
                     _check(shape.setdefault("grid", sh) == sh, path,
                            f"{name} is {sh}, the other layers {shape['grid']}")  # fmt: skip
 

@@ -272,6 +272,12 @@ def _slot(key, size):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
+def _pack(a, b, c):  # pragma: no cover - compiled
+    """voxel_keys' packing of voxel indices (offset by _OFF) into one int64."""
+    return (a << 42) | (b << 21) | c
+
+
+@numba.njit(cache=True, nogil=True)
 def _drop_on(p, keep, R, t, o, voxel, off):  # pragma: no cover - compiled
     """Clears keep[k] where point k (placed by R, t in the other's frame) falls in a voxel of the
     other's points o. Returns whether a point fell beyond the key's range."""
@@ -291,7 +297,7 @@ def _drop_on(p, keep, R, t, o, voxel, off):  # pragma: no cover - compiled
             hi[d] = max(hi[d], v[d])
             if v[d] < 0 or v[d] >= 2 * off:
                 bad = True
-        mk[k] = (v[0] << 42) | (v[1] << 21) | v[2]
+        mk[k] = _pack(v[0], v[1], v[2])
     if lo[0] > hi[0]:
         return bad
     m = o.shape[0]
@@ -307,7 +313,7 @@ def _drop_on(p, keep, R, t, o, voxel, off):  # pragma: no cover - compiled
                 inside = False
         if not inside:
             continue
-        key = (v[0] << 42) | (v[1] << 21) | v[2]
+        key = _pack(v[0], v[1], v[2])
         h = _slot(key, size)
         while table[h] >= 0 and table[h] != key:
             h = (h + 1) & (size - 1)
@@ -339,7 +345,7 @@ def _scan_voxel_sums(p_C, R, t, w, voxel, off):  # pragma: no cover - compiled
         c = np.int64(np.floor(p_A[k, 2] / voxel)) + off
         if a < 0 or b < 0 or c < 0 or a >= 2 * off or b >= 2 * off or c >= 2 * off:
             bad = True
-        keys[k] = (a << 42) | (b << 21) | c
+        keys[k] = _pack(a, b, c)
     # group by an open-addressing hash table (no sort of the N points), sums in index order
     # (bincount's), then only the M distinct keys are sorted
     size = 1
