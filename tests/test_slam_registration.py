@@ -7,6 +7,7 @@ import pytest
 from hexdrake.localization.params import LoopClosureParams
 from hexdrake.slam.registration import (
     apply_delta,
+    estimate_normals,
     icp_small_gicp,
     icp_yaw_xyz,
     register,
@@ -51,6 +52,37 @@ def corridor():
         _plane([0, 0, 0], ex, ey, 200, 50, 0.02),
         _plane([0, 0, 0], ex, ez, 200, 25), _plane([0, 1.0, 0], ex, ez, 200, 25),
     ])  # fmt: skip
+
+
+def test_normals_are_the_planes_and_agree_with_numpys_eigh():
+    from scipy.spatial import cKDTree
+
+    ex, ey, ez = np.eye(3)
+    tilted = np.array([0.0, np.sin(0.3), np.cos(0.3)])  # a slope of 0.3 rad about x
+    floor = _plane([0, 0, 0], ex, ey, 40, 40)
+    slope = _plane([2, 0, 0], ex, np.cross(tilted, ex), 40, 40)
+    wall = _plane([0, 3, 0], ex, ez, 40, 20)
+    line = np.c_[np.linspace(5, 6, 50), RNG.normal(0, 2e-3, (50, 2))]  # a cable, a rail's edge
+    clutter = RNG.uniform(8, 9, (400, 3))
+    pts = np.vstack([floor, slope, wall, line, clutter]) + RNG.normal(0, 1e-4, (1, 3))
+    n, planar = estimate_normals(pts, cKDTree(pts), 10)
+    parts = np.cumsum([0, len(floor), len(slope), len(wall), len(line), len(clutter)])
+    for (a, b), want in zip(zip(parts[:3], parts[1:4]), (ez, tilted, ey), strict=True):
+        assert planar[a:b].all()
+        np.testing.assert_allclose(np.abs(n[a:b] @ want), 1.0, atol=1e-9)
+    assert not planar[parts[3]:parts[4]].any()  # a line has no plane
+    # brute force: the same neighbourhoods' covariance through numpy's eigh
+    _, idx = cKDTree(pts).query(pts, k=10)
+    d = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
+    w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", d, d) / 10)
+    want_planar = w[:, 0] < 0.1 * np.maximum(w[:, 1], 1e-12)
+    sure = (np.abs(w[:, 0] / np.maximum(w[:, 1], 1e-300) - 0.1) > 1e-6) & (w[:, 1] > 1e-12)
+    np.testing.assert_array_equal(planar[sure], want_planar[sure])
+    both = planar & want_planar & (w[:, 1] > 1e-12)
+    assert both.sum() > 3000
+    np.testing.assert_allclose(np.abs(np.sum(n[both] * v[both, :, 0], axis=1)), 1.0, atol=1e-7)
+    assert not planar[parts[4]:].all()  # clutter is mostly not planar
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
 
 
 def test_voxel_downsample_keeps_the_highest_real_point_per_voxel():

@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
 from hexdrake.localization.params import LoopClosureParams
@@ -37,6 +38,7 @@ from hexdrake.slam.pose_graph import delta_transform, make_pose_graph
 from hexdrake.slam.registration import (
     IcpResult,
     RegistrationJob,
+    estimate_normals,
     icp_small_gicp,
     near_points,
     voxel_downsample,
@@ -256,6 +258,7 @@ class MappingPipeline:
         m.insert_fused(p_C, np.full(len(p_C), 1e-4))
         m.process([0.0, 0.0])
         voxel_downsample(p_C, 0.04)
+        estimate_normals(p_C, cKDTree(p_C), 10)  # a registration's first step
         sm = Submap(0, 0, np.eye(4), 0.04)
         sm.add_scan(0.0, 0.0, X, self.X_BC, p_C, np.full(len(p_C), 0.01))
         sm = sm.close()

@@ -134,15 +134,102 @@ def _highest_per_voxel(pts, inv):  # pragma: no cover - compiled
 
 def estimate_normals(points: np.ndarray, tree: cKDTree, k: int = 10):
     """Unit normals by PCA over the k nearest neighbours and a planarity flag (the smallest
-    eigenvalue well below the middle one): points on edges and clutter get no normal."""
+    eigenvalue below a tenth of the middle one): points on edges and clutter get no normal.
+    The neighbours come from the k-d tree; each neighbourhood's covariance and its smallest
+    eigenvector are one compiled pass (`_pca_normals`, closed-form 3x3 eigen-decomposition:
+    2 ms against 26 for numpy's einsum and batched eigh over 14 k points; docs/slam.md)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
     k = min(k, len(points))
+    if k == 0:
+        return np.zeros((0, 3)), np.zeros(0, bool)
     _, idx = tree.query(points, k=k)
-    nb = points[idx]  # (N, k, 3)
-    d = nb - nb.mean(axis=1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", d, d) / k
-    w, v = np.linalg.eigh(cov)
-    normals = v[:, :, 0]
-    planar = w[:, 0] < 0.1 * np.maximum(w[:, 1], 1e-12)
+    idx = np.ascontiguousarray(np.asarray(idx, dtype=np.int64).reshape(len(points), k))
+    return _pca_normals(points, idx)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pca_normals(points, idx):  # pragma: no cover - compiled
+    n, k = idx.shape
+    normals = np.zeros((n, 3))
+    planar = np.zeros(n, np.bool_)
+    for i in range(n):
+        m0 = m1 = m2 = 0.0
+        for j in range(k):
+            q = idx[i, j]
+            m0 += points[q, 0]
+            m1 += points[q, 1]
+            m2 += points[q, 2]
+        m0 /= k
+        m1 /= k
+        m2 /= k
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+        for j in range(k):
+            q = idx[i, j]
+            d0 = points[q, 0] - m0
+            d1 = points[q, 1] - m1
+            d2 = points[q, 2] - m2
+            a00 += d0 * d0
+            a01 += d0 * d1
+            a02 += d0 * d2
+            a11 += d1 * d1
+            a12 += d1 * d2
+            a22 += d2 * d2
+        a00 /= k
+        a01 /= k
+        a02 /= k
+        a11 /= k
+        a12 /= k
+        a22 /= k
+        # eigenvalues of a symmetric 3x3 in closed form (Smith 1961): l1 >= l2 >= l3
+        off = a01 * a01 + a02 * a02 + a12 * a12
+        q3 = (a00 + a11 + a22) / 3.0
+        b00 = a00 - q3
+        b11 = a11 - q3
+        b22 = a22 - q3
+        p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off
+        if p2 <= 1e-300:  # isotropic (or one point): no plane
+            normals[i, 2] = 1.0
+            continue
+        p = np.sqrt(p2 / 6.0)
+        det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+               + a02 * (a01 * a12 - b11 * a02))  # fmt: skip
+        r = det / (2.0 * p * p * p)
+        r = min(1.0, max(-1.0, r))
+        phi = np.arccos(r) / 3.0
+        l1 = q3 + 2.0 * p * np.cos(phi)
+        l3 = q3 + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+        l2 = 3.0 * q3 - l1 - l3
+        planar[i] = l3 < 0.1 * max(l2, 1e-12)
+        # the eigenvector of l3: the largest cross product of two rows of A - l3 I
+        r00 = a00 - l3
+        r11 = a11 - l3
+        r22 = a22 - l3
+        c0x = a01 * a12 - a02 * r11
+        c0y = a02 * a01 - r00 * a12
+        c0z = r00 * r11 - a01 * a01
+        c1x = a01 * r22 - a02 * a12
+        c1y = a02 * a02 - r00 * r22
+        c1z = r00 * a12 - a01 * a02
+        c2x = r11 * r22 - a12 * a12
+        c2y = a12 * a02 - a01 * r22
+        c2z = a01 * a12 - r11 * a02
+        n0 = c0x * c0x + c0y * c0y + c0z * c0z
+        n1 = c1x * c1x + c1y * c1y + c1z * c1z
+        n2 = c2x * c2x + c2y * c2y + c2z * c2z
+        if n0 >= n1 and n0 >= n2:
+            vx, vy, vz, nn = c0x, c0y, c0z, n0
+        elif n1 >= n2:
+            vx, vy, vz, nn = c1x, c1y, c1z, n1
+        else:
+            vx, vy, vz, nn = c2x, c2y, c2z, n2
+        if nn <= 0.0:  # two equal smallest eigenvalues: a line, no normal
+            planar[i] = False
+            normals[i, 2] = 1.0
+            continue
+        s = 1.0 / np.sqrt(nn)
+        normals[i, 0] = vx * s
+        normals[i, 1] = vy * s
+        normals[i, 2] = vz * s
     return normals, planar
 
 
