@@ -756,3 +756,100 @@ def test_tilt_guard_ignores_a_tilt_that_is_not_rising_and_can_be_turned_off():
     off = TiltGuard(FollowerParams(tilt_stop_deg=0.0))
     cmds = run_guard(off, [(0.01 * k, 0, 0, np.deg2rad(k), 0) for k in range(60)], path)
     assert all(cmd is None for cmd in cmds)
+
+
+# --- waypoints beyond the map window (relays) ------------------------------------------------
+
+
+def window_of(world_cls, centre_ij, half):
+    """The (2 half) x (2 half) window of a world class grid around centre_ij, as the map's
+    robot-centred cache window: cells beyond the world are UNKNOWN."""
+    n = 2 * half
+    cls = np.full((n, n), N, dtype=np.uint8)
+    i0, j0 = centre_ij[0] - half, centre_ij[1] - half
+    a0, b0 = max(i0, 0), max(j0, 0)
+    a1, b1 = min(i0 + n, world_cls.shape[0]), min(j0 + n, world_cls.shape[1])
+    cls[a0 - i0 : a1 - i0, b0 - j0 : b1 - j0] = world_cls[a0:a1, b0:b1]
+    z = np.zeros((n, n))
+    return DenseLayers(z, z, cls, np.zeros((n, n)), np.array([i0, j0]) * RES, RES)
+
+
+def test_select_goal_plans_a_waypoint_beyond_the_window_to_its_relay():
+    from hexdrake.planning.goals import relay_point
+
+    world = np.full((300, 40), T, dtype=np.uint8)  # 30 x 4 m of free ground
+    layers = window_of(world, (20, 20), 20)  # a 4 x 4 m window at the west end
+    robot, far = c(layers, 20, 20), np.array([25.05, 2.05])  # the waypoint 23 m east
+    prm = PlannerParams(relay_margin_m=0.5)
+    failures = []
+    ch = select_goal(layers, robot, [far], prm, failures=failures, margin_cells=5)
+    assert ch is not None and failures == []
+    assert np.allclose(ch.goal, far)
+    # the relay: the known cell 5 cells inside the east border nearest to the waypoint
+    want = c(layers, 40 - 5 - 1, 20)
+    assert np.allclose(ch.relay, want) and np.allclose(ch.path[-1], want)
+    # its cost: the straight path there plus the straight line on
+    np.testing.assert_allclose(ch.cost, (want[0] - robot[0]) + np.linalg.norm(far - want))
+    # inside the window a waypoint is planned to itself
+    near = c(layers, 30, 20)
+    ch = select_goal(layers, robot, [near, far], prm, margin_cells=5)
+    assert ch.relay is None and np.allclose(ch.goal, near)
+    # the relay is the nearest enterable known cell: a wall leaves only its gap
+    cls = layers.cell_class.copy()
+    cls[:, 10:] = U
+    cls[:, 20:] = T
+    cls[25:, 12:] = N  # the far side is unknown
+    cls[30, 10:12] = T  # a gap in the wall at row 30
+    walled = DenseLayers(layers.elevation, layers.variance, cls, layers.cost, layers.origin, RES)
+    codes = enterable_codes(cls, np.array([20, 20]))
+    r = relay_point(walled, codes, far, 5)
+    assert r is not None and layers.world_to_index(r)[0] <= 34
+    # nothing enterable inside the margin: no relay, and no failure of the waypoint
+    blocked = make_layers(np.full((12, 12), U))
+    blocked.cell_class[6, 6] = T
+    failures = []
+    assert select_goal(blocked, c(blocked, 6, 6), [far], prm, failures=failures,
+                       margin_cells=5) is None  # fmt: skip
+    assert failures == []
+
+
+def test_explorer_reaches_a_waypoint_far_beyond_the_window_through_relays():
+    """The window follows the robot (moved along its path each update): the explorer plans
+    to relays, replans when one is reached, never blacklists the waypoint and reaches it."""
+    world = np.full((400, 60), T, dtype=np.uint8)  # 40 x 6 m
+    world[150, 10:] = U  # a wall across with a way round at its west end
+    prm = PlannerParams(relay_margin_m=0.5, relay_replan_m=0.5)
+    ex = Explorer(prm)
+    goal = np.array([35.05, 3.05])
+    s, p, t = ex.initial_state(), np.array([2.05, 3.05]), 0.0
+    visited, events = [], []
+    while t < 200.0:
+        ij = np.floor(p / RES).astype(int)
+        layers = window_of(world, ij, 25)  # 5 x 5 m
+        s = ex.step(s, snapshot(layers, [goal]), p, t)
+        events.append(s.event)
+        assert s.mode != ExplorationMode.DONE, s.event
+        if np.linalg.norm(p - goal) <= prm.goal_reached_radius:
+            break
+        assert s.mode == ExplorationMode.FOLLOWING, s.event
+        # walk 0.2 m along the path (1 m/s at 5 Hz: a fast robot, the same decisions)
+        k = int(np.argmin(np.linalg.norm(s.path - p, axis=1)))
+        left = 0.2
+        while left > 0 and k + 1 < len(s.path):
+            d = np.linalg.norm(s.path[k + 1] - p)
+            if d <= left:
+                p, left, k = s.path[k + 1].copy(), left - d, k + 1
+            else:
+                p, left = p + (s.path[k + 1] - p) * left / d, 0.0
+            visited.append(p.copy())  # every vertex passed: the walk is these segments
+            assert world[tuple(np.floor(p / RES).astype(int))] == T  # never on the wall
+        t += 0.2
+    assert np.linalg.norm(p - goal) <= 0.3, (p, s.event)
+    assert t < 45.0  # 36 m of path at 1 m/s: it never stood at a relay for a replan period
+    # never a failure: the way on beyond each relay counts in the progress
+    assert [e for e in events if e and e not in ("select", "relay reached", "goal reached")] == []
+    assert s.relays >= 5  # 33 m through a 5 m window
+    v = np.array(visited)  # it crossed the wall's line once, through the gap (y < 1 m; the
+    (k,) = np.nonzero((v[:-1, 0] < 15.05) & (v[1:, 0] >= 15.05))  # smoothed path may cut
+    a = (15.05 - v[k, 0]) / (v[k + 1, 0] - v[k, 0])  # the wall end's corner by a hair)
+    assert len(k) == 1 and float((v[k, 1] + a * (v[k + 1, 1] - v[k, 1]))[0]) < 1.05

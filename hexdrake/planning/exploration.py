@@ -99,6 +99,9 @@ class ExplorationState:
     boxed: int = 0  # selections that failed because the robot was boxed in (start failures)
     escapes: int = 0  # escapes out of a margin planned for them
     holds: int = 0  # updates a team robot spent yielding or holding for a teammate
+    # (2,) where the path ends when the goal lies beyond the map window (goals.plan_to_waypoint)
+    relay: np.ndarray | None = None
+    relays: int = 0  # goal selections planned through a relay
 
 
 def remaining_length(path: np.ndarray, p_W: np.ndarray) -> tuple[float, int]:
@@ -184,6 +187,9 @@ class Explorer:
             reason = "select"
         else:
             to_go, k = remaining_length(s.path, p)
+            path_to_go = to_go
+            if s.relay is not None:  # the rest, beyond the window: at least the straight line
+                to_go += float(np.linalg.norm(s.goal - s.relay))
             codes = enterable_codes(layers.cell_class, ij)
             if alarm.size == 4 and np.linalg.norm(alarm[2:] - s.goal) <= prm.blacklist_radius:
                 s.blacklist.add(s.goal, "tilt", now)  # the robot refused it: ground too steep
@@ -198,6 +204,12 @@ class Explorer:
                 reason = "goal gone"
             elif not path_is_valid(layers, np.vstack([p, s.path[k:]]), codes):
                 reason = "path infeasible"
+            elif (
+                s.relay is not None
+                and path_to_go <= prm.relay_replan_m
+                and now - s.plan_time >= _RELAY_MIN_S
+            ):
+                reason = "relay reached"  # the window has moved on: plan the next stretch
             elif to_go < s.best_to_go - prm.progress_min:
                 s.best_to_go, s.progress_time = to_go, now
             elif now - s.progress_time >= prm.progress_timeout_s:
@@ -308,7 +320,12 @@ class Explorer:
     def select_goal(self, layers: DenseLayers, p, wps, *, exclude=None, failures=None):
         """The goal among the waypoints (thesis 4.1: hexdrake.planning.goals.select_goal); a
         team's explorer weighs its teammates' claims here (hexdrake.team.coordination)."""
-        return select_goal(layers, p, wps, self.params, exclude=exclude, failures=failures)
+        return select_goal(layers, p, wps, self.params, exclude=exclude, failures=failures,
+                           margin_cells=self.relay_margin_cells(layers))  # fmt: skip
+
+    def relay_margin_cells(self, layers: DenseLayers) -> int:
+        """relay_margin_m in cells of the window (a relay lies at least this far inside)."""
+        return int(np.ceil(self.params.relay_margin_m / float(layers.resolution) - 1e-9))
 
     def _plan(
         self, s: ExplorationState, snapshot: MapSnapshot, p, wps, now: float, raw=None
@@ -367,10 +384,15 @@ class Explorer:
             prm.blacklist_radius
         )
         s.goal, s.path, s.plan_time = choice.goal, choice.path, now
+        s.relay = None if choice.relay is None else np.asarray(choice.relay, float).copy()
+        s.relays += int(s.relay is not None)
         s.mode, s.no_goal_since = ExplorationMode.FOLLOWING, None
         s.n_plans += 1
         if not same_goal:
-            s.best_to_go, s.progress_time = remaining_length(s.path, p)[0], now
+            to_go = remaining_length(s.path, p)[0]
+            if s.relay is not None:
+                to_go += float(np.linalg.norm(s.goal - s.relay))
+            s.best_to_go, s.progress_time = to_go, now
 
 
 def _remember_safe(s: ExplorationState, p: np.ndarray, spacing: float) -> None:
@@ -392,6 +414,7 @@ def _way_back(trail: np.ndarray, p: np.ndarray, min_m: float, max_m: float):
 
 
 _SAFE_TRAIL = 20  # positions kept
+_RELAY_MIN_S = 1.0  # s, a relay reached replans at most this often
 
 
 def _margin_freed(snapshot: MapSnapshot, p_W: np.ndarray, radius: float) -> MapSnapshot:

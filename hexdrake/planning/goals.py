@@ -3,14 +3,21 @@
 Waypoints are presorted by Euclidean distance; the closest ones are costed by A* and the least
 path cost wins. Waypoints that failed (unreachable, no progress) are kept out for a while, with
 an expiry that doubles on each repeated failure and becomes permanent after max_failures.
+
+A* runs on the robot-centred cache window (4.3.1), but the waypoints are the whole map's. A
+waypoint beyond the window is planned through a **relay**: the known, enterable cell of the
+window's inner part nearest to it; its cost is the path to the relay plus the straight line on
+(a lower bound). It is not a failure of the waypoint when no relay is reachable: the window
+moves with the robot, and the waypoint is tried for itself once it lies inside.
 """
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from hexdrake.mapping.layers import DenseLayers
+from hexdrake.mapping.layers import CellClass, DenseLayers
 from hexdrake.planning.astar import GridPlanner, PlanResult
+from hexdrake.planning.enterable import KNOWN
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import smooth_path
 
@@ -84,6 +91,58 @@ class GoalChoice:
     index: int = -1  # index of the goal in the waypoints given
     result: PlanResult | None = None  # the full A* result
     failures: list[tuple[np.ndarray, str]] = field(default_factory=list)  # (waypoint, reason)
+    relay: np.ndarray | None = None  # (2,) where the path ends when the goal is beyond the window
+
+
+OUTSIDE = "goal outside map"  # GridPlanner's reason for a goal beyond the window
+
+
+def relay_point(layers: DenseLayers, codes: np.ndarray, goal_W, margin_cells: int = 0):
+    """The centre (2,) of the known, enterable cell (TRAVERSABLE or FRONTIER, `codes` KNOWN)
+    nearest to goal_W among those at least margin_cells inside the window's border (whose
+    classes the map does not keep), or None if there is none."""
+    cls = layers.cell_class
+    ok = (codes == KNOWN) & ((cls == CellClass.TRAVERSABLE) | (cls == CellClass.FRONTIER))
+    m = int(margin_cells)
+    if m > 0:
+        if 2 * m >= min(cls.shape):
+            return None
+        inner = np.zeros_like(ok)
+        inner[m:-m, m:-m] = True
+        ok &= inner
+    ii, jj = np.nonzero(ok)
+    if len(ii) == 0:
+        return None
+    g = (np.asarray(goal_W, dtype=float).reshape(2) - layers.origin) / layers.resolution - 0.5
+    k = int(np.argmin((ii - g[0]) ** 2 + (jj - g[1]) ** 2))
+    return layers.index_to_world(np.array([ii[k], jj[k]]))
+
+
+def plan_to_waypoint(
+    planner: GridPlanner, p_W, goal_W, margin_cells: int = 0, min_gain: float = 0.0
+) -> tuple[PlanResult, np.ndarray | None]:
+    """A* from p_W to a waypoint (unsmoothed), or, for one beyond the window, to its relay:
+    (result, relay or None). A relay must bring the robot at least min_gain (m) nearer to the
+    waypoint in a straight line (planner.params.relay_replan_m when not given: a relay reached
+    sooner would replan at once). Through a relay the cost adds the straight line from the
+    relay to the waypoint, and a failure's reason starts with OUTSIDE (not the waypoint's)."""
+    if not min_gain:
+        min_gain = planner.params.relay_replan_m
+    r = planner.plan(p_W, goal_W, smooth=False)
+    if r.reason != OUTSIDE:
+        return r, None
+    relay = relay_point(planner.layers, planner.codes(p_W), goal_W, margin_cells)
+    g = np.asarray(goal_W, dtype=float).reshape(-1)[:2]
+    p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
+    if relay is None or np.linalg.norm(g - relay) > np.linalg.norm(g - p) - min_gain:
+        r.reason = f"{OUTSIDE}: no relay in the window nearer to it"
+        return r, None
+    r = planner.plan(p_W, relay, smooth=False)
+    if not r.ok:
+        r.reason = f"{OUTSIDE}: relay {r.reason}"
+        return r, None
+    r.cost += float(np.linalg.norm(g - relay))
+    return r, relay
 
 
 def select_goal(
@@ -94,13 +153,16 @@ def select_goal(
     *,
     exclude: np.ndarray | None = None,
     failures: list | None = None,
+    margin_cells: int = 0,
 ) -> GoalChoice | None:
     """The waypoint of least A* path cost among the n_candidates closest reachable ones (4.1).
 
     exclude: (K,) bool of waypoints not to consider (e.g. Blacklist.mask). Waypoints that
     cannot be reached are skipped, and reported in GoalChoice.failures (and appended to the
     `failures` list when given, which also reports them when None is returned). At most
-    params.max_goal_attempts A* searches are run.
+    params.max_goal_attempts A* searches are run. A waypoint beyond the window is costed
+    through its relay (plan_to_waypoint; margin_cells: the window's border the map does not
+    keep) and, unreachable, is skipped but not reported as a failure.
     """
     params = params or PlannerParams()
     wps = np.asarray(waypoints_W, dtype=float)
@@ -125,15 +187,16 @@ def select_goal(
     for attempt, k in enumerate(order):
         if reachable >= params.n_candidates or attempt >= params.max_goal_attempts:
             break
-        r = planner.plan(p, wps[k], smooth=False)  # only the winner is smoothed
+        r, relay = plan_to_waypoint(planner, p, wps[k], margin_cells)  # smoothed: the winner
         if r.reason.startswith("start"):  # the robot's cell, not the waypoint, is at fault
             break
         if not r.ok:
-            failed.append((wps[k].copy(), r.reason))
+            if not r.reason.startswith(OUTSIDE):
+                failed.append((wps[k].copy(), r.reason))
             continue
         reachable += 1
         if best is None or r.cost < best.cost:
-            best = GoalChoice(wps[k].copy(), r.smoothed, r.cost, int(k), r)
+            best = GoalChoice(wps[k].copy(), r.smoothed, r.cost, int(k), r, relay=relay)
     if failures is not None:
         failures.extend(failed)
     if best is not None:

@@ -23,6 +23,11 @@ class PlannerParams:
     escape_min_m: float = 0.1  # m, the safe position walked back to is at least this far
     escape_max_m: float = 1.0  # m, and at most this far (else clearing)
     done_confirm_s: float = 2.0  # s, no reachable waypoint for this long -> exploration done
+    # A waypoint beyond the map window is planned to a relay this far inside the window's
+    # border at least, and replanned once the robot is within relay_replan_m of the relay
+    # (hexdrake.planning.goals).
+    relay_margin_m: float = 1.0  # m
+    relay_replan_m: float = 1.0  # m
     # Exploration bounds, [[x, y], ...] world metres (three or more vertices; not in the thesis):
     # cells outside are untraversable and never goals. Empty: the terrain's extent.
     bounds: list[list[float]] = field(default_factory=list)
@@ -34,6 +39,7 @@ class PlannerParams:
         _non_negative(self, "blacklist_expiry_s", "progress_timeout_s", "progress_min")
         _non_negative(self, "blacklist_radius", "goal_reached_radius", "goal_gone_radius")
         _non_negative(self, "clear_radius", "done_confirm_s", "escape_max_m")
+        _non_negative(self, "relay_margin_m", "relay_replan_m")
         _positive(self, "escape_min_m")
         if self.bounds:
             from hexdrake.mapping.bounds import as_polygon

@@ -100,7 +100,7 @@ class TeamExplorer(Explorer):
             choice = select_team_goal(
                 layers, p, wps, self.params, self.multi, claims_W=self.claims,
                 teammates_W=self.teammates, taken_W=self.higher_goals, exclude=exclude,
-                failures=failed,
+                failures=failed, margin_cells=self.relay_margin_cells(layers),
             )  # fmt: skip
         else:
             choice = super().select_goal(layers, p, wps, exclude=exclude, failures=failed)

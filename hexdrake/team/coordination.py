@@ -10,7 +10,7 @@ import numpy as np
 
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.planning.astar import GridPlanner
-from hexdrake.planning.goals import GoalChoice
+from hexdrake.planning.goals import OUTSIDE, GoalChoice, plan_to_waypoint
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import smooth_path
 from hexdrake.team.params import MultiConfig
@@ -67,9 +67,11 @@ def select_team_goal(
     taken_W=(),
     exclude=None,
     failures: list | None = None,
+    margin_cells: int = 0,
 ) -> GoalChoice | None:
     """The reachable waypoint of highest utility among the n_candidates nearest reachable ones
-    (select_goal's candidates, at most max_goal_attempts A* runs). The waypoints within
+    (select_goal's candidates, at most max_goal_attempts A* runs; one beyond the window through
+    its relay, hexdrake.planning.goals.plan_to_waypoint). The waypoints within
     gain_radius_m of a goal in taken_W (M, 2: those claimed by the teammates listed before the
     robot) come after all the others: the nearest untaken ones are the candidates (one robot
     alone has the same as before)."""
@@ -96,27 +98,28 @@ def select_team_goal(
     for attempt, k in enumerate(order):
         if len(found) >= n_cand or attempt >= params.max_goal_attempts:
             break
-        r = planner.plan(p, wps[k], smooth=False)
+        r, relay = plan_to_waypoint(planner, p, wps[k], margin_cells)
         if r.reason.startswith("start"):
             break
         if not r.ok:
-            failed.append((wps[k].copy(), r.reason))
+            if not r.reason.startswith(OUTSIDE):
+                failed.append((wps[k].copy(), r.reason))
             continue
-        found.append((int(k), r))
+        found.append((int(k), r, relay))
     if failures is not None:
         failures.extend(failed)
     if not found:
         return None
-    idx = np.array([k for k, _ in found])
-    costs = np.array([r.cost for _, r in found])
+    idx = np.array([k for k, _, _ in found])
+    costs = np.array([r.cost for _, r, _ in found])
     gains = expected_gain(layers, wps[idx], multi.gain_radius_m, claims_W, multi.claim_discount)
     u = utilities(gains, costs, wps[idx], p, teammates_W, multi)
     best = int(np.argmax(u))
-    k, r = found[best]
+    k, r, relay = found[best]
     r.smoothed, r.window = smooth_path(
         layers, r.path, params.smoothing_window, codes=planner.codes(p)
     )
-    return GoalChoice(wps[k].copy(), r.smoothed, r.cost, k, r, failed)
+    return GoalChoice(wps[k].copy(), r.smoothed, r.cost, k, r, failed, relay=relay)
 
 
 def with_teammates(snapshot: MapSnapshot, teammates_W, radius: float, free_W=None,
