@@ -282,8 +282,8 @@ def _check_platform(data: dict, source: str) -> str:
 def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
     """The platform's own defaults where the file leaves a key out: its localization source, and
     for the tracked robot its footprint (mapping.robot_radius = half-width + margin, the rule
-    the metrics use too), map resolution (thesis Fig. 37: 15 cm), g_max and slope limit (what it climbs) and
-    cruise speeds."""
+    the metrics use too), map resolution (thesis Fig. 37: 15 cm), g_max and slope limit (what it
+    climbs), contact time step and cruise speeds."""
     if platform == "hexapod":
         return
     given_loc = (data.get("localization") or {}).keys()
@@ -313,6 +313,8 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
             s.mapping.lidar_range_sigma = t.lidar.range_sigma
         if "lidar_systematic" not in given_map:
             s.mapping.lidar_systematic = t.lidar.systematic_error
+    if "time_step" not in (data.get("simulation") or {}).keys():
+        s.simulation.time_step = t.time_step
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed

@@ -101,7 +101,8 @@ def make(p: TrackedParams) -> str:
     for side, y in (("left", p.gauge / 2), ("right", -p.gauge / 2)):
         for k, x in enumerate(p.wheel_x()):
             name = f"wheel_{side}_{k}"
-            out.append(f'<link name="{name}"><pose>{x:.4f} {y:.4f} 0 -1.5707963 0 0</pose>')
+            z = p.idler_lift if k in (0, p.wheels_per_side - 1) else 0.0
+            out.append(f'<link name="{name}"><pose>{x:.4f} {y:.4f} {z:.4f} -1.5707963 0 0</pose>')
             out.append(inertial(WHEEL_MASS, ir, ir, iw))
             cyl = f"<cylinder><radius>{r}</radius><length>{p.track_width}</length></cylinder>"
             out.append(

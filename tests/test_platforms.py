@@ -42,9 +42,12 @@ def test_tracked_defaults_footprint_and_resolution():
     assert s.mapping.resolution == 0.15 and s.localization.source == "lidar"
     assert (s.follower.v_max, s.follower.w_max) == (0.5, 0.8)
     assert (s.mapping.max_step, s.mapping.max_slope_deg) == (0.10, 30.0)
+    assert s.simulation.time_step == 0.004  # its contact step (the hexapod's is 2 ms)
+    assert load_scenario_text("robot: {platform: hexapod}\n").simulation.time_step == 0.002
     # what the file says wins
-    s = load_scenario_text("robot:\n  platform: tracked\nmapping:\n  robot_radius: 0.4\n")
-    assert s.mapping.robot_radius == 0.4
+    s = load_scenario_text("robot:\n  platform: tracked\nmapping:\n  robot_radius: 0.4\n"
+                           "simulation: {time_step: 0.001}\n")  # fmt: skip
+    assert s.mapping.robot_radius == 0.4 and s.simulation.time_step == 0.001
 
 
 @pytest.mark.timeout(30)

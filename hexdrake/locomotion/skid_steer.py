@@ -33,6 +33,13 @@ class TrackedParams:
     track_width: float = 0.12  # m, one track's belt
     wheels_per_side: int = 5  # road wheels modelling one track
     wheel_radius: float = 0.09  # m
+    # The first and last road wheels (the idlers) sit this much higher than the others, as a
+    # track's ends rise to its sprocket and idler: on flat ground the middle wheels carry the
+    # robot, so the track's ground contact is shorter than the robot and a turn in place
+    # skids less (with all five wheels down, contact 0.67 m over a 0.48 m gauge, the dynamic
+    # robot stalled turning on the mine's floor); on a step or a slope's foot the idler
+    # meets it first. The dynamic model only: the kinematic one rests on all wheels.
+    idler_lift: float = 0.02  # m
     max_track_speed: float = 1.0  # m/s, one track's top speed
     cruise_speed: float = 0.5  # m/s, the path follower's v_max unless the scenario sets it
     cruise_turn_rate: float = 0.8  # rad/s, the path follower's w_max unless set
@@ -41,8 +48,13 @@ class TrackedParams:
     map_resolution: float = 0.15  # m, the tracked robot's map cells (thesis Fig. 37)
     # What the dynamic robot climbs (tests/test_tracked.py): the map's g_max and slope limit
     # unless the scenario sets mapping.max_step / mapping.max_slope_deg.
-    max_step: float = 0.10  # m (0.20 m stops it: the hull's nose meets the step)
+    max_step: float = 0.10  # m (it climbs 0.20 m onto a flat step from 0.3 m/s, 0.25 stops it:
+    # the map's g_max keeps half of it for rough edges, a slow approach, a step taken askew)
     max_slope_deg: float = 30.0  # deg
+    # The contact simulation's step (simulation.time_step unless the scenario sets it): the
+    # step its dynamic tests climb and drive at. 2 ms (the hexapod's) ran the small mine at a
+    # real-time factor of 0.54-0.70, 4 ms at 1.03-1.10 (docs/tracked.md).
+    time_step: float = 0.004  # s
     # Roofs (issue 12): mapping.min_clearance = height + clearance_margin and
     # mapping.max_height_above_robot unless the scenario sets them
     clearance_margin: float = 0.05  # m
@@ -81,11 +93,15 @@ class TrackedParams:
         positive = ("length", "width", "height", "mass", "track_width", "wheel_radius")
         positive += ("max_track_speed", "map_resolution", "cruise_speed", "cruise_turn_rate")
         positive += ("backoff_speed",)
-        positive += ("max_step", "max_slope_deg", "max_height_above_robot")
+        positive += ("max_step", "max_slope_deg", "max_height_above_robot", "time_step")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.idler_lift) and 0.0 <= self.idler_lift < self.wheel_radius):
+            raise ValueError(
+                f"idler_lift must be >= 0 and below wheel_radius, got {self.idler_lift!r}"
+            )
         if not (isinstance(self.wheels_per_side, int) and self.wheels_per_side >= 2):
             raise ValueError(f"wheels_per_side must be an integer >= 2, got {self.wheels_per_side}")
         if not (0 < self.track_width < self.width / 2):
