@@ -4,7 +4,9 @@ most recent ones, so a record of a 200 Hz update over hours takes bounded memory
 duration grew 46 MB in two hours).
 """
 
+import gc
 from collections import deque
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -68,3 +70,19 @@ class StageTimes:
     def clear(self) -> None:
         """Forgets every update (e.g. the warm-up's)."""
         self.__init__(self._recent.maxlen)
+
+
+@contextmanager
+def frozen_heap():
+    """While a run simulates: every object alive at its start (the diagram, the modules, numba's
+    dispatchers: hundreds of thousands) sits in the collector's permanent generation
+    (gc.freeze), so a full collection walks only what the run made since. Without it a full
+    collection took up to 148 ms, at random inside a map update (the full yard: one update of
+    246 ms). The objects go back to the collector when the run ends (gc.unfreeze), so a process
+    that runs many (a test session, a batch worker) does not keep their garbage."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()

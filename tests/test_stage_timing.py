@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, LeafSystem
 
@@ -73,3 +74,28 @@ def test_stage_times_cpu_figures_mean_last_and_clear():
     assert math.isnan(st.mean_cpu_ms) and math.isnan(st.max_cpu_ms) and st.max_ms == 10.0
     st.clear()
     assert len(st) == 0 and st.mean_ms == 0.0 and math.isnan(st.last) and st._recent.maxlen == 4
+
+
+def test_frozen_heap_parks_the_objects_alive_at_the_start_and_gives_them_back():
+    import gc
+
+    from hexdrake.timing import frozen_heap
+
+    class Cycle:
+        pass
+
+    def cycle():
+        a, b = Cycle(), Cycle()
+        a.other, b.other = b, a  # only the cyclic collector frees these
+
+    assert gc.get_freeze_count() == 0
+    with frozen_heap():
+        parked = gc.get_freeze_count()
+        assert parked > 1000  # the modules, this test's frames
+        cycle()  # garbage made during the run is still collected
+        assert gc.collect() >= 2
+        assert gc.get_freeze_count() == parked
+    assert gc.get_freeze_count() == 0  # back to the collector at the end
+    with pytest.raises(RuntimeError), frozen_heap():
+        raise RuntimeError("a run that fails")
+    assert gc.get_freeze_count() == 0

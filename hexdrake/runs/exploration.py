@@ -44,6 +44,7 @@ from hexdrake.mapping.traversability import slope_rule
 from hexdrake.runs.faults import fault_outcomes, fault_times
 from hexdrake.runs.interrupt import StopRequest, stop_on_signals
 from hexdrake.systems.stage_timing import stage_summary, total_ms
+from hexdrake.timing import frozen_heap
 
 FALL_TILT_RAD = np.deg2rad(45.0)  # roll or pitch beyond this is a fall (as `hexdrake walk`)
 BUTTONS = ("Pause / resume", "Save map", "Clear map")
@@ -195,10 +196,11 @@ class ExplorationRun:
         return EventStatus.DidNothing()
 
     def run(self) -> ExplorationResult:
-        if self.options.catch_signals:
-            with stop_on_signals(self.stop):
-                return self._run()
-        return self._run()
+        with frozen_heap():
+            if self.options.catch_signals:
+                with stop_on_signals(self.stop):
+                    return self._run()
+            return self._run()
 
     def time_limit(self) -> float:
         limit = self.options.time_limit_s

@@ -39,6 +39,7 @@ from hexdrake.runs.exploration import (
     scenario_truth,
 )
 from hexdrake.runs.interrupt import StopRequest, stop_on_signals
+from hexdrake.timing import frozen_heap
 
 COVERAGE_PERIOD_S = 1.0  # s of simulated time between team coverage samples
 COVERAGE_GOAL = 0.95  # time_to_95_s
@@ -115,10 +116,11 @@ class TeamRun:
         return self.td.scenario.time_limit_s if lim is None else lim
 
     def run(self) -> TeamResult:
-        if self.options.catch_signals:
-            with stop_on_signals(self.stop):
-                return self._run()
-        return self._run()
+        with frozen_heap():
+            if self.options.catch_signals:
+                with stop_on_signals(self.stop):
+                    return self._run()
+            return self._run()
 
     def _run(self) -> TeamResult:
         opt = self.options
