@@ -285,6 +285,31 @@ def test_a_stage_raising_ends_the_run_with_its_outputs(tmp_path):
     assert (tmp_path / "map.npz").exists()
 
 
+@pytest.mark.timeout(180)
+def test_a_checkpoint_leaves_no_cyclic_garbage_for_a_map_update_to_collect(tmp_path):
+    """The checkpoint's pictures (matplotlib figures: reference cycles) are collected in the
+    checkpoint, between updates: a full collection inside a later map update took 60 ms."""
+    import gc
+
+    from hexdrake.diagrams.exploration import build_exploration_diagram
+    from hexdrake.runs.exploration import ExplorationRun, RunOptions
+    from hexdrake.scenarios import load_scenario
+
+    exp = build_exploration_diagram(load_scenario("tiny"), fidelity="kinematic", source="truth")
+    run = ExplorationRun(exp, RunOptions(out_dir=str(tmp_path), time_limit_s=2.0, checkpoint_s=0,
+                                         catch_signals=False))  # fmt: skip
+    run.run()
+    gc.collect()
+    gc.disable()  # nothing collects behind the test's back
+    try:
+        run.write_checkpoint(1.0)
+        left = gc.collect()
+    finally:
+        gc.enable()
+    assert (tmp_path / "map.png").exists()
+    assert left < 200, f"{left} objects of cyclic garbage left by the checkpoint"
+
+
 # -- the run reads exported ports ---------------------------------------------------------------
 @pytest.mark.timeout(300)
 def test_run_reads_slam_stats_and_the_whole_map_from_exported_ports():

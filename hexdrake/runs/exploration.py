@@ -13,6 +13,7 @@ ending keeps the outputs for the time reached. The final metrics compare the bui
 true trajectory with the simulator's ground truth (hexdrake.evaluation).
 """
 
+import gc
 import json
 import math
 import time
@@ -298,6 +299,10 @@ class ExplorationRun:
         result = self._result("running", 0, wall, None)
         written = write_outputs(self, result, self.options.out_dir, checkpoint=True)
         self.checkpoints += 1
+        # the pictures' matplotlib figures are reference cycles (tens of thousands of objects):
+        # collected here, between updates, not by a full collection inside a later map update
+        # (one took 60 ms of it)
+        gc.collect()
         return written
 
     # -- what the ports say -------------------------------------------------------------------
