@@ -324,6 +324,8 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.follower.turn_radius = t.turning_radius()
     if "backoff_speed" not in given_follow:  # tracks reverse as fast as they go forward
         s.follower.backoff_speed = t.backoff_speed
+    if "turn_stall_s" not in given_follow:  # a track wedged on a rail backs off and turns again
+        s.follower.turn_stall_s = t.turn_stall_s
 
 
 def _clip(text: str, limit: int = 4 * QUOTE_CHARS) -> str:

@@ -853,3 +853,35 @@ def test_explorer_reaches_a_waypoint_far_beyond_the_window_through_relays():
     (k,) = np.nonzero((v[:-1, 0] < 15.05) & (v[1:, 0] >= 15.05))  # smoothed path may cut
     a = (15.05 - v[k, 0]) / (v[k + 1, 0] - v[k, 0])  # the wall end's corner by a hair)
     assert len(k) == 1 and float((v[k, 1] + a * (v[k + 1, 1] - v[k, 1]))[0]) < 1.05
+
+
+def _wedged_turn(params, seconds=30.0):
+    """A robot at the origin facing +x, its goal straight behind it: it must turn in place.
+    Wedged (a track on a rail), its yaw does not move until it has backed 0.1 m off."""
+    f = PathFollower(params)
+    f.set_path([[-1.0, 0.0], [-2.0, 0.0]])
+    p, yaw, dt = np.zeros(2), 0.0, params.period_s
+    log = []
+    for _ in range(int(seconds / dt)):
+        v, w = f.update(p, yaw, dt)
+        p = p + v * dt * np.array([np.cos(yaw), np.sin(yaw)])
+        if np.linalg.norm(p) >= 0.1:
+            yaw = wrap_angle(yaw + w * dt)
+        log.append((v, w))
+    return f, p, yaw, np.array(log)
+
+
+def test_follower_backs_off_a_stalled_turn_and_turns_again():
+    prm = FollowerParams(turn_stall_s=3.0, turn_stall_backoff=0.25, backoff_speed=0.15)
+    f, p, yaw, log = _wedged_turn(prm)
+    assert f.stalled_turns == 1
+    assert abs(wrap_angle(yaw - np.pi)) < 0.3  # it turned round once freed
+    backing = log[:, 0] < 0
+    w_back = np.abs(log[backing, 1])  # straight back: the turn braked within dw_max
+    assert backing.any() and np.all(np.diff(w_back) <= 1e-12) and w_back[-1] == 0.0
+    first = int(np.argmax(backing))  # it backed off only after turn_stall_s of stalled turn
+    assert first * prm.period_s == pytest.approx(prm.turn_stall_s, abs=3 * prm.period_s)
+    assert -np.sum(log[backing, 0]) * prm.period_s == pytest.approx(0.25, abs=0.02)
+    # off (the hexapod's default): it turns on the spot for ever
+    f, p, yaw, log = _wedged_turn(FollowerParams())
+    assert f.stalled_turns == 0 and yaw == 0.0 and np.all(log[:, 0] >= 0)

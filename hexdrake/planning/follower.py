@@ -82,6 +82,10 @@ class PathFollower:
     w: float = 0.0
     backed: float = 0.0  # m backed off for the turn now wanted (turn_radius)
     cramped_turns: int = 0  # turns in place made with the circle not free (after turn_backoff)
+    stall_s: float = 0.0  # s turned in place with the yaw within turn_stall_rad of stall_yaw
+    stall_yaw: float = float("nan")
+    unstick: float = 0.0  # m still to back off for a stalled turn
+    stalled_turns: int = 0  # stalled turns backed off from (turn_stall_s)
 
     def set_path(self, path_W) -> bool:
         """Take a path; a different path restarts waypoint popping. Returns True if new."""
@@ -107,11 +111,18 @@ class PathFollower:
         back_free (the ground just behind it is known and traversable)."""
         dt = self.params.period_s if dt is None else dt
         v0, w0 = self.v, self.w
+        prm = self.params
+        if self.unstick > 0.0:  # backing off a stalled turn
+            if back_free and self.index < len(self.path):
+                self.v, self.w = limit_rates(-prm.backoff_speed, 0.0, v0, w0, dt, prm)
+                self.unstick -= abs(self.v) * dt
+                return self.v, self.w
+            self.unstick = 0.0
         self.v, self.w, self.index = follow_step(
             self.path, self.index, p_W, yaw, self.v, self.w, dt, self.params, cost
         )
-        prm = self.params
         turning = self.index < len(self.path) and self.v <= 0.0 and abs(self.w) > 0.0
+        self._watch_stall(turning, yaw, dt, back_free)
         if prm.turn_radius > 0 and turning and not turn_free:
             if self.backed < prm.turn_backoff and back_free:
                 self.v, self.w = limit_rates(-prm.backoff_speed, 0.0, v0, w0, dt, prm)
@@ -123,6 +134,24 @@ class PathFollower:
         elif not turning:
             self.backed = 0.0
         return self.v, self.w
+
+    def _watch_stall(self, turning: bool, yaw: float, dt: float, back_free: bool) -> None:
+        """Counts the time a turn in place leaves the yaw where it is; past turn_stall_s the
+        next updates back off turn_stall_backoff (where the ground behind is free)."""
+        prm = self.params
+        if prm.turn_stall_s <= 0.0 or not turning:
+            self.stall_s, self.stall_yaw = 0.0, float("nan")
+            return
+        if not np.isfinite(self.stall_yaw) or abs(wrap_angle(yaw - self.stall_yaw)) > (
+            prm.turn_stall_rad
+        ):
+            self.stall_s, self.stall_yaw = 0.0, float(yaw)
+            return
+        self.stall_s += dt
+        if self.stall_s >= prm.turn_stall_s and back_free:
+            self.stalled_turns += 1
+            self.unstick = prm.turn_stall_backoff
+            self.stall_s, self.stall_yaw = 0.0, float("nan")
 
 
 def follow_step(
