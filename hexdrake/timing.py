@@ -79,7 +79,8 @@ def frozen_heap():
     (gc.freeze), so a full collection walks only what the run made since. Without it a full
     collection took up to 148 ms, at random inside a map update (the full yard: one update of
     246 ms). The objects go back to the collector when the run ends (gc.unfreeze), so a process
-    that runs many (a test session, a batch worker) does not keep their garbage."""
+    that runs many (a test session) does not keep their garbage. Not re-entrant: one run at a
+    time in a process (an inner one would give the outer one's objects back at its end)."""
     gc.collect()
     gc.freeze()
     try:

@@ -794,17 +794,18 @@ def test_select_goal_plans_a_waypoint_beyond_the_window_to_its_relay():
     near = c(layers, 30, 20)
     ch = select_goal(layers, robot, [near, far], prm, margin_cells=5)
     assert ch.relay is None and np.allclose(ch.goal, near)
-    # the relay is the nearest enterable known cell: a wall leaves only its gap
+    # the relay is the nearest known cell the robot can reach: not one behind a wall
     cls = layers.cell_class.copy()
-    cls[:, 10:] = U
-    cls[:, 20:] = T
-    cls[25:, 12:] = N  # the far side is unknown
-    cls[30, 10:12] = T  # a gap in the wall at row 30
+    cls[:, 10:20] = U  # a wall along x; the robot (column 20) on its far side
+    cls[32:, 12:] = N  # ahead of the robot, unknown
     walled = DenseLayers(layers.elevation, layers.variance, cls, layers.cost, layers.origin, RES)
     codes = enterable_codes(cls, np.array([20, 20]))
-    r = relay_point(walled, codes, far, 5)
-    assert r is not None and layers.world_to_index(r)[0] <= 34
-    # nothing enterable inside the margin: no relay, and no failure of the waypoint
+    assert np.allclose(relay_point(walled, codes, far, 5), c(layers, 34, 9))  # unconnected
+    want = c(layers, 31, 20)  # the robot's side: the last known row, nearest the waypoint
+    assert np.allclose(relay_point(walled, codes, far, 5, start_ij=(20, 20)), want)
+    ch = select_goal(walled, robot, [far], prm, margin_cells=5)
+    assert np.allclose(ch.relay, want) and np.allclose(ch.path[-1], want)
+    # nothing nearer to the waypoint: no relay, and no failure of the waypoint
     blocked = make_layers(np.full((12, 12), U))
     blocked.cell_class[6, 6] = T
     failures = []
@@ -885,3 +886,52 @@ def test_follower_backs_off_a_stalled_turn_and_turns_again():
     # off (the hexapod's default): it turns on the spot for ever
     f, p, yaw, log = _wedged_turn(FollowerParams())
     assert f.stalled_turns == 0 and yaw == 0.0 and np.all(log[:, 0] >= 0)
+
+
+def test_a_waypoint_whose_relay_is_a_dead_end_is_kept_out_and_the_robot_goes_on():
+    """A spur points at a waypoint beyond the window through rock: at the spur's end no relay
+    is nearer, the waypoint is kept out ('relay dead end') and the robot goes to the other
+    one, at the corridor's far end, instead of turning back to the spur again and again."""
+    world = np.full((300, 300), U, dtype=np.uint8)  # 30 x 30 m of rock
+    world[:, 20:40] = T  # a corridor along x at y 2-4 m
+    world[20:40, 40:140] = T  # a spur north to y = 14 m, a dead end
+    spur_goal, far_goal = np.array([3.05, 25.05]), np.array([28.05, 3.05])
+    prm = PlannerParams(relay_margin_m=0.5, relay_replan_m=0.5)
+    ex = Explorer(prm)
+    s, p, t = ex.initial_state(), np.array([3.05, 3.05]), 0.0
+    goals = []
+    while t < 150.0 and np.linalg.norm(p - far_goal) > prm.goal_reached_radius:
+        layers = window_of(world, np.floor(p / RES).astype(int), 25)  # 5 x 5 m
+        s = ex.step(s, snapshot(layers, [spur_goal, far_goal]), p, t)
+        assert s.mode == ExplorationMode.FOLLOWING, s.event
+        goals.append(s.goal.copy())
+        k, left = int(np.argmin(np.linalg.norm(s.path - p, axis=1))), 0.2
+        while left > 0 and k + 1 < len(s.path):
+            d = np.linalg.norm(s.path[k + 1] - p)
+            p, left, k = ((s.path[k + 1].copy(), left - d, k + 1) if d <= left else
+                          (p + (s.path[k + 1] - p) * left / d, 0.0, k))  # fmt: skip
+        t += 0.2
+    assert np.linalg.norm(p - far_goal) <= prm.goal_reached_radius, (p, s.event)
+    assert np.allclose(goals[0], spur_goal)  # the spur first: its straight line is shorter
+    (entry,) = [e for e in s.blacklist.entries if np.allclose(e.p_W, spur_goal)]
+    assert entry.reason == "relay dead end" and entry.failures == 1
+    switches = sum(not np.allclose(a, b) for a, b in zip(goals, goals[1:], strict=False))
+    assert switches == 1  # once, at the spur's end
+
+
+def test_follower_backing_off_for_room_to_turn_is_not_a_stalled_turn():
+    """A cramped turn (the circle not free for the first 0.45 m of back-off) backs off
+    turn_backoff and turns: the back-off leaves the yaw alone, but is no stall."""
+    prm = FollowerParams(turn_stall_s=3.0, backoff_speed=0.15, turn_radius=0.52,
+                         turn_backoff=0.4)  # fmt: skip
+    f = PathFollower(prm)
+    f.set_path([[-1.0, 0.0], [-2.0, 0.0]])
+    p, yaw, dt, backed = np.zeros(2), 0.0, prm.period_s, 0.0
+    for _ in range(int(20.0 / dt)):
+        v, w = f.update(p, yaw, dt, turn_free=bool(np.linalg.norm(p) >= 0.45))
+        p = p + v * dt * np.array([np.cos(yaw), np.sin(yaw)])
+        yaw = wrap_angle(yaw + w * dt)
+        backed += max(-v, 0.0) * dt
+    assert f.stalled_turns == 0 and f.cramped_turns == 1
+    assert backed == pytest.approx(0.4, abs=0.02)  # turn_backoff, nothing more
+    assert abs(wrap_angle(yaw - np.pi)) < 0.3

@@ -67,10 +67,10 @@ def test_normals_are_the_planes_and_agree_with_numpys_eigh():
     pts = np.vstack([floor, slope, wall, line, clutter]) + RNG.normal(0, 1e-4, (1, 3))
     n, planar = estimate_normals(pts, cKDTree(pts), 10)
     parts = np.cumsum([0, len(floor), len(slope), len(wall), len(line), len(clutter)])
-    for (a, b), want in zip(zip(parts[:3], parts[1:4]), (ez, tilted, ey), strict=True):
+    for (a, b), want in zip(zip(parts[:3], parts[1:4], strict=True), (ez, tilted, ey), strict=True):
         assert planar[a:b].all()
         np.testing.assert_allclose(np.abs(n[a:b] @ want), 1.0, atol=1e-9)
-    assert not planar[parts[3]:parts[4]].any()  # a line has no plane
+    assert not planar[parts[3] : parts[4]].any()  # a line has no plane
     # brute force: the same neighbourhoods' covariance through numpy's eigh
     _, idx = cKDTree(pts).query(pts, k=10)
     d = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
@@ -81,7 +81,7 @@ def test_normals_are_the_planes_and_agree_with_numpys_eigh():
     both = planar & want_planar & (w[:, 1] > 1e-12)
     assert both.sum() > 3000
     np.testing.assert_allclose(np.abs(np.sum(n[both] * v[both, :, 0], axis=1)), 1.0, atol=1e-7)
-    assert not planar[parts[4]:].all()  # clutter is mostly not planar
+    assert not planar[parts[4] :].all()  # clutter is mostly not planar
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
 
 

@@ -163,6 +163,9 @@ def _astar_kernel(
     return status, expansions, g[goal], cells
 
 
+GOAL_OUTSIDE = "goal outside map"  # the reason of a goal beyond the layers (the map window)
+
+
 class GridPlanner:
     """A* queries on one map: the padded grid and the search buffers are built once and reused
     (select_goal runs several searches from one start). plan_path is GridPlanner(...).plan."""
@@ -229,7 +232,7 @@ class GridPlanner:
             fail.reason = "start outside map"
             return fail
         if not layers.contains_index(t):
-            fail.reason = "goal outside map"
+            fail.reason = GOAL_OUTSIDE
             return fail
         if layers.cell_class[s[0], s[1]] in (CellClass.UNTRAVERSABLE, CellClass.GROWN):
             fail.reason = "start blocked"

@@ -220,7 +220,15 @@ class Explorer:
         if reason:
             if reason in ("goal reached", "no progress", "tilt"):
                 s.goal = None  # a retry of the same waypoint is a new attempt
+            pursued = s.goal.copy() if reason == "relay reached" else None
             self._plan(s, snapshot, p, wps, now, raw)
+            if pursued is not None and (
+                s.goal is None or np.linalg.norm(s.goal - pursued) > prm.blacklist_radius
+            ):
+                # at its relay, the waypoint has no relay nearer to it (a dead end on this
+                # side): kept out like a failed one, else the robot turns back to it as soon
+                # as it has left the dead end (its cost there is the straight line on)
+                s.blacklist.add(pursued, "relay dead end", now)
             s.event = reason if not s.event else f"{reason}: {s.event}"
         return s
 

@@ -97,6 +97,7 @@ class PathFollower:
         self.path = path.copy()
         self.index = 0
         self.backed = 0.0
+        self.reset_stall()  # a back-off under way goes on: the wedge is where the robot is
         return True
 
     @property
@@ -122,18 +123,26 @@ class PathFollower:
             self.path, self.index, p_W, yaw, self.v, self.w, dt, self.params, cost
         )
         turning = self.index < len(self.path) and self.v <= 0.0 and abs(self.w) > 0.0
-        self._watch_stall(turning, yaw, dt, back_free)
         if prm.turn_radius > 0 and turning and not turn_free:
             if self.backed < prm.turn_backoff and back_free:
                 self.v, self.w = limit_rates(-prm.backoff_speed, 0.0, v0, w0, dt, prm)
                 self.backed += abs(self.v) * dt
+                self.reset_stall()  # backing off for room: not a stalled turn
                 return self.v, self.w
             if self.backed < prm.turn_backoff + 1.0:
                 self.cramped_turns += 1
                 self.backed = prm.turn_backoff + 1.0  # counted once per turn
         elif not turning:
             self.backed = 0.0
+        self._watch_stall(turning, yaw, dt, back_free)
         return self.v, self.w
+
+    def reset_stall(self, unstick: bool = False) -> None:
+        """Forget the stalled-turn clock (and, with unstick, a back-off under way): the robot
+        did not turn in place by its own command (backing for room, the tilt guard's hold)."""
+        self.stall_s, self.stall_yaw = 0.0, float("nan")
+        if unstick:
+            self.unstick = 0.0
 
     def _watch_stall(self, turning: bool, yaw: float, dt: float, back_free: bool) -> None:
         """Counts the time a turn in place leaves the yaw where it is; past turn_stall_s the

@@ -14,9 +14,10 @@ moves with the robot, and the waypoint is tried for itself once it lies inside.
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 
 from hexdrake.mapping.layers import CellClass, DenseLayers
-from hexdrake.planning.astar import GridPlanner, PlanResult
+from hexdrake.planning.astar import GOAL_OUTSIDE, GridPlanner, PlanResult
 from hexdrake.planning.enterable import KNOWN
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import smooth_path
@@ -94,22 +95,37 @@ class GoalChoice:
     relay: np.ndarray | None = None  # (2,) where the path ends when the goal is beyond the window
 
 
-OUTSIDE = "goal outside map"  # GridPlanner's reason for a goal beyond the window
+OUTSIDE = GOAL_OUTSIDE  # a waypoint beyond the window: not the waypoint's failure
 
 
-def relay_point(layers: DenseLayers, codes: np.ndarray, goal_W, margin_cells: int = 0):
+def relay_point(layers: DenseLayers, codes: np.ndarray, goal_W, margin_cells: int = 0,
+                start_ij=None):  # fmt: skip
     """The centre (2,) of the known, enterable cell (TRAVERSABLE or FRONTIER, `codes` KNOWN)
     nearest to goal_W among those at least margin_cells inside the window's border (whose
-    classes the map does not keep), or None if there is none."""
+    classes the map does not keep) and, given start_ij, 8-connected to it through KNOWN
+    cells (a cell behind a wall is no relay), or None if there is none."""
+    return _nearest_cell(_relay_cells(layers, codes, margin_cells, start_ij), layers, goal_W)
+
+
+def _relay_cells(layers, codes, margin_cells, start_ij) -> np.ndarray:
     cls = layers.cell_class
-    ok = (codes == KNOWN) & ((cls == CellClass.TRAVERSABLE) | (cls == CellClass.FRONTIER))
+    known = codes == KNOWN
+    ok = known & ((cls == CellClass.TRAVERSABLE) | (cls == CellClass.FRONTIER))
     m = int(margin_cells)
     if m > 0:
         if 2 * m >= min(cls.shape):
-            return None
+            return np.zeros_like(ok)
         inner = np.zeros_like(ok)
         inner[m:-m, m:-m] = True
         ok &= inner
+    if start_ij is not None:
+        i, j = (int(v) for v in start_ij)
+        label, _ = ndimage.label(known, structure=np.ones((3, 3), dtype=bool))
+        ok &= label == label[i, j] if label[i, j] > 0 else np.zeros_like(ok)
+    return ok
+
+
+def _nearest_cell(ok: np.ndarray, layers: DenseLayers, goal_W):
     ii, jj = np.nonzero(ok)
     if len(ii) == 0:
         return None
@@ -119,27 +135,38 @@ def relay_point(layers: DenseLayers, codes: np.ndarray, goal_W, margin_cells: in
 
 
 def plan_to_waypoint(
-    planner: GridPlanner, p_W, goal_W, margin_cells: int = 0, min_gain: float = 0.0
+    planner: GridPlanner, p_W, goal_W, margin_cells: int = 0, min_gain: float | None = None
 ) -> tuple[PlanResult, np.ndarray | None]:
     """A* from p_W to a waypoint (unsmoothed), or, for one beyond the window, to its relay:
-    (result, relay or None). A relay must bring the robot at least min_gain (m) nearer to the
-    waypoint in a straight line (planner.params.relay_replan_m when not given: a relay reached
-    sooner would replan at once). Through a relay the cost adds the straight line from the
-    relay to the waypoint, and a failure's reason starts with OUTSIDE (not the waypoint's)."""
-    if not min_gain:
+    (result, relay or None). The relay is relay_point's from the robot's cell (so never
+    farther from the waypoint than the robot); it must lie at least min_gain (m) from the robot
+    (planner.params.relay_replan_m when None: a relay reached sooner would replan at once;
+    nearer, the robot stands where the window gets closest to the waypoint: a dead end).
+    Through a relay the cost adds the straight line from the relay to the waypoint, and a
+    failure's reason starts with OUTSIDE (not the waypoint's failure), or with "start" when
+    the robot's cell is at fault. The relay cells are computed once per planner and start."""
+    if min_gain is None:
         min_gain = planner.params.relay_replan_m
     r = planner.plan(p_W, goal_W, smooth=False)
     if r.reason != OUTSIDE:
         return r, None
-    relay = relay_point(planner.layers, planner.codes(p_W), goal_W, margin_cells)
+    layers = planner.layers
+    s_ij = layers.world_to_index(np.asarray(p_W, dtype=float).reshape(-1)[:2])
+    key = (int(s_ij[0]), int(s_ij[1]), int(margin_cells))
+    cache = getattr(planner, "_relay_cells", None)
+    if cache is None or cache[0] != key:
+        cache = (key, _relay_cells(layers, planner.codes(p_W), margin_cells, s_ij))
+        planner._relay_cells = cache
+    relay = _nearest_cell(cache[1], layers, goal_W)
     g = np.asarray(goal_W, dtype=float).reshape(-1)[:2]
     p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
-    if relay is None or np.linalg.norm(g - relay) > np.linalg.norm(g - p) - min_gain:
-        r.reason = f"{OUTSIDE}: no relay in the window nearer to it"
+    if relay is None or np.linalg.norm(relay - p) < min_gain:
+        r.reason = f"{OUTSIDE}: no relay in the window apart from the robot's place"
         return r, None
     r = planner.plan(p_W, relay, smooth=False)
     if not r.ok:
-        r.reason = f"{OUTSIDE}: relay {r.reason}"
+        if not r.reason.startswith("start"):
+            r.reason = f"{OUTSIDE}: relay {r.reason}"
         return r, None
     r.cost += float(np.linalg.norm(g - relay))
     return r, relay

@@ -141,6 +141,7 @@ class PathFollowerSystem(LeafSystem):
             override = guard.update(p_W, yaw_of(X_WB), roll, pitch, follower.path, v0, w0, dt)
             if override is not None:
                 follower.v, follower.w = override
+                follower.reset_stall(unstick=True)  # the guard moves it, not the turn
         else:  # no pose, or one not to be trusted: brake within the acceleration limits
             follower.v, follower.w = limit_rates(
                 0.0, 0.0, follower.v, follower.w, self._params.period_s, self._params
