@@ -40,6 +40,10 @@ class TrackedParams:
     # robot stalled turning on the mine's floor); on a step or a slope's foot the idler
     # meets it first. The dynamic model only: the kinematic one rests on all wheels.
     idler_lift: float = 0.02  # m
+    # The hull's belly above flat ground (its 0.18 m box centred this far above the axles):
+    # 5 cm high-centred the dynamic robot on the small mine's 5 cm rails (it stood, wheels
+    # spinning, for the last 70 s of the run). The dynamic model only.
+    ground_clearance: float = 0.09  # m
     max_track_speed: float = 1.0  # m/s, one track's top speed
     cruise_speed: float = 0.5  # m/s, the path follower's v_max unless the scenario sets it
     cruise_turn_rate: float = 0.8  # rad/s, the path follower's w_max unless set
@@ -99,6 +103,8 @@ class TrackedParams:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.ground_clearance) and 0.0 < self.ground_clearance):
+            raise ValueError(f"ground_clearance must be > 0, got {self.ground_clearance!r}")
         if not (math.isfinite(self.idler_lift) and 0.0 <= self.idler_lift < self.wheel_radius):
             raise ValueError(
                 f"idler_lift must be >= 0 and below wheel_radius, got {self.idler_lift!r}"
