@@ -30,6 +30,16 @@ def test_the_lidar_height_sigma_in_closed_form():
     s = lidar_height_sigma(4.0, -0.5, SR, SYS, ANG)
     assert s == pytest.approx(np.sqrt(0.25 * var_r + 0.75 * (4.0 * ANG) ** 2))
     assert lidar_height_sigma(0.0, 0.0, 0.0, 0.0, 0.0) == pytest.approx(1e-3)  # a floor
+    # the horizontal error seen through an edge's slope k: k = 1, the whole position variance,
+    # whichever way the beam points
+    for up in (-1.0, -0.5, 0.0, 0.3):
+        s1 = lidar_height_sigma(4.0, up, SR, SYS, ANG, edge_slope=1.0)
+        assert s1 == pytest.approx(np.sqrt(var_r + (4.0 * ANG) ** 2))
+    # k = 2, 30 deg down at 4 m: the horizontal part (cos^2 of the range variance, sin^2 of
+    # the pointing's) four times over
+    s2 = lidar_height_sigma(4.0, -0.5, SR, SYS, ANG, edge_slope=2.0)
+    horizontal = 0.75 * var_r + 0.25 * (4.0 * ANG) ** 2
+    assert s2 == pytest.approx(np.sqrt(s**2 + 4.0 * horizontal))
 
 
 @pytest.mark.timeout(30)
@@ -43,12 +53,16 @@ def test_a_return_behind_the_robot_is_as_good_as_one_ahead():
     s_ahead = cloud_height_sigma(prm, ahead, R_WC)
     np.testing.assert_allclose(cloud_height_sigma(prm, behind, R_WC), s_ahead)
     r = np.linalg.norm(ahead)
-    np.testing.assert_allclose(s_ahead, lidar_height_sigma(r, -0.4 / r, SR, SYS, ANG))
+    assert prm.lidar_edge_slope == 1.0
+    np.testing.assert_allclose(s_ahead, lidar_height_sigma(r, -0.4 / r, SR, SYS, ANG, 1.0))
     # the D435 model on the depth along z_C (what the back end used): a negative depth for the
-    # return behind (a negative sigma), and 7 times the LIDAR's sigma for the one ahead
+    # return behind (a negative sigma), and 3 times the LIDAR's sigma for the one ahead (7
+    # times its height error alone)
     d435 = MapParams()
     assert height_sigma(-3.0, d435.noise_a, d435.noise_b, d435.noise_c, d435.noise_lateral) < 0
-    assert cloud_height_sigma(d435, ahead, R_WC)[0] > 5 * s_ahead[0]
+    assert cloud_height_sigma(d435, ahead, R_WC)[0] > 3 * s_ahead[0]
+    alone = lidar_height_sigma(r, -0.4 / r, SR, SYS, ANG)
+    assert cloud_height_sigma(d435, ahead, R_WC)[0] > 5 * alone
 
 
 @pytest.mark.timeout(30)
@@ -64,7 +78,7 @@ def test_the_mapper_fuses_a_lidar_return_with_its_variance():
         v = p - sensor
         r = np.linalg.norm(v)
         assert d.elevation[ij[0], ij[1]] == pytest.approx(p[2])
-        expect = lidar_height_sigma(r, v[2] / r, SR, SYS, ANG) ** 2
+        expect = lidar_height_sigma(r, v[2] / r, SR, SYS, ANG, prm.lidar_edge_slope) ** 2
         assert d.variance[ij[0], ij[1]] == pytest.approx(expect, rel=1e-5)
     with pytest.raises(ValueError, match="noise_model"):
         ElevationMap(MapParams(noise_model="sonar"))
@@ -123,4 +137,4 @@ def test_the_back_end_keeps_the_lidar_sigma_of_its_points(monkeypatch):
     for X_WC, p_C, sigma in seen:
         r = np.linalg.norm(p_C, axis=1)
         up = (p_C @ X_WC[:3, :3].T)[:, 2] / r
-        np.testing.assert_allclose(sigma, lidar_height_sigma(r, up, SR, SYS, ANG), rtol=1e-6)
+        np.testing.assert_allclose(sigma, lidar_height_sigma(r, up, SR, SYS, ANG, 1.0), rtol=1e-6)

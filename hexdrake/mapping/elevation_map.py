@@ -236,8 +236,9 @@ class ElevationMap:
         if lidar:  # the range along the beam, its vertical part from the heights (issue 12)
             up = (z - p_WS[2]) / np.maximum(depth, 1e-9)
             sigma = fusion.lidar_height_sigma(
-                depth, up, p.lidar_range_sigma, p.lidar_systematic, p.lidar_angular_sigma
-            )
+                depth, up, p.lidar_range_sigma, p.lidar_systematic, p.lidar_angular_sigma,
+                p.lidar_edge_slope,
+            )  # fmt: skip
         else:
             sigma = fusion.height_sigma(depth, p.noise_a, p.noise_b, p.noise_c, p.noise_lateral)
         var_z = np.maximum(sigma * sigma, 1e-12)

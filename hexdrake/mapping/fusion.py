@@ -21,18 +21,30 @@ NOISE_MODELS = ("d435", "lidar")
 _MIN_SIGMA = 1e-3  # m: no height is known better than this
 
 
-def lidar_height_sigma(rng, up, range_sigma: float, systematic: float, angular_sigma: float):
+def lidar_height_sigma(
+    rng, up, range_sigma: float, systematic: float, angular_sigma: float, edge_slope: float = 0.0
+):
     """Standard deviation (m) of the height of a LIDAR return at range `rng` (m) whose beam's
     unit direction has the vertical component `up` (issue 12: the SICK LMS151). The range error
     lies along the beam: 1-sigma range_sigma (the datasheet's statistical error) and a bias
     within +-systematic (uniform: variance systematic^2 / 3), seen in the height as up times
     it; the pointing error (angular_sigma, rad: the pose's attitude error) moves the return
     across the beam by rng angular_sigma, seen in the height as sqrt(1 - up^2) times it. A
-    beam straight down measures the height to range_sigma, a level one to rng angular_sigma."""
+    beam straight down measures the height to range_sigma, a level one to rng angular_sigma.
+    edge_slope k adds the return's horizontal error (the range error's horizontal part, the
+    pointing error's vertical one) seen through a slope of k: on a wall's edge a return a few
+    cm off lands a wall's height off, and with k = 0 a level beam's far wall top outranked the
+    floor seen nearby (the map's conflict gate keeps the smaller variance: the basement's map
+    error 5.40 cm, 1.81 with k = 1). k = 1 makes the variance the return's whole position
+    variance, range_sigma^2 + systematic^2 / 3 + (rng angular_sigma)^2, whichever way it points."""
     rng = np.asarray(rng, dtype=np.float64)
     up = np.clip(np.asarray(up, dtype=np.float64), -1.0, 1.0)
     var_r = range_sigma * range_sigma + systematic * systematic / 3.0
-    var = up * up * var_r + (1.0 - up * up) * (rng * angular_sigma) ** 2
+    var_a = (rng * angular_sigma) ** 2
+    u2 = up * up
+    var = u2 * var_r + (1.0 - u2) * var_a
+    if edge_slope > 0.0:
+        var = var + edge_slope * edge_slope * ((1.0 - u2) * var_r + u2 * var_a)
     return np.maximum(np.sqrt(var), _MIN_SIGMA)
 
 
@@ -51,8 +63,9 @@ def cloud_height_sigma(params, p_C, R_WC) -> np.ndarray:
     R = np.asarray(R_WC, dtype=np.float64)
     up = (p_C @ R[2, :]) / np.maximum(rng, 1e-9)
     return lidar_height_sigma(
-        rng, up, params.lidar_range_sigma, params.lidar_systematic, params.lidar_angular_sigma
-    )
+        rng, up, params.lidar_range_sigma, params.lidar_systematic, params.lidar_angular_sigma,
+        getattr(params, "lidar_edge_slope", 0.0),
+    )  # fmt: skip
 
 
 def fuse(h_prior, var_prior, z, var_z, conflict_gate: float = 0.0):

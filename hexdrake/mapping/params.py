@@ -30,6 +30,11 @@ class MapParams:
     lidar_range_sigma: float = 0.012  # m, 1-sigma statistical range error (LMS151 datasheet)
     lidar_systematic: float = 0.03  # m, +- systematic range error (a bias)
     lidar_angular_sigma: float = 0.003  # rad, the beam's pointing error: the pose's attitude
+    # The slope a return's horizontal error is seen through in its height (fusion.
+    # lidar_height_sigma): at a wall's edge a return a few cm off is a wall's height off, and
+    # the map cannot tell an edge from flat ground. 1: as on a 45 deg slope (the height variance
+    # is then the return's whole position variance); 0: the height error alone.
+    lidar_edge_slope: float = 1.0
     # Self-filter: points within body_radius (horizontally) of the robot centre and higher than
     # body_height below the sensor are the robot's own body and legs (dropped).
     body_radius: float = 0.2  # m
@@ -78,7 +83,7 @@ def validate_params(p: MapParams) -> None:
     non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
     non_negative += ("conflict_gate", "max_height_above_robot", "min_clearance")
     non_negative += ("floor_cut_slope", "lidar_range_sigma", "lidar_systematic")
-    non_negative += ("lidar_angular_sigma",)
+    non_negative += ("lidar_angular_sigma", "lidar_edge_slope")
     for name in non_negative:
         v = getattr(p, name)
         if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
