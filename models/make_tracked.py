@@ -59,7 +59,7 @@ def inertial(m, ixx, iyy, izz):
 def make(p: TrackedParams) -> str:
     hull_mass = p.mass - 2 * p.wheels_per_side * WHEEL_MASS - LIDAR_MASS - MOUNT_MASS
     hull = (p.length - 2 * p.wheel_radius, p.gauge - p.track_width, 0.18)
-    hull_z = p.ground_clearance  # m, hull centre above the axle line = its belly above ground
+    hull_z = p.ground_clearance + hull[2] / 2 - p.wheel_radius  # m, hull centre above axles
     out = ['<?xml version="1.0"?>', '<sdf version="1.9">', '<model name="tracked">']
     out.append('<link name="body">')
     out.append(inertial(hull_mass, *box_inertia(hull_mass, *hull)))

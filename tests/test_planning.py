@@ -856,14 +856,17 @@ def test_explorer_reaches_a_waypoint_far_beyond_the_window_through_relays():
     assert len(k) == 1 and float((v[k, 1] + a * (v[k + 1, 1] - v[k, 1]))[0]) < 1.05
 
 
-def _wedged_turn(params, seconds=30.0):
+def _wedged_turn(params, seconds=30.0, replan=False):
     """A robot at the origin facing +x, its goal straight behind it: it must turn in place.
-    Wedged (a track on a rail), its yaw does not move until it has backed 0.1 m off."""
+    Wedged (a track on a rail), its yaw does not move until it has backed 0.1 m off. replan:
+    a new path to the same goal every update (an escape's step, a path made infeasible)."""
     f = PathFollower(params)
     f.set_path([[-1.0, 0.0], [-2.0, 0.0]])
     p, yaw, dt = np.zeros(2), 0.0, params.period_s
     log = []
-    for _ in range(int(seconds / dt)):
+    for k in range(int(seconds / dt)):
+        if replan:
+            f.set_path([[-1.0, 0.001 * (k % 7)], [-2.0, 0.0]])
         v, w = f.update(p, yaw, dt)
         p = p + v * dt * np.array([np.cos(yaw), np.sin(yaw)])
         if np.linalg.norm(p) >= 0.1:
@@ -883,6 +886,9 @@ def test_follower_backs_off_a_stalled_turn_and_turns_again():
     first = int(np.argmax(backing))  # it backed off only after turn_stall_s of stalled turn
     assert first * prm.period_s == pytest.approx(prm.turn_stall_s, abs=3 * prm.period_s)
     assert -np.sum(log[backing, 0]) * prm.period_s == pytest.approx(0.25, abs=0.02)
+    # replanned to the same goal at every update: the clock goes on, the back-off happens
+    f, p, yaw, log = _wedged_turn(prm, replan=True)
+    assert f.stalled_turns == 1 and abs(wrap_angle(yaw - np.pi)) < 0.3
     # off (the hexapod's default): it turns on the spot for ever
     f, p, yaw, log = _wedged_turn(FollowerParams())
     assert f.stalled_turns == 0 and yaw == 0.0 and np.all(log[:, 0] >= 0)
@@ -935,3 +941,22 @@ def test_follower_backing_off_for_room_to_turn_is_not_a_stalled_turn():
     assert f.stalled_turns == 0 and f.cramped_turns == 1
     assert backed == pytest.approx(0.4, abs=0.02)  # turn_backoff, nothing more
     assert abs(wrap_angle(yaw - np.pi)) < 0.3
+
+
+def test_a_cheaper_goal_chosen_at_a_relay_does_not_blacklist_the_far_waypoint():
+    """At its relay the explorer replans; a new waypoint inside the window wins: the far one
+    still has a relay (the corridor goes on), so it is not a dead end and stays selectable."""
+    world = np.full((400, 60), T, dtype=np.uint8)  # 40 x 6 m of free ground
+    prm = PlannerParams(relay_margin_m=0.5, relay_replan_m=0.5)
+    ex = Explorer(prm)
+    far, p = np.array([35.05, 3.05]), np.array([2.05, 3.05])
+    layers = window_of(world, np.floor(p / RES).astype(int), 25)
+    s = ex.step(ex.initial_state(), snapshot(layers, [far]), p, 0.0)
+    assert s.relay is not None and np.allclose(s.goal, far)
+    p = s.relay.copy()  # at the relay, a second on
+    layers = window_of(world, np.floor(p / RES).astype(int), 25)
+    near = p + np.array([0.0, 1.0])  # a new frontier beside it, inside the window
+    s = ex.step(s, snapshot(layers, [far, near]), p, 2.0)
+    assert s.event.startswith("relay reached") and np.allclose(s.goal, near)
+    assert s.blacklist.entries == []
+    assert not s.blacklist.mask([far], 2.0).any()

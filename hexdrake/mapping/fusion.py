@@ -64,7 +64,7 @@ def cloud_height_sigma(params, p_C, R_WC) -> np.ndarray:
     up = (p_C @ R[2, :]) / np.maximum(rng, 1e-9)
     return lidar_height_sigma(
         rng, up, params.lidar_range_sigma, params.lidar_systematic, params.lidar_angular_sigma,
-        getattr(params, "lidar_edge_slope", 0.0),
+        params.lidar_edge_slope,
     )  # fmt: skip
 
 

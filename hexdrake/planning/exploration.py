@@ -35,7 +35,7 @@ from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.mapping.traversability import squared_distance
 from hexdrake.planning.astar import GridPlanner
 from hexdrake.planning.enterable import enterable_codes
-from hexdrake.planning.goals import Blacklist, select_goal
+from hexdrake.planning.goals import NO_RELAY, Blacklist, plan_to_waypoint, select_goal
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import path_is_valid
 
@@ -221,13 +221,17 @@ class Explorer:
             if reason in ("goal reached", "no progress", "tilt"):
                 s.goal = None  # a retry of the same waypoint is a new attempt
             pursued = s.goal.copy() if reason == "relay reached" else None
+            boxed = s.boxed
             self._plan(s, snapshot, p, wps, now, raw)
-            if pursued is not None and (
-                s.goal is None or np.linalg.norm(s.goal - pursued) > prm.blacklist_radius
+            if (
+                pursued is not None
+                and s.boxed == boxed
+                and (s.goal is None or np.linalg.norm(s.goal - pursued) > prm.blacklist_radius)
+                and self._dead_end(snapshot.layers, p, pursued)
             ):
-                # at its relay, the waypoint has no relay nearer to it (a dead end on this
-                # side): kept out like a failed one, else the robot turns back to it as soon
-                # as it has left the dead end (its cost there is the straight line on)
+                # at its relay, the waypoint has no relay apart from where the robot stands (a
+                # dead end on this side): kept out like a failed one, else the robot turns back
+                # to it as soon as it has left (its cost there is the straight line on)
                 s.blacklist.add(pursued, "relay dead end", now)
             s.event = reason if not s.event else f"{reason}: {s.event}"
         return s
@@ -330,6 +334,12 @@ class Explorer:
         team's explorer weighs its teammates' claims here (hexdrake.team.coordination)."""
         return select_goal(layers, p, wps, self.params, exclude=exclude, failures=failures,
                            margin_cells=self.relay_margin_cells(layers))  # fmt: skip
+
+    def _dead_end(self, layers: DenseLayers, p, goal) -> bool:
+        """Whether the window holds no relay for the waypoint goal but the robot's place."""
+        r, _ = plan_to_waypoint(GridPlanner(layers, self.params), p, goal,
+                                self.relay_margin_cells(layers))  # fmt: skip
+        return r.reason.startswith(NO_RELAY)
 
     def relay_margin_cells(self, layers: DenseLayers) -> int:
         """relay_margin_m in cells of the window (a relay lies at least this far inside)."""

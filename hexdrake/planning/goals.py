@@ -18,7 +18,7 @@ from scipy import ndimage
 
 from hexdrake.mapping.layers import CellClass, DenseLayers
 from hexdrake.planning.astar import GOAL_OUTSIDE, GridPlanner, PlanResult
-from hexdrake.planning.enterable import KNOWN
+from hexdrake.planning.enterable import BLOCKED, KNOWN
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import smooth_path
 
@@ -96,6 +96,7 @@ class GoalChoice:
 
 
 OUTSIDE = GOAL_OUTSIDE  # a waypoint beyond the window: not the waypoint's failure
+NO_RELAY = f"{OUTSIDE}: no relay"  # ... and the window holds no relay for it
 
 
 def relay_point(layers: DenseLayers, codes: np.ndarray, goal_W, margin_cells: int = 0,
@@ -118,9 +119,9 @@ def _relay_cells(layers, codes, margin_cells, start_ij) -> np.ndarray:
         inner = np.zeros_like(ok)
         inner[m:-m, m:-m] = True
         ok &= inner
-    if start_ij is not None:
+    if start_ij is not None:  # connected through what A* may enter from the start
         i, j = (int(v) for v in start_ij)
-        label, _ = ndimage.label(known, structure=np.ones((3, 3), dtype=bool))
+        label, _ = ndimage.label(codes != BLOCKED, structure=np.ones((3, 3), dtype=bool))
         ok &= label == label[i, j] if label[i, j] > 0 else np.zeros_like(ok)
     return ok
 
@@ -152,6 +153,9 @@ def plan_to_waypoint(
         return r, None
     layers = planner.layers
     s_ij = layers.world_to_index(np.asarray(p_W, dtype=float).reshape(-1)[:2])
+    if layers.cell_class[s_ij[0], s_ij[1]] in (CellClass.UNTRAVERSABLE, CellClass.GROWN):
+        r.reason = "start blocked"  # as GridPlanner.plan says for a goal inside
+        return r, None
     key = (int(s_ij[0]), int(s_ij[1]), int(margin_cells))
     cache = getattr(planner, "_relay_cells", None)
     if cache is None or cache[0] != key:
@@ -161,7 +165,7 @@ def plan_to_waypoint(
     g = np.asarray(goal_W, dtype=float).reshape(-1)[:2]
     p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
     if relay is None or np.linalg.norm(relay - p) < min_gain:
-        r.reason = f"{OUTSIDE}: no relay in the window apart from the robot's place"
+        r.reason = f"{NO_RELAY} in the window apart from the robot's place"
         return r, None
     r = planner.plan(p_W, relay, smooth=False)
     if not r.ok:
