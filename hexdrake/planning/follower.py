@@ -94,8 +94,10 @@ class PathFollower:
             return False
         if not np.all(np.isfinite(path)):
             raise ValueError("path must be a (K, 2) array of finite world points")
-        if len(path) == 0 or len(self.path) == 0 or np.linalg.norm(path[-1] - self.path[-1]) > (
-            1e-6
+        if (
+            len(path) == 0
+            or len(self.path) == 0
+            or np.linalg.norm(path[-1] - self.path[-1]) > (1e-6)
         ):
             self.reset_stall()  # a new goal; a replan to the same one (an escape's step, a
             # path made infeasible) keeps the clock, and a back-off under way goes on
