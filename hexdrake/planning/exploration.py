@@ -186,10 +186,8 @@ class Explorer:
         if s.mode != ExplorationMode.FOLLOWING or s.goal is None:
             reason = "select"
         else:
-            to_go, k = remaining_length(s.path, p)
-            path_to_go = to_go
-            if s.relay is not None:  # the rest, beyond the window: at least the straight line
-                to_go += float(np.linalg.norm(s.goal - s.relay))
+            path_to_go, k = remaining_length(s.path, p)
+            to_go = path_to_go + _beyond(s)
             codes = enterable_codes(layers.cell_class, ij)
             if alarm.size == 4 and np.linalg.norm(alarm[2:] - s.goal) <= prm.blacklist_radius:
                 s.blacklist.add(s.goal, "tilt", now)  # the robot refused it: ground too steep
@@ -407,10 +405,13 @@ class Explorer:
         s.mode, s.no_goal_since = ExplorationMode.FOLLOWING, None
         s.n_plans += 1
         if not same_goal:
-            to_go = remaining_length(s.path, p)[0]
-            if s.relay is not None:
-                to_go += float(np.linalg.norm(s.goal - s.relay))
-            s.best_to_go, s.progress_time = to_go, now
+            s.best_to_go, s.progress_time = remaining_length(s.path, p)[0] + _beyond(s), now
+
+
+def _beyond(s: ExplorationState) -> float:
+    """The way on from a relay to the goal beyond the window (at least the straight line; 0 for
+    a path to the goal itself): counted in the progress towards it."""
+    return 0.0 if s.relay is None else float(np.linalg.norm(s.goal - s.relay))
 
 
 def _remember_safe(s: ExplorationState, p: np.ndarray, spacing: float) -> None:

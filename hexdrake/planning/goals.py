@@ -95,16 +95,15 @@ class GoalChoice:
     relay: np.ndarray | None = None  # (2,) where the path ends when the goal is beyond the window
 
 
-OUTSIDE = GOAL_OUTSIDE  # a waypoint beyond the window: not the waypoint's failure
-NO_RELAY = f"{OUTSIDE}: no relay"  # ... and the window holds no relay for it
+NO_RELAY = f"{GOAL_OUTSIDE}: no relay"  # beyond the window, and no relay there for it
 
 
 def relay_point(layers: DenseLayers, codes: np.ndarray, goal_W, margin_cells: int = 0,
                 start_ij=None):  # fmt: skip
     """The centre (2,) of the known, enterable cell (TRAVERSABLE or FRONTIER, `codes` KNOWN)
     nearest to goal_W among those at least margin_cells inside the window's border (whose
-    classes the map does not keep) and, given start_ij, 8-connected to it through KNOWN
-    cells (a cell behind a wall is no relay), or None if there is none."""
+    classes the map does not keep) and, given start_ij, 8-connected to it through cells A*
+    may enter (`codes` not BLOCKED: a cell behind a wall is no relay), or None if none."""
     return _nearest_cell(_relay_cells(layers, codes, margin_cells, start_ij), layers, goal_W)
 
 
@@ -144,12 +143,12 @@ def plan_to_waypoint(
     (planner.params.relay_replan_m when None: a relay reached sooner would replan at once;
     nearer, the robot stands where the window gets closest to the waypoint: a dead end).
     Through a relay the cost adds the straight line from the relay to the waypoint, and a
-    failure's reason starts with OUTSIDE (not the waypoint's failure), or with "start" when
+    failure's reason starts with GOAL_OUTSIDE (not the waypoint's failure), or with "start" when
     the robot's cell is at fault. The relay cells are computed once per planner and start."""
     if min_gain is None:
         min_gain = planner.params.relay_replan_m
     r = planner.plan(p_W, goal_W, smooth=False)
-    if r.reason != OUTSIDE:
+    if r.reason != GOAL_OUTSIDE:
         return r, None
     layers = planner.layers
     s_ij = layers.world_to_index(np.asarray(p_W, dtype=float).reshape(-1)[:2])
@@ -170,7 +169,7 @@ def plan_to_waypoint(
     r = planner.plan(p_W, relay, smooth=False)
     if not r.ok:
         if not r.reason.startswith("start"):
-            r.reason = f"{OUTSIDE}: relay {r.reason}"
+            r.reason = f"{GOAL_OUTSIDE}: relay {r.reason}"
         return r, None
     r.cost += float(np.linalg.norm(g - relay))
     return r, relay
@@ -222,7 +221,7 @@ def select_goal(
         if r.reason.startswith("start"):  # the robot's cell, not the waypoint, is at fault
             break
         if not r.ok:
-            if not r.reason.startswith(OUTSIDE):
+            if not r.reason.startswith(GOAL_OUTSIDE):
                 failed.append((wps[k].copy(), r.reason))
             continue
         reachable += 1

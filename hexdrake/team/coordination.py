@@ -9,8 +9,8 @@ way, so two robots never drive into each other (narrow passages)."""
 import numpy as np
 
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
-from hexdrake.planning.astar import GridPlanner
-from hexdrake.planning.goals import OUTSIDE, GoalChoice, plan_to_waypoint
+from hexdrake.planning.astar import GOAL_OUTSIDE, GridPlanner
+from hexdrake.planning.goals import GoalChoice, plan_to_waypoint
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import smooth_path
 from hexdrake.team.params import MultiConfig
@@ -102,7 +102,7 @@ def select_team_goal(
         if r.reason.startswith("start"):
             break
         if not r.ok:
-            if not r.reason.startswith(OUTSIDE):
+            if not r.reason.startswith(GOAL_OUTSIDE):
                 failed.append((wps[k].copy(), r.reason))
             continue
         found.append((int(k), r, relay))
