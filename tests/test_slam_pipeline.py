@@ -299,3 +299,77 @@ def test_the_matching_does_not_lift_the_map_on_ground_seen_from_afar():
     stats_z, C_z, err_z = _blocks_drive(match_z=True)
     assert stats_z["match_accepted"] >= 10, stats_z
     assert C_z[2, 3] > 0.001 and err_z.mean() > 0.0005, (C_z[2, 3], err_z.mean())
+
+
+def _boxed_corridor():
+    """A straight corridor 2 m wide and 8 m long between 0.8 m walls, with 0.3 m boxes against
+    its walls every 1.2 m, alternately left and right: what pins a scan along its axis."""
+    from hexdrake.terrain.config import TerrainConfig
+    from hexdrake.terrain.generators import make_terrain
+
+    cfg = TerrainConfig(kind="corridor", size=[12.0, 4.0], resolution=0.025, seed=0)
+    cfg.corridor.width, cfg.corridor.pitch = 2.0, 3.0
+    hf = make_terrain(cfg)
+    for k, x in enumerate(np.arange(2.2, 10.0, 1.2)):
+        i = int(x / 0.025)
+        j = slice(40, 52) if k % 2 else slice(108, 120)  # against y = 1 or y = 3
+        hf.heights[i : i + 12, j] = 0.3
+    return hf
+
+
+def _drifting_drive(lc: LoopClosureParams, scale: float, rate: float):
+    """Along the boxed corridor at 0.1 m/s, depth clouds ray-cast from the true poses (2.5 m
+    range, as the corridor scenario's), the odometry drifting as our T265 model does: its
+    displacement `scale` too long and its heading turning `rate` rad per metre of path. Returns
+    the pipeline's stats and the corrected pose's final position and heading errors."""
+    from hexdrake.terrain.raycast import cast_rays
+
+    hf = _boxed_corridor()
+    u, v = np.meshgrid((np.arange(96) - 47.5) / 50.0, (np.arange(64) - 31.5) / 50.0)
+    rays_C = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], 1)
+    rays_C /= np.linalg.norm(rays_C, axis=1, keepdims=True)
+    pipe = MappingPipeline(MapParams(resolution=0.075), X_BC, lc)
+    st = pipe.initial_state()
+    xs = np.arange(1.8, 9.0, 0.02)
+    p_odom, s = np.array([xs[0], 2.0]), 0.0
+    for k, x in enumerate(xs):
+        if k:
+            s += 0.02
+            p_odom = p_odom + (1.0 + scale) * 0.02 * np.array([np.cos(rate * s), np.sin(rate * s)])
+        X_WB = _pose(x, 2.0, 0.0, 0.3)
+        X_odom = _pose(p_odom[0], p_odom[1], rate * s, 0.3)
+        X_WC = X_WB @ X_BC
+        d = rays_C @ X_WC[:3, :3].T
+        r = cast_rays(hf, np.repeat(X_WC[None, :3, 3], len(d), 0), d, 2.5)
+        ok = np.isfinite(r)
+        pipe.update(st, 0.2 * k, X_odom, rays_C[ok] * r[ok, None])
+    X = st.correction() @ X_odom
+    pos = float(np.linalg.norm(X[:2, 3] - X_WB[:2, 3]))
+    yaw = float(np.arctan2(X[1, 0], X[0, 0]))
+    return pipe.stats(st), pos, yaw
+
+
+@pytest.mark.timeout(300)
+def test_the_matching_learns_the_odometrys_scale_and_heading_drift():
+    """Our T265 model's odometry is too long by a scale error and turns by a heading drift per
+    metre, both drawn once a run. A matching on the last metres' submaps measures the drift since
+    that content was made (its lever, match_lever), so with the scale and the rate estimated over
+    it the filter learns both (their signs, and at least a third of the scale within 7 m of
+    boxes) and ends nearer the truth than the filter that learns the rate over the path since its
+    last update and no scale (before match_lever): together at most 70 % of its final error."""
+    cases = [(0.02, 0.005), (-0.015, -0.003), (0.009, -0.003)]
+    new, old = [], []
+    for scale, rate in cases:
+        stats, pos, _ = _drifting_drive(LoopClosureParams(), scale, rate)
+        assert stats["match_accepted"] >= 15, stats
+        est = stats["scale_error_percent"] / 100.0
+        assert 0.3 * abs(scale) <= est * np.sign(scale) <= 1.5 * abs(scale), (scale, est)
+        assert stats["heading_drift_mrad_per_m"] * rate > 0, (rate, stats)  # its sign
+        new.append(pos)
+        stats_old, pos_old, _ = _drifting_drive(
+            LoopClosureParams(match_lever=False, match_scale_sigma=0.0), scale, rate
+        )
+        assert stats_old["scale_error_percent"] == 0.0
+        old.append(pos_old)
+    assert sum(new) < 0.7 * sum(old), (new, old)
+    assert max(new) < 0.11, new  # the odometry alone ends 13-19 cm off

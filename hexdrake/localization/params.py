@@ -203,12 +203,22 @@ class LoopClosureParams:
     match_drift_z: float = 0.003  # m / sqrt(m)
     # The filter also estimates the odometry's heading drift per metre and takes it out between
     # matchings (as a VIO filter its gyro bias): its prior sigma (0: not estimated) and walk.
-    # (A scale state too was tried: along corridors it is barely observable and it spoilt the
-    # rate's estimate; docs/slam.md.)
     # rad/m: twice the spread our T265 model draws its rate from (replayed on two recorded
     # corridors, that spread left more of the rate in: map 5.1 / 6.2 cm against 4.1 / 5.2)
     match_rate_sigma: float = 0.01
     match_rate_walk: float = 0.0003  # rad/m / sqrt(m)
+    # ... and the odometry's scale error (the share of its displacement it adds, 1 % in our T265
+    # model): its prior sigma (0: not estimated) and walk
+    match_scale_sigma: float = 0.02
+    match_scale_walk: float = 0.0001  # 1 / sqrt(m)
+    # A matching measures the drift since the content it lands on was made (the submaps of the
+    # last metres, seen a metre or more back), not since the last update: the rate's and the
+    # scale's errors act over that lever, and the content's own random walk since is noise.
+    # False: over the path since the last update (how the rate was learnt before; replayed on
+    # three recorded full corridors, map RMSE 8.53 / 11.38 / 4.25 cm against 1.84 / 10.61 /
+    # 1.74 with the lever and the scale; docs/slam.md)
+    match_lever: bool = True
+    match_lever_at: float = 1.0  # where in its submap's path a content point counts as made
     view_distance: float = 1.5  # m, a scan's view centre is this far ahead of its camera
     search_radius: float = 1.0  # m, view centres of an earlier visit within this
     max_view_angle: float = 3.2  # rad, and optical axes within this (default: any; the ground

@@ -40,6 +40,7 @@ from hexdrake.slam.registration import (
     RegistrationJob,
     estimate_normals,
     icp_small_gicp,
+    near_mask,
     near_points,
     voxel_downsample,
     voxel_mean,
@@ -94,11 +95,16 @@ class MatchTask:
     s: float  # m, path length at its scan
     on: set = field(default_factory=set)
     tracking: bool = False  # started while tracking an earlier visit
+    # the content it is registered on: the path since its mean path length, and the matched
+    # odometry's displacement since (the lever of the drift rates; match_lever)
+    ds_content: float = math.nan
+    d_content: np.ndarray | None = None
 
     def __deepcopy__(self, memo):
         import copy
 
-        return MatchTask(copy.deepcopy(self.job, memo), self.s, set(self.on), self.tracking)
+        return MatchTask(copy.deepcopy(self.job, memo), self.s, set(self.on), self.tracking,
+                         self.ds_content, self.d_content)  # fmt: skip
 
 
 @dataclass
@@ -118,11 +124,17 @@ class SlamState:
     last_match_t: float = -math.inf
     last_match_s: float = -math.inf  # m, path length at the last matching started
     matched_s: float = 0.0  # m, path length at the last accepted matching
-    # (5, 5) covariance of the matched odometry's error (yaw, x, y, z, and the heading drift
-    # rate's) there: the matching is a Kalman update of `local` and of `heading_rate` (the
-    # odometry's drift since against the registration's noise)
-    local_P: np.ndarray = field(default_factory=lambda: np.zeros((5, 5)))
-    heading_rate: float = 0.0  # rad/m, the odometry's heading drift per metre of path, taken out
+    matched_c: np.ndarray | None = None  # (2,) the scan's position there (the yaw's pivot)
+    # (6, 6) covariance of the matched odometry's error (yaw, x, y, z, the heading drift
+    # rate's and the scale's) there: the matching is a Kalman update of `local`, `heading_rate`
+    # and `scale` (the odometry's drift since against the registration's noise)
+    local_P: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+    # rad/m, the yaw per metre of path that takes the odometry's heading drift out (its negative)
+    heading_rate: float = 0.0
+    scale: float = 0.0  # the odometry's scale error (m per m of its displacement), taken out
+    # (s, x, y) of the corrected pose every trail_step of path over the last match_window and
+    # more: where the content a matching lands on was seen from
+    trail: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     match_updates: int = 0
     s: float = 0.0  # m, path length of the (base-corrected) odometry
     # the pose-graph node the pose is on now (its correction applies), the path length when it
@@ -158,8 +170,11 @@ class SlamState:
             last_match_t=self.last_match_t,
             last_match_s=self.last_match_s,
             matched_s=self.matched_s,
+            matched_c=None if self.matched_c is None else self.matched_c.copy(),
             local_P=self.local_P.copy(),
             heading_rate=self.heading_rate,
+            scale=self.scale,
+            trail=self.trail,  # replaced, never written into
             match_updates=self.match_updates,
             s=self.s,
             node=self.node,
@@ -344,12 +359,17 @@ class MappingPipeline:
         xy = X[:2, 3]
         if st.last_xy is not None:
             ds = float(np.linalg.norm(xy - st.last_xy))
-            if st.heading_rate != 0.0 and ds > 0.0:  # the heading drift estimated, taken out
-                st.local = delta_transform([st.heading_rate * ds, 0.0, 0.0, 0.0], xy) @ st.local
+            if (st.heading_rate != 0.0 or st.scale != 0.0) and ds > 0.0:
+                # the heading drift and the scale error estimated, taken out
+                d = -st.scale * (xy - st.last_xy)
+                st.local = delta_transform([st.heading_rate * ds, d[0], d[1], 0.0], xy) @ st.local
                 X = st.local @ st.base @ X_odom
                 xy = X[:2, 3]
             st.s += ds
         st.last_xy = xy.copy()
+        if self.lc.match_lever and (not len(st.trail) or st.s - st.trail[-1, 0] >= 0.1):
+            keep = st.trail[:, 0] >= st.s - self.lc.match_window - 1.0
+            st.trail = np.vstack([st.trail[keep], [[st.s, xy[0], xy[1]]]])
         g = st.graph
         t0 = time.perf_counter()
         new_submap = (
@@ -478,20 +498,31 @@ class MappingPipeline:
                     if sm.s1 < st.s - p.match_window and self._near(st, sm, here, p.match_radius)]  # fmt: skip
         else:
             near = [sm for sm in st.submaps.values() if sm.s1 >= st.s - p.match_window]
-        parts = [sm.points_W(self._anchor_W(st, sm)) for sm in near if len(sm)]
+        near = [sm for sm in near if len(sm)]
+        parts = [sm.points_W(self._anchor_W(st, sm)) for sm in near]
         if not parts:
             return
         tgt = np.vstack(parts)
-        tgt = tgt[np.sum((tgt[:, :2] - here) ** 2, axis=1) <= p.match_radius**2]
+        w = p.match_lever_at
+        s_mid = np.repeat([(1.0 - w) * sm.s0 + w * sm.s1 for sm in near], [len(q) for q in parts])
+        keep = np.sum((tgt[:, :2] - here) ** 2, axis=1) <= p.match_radius**2
+        tgt, s_mid = tgt[keep], s_mid[keep]
         src = voxel_mean(p_W, p.icp_voxel)
         if len(src) > p.match_source_points:
             rng = np.random.default_rng(st.counts.get("match_attempts", 0))
             src = src[rng.choice(len(src), p.match_source_points, False)]
         # only what the source can reach (the first stage's distance and a basin step more)
-        tgt = near_points(tgt, src, p.match_distances[0] + p.basin_step_xy)
+        keep = near_mask(tgt, src, p.match_distances[0] + p.basin_step_xy)
+        tgt, s_mid = tgt[keep], s_mid[keep]
         st.count("match_attempts")
         job = RegistrationJob(src, tgt, X_corr[:2, 3], self._match_params)
-        st.match = MatchTask(job, st.s, {sm.id for sm in near}, st.tracking)
+        task = MatchTask(job, st.s, {sm.id for sm in near}, st.tracking)
+        if p.match_lever and len(s_mid) and len(st.trail) and not st.tracking:
+            s_c = float(np.mean(s_mid))
+            xy_c = [np.interp(s_c, st.trail[:, 0], st.trail[:, k]) for k in (1, 2)]
+            task.ds_content = max(st.s - s_c, 0.0)
+            task.d_content = st.last_xy - np.asarray(xy_c)
+        st.match = task
 
     def _advance_match(self, st: SlamState) -> None:
         task = st.match
@@ -504,7 +535,9 @@ class MappingPipeline:
         # the height only on an earlier visit (a fixed reference): on the recent submaps the
         # fit's height is biased by the view (LoopClosureParams.match_z) and would integrate
         use_z = self.lc.match_z or task.tracking
-        if self._local_update(st, task.job.result, task.job.c, task.s, "match_", use_z=use_z):
+        lever = None if task.d_content is None else (task.ds_content, task.d_content)
+        if self._local_update(st, task.job.result, task.job.c, task.s, "match_", use_z=use_z,
+                              lever=lever):  # fmt: skip
             st.count("match_accepted")
             if task.tracking and st.tracking:  # registered on the earlier visit: still on it
                 st.localized_s = task.s
@@ -531,13 +564,18 @@ class MappingPipeline:
         return informed
 
     def _local_update(self, st: SlamState, res: IcpResult, c, s: float, prefix: str,
-                      drift=None, use_z: bool = True) -> bool:  # fmt: skip
-        """A Kalman update of `local` (and of the heading drift rate) by a registration of the
-        scan taken at path length s (yaw about c): the prior is the matched odometry's drift
-        since the last update (a random walk per metre of path: `drift` (yaw, x, y, z) per
-        sqrt(m), default the match_drift_* model), the measurement the registration (its
-        covariance with the closures' floor), in the directions the fit pins. False if rejected
-        (counted under prefix)."""
+                      drift=None, use_z: bool = True, lever=None) -> bool:  # fmt: skip
+        """A Kalman update of `local` and of the odometry's heading drift rate and scale error by
+        a registration of the scan taken at path length s (yaw about c). The state: the matched
+        odometry's error (yaw, x, y, z) and the errors of the rate and scale estimates. The
+        prior is the matched odometry's drift since the last update (a random walk per metre of
+        path: `drift` (yaw, x, y, z) per sqrt(m), default the match_drift_* model), the
+        measurement the registration (its covariance with the closures' floor) in the directions
+        the fit pins. With `lever` (ds_c, d_c), the path and the displacement since the content
+        registered on was made (a matching on the last metres' submaps; match_lever), the
+        measurement is the drift since then: the rates' errors act over that lever, and the
+        content's own random walk since is measurement noise. Without it, over the path since the
+        last update. False if rejected (counted under prefix)."""
         p = self.lc
         if drift is None:
             drift = [p.match_drift_yaw, p.match_drift_xy, p.match_drift_xy, p.match_drift_z]
@@ -547,14 +585,33 @@ class MappingPipeline:
         Bi = res.axes[:, informed]
         z = Bi.T @ res.delta
         ds = max(s - st.matched_s, 0.0)
-        q = np.r_[drift, p.match_rate_walk if p.match_rate_sigma > 0 else 0.0]
-        F = np.eye(5)
-        F[0, 4] = ds  # the heading error grows by the rate's error over the path
+        c = np.asarray(c, dtype=float)[:2]
+        n = 6
+        q = np.r_[
+            drift,
+            p.match_rate_walk if p.match_rate_sigma > 0 else 0.0,
+            p.match_scale_walk if p.match_scale_sigma > 0 else 0.0,
+        ]
+        F = np.eye(n)
+        # A: the error (yaw, x, y, z) the rate's and the scale's errors made over the lever
+        A = np.zeros((4, 2))
+        if lever is None:
+            d = np.zeros(2) if st.matched_c is None else c - st.matched_c
+            F[0, 4] = ds  # the heading error grows by the rate's error over the path
+            F[1:3, 5] = -d  # the position error by the scale's error times the displacement
+        else:
+            ds_c, d_c = lever
+            A[0, 0] = ds_c
+            A[1:3, 0] = np.array([-d_c[1], d_c[0]]) * ds_c / 2.0  # the yaw made on the way
+            A[1:3, 1] = -np.asarray(d_c)
         P = F @ self._P(st) @ F.T + np.diag(q**2) * ds
         floor = np.array([p.min_sigma_yaw, p.min_sigma_xy, p.min_sigma_xy, p.min_sigma_z])
         R = Bi.T @ res.covariance @ Bi + np.diag(floor[informed] ** 2)
-        H = np.zeros((len(z), 5))
+        if lever is not None:  # the content's own drift since it was made
+            R = R + Bi.T @ np.diag(q[:4] ** 2 * max(lever[0] - ds, 0.0)) @ Bi
+        H = np.zeros((len(z), n))
         H[:, :4] = Bi.T
+        H[:, 4:] = Bi.T @ A
         S = H @ P @ H.T + R
         try:
             m2 = float(z @ np.linalg.solve(S, z))
@@ -566,21 +623,28 @@ class MappingPipeline:
             st.count(prefix + "rejected:gate")
             return False
         x = K @ z
-        D = delta_transform(x[:4], c)
+        # the correction: the error now, the rates' share over the lever included
+        D = delta_transform(x[:4] + A @ x[4:], c)
         T = st.graph.transform(st.node)  # a closure would have dropped a matching in flight
         st.local = np.linalg.solve(T, D @ T) @ st.local
         if p.match_rate_sigma > 0:
             st.heading_rate += float(x[4])
-        st.local_P = (np.eye(5) - K @ H) @ P
+        if p.match_scale_sigma > 0:
+            st.scale += float(x[5])
+        Tm = np.eye(n)  # the covariance of what is left once that correction is applied
+        Tm[:4, 4:] = A
+        st.local_P = Tm @ ((np.eye(n) - K @ H) @ P) @ Tm.T
         st.matched_s = s
+        st.matched_c = c.copy()
         st.match_updates += 1
         return True
 
     def _P(self, st: SlamState) -> np.ndarray:
         """The matching filter's covariance; before the first update, the heading drift rate's
-        prior (match_rate_sigma: 0 leaves the rate out)."""
+        and the scale's priors (match_rate_sigma, match_scale_sigma: 0 leaves either out)."""
         if st.match_updates == 0:
-            return np.diag([0.0, 0.0, 0.0, 0.0, self.lc.match_rate_sigma**2])
+            return np.diag([0.0, 0.0, 0.0, 0.0, self.lc.match_rate_sigma**2,
+                            self.lc.match_scale_sigma**2])  # fmt: skip
         return st.local_P
 
     # -- submaps -------------------------------------------------------------------------------
@@ -876,7 +940,8 @@ class MappingPipeline:
             "closures_accepted": c.get("accepted", 0),
             "closures_rejected": rejected,
             "match_attempts": c.get("match_attempts", 0),
-            "heading_drift_mrad_per_m": round(st.heading_rate * 1e3, 3),
+            "heading_drift_mrad_per_m": round(-st.heading_rate * 1e3, 3),  # the odometry's
+            "scale_error_percent": round(st.scale * 100.0, 3),
             "match_accepted": c.get("match_accepted", 0),
             "match_rejected": {
                 k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("match_rejected:")

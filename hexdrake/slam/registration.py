@@ -71,9 +71,15 @@ def near_points(target: np.ndarray, source: np.ndarray, margin: float) -> np.nda
     target point within `margin` of one). A k-d tree and normals over only these are what the
     registration needs; the rest of a submap is work for nothing."""
     tgt = np.asarray(target)
+    return tgt[near_mask(tgt, source, margin)]
+
+
+def near_mask(target: np.ndarray, source: np.ndarray, margin: float) -> np.ndarray:
+    """near_points as a boolean mask over the target points."""
+    tgt = np.asarray(target)
     src = np.asarray(source)
     if len(tgt) == 0 or len(src) == 0:
-        return tgt[:0]
+        return np.zeros(len(tgt), dtype=bool)
     if not margin > 0:
         raise ValueError(f"margin must be > 0, got {margin}")
     lo = np.minimum(src.min(axis=0), tgt.min(axis=0)) - margin
@@ -88,7 +94,7 @@ def near_points(target: np.ndarray, source: np.ndarray, margin: float) -> np.nda
     grown = np.unique(((ox[:, None] + dx) * dims[1] + (oy[:, None] + dy)) * dims[2]
                       + (oz[:, None] + dz))  # fmt: skip
     key = (kt[:, 0] * dims[1] + kt[:, 1]) * dims[2] + kt[:, 2]
-    return tgt[np.isin(key, grown)]
+    return np.isin(key, grown)
 
 
 @numba.njit(cache=True, nogil=True)
