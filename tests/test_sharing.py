@@ -341,3 +341,27 @@ def test_receiver_rejects_a_corrupt_update_and_keeps_its_map():
     with pytest.raises(MessageError, match="outside the window"):
         decode("map", msg2.encode())
     assert r.known_cells() == before
+
+
+@pytest.mark.timeout(60)
+def test_copies_of_a_sender_and_a_receiver_are_independent():
+    """Both are state of a Drake Context (the team's comms), copied at every update: a copy
+    shares the stored tiles' arrays but what one copy sends or receives afterwards changes
+    nothing in the other (its sequence, what it counts as sent, its map)."""
+    import copy
+
+    prm = SharingParams(burst_bytes=60000, rate_bytes_s=60000)
+    s, r = MapSender(prm, RES, 8), MapReceiver(prm)
+    r.apply(decode("map", s.update(surface_map(slope=0.1), np.zeros(2), 0.0).encode()), 0.0)
+    s2, r2 = copy.deepcopy(s), copy.deepcopy(r)
+    sent, tiles = dict(s._sent), dict(r._tiles)
+    msg = s2.update(surface_map(slope=0.3), np.zeros(2), 1.0)  # every tile changed
+    assert msg is not None and len(msg.tile_i) > 0
+    r2.apply(decode("map", msg.encode()), 1.0)
+    assert s.seq == 1 and s2.seq == 2
+    assert s._sent.keys() == sent.keys() and all(s._sent[k] is sent[k] for k in sent)
+    assert r.highest == 0 and r2.highest == 1
+    assert all(r._tiles[k] is tiles[k] for k in tiles)
+    a, b = r.to_map(), r2.to_map()
+    box = a.known_bounds()
+    assert np.nanmax(np.abs(a.dense(*box).elevation - b.dense(*box).elevation)) > 0.1

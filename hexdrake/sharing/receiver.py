@@ -4,6 +4,7 @@ an older update's content, a newer epoch (the robot cleared its map) drops the m
 sequence numbers are asked for again (RESEND) after a short wait for reordering, until the
 robot acknowledges the request; a receiver that joins late asks for a full refresh."""
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,6 +49,16 @@ class MapReceiver:
         self._refresh_asked = -np.inf
         self.stats = ReceiverStats()
 
+    def __deepcopy__(self, memo):
+        # as MapSender's: the received tiles' arrays are replaced, never written into
+        new = copy.copy(self)
+        new._tiles = dict(self._tiles)
+        new._seen = set(self._seen)
+        new.missing = dict(self.missing)
+        new._asked = dict(self._asked)
+        new.stats = copy.deepcopy(self.stats, memo)
+        return new
+
     # -- input ---------------------------------------------------------------------------------
     def apply(self, msg: map_update_t, now: float) -> str:
         """Applies one (checked) map update; returns what happened: "applied", "duplicate",
@@ -74,7 +85,8 @@ class MapReceiver:
             if old is not None and old[0] > msg.seq:
                 self.stats.tiles_older += 1
                 continue
-            self._tiles[key] = (msg.seq, q.height[k], q.cell[k], q.var[k])
+            # copies: a view would keep the whole message's arrays alive
+            self._tiles[key] = (msg.seq, q.height[k].copy(), q.cell[k].copy(), q.var[k].copy())
             self.stats.tiles += 1
         if msg.has_waypoints:
             self.waypoints = np.asarray(msg.waypoints, dtype=float).reshape(-1, 2)

@@ -3,6 +3,7 @@ last sent (tile diffing on the quantised values), what the token bucket lets out
 tiles first, the rest waits), sequence numbers, and the resend of the tiles of updates a
 receiver missed (issue 13; the thesis sends the changed parts of the local map, 4.3)."""
 
+import copy
 from collections import OrderedDict
 
 import numpy as np
@@ -36,6 +37,18 @@ class MapSender:
         self._waypoints_sent: np.ndarray | None = None
         self._bytes_per_tile = 160.0  # compressed, running estimate
         self.pending = 0  # tiles waiting for the bucket after the last update
+
+    def __deepcopy__(self, memo):
+        # State of a Drake Context (the team's comms system), deep-copied at every update: the
+        # sent tiles' arrays are never written into once stored (a resend replaces the entry),
+        # so a copy shares them and copies only the containers (a full deepcopy of a mission's
+        # tiles made a team run on the full corridor ten times slower than one robot's run)
+        new = copy.copy(self)
+        new.bucket = copy.copy(self.bucket)
+        new._sent = dict(self._sent)
+        new._forced = set(self._forced)
+        new._history = OrderedDict(self._history)
+        return new
 
     # -- requests from receivers ---------------------------------------------------------------
     def new_epoch(self) -> None:
@@ -112,7 +125,8 @@ class MapSender:
         self.bucket.consume(size, now)
         sent_keys = tuple(keys[k] for k in idx[:n])
         for k in idx[:n]:
-            self._sent[keys[k]] = (q.height[k], q.cell[k], q.var[k])
+            # copies: a view would keep the whole update's arrays alive
+            self._sent[keys[k]] = (q.height[k].copy(), q.cell[k].copy(), q.var[k].copy())
         self._forced.difference_update(sent_keys)
         if send_wps:
             self._waypoints_sent = wps
