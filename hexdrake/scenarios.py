@@ -315,6 +315,14 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
             s.mapping.lidar_systematic = t.lidar.systematic_error
     if "time_step" not in (data.get("simulation") or {}).keys():
         s.simulation.time_step = t.time_step
+    # The scan matching learns a scale error over its lever for the T265's odometry; a LIDAR's
+    # ranges are metric and its odometry has none to learn: the filter before (on the basement,
+    # kinematic, the lever and the scale took the map from 1.74 to 4.84 cm; docs/slam.md)
+    given_lc = ((data.get("localization") or {}).get("loop_closure") or {}).keys()
+    if "match_lever" not in given_lc:
+        s.localization.loop_closure.match_lever = False
+    if "match_scale_sigma" not in given_lc:
+        s.localization.loop_closure.match_scale_sigma = 0.0
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed
