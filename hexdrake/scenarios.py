@@ -317,7 +317,7 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.simulation.time_step = t.time_step
     # The scan matching learns a scale error over its lever for the T265's odometry; a LIDAR's
     # ranges are metric and its odometry has none to learn: the filter before (on the basement,
-    # kinematic, the lever and the scale took the map from 1.74 to 4.84 cm; docs/slam.md)
+    # kinematic, the lever and the scale took the map from 1.81 to 4.84 cm; docs/slam.md)
     given_lc = ((data.get("localization") or {}).get("loop_closure") or {}).keys()
     if "match_lever" not in given_lc:
         s.localization.loop_closure.match_lever = False
