@@ -132,8 +132,8 @@ class SlamState:
     # rad/m, the yaw per metre of path that takes the odometry's heading drift out (its negative)
     heading_rate: float = 0.0
     scale: float = 0.0  # the odometry's scale error (m per m of its displacement), taken out
-    # (s, x, y) of the corrected pose every trail_step of path over the last match_window and
-    # more: where the content a matching lands on was seen from
+    # (s, x, y) of the matched odometry every 0.1 m of path over the last match_window and a
+    # metre more (match_lever): where the content a matching lands on was seen from
     trail: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     match_updates: int = 0
     s: float = 0.0  # m, path length of the (base-corrected) odometry
