@@ -354,9 +354,10 @@ def test_the_matching_learns_the_odometrys_scale_and_heading_drift():
     """Our T265 model's odometry is too long by a scale error and turns by a heading drift per
     metre, both drawn once a run. A matching on the last metres' submaps measures the drift since
     that content was made (its lever, match_lever), so with the scale and the rate estimated over
-    it the filter learns both (their signs, and at least a third of the scale within 7 m of
-    boxes) and ends nearer the truth than the filter that learns the rate over the path since its
-    last update and no scale (before match_lever): together at most 70 % of its final error."""
+    it the filter learns both within 7 m of boxes (each between 0.3 and 1.5 times the truth) and
+    ends nearer the truth than the filter that learns the rate over the path since its last
+    update and no scale (before match_lever): together at most 70 % of its final error, and
+    each case within 11 cm (the odometry alone ends 13-19 cm off)."""
     cases = [(0.02, 0.005), (-0.015, -0.003), (0.009, -0.003)]
     new, old = [], []
     for scale, rate in cases:
@@ -364,7 +365,8 @@ def test_the_matching_learns_the_odometrys_scale_and_heading_drift():
         assert stats["match_accepted"] >= 15, stats
         est = stats["scale_error_percent"] / 100.0
         assert 0.3 * abs(scale) <= est * np.sign(scale) <= 1.5 * abs(scale), (scale, est)
-        assert stats["heading_drift_mrad_per_m"] * rate > 0, (rate, stats)  # its sign
+        drift = stats["heading_drift_mrad_per_m"] / 1e3
+        assert 0.3 * abs(rate) <= drift * np.sign(rate) <= 1.5 * abs(rate), (rate, drift)
         new.append(pos)
         stats_old, pos_old, _ = _drifting_drive(
             LoopClosureParams(match_lever=False, match_scale_sigma=0.0), scale, rate
