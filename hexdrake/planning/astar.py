@@ -185,6 +185,9 @@ class GridPlanner:
         self._heap = np.empty((8 * n_i * n_j + 1, 2))  # rows (f, node); exact in float64
         self._qid = 0
         self._grids: dict[bool, tuple[np.ndarray, np.ndarray, float]] = {}
+        # what its callers derive once per map and reuse over a query series (goals' relay
+        # cells per start), dropped with the planner
+        self.memo: dict = {}
 
     def _grid(self, start_ij) -> tuple[np.ndarray, np.ndarray, float]:
         """(codes, padded flat cst, kappa) for a search from start_ij (two regimes: the robot

@@ -156,11 +156,11 @@ def plan_to_waypoint(
         r.reason = "start blocked"  # as GridPlanner.plan says for a goal inside
         return r, None
     key = (int(s_ij[0]), int(s_ij[1]), int(margin_cells))
-    cache = getattr(planner, "_relay_cells", None)
-    if cache is None or cache[0] != key:
-        cache = (key, _relay_cells(layers, planner.codes(p_W), margin_cells, s_ij))
-        planner._relay_cells = cache
-    relay = _nearest_cell(cache[1], layers, goal_W)
+    cells = planner.memo.get(("relay cells", key))
+    if cells is None:
+        cells = _relay_cells(layers, planner.codes(p_W), margin_cells, s_ij)
+        planner.memo[("relay cells", key)] = cells
+    relay = _nearest_cell(cells, layers, goal_W)
     g = np.asarray(goal_W, dtype=float).reshape(-1)[:2]
     p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
     if relay is None or np.linalg.norm(relay - p) < min_gain:

@@ -504,21 +504,21 @@ class MappingPipeline:
             return
         tgt = np.vstack(parts)
         w = p.match_lever_at
-        s_mid = np.repeat([(1.0 - w) * sm.s0 + w * sm.s1 for sm in near], [len(q) for q in parts])
+        s_made = np.repeat([(1.0 - w) * sm.s0 + w * sm.s1 for sm in near], [len(q) for q in parts])
         keep = np.sum((tgt[:, :2] - here) ** 2, axis=1) <= p.match_radius**2
-        tgt, s_mid = tgt[keep], s_mid[keep]
+        tgt, s_made = tgt[keep], s_made[keep]
         src = voxel_mean(p_W, p.icp_voxel)
         if len(src) > p.match_source_points:
             rng = np.random.default_rng(st.counts.get("match_attempts", 0))
             src = src[rng.choice(len(src), p.match_source_points, False)]
         # only what the source can reach (the first stage's distance and a basin step more)
         keep = near_mask(tgt, src, p.match_distances[0] + p.basin_step_xy)
-        tgt, s_mid = tgt[keep], s_mid[keep]
+        tgt, s_made = tgt[keep], s_made[keep]
         st.count("match_attempts")
         job = RegistrationJob(src, tgt, X_corr[:2, 3], self._match_params)
         task = MatchTask(job, st.s, {sm.id for sm in near}, st.tracking)
-        if p.match_lever and len(s_mid) and len(st.trail) and not st.tracking:
-            s_c = float(np.mean(s_mid))
+        if p.match_lever and len(s_made) and len(st.trail) and not st.tracking:
+            s_c = float(np.mean(s_made))
             xy_c = [np.interp(s_c, st.trail[:, 0], st.trail[:, k]) for k in (1, 2)]
             task.ds_content = max(st.s - s_c, 0.0)
             task.d_content = st.last_xy - np.asarray(xy_c)
