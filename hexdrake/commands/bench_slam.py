@@ -4,6 +4,12 @@
 and update time over the run, the trajectory error before and after, and compares side by side
 in the same run the libraries (small_gicp registration, GTSAM iSAM2 pose graph) with our own
 code on problems whose answer is known. With --json, one JSON line at the end.
+
+With --replay RUN_DIR it replays instead a run's recorded mapping-stage inputs (`hexdrake explore
+--record-mapper-inputs --out RUN_DIR`) through the back end, with --set overrides of the run's
+scenario keys, and prints the replay's figures (map RMSE and coverage against the truth, the
+corrected pose's ATE, update times, closures) beside the live run's: back-end settings compared
+on the very same inputs (hexdrake.runs.slam_replay).
 """
 
 import argparse
@@ -20,6 +26,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
     parser.add_argument("--pairs", type=int, default=20, help="registration pairs compared (20)")
     parser.add_argument("--laps", type=int, default=3, help="laps of the pose-graph comparison")
+    parser.add_argument(
+        "--replay", default=None, metavar="RUN_DIR",
+        help="replay the mapper inputs recorded in RUN_DIR (explore --record-mapper-inputs) "
+        "instead of the synthetic hour",
+    )  # fmt: skip
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+        help="with --replay: override a key of the run's scenario, e.g. "
+        "localization.loop_closure.match_lever=false (repeatable)",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
 
 
@@ -202,6 +218,11 @@ def main(args: argparse.Namespace) -> int:
     def progress(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
+    if args.replay is not None:
+        return _main_replay(args, progress)
+    if args.sets:
+        print("hexdrake bench slam: --set needs --replay RUN_DIR", file=sys.stderr)
+        return 2
     if not args.duration > 0:
         print(
             f"hexdrake bench slam: --duration must be > 0 s, got {args.duration}", file=sys.stderr
@@ -230,3 +251,45 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
     return 0
+
+
+def _main_replay(args: argparse.Namespace, progress) -> int:
+    from hexdrake.runs.batch import BatchError, parse_sets
+    from hexdrake.runs.slam_replay import ReplayError, replay_run
+    from hexdrake.scenarios import ScenarioError
+    from hexdrake.slam.recording import RecordingError
+
+    try:
+        r = replay_run(args.replay, parse_sets(args.sets), progress)
+    except (BatchError, ReplayError, RecordingError, ScenarioError) as e:
+        print(f"hexdrake bench slam --replay: {e}", file=sys.stderr)
+        return 2
+    live = r["live"] or {}
+    what = "interrupted after" if r["interrupted"] else "replayed"
+    sets = ", ".join(f"{k}={v}" for k, v in r["overrides"].items()) or "none"
+    print(f"{r['run']}: {what} {r['updates']} updates ({r['sim_time_s']:.0f} s of the run) "
+          f"in {r['wall_time_s']:.0f} s; overrides: {sets}")  # fmt: skip
+    rows = [
+        ("map RMSE [cm]", r["map_rmse_cm"], live.get("map_rmse_cm")),
+        ("coverage", r["coverage"], live.get("coverage")),
+        ("update mean [ms]", r["mean_update_ms"], live.get("mean_update_ms")),
+        ("update max [ms]", r["max_update_ms"], live.get("max_update_ms")),
+    ]
+    ls = live.get("slam", {})
+    rows += [(k, v, ls.get(k)) for k, v in r["slam"].items()]
+    print(f"{'':>26} {'replay':>10} {'live run':>10}")
+    for name, a, b in rows:
+        print(f"{name:>26} {_fmt(a):>10} {_fmt(b):>10}")
+    print(f"position error [cm]: odometry ATE {r['ate_odometry_cm']:.2f}, corrected ATE "
+          f"{r['ate_cm']:.2f}, final {r['final_error_cm']:.2f}, max {r['max_error_cm']:.2f}")  # fmt: skip
+    if args.json:
+        print(json.dumps(r))
+    return 130 if r["interrupted"] else 0
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3f}" if abs(v) < 10 else f"{v:.1f}"
+    return str(v)

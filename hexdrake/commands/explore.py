@@ -93,6 +93,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "its start; kinematic fidelity): one diagram, a simulated radio between them "
         "(docs/multi.md)",
     )
+    parser.add_argument(
+        "--record-mapper-inputs",
+        action="store_true",
+        help="record the mapping stage's inputs (each update's time, pose, cloud and clear "
+        "request) into --out's mapper_inputs/ for `hexdrake bench slam --replay OUT` (one "
+        "robot; about 2.4 MB per simulated second)",
+    )
     parser.add_argument("--json", action="store_true", help="print metrics as the last line")
     parser.add_argument(
         "--quiet",
@@ -154,6 +161,8 @@ def main(args: argparse.Namespace) -> int:
             check_out_dir(args.out, overwrite=args.overwrite)
         except OutputDirError as e:
             problem = str(e)
+    if problem is None and args.record_mapper_inputs and not args.out:
+        problem = "--record-mapper-inputs records into --out: give --out DIR"
     if problem is not None:
         print(f"error: {problem}", file=sys.stderr)
         return 2
@@ -177,6 +186,11 @@ def main(args: argparse.Namespace) -> int:
         apply_seed(scenario, args.seed)
     if args.robots is not None or scenario.robots:  # a team (issue 14)
         from hexdrake.commands.team_explore import main_team
+
+        if args.record_mapper_inputs:
+            print("error: --record-mapper-inputs records one robot's mapping stage, not a "
+                  "team's", file=sys.stderr)  # fmt: skip
+            return 2
 
         return main_team(args, scenario)
     show = args.meshcat or args.meshcat_host is not None or args.keep_serving
@@ -231,13 +245,21 @@ def main(args: argparse.Namespace) -> int:
         run.chunk_hooks.append(link.serve)
     if args.out:
         remove_previous_run(args.out)  # checked above: --overwrite was given
+    recorder = None
+    if args.record_mapper_inputs:
+        recorder = _recorder(args, exp)
     if meshcat is not None:
         start_replay(run, with_map_history=bool(args.out))
     try:
         # A first SIGINT / SIGTERM stops the run (or, once it is over, is let pass while the
         # outputs are written); a second one aborts.
         with stop_on_signals(run.stop):
-            result = run.run()
+            try:
+                result = run.run()
+            finally:
+                if recorder is not None:  # the open chunk too: what the run reached is kept
+                    exp.mapper.recorder = None
+                    recorder.close()
             if link is not None:
                 link.flush(run)  # the final map's last changes go out before the end
                 link.close()
@@ -248,6 +270,27 @@ def main(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:  # a second Ctrl-C: the first one stopped the run cleanly
         print("\nhexdrake explore: aborted", file=sys.stderr)
         return 130
+
+
+def _recorder(args, exp):
+    from pathlib import Path
+
+    from hexdrake.runs.outputs import RECORDING_DIR
+    from hexdrake.slam.recording import InputRecorder
+
+    mapper = exp.mapper
+    recorder = InputRecorder(
+        Path(args.out) / RECORDING_DIR,
+        mapper.pipeline.X_BC,
+        meta={
+            "scenario": exp.scenario.name,
+            "source": exp.source,
+            "fidelity": exp.fidelity,
+            "loop_closure": mapper.pipeline.lc is not None,
+        },
+    )
+    mapper.recorder = recorder
+    return recorder
 
 
 def _open_link(args, exp, lcm, bridge):

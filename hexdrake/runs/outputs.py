@@ -32,6 +32,10 @@ RUN_FILE_PATTERNS = (
     "report.html",
     ".*.tmp",  # hexdrake.atomic's temporaries of a run that was killed while writing
 )
+# `explore --record-mapper-inputs` records into this subfolder (hexdrake.slam.recording): a
+# previous run's recording is removed with its files, so a folder never mixes two runs' inputs
+RECORDING_DIR = "mapper_inputs"
+RECORDING_PATTERNS = ("meta.json", "chunk_[0-9][0-9][0-9][0-9][0-9][0-9].npz", ".*.tmp")
 
 
 class OutputDirError(ValueError):
@@ -67,15 +71,22 @@ def check_out_dir(path, *, overwrite: bool = False) -> Path:
     return out
 
 
-def previous_run_files(path) -> list[Path]:
-    """The files of RUN_FILE_PATTERNS in folder `path` (regular files only, no subfolders)."""
-    out = Path(path)
-    if not out.is_dir():
+def _matching(folder: Path, patterns) -> list[Path]:
+    if not folder.is_dir():
         return []
-    return sorted(
+    return [
         p
-        for p in out.iterdir()
-        if p.is_file() and any(fnmatch.fnmatchcase(p.name, pat) for pat in RUN_FILE_PATTERNS)
+        for p in folder.iterdir()
+        if p.is_file() and any(fnmatch.fnmatchcase(p.name, pat) for pat in patterns)
+    ]
+
+
+def previous_run_files(path) -> list[Path]:
+    """The files of RUN_FILE_PATTERNS in folder `path` and of RECORDING_PATTERNS in its
+    RECORDING_DIR (regular files only, no other subfolders)."""
+    out = Path(path)
+    return sorted(
+        _matching(out, RUN_FILE_PATTERNS) + _matching(out / RECORDING_DIR, RECORDING_PATTERNS)
     )
 
 
@@ -87,4 +98,6 @@ def remove_previous_run(path) -> list[Path]:
     for p in files:
         with contextlib.suppress(FileNotFoundError):
             p.unlink()
+    with contextlib.suppress(OSError):  # only when empty: a user's own files stay
+        (Path(path) / RECORDING_DIR).rmdir()
     return files

@@ -62,6 +62,9 @@ class ElevationMapperSystem(LeafSystem):
         self.copy_ms = StageTimes()
         self.update_total_ms = StageTimes()
         self._copies_seen = (0.0, 0.0)  # the copies' wall and CPU ms counted so far
+        # a sink for the stage's inputs (hexdrake.slam.recording.InputRecorder), set by a run
+        # that records them for an offline replay; not state: it only writes what it is given
+        self.recorder = None
         self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(ImageDepth32F()))
         # or a cloud of world points (a deskewed LIDAR sweep, issue 12): connect one of the two
         self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(StampedCloud()))
@@ -115,6 +118,8 @@ class ElevationMapperSystem(LeafSystem):
             (time.perf_counter() - t0) * 1e3 - sensor[0],
             (time.thread_time() - c0) * 1e3 - sensor[1],
         )
+        if self.recorder is not None:
+            self.recorder.add(context.get_time(), X_WB.GetAsMatrix4(), p_C, clear)
         self.pipeline.update(st, context.get_time(), X_WB.GetAsMatrix4(), p_C, clear)
         c = self.copy_ms
         copies, copies_cpu = (
