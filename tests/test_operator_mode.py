@@ -77,10 +77,15 @@ def test_unreachable_goal_reports_the_reason_and_waits_when_asked():
     assert s.mode == ExplorationMode.WAITING and len(s.path) == 0
     s = ex.step(s, snap, centre(2, 2), 0.4, operator=req)  # the same request is not redone
     assert s.mode == ExplorationMode.WAITING
+    # beyond the map and its window (2 m) too small for a relay 1 m inside its border: the
+    # reason says so (a relay is planned in a larger window: tests/test_planning.py)
     req2 = (*req, OperatorRequest(6, "goal", (50.0, 50.0)))
     s = ex.step(s, snap, centre(2, 2), 0.6, operator=req2)
-    assert s.operator_result == "unreachable: goal outside map" and s.operator_command == 6
-    s = ex.step(s, snap, centre(2, 2), 0.8, operator=(*req2, OperatorRequest(7, "resume")))
+    assert s.operator_command == 6 and s.operator_result.startswith(
+        "unreachable: goal outside map: no relay in the window"
+    )
+    p, t = centre(2, 2), 0.6
+    s = ex.step(s, snap, p, t + 0.4, operator=(*req2, OperatorRequest(7, "resume")))
     assert s.mode not in (ExplorationMode.WAITING, ExplorationMode.PAUSED)
 
 

@@ -856,6 +856,59 @@ def test_explorer_reaches_a_waypoint_far_beyond_the_window_through_relays():
     assert len(k) == 1 and float((v[k, 1] + a * (v[k + 1, 1] - v[k, 1]))[0]) < 1.05
 
 
+def test_an_operator_goal_far_beyond_the_window_is_reached_through_relays():
+    """The operator's goal 33 m off through a 5 m window that follows the robot: planned to
+    relays and on (the wall's way round included), reached, never called unreachable; the
+    goal's straight way on beyond the relay counts in the progress."""
+    from hexdrake.planning import OperatorRequest
+
+    world = np.full((400, 60), T, dtype=np.uint8)  # 40 x 6 m
+    world[150, 10:] = U  # a wall across with a way round at its west end
+    prm = PlannerParams(relay_margin_m=0.5, relay_replan_m=0.5)
+    ex = Explorer(prm)
+    goal = np.array([35.05, 3.05])
+    req = (OperatorRequest(1, "goal", tuple(goal)),)
+    s, p, t = ex.initial_state(), np.array([2.05, 3.05]), 0.0
+    events, relays = [], set()
+    while t < 200.0:
+        ij = np.floor(p / RES).astype(int)
+        s = ex.step(s, snapshot(window_of(world, ij, 25), []), p, t, operator=req)
+        events.append(s.event)
+        if s.operator_goal is None:
+            break
+        assert s.mode == ExplorationMode.OPERATOR_GOAL, s.event
+        if s.relay is not None:
+            relays.add(tuple(np.round(s.relay, 2)))
+        k = int(np.argmin(np.linalg.norm(s.path - p, axis=1)))
+        left = 0.2
+        while left > 0 and k + 1 < len(s.path):
+            d = np.linalg.norm(s.path[k + 1] - p)
+            if d <= left:
+                p, left, k = s.path[k + 1].copy(), left - d, k + 1
+            else:
+                p, left = p + (s.path[k + 1] - p) * left / d, 0.0
+            assert world[tuple(np.floor(p / RES).astype(int))] == T  # never on the wall
+        t += 0.2
+    assert s.operator_result == "reached", (s.operator_result, p)
+    assert np.linalg.norm(p - goal) <= prm.goal_reached_radius
+    assert t < 45.0 and len(relays) >= 5  # 36 m of path at 1 m/s; 33 m through a 5 m window
+    assert "operator goal: relay reached" in events
+    # a static map (the window never moves): the robot goes to the known cell nearest the
+    # goal and then says why it cannot go on
+    layers = window_of(world, np.array([20, 30]), 25)
+    s, p, t = ex.initial_state(), np.array([2.05, 3.05]), 0.0
+    for _ in range(200):
+        s = ex.step(s, snapshot(layers, []), p, t, operator=req)
+        if s.operator_goal is None:
+            break
+        k = int(np.argmin(np.linalg.norm(s.path - p, axis=1)))
+        p = s.path[min(k + 1, len(s.path) - 1)].copy()
+        t += 0.2
+    assert s.operator_result.startswith("unreachable: goal outside map: no relay"), s.operator_result
+    assert p[0] > 3.4  # as far as the window lets it (its edge 4.5 m, the margin 0.5, the
+    # relay reached within relay_replan_m 0.5)
+
+
 def _wedged_turn(params, seconds=30.0, replan=False):
     """A robot at the origin facing +x, its goal straight behind it: it must turn in place.
     Wedged (a track on a rail), its yaw does not move until it has backed 0.1 m off. replan:

@@ -37,7 +37,7 @@ from hexdrake.planning.astar import GridPlanner
 from hexdrake.planning.enterable import enterable_codes
 from hexdrake.planning.goals import NO_RELAY, Blacklist, plan_to_waypoint, select_goal
 from hexdrake.planning.params import PlannerParams
-from hexdrake.planning.smoothing import path_is_valid
+from hexdrake.planning.smoothing import path_is_valid, smooth_path
 
 
 class ExplorationMode(IntEnum):
@@ -266,11 +266,12 @@ class Explorer:
             s.operator_goal = np.asarray(goal, dtype=float).reshape(2).copy()
             s.operator_command, s.operator_wait = req.id, bool(req.wait_at_goal)
             s.operator_result = "following"
-            s.mode, s.goal, s.path, s.plan_time = (
+            s.mode, s.goal, s.path, s.plan_time, s.relay = (
                 ExplorationMode.OPERATOR_GOAL,
                 None,
                 _empty_path(),
                 -np.inf,
+                None,
             )
             s.event = f"operator {req.kind.replace('_', ' ')}"
         elif req.kind == "pause":
@@ -302,27 +303,44 @@ class Explorer:
         replan = not was_following or len(s.path) == 0 or now - s.plan_time >= prm.replan_period_s
         if not replan:
             to_go, k = remaining_length(s.path, p)
+            to_go += _beyond(s)
             if not path_is_valid(
                 layers, np.vstack([p, s.path[k:]]), enterable_codes(layers.cell_class, ij)
             ):
                 replan, s.event = True, "operator goal: path infeasible"
+            elif (
+                s.relay is not None
+                and to_go - _beyond(s) <= prm.relay_replan_m
+                and now - s.plan_time >= _RELAY_MIN_S
+            ):
+                replan, s.event = True, "operator goal: relay reached"  # the window moved on
             elif to_go < s.best_to_go - prm.progress_min:
                 s.best_to_go, s.progress_time = to_go, now
             elif now - s.progress_time >= prm.progress_timeout_s:
                 return self._operator_end(s, "unreachable: no progress", now)
         if replan:
-            r = GridPlanner(layers, prm).plan(p, goal)
+            # a goal beyond the map window is planned to its relay (the known cell nearest it,
+            # goals.plan_to_waypoint) and on from there as the window follows the robot; the
+            # A* then smoothed as for a waypoint
+            planner = GridPlanner(layers, prm)
+            r, relay = plan_to_waypoint(planner, p, goal, self.relay_margin_cells(layers))
             if not r.ok:
                 return self._operator_end(s, f"unreachable: {r.reason}", now)
+            r.smoothed, r.window = smooth_path(
+                layers, r.path, prm.smoothing_window, codes=planner.codes(p)
+            )
             first = len(s.path) == 0
             s.goal, s.path, s.plan_time = goal.copy(), r.smoothed, now
+            s.relay = None if relay is None else np.asarray(relay, float).copy()
             if first:
-                s.best_to_go, s.progress_time = remaining_length(s.path, p)[0], now
-            s.event = s.event or "operator goal: planned"
+                s.best_to_go, s.progress_time = remaining_length(s.path, p)[0] + _beyond(s), now
+            s.event = s.event or (
+                "operator goal: planned" if relay is None else "operator goal: planned to a relay"
+            )
 
     def _operator_end(self, s: ExplorationState, result: str, now: float) -> None:
         s.operator_result, s.operator_goal = result, None
-        s.goal, s.path = None, _empty_path()
+        s.goal, s.path, s.relay = None, _empty_path(), None
         s.mode = ExplorationMode.WAITING if s.operator_wait else ExplorationMode.SELECTING
         s.no_goal_since, s.plan_time = None, -np.inf
         s.event = f"operator goal {result}"
