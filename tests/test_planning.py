@@ -904,7 +904,9 @@ def test_an_operator_goal_far_beyond_the_window_is_reached_through_relays():
         k = int(np.argmin(np.linalg.norm(s.path - p, axis=1)))
         p = s.path[min(k + 1, len(s.path) - 1)].copy()
         t += 0.2
-    assert s.operator_result.startswith("unreachable: goal outside map: no relay"), s.operator_result
+    assert s.operator_result.startswith("unreachable: goal outside map: no relay"), (
+        s.operator_result
+    )
     assert p[0] > 3.4  # as far as the window lets it (its edge 4.5 m, the margin 0.5, the
     # relay reached within relay_replan_m 0.5)
 
