@@ -375,3 +375,27 @@ def test_the_matching_learns_the_odometrys_scale_and_heading_drift():
         old.append(pos_old)
     assert sum(new) < 0.7 * sum(old), (new, old)
     assert max(new) < 0.11, new  # the odometry alone ends 13-19 cm off
+
+
+def test_a_map_clear_keeps_what_the_matching_learnt_of_the_odometry():
+    """The operator's "clear map" starts a new map, not a new odometry: the heading drift rate
+    and the scale error learnt (and their covariance) carry over, the pose's own error starts at
+    zero where the robot stands, and the corrected pose does not jump."""
+    pipe = MappingPipeline(MapParams(resolution=0.075), X_BC, LoopClosureParams())
+    st = pipe.initial_state()
+    st.heading_rate, st.scale, st.match_updates = 0.004, -0.012, 7
+    A = np.arange(36.0).reshape(6, 6) / 36.0
+    st.local_P = A @ A.T + np.eye(6) * 1e-3
+    st.local = _pose(0.05, -0.02, 0.01, 0.0)
+    new = pipe.cleared(st)
+    assert new.heading_rate == 0.004 and new.scale == -0.012 and new.match_updates == 7
+    assert np.array_equal(new.local_P[4:, 4:], st.local_P[4:, 4:])
+    assert not new.local_P[:4].any() and not new.local_P[:, :4].any()
+    assert np.allclose(new.correction(), st.correction())
+    assert len(new.submaps) == 0 and new.map is not st.map
+    # a state that never matched keeps its priors
+    fresh = pipe.cleared(pipe.initial_state())
+    assert fresh.match_updates == 0 and np.allclose(
+        np.diag(pipe._P(fresh))[4:],
+        [LoopClosureParams().match_rate_sigma ** 2, LoopClosureParams().match_scale_sigma ** 2],
+    )

@@ -293,6 +293,12 @@ class MappingPipeline:
         new = self.initial_state()
         new.base = st.correction()
         new.counts = dict(st.counts)
+        # the odometry did not change: what the matching learnt of its heading drift and scale
+        # error (and how sure it is) carries over; the pose's own error starts at zero on the
+        # new map, which is anchored where the robot now stands
+        new.heading_rate, new.scale = st.heading_rate, st.scale
+        new.match_updates = st.match_updates  # 0: the priors still (_P)
+        new.local_P[4:, 4:] = st.local_P[4:, 4:]
         return new
 
     # -- one update --------------------------------------------------------------------------
