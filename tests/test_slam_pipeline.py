@@ -399,3 +399,32 @@ def test_a_map_clear_keeps_what_the_matching_learnt_of_the_odometry():
         np.diag(pipe._P(fresh))[4:],
         [LoopClosureParams().match_rate_sigma ** 2, LoopClosureParams().match_scale_sigma ** 2],
     )
+
+
+def test_the_yaw_lever_is_the_paths_own():
+    """The position error a heading-rate error makes on the way (the matching's lever, A[1:3, 0])
+    summed along the trail: for a straight path the displacement turned by 90 deg times half
+    the path; for a quarter circle what turning each step of the true path by the rate error
+    times its path length gives (brute force)."""
+    from hexdrake.slam.pipeline import _yaw_lever
+
+    trail = np.array([[s, 1.0 + s, 2.0] for s in np.arange(0.0, 3.01, 0.1)])
+    assert np.allclose(_yaw_lever(trail, 0.5, [1.5, 2.0], 2.5, [3.5, 2.0]), [0.0, 2.0])
+    R = 2.0
+    th = np.linspace(0.0, np.pi / 2, 2001)
+    s = R * th
+    xy = np.c_[R * np.sin(th), R - R * np.cos(th)]
+    dr = 1e-6
+    step = np.diff(xy, axis=0)
+    ang = dr * 0.5 * (s[:-1] + s[1:])
+    turned = np.c_[
+        np.cos(ang) * step[:, 0] - np.sin(ang) * step[:, 1],
+        np.sin(ang) * step[:, 0] + np.cos(ang) * step[:, 1],
+    ]
+    brute = (turned.sum(0) - step.sum(0)) / dr  # (-R^2, R^2 (pi/2 - 1)) in closed form
+    assert np.allclose(brute, [-(R**2), R**2 * (np.pi / 2 - 1)], atol=1e-3)
+    got = _yaw_lever(np.c_[s, xy][::10], 0.0, xy[0], s[-1], xy[-1])  # a trail every 0.1 rad
+    assert np.allclose(got, brute, atol=2e-3)
+    # the straight-line formula would be off by more than half a metre per unit rate here
+    d = xy[-1] - xy[0]
+    assert np.linalg.norm(np.array([-d[1], d[0]]) * s[-1] / 2 - brute) > 0.5

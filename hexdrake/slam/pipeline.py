@@ -86,6 +86,21 @@ class ClosureTask:
                            self.X, self.tracking)  # fmt: skip
 
 
+def _yaw_lever(trail: np.ndarray, s_c: float, xy_c, s_now: float, xy_now) -> np.ndarray:
+    """(2,) d(position error)/d(heading-rate error) over the path from path length s_c (at
+    xy_c) to s_now (at xy_now) through the trail's (s, x, y) rows between: a rate error dr
+    turns the step at path length s by dr (s - s_c), which moves the end by that angle times
+    the step turned by 90 deg. For a straight path it is the displacement turned, times half
+    the path length."""
+    rows = trail[(trail[:, 0] > s_c) & (trail[:, 0] < s_now)]
+    ss = np.r_[s_c, rows[:, 0], s_now]
+    xy = np.vstack([np.asarray(xy_c, dtype=float)[:2], rows[:, 1:3],
+                    np.asarray(xy_now, dtype=float)[:2]])  # fmt: skip
+    step = np.diff(xy, axis=0)
+    arm = 0.5 * (ss[:-1] + ss[1:]) - s_c
+    return np.array([-(arm @ step[:, 1]), arm @ step[:, 0]])
+
+
 @dataclass
 class MatchTask:
     """Scan-to-map matching in progress (the local SLAM): the registration job of a scan, the
@@ -99,12 +114,15 @@ class MatchTask:
     # odometry's displacement since (the lever of the drift rates; match_lever)
     ds_content: float = math.nan
     d_content: np.ndarray | None = None
+    # (2,) the position error a unit heading-rate error made on the way since: the sum over the
+    # path of (path length since the content) x (the step turned by 90 deg)
+    yaw_lever: np.ndarray | None = None
 
     def __deepcopy__(self, memo):
         import copy
 
         return MatchTask(copy.deepcopy(self.job, memo), self.s, set(self.on), self.tracking,
-                         self.ds_content, self.d_content)  # fmt: skip
+                         self.ds_content, self.d_content, self.yaw_lever)  # fmt: skip
 
 
 @dataclass
@@ -528,6 +546,7 @@ class MappingPipeline:
             xy_c = [np.interp(s_c, st.trail[:, 0], st.trail[:, k]) for k in (1, 2)]
             task.ds_content = max(st.s - s_c, 0.0)
             task.d_content = st.last_xy - np.asarray(xy_c)
+            task.yaw_lever = _yaw_lever(st.trail, s_c, xy_c, st.s, st.last_xy)
         st.match = task
 
     def _advance_match(self, st: SlamState) -> None:
@@ -541,7 +560,10 @@ class MappingPipeline:
         # the height only on an earlier visit (a fixed reference): on the recent submaps the
         # fit's height is biased by the view (LoopClosureParams.match_z) and would integrate
         use_z = self.lc.match_z or task.tracking
-        lever = None if task.d_content is None else (task.ds_content, task.d_content)
+        lever = (
+            None if task.d_content is None
+            else (task.ds_content, task.d_content, task.yaw_lever)
+        )  # fmt: skip
         if self._local_update(st, task.job.result, task.job.c, task.s, "match_", use_z=use_z,
                               lever=lever):  # fmt: skip
             st.count("match_accepted")
@@ -606,9 +628,12 @@ class MappingPipeline:
             F[0, 4] = ds  # the heading error grows by the rate's error over the path
             F[1:3, 5] = -d  # the position error by the scale's error times the displacement
         else:
-            ds_c, d_c = lever
+            ds_c, d_c = lever[:2]
+            yaw_lever = lever[2] if len(lever) > 2 else None
             A[0, 0] = ds_c
-            A[1:3, 0] = np.array([-d_c[1], d_c[0]]) * ds_c / 2.0  # the yaw made on the way
+            if yaw_lever is None:  # a straight path's
+                yaw_lever = np.array([-d_c[1], d_c[0]]) * ds_c / 2.0
+            A[1:3, 0] = yaw_lever  # the yaw made on the way
             A[1:3, 1] = -np.asarray(d_c)
         P = F @ self._P(st) @ F.T + np.diag(q**2) * ds
         floor = np.array([p.min_sigma_yaw, p.min_sigma_xy, p.min_sigma_xy, p.min_sigma_z])
