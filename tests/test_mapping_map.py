@@ -137,6 +137,56 @@ def test_waypoints_are_frontier_cells_and_are_dropped_when_explored():
     assert np.all(np.linalg.norm(m.waypoints - hole[:2], axis=1) > 0.9)
 
 
+def test_a_small_enclosed_hole_is_no_frontier_and_a_larger_one_is():
+    """An unknown patch of at most max_hole_m2 enclosed by measured cells (no point fell in
+    it) makes no frontier; one larger makes the frontier cells round its rim; one at the
+    known ground's edge is part of the unknown beyond (a real frontier); 0 turns it off."""
+    flat = lambda x, y: 0.0 * x  # noqa: E731
+    for hole, frontier in (((1.5, 1.5, 0.12), False), ((1.5, 1.5, 0.3), True)):
+        m = ElevationMap(params(window_size=8.0))
+        pts = cell_points(0.0, 0.0, 3.0, 3.0, height=flat, hole=hole)
+        m.insert(pts, [0.0, 0.0, 5.0])
+        m.process([0.4, 0.4])
+        L = m.dense(0.0, 0.0, 3.0, 3.0)
+        xy = L.index_to_world(np.indices(L.shape).transpose(1, 2, 0))
+        r = np.linalg.norm(xy - hole[:2], axis=-1)
+        unknown = L.cell_class == CellClass.UNKNOWN
+        area = float(np.sum(unknown & (r < 0.5))) * RES**2
+        assert (area <= MapParams().max_hole_m2) != frontier, area  # the cases are what they say
+        rim = (L.cell_class == CellClass.FRONTIER) & (r < hole[2] + 2 * RES)
+        assert rim.any() == frontier, (hole, int(rim.sum()))
+        near = np.linalg.norm(m.waypoints - hole[:2], axis=1) < hole[2] + 0.2
+        assert near.any() == frontier
+    # the same small hole with the rule off, and the small hole cut by the known edge
+    m = ElevationMap(params(window_size=8.0, max_hole_m2=0.0))
+    m.insert(cell_points(0.0, 0.0, 3.0, 3.0, height=flat, hole=(1.5, 1.5, 0.12)), [0, 0, 5.0])
+    m.process([0.4, 0.4])
+    assert np.sum(m.dense(0.0, 0.0, 3.0, 3.0).cell_class == CellClass.FRONTIER) > 0
+    m = ElevationMap(params(window_size=8.0))
+    m.insert(cell_points(0.0, 0.0, 3.0, 3.0, height=flat, hole=(1.5, 2.95, 0.12)), [0, 0, 5.0])
+    m.process([0.4, 0.4])
+    L = m.dense(0.0, 0.0, 3.0, 3.0)
+    xy = L.index_to_world(np.indices(L.shape).transpose(1, 2, 0))
+    rim = np.linalg.norm(xy - [1.5, 2.95], axis=-1) < 0.3
+    assert np.any((L.cell_class == CellClass.FRONTIER) & rim)
+
+
+def test_enclosed_holes_by_hand():
+    from hexdrake.mapping.frontiers import enclosed_holes
+
+    u = np.zeros((8, 8), bool)
+    u[2, 2] = u[3, 3] = True  # diagonal neighbours (8-connected): one patch of 2
+    u[5:7, 5:7] = True  # a 2 x 2 patch
+    u[0, 5] = True  # touches the edge: not known to be enclosed
+    want = np.zeros_like(u)
+    want[2, 2] = want[3, 3] = True
+    want[5:7, 5:7] = True
+    np.testing.assert_array_equal(enclosed_holes(u, 4), want)
+    want[5:7, 5:7] = False  # 4 cells > 3
+    np.testing.assert_array_equal(enclosed_holes(u, 3), want)
+    assert not enclosed_holes(u, 0).any()
+
+
 def test_process_marks_visited_and_visited_cells_are_no_frontier():
     m = ElevationMap(params(window_size=4.0))
     flat = lambda x, y: 0.0 * x  # noqa: E731

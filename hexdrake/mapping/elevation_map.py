@@ -12,7 +12,12 @@ import numpy as np
 from hexdrake.mapping import fusion, mapfile, traversability
 from hexdrake.mapping.bounds import as_polygon, inside
 from hexdrake.mapping.depth import transform_points
-from hexdrake.mapping.frontiers import cluster_frontiers, cluster_waypoints, frontier_mask
+from hexdrake.mapping.frontiers import (
+    cluster_frontiers,
+    cluster_waypoints,
+    enclosed_holes,
+    frontier_mask,
+)
 from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.mapping.mapfile import MAX_FILE_CELLS
 from hexdrake.mapping.params import MapParams, validate_params
@@ -571,7 +576,9 @@ class ElevationMap:
         outside = None
         if self.bounds is not None and origin is not None:
             outside = self._apply_bounds(c, origin, s0, q0)
-        c[frontier_mask(c, visited[s0:s1, q0:q1])] = CellClass.FRONTIER
+        holes = enclosed_holes(c == CellClass.UNKNOWN, prm.hole_cells())
+        seen = np.where(holes, np.uint8(CellClass.TRAVERSABLE), c) if holes.any() else c
+        c[frontier_mask(seen, visited[s0:s1, q0:q1]) & ~holes] = CellClass.FRONTIER
         if outside is not None:  # outside and never measured: unknown, as any unseen cell
             c[outside & ~np.isfinite(elev[s0:s1, q0:q1])] = CellClass.UNKNOWN
         a0, a1 = max(r0, s0), min(r1, s1)

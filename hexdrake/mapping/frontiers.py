@@ -54,6 +54,24 @@ def frontier_mask(cell_class: np.ndarray, visited: np.ndarray) -> np.ndarray:
     return _frontier_mask(cls, vis)
 
 
+def enclosed_holes(unknown: np.ndarray, max_cells: int) -> np.ndarray:
+    """(I, J) bool: the cells of the unknown patches (8-connected components of `unknown`) of
+    at most max_cells cells that do not touch the array's edge (beyond it: not known to be
+    enclosed). Such a patch is a hole in measured ground, no frontier."""
+    unknown = np.asarray(unknown, dtype=bool)
+    if max_cells < 1 or unknown.size == 0 or not unknown.any():
+        return np.zeros(unknown.shape, dtype=bool)
+    from scipy import ndimage
+
+    label, n = ndimage.label(unknown, structure=np.ones((3, 3), dtype=bool))
+    size = np.bincount(label.ravel(), minlength=n + 1)
+    small = size <= max_cells
+    small[0] = False
+    edge = np.concatenate([label[0], label[-1], label[:, 0], label[:, -1]])
+    small[edge] = False
+    return small[label]
+
+
 @numba.njit(cache=True, nogil=True)
 def _cluster(ij, radius2, c_min):  # pragma: no cover - compiled
     n = ij.shape[0]

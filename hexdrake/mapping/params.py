@@ -70,6 +70,15 @@ class MapParams:
     # the floor cut rises by this per metre from the robot (a mine's grade: its floor 10 m ahead
     # is not overhead); below the cut a low beam far off is a block, its edges steps
     floor_cut_slope: float = 0.0
+    # Not in the thesis (explore_lite's min_frontier_size is the like): an unknown patch of at
+    # most this area enclosed by known cells (a cell no point fell in, among measured ones) is
+    # no frontier: nothing is to be explored there, and a re-fusion of the SLAM back end makes
+    # and fills such holes, so their frontiers came and went (0: every unknown cell counts)
+    max_hole_m2: float = 0.05  # m^2 (9 cells at 7.5 cm, 2 at 15 cm)
+
+    def hole_cells(self) -> int:
+        """The largest enclosed unknown patch, in cells, that is no frontier (max_hole_m2)."""
+        return int(math.floor(self.max_hole_m2 / self.resolution**2 + 1e-9))
 
 
 def validate_params(p: MapParams) -> None:
@@ -83,7 +92,7 @@ def validate_params(p: MapParams) -> None:
     non_negative += ("noise_a", "noise_b", "noise_c", "noise_lateral", "variance_growth")
     non_negative += ("conflict_gate", "max_height_above_robot", "min_clearance")
     non_negative += ("floor_cut_slope", "lidar_range_sigma", "lidar_systematic")
-    non_negative += ("lidar_angular_sigma", "lidar_edge_slope")
+    non_negative += ("lidar_angular_sigma", "lidar_edge_slope", "max_hole_m2")
     for name in non_negative:
         v = getattr(p, name)
         if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
