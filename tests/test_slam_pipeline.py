@@ -83,6 +83,37 @@ def test_closures_take_the_drift_out_of_a_return():
     assert L.elevation[tuple(L.world_to_index([1.2, 1.95]))] == pytest.approx(0.25, abs=0.02)
 
 
+@pytest.mark.timeout(300)
+def test_register_z_false_leaves_the_height_to_the_odometry():
+    """The odometry also climbs 3 cm per metre: the closures take part of it out (register_z,
+    the default); with register_z false no registration touches the height, so the corrected
+    pose's height is the odometry's to the bit while x is still corrected."""
+    truth, odom, path = _out_and_back()
+    for o, s in zip(odom, path, strict=True):
+        o[2, 3] += 0.03 * s
+    lc = dict(min_age=2.0, attempt_period_s=0.0, submap_distance=1.0, drift_xy=0.06,
+              drift_z=0.04, match=False)  # fmt: skip
+    out = {}
+    for register_z in (True, False):
+        pipe = MappingPipeline(MapParams(resolution=0.05), X_BC,
+                               LoopClosureParams(register_z=register_z, **lc))  # fmt: skip
+        st = pipe.initial_state()
+        dz, dx = [], []
+        for k, (X, T) in enumerate(zip(odom, truth, strict=True)):
+            pipe.update(st, float(k), X, _scan(T))
+            C = st.correction()
+            dz.append(C[2, 3])
+            dx.append(abs((C @ X)[0, 3] - T[0, 3]))
+        assert pipe.stats(st)["closures_accepted"] >= 1
+        out[register_z] = (np.array(dz), np.array(dx))
+    back = path > 2.35
+    z_err_on = np.abs(out[True][0][back] + 0.03 * path[back])  # corrected height error
+    assert np.mean(z_err_on) < 0.8 * np.mean(0.03 * path[back])
+    assert np.all(np.abs(out[False][0]) < 1e-5)  # the height is the odometry's (to 1e6 m^2 of
+    # the graph's variance left on an unpinned direction)
+    assert np.mean(out[False][1][back]) < 0.6 * np.mean(0.05 * path[back])  # x still corrected
+
+
 def test_scan_matching_holds_the_drift_between_visits():
     """Out along y looking at the wall at +x, the odometry drifting 5 cm per metre in x: once
     the first submap is closed, each scan matched on it takes out the drift since, so before any

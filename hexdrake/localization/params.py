@@ -195,6 +195,11 @@ class LoopClosureParams:
     # poses on the corridor, the map rose 2 cm over 25 m with it (1.45 cm RMSE; 0.35 without).
     # On an earlier visit (tracking) the reference is fixed and the height is used.
     match_z: bool = False
+    # The height of the closures and of the matchings on an earlier visit (tracking): on.
+    # false leaves it out of every registration (the pose's height is then the odometry's
+    # alone): their content too was seen from afar, and on the chimney replay their height
+    # lifted the pose by up to 25 mm (docs/slam.md)
+    register_z: bool = True
     # the matched odometry's drift per sqrt(metre) of path (the Kalman prior of a matching; the
     # registration's covariance, floored by min_sigma_*, is its measurement noise): a T265's
     # heading walks about 3 mrad/sqrt(m) and its position 5 mm/sqrt(m)

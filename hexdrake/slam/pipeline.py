@@ -559,7 +559,7 @@ class MappingPipeline:
         st.match = None
         # the height only on an earlier visit (a fixed reference): on the recent submaps the
         # fit's height is biased by the view (LoopClosureParams.match_z) and would integrate
-        use_z = self.lc.match_z or task.tracking
+        use_z = self.lc.match_z or (task.tracking and self.lc.register_z)
         lever = (
             None if task.d_content is None
             else (task.ds_content, task.d_content, task.yaw_lever)
@@ -796,7 +796,7 @@ class MappingPipeline:
             st.closed_node = node
             # the prior: the graph's drift model, as a closure's gate (wider than the matching's)
             drift = [p.drift_yaw, p.drift_xy, p.drift_xy, p.drift_z]
-            if self._local_update(st, res, c, st.s, "tracking_", drift):
+            if self._local_update(st, res, c, st.s, "tracking_", drift, use_z=p.register_z):
                 st.count("tracking_accepted")
                 st.localized_s = st.s
                 st.match = None  # measured before this correction
@@ -804,7 +804,7 @@ class MappingPipeline:
                     st.closed_on.add(old_id)
                 return True
             return False
-        informed = self._informed(st, res, "")
+        informed = self._informed(st, res, "", use_z=p.register_z)
         if informed is None:
             return False
         B = res.axes
