@@ -292,3 +292,35 @@ def test_each_robots_lost_localization_is_timed_in_its_metrics():
     (f,) = m["faults"]
     assert f["fault"] == "tracking_lost" and f["window"] == [3.0, 7.0]
     assert {x.split("/")[0] for x in f["systems"]} == set(run.names)  # every robot's consumers
+
+
+@pytest.mark.timeout(60)
+def test_an_operator_goal_behind_a_moving_teammate_waits_instead_of_failing():
+    """A 1 m passage with a teammate standing in it: the operator's goal beyond is out of
+    reach only through the teammate's footprint. Going somewhere, the teammate will clear the
+    way: the robot waits, the goal kept; standing (done), it will not: unreachable."""
+    from hexdrake.planning import ExplorationMode, OperatorRequest
+    from hexdrake.planning.params import PlannerParams
+    from hexdrake.systems.team_exploration_system import TeamExplorer
+    from hexdrake.team.params import MultiConfig
+
+    res = 0.075
+    cls = np.full((100, 40), CellClass.UNTRAVERSABLE, dtype=np.uint8)
+    cls[:, 14:27] = CellClass.TRAVERSABLE  # x along the passage, about 1 m wide
+    z = np.zeros(cls.shape)
+    snap = MapSnapshot(DenseLayers(z, z, cls, z.copy(), np.zeros(2), res), np.zeros((0, 2)), 0.0)
+    p, goal = np.array([0.5, 1.5]), (6.8, 1.5)
+    req = (OperatorRequest(1, "goal", goal),)
+    for going, want in ((True, "following"), (False, "unreachable")):
+        ex = TeamExplorer(PlannerParams(), MultiConfig())
+        ex.teammates = np.array([[3.5, 1.5]])
+        ex.going = np.array([going])
+        s = ex.step(ex.initial_state(), snap, p, 0.0, operator=req)
+        assert s.operator_result.startswith(want), (going, s.operator_result, s.event)
+        if going:
+            assert s.mode == ExplorationMode.OPERATOR_GOAL and np.allclose(s.operator_goal, goal)
+            assert "teammate in the way" in s.event and len(s.path) == 0
+            ex.teammates = np.array([[3.5, 5.0]])  # it has gone: planned through at once
+            s = ex.step(s, snap, p, 0.2, operator=req)
+            assert s.operator_result == "following" and len(s.path) >= 2
+            assert np.linalg.norm(s.path[-1] - goal) < 0.1

@@ -31,6 +31,20 @@ from hexdrake.team.coordination import (
 )
 
 
+def _pursued_goal(before, after, operator):
+    """The operator goal the step pursued (the one it had, or the newest goal request it took;
+    None when neither)."""
+    if before.operator_goal is not None and after.operator_command == before.operator_command:
+        return np.asarray(before.operator_goal, dtype=float)
+    for req in operator or ():
+        if req.id == after.operator_command and req.id > before.operator_id:
+            if req.kind == "goal" and req.goal is not None:
+                return np.asarray(req.goal, dtype=float).reshape(2)
+            if req.kind == "return_to_start" and after.start is not None:
+                return np.asarray(after.start, dtype=float).reshape(2)
+    return None
+
+
 class TeamExplorer(Explorer):
     """Explorer whose goal selection sees the team (set by the system before each step)."""
 
@@ -45,7 +59,7 @@ class TeamExplorer(Explorer):
         self._raw = None  # the layers without the teammates' footprints
 
     def keep_out_radius(self) -> float:
-        return 2 * self.multi.footprint_radius_m + 0.1
+        return 2 * self.multi.footprint_radius_m + self.multi.keep_apart_m
 
     def step(self, state, snapshot, p_WB, now, tilt_alarm=None, operator=()):
         self._raw = None
@@ -78,10 +92,39 @@ class TeamExplorer(Explorer):
                 state.given_up = claims.copy()
                 state.conflicts += 1
         new = super().step(state, snapshot, p_WB, now, tilt_alarm=tilt_alarm, operator=operator)
+        pursued = _pursued_goal(state, new, operator)
+        if (
+            pursued is not None
+            and new.operator_goal is None
+            and new.event.startswith("operator goal unreachable")
+            and self._blocked_by_going_teammate(p_WB, pursued)
+        ):
+            # the operator's goal is out of reach only through a moving teammate's footprint
+            # (a narrow passage it is coming through): not unreachable, wait for the way
+            new.operator_goal = pursued.copy()
+            new.operator_result, new.mode = "following", ExplorationMode.OPERATOR_GOAL
+            new.goal, new.path, new.relay = None, np.zeros((0, 2)), None
+            new.event = "operator goal: a teammate in the way, waiting"
         if new.mode == ExplorationMode.DONE and state.mode != ExplorationMode.DONE and self.busy:
             # what is left lies under or beyond teammates: not done, they move on
             new.mode, new.no_goal_since, new.event = ExplorationMode.SELECTING, now, "teammate"
         return new
+
+    def _blocked_by_going_teammate(self, p_WB, goal) -> bool:
+        """Whether a teammate that is going somewhere is near, and the goal is reachable on the
+        map without the teammates' footprints (through a relay when beyond the window)."""
+        if self._raw is None or not len(self.teammates):
+            return False
+        going = self.going if len(self.going) == len(self.teammates) else np.ones(
+            len(self.teammates), dtype=bool)  # fmt: skip
+        if not going.any():
+            return False  # standing (done) teammates do not clear the way
+        from hexdrake.planning.goals import plan_to_waypoint
+
+        p = np.asarray(p_WB, dtype=float).reshape(-1)[:2]
+        r, _ = plan_to_waypoint(GridPlanner(self._raw, self.params), p, goal,
+                                self.relay_margin_cells(self._raw))  # fmt: skip
+        return bool(r.ok)
 
     def select_goal(self, layers, p, wps, *, exclude=None, failures=None):
         wps = np.asarray(wps, dtype=float).reshape(-1, 2)
@@ -170,7 +213,7 @@ class TeamExplorationSystem(ExplorationSystem):
         higher, headings = hi[:, :2], hi[:, 3:5]
         p = self._pose.Eval(context).translation()[:2] if self._pose.HasValue(context) else None
         m = self.multi
-        guard_r = 2 * m.footprint_radius_m + 0.1  # hold rather than come nearer
+        guard_r = 2 * m.footprint_radius_m + m.keep_apart_m  # hold rather than come nearer
         old = context.get_abstract_state(self._hold).get_value()
         new = None
         pending = self._pending.Eval(context)[0] if self._pending.HasValue(context) else 0.0

@@ -81,6 +81,12 @@ class MultiConfig:
     # yield_radius_m and ahead of it, or its path passes within it of the teammate
     yield_radius_m: float = 1.2
     footprint_radius_m: float = 0.25  # m, a teammate's footprint (masking, contacts, planning)
+    # m kept between two footprints by the plans (a teammate's cells within two footprints and
+    # this are untraversable) and the hold (nearer than that ahead: hold): at least what the two
+    # robots' pose estimates may be off together, since each knows the other by its estimate.
+    # 0.1 let two robots pass 0.465 m apart (footprints overlapping) on the full corridor while
+    # their estimates said 0.64: their poses were 7 and 17 cm off (bench multi, seed 1)
+    keep_apart_m: float = 0.2
     # cloud points within mask_radius_m (horizontally) of a teammate's body and up to
     # mask_height_m above it are masked out (its legs reach 0.25 m and swing ahead; its pose
     # comes a pose period late)
@@ -102,7 +108,8 @@ class MultiConfig:
                 raise ValueError(f"multi.offsets[{k}] must be [dx, dy] metres, got {o!r}")
         if not (math.isfinite(self.register_wait_s) and self.register_wait_s >= 0):
             raise ValueError(f"multi.register_wait_s must be >= 0 s, got {self.register_wait_s!r}")
-        for name in ("gain_radius_m", "yield_radius_m", "footprint_radius_m", "pose_period_s",
+        for name in ("gain_radius_m", "yield_radius_m", "footprint_radius_m", "keep_apart_m",
+                     "pose_period_s",
                      "claim_period_s", "mask_height_m", "mask_radius_m",
                      "register_radius_m"):  # fmt: skip
             v = getattr(self, name)
