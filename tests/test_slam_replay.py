@@ -88,6 +88,13 @@ def test_overrides_change_the_back_end_only(recorded_run, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert "map RMSE [cm]" in "\n".join(lines)
     assert json.loads(lines[-1])["ate_cm"] == r["ate_cm"]
+    # a key outside the back end's is refused (it would change the truth scored)
+    assert cli_main(["bench", "slam", "--replay", str(recorded_run), "--set",
+                     "robot.start=[1.0, 1.0, 0.0]"]) == 2  # fmt: skip
+    assert "back end's keys" in capsys.readouterr().err
+    # the recording's own folder given: its run is the one above
+    r2 = replay_run(recorded_run / "mapper_inputs", {"localization.loop_closure.enabled": False})
+    assert r2["ate_cm"] == r["ate_cm"]
     # a misspelt key is refused with its name
     assert cli_main(["bench", "slam", "--replay", str(recorded_run), "--set",
                      "localization.loop_closure.no_such_key=1"]) == 2  # fmt: skip
@@ -103,6 +110,8 @@ def test_recorder_round_trip_and_bad_recordings(tmp_path):
         X[:3, 3] = rng.normal(size=3)
         pts = rng.normal(size=(k * 5, 3))  # the first update is empty
         clear = np.array([1.0, 2.0, 0.5]) if k == 4 else None
+        if k == 5:
+            rec.mark_reset()  # the operator cleared the map before this update
         rec.add(0.2 * k, X, pts, clear)
         sent.append((0.2 * k, X, pts, clear))
     rec.close()
@@ -112,8 +121,15 @@ def test_recorder_round_trip_and_bad_recordings(tmp_path):
     for (t, X, p, c), (t2, X2, p2, c2) in zip(sent, got, strict=True):
         assert t == t2 and np.array_equal(X, X2) and np.array_equal(p, p2)
         assert (c is None and c2 is None) or np.array_equal(c, c2)
+    assert [r[4] for r in read_inputs(tmp_path / "r", with_reset=True)] == [
+        k == 5 for k in range(7)
+    ]
     with pytest.raises(RecordingError, match="already holds"):
         InputRecorder(tmp_path / "r", np.eye(4))
+    (tmp_path / "left").mkdir()  # chunks left without a meta.json: not mixed with new ones
+    (tmp_path / "left" / "chunk_000000.npz").write_bytes(b"x")
+    with pytest.raises(RecordingError, match="already holds"):
+        InputRecorder(tmp_path / "left", np.eye(4))
     with pytest.raises(RecordingError, match="closed"):
         rec.add(2.0, np.eye(4), np.zeros((0, 3)))
     # a lost chunk, a truncated one, an object array, another version: clear errors
@@ -142,9 +158,12 @@ def test_recorder_round_trip_and_bad_recordings(tmp_path):
         replay_run(tmp_path / "run")
 
 
-def test_record_needs_out_and_one_robot(capsys):
+def test_record_needs_out_and_one_robot(tmp_path, capsys):
     assert cli_main(["explore", "--scenario", "tiny", "--record-mapper-inputs", "--quiet"]) == 2
     assert "--out" in capsys.readouterr().err
+    assert cli_main(["explore", "--scenario", "tiny", "--robots", "2", "--out", str(tmp_path),
+                     "--record-mapper-inputs", "--quiet"]) == 2  # fmt: skip
+    assert "not a team's" in capsys.readouterr().err
 
 
 def test_overwrite_removes_a_previous_recording_and_nothing_else(tmp_path):

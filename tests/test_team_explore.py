@@ -305,7 +305,7 @@ def test_an_operator_goal_behind_a_moving_teammate_waits_instead_of_failing():
     from hexdrake.team.params import MultiConfig
 
     res = 0.075
-    cls = np.full((100, 40), CellClass.UNTRAVERSABLE, dtype=np.uint8)
+    cls = np.full((100, 100), CellClass.UNTRAVERSABLE, dtype=np.uint8)
     cls[:, 14:27] = CellClass.TRAVERSABLE  # x along the passage, about 1 m wide
     z = np.zeros(cls.shape)
     snap = MapSnapshot(DenseLayers(z, z, cls, z.copy(), np.zeros(2), res), np.zeros((0, 2)), 0.0)
@@ -320,7 +320,24 @@ def test_an_operator_goal_behind_a_moving_teammate_waits_instead_of_failing():
         if going:
             assert s.mode == ExplorationMode.OPERATOR_GOAL and np.allclose(s.operator_goal, goal)
             assert "teammate in the way" in s.event and len(s.path) == 0
-            ex.teammates = np.array([[3.5, 5.0]])  # it has gone: planned through at once
-            s = ex.step(s, snap, p, 0.2, operator=req)
+            # still there after progress_timeout_s of waiting: unreachable after all
+            t = 0.0
+            while s.operator_goal is not None and t < 2 * PlannerParams().progress_timeout_s:
+                t += 0.2
+                s = ex.step(s, snap, p, t, operator=req)
+            assert s.operator_result.startswith("unreachable") and t >= 30.0, (t, s.event)
+            # again, and the teammate leaves: planned through at once
+            req2 = (OperatorRequest(2, "goal", goal),)
+            s = ex.step(s, snap, p, t + 0.2, operator=req2)
+            assert s.operator_result == "following" and len(s.path) == 0
+            ex.teammates = np.array([[3.5, 5.0]])
+            s = ex.step(s, snap, p, t + 0.4, operator=req2)
             assert s.operator_result == "following" and len(s.path) >= 2
             assert np.linalg.norm(s.path[-1] - goal) < 0.1
+    # a standing teammate blocks the passage while another, going somewhere, is far off: the
+    # standing one will not clear the way: unreachable, no wait
+    ex = TeamExplorer(PlannerParams(), MultiConfig())
+    ex.teammates = np.array([[3.5, 1.5], [0.5, 6.5]])
+    ex.going = np.array([False, True])
+    s = ex.step(ex.initial_state(), snap, p, 0.0, operator=req)
+    assert s.operator_result.startswith("unreachable"), s.event

@@ -272,6 +272,7 @@ def _main_replay(args: argparse.Namespace, progress) -> int:
     rows = [
         ("map RMSE [cm]", r["map_rmse_cm"], live.get("map_rmse_cm")),
         ("coverage", r["coverage"], live.get("coverage")),
+        # the replay's: the pipeline and the two state copies; the live run's add the cloud
         ("update mean [ms]", r["mean_update_ms"], live.get("mean_update_ms")),
         ("update max [ms]", r["max_update_ms"], live.get("max_update_ms")),
     ]
@@ -280,6 +281,10 @@ def _main_replay(args: argparse.Namespace, progress) -> int:
     print(f"{'':>26} {'replay':>10} {'live run':>10}")
     for name, a, b in rows:
         print(f"{name:>26} {_fmt(a):>10} {_fmt(b):>10}")
+    print(
+        "(update times: the replay's are the pipeline and the state copies, the live run's "
+        "also the cloud's preparation)"
+    )
     print(f"position error [cm]: odometry ATE {r['ate_odometry_cm']:.2f}, corrected ATE "
           f"{r['ate_cm']:.2f}, final {r['final_error_cm']:.2f}, max {r['max_error_cm']:.2f}")  # fmt: skip
     if args.json:

@@ -98,7 +98,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="record the mapping stage's inputs (each update's time, pose, cloud and clear "
         "request) into --out's mapper_inputs/ for `hexdrake bench slam --replay OUT` (one "
-        "robot; about 2.4 MB per simulated second)",
+        "robot; about 2.5-3 MB per simulated second)",
     )
     parser.add_argument("--json", action="store_true", help="print metrics as the last line")
     parser.add_argument(
@@ -282,6 +282,7 @@ def _recorder(args, exp):
     recorder = InputRecorder(
         Path(args.out) / RECORDING_DIR,
         mapper.pipeline.X_BC,
+        chunk_updates=25,  # 5 s a chunk: its write (12-15 MB, synced) inside one update
         meta={
             "scenario": exp.scenario.name,
             "source": exp.source,

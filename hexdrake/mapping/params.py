@@ -74,7 +74,7 @@ class MapParams:
     # most this area enclosed by known cells (a cell no point fell in, among measured ones) is
     # no frontier: nothing is to be explored there, and a re-fusion of the SLAM back end makes
     # and fills such holes, so their frontiers came and went (0: every unknown cell counts)
-    max_hole_m2: float = 0.05  # m^2 (9 cells at 7.5 cm, 2 at 15 cm)
+    max_hole_m2: float = 0.05  # m^2 (8 cells at 7.5 cm, 2 at 15 cm)
 
     def hole_cells(self) -> int:
         """The largest enclosed unknown patch, in cells, that is no frontier (max_hole_m2)."""

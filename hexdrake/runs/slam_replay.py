@@ -5,9 +5,11 @@ corrected pose against the run's trajectory_true.tum.
 
 The inputs are the run's (hexdrake.slam.recording); what changes is only what the overrides
 change in the back end (`localization.loop_closure.*`, the map's `mapping.*` keys that act after
-the cloud: resolution, fusion, traversability). Keys that act before the recording (the cloud's
-stride and range cut, the localization, the explorer) change nothing here: the path is the
-recorded one. With no overrides the replay reproduces the live run's map exactly (the same
+the cloud: resolution, fusion, traversability); other keys are refused (they would change the
+truth scored, or nothing). What acted before the recording (the cloud's stride and range cut,
+the points above `mapping.max_height_above_robot` dropped by the mapper system, the
+localization, the explorer) is the run's: the path is the recorded one; a lower
+`max_height_above_robot` still acts through the map's own overhead split. With no overrides the replay reproduces the live run's map exactly (the same
 arrays through the same deterministic pipeline), which the tests check.
 """
 
@@ -21,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from hexdrake.runs.outputs import RECORDING_DIR
+
+_REPLAYABLE = ("mapping.", "localization.loop_closure.")
 
 
 class ReplayError(ValueError):
@@ -56,12 +60,23 @@ def replay_run(run_dir, overrides: dict | None = None, progress=None, *, keep_ma
     from hexdrake.runs.batch import load_with_overrides
     from hexdrake.runs.exploration import scenario_truth
     from hexdrake.slam.pipeline import MappingPipeline
-    from hexdrake.slam.recording import read_inputs, read_meta
+    from hexdrake.slam.recording import check_chunks, read_inputs, read_meta
     from hexdrake.terrain.generators import make_terrain
 
     run = Path(run_dir)
+    if not run.is_dir():
+        raise ReplayError(f"{run}: no such folder (give the run's --out folder)")
+    if run.name == RECORDING_DIR and (run / "meta.json").is_file():
+        run = run.parent  # the recording's own folder given: its run is the one above
     rec = run / RECORDING_DIR
     meta = read_meta(rec)  # a clear error when there is no recording
+    bad = [k for k in (overrides or {}) if not k.startswith(_REPLAYABLE)]
+    if bad:
+        raise ReplayError(
+            f"--set {bad[0]}: a replay changes only the back end's keys (mapping.*, "
+            "localization.loop_closure.*); the recorded inputs and the truth stay the run's"
+        )
+    check_chunks(rec)  # a truncated chunk is found now, not after minutes of replay
     if not (run / "scenario.yaml").is_file():
         raise ReplayError(f"{run}: no scenario.yaml (the run's resolved scenario)")
     if not (run / "trajectory_true.tum").is_file():
@@ -78,31 +93,43 @@ def replay_run(run_dir, overrides: dict | None = None, progress=None, *, keep_ma
     )  # fmt: skip
     pipe.warmup()  # one-off compilation is not an update's cost
     st = pipe.initial_state()
-    ts, odom, corr, ms = [], [], [], []
+    rows = []  # (t, odometry xyz, corrected xyz, ms) per update replayed
     interrupted = False
     wall0 = time.perf_counter()
     last_note = wall0
     try:
-        for t, X, pts, clear in read_inputs(rec):
+        for t, X, pts, clear, reset in read_inputs(rec, with_reset=True):
             w0 = time.perf_counter()
-            st = copy.deepcopy(st)  # the Context copies the state before the update ...
-            pipe.update(st, t, X, pts, clear)
-            st = copy.deepcopy(st)  # ... and the result back into the context
-            ms.append((time.perf_counter() - w0) * 1e3)
-            ts.append(t)
-            odom.append(X[:3, 3].copy())
-            corr.append((st.correction() @ X)[:3, 3])
+            if reset:  # the operator cleared the map here in the run
+                st = pipe.cleared(st)
+            new = copy.deepcopy(st)  # the Context copies the state before the update ...
+            pipe.update(new, t, X, pts, clear)
+            new = copy.deepcopy(new)  # ... and the result back into the context
+            row = (t, X[:3, 3].copy(), (new.correction() @ X)[:3, 3],
+                   (time.perf_counter() - w0) * 1e3)  # fmt: skip
+            st = new  # one assignment: a Ctrl-C leaves the state before or after an update
+            rows.append(row)
             if progress and time.perf_counter() - last_note >= 10.0:
                 last_note = time.perf_counter()
                 progress(f"replayed {t:.0f} s of the run, {last_note - wall0:.0f} s wall")
     except KeyboardInterrupt:
         interrupted = True
-    if not ts:
+    if not rows:
         raise ReplayError(f"{rec}: the recording holds no update")
+    ts = np.array([r[0] for r in rows])
+    odom = np.array([r[1] for r in rows])
+    corr = np.array([r[2] for r in rows])
+    ms = [r[3] for r in rows]
     t_true, p_true = _truth_track(run / "trajectory_true.tum")
-    P = _at(t_true, p_true, np.array(ts))
-    err_odom = np.linalg.norm(np.array(odom)[:, :2] - P[:, :2], axis=1)
-    err = np.linalg.norm(np.array(corr)[:, :2] - P[:, :2], axis=1)
+    # scored where the truth was logged and the pose is finite (a non-finite recorded pose is
+    # a skipped update for the pipeline, not an error of the replay)
+    scored = (ts >= t_true[0] - 1e-6) & (ts <= t_true[-1] + 0.05)
+    scored &= np.all(np.isfinite(odom), axis=1) & np.all(np.isfinite(corr), axis=1)
+    if not scored.any():
+        raise ReplayError(f"{run}: trajectory_true.tum does not cover the recorded updates")
+    P = _at(t_true, p_true, ts[scored])
+    err_odom = np.linalg.norm(odom[scored, :2] - P[:, :2], axis=1)
+    err = np.linalg.norm(corr[scored, :2] - P[:, :2], axis=1)
     try:
         layers = st.map.dense_all()
     except MapTooLargeError:
@@ -116,6 +143,7 @@ def replay_run(run_dir, overrides: dict | None = None, progress=None, *, keep_ma
         "overrides": dict(overrides or {}),
         "interrupted": interrupted,
         "updates": len(ts),
+        "updates_scored": int(scored.sum()),  # within the truth's times, finite poses
         "sim_time_s": round(float(ts[-1]), 1),
         "wall_time_s": round(time.perf_counter() - wall0, 1),
         "map_rmse_cm": round(100 * sc.map_rmse_m, 2),

@@ -559,7 +559,7 @@ class MappingPipeline:
         st.match = None
         # the height only on an earlier visit (a fixed reference): on the recent submaps the
         # fit's height is biased by the view (LoopClosureParams.match_z) and would integrate
-        use_z = self.lc.match_z or (task.tracking and self.lc.register_z)
+        use_z = self.lc.register_z and (self.lc.match_z or task.tracking)
         lever = (
             None if task.d_content is None
             else (task.ds_content, task.d_content, task.yaw_lever)

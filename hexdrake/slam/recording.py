@@ -14,8 +14,10 @@ written atomically, so memory stays bounded however long the run and a run inter
 every chunk it finished (the open chunk is written at close). A chunk holds plain arrays only
 (loaded with allow_pickle=False): `t` (K,), `X` (K, 4, 4), `n` (K,) points per update, `points`
 (sum n, 3) float64 (the pipeline's own dtype, so a replay reproduces the run exactly), `clear`
-(K, 3) with NaN where an update had no clear request. About 0.5 MB per update of a D435's
-strided cloud (2.4 MB per simulated second at 5 Hz).
+(K, 3) with NaN where an update had no clear request, `reset` (K,) bool: the operator cleared
+the map just before that update. About 0.5-0.6 MB per update of a D435's strided cloud (2.5-3
+MB per simulated second at 5 Hz). A write that fails (a full disk) stops the recording with a
+warning, never the run.
 """
 
 from __future__ import annotations
@@ -48,8 +50,10 @@ class InputRecorder:
         if chunk_updates < 1:
             raise ValueError(f"chunk_updates must be >= 1, got {chunk_updates}")
         self.folder = Path(folder)
-        if (self.folder / "meta.json").exists():
-            raise RecordingError(f"{self.folder} already holds a recording (meta.json)")
+        if (self.folder / "meta.json").exists() or (
+            self.folder.is_dir() and any(_CHUNK.fullmatch(p.name) for p in self.folder.iterdir())
+        ):
+            raise RecordingError(f"{self.folder} already holds a recording (meta.json or chunks)")
         self.folder.mkdir(parents=True, exist_ok=True)
         X = np.asarray(X_BC, dtype=float)
         if X.shape != (4, 4) or not np.all(np.isfinite(X)):
@@ -62,10 +66,18 @@ class InputRecorder:
         self.chunks = 0
         self._buf: list[tuple] = []
         self.closed = False
+        self.failed: str | None = None  # why the recording stopped early (a write failed)
+        self._reset = False
+
+    def mark_reset(self) -> None:
+        """The operator cleared the map: the next update recorded carries the flag."""
+        self._reset = True
 
     def add(self, t: float, X_WB, points_C, clear=None) -> None:
         if self.closed:
             raise RecordingError("the recorder is closed")
+        if self.failed is not None:
+            return
         c = np.full(3, np.nan)
         if clear is not None and np.asarray(clear).size == 3:
             c = np.asarray(clear, dtype=float).reshape(3)
@@ -74,25 +86,35 @@ class InputRecorder:
             np.array(X_WB, dtype=float).reshape(4, 4),
             np.array(points_C, dtype=np.float64).reshape(-1, 3),
             c,
+            self._reset,
         ))  # fmt: skip
+        self._reset = False
         self.updates += 1
         if len(self._buf) >= self.chunk_updates:
             self._flush()
 
     def _flush(self) -> None:
-        if not self._buf:
+        if not self._buf or self.failed is not None:
             return
-        t, X, pts, clear = zip(*self._buf, strict=True)
+        t, X, pts, clear, reset = zip(*self._buf, strict=True)
         path = self.folder / f"chunk_{self.chunks:06d}.npz"
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(
-                    f, t=np.array(t), X=np.stack(X), n=np.array([len(p) for p in pts]),
-                    points=np.concatenate(pts) if pts else np.zeros((0, 3)),
-                    clear=np.stack(clear),
-                )  # fmt: skip
-        self.chunks += 1
         self._buf = []
+        try:
+            with atomic_path(path) as tmp:
+                with open(tmp, "wb") as f:
+                    np.savez(
+                        f, t=np.array(t), X=np.stack(X), n=np.array([len(p) for p in pts]),
+                        points=np.concatenate(pts) if pts else np.zeros((0, 3)),
+                        clear=np.stack(clear), reset=np.array(reset, dtype=bool),
+                    )  # fmt: skip
+        except OSError as e:
+            self.failed = f"{path}: {e}"
+            import sys
+
+            print(f"warning: the mapper-input recording stopped: {self.failed} (the "
+                  f"{self.chunks} chunks before are kept)", file=sys.stderr)  # fmt: skip
+            return
+        self.chunks += 1
 
     def close(self) -> None:
         if not self.closed:
@@ -136,7 +158,7 @@ def chunk_paths(folder) -> list[Path]:
 def _chunk(path: Path) -> dict:
     try:
         with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in ("t", "X", "n", "points", "clear")}
+            d = {k: z[k] for k in ("t", "X", "n", "points", "clear", "reset")}
     except KeyError as e:
         raise RecordingError(f"{path}: array {e} missing") from None
     except ValueError as e:  # object arrays need pickle: refused
@@ -147,7 +169,8 @@ def _chunk(path: Path) -> dict:
     n = d["n"]
     if (
         d["t"].shape != (K,) or d["X"].shape != (K, 4, 4) or n.shape != (K,)
-        or d["clear"].shape != (K, 3) or d["points"].ndim != 2 or d["points"].shape[1] != 3
+        or d["clear"].shape != (K, 3) or d["reset"].shape != (K,)
+        or d["points"].ndim != 2 or d["points"].shape[1] != 3
         or not np.issubdtype(n.dtype, np.integer) or (n < 0).any()
         or int(n.sum()) != len(d["points"])
     ):  # fmt: skip
@@ -155,14 +178,30 @@ def _chunk(path: Path) -> dict:
     return d
 
 
-def read_inputs(folder) -> Iterator[tuple[float, np.ndarray, np.ndarray, np.ndarray | None]]:
+def check_chunks(folder) -> list[Path]:
+    """The chunks, each opened (its zip directory read, no array loaded): a truncated chunk is
+    found before a replay starts, not after minutes of it."""
+    paths = chunk_paths(folder)
+    for path in paths:
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                missing = {"t", "X", "n", "points", "clear", "reset"} - set(z.files)
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile) as e:
+            raise RecordingError(f"{path}: truncated or not an npz file ({e})") from None
+        if missing:
+            raise RecordingError(f"{path}: array {sorted(missing)[0]!r} missing")
+    return paths
+
+
+def read_inputs(folder, *, with_reset: bool = False) -> Iterator[tuple]:
     """(t, X_WB 4x4, points_C (N, 3), clear [x, y, r] or None) per recorded update, in order, a
-    chunk in memory at a time."""
+    chunk in memory at a time; with_reset: and whether the map was cleared just before it."""
     read_meta(folder)
-    for path in chunk_paths(folder):
+    for path in check_chunks(folder):
         d = _chunk(path)
         off = np.r_[0, np.cumsum(d["n"])]
         for k in range(len(d["t"])):
             c = d["clear"][k]
-            yield (float(d["t"][k]), d["X"][k], d["points"][off[k]:off[k + 1]],
-                   None if np.isnan(c).any() else c.copy())  # fmt: skip
+            item = (float(d["t"][k]), d["X"][k], d["points"][off[k]:off[k + 1]],
+                    None if np.isnan(c).any() else c.copy())  # fmt: skip
+            yield (*item, bool(d["reset"][k])) if with_reset else item

@@ -102,6 +102,8 @@ class ElevationMapperSystem(LeafSystem):
         value = context.get_mutable_abstract_state(self._state_index)
         old = value.get_value().state
         value.set_value(_TimedState(self.pipeline.cleared(old), self.copy_ms))
+        if self.recorder is not None:  # the replay clears its map at the same point
+            self.recorder.mark_reset()
         context.get_mutable_abstract_state(self._snapshot_index).set_value(empty_snapshot())
 
     def _update(self, context, state) -> None:

@@ -18,6 +18,7 @@ import copy
 import numpy as np
 from pydrake.common.value import AbstractValue
 
+from hexdrake.mapping.layers import MapSnapshot
 from hexdrake.planning import ExplorationMode, Explorer
 from hexdrake.planning.astar import GridPlanner
 from hexdrake.systems.exploration_system import ExplorationSystem
@@ -29,6 +30,8 @@ from hexdrake.team.coordination import (
     select_team_goal,
     with_teammates,
 )
+
+_WAITING = "operator goal: a teammate in the way"
 
 
 def _pursued_goal(before, after, operator):
@@ -93,26 +96,32 @@ class TeamExplorer(Explorer):
                 state.conflicts += 1
         new = super().step(state, snapshot, p_WB, now, tilt_alarm=tilt_alarm, operator=operator)
         pursued = _pursued_goal(state, new, operator)
+        waiting = state.event.startswith(_WAITING)
         if (
             pursued is not None
             and new.operator_goal is None
             and new.event.startswith("operator goal unreachable")
+            and "no progress" not in new.event  # a planning failure, not a stall
+            and not (waiting and now - state.progress_time >= self.params.progress_timeout_s)
             and self._blocked_by_going_teammate(p_WB, pursued)
         ):
             # the operator's goal is out of reach only through a moving teammate's footprint
-            # (a narrow passage it is coming through): not unreachable, wait for the way
+            # (a narrow passage it is coming through): not unreachable, wait for the way, at
+            # most progress_timeout_s (then it is unreachable after all)
             new.operator_goal = pursued.copy()
             new.operator_result, new.mode = "following", ExplorationMode.OPERATOR_GOAL
             new.goal, new.path, new.relay = None, np.zeros((0, 2)), None
-            new.event = "operator goal: a teammate in the way, waiting"
+            new.progress_time = state.progress_time if waiting else now
+            new.event = _WAITING + ", waiting"
         if new.mode == ExplorationMode.DONE and state.mode != ExplorationMode.DONE and self.busy:
             # what is left lies under or beyond teammates: not done, they move on
             new.mode, new.no_goal_since, new.event = ExplorationMode.SELECTING, now, "teammate"
         return new
 
     def _blocked_by_going_teammate(self, p_WB, goal) -> bool:
-        """Whether a teammate that is going somewhere is near, and the goal is reachable on the
-        map without the teammates' footprints (through a relay when beyond the window)."""
+        """Whether the goal is reachable on the map with only the standing teammates'
+        footprints (through a relay when beyond the window), and that way passes within a
+        footprint's keep-out of a teammate that is going somewhere (it will clear the way)."""
         if self._raw is None or not len(self.teammates):
             return False
         going = self.going if len(self.going) == len(self.teammates) else np.ones(
@@ -122,9 +131,18 @@ class TeamExplorer(Explorer):
         from hexdrake.planning.goals import plan_to_waypoint
 
         p = np.asarray(p_WB, dtype=float).reshape(-1)[:2]
-        r, _ = plan_to_waypoint(GridPlanner(self._raw, self.params), p, goal,
-                                self.relay_margin_cells(self._raw))  # fmt: skip
-        return bool(r.ok)
+        r_keep = self.keep_out_radius()
+        layers = self._raw
+        if (~going).any():  # the standing ones stay in the way
+            layers = with_teammates(MapSnapshot(layers), self.teammates[~going], r_keep, p,
+                                    0.15).layers  # fmt: skip
+        r, _ = plan_to_waypoint(GridPlanner(layers, self.params), p, goal,
+                                self.relay_margin_cells(layers))  # fmt: skip
+        if not r.ok or len(r.path) == 0:
+            return False
+        path = np.asarray(r.path, dtype=float).reshape(-1, 2)
+        d = np.linalg.norm(path[:, None, :] - self.teammates[going][None, :, :2], axis=2)
+        return bool(np.any(d <= r_keep + 0.1))
 
     def select_goal(self, layers, p, wps, *, exclude=None, failures=None):
         wps = np.asarray(wps, dtype=float).reshape(-1, 2)
