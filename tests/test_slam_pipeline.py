@@ -459,3 +459,11 @@ def test_the_yaw_lever_is_the_paths_own():
     # the straight-line formula would be off by more than half a metre per unit rate here
     d = xy[-1] - xy[0]
     assert np.linalg.norm(np.array([-d[1], d[0]]) * s[-1] / 2 - brute) > 0.5
+
+
+def test_a_gate_probability_outside_0_1_is_refused():
+    """chi2.ppf(p) is NaN for p > 1 and inf at 1: the gate would accept every registration."""
+    for bad in (0.0, 1.0, 2.0, float("nan")):
+        with pytest.raises(ValueError, match="gate_probability"):
+            MappingPipeline(MapParams(), X_BC, LoopClosureParams(gate_probability=bad))
+    MappingPipeline(MapParams(), X_BC, LoopClosureParams(gate_probability=0.95))

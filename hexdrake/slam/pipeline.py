@@ -262,6 +262,11 @@ class MappingPipeline:
                         f"localization.loop_closure.{key} must be a number >= 0, got "
                         f"{getattr(lc, key)!r}"
                     )
+            if not (0.0 < lc.gate_probability < 1.0):
+                raise ValueError(
+                    "localization.loop_closure.gate_probability must be within (0, 1), got "
+                    f"{lc.gate_probability!r} (the chi-square gate would then accept everything)"
+                )
             if not (0.0 <= lc.reuse_new_fraction <= 1.0):
                 raise ValueError(
                     "localization.loop_closure.reuse_new_fraction must be within [0, 1], got "
