@@ -814,6 +814,24 @@ def test_select_goal_plans_a_waypoint_beyond_the_window_to_its_relay():
     assert failures == []
 
 
+def _walk_path(path, p, world, visited=None, step=0.2):
+    """p moved `step` m along the path from its vertex nearest p; every vertex passed (and the
+    end) appended to `visited`, each asserted on a TRAVERSABLE cell of `world` (never on a
+    wall)."""
+    k = int(np.argmin(np.linalg.norm(path - p, axis=1)))
+    left = step
+    while left > 0 and k + 1 < len(path):
+        d = np.linalg.norm(path[k + 1] - p)
+        if d <= left:
+            p, left, k = path[k + 1].copy(), left - d, k + 1
+        else:
+            p, left = p + (path[k + 1] - p) * left / d, 0.0
+        if visited is not None:
+            visited.append(p.copy())  # the walk is these segments
+        assert world[tuple(np.floor(p / RES).astype(int))] == T  # never on the wall
+    return p
+
+
 def test_explorer_reaches_a_waypoint_far_beyond_the_window_through_relays():
     """The window follows the robot (moved along its path each update): the explorer plans
     to relays, replans when one is reached, never blacklists the waypoint and reaches it."""
@@ -834,16 +852,7 @@ def test_explorer_reaches_a_waypoint_far_beyond_the_window_through_relays():
             break
         assert s.mode == ExplorationMode.FOLLOWING, s.event
         # walk 0.2 m along the path (1 m/s at 5 Hz: a fast robot, the same decisions)
-        k = int(np.argmin(np.linalg.norm(s.path - p, axis=1)))
-        left = 0.2
-        while left > 0 and k + 1 < len(s.path):
-            d = np.linalg.norm(s.path[k + 1] - p)
-            if d <= left:
-                p, left, k = s.path[k + 1].copy(), left - d, k + 1
-            else:
-                p, left = p + (s.path[k + 1] - p) * left / d, 0.0
-            visited.append(p.copy())  # every vertex passed: the walk is these segments
-            assert world[tuple(np.floor(p / RES).astype(int))] == T  # never on the wall
+        p = _walk_path(s.path, p, world, visited)
         t += 0.2
     assert np.linalg.norm(p - goal) <= 0.3, (p, s.event)
     assert t < 45.0  # 36 m of path at 1 m/s: it never stood at a relay for a replan period
@@ -879,15 +888,7 @@ def test_an_operator_goal_far_beyond_the_window_is_reached_through_relays():
         assert s.mode == ExplorationMode.OPERATOR_GOAL, s.event
         if s.relay is not None:
             relays.add(tuple(np.round(s.relay, 2)))
-        k = int(np.argmin(np.linalg.norm(s.path - p, axis=1)))
-        left = 0.2
-        while left > 0 and k + 1 < len(s.path):
-            d = np.linalg.norm(s.path[k + 1] - p)
-            if d <= left:
-                p, left, k = s.path[k + 1].copy(), left - d, k + 1
-            else:
-                p, left = p + (s.path[k + 1] - p) * left / d, 0.0
-            assert world[tuple(np.floor(p / RES).astype(int))] == T  # never on the wall
+        p = _walk_path(s.path, p, world)
         t += 0.2
     assert s.operator_result == "reached", (s.operator_result, p)
     assert np.linalg.norm(p - goal) <= prm.goal_reached_radius
