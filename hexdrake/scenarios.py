@@ -323,6 +323,12 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.localization.loop_closure.match_lever = False
     if "match_scale_sigma" not in given_lc:
         s.localization.loop_closure.match_scale_sigma = 0.0
+    # the closure search and the matching window measured on it (the hexapod's wider ones were
+    # chosen on the T265's corridors, not measured on the LIDAR's scenarios)
+    if "search_radius" not in given_lc:
+        s.localization.loop_closure.search_radius = 1.0
+    if "match_window" not in given_lc:
+        s.localization.loop_closure.match_window = 6.0
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed

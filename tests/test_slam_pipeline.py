@@ -72,12 +72,13 @@ def test_closures_take_the_drift_out_of_a_return():
     assert stats["closures_accepted"] >= 1 and stats["refusions"] >= 1, stats
     drift = 0.05 * path
     # a view counts as an earlier visit once it is min_age behind: the first closures come
-    # at 2.4 m, when the return sees again what the start saw
+    # at 2.3-2.7 m (search_radius 2 / 1 m), when the return sees again what the start saw
     back = path > 2.35
     # (the last metres see little that pins x: the error grows again, less than the drift)
     assert drift[-1] > 0.15 and err[-1] < 0.7 * drift[-1]
     assert np.mean(np.array(err)[back]) < 0.6 * drift[back].mean()
-    assert np.allclose(np.array(err)[path < 2.35], drift[path < 2.35])  # nothing before
+    early = path < lc.min_age  # no view is min_age behind yet: nothing to close on
+    assert np.allclose(np.array(err)[early], drift[early])
     # the box at (1.0-1.4, 1.8-2.1), 25 cm high, is where it stands in the re-fused map
     L = st.map.dense(0.0, 0.0, 3.0, 3.0)
     assert L.elevation[tuple(L.world_to_index([1.2, 1.95]))] == pytest.approx(0.25, abs=0.02)

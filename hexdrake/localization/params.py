@@ -184,7 +184,8 @@ class LoopClosureParams:
     match: bool = True
     match_distance: float = 0.2  # m of path
     match_period_s: float = 1.0  # s
-    match_window: float = 6.0  # m of path
+    match_window: float = 12.0  # m of path (6 before: replayed on three recorded full
+    # corridors with search_radius 2, map RMSE 2.81 / 8.27 / 2.08 cm against 0.79 / 7.71 / 2.06)
     match_radius: float = 2.0  # m
     match_source_points: int = 800
     match_distances: list[float] = field(default_factory=lambda: [0.1, 0.05])  # m, ICP stages
@@ -225,7 +226,10 @@ class LoopClosureParams:
     match_lever: bool = True
     match_lever_at: float = 1.0  # where in its submap's path a content point counts as made
     view_distance: float = 1.5  # m, a scan's view centre is this far ahead of its camera
-    search_radius: float = 1.0  # m, view centres of an earlier visit within this
+    search_radius: float = 2.0  # m, view centres of an earlier visit within this (1 before:
+    # closures were tried only on a near-exact revisit, and a maze's middle, seen again from
+    # the next corridor, kept its open-loop drift; replayed on three recorded full corridors,
+    # map RMSE 5.44 / 8.53 / 9.50 -> 2.81 / 8.27 / 2.08 cm, docs/slam.md)
     max_view_angle: float = 3.2  # rad, and optical axes within this (default: any; the ground
     # seen from the other side still registers, and the checks below catch what does not)
     visit_scans: int = 10  # scans on either side in time of the nearest one form the visit
