@@ -517,6 +517,46 @@ def test_explorer_walks_back_to_safe_ground_from_an_untraversable_cell():
     assert 1.0 + prm.progress_timeout_s - 1e-9 <= t <= 1.0 + prm.progress_timeout_s + 0.21
 
 
+@pytest.mark.timeout(60)
+def test_escape_keeps_its_target_until_reached():
+    """Two safe positions a quarter turn apart round an untraversable patch: the escape walks to
+    the newer one until within escape_min_m / 2 of it, then to the older one, and does not flip
+    back when a step takes it farther than escape_min_m from the newer one again (re-chosen at
+    every step, the target flipped between the two and the robot turned on the spot)."""
+    prm = PlannerParams()  # escape_min_m 0.1, escape_max_m 1.0
+    ex = Explorer(prm)
+    cls = np.full((30, 30), T)
+    cls[10:20, 10:20] = U
+    layers = make_layers(cls)
+    goal = c(layers, 25, 25)
+    older, newer = np.array([0.90, 1.45]), np.array([0.97, 1.05])  # left of the patch (x >= 1)
+    s = ex.initial_state()
+    for k, q in enumerate([older, newer]):
+        s = ex.step(s, snapshot(layers, [goal]), q, 0.2 * k)
+    np.testing.assert_allclose(s.safe_trail, [older, newer])
+    # on the patch, 0.11 m from the newer safe position and 0.41 m from the older one
+    p = newer + [0.11, 0.0]
+    s = ex.step(s, snapshot(layers, [goal]), p, 0.4)
+    assert s.mode == ExplorationMode.ESCAPING
+    np.testing.assert_allclose(s.path, [p, newer])
+    # 0.08 m from it: below escape_min_m, still the target (not yet reached)
+    p = newer + [0.08, 0.0]
+    s = ex.step(s, snapshot(layers, [goal]), p, 0.6)
+    np.testing.assert_allclose(s.path, [p, newer])
+    # 0.04 m from it: reached, on to the older one
+    p = newer + [0.04, 0.0]
+    s = ex.step(s, snapshot(layers, [goal]), p, 0.8)
+    np.testing.assert_allclose(s.path, [p, older])
+    # a step that takes it 0.12 m from the newer one again: the older one stays the target
+    p = newer + [0.12, 0.0]
+    s = ex.step(s, snapshot(layers, [goal]), p, 1.0)
+    assert s.mode == ExplorationMode.ESCAPING
+    np.testing.assert_allclose(s.path, [p, older])
+    # on safe ground again the escape is over; a new one starts from the newest position
+    s = ex.step(s, snapshot(layers, [goal]), older, 1.2)
+    assert s.escape_to == -1 and s.mode != ExplorationMode.ESCAPING
+
+
 def _stuck_with_two_goals():
     """An explorer (no-progress timeout 2 s) on an open 30 x 30 map with waypoints a, b, its
     robot at a corner that never moves, and the state after the first step (goal a)."""

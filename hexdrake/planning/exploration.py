@@ -85,6 +85,7 @@ class ExplorationState:
     # (K, 2) recent positions on TRAVERSABLE ground, oldest first (ESCAPING walks back to one)
     safe_trail: np.ndarray = field(default_factory=_empty_path)
     escape_since: float = np.inf  # s, since the robot centre left safe ground (inf: on it)
+    escape_to: int = -1  # the safe_trail index walked back to (kept until reached; -1: none)
     start: np.ndarray | None = None  # (2,) the first position seen ("return to start")
     operator_id: int = -1  # the last OperatorRequest handled
     operator_command: int = -1  # the request whose goal is (or was last) pursued
@@ -165,7 +166,7 @@ class Explorer:
         elif here == CellClass.UNTRAVERSABLE:
             if not np.isfinite(s.escape_since):
                 s.escape_since = now
-            back = _way_back(s.safe_trail, p, prm.escape_min_m, prm.escape_max_m)
+            back = _escape_target(s, p, prm.escape_min_m, prm.escape_max_m)
             if back is not None and now - s.escape_since < prm.progress_timeout_s:
                 s.mode, s.event = ExplorationMode.ESCAPING, "robot on untraversable cell: back"
                 s.path = np.array([p, back])
@@ -434,9 +435,33 @@ def _beyond(s: ExplorationState) -> float:
 
 def _remember_safe(s: ExplorationState, p: np.ndarray, spacing: float) -> None:
     s.escape_since = np.inf
+    s.escape_to = -1
     t = s.safe_trail
     if len(t) == 0 or np.linalg.norm(p - t[-1]) >= spacing / 2:
         s.safe_trail = np.vstack([t, p[None, :]])[-_SAFE_TRAIL:]
+
+
+def _escape_target(s: ExplorationState, p: np.ndarray, min_m: float, max_m: float):
+    """The safe position an escape walks back to: the one chosen is kept until the robot is
+    within min_m / 2 of it, then the next older one at least min_m away (the trail does not
+    change while the robot is off safe ground); None beyond max_m. Chosen afresh at every step,
+    the target flipped between two trail points a turn apart each time the robot came within
+    min_m of the newer one: the robot turned back and forth on the spot (the full chimney at
+    0d8c8f2: 90 s, then `stuck`)."""
+    t = s.safe_trail
+    k = s.escape_to
+    older = t
+    if 0 <= k < len(t):
+        d = float(np.linalg.norm(t[k] - p))
+        if d > max_m:
+            return None
+        if d > min_m / 2:
+            return t[k].copy()
+        older = t[:k]  # reached: on to an older one
+    back = _way_back(older, p, min_m, max_m)
+    if back is not None:
+        s.escape_to = int(np.flatnonzero(np.all(older == back, axis=1))[-1])
+    return back
 
 
 def _way_back(trail: np.ndarray, p: np.ndarray, min_m: float, max_m: float):
