@@ -323,8 +323,8 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.localization.loop_closure.match_lever = False
     if "match_scale_sigma" not in given_lc:
         s.localization.loop_closure.match_scale_sigma = 0.0
-    # the closure search and the matching window measured on it (the hexapod's wider ones were
-    # chosen on the T265's corridors, not measured on the LIDAR's scenarios)
+    # the closure search and the matching window it was measured with, kept (the hexapod's
+    # wider ones were chosen on the T265's corridors and not re-measured on the LIDAR's worlds)
     if "search_radius" not in given_lc:
         s.localization.loop_closure.search_radius = 1.0
     if "match_window" not in given_lc:

@@ -552,9 +552,31 @@ def test_escape_keeps_its_target_until_reached():
     s = ex.step(s, snapshot(layers, [goal]), p, 1.0)
     assert s.mode == ExplorationMode.ESCAPING
     np.testing.assert_allclose(s.path, [p, older])
-    # on safe ground again the escape is over; a new one starts from the newest position
+    # on safe ground again the escape is over (its target forgotten)
     s = ex.step(s, snapshot(layers, [goal]), older, 1.2)
     assert s.escape_to == -1 and s.mode != ExplorationMode.ESCAPING
+
+
+@pytest.mark.timeout(60)
+def test_escape_target_out_of_reach_starts_again_from_the_newest():
+    """A kept target the robot has gone farther than escape_max_m from is dropped: the newest
+    safe position in reach is walked back to (not CLEARING while one is)."""
+    ex = Explorer(PlannerParams())
+    cls = np.full((30, 40), T)
+    cls[10:20, 10:30] = U
+    layers = make_layers(cls)
+    goal = c(layers, 25, 35)
+    a, b = np.array([0.97, 1.5]), np.array([0.97, 2.2])
+    s = ex.initial_state()
+    for k, q in enumerate([a, b]):
+        s = ex.step(s, snapshot(layers, [goal]), q, 0.2 * k)
+    for k, q in enumerate([b + [0.12, 0.0], b + [0.04, 0.0]]):  # to b, reached: on to a
+        s = ex.step(s, snapshot(layers, [goal]), q, 0.4 + 0.2 * k)
+    np.testing.assert_allclose(s.path[-1], a)
+    p = np.array([1.2, 2.6])  # 1.12 m from a (beyond escape_max_m), 0.46 m from b
+    s = ex.step(s, snapshot(layers, [goal]), p, 0.8)
+    assert s.mode == ExplorationMode.ESCAPING
+    np.testing.assert_allclose(s.path, [p, b])
 
 
 def _stuck_with_two_goals():

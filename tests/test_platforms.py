@@ -72,3 +72,17 @@ def test_hexapod_only_builders_refuse_a_tracked_scenario(tmp_path):
                  "--out", str(tmp_path / "d.svg")]) == 2  # fmt: skip
     assert main(["explore", "--scenario", "corridor-tracked-small", "--localization", "vo",
                  "--out", str(tmp_path / "run")]) == 2  # fmt: skip
+
+
+@pytest.mark.timeout(30)
+def test_the_tracked_platform_keeps_its_closure_search_unless_told():
+    """The hexapod's closure search and matching window (2 m, 12 m); the tracked platform's the
+    ones it was measured with (1 m, 6 m), and a scenario's own values win over either."""
+    hexa = load_scenario_text("name: x\n").localization.loop_closure
+    assert (hexa.search_radius, hexa.match_window) == (2.0, 12.0)
+    tr = load_scenario_text("robot:\n  platform: tracked\n").localization.loop_closure
+    assert (tr.search_radius, tr.match_window) == (1.0, 6.0)
+    own = load_scenario_text(
+        "robot:\n  platform: tracked\nlocalization:\n  loop_closure:\n    search_radius: 2.5\n"
+    ).localization.loop_closure
+    assert (own.search_radius, own.match_window) == (2.5, 6.0)

@@ -77,7 +77,7 @@ def test_closures_take_the_drift_out_of_a_return():
     # (the last metres see little that pins x: the error grows again, less than the drift)
     assert drift[-1] > 0.15 and err[-1] < 0.7 * drift[-1]
     assert np.mean(np.array(err)[back]) < 0.6 * drift[back].mean()
-    early = path < lc.min_age  # no view is min_age behind yet: nothing to close on
+    early = path < 2.25  # before the first closure (2.3 m with search_radius 2, 2.7 with 1)
     assert np.allclose(np.array(err)[early], drift[early])
     # the box at (1.0-1.4, 1.8-2.1), 25 cm high, is where it stands in the re-fused map
     L = st.map.dense(0.0, 0.0, 3.0, 3.0)

@@ -444,34 +444,35 @@ def _remember_safe(s: ExplorationState, p: np.ndarray, spacing: float) -> None:
 def _escape_target(s: ExplorationState, p: np.ndarray, min_m: float, max_m: float):
     """The safe position an escape walks back to: the one chosen is kept until the robot is
     within min_m / 2 of it, then the next older one at least min_m away (the trail does not
-    change while the robot is off safe ground); None beyond max_m. Chosen afresh at every step,
-    the target flipped between two trail points a turn apart each time the robot came within
-    min_m of the newer one: the robot turned back and forth on the spot (the full chimney at
-    0d8c8f2: 90 s, then `stuck`)."""
+    change while the robot is off safe ground: only _remember_safe appends, and it ends the
+    escape); a kept one that fell beyond max_m is dropped and the search starts again from the
+    newest; None when no trail position lies between min_m and max_m. Chosen afresh at every
+    step, the target flipped between two trail points a turn apart each time the robot came
+    within min_m of the newer one: the robot turned back and forth on the spot (the full chimney
+    at 0d8c8f2: 90 s, then `stuck`)."""
     t = s.safe_trail
     k = s.escape_to
-    older = t
+    end = len(t)
     if 0 <= k < len(t):
         d = float(np.linalg.norm(t[k] - p))
-        if d > max_m:
-            return None
-        if d > min_m / 2:
+        if min_m / 2 < d <= max_m:
             return t[k].copy()
-        older = t[:k]  # reached: on to an older one
-    back = _way_back(older, p, min_m, max_m)
-    if back is not None:
-        s.escape_to = int(np.flatnonzero(np.all(older == back, axis=1))[-1])
-    return back
+        if d <= max_m:
+            end = k  # reached: on to an older one
+    i = _way_back(t[:end], p, min_m, max_m)
+    s.escape_to = -1 if i is None else i
+    return None if i is None else t[i].copy()
 
 
-def _way_back(trail: np.ndarray, p: np.ndarray, min_m: float, max_m: float):
-    """The most recent safe position at least min_m (and at most max_m) from p, else None."""
-    for q in trail[::-1]:
-        d = float(np.linalg.norm(q - p))
+def _way_back(trail: np.ndarray, p: np.ndarray, min_m: float, max_m: float) -> int | None:
+    """The index of the most recent safe position at least min_m (and at most max_m) from p,
+    else None."""
+    for i in range(len(trail) - 1, -1, -1):
+        d = float(np.linalg.norm(trail[i] - p))
         if d > max_m:
             return None
         if d >= min_m:
-            return q.copy()
+            return i
     return None
 
 
