@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -35,6 +36,7 @@ from hexdrake.atomic import atomic_path, write_bytes
 FORMAT = "hexdrake-mapper-inputs"
 VERSION = 1
 _CHUNK = re.compile(r"chunk_(\d{6})\.npz")
+_ARRAYS = ("t", "X", "n", "points", "clear", "reset")  # what every chunk holds
 
 
 class RecordingError(ValueError):
@@ -109,8 +111,6 @@ class InputRecorder:
                     )  # fmt: skip
         except OSError as e:
             self.failed = f"{path}: {e}"
-            import sys
-
             print(f"warning: the mapper-input recording stopped: {self.failed} (the "
                   f"{self.chunks} chunks before are kept)", file=sys.stderr)  # fmt: skip
             return
@@ -158,7 +158,7 @@ def chunk_paths(folder) -> list[Path]:
 def _chunk(path: Path) -> dict:
     try:
         with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in ("t", "X", "n", "points", "clear", "reset")}
+            d = {k: z[k] for k in _ARRAYS}
     except KeyError as e:
         raise RecordingError(f"{path}: array {e} missing") from None
     except ValueError as e:  # object arrays need pickle: refused
@@ -185,7 +185,7 @@ def check_chunks(folder) -> list[Path]:
     for path in paths:
         try:
             with np.load(path, allow_pickle=False) as z:
-                missing = {"t", "X", "n", "points", "clear", "reset"} - set(z.files)
+                missing = set(_ARRAYS) - set(z.files)
         except (OSError, EOFError, ValueError, zipfile.BadZipFile) as e:
             raise RecordingError(f"{path}: truncated or not an npz file ({e})") from None
         if missing:
