@@ -3,12 +3,14 @@ a hand-built room against the known poses, the fusion's closed forms, and the `l
 `odometry` sources on the kinematic station."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from hexdrake.localization.lidar import LidarParams, LidarSweep, simulate_scan, sweep_points_W
 from hexdrake.localization.lidar_odometry import LidarOdometry, LidarOdometryParams
+from hexdrake.localization.tracked_fusion import TrackOdometryParams
 from hexdrake.terrain.heightfield import Heightfield
 from hexdrake.terrain.raycast import cast_rays
 
@@ -155,6 +157,66 @@ def test_lidar_poses_hold_the_fusion_on_track_while_the_tracks_over_report_by_10
     assert err_odo == pytest.approx(0.5, abs=0.02)  # 10 % of 5 m
     print(f"odometry {err_odo:.3f} m, fused {err:.3f} m")
     assert err < 0.03
+
+
+@pytest.mark.timeout(60)
+def test_a_turn_in_place_grows_the_position_sigma_by_the_tracks_travel_in_closed_form():
+    # 1 s of readings at 50 Hz turning in place at 0.8 rad/s: no body displacement, each track
+    # travels 0.8 * 0.24 m; per step the sigma is floor + turn_drift sqrt(w g/2 dt)
+    fz = _fusion()
+    o = fz.odo
+    P0 = fz.kf.P[0, 0]
+    for k in range(51):
+        fz.on_tracks(0.02 * k, 0.0, 0.8)
+    step = o.track_sigma_floor + o.turn_drift * math.sqrt(0.8 * 0.5 * fz.gauge * 0.02)
+    assert fz.kf.P[0, 0] - P0 == pytest.approx(50 * step**2, rel=1e-9)
+    assert fz.gauge == pytest.approx(0.48)
+    # straight on at 0.5 m/s: the distance's term only, the same in both turn directions
+    a, b = _fusion(), _fusion()
+    for k in range(51):
+        a.on_tracks(0.02 * k, 0.5, 0.3)
+        b.on_tracks(0.02 * k, 0.5, -0.3)
+    var = o.track_drift**2 * 0.5 * 0.02 + o.turn_drift**2 * 0.3 * 0.24 * 0.02
+    assert a.kf.P[0, 0] - P0 == pytest.approx(50 * (o.track_sigma_floor + math.sqrt(var)) ** 2)
+    assert b.kf.P[0, 0] == pytest.approx(a.kf.P[0, 0])
+
+
+@pytest.mark.timeout(60)
+def test_lidar_poses_follow_a_robot_that_slides_while_turning_in_place():
+    # the dynamic small mine: turning in place at 0.8 rad/s the robot slid 2-7 cm a second while
+    # the tracks read no motion. Registered sweeps at the true pose each second must be taken
+    # (not refused by the gate as the tracks' confidence had it) and hold the fused position.
+    def run(turn_drift):
+        fz = _fusion()
+        fz.odo = replace(fz.odo, turn_drift=turn_drift)
+        refused = 0
+        for k in range(1, 501):
+            t = 0.02 * k
+            fz.on_tracks(t, 0.0, 0.8)
+            if k % 50 == 0:  # the true position slides 5 cm a second along y
+                refused += not fz.on_lidar(t, pose(0.0, 0.05 * t, 0.3, 0.0), 0.01, 0.005)
+        return refused, abs(fz.estimate(10.0)[0][1] - 0.5)
+
+    refused, err = run(TrackOdometryParams().turn_drift)
+    assert refused == 0 and err < 0.03
+    refused_old, err_old = run(0.0)  # the old model: the distance only
+    print(f"turn_drift default: refused {refused}, error {err:.3f} m; 0: {refused_old}, "
+          f"{err_old:.3f} m")  # fmt: skip
+    assert refused_old > 0 and err_old > 2 * err
+
+
+@pytest.mark.timeout(60)
+def test_a_discarded_sweep_does_not_join_the_local_map():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-3, 3, (2000, 3))
+    lo = LidarOdometry(LidarOdometryParams(), 5.0)
+    assert lo.register(pts, np.eye(4), commit=False) is not None
+    lo.discard()
+    lo.add_to_map(np.eye(4))  # nothing left to add
+    assert lo.sweeps == 0 and lo.discarded == 1 and lo._local == []
+    assert lo.register(pts, np.eye(4), commit=False) is not None
+    lo.add_to_map(np.eye(4))
+    assert lo.sweeps == 1 and len(lo._local) == 1
 
 
 TRACKED_CORRIDOR = """

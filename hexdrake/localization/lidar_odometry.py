@@ -78,6 +78,7 @@ class LidarOdometry:
         self.sweeps = 0  # registered sweeps added to the local map
         self.skipped = 0  # too few returns
         self.refused = 0  # registered too far from the prediction
+        self.discarded = 0  # registered, but the fusion refused the pose: not in the local map
 
     def register(self, points_B: np.ndarray, guess_WB: np.ndarray, commit: bool = True):
         """The body pose X_WB (4x4) of a sweep whose points (N, 3) are in B, from the initial
@@ -139,6 +140,13 @@ class LidarOdometry:
             del self._local[: -self.params.local_sweeps]
         self._last = (None, self._last[1])  # its information stays (position_covariance)
         self.sweeps += 1
+
+    def discard(self) -> None:
+        """The last registered sweep does not join the local map (the fusion refused its pose);
+        its information stays for position_covariance."""
+        if self._last is not None and self._last[0] is not None:
+            self._last = (None, self._last[1])
+            self.discarded += 1
 
     def _refuse(self, X_WB, guess_WB) -> bool:
         if np.linalg.norm(X_WB[:3, 3] - guess_WB[:3, 3]) > self.params.max_correction:

@@ -35,13 +35,18 @@ class TrackOdometryParams:
     # fusion: the odometry's error as a random walk over the distance travelled (slip, skid):
     # a step's displacement D has the 1-sigma track_drift sqrt(|D|) + track_sigma_floor
     track_drift: float = 0.05  # m / sqrt(m)
+    # a turn slides the tracks sideways (skid steering): each track travels |w| gauge / 2 per
+    # second beyond the body's motion, and the position's error grows over that travel too,
+    # turn_drift sqrt(travel) (in the small mine, dynamic, turning in place at 0.8 rad/s slid
+    # the robot 2-7 cm a second; the tracks' reading stays near zero)
+    turn_drift: float = 0.1  # m / sqrt(m of the tracks' travel in turns)
     track_sigma_floor: float = 0.0005  # m per step
     seed: int = 15
 
     def validate(self) -> None:
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"odometry.rate_hz must be > 0 Hz, got {self.rate_hz!r}")
-        for name in ("scale_error_sigma", "speed_noise_sigma", "track_drift"):
+        for name in ("scale_error_sigma", "speed_noise_sigma", "track_drift", "turn_drift"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"odometry.{name} must be a finite number >= 0, got {v!r}")
@@ -65,8 +70,9 @@ def tracked_fusion_params(fusion: FusionParams, step_s: float, mass: float, top_
 
 class TrackedFusion:
     def __init__(self, params: FusionParams, imu: ImuParams, odometry: TrackOdometryParams, p0, q0,
-                 t0: float = 0.0):  # fmt: skip
+                 t0: float = 0.0, gauge: float = 0.48):  # fmt: skip
         self.prm, self.odo = params, odometry
+        self.gauge = float(gauge)  # m, between the tracks' centres (the turns' track travel)
         self.kf = PositionKF(params, p0, t0)
         self.ekf = OrientationEKF(params, q0, imu.gyro_noise_density, imu.gyro_bias_walk)
         self.t_imu = float(t0)
@@ -101,29 +107,34 @@ class TrackedFusion:
             self.ekf.correct_gravity(a_B, self.prm.gravity_sigma)
             self.t_gravity = float(t)
 
-    def on_tracks(self, t: float, v_forward: float) -> None:
-        """The tracks' forward speed [m/s] read at time t: the displacement since the last
-        reading, along the fused body x axis."""
+    def on_tracks(self, t: float, v_forward: float, yaw_rate: float = 0.0) -> None:
+        """The tracks' forward speed [m/s] and turn rate [rad/s] read at time t: the
+        displacement since the last reading, along the fused body x axis; its 1-sigma grows
+        with the distance (track_drift) and with the tracks' travel in the turn (turn_drift)."""
         last, self.t_track = self.t_track, float(t)
         if last is None or t <= last:
             return
-        D_W = self.ekf.R_WB[:, 0] * float(v_forward) * (t - last)
+        dt = t - last
+        D_W = self.ekf.R_WB[:, 0] * float(v_forward) * dt
         o = self.odo
-        sigma = o.track_sigma_floor + o.track_drift * float(np.sqrt(np.linalg.norm(D_W)))
-        self.kf.advance_by(t, D_W, sigma)
+        turn_travel = abs(float(yaw_rate)) * 0.5 * self.gauge * dt
+        var = o.track_drift**2 * float(np.linalg.norm(D_W)) + o.turn_drift**2 * turn_travel
+        self.kf.advance_by(t, D_W, o.track_sigma_floor + float(np.sqrt(var)))
 
-    def on_lidar(self, t: float, X_WB: np.ndarray, position_sigma, angle_sigma: float) -> None:
+    def on_lidar(self, t: float, X_WB: np.ndarray, position_sigma, angle_sigma: float) -> bool:
         """A registered sweep's body pose X_WB (4x4) at time t; position_sigma: a 1-sigma [m]
-        or a (3, 3) world-frame covariance."""
+        or a (3, 3) world-frame covariance. False when the position gate refused it."""
         q = qt.from_rotation_matrix(np.asarray(X_WB)[:3, :3])
         # the sweep's floor and walls fix the tilt as well as the heading
         if self.ekf.correct_orientation(q, angle_sigma).accepted is False:
             self.n_rejected += 1
         # at the tracks' last reading (dead reckoning predicts nothing past it)
         p_W = np.asarray(X_WB)[:3, 3]
-        if not self.kf.correct_position(self.kf.t, p_W, position_sigma).accepted:
+        accepted = self.kf.correct_position(self.kf.t, p_W, position_sigma).accepted
+        if not accepted:
             self.n_rejected += 1
         self.n_lidar += 1
+        return bool(accepted)
 
     def estimate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p_W, q_WB [xyzw], 6x6 covariance over [p, rotation]) at time t: the position at

@@ -87,7 +87,8 @@ class TrackedLocalizationSystem(LeafSystem):
 
     def _new_fusion(self) -> TrackedFusion:
         p0, q0 = pose_to_pq(self._X_WB0)
-        return TrackedFusion(self._fusion_params, self.sensors.imu, self.params.odometry, p0, q0)
+        return TrackedFusion(self._fusion_params, self.sensors.imu, self.params.odometry, p0, q0,
+                             gauge=self.params.gauge)  # fmt: skip
 
     def _x(self, context) -> np.ndarray:
         return context.get_discrete_state(self._state).get_value()
@@ -113,7 +114,8 @@ class TrackedLocalizationSystem(LeafSystem):
         track_stamp = float(self.GetInputPort("track_stamp").Eval(context)[0])
         if track_stamp > x[46]:
             x[46] = track_stamp
-            fz.on_tracks(t, float(self.GetInputPort("track_twist").Eval(context)[0]))
+            v, w = self.GetInputPort("track_twist").Eval(context)
+            fz.on_tracks(t, float(v), float(w))
         holder.remember(t, fz.pose(t))
         if self.source == "lidar":
             sweep = self.GetInputPort("lidar_sweep").Eval(context)
@@ -134,7 +136,8 @@ class TrackedLocalizationSystem(LeafSystem):
         from none at the sweep's start to the one the registration found at its end, and the
         sweep so deskewed is registered from that pose. The fusion weighs the registered
         position by the sweep's information (weak along a corridor), and the sweep joins the
-        local map at the fused pose."""
+        local map at the fused pose, unless the fusion's gate refused the registered position
+        (then the fused pose is not to be trusted with it: the sweep is discarded)."""
         times, poses = holder.history()
         if len(times) == 0 or len(sweep.times) == 0:
             return
@@ -160,8 +163,13 @@ class TrackedLocalizationSystem(LeafSystem):
         self.register_ms.append((time.perf_counter() - t0) * 1e3)
         if X is not None:
             fz = holder.fusion
-            fz.on_lidar(t, X, lo.position_covariance(X), self.params.lidar_odometry.angle_sigma)
-            lo.add_to_map(fz.pose(t))  # the sweep joins the local map at the fused pose
+            cov = lo.position_covariance(X)
+            if fz.on_lidar(t, X, cov, self.params.lidar_odometry.angle_sigma):
+                lo.add_to_map(fz.pose(t))  # the sweep joins the local map at the fused pose
+            else:
+                # the fusion refused it: the fused pose is not where the sweep was taken (or
+                # the registration is wrong), and the local map would be bent by it
+                lo.discard()
 
     def _calc_pose(self, context, output):
         x = self._x(context)
