@@ -303,6 +303,7 @@ def lidar_stats(station: Station, root_context) -> dict:
                        registration_ms_max=round(float(reg.max()), 2))  # fmt: skip
         lo = loc.lidar_odometry(loc.GetMyContextFromRoot(root_context))
         if lo is not None:
-            out.update(registered=lo.sweeps, skipped=lo.skipped, refused=lo.refused,
-                       discarded=lo.discarded)
+            out.update(
+                registered=lo.sweeps, skipped=lo.skipped, refused=lo.refused, discarded=lo.discarded
+            )
     return out
