@@ -340,6 +340,8 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.follower.backoff_speed = t.backoff_speed
     if "turn_stall_s" not in given_follow:  # a track wedged on a rail backs off and turns again
         s.follower.turn_stall_s = t.turn_stall_s
+    if "lookahead" not in given_follow:  # it slides when it turns: steer at a carrot
+        s.follower.lookahead = t.follow_lookahead
 
 
 def _clip(text: str, limit: int = 4 * QUOTE_CHARS) -> str:

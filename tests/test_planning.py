@@ -289,6 +289,28 @@ def test_follower_walks_only_within_alpha_t_of_15_deg():
 
 
 @pytest.mark.timeout(30)
+def test_follower_lookahead_steers_at_the_first_waypoint_that_far():
+    """A robot 3 cm to the right of a straight path of 15 cm cells, 4 cm short of the next
+    waypoint: without a lookahead (4.4) it turns in place towards it (37 deg off, over
+    alpha_t); with 0.3 m it steers at the waypoint 0.34 m ahead and drives on."""
+    path = np.c_[np.arange(0.0, 1.51, 0.15), np.zeros(11)]
+    p = np.array([0.11, -0.03])
+    prm = FollowerParams(w_max=0.8)
+    v, w, k = follow_step(path, 0, p, 0.0, 0.1, 0.0, 1e3, prm)
+    assert k == 1 and v == 0.0 and w == pytest.approx(prm.k_w * np.arctan2(0.03, 0.04))
+    prm = FollowerParams(w_max=0.8, lookahead=0.3)
+    v, w, k = follow_step(path, 0, p, 0.0, 0.1, 0.0, 1e3, prm)
+    assert k == 1  # the popping is the thesis's: only the steering target moves
+    assert w == pytest.approx(prm.k_w * np.arctan2(0.03, 0.45 - 0.11))  # path[3], 0.34 m on
+    assert v == pytest.approx(prm.v_max)
+    # near the end every waypoint is within the lookahead: the last one
+    v, w, k = follow_step(path, 0, np.array([1.4, -0.03]), 0.0, 0.0, 0.0, 1e3, prm)
+    assert k == 10 and w == pytest.approx(prm.k_w * np.arctan2(0.03, 0.1))
+    with pytest.raises(ValueError, match="lookahead must be >= 0"):
+        FollowerParams(lookahead=-0.1).validate()
+
+
+@pytest.mark.timeout(30)
 def test_follower_wrap_angle_maps_to_minus_pi_pi():
     a = np.array([0.0, np.pi, -np.pi, 1.5 * np.pi, -1.5 * np.pi, 7.0, -7.0, 4 * np.pi + 0.1])
     expect = [0.0, -np.pi, -np.pi, -0.5 * np.pi, 0.5 * np.pi, 7.0 - 2 * np.pi,

@@ -2,7 +2,8 @@
 
 Waypoints are popped in order: one is done when the robot is within beta_reach of it, or when
 the robot has passed it along the path (it is behind the robot). The angular velocity is
-proportional to the heading error; the forward velocity is zero while that error exceeds
+proportional to the heading error (towards that waypoint, or with a lookahead the first one
+that far from the robot); the forward velocity is zero while that error exceeds
 alpha_t, else proportional to the distance still to go along the path. Velocity and
 acceleration limits apply, and the speed drops near obstacles (distance cost under the robot).
 """
@@ -38,6 +39,17 @@ def advance_index(path: np.ndarray, index: int, p_W: np.ndarray, beta_reach: flo
             continue
         break
     return k
+
+
+def carrot(path: np.ndarray, k: int, p_W: np.ndarray, lookahead: float) -> int:
+    """Index of the waypoint steered towards: the first from k on at least `lookahead` from
+    the robot (the last one if none is); k itself with lookahead 0 (thesis 4.4)."""
+    j = int(k)
+    if lookahead > 0.0:
+        d2 = np.sum((path[j:] - p_W) ** 2, axis=1)
+        far = np.flatnonzero(d2 >= lookahead * lookahead)
+        j = j + int(far[0]) if far.size else len(path) - 1
+    return j
 
 
 def p_law(
@@ -190,7 +202,7 @@ def follow_step(
             np.sum(np.linalg.norm(np.diff(path[k:], axis=0), axis=1)) if k < len(path) - 1 else 0.0
         )
         dist_to_go = float(np.linalg.norm(path[k] - p) + rest)
-        v, w = p_law(path[k], p, yaw, dist_to_go, params)
+        v, w = p_law(path[carrot(path, k, p, params.lookahead)], p, yaw, dist_to_go, params)
         v = min(v, params.v_max * speed_factor(cost, params))
     v, w = limit_rates(v, w, v_prev, w_prev, dt, params)
     return max(0.0, v), w, k

@@ -53,6 +53,11 @@ class FollowerParams:
     period_s: float = 0.05  # s, 20 Hz control
     alpha_t_deg: float = 15.0  # heading error above which forward speed is zero (4.4)
     beta_reach: float = 0.02  # m, waypoint reached radius (4.4)
+    # m, steer towards the first waypoint at least this far from the robot (not in the thesis:
+    # a carrot on the path). 0: the next waypoint, as in 4.4 (the hexapod). A robot that slides
+    # a few cm when it turns (the tracked one, dynamic) otherwise stops to turn in place
+    # towards a waypoint 3 cm off its side, slides again and turns back (docs/tracked.md).
+    lookahead: float = 0.0
     k_w: float = 1.0  # 1/s, angular P gain
     k_v: float = 1.0  # 1/s, forward P gain
     v_max: float = 0.1  # m/s (teleoperated speed of the PhantomX, 5.3)
@@ -93,7 +98,7 @@ class FollowerParams:
         _non_negative(self, "alpha_t_deg", "k_w", "k_v", "slow_gain", "slow_cost_ref", "slow_min")
         _non_negative(self, "tilt_stop_deg", "backoff_distance", "tilt_refuse_radius")
         _non_negative(self, "turn_radius", "turn_backoff", "turn_stall_s", "turn_stall_rad")
-        _non_negative(self, "turn_stall_backoff")
+        _non_negative(self, "turn_stall_backoff", "lookahead")
         _positive(self, "backoff_speed", "trail_spacing")
         return self
 
