@@ -24,7 +24,7 @@ LIDAR_SIZE = (0.105, 0.102, 0.162)  # m, LMS151 housing
 MU = 0.8  # rubber track on rock / concrete
 WHEEL_MODULUS = 5.0e6  # Pa, compliant-hydroelastic rubber road wheel (the terrain is rigid)
 HULL_MODULUS = 1.0e6  # Pa, the hull's shell (a belly landing is real contact)
-WHEEL_RESOLUTION = 0.03  # m, hydroelastic mesh resolution hint of a wheel
+WHEEL_RESOLUTION = 0.05  # m, hydroelastic mesh resolution hint of a wheel
 DISSIPATION = 2.0  # s/m, Hunt-Crossley
 RELAXATION_TIME = 0.01  # s, SAP's linear dissipation model
 
