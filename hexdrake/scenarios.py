@@ -342,6 +342,8 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.follower.turn_stall_s = t.turn_stall_s
     if "lookahead" not in given_follow:  # it slides when it turns: steer at a carrot
         s.follower.lookahead = t.follow_lookahead
+    if "observe_radius" not in (data.get("planning") or {}).keys():  # its LIDAR sees far
+        s.planning.observe_radius = t.observe_radius
 
 
 def _clip(text: str, limit: int = 4 * QUOTE_CHARS) -> str:

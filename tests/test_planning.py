@@ -842,6 +842,42 @@ def test_tilt_guard_ignores_a_tilt_that_is_not_rising_and_can_be_turned_off():
     assert all(cmd is None for cmd in cmds)
 
 
+@pytest.mark.timeout(30)
+def test_an_unreachable_waypoint_is_planned_to_a_view_point_within_observe_radius():
+    """A frontier waypoint in a pocket behind a grown margin (the small mine, the basement):
+    skipped as in 4.1 with observe_radius 0; with 1.5 m planned to the reachable cell nearest
+    it (cost: the path there plus the straight line on); at that cell it is a dead end."""
+    from hexdrake.planning import Explorer
+    from hexdrake.planning.astar import GridPlanner
+    from hexdrake.planning.goals import NO_VIEW, plan_to_waypoint
+
+    cls = np.full((40, 40), T, dtype=np.uint8)
+    cls[:, 20:23] = G  # a grown band across the map, the pocket beyond it
+    cls[:, 23:] = N
+    cls[:, 23] = T  # the pocket's edge: a waypoint there cannot be reached
+    layers = make_layers(cls)
+    robot, wp = c(layers, 20, 5), c(layers, 20, 23)
+    failures = []
+    assert select_goal(layers, robot, [wp], PlannerParams(), failures=failures) is None
+    assert len(failures) == 1 and failures[0][1] in ("goal blocked", "unreachable")
+    prm = PlannerParams(observe_radius=1.5)
+    ch = select_goal(layers, robot, [wp], prm, failures=(failures := []))
+    want = c(layers, 20, 19)  # the last reachable cell before the band, 0.4 m from the waypoint
+    assert ch is not None and failures == [] and np.allclose(ch.relay, want)
+    assert np.allclose(ch.goal, wp) and np.allclose(ch.path[-1], want)
+    np.testing.assert_allclose(ch.cost, (want[1] - robot[1]) + np.linalg.norm(wp - want))
+    # farther than observe_radius from any reachable cell: skipped
+    assert select_goal(layers, robot, [wp], PlannerParams(observe_radius=0.3)) is None
+    # at the view point already: NO_VIEW, and the explorer calls it a dead end
+    r, relay = plan_to_waypoint(GridPlanner(layers, prm), want, wp)
+    assert relay is None and r.reason.startswith(NO_VIEW)
+    assert Explorer(prm)._dead_end(layers, want, wp)
+    assert not Explorer(PlannerParams())._dead_end(layers, want, wp)
+    # an operator's goal is not replaced by a view of it
+    r, relay = plan_to_waypoint(GridPlanner(layers, prm), robot, wp, observe=False)
+    assert not r.ok and relay is None
+
+
 # --- waypoints beyond the map window (relays) ------------------------------------------------
 
 

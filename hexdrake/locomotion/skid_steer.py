@@ -50,6 +50,7 @@ class TrackedParams:
     backoff_speed: float = 0.15  # m/s, the follower's reversing speed unless set
     turn_stall_s: float = 3.0  # s, the follower's turn_stall_s unless set (a stalled turn)
     follow_lookahead: float = 0.3  # m, the follower's lookahead unless set (two path cells)
+    observe_radius: float = 1.5  # m, the planner's observe_radius unless set (view points)
     footprint_margin: float = 0.05  # m, added to the half-width when growing obstacles
     map_resolution: float = 0.15  # m, the tracked robot's map cells (thesis Fig. 37)
     # What the dynamic robot climbs (tests/test_tracked.py): the map's g_max and slope limit

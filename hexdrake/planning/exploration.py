@@ -35,7 +35,7 @@ from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.mapping.traversability import squared_distance
 from hexdrake.planning.astar import GridPlanner
 from hexdrake.planning.enterable import enterable_codes
-from hexdrake.planning.goals import NO_RELAY, Blacklist, plan_to_waypoint, select_goal
+from hexdrake.planning.goals import NO_RELAY, NO_VIEW, Blacklist, plan_to_waypoint, select_goal
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import path_is_valid, smooth_path
 
@@ -324,7 +324,9 @@ class Explorer:
             # goals.plan_to_waypoint) and on from there as the window follows the robot; the
             # A* then smoothed as for a waypoint
             planner = GridPlanner(layers, prm)
-            r, relay = plan_to_waypoint(planner, p, goal, self.relay_margin_cells(layers))
+            r, relay = plan_to_waypoint(
+                planner, p, goal, self.relay_margin_cells(layers), observe=False
+            )  # the operator's goal, not a view of it
             if not r.ok:
                 return self._operator_end(s, f"unreachable: {r.reason}", now)
             r.smoothed, r.window = smooth_path(
@@ -353,10 +355,11 @@ class Explorer:
                            margin_cells=self.relay_margin_cells(layers))  # fmt: skip
 
     def _dead_end(self, layers: DenseLayers, p, goal) -> bool:
-        """Whether the window holds no relay for the waypoint goal but the robot's place."""
+        """Whether the window holds no relay (or, for an unreachable waypoint, no view point)
+        for the waypoint goal but the robot's place."""
         r, _ = plan_to_waypoint(GridPlanner(layers, self.params), p, goal,
                                 self.relay_margin_cells(layers))  # fmt: skip
-        return r.reason.startswith(NO_RELAY)
+        return r.reason.startswith((NO_RELAY, NO_VIEW))
 
     def relay_margin_cells(self, layers: DenseLayers) -> int:
         """relay_margin_m in cells of the window (a relay lies at least this far inside)."""

@@ -96,6 +96,7 @@ class GoalChoice:
 
 
 NO_RELAY = f"{GOAL_OUTSIDE}: no relay"  # beyond the window, and no relay there for it
+NO_VIEW = "no view point"  # unreachable in the window, and no cell to observe it from
 
 
 def relay_point(layers: DenseLayers, codes: np.ndarray, goal_W, margin_cells: int = 0,
@@ -135,7 +136,12 @@ def _nearest_cell(ok: np.ndarray, layers: DenseLayers, goal_W):
 
 
 def plan_to_waypoint(
-    planner: GridPlanner, p_W, goal_W, margin_cells: int = 0, min_gain: float | None = None
+    planner: GridPlanner,
+    p_W,
+    goal_W,
+    margin_cells: int = 0,
+    min_gain: float | None = None,
+    observe: bool = True,
 ) -> tuple[PlanResult, np.ndarray | None]:
     """A* from p_W to a waypoint (unsmoothed), or, for one beyond the window, to its relay:
     (result, relay or None). The relay is relay_point's from the robot's cell (so never
@@ -144,11 +150,17 @@ def plan_to_waypoint(
     nearer, the robot stands where the window gets closest to the waypoint: a dead end).
     Through a relay the cost adds the straight line from the relay to the waypoint, and a
     failure's reason starts with GOAL_OUTSIDE (not the waypoint's failure), or with "start" when
-    the robot's cell is at fault. The relay cells are computed once per planner and start."""
+    the robot's cell is at fault. With planner.params.observe_radius > 0 (and `observe`), a
+    waypoint in the window that A* cannot reach is planned the same way to the relay cell
+    nearest it if that lies within observe_radius of it (a view point); at the robot's place
+    already, the reason starts with NO_VIEW. The relay cells are computed once per planner and
+    start."""
     if min_gain is None:
         min_gain = planner.params.relay_replan_m
     r = planner.plan(p_W, goal_W, smooth=False)
-    if r.reason != GOAL_OUTSIDE:
+    observe = float(getattr(planner.params, "observe_radius", 0.0)) if observe else 0.0
+    outside = r.reason == GOAL_OUTSIDE
+    if r.ok or r.reason.startswith("start") or not (outside or observe > 0.0):
         return r, None
     layers = planner.layers
     s_ij = layers.world_to_index(np.asarray(p_W, dtype=float).reshape(-1)[:2])
@@ -163,7 +175,13 @@ def plan_to_waypoint(
     relay = _nearest_cell(cells, layers, goal_W)
     g = np.asarray(goal_W, dtype=float).reshape(-1)[:2]
     p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
-    if relay is None or np.linalg.norm(relay - p) < min_gain:
+    if not outside:  # in the window but unreachable: a view point within observe_radius
+        if relay is None or np.linalg.norm(relay - g) > observe:
+            return r, None  # A*'s own reason
+        if np.linalg.norm(relay - p) < min_gain:
+            r.reason = f"{NO_VIEW} but the robot's place ({r.reason})"
+            return r, None
+    elif relay is None or np.linalg.norm(relay - p) < min_gain:
         r.reason = f"{NO_RELAY} in the window apart from the robot's place"
         return r, None
     r = planner.plan(p_W, relay, smooth=False)

@@ -28,6 +28,12 @@ class PlannerParams:
     # (hexdrake.planning.goals).
     relay_margin_m: float = 1.0  # m
     relay_replan_m: float = 1.0  # m
+    # A frontier waypoint inside the window that A* cannot reach (in a grown margin, or a pocket
+    # behind one) is planned, like one beyond the window, to the known enterable cell nearest to
+    # it, if that is within observe_radius of it: the sensor sees the pocket from there, and
+    # once the robot is there a waypoint still unreachable is kept out (a dead end). 0: off (the
+    # thesis: it is skipped; the hexapod's default); the tracked robot's 1.5 m.
+    observe_radius: float = 0.0  # m
     # Exploration bounds, [[x, y], ...] world metres (three or more vertices; not in the thesis):
     # cells outside are untraversable and never goals. Empty: the terrain's extent.
     bounds: list[list[float]] = field(default_factory=list)
@@ -39,7 +45,7 @@ class PlannerParams:
         _non_negative(self, "blacklist_expiry_s", "progress_timeout_s", "progress_min")
         _non_negative(self, "blacklist_radius", "goal_reached_radius", "goal_gone_radius")
         _non_negative(self, "clear_radius", "done_confirm_s", "escape_max_m")
-        _non_negative(self, "relay_margin_m", "relay_replan_m")
+        _non_negative(self, "relay_margin_m", "relay_replan_m", "observe_radius")
         _positive(self, "escape_min_m")
         if self.bounds:
             from hexdrake.mapping.bounds import as_polygon
