@@ -20,6 +20,10 @@ mapping:
   resolution: 0.05
   c_min: 6
   sensor_range: 3.0
+  # every unknown cell is a frontier: at 5 cm a 3 m LIDAR leaves single cells of floor unswept
+  # between its scan planes, a fifth of the floor, which the hole rule (0.05 m^2 = 20 cells
+  # here) took for explored (the run ended at coverage 0.78-0.87; with 0: 1.000, docs/tracked.md)
+  max_hole_m2: 0.0
 simulation:
   fidelity: kinematic
 time_limit_s: 1800
