@@ -411,6 +411,8 @@ def validate(s: Scenario, source: str) -> None:
         valid_robot_name(s.robot.name)
         s.sharing.validate()
         s.multi.validate()
+        s.follower.validate()
+        s.planning.validate()
     except ValueError as e:
         raise ScenarioError(f"{source}: {e}") from e
     _validate_robots(s, source)

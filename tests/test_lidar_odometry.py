@@ -171,7 +171,7 @@ def test_a_turn_in_place_grows_the_position_sigma_by_the_tracks_travel_in_closed
     step = o.track_sigma_floor + o.turn_drift * math.sqrt(0.8 * 0.5 * fz.gauge * 0.02)
     assert fz.kf.P[0, 0] - P0 == pytest.approx(50 * step**2, rel=1e-9)
     assert fz.gauge == pytest.approx(0.48)
-    # straight on at 0.5 m/s: the distance's term only, the same in both turn directions
+    # 0.5 m/s on a 0.3 rad/s curve: both terms, the same in both turn directions
     a, b = _fusion(), _fusion()
     for k in range(51):
         a.on_tracks(0.02 * k, 0.5, 0.3)

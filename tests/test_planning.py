@@ -304,8 +304,8 @@ def test_follower_lookahead_steers_at_the_first_waypoint_that_far():
     assert w == pytest.approx(prm.k_w * np.arctan2(0.03, 0.45 - 0.11))  # path[3], 0.34 m on
     assert v == pytest.approx(prm.v_max)
     # near the end every waypoint is within the lookahead: the last one
-    v, w, k = follow_step(path, 0, np.array([1.4, -0.03]), 0.0, 0.0, 0.0, 1e3, prm)
-    assert k == 10 and w == pytest.approx(prm.k_w * np.arctan2(0.03, 0.1))
+    v, w, k = follow_step(path, 0, np.array([1.3, -0.03]), 0.0, 0.0, 0.0, 1e3, prm)
+    assert k == 9 and w == pytest.approx(prm.k_w * np.arctan2(0.03, 0.2))
     with pytest.raises(ValueError, match="lookahead must be >= 0"):
         FollowerParams(lookahead=-0.1).validate()
 
@@ -868,14 +868,51 @@ def test_an_unreachable_waypoint_is_planned_to_a_view_point_within_observe_radiu
     np.testing.assert_allclose(ch.cost, (want[1] - robot[1]) + np.linalg.norm(wp - want))
     # farther than observe_radius from any reachable cell: skipped
     assert select_goal(layers, robot, [wp], PlannerParams(observe_radius=0.3)) is None
-    # at the view point already: NO_VIEW, and the explorer calls it a dead end
+    # 0.5 m short of the view point it is still planned there (a relay would stop at 1 m)
+    r, relay = plan_to_waypoint(GridPlanner(layers, prm), c(layers, 20, 14), wp)
+    assert r.ok and r.view and np.allclose(relay, want)
+    # at the view point already: NO_VIEW, not a failure of the waypoint, and a dead end
     r, relay = plan_to_waypoint(GridPlanner(layers, prm), want, wp)
     assert relay is None and r.reason.startswith(NO_VIEW)
+    assert select_goal(layers, want, [wp], prm, failures=(failures := [])) is None
+    assert failures == []
     assert Explorer(prm)._dead_end(layers, want, wp)
     assert not Explorer(PlannerParams())._dead_end(layers, want, wp)
     # an operator's goal is not replaced by a view of it
     r, relay = plan_to_waypoint(GridPlanner(layers, prm), robot, wp, observe=False)
     assert not r.ok and relay is None
+    # a waypoint A* gave up on (expansion limit) is no view point's: its failure stays
+    tight = PlannerParams(observe_radius=1.5, max_expansions=3)
+    far = c(layers, 20, 15)
+    assert select_goal(layers, robot, [far], tight, failures=(failures := [])) is None
+    assert [why for _, why in failures] == ["expansion limit"]
+
+
+@pytest.mark.timeout(30)
+def test_the_explorer_drives_to_a_view_point_and_keeps_the_waypoint_out_once_there():
+    """The explorer follows the plan to the view point, replans there ("relay reached" at
+    goal_reached_radius, not relay_replan_m) and blacklists the still unreachable waypoint
+    once ("relay dead end", one failure)."""
+    from hexdrake.planning import Explorer
+
+    cls = np.full((40, 40), T, dtype=np.uint8)
+    cls[:, 20:23] = G
+    cls[:, 23:] = N
+    cls[:, 23] = T
+    layers = make_layers(cls)
+    wp = c(layers, 20, 23)
+    snap = MapSnapshot(layers, wp[None])
+    ex = Explorer(PlannerParams(observe_radius=1.5, done_confirm_s=0.0))
+    s = ex.initial_state()
+    p = c(snap.layers, 20, 5)
+    s = ex.step(s, snap, p, 0.0)
+    assert s.view and np.allclose(s.relay, c(snap.layers, 20, 19)) and np.allclose(s.goal, wp)
+    s = ex.step(s, snap, c(snap.layers, 20, 12), 2.0)  # on the way, 0.7 m short: going on
+    assert s.view and "relay reached" not in s.event and np.allclose(s.goal, wp)
+    s = ex.step(s, snap, c(snap.layers, 20, 19), 4.0)  # there
+    assert "relay reached" in s.event and s.goal is None
+    (entry,) = [e for e in s.blacklist.active(4.0) if np.linalg.norm(e.p_W - wp) < 1e-6]
+    assert entry.reason == "relay dead end" and entry.failures == 1
 
 
 # --- waypoints beyond the map window (relays) ------------------------------------------------

@@ -44,10 +44,22 @@ def test_tracked_defaults_footprint_and_resolution():
     assert (s.mapping.max_step, s.mapping.max_slope_deg) == (0.10, 30.0)
     assert s.simulation.time_step == 0.004  # its contact step (the hexapod's is 2 ms)
     assert load_scenario_text("robot: {platform: hexapod}\n").simulation.time_step == 0.002
+    # the follower's carrot and the planner's view points (the hexapod's: off, the thesis's)
+    assert (s.follower.lookahead, s.planning.observe_radius) == (0.3, 1.5)
+    h = load_scenario_text("robot: {platform: hexapod}\n")
+    assert (h.follower.lookahead, h.planning.observe_radius) == (0.0, 0.0)
     # what the file says wins
     s = load_scenario_text("robot:\n  platform: tracked\nmapping:\n  robot_radius: 0.4\n"
-                           "simulation: {time_step: 0.001}\n")  # fmt: skip
+                           "simulation: {time_step: 0.001}\nfollower: {lookahead: 0.0}\n"
+                           "planning: {observe_radius: 0.5}\n")  # fmt: skip
     assert s.mapping.robot_radius == 0.4 and s.simulation.time_step == 0.001
+    assert (s.follower.lookahead, s.planning.observe_radius) == (0.0, 0.5)
+    s = load_scenario_text("robot:\n  platform: tracked\n  tracked: {follow_lookahead: 0.5}\n")
+    assert s.follower.lookahead == 0.5
+    with pytest.raises(ScenarioError, match="observe_radius must be a finite number >= 0"):
+        load_scenario_text("robot:\n  platform: tracked\n  tracked: {observe_radius: -1.0}\n")
+    with pytest.raises(ScenarioError, match="lookahead must be finite"):
+        load_scenario_text("follower: {lookahead: .inf}\n")
 
 
 @pytest.mark.timeout(30)

@@ -119,6 +119,10 @@ class TrackedParams:
             )
         if not (0 < 2 * self.wheel_radius < self.length):
             raise ValueError(f"wheel_radius {self.wheel_radius} does not fit length {self.length}")
+        for name in ("follow_lookahead", "observe_radius"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"robot.tracked.{name} must be a finite number >= 0 m, got {v!r}")
         if not (math.isfinite(self.clearance_margin) and self.clearance_margin >= 0):
             raise ValueError(f"clearance_margin must be >= 0, got {self.clearance_margin}")
         if not (math.isfinite(self.footprint_margin) and self.footprint_margin >= 0):

@@ -31,6 +31,7 @@ class PlanResult:
     reason: str  # '' on success, else 'goal blocked', 'unreachable', 'expansion limit', ...
     cells: np.ndarray | None = None  # (K, 2) int cell indices of `path`
     window: int = 0  # smoothing window actually used (cells)
+    view: bool = False  # planned to a view point of the goal (goals.plan_to_waypoint)
 
     @property
     def ok(self) -> bool:

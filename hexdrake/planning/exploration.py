@@ -35,7 +35,14 @@ from hexdrake.mapping.layers import CellClass, DenseLayers, MapSnapshot
 from hexdrake.mapping.traversability import squared_distance
 from hexdrake.planning.astar import GridPlanner
 from hexdrake.planning.enterable import enterable_codes
-from hexdrake.planning.goals import NO_RELAY, NO_VIEW, Blacklist, plan_to_waypoint, select_goal
+from hexdrake.planning.goals import (
+    NO_RELAY,
+    NO_VIEW,
+    Blacklist,
+    plan_to_waypoint,
+    select_goal,
+    view_reached,
+)
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import path_is_valid, smooth_path
 
@@ -102,7 +109,8 @@ class ExplorationState:
     holds: int = 0  # updates a team robot spent yielding or holding for a teammate
     # (2,) where the path ends when the goal lies beyond the map window (goals.plan_to_waypoint)
     relay: np.ndarray | None = None
-    relays: int = 0  # goal selections planned through a relay
+    relays: int = 0  # goal selections planned through a relay (or a view point)
+    view: bool = False  # the relay is a view point of an unreachable waypoint in the window
 
 
 def remaining_length(path: np.ndarray, p_W: np.ndarray) -> tuple[float, int]:
@@ -205,7 +213,8 @@ class Explorer:
                 reason = "path infeasible"
             elif (
                 s.relay is not None
-                and path_to_go <= prm.relay_replan_m
+                and path_to_go
+                <= (view_reached(prm, layers.resolution) if s.view else prm.relay_replan_m)
                 and now - s.plan_time >= _RELAY_MIN_S
             ):
                 reason = "relay reached"  # the window has moved on: plan the next stretch
@@ -267,6 +276,7 @@ class Explorer:
             s.operator_goal = np.asarray(goal, dtype=float).reshape(2).copy()
             s.operator_command, s.operator_wait = req.id, bool(req.wait_at_goal)
             s.operator_result = "following"
+            s.view = False
             s.mode, s.goal, s.path, s.plan_time, s.relay = (
                 ExplorationMode.OPERATOR_GOAL,
                 None,
@@ -335,6 +345,7 @@ class Explorer:
             first = len(s.path) == 0
             s.goal, s.path, s.plan_time = goal.copy(), r.smoothed, now
             s.relay = None if relay is None else np.asarray(relay, float).copy()
+            s.view = False
             if first:
                 s.best_to_go, s.progress_time = remaining_length(s.path, p)[0] + _beyond(s), now
             s.event = s.event or (
@@ -343,7 +354,7 @@ class Explorer:
 
     def _operator_end(self, s: ExplorationState, result: str, now: float) -> None:
         s.operator_result, s.operator_goal = result, None
-        s.goal, s.path, s.relay = None, _empty_path(), None
+        s.goal, s.path, s.relay, s.view = None, _empty_path(), None, False
         s.mode = ExplorationMode.WAITING if s.operator_wait else ExplorationMode.SELECTING
         s.no_goal_since, s.plan_time = None, -np.inf
         s.event = f"operator goal {result}"
@@ -423,6 +434,7 @@ class Explorer:
         )
         s.goal, s.path, s.plan_time = choice.goal, choice.path, now
         s.relay = None if choice.relay is None else np.asarray(choice.relay, float).copy()
+        s.view = bool(choice.view)
         s.relays += int(s.relay is not None)
         s.mode, s.no_goal_since = ExplorationMode.FOLLOWING, None
         s.n_plans += 1

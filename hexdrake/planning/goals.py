@@ -93,6 +93,7 @@ class GoalChoice:
     result: PlanResult | None = None  # the full A* result
     failures: list[tuple[np.ndarray, str]] = field(default_factory=list)  # (waypoint, reason)
     relay: np.ndarray | None = None  # (2,) where the path ends when the goal is beyond the window
+    view: bool = False  # the relay is a view point of an unreachable waypoint in the window
 
 
 NO_RELAY = f"{GOAL_OUTSIDE}: no relay"  # beyond the window, and no relay there for it
@@ -135,6 +136,11 @@ def _nearest_cell(ok: np.ndarray, layers: DenseLayers, goal_W):
     return layers.index_to_world(np.array([ii[k], jj[k]]))
 
 
+def view_reached(params, resolution: float) -> float:
+    """m, how near a view point counts as there: goal_reached_radius, at least one cell."""
+    return max(float(params.goal_reached_radius), float(resolution))
+
+
 def plan_to_waypoint(
     planner: GridPlanner,
     p_W,
@@ -151,16 +157,18 @@ def plan_to_waypoint(
     Through a relay the cost adds the straight line from the relay to the waypoint, and a
     failure's reason starts with GOAL_OUTSIDE (not the waypoint's failure), or with "start" when
     the robot's cell is at fault. With planner.params.observe_radius > 0 (and `observe`), a
-    waypoint in the window that A* cannot reach is planned the same way to the relay cell
-    nearest it if that lies within observe_radius of it (a view point); at the robot's place
-    already, the reason starts with NO_VIEW. The relay cells are computed once per planner and
-    start."""
+    waypoint in the window that A* cannot enter or reach ("goal blocked", "unreachable") is
+    planned the same way to the relay cell nearest it if that lies within observe_radius of it
+    (a view point; the result's `view` is True); with the robot there already (within
+    view_reached) the reason starts with NO_VIEW. The relay cells are computed once per planner
+    and start."""
     if min_gain is None:
         min_gain = planner.params.relay_replan_m
     r = planner.plan(p_W, goal_W, smooth=False)
     observe = float(getattr(planner.params, "observe_radius", 0.0)) if observe else 0.0
     outside = r.reason == GOAL_OUTSIDE
-    if r.ok or r.reason.startswith("start") or not (outside or observe > 0.0):
+    # a view point only for a waypoint A* cannot enter or reach (not one it gave up on)
+    if not (outside or (observe > 0.0 and r.reason in ("goal blocked", "unreachable"))):
         return r, None
     layers = planner.layers
     s_ij = layers.world_to_index(np.asarray(p_W, dtype=float).reshape(-1)[:2])
@@ -178,10 +186,17 @@ def plan_to_waypoint(
     if not outside:  # in the window but unreachable: a view point within observe_radius
         if relay is None or np.linalg.norm(relay - g) > observe:
             return r, None  # A*'s own reason
-        if np.linalg.norm(relay - p) < min_gain:
+        if np.linalg.norm(relay - p) <= view_reached(planner.params, layers.resolution):
             r.reason = f"{NO_VIEW} but the robot's place ({r.reason})"
             return r, None
-    elif relay is None or np.linalg.norm(relay - p) < min_gain:
+        first = r
+        r = planner.plan(p_W, relay, smooth=False)
+        if not r.ok:
+            return first, None  # A*'s own answer for the waypoint
+        r.cost += float(np.linalg.norm(g - relay))
+        r.view = True
+        return r, relay
+    if relay is None or np.linalg.norm(relay - p) < min_gain:
         r.reason = f"{NO_RELAY} in the window apart from the robot's place"
         return r, None
     r = planner.plan(p_W, relay, smooth=False)
@@ -239,12 +254,13 @@ def select_goal(
         if r.reason.startswith("start"):  # the robot's cell, not the waypoint, is at fault
             break
         if not r.ok:
-            if not r.reason.startswith(GOAL_OUTSIDE):
+            if not r.reason.startswith((GOAL_OUTSIDE, NO_VIEW)):
                 failed.append((wps[k].copy(), r.reason))
             continue
         reachable += 1
         if best is None or r.cost < best.cost:
-            best = GoalChoice(wps[k].copy(), r.smoothed, r.cost, int(k), r, relay=relay)
+            best = GoalChoice(wps[k].copy(), r.smoothed, r.cost, int(k), r, relay=relay,
+                              view=r.view)  # fmt: skip
     if failures is not None:
         failures.extend(failed)
     if best is not None:

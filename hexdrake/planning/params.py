@@ -31,8 +31,9 @@ class PlannerParams:
     # A frontier waypoint inside the window that A* cannot reach (in a grown margin, or a pocket
     # behind one) is planned, like one beyond the window, to the known enterable cell nearest to
     # it, if that is within observe_radius of it: the sensor sees the pocket from there, and
-    # once the robot is there a waypoint still unreachable is kept out (a dead end). 0: off (the
-    # thesis: it is skipped; the hexapod's default); the tracked robot's 1.5 m.
+    # once the robot is there (goal_reached_radius) a waypoint still unreachable is kept out (a
+    # dead end, blacklisted once as a relay's). 0: off (the thesis: it is skipped; the
+    # hexapod's default); the tracked robot's 1.5 m.
     observe_radius: float = 0.0  # m
     # Exploration bounds, [[x, y], ...] world metres (three or more vertices; not in the thesis):
     # cells outside are untraversable and never goals. Empty: the terrain's extent.
@@ -46,6 +47,7 @@ class PlannerParams:
         _non_negative(self, "blacklist_radius", "goal_reached_radius", "goal_gone_radius")
         _non_negative(self, "clear_radius", "done_confirm_s", "escape_max_m")
         _non_negative(self, "relay_margin_m", "relay_replan_m", "observe_radius")
+        _finite(self, "observe_radius")
         _positive(self, "escape_min_m")
         if self.bounds:
             from hexdrake.mapping.bounds import as_polygon
@@ -105,6 +107,7 @@ class FollowerParams:
         _non_negative(self, "tilt_stop_deg", "backoff_distance", "tilt_refuse_radius")
         _non_negative(self, "turn_radius", "turn_backoff", "turn_stall_s", "turn_stall_rad")
         _non_negative(self, "turn_stall_backoff", "lookahead")
+        _finite(self, "lookahead")
         _positive(self, "backoff_speed", "trail_spacing")
         return self
 
@@ -121,3 +124,10 @@ def _non_negative(params, *names: str) -> None:
         value = getattr(params, name)
         if not value >= 0:
             raise ValueError(f"{type(params).__name__}.{name} must be >= 0, got {value!r}")
+
+
+def _finite(params, *names: str) -> None:
+    for name in names:
+        value = getattr(params, name)
+        if not (isinstance(value, int | float) and value == value and abs(value) != float("inf")):
+            raise ValueError(f"{type(params).__name__}.{name} must be finite, got {value!r}")

@@ -137,7 +137,7 @@ class TeamExplorer(Explorer):
             layers = with_teammates(MapSnapshot(layers), self.teammates[~going], r_keep, p,
                                     0.15).layers  # fmt: skip
         r, _ = plan_to_waypoint(GridPlanner(layers, self.params), p, goal,
-                                self.relay_margin_cells(layers))  # fmt: skip
+                                self.relay_margin_cells(layers), observe=False)  # fmt: skip
         if not r.ok or len(r.path) == 0:
             return False
         path = np.asarray(r.path, dtype=float).reshape(-1, 2)
