@@ -333,3 +333,47 @@ def test_a_sweep_down_a_long_corridor_weighs_its_position_along_the_corridor_wea
     print(f"sigma along {math.sqrt(cov[0, 0]):.3f} m, across {math.sqrt(cov[1, 1]):.3f} m")
     assert cov[1, 1] == pytest.approx(0.01**2, rel=0.01)
     assert cov[0, 0] > 25 * cov[1, 1]
+
+
+@pytest.mark.timeout(120)
+def test_the_tracked_localization_keeps_a_refused_sweep_out_of_the_local_map():
+    """TrackedLocalizationSystem._on_sweep: a sweep registered where it was taken (the true
+    pose) while the fused pose stands 20 cm off with a confident covariance is refused by the
+    position gate and discarded, not added to the local map at the wrong fused pose."""
+    from types import SimpleNamespace
+
+    from hexdrake.localization.params import FusionParams, ImuParams
+    from hexdrake.localization.tracked_fusion import TrackedFusion, tracked_fusion_params
+    from hexdrake.locomotion.skid_steer import TrackedParams
+    from hexdrake.systems.tracked_localization import TrackedLocalizationSystem, _Filter
+
+    hf, p = room(), LidarParams(seed=0)
+    rng = np.random.default_rng(0)
+    X_true = pose(2.0, 2.0, 0.0)
+
+    def sweep_at(k):
+        times = k + np.arange(50) * 0.02
+        r = [simulate_scan(p, lambda o, d, m: cast_rays(hf, o, d, m), X_true, P_BS,
+                           p.servo_angle(t), 5.0, rng, 0.01) for t in times]  # fmt: skip
+        return LidarSweep(times, p.servo_angle(times), np.array(r), p.beam_angles(), P_BS)
+
+    tp = TrackedParams()
+    fake = SimpleNamespace(params=tp, _max_range=5.0, register_ms=[])
+    prm = tracked_fusion_params(FusionParams(), 0.02, tp.mass, tp.max_track_speed)
+    fz = TrackedFusion(prm, ImuParams(), tp.odometry, X_true[:3, 3], np.array([0, 0, 0, 1.0]))
+    holder = _Filter(fz)
+    for t in np.arange(0.0, 1.0, 0.02):
+        holder.remember(t, X_true)
+    TrackedLocalizationSystem._on_sweep(fake, holder, sweep_at(0), 1.0)
+    lo = holder.odometry
+    assert lo.sweeps == 1 and lo.discarded == 0
+    # the fused pose now 20 cm off in x and confident (1 mm): the registration is refused
+    fz.kf.x[0] += 0.2
+    fz.kf.P[:3, :3] = 1e-6 * np.eye(3)
+    wrong = X_true.copy()
+    wrong[0, 3] += 0.2
+    for t in np.arange(1.0, 2.0, 0.02):
+        holder.remember(t, wrong)
+    TrackedLocalizationSystem._on_sweep(fake, holder, sweep_at(1), 2.0)
+    assert fz.n_rejected >= 1
+    assert lo.discarded == 1 and lo.sweeps == 1 and len(lo._local) == 1
