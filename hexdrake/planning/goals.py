@@ -93,7 +93,11 @@ class GoalChoice:
     result: PlanResult | None = None  # the full A* result
     failures: list[tuple[np.ndarray, str]] = field(default_factory=list)  # (waypoint, reason)
     relay: np.ndarray | None = None  # (2,) where the path ends when the goal is beyond the window
-    view: bool = False  # the relay is a view point of an unreachable waypoint in the window
+
+    @property
+    def view(self) -> bool:
+        """Whether the relay is a view point of an unreachable waypoint in the window."""
+        return self.result is not None and self.result.view
 
 
 NO_RELAY = f"{GOAL_OUTSIDE}: no relay"  # beyond the window, and no relay there for it
@@ -165,7 +169,7 @@ def plan_to_waypoint(
     if min_gain is None:
         min_gain = planner.params.relay_replan_m
     r = planner.plan(p_W, goal_W, smooth=False)
-    observe = float(getattr(planner.params, "observe_radius", 0.0)) if observe else 0.0
+    observe = float(planner.params.observe_radius) if observe else 0.0
     outside = r.reason == GOAL_OUTSIDE
     # a view point only for a waypoint A* cannot enter or reach (not one it gave up on)
     if not (outside or (observe > 0.0 and r.reason in ("goal blocked", "unreachable"))):
@@ -259,8 +263,7 @@ def select_goal(
             continue
         reachable += 1
         if best is None or r.cost < best.cost:
-            best = GoalChoice(wps[k].copy(), r.smoothed, r.cost, int(k), r, relay=relay,
-                              view=r.view)  # fmt: skip
+            best = GoalChoice(wps[k].copy(), r.smoothed, r.cost, int(k), r, relay=relay)
     if failures is not None:
         failures.extend(failed)
     if best is not None:
