@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from hexdrake.localization import quaternion as qt
 from hexdrake.localization.lidar import LidarParams, LidarSweep, simulate_scan, sweep_points_W
 from hexdrake.localization.lidar_odometry import LidarOdometry, LidarOdometryParams
 from hexdrake.localization.tracked_fusion import TrackOdometryParams
@@ -363,7 +364,7 @@ def test_the_tracked_localization_keeps_a_refused_sweep_out_of_the_local_map():
     fz = TrackedFusion(prm, ImuParams(), tp.odometry, X_true[:3, 3], np.array([0, 0, 0, 1.0]))
     holder = _Filter(fz)
     for t in np.arange(0.0, 1.0, 0.02):
-        holder.remember(t, X_true)
+        holder.remember(t, X_true[:3, 3], qt.from_rotation_matrix(X_true[:3, :3]))
     TrackedLocalizationSystem._on_sweep(fake, holder, sweep_at(0), 1.0)
     lo = holder.odometry
     assert lo.sweeps == 1 and lo.discarded == 0
@@ -373,7 +374,7 @@ def test_the_tracked_localization_keeps_a_refused_sweep_out_of_the_local_map():
     wrong = X_true.copy()
     wrong[0, 3] += 0.2
     for t in np.arange(1.0, 2.0, 0.02):
-        holder.remember(t, wrong)
+        holder.remember(t, wrong[:3, 3], qt.from_rotation_matrix(wrong[:3, :3]))
     TrackedLocalizationSystem._on_sweep(fake, holder, sweep_at(1), 2.0)
     assert fz.n_rejected >= 1
     assert lo.discarded == 1 and lo.sweeps == 1 and len(lo._local) == 1

@@ -15,6 +15,7 @@ capped, so a covariance that grew during an outage does not make an outlier look
 of mutually consistent rejected measurements re-anchors the filter instead.
 """
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,7 +30,36 @@ def skew(v) -> np.ndarray:
 
 
 def _exp_so3(v) -> np.ndarray:
-    return qt.to_rotation_matrix(qt.rotvec_to_quat(np.asarray(v, float)))
+    """R = exp([v]x) of a rotation vector (3,) by Rodrigues' formula (scalar arithmetic: the
+    EKF calls it at the IMU's rate)."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    th = math.sqrt(x * x + y * y + z * z)
+    if th < 1e-12:
+        return np.eye(3)
+    s, c1 = math.sin(th) / th, (1.0 - math.cos(th)) / (th * th)
+    return np.array([
+        [1.0 - c1 * (y * y + z * z), c1 * x * y - s * z, c1 * x * z + s * y],
+        [c1 * x * y + s * z, 1.0 - c1 * (x * x + z * z), c1 * y * z - s * x],
+        [c1 * x * z - s * y, c1 * y * z + s * x, 1.0 - c1 * (x * x + y * y)],
+    ])  # fmt: skip
+
+
+def _propagate(q: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+    """quaternion.propagate (q * exp(w dt / 2), renormalised) in scalar arithmetic."""
+    wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+    n = math.sqrt(wx * wx + wy * wy + wz * wz)
+    half = 0.5 * n * dt
+    s = math.sin(half) / n if n > 1e-9 else 0.5 * dt * (1.0 - half * half / 6.0)
+    c = math.cos(half)
+    qx, qy, qz, qw = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    # cos(half) q + s Omega(w) q (quaternion.omega_matrix)
+    out = np.array([
+        c * qx + s * (wz * qy - wy * qz + wx * qw),
+        c * qy + s * (-wz * qx + wx * qz + wy * qw),
+        c * qz + s * (wy * qx - wx * qy + wz * qw),
+        c * qw + s * (-wx * qx - wy * qy - wz * qz),
+    ])  # fmt: skip
+    return out / math.sqrt(float(out @ out))
 
 
 @dataclass
@@ -221,12 +251,14 @@ class OrientationEKF:
         if dt <= 0:
             return
         w = np.asarray(w_meas, float) - self.b
-        self.q = qt.propagate(self.q, w, dt)
+        self.q = _propagate(self.q, w, dt)
         F = np.eye(6)
         F[:3, :3] = _exp_so3(-w * dt)
-        F[:3, 3:] = -dt * np.eye(3)
-        Qd = np.diag([self.sigma_g**2 * dt] * 3 + [self.sigma_b**2 * dt] * 3)
-        self.P = F @ self.P @ F.T + Qd
+        F[0, 3] = F[1, 4] = F[2, 5] = -dt
+        P = F @ self.P @ F.T
+        g, b = self.sigma_g**2 * dt, self.sigma_b**2 * dt
+        P.flat[::7] += (g, g, g, b, b, b)  # + Qd, diagonal
+        self.P = P
 
     @property
     def R_WB(self) -> np.ndarray:

@@ -73,7 +73,8 @@ def R_BS(phi: float) -> np.ndarray:
 
 def beam_dirs_S(angles: np.ndarray) -> np.ndarray:
     """(N, 3) unit beam directions in S."""
-    return np.c_[np.cos(angles), np.sin(angles), np.zeros_like(angles)]
+    angles = np.asarray(angles, dtype=float)
+    return np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=-1)
 
 
 @dataclass
@@ -106,17 +107,28 @@ def empty_sweep(params: LidarParams, p_BS) -> LidarSweep:
 
 def sweep_points_W(sweep: LidarSweep, X_WB: np.ndarray) -> np.ndarray:
     """(M, 3) the deskewed sweep in W: scan k's returns mapped with X_WB[k] (K, 4, 4), the pose
-    at that scan's time."""
+    at that scan's time (scan by scan, each scan's beams in order: `points_B(k)` of every k,
+    mapped). All scans at once: beam n of scan k is p_BS + r [cos a_n, c_k sin a_n, s_k sin
+    a_n] in B (R_BS(phi_k) of the scan plane's direction)."""
     X_WB = np.asarray(X_WB, dtype=float)
-    if X_WB.shape != (len(sweep.times), 4, 4):
-        raise ValueError(
-            f"deskewing needs one 4x4 pose per scan ({len(sweep.times)}), got {X_WB.shape}"
-        )
-    out = []
-    for k in range(len(sweep.times)):
-        p = sweep.points_B(k)
-        out.append(p @ X_WB[k, :3, :3].T + X_WB[k, :3, 3])
-    return np.vstack(out) if out else np.zeros((0, 3))
+    K = len(sweep.times)
+    if X_WB.shape != (K, 4, 4):
+        raise ValueError(f"deskewing needs one 4x4 pose per scan ({K}), got {X_WB.shape}")
+    if K == 0:
+        return np.zeros((0, 3))
+    r = np.asarray(sweep.ranges, dtype=float).reshape(K, -1)
+    ok = np.isfinite(r)
+    kk, nn = np.nonzero(ok)  # row-major: scan by scan, beams in order
+    ca, sa = np.cos(sweep.angles)[nn], np.sin(sweep.angles)[nn]
+    phi = np.asarray(sweep.servo, dtype=float)[kk]
+    rr = r[kk, nn]
+    p_B = np.empty((len(kk), 3))
+    p_B[:, 0] = ca * rr
+    p_B[:, 1] = np.cos(phi) * sa * rr
+    p_B[:, 2] = np.sin(phi) * sa * rr
+    p_B += sweep.p_BS
+    R, t = X_WB[kk, :3, :3], X_WB[kk, :3, 3]
+    return np.einsum("mij,mj->mi", R, p_B) + t
 
 
 def interpolate_poses(t_query, times, X: np.ndarray) -> np.ndarray:
@@ -124,21 +136,52 @@ def interpolate_poses(t_query, times, X: np.ndarray) -> np.ndarray:
     linear, rotation by the relative rotation's axis-angle (slerp); clamped at the ends."""
     t_query = np.atleast_1d(np.asarray(t_query, dtype=float))
     times = np.asarray(times, dtype=float)
+    X = np.asarray(X, dtype=float)
+    n = len(times)
+    k = np.searchsorted(times, t_query, side="right") - 1
     out = np.empty((len(t_query), 4, 4))
-    for q, t in enumerate(t_query):
-        k = int(np.searchsorted(times, t, side="right")) - 1
-        if k < 0:
-            out[q] = X[0]
-            continue
-        if k >= len(times) - 1 or times[k + 1] <= times[k]:
-            out[q] = X[min(k, len(times) - 1)]
-            continue
-        a = (t - times[k]) / (times[k + 1] - times[k])
-        R0, R1 = X[k, :3, :3], X[k + 1, :3, :3]
-        out[q] = np.eye(4)
-        out[q, :3, :3] = R0 @ _rotvec_to_R(a * _R_to_rotvec(R0.T @ R1))
-        out[q, :3, 3] = (1 - a) * X[k, :3, 3] + a * X[k + 1, :3, 3]
+    # clamped: before the first pose, at or after the last, or between two of the same time
+    k1 = np.minimum(k + 1, n - 1)
+    inner = (k >= 0) & (k < n - 1)
+    inner &= times[k1] > times[np.clip(k, 0, n - 1)]
+    out[:] = X[np.clip(k, 0, n - 1)]
+    if np.any(inner):
+        i, j = k[inner], k[inner] + 1
+        a = (t_query[inner] - times[i]) / (times[j] - times[i])
+        R0, R1 = X[i, :3, :3], X[j, :3, :3]
+        rel = np.einsum("mji,mjk->mik", R0, R1)  # R0^T R1
+        r = a[:, None] * _R_to_rotvec_many(rel)
+        out[inner, :3, :3] = np.einsum("mij,mjk->mik", R0, _rotvec_to_R_many(r))
+        out[inner, :3, 3] = (1 - a)[:, None] * X[i, :3, 3] + a[:, None] * X[j, :3, 3]
+        out[inner, 3] = (0.0, 0.0, 0.0, 1.0)
     return out
+
+
+def _R_to_rotvec_many(R: np.ndarray) -> np.ndarray:
+    """(M, 3) rotation vectors of (M, 3, 3) rotation matrices (_R_to_rotvec of each)."""
+    out = np.zeros((len(R), 3))
+    c = np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    th = np.arccos(c)
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
+    half_turn = math.pi - th < 1e-6
+    regular = (th >= 1e-9) & ~half_turn
+    out[regular] = v[regular] * (th[regular] / (2 * np.sin(th[regular])))[:, None]
+    for m in np.nonzero(half_turn)[0]:  # the axis from the symmetric part (rare)
+        out[m] = _R_to_rotvec(R[m])
+    return out
+
+
+def _rotvec_to_R_many(r: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) rotation matrices of (M, 3) rotation vectors (Rodrigues)."""
+    th = np.linalg.norm(r, axis=1)
+    safe = np.where(th < 1e-12, 1.0, th)
+    k = r / safe[:, None]
+    Kx = np.zeros((len(r), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s = np.where(th < 1e-12, 0.0, np.sin(th))[:, None, None]
+    c1 = np.where(th < 1e-12, 0.0, 1 - np.cos(th))[:, None, None]
+    return np.eye(3) + s * Kx + c1 * (Kx @ Kx)
 
 
 def _R_to_rotvec(R: np.ndarray) -> np.ndarray:

@@ -80,6 +80,7 @@ class TrackedFusion:
         self.t_track = None
         self.n_rejected = 0
         self.n_lidar = 0
+        self._ok = None  # ok() of the position's covariance, until it changes
 
     def __deepcopy__(self, memo):
         """The filter's numbers copied, its parameter sets shared (they never change): the
@@ -120,6 +121,7 @@ class TrackedFusion:
         turn_travel = abs(float(yaw_rate)) * 0.5 * self.gauge * dt
         var = o.track_drift**2 * float(np.linalg.norm(D_W)) + o.turn_drift**2 * turn_travel
         self.kf.advance_by(t, D_W, o.track_sigma_floor + float(np.sqrt(var)))
+        self._ok = None
 
     def on_lidar(self, t: float, X_WB: np.ndarray, position_sigma, angle_sigma: float) -> bool:
         """A registered sweep's body pose X_WB (4x4) at time t; position_sigma: a 1-sigma [m]
@@ -131,6 +133,7 @@ class TrackedFusion:
         # at the tracks' last reading (dead reckoning predicts nothing past it)
         p_W = np.asarray(X_WB)[:3, 3]
         accepted = self.kf.correct_position(self.kf.t, p_W, position_sigma).accepted
+        self._ok = None
         if not accepted:
             self.n_rejected += 1
         self.n_lidar += 1
@@ -153,6 +156,9 @@ class TrackedFusion:
         return X
 
     def ok(self) -> bool:
-        return bool(
-            np.sqrt(np.max(np.linalg.eigvalsh(self.kf.P[:3, :3]))) < self.prm.ok_position_sigma
-        )
+        """The position's largest 1-sigma is below ok_position_sigma (the position's covariance
+        changes only with the tracks and the LIDAR: computed once after each)."""
+        if self._ok is None:
+            top = np.max(np.linalg.eigvalsh(self.kf.P[:3, :3]))
+            self._ok = bool(np.sqrt(top) < self.prm.ok_position_sigma)
+        return self._ok

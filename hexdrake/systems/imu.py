@@ -48,6 +48,6 @@ class ImuNoise(LeafSystem):
         x = context.get_discrete_state(self._state).get_value()
         k = sample_index(context.get_time(), self.params.rate_hz)
         w, a, bias = imu_step(self.params, x[7:], self._w.Eval(context), self._a.Eval(context), k)
-        discrete_state.get_mutable_vector(self._state).set_value(
-            np.r_[context.get_time(), w, a, bias]
-        )
+        x_new = np.empty(13)
+        x_new[0], x_new[1:4], x_new[4:7], x_new[7:] = context.get_time(), w, a, bias
+        discrete_state.get_mutable_vector(self._state).set_value(x_new)

@@ -33,8 +33,10 @@ class TrackDrive(LeafSystem):
     def _calc(self, context, output):
         ws = wheel_speeds(self.get_input_port(0).Eval(context), self.params)
         rate = 2 * math.pi / self.params.lidar.servo_period_s
-        q = np.r_[np.zeros(ws.size), rate * context.get_time()]
-        output.SetFromVector(np.r_[q, ws, rate])
+        n = ws.size  # [wheel angles (unused: no position gain), servo angle, speeds, rate]
+        x = np.zeros(2 * n + 2)
+        x[n], x[n + 1 : 2 * n + 1], x[-1] = rate * context.get_time(), ws, rate
+        output.SetFromVector(x)
 
     def _calc_wheels(self, context, output):
         output.SetFromVector(wheel_speeds(self.get_input_port(0).Eval(context), self.params))

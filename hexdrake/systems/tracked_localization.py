@@ -22,6 +22,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from hexdrake.localization import quaternion as qt
 from hexdrake.localization.lidar import empty_sweep, interpolate_poses, sweep_points_W
 from hexdrake.localization.lidar_odometry import LidarOdometry
 from hexdrake.localization.params import LocalizationConfig, SensorsConfig
@@ -116,13 +117,16 @@ class TrackedLocalizationSystem(LeafSystem):
             x[46] = track_stamp
             v, w = self.GetInputPort("track_twist").Eval(context)
             fz.on_tracks(t, float(v), float(w))
-        holder.remember(t, fz.pose(t))
+        p, q, cov = fz.estimate(t)
+        holder.remember(t, p, q)
+        n_lidar = fz.n_lidar
         if self.source == "lidar":
             sweep = self.GetInputPort("lidar_sweep").Eval(context)
             if sweep.stamp > x[47]:
                 x[47] = sweep.stamp
                 self._on_sweep(holder, sweep, t)
-        p, q, cov = fz.estimate(t)
+        if self.source == "lidar" and fz.n_lidar != n_lidar:  # a sweep corrected it
+            p, q, cov = fz.estimate(t)
         x[0:3], x[3:7], x[7:43], x[43], x[44] = p, q, cov.ravel(), float(fz.ok()), t
         state.get_mutable_discrete_state(self._state).set_value(x)
 
@@ -193,15 +197,22 @@ class _Filter:
         self._times = [] if times is None else times
         self._poses = [] if poses is None else poses
 
-    def remember(self, t: float, X: np.ndarray) -> None:
+    def remember(self, t: float, p: np.ndarray, q: np.ndarray) -> None:
+        """The fused pose at time t: position p (3,), orientation q [xyzw] (4,)."""
         self._times.append(float(t))
-        self._poses.append(X)
+        self._poses.append(np.concatenate([p, q]))
         while self._times and self._times[0] < t - HISTORY_S:
             self._times.pop(0)
             self._poses.pop(0)
 
     def history(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.asarray(self._times), np.asarray(self._poses).reshape(-1, 4, 4)
+        """(times (K,), poses (K, 4, 4)) of the fused poses remembered."""
+        pq = np.asarray(self._poses, dtype=float).reshape(-1, 7)
+        X = np.zeros((len(pq), 4, 4))
+        X[:, :3, :3] = qt.to_rotation_matrix(pq[:, 3:])
+        X[:, :3, 3] = pq[:, :3]
+        X[:, 3, 3] = 1.0
+        return np.asarray(self._times), X
 
     def __deepcopy__(self, memo):
         return _Filter(copy.deepcopy(self.fusion, memo), self.odometry, list(self._times),
