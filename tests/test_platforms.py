@@ -42,7 +42,7 @@ def test_tracked_defaults_footprint_and_resolution():
     assert s.mapping.resolution == 0.15 and s.localization.source == "lidar"
     assert (s.follower.v_max, s.follower.w_max) == (0.5, 0.8)
     assert (s.mapping.max_step, s.mapping.max_slope_deg) == (0.10, 30.0)
-    assert s.simulation.time_step == 0.004  # its contact step (the hexapod's is 2 ms)
+    assert s.simulation.time_step == 0.008  # its contact step (the hexapod's is 2 ms)
     assert load_scenario_text("robot: {platform: hexapod}\n").simulation.time_step == 0.002
     # the follower's carrot and the planner's view points (the hexapod's: off, the thesis's)
     assert (s.follower.lookahead, s.planning.observe_radius) == (0.3, 1.5)

@@ -189,7 +189,7 @@ def _run_dynamic(cmd, seconds: float):
 
     from hexdrake.diagrams.platforms import add_station
 
-    s = load_scenario_text(FLAT + "simulation: {time_step: 0.004}\n")
+    s = load_scenario_text(FLAT)  # the platform's own contact step
     builder = DiagramBuilder()
     station = add_station(builder, s, "dynamic", "truth")
     src = builder.AddSystem(ConstantVectorSource(np.asarray(cmd, dtype=float)))
@@ -246,8 +246,8 @@ def _climb(tmp_path, terrain: str, start_x: float, seconds: float):
     from hexdrake.diagrams.platforms import add_station
 
     s = load_scenario_text(
-        f"terrain: {terrain}\nrobot: {{platform: tracked, start: [{start_x}, 1.5, 0.0]}}\n"
-        "simulation: {time_step: 0.004}\n", base_dir=str(tmp_path),
+        f"terrain: {terrain}\nrobot: {{platform: tracked, start: [{start_x}, 1.5, 0.0]}}\n",
+        base_dir=str(tmp_path),  # the platform's own contact step
     )  # fmt: skip
     builder = DiagramBuilder()
     station = add_station(builder, s, "dynamic", "truth")

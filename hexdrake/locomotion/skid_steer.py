@@ -59,9 +59,10 @@ class TrackedParams:
     # the map's g_max keeps half of it for rough edges, a slow approach, a step taken askew)
     max_slope_deg: float = 30.0  # deg
     # The contact simulation's step (simulation.time_step unless the scenario sets it): the
-    # step its dynamic tests climb and drive at. 2 ms (the hexapod's) ran the small mine at a
-    # real-time factor of 0.54-0.70, 4 ms at 1.03-1.10 (docs/tracked.md).
-    time_step: float = 0.004  # s
+    # step its dynamic tests climb and drive at. The station alone, 12 s of driving and turning
+    # in the small mine: 2 ms 0.72, 4 ms 1.26, 8 ms 2.42 times real time, the same path within
+    # 2 cm (docs/tracked.md).
+    time_step: float = 0.008  # s
     # Roofs (issue 12): mapping.min_clearance = height + clearance_margin and
     # mapping.max_height_above_robot unless the scenario sets them
     clearance_margin: float = 0.05  # m
@@ -160,7 +161,7 @@ def wheel_speeds(cmd, p: TrackedParams) -> np.ndarray:
     controller's targets; a positive speed drives the robot forward)."""
     left, right = track_speeds(cmd, p)
     n = p.wheels_per_side
-    return np.r_[np.full(n, left), np.full(n, right)] / p.wheel_radius
+    return np.repeat((left, right), n) / p.wheel_radius
 
 
 @dataclass

@@ -33,6 +33,7 @@ from hexdrake.systems.reference_localization import pose_to_pq, pq_to_pose
 TRACKED_SOURCES = ("lidar", "odometry")
 UPDATE_OFFSET = 1e-4  # s, after the sensors' updates at the same instants
 HISTORY_S = 2.5  # s of fused poses kept for deskewing (a sweep lasts 1 s)
+_HISTORY_ROWS = 1024  # the history's buffer: 2.5 s at the IMU's 200 Hz fills half of it
 
 
 class TrackedLocalizationSystem(LeafSystem):
@@ -191,29 +192,43 @@ class _Filter:
     filter and shares the parameter sets and the LIDAR odometry (KISS-ICP's C++ map: one per
     run, made at its first sweep)."""
 
-    def __init__(self, fusion: TrackedFusion, odometry=None, times=None, poses=None):
+    def __init__(self, fusion: TrackedFusion, odometry=None, rows=None):
         self.fusion = fusion
         self.odometry = odometry
-        self._times = [] if times is None else times
-        self._poses = [] if poses is None else poses
+        # [t, p (3), q (4)] of each pose remembered, oldest first, in a buffer that is compacted
+        # (the poses older than HISTORY_S dropped) when it fills: copies stay one array copy
+        n = 0 if rows is None else len(rows)
+        self._rows = np.empty((max(_HISTORY_ROWS, 2 * n), 8))
+        if n:
+            self._rows[:n] = rows
+        self._n = n
 
     def remember(self, t: float, p: np.ndarray, q: np.ndarray) -> None:
         """The fused pose at time t: position p (3,), orientation q [xyzw] (4,)."""
-        self._times.append(float(t))
-        self._poses.append(np.concatenate([p, q]))
-        while self._times and self._times[0] < t - HISTORY_S:
-            self._times.pop(0)
-            self._poses.pop(0)
+        if self._n == len(self._rows):
+            kept = self._rows[: self._n][self._rows[: self._n, 0] >= t - HISTORY_S]
+            if len(kept) > len(self._rows) // 2:  # a faster update rate than the buffer's
+                self._rows = np.empty((2 * len(self._rows), 8))
+            self._rows[: len(kept)] = kept
+            self._n = len(kept)
+        row = self._rows[self._n]
+        row[0], row[1:4], row[4:8] = t, p, q
+        self._n += 1
+
+    def _recent(self) -> np.ndarray:
+        rows = self._rows[: self._n]
+        if self._n == 0:
+            return rows
+        return rows[int(np.searchsorted(rows[:, 0], rows[-1, 0] - HISTORY_S)) :]
 
     def history(self) -> tuple[np.ndarray, np.ndarray]:
-        """(times (K,), poses (K, 4, 4)) of the fused poses remembered."""
-        pq = np.asarray(self._poses, dtype=float).reshape(-1, 7)
-        X = np.zeros((len(pq), 4, 4))
-        X[:, :3, :3] = qt.to_rotation_matrix(pq[:, 3:])
-        X[:, :3, 3] = pq[:, :3]
+        """(times (K,), poses (K, 4, 4)) of the fused poses of the last HISTORY_S seconds."""
+        rows = self._recent()
+        X = np.zeros((len(rows), 4, 4))
+        X[:, :3, :3] = qt.to_rotation_matrix(rows[:, 4:8])
+        X[:, :3, 3] = rows[:, 1:4]
         X[:, 3, 3] = 1.0
-        return np.asarray(self._times), X
+        return rows[:, 0].copy(), X
 
     def __deepcopy__(self, memo):
-        return _Filter(copy.deepcopy(self.fusion, memo), self.odometry, list(self._times),
-                       list(self._poses))  # fmt: skip
+        return _Filter(copy.deepcopy(self.fusion, memo), self.odometry, self._recent())
