@@ -161,6 +161,58 @@ def test_lidar_poses_hold_the_fusion_on_track_while_the_tracks_over_report_by_10
 
 
 @pytest.mark.timeout(60)
+def test_the_fusion_learns_the_tracks_scale_where_the_lidar_sees_little_along_the_way():
+    # a tunnel: each second's registration is sure across the way (1 cm) and unsure along it
+    # (30 cm); the tracks over-report by 10 %. Learning the scale, the fused position along the
+    # way stays within a few cm; the odometry taken as it reads drifts most of its 10 %.
+    u = np.array([math.cos(0.3), math.sin(0.3), 0.0])
+    n = np.array([-u[1], u[0], 0.0])
+    C = 0.3**2 * np.outer(u, u) + 0.01**2 * (np.outer(n, n) + np.diag([0.0, 0.0, 1.0]))
+
+    def run(learn_sigma):
+        fz = _fusion()
+        fz.odo = replace(fz.odo, learn_scale_sigma=learn_sigma)
+        fz.scale_var = learn_sigma**2
+        for k in range(1, 3001):  # 60 s at 0.5 m/s
+            t = 0.02 * k
+            fz.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+            fz.on_tracks(t, 0.55)
+            if k % 50 == 0:
+                fz.on_lidar(t, pose(*(0.5 * t * u[:2]), 0.3, 0.0), C, 0.005)
+        return fz, float((fz.estimate(60.0)[0] - 30.0 * u) @ u)
+
+    learnt, along = run(0.05)
+    fixed, along_fixed = run(0.0)
+    print(f"scale {learnt.scale:.4f} (true {1 / 1.1:.4f}); along the way {along:.3f} m, "
+          f"not learnt {along_fixed:.3f} m")  # fmt: skip
+    assert learnt.scale == pytest.approx(1 / 1.1, abs=0.005)
+    assert abs(along) < 0.05 and along_fixed > 0.3
+    assert fixed.scale == 1.0
+
+
+@pytest.mark.timeout(60)
+def test_one_scale_update_is_the_scalar_kalman_update_in_information_form():
+    # dk = P D^T S_p^-1 nu / (1 + P D^T S_p^-1 D) (Sherman-Morrison of the code's covariance
+    # form); the variance P / (1 + P D^T S_p^-1 D)
+    fz = _fusion()
+    fz.scale, fz.scale_var = 1.02, 0.03**2
+    fz._D_since = np.array([0.4, 0.1, 0.0])
+    S_p = np.array([[0.01, 0.002, 0.0], [0.002, 0.0004, 0.0], [0.0, 0.0, 0.0001]]) + 1e-4 * np.eye(3)
+    nu = np.array([-0.01, 0.004, 0.001])
+    Si = np.linalg.inv(S_p)
+    D, P = fz._D_since, fz.scale_var
+    den = 1.0 + P * D @ Si @ D
+    fz._learn_scale(nu, S_p)
+    assert fz.scale == pytest.approx(1.02 + P * (D @ Si @ nu) / den, rel=1e-12)
+    assert fz.scale_var == pytest.approx(P / den, rel=1e-9)
+    # no travel since the last correction (a turn in place): nothing learnt
+    fz._D_since = np.zeros(3)
+    k, v = fz.scale, fz.scale_var
+    fz._learn_scale(nu, S_p)
+    assert (fz.scale, fz.scale_var) == (k, v)
+
+
+@pytest.mark.timeout(60)
 def test_a_turn_in_place_grows_the_position_sigma_by_the_tracks_travel_in_closed_form():
     # 1 s of readings at 50 Hz turning in place at 0.8 rad/s: no body displacement, each track
     # travels 0.8 * 0.24 m; per step the sigma is floor + turn_drift sqrt(w g/2 dt)

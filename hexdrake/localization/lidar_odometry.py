@@ -38,7 +38,13 @@ class LidarOdometryParams:
     deskew_passes: int = 2  # registrations per sweep, each deskewing with the last's pose
     min_points: int = 200  # fewer valid returns in a sweep: skipped (counted), no correction
     position_sigma: float = 0.01  # m, 1-sigma of a registered sweep's position (fusion)
-    angle_sigma: float = 0.005  # rad, 1-sigma of its orientation (fusion)
+    angle_sigma: float = 0.005  # rad, 1-sigma of its heading (fusion)
+    # rad, 1-sigma of its roll and pitch. The sweep's floor gives the tilt against the local
+    # map, which is only as good as the poses that built it, and gravity is the absolute
+    # reference; but the accelerometer's tilt is off by the body's own acceleration (up to
+    # 16 mrad on the dynamic mine with tilt_sigma 0.05, the height drifting faster than at
+    # 0.005, where the map and the fused tilt held each other 4-6 mrad off): docs/tracked.md
+    tilt_sigma: float = 0.005
     max_correction: float = 0.5  # m, a registration this far from the prediction is refused
     # small_gicp: a direction the sweep constrains weakly (along a corridor) gets the position
     # sigma scaled by sqrt(information ratio), at most this (the fusion then keeps the tracks')
@@ -49,8 +55,8 @@ class LidarOdometryParams:
             raise ValueError(
                 f"lidar_odometry.method must be one of {', '.join(METHODS)}, got {self.method!r}"
             )
-        for name in ("position_sigma", "angle_sigma", "max_correction", "kiss_initial_threshold",
-                     "max_position_sigma"):  # fmt: skip
+        for name in ("position_sigma", "angle_sigma", "tilt_sigma", "max_correction",
+                     "kiss_initial_threshold", "max_position_sigma"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
                 raise ValueError(f"lidar_odometry.{name} must be a finite number > 0, got {v!r}")

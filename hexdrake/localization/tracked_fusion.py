@@ -41,12 +41,19 @@ class TrackOdometryParams:
     # the robot 2-7 cm a second; the tracks' reading stays near zero)
     turn_drift: float = 0.1  # m / sqrt(m of the tracks' travel in turns)
     track_sigma_floor: float = 0.0005  # m per step
+    # the fusion learns the odometry's scale (its per-run error and the tracks' slip, about 2 %
+    # on a flat floor at the dynamic fidelity) from the LIDAR's corrections: the prior 1-sigma
+    # of the scale (0: not learnt, the odometry taken as it reads) and its random walk over the
+    # distance (the slip changes with the ground)
+    learn_scale_sigma: float = 0.05
+    learn_scale_walk: float = 0.002  # per sqrt(m)
     seed: int = 15
 
     def validate(self) -> None:
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"odometry.rate_hz must be > 0 Hz, got {self.rate_hz!r}")
-        for name in ("scale_error_sigma", "speed_noise_sigma", "track_drift", "turn_drift"):
+        for name in ("scale_error_sigma", "speed_noise_sigma", "track_drift", "turn_drift",
+                     "learn_scale_sigma", "learn_scale_walk"):  # fmt: skip
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"odometry.{name} must be a finite number >= 0, got {v!r}")
@@ -81,6 +88,11 @@ class TrackedFusion:
         self.n_rejected = 0
         self.n_lidar = 0
         self._ok = None  # ok() of the position's covariance, until it changes
+        # the odometry's learnt scale (the tracks' reading times it is the motion), its
+        # variance, and the unscaled displacement since the last LIDAR correction
+        self.scale = 1.0
+        self.scale_var = float(odometry.learn_scale_sigma) ** 2
+        self._D_since = np.zeros(3)
 
     def __deepcopy__(self, memo):
         """The filter's numbers copied, its parameter sets shared (they never change): the
@@ -116,28 +128,63 @@ class TrackedFusion:
         if last is None or t <= last:
             return
         dt = t - last
-        D_W = self.ekf.R_WB[:, 0] * float(v_forward) * dt
+        D_raw = self.ekf.R_WB[:, 0] * float(v_forward) * dt
+        D_W = self.scale * D_raw
         o = self.odo
         turn_travel = abs(float(yaw_rate)) * 0.5 * self.gauge * dt
-        var = o.track_drift**2 * float(np.linalg.norm(D_W)) + o.turn_drift**2 * turn_travel
+        dist = float(np.linalg.norm(D_W))
+        var = o.track_drift**2 * dist + o.turn_drift**2 * turn_travel
         self.kf.advance_by(t, D_W, o.track_sigma_floor + float(np.sqrt(var)))
         self._ok = None
+        if self.scale_var > 0.0:
+            self._D_since = self._D_since + D_raw  # (a new array: copies share none)
+            self.scale_var += o.learn_scale_walk**2 * dist
 
-    def on_lidar(self, t: float, X_WB: np.ndarray, position_sigma, angle_sigma: float) -> bool:
+    def on_lidar(self, t: float, X_WB: np.ndarray, position_sigma, angle_sigma) -> bool:
         """A registered sweep's body pose X_WB (4x4) at time t; position_sigma: a 1-sigma [m]
-        or a (3, 3) world-frame covariance. False when the position gate refused it."""
+        or a (3, 3) world-frame covariance; angle_sigma: a 1-sigma [rad] or three, about the
+        body x, y, z axes (roll, pitch: the tilt; z: the heading). False when the position gate
+        refused it. A correction learns the tracks' scale too (`learn_scale_sigma`)."""
         q = qt.from_rotation_matrix(np.asarray(X_WB)[:3, :3])
-        # the sweep's floor and walls fix the tilt as well as the heading
+        # the sweep's floor and walls give the tilt (against the local map) and the heading
         if self.ekf.correct_orientation(q, angle_sigma).accepted is False:
             self.n_rejected += 1
         # at the tracks' last reading (dead reckoning predicts nothing past it)
         p_W = np.asarray(X_WB)[:3, 3]
-        accepted = self.kf.correct_position(self.kf.t, p_W, position_sigma).accepted
+        Q = np.asarray(position_sigma, float)
+        Q = Q * Q * np.eye(3) if Q.ndim <= 1 else Q.reshape(3, 3)
+        nu, S_p = p_W - self.kf.p, self.kf.P[:3, :3] + Q  # before the correction
+        accepted = self.kf.correct_position(self.kf.t, p_W, Q).accepted
         self._ok = None
+        if accepted:
+            self._learn_scale(nu, S_p)
+        self._D_since = np.zeros(3)
         if not accepted:
             self.n_rejected += 1
         self.n_lidar += 1
         return bool(accepted)
+
+    def _learn_scale(self, nu: np.ndarray, S_p: np.ndarray) -> None:
+        """A scalar Kalman update of the odometry's scale from a LIDAR correction: had the
+        scale been off by ds, the position predicted since the last correction would be off by
+        ds D (D the odometry's unscaled displacement since then), so the position's innovation
+        nu = D ds + e, e ~ N(0, S_p) (the predicted position's and the registration's
+        covariance). Kept in [0.5, 1.5]. (A decoupled update: the position is corrected by the
+        same innovation; the scale's random walk keeps it from growing overconfident.)"""
+        D = self._D_since
+        if self.scale_var <= 0.0 or not np.all(np.isfinite(nu)) or float(D @ D) < 1e-8:
+            return
+        PD = self.scale_var * D
+        S = np.outer(D, PD) + S_p
+        try:
+            K = np.linalg.solve(S, PD)  # (3,): S^-1 D P (S symmetric)
+        except np.linalg.LinAlgError:
+            return
+        ds = float(K @ nu)
+        if not np.isfinite(ds):
+            return
+        self.scale = float(np.clip(self.scale + ds, 0.5, 1.5))
+        self.scale_var = max(float(self.scale_var * (1.0 - K @ D)), 1e-10)
 
     def estimate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p_W, q_WB [xyzw], 6x6 covariance over [p, rotation]) at time t: the position at

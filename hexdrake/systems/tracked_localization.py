@@ -169,7 +169,8 @@ class TrackedLocalizationSystem(LeafSystem):
         if X is not None:
             fz = holder.fusion
             cov = lo.position_covariance(X)
-            if fz.on_lidar(t, X, cov, self.params.lidar_odometry.angle_sigma):
+            lp = self.params.lidar_odometry  # body x, y (tilt), z (heading)
+            if fz.on_lidar(t, X, cov, np.array([lp.tilt_sigma, lp.tilt_sigma, lp.angle_sigma])):
                 lo.add_to_map(fz.pose(t))  # the sweep joins the local map at the fused pose
             else:
                 # the fusion refused it: the fused pose is not where the sweep was taken (or
