@@ -191,6 +191,33 @@ def test_the_fusion_learns_the_tracks_scale_where_the_lidar_sees_little_along_th
 
 
 @pytest.mark.timeout(60)
+def test_gravity_with_the_tracks_acceleration_taken_out_keeps_the_tilt_level():
+    # level ground, 1 s speeding up at 0.5 m/s^2 then 2 s on a 0.5 rad/s curve at 0.5 m/s: the
+    # accelerometer reads the specific force [dv/dt, v w, g] in the body frame. Taken as
+    # gravity, the speed-up pulls the estimate towards a pitch of atan(0.5 / g) (51 mrad; 22
+    # reached) and the curve towards a roll of v w / g (25 mrad); with the tracks' acceleration
+    # out (the speed-up's samples skipped, the low-passed speed change's lag left) it stays
+    # within 3 mrad of level.
+    def run(motion):
+        fz = _fusion()
+        fz.odo = replace(fz.odo, gravity_motion=motion)
+        tilt = 0.0
+        for k in range(1, 601):  # IMU at 200 Hz, tracks at 50 Hz
+            t = 0.005 * k
+            v, dv, w = (0.5 * t, 0.5, 0.0) if t <= 1.0 else (0.5, 0.0, 0.5)
+            if k % 4 == 0:
+                fz.on_tracks(t, v, w)
+            fz.on_imu(t, np.array([0.0, 0.0, w]), np.array([dv, v * w, 9.81]))
+            R = qt.to_rotation_matrix(fz.ekf.q)
+            tilt = max(tilt, math.acos(min(1.0, R[2, 2])))
+        return tilt
+
+    raw, compensated = run(False), run(True)
+    print(f"largest tilt: gravity as read {1e3 * raw:.1f} mrad, compensated {1e3 * compensated:.1f}")
+    assert raw > 0.015 and compensated < 0.005
+
+
+@pytest.mark.timeout(60)
 def test_one_scale_update_is_the_scalar_kalman_update_in_information_form():
     # dk = P D^T S_p^-1 nu / (1 + P D^T S_p^-1 D) (Sherman-Morrison of the code's covariance
     # form); the variance P / (1 + P D^T S_p^-1 D)

@@ -47,13 +47,19 @@ class TrackOdometryParams:
     # distance (the slip changes with the ground)
     learn_scale_sigma: float = 0.05
     learn_scale_walk: float = 0.002  # per sqrt(m)
+    # gravity (the accelerometer's tilt) with the body's acceleration the tracks give taken out
+    # (the speed's change along x, v w across); samples while the speed changes faster than
+    # gravity_max_accel are skipped (without it the dynamic mine's tilt was 4-6 mrad off and the
+    # height drifted by it: docs/tracked.md)
+    gravity_motion: bool = True
+    gravity_max_accel: float = 0.2  # m/s^2
     seed: int = 15
 
     def validate(self) -> None:
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"odometry.rate_hz must be > 0 Hz, got {self.rate_hz!r}")
         for name in ("scale_error_sigma", "speed_noise_sigma", "track_drift", "turn_drift",
-                     "learn_scale_sigma", "learn_scale_walk"):  # fmt: skip
+                     "learn_scale_sigma", "learn_scale_walk", "gravity_max_accel"):  # fmt: skip
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"odometry.{name} must be a finite number >= 0, got {v!r}")
@@ -91,6 +97,7 @@ class TrackedFusion:
         # the odometry's learnt scale (the tracks' reading times it is the motion), its
         # variance, and the unscaled displacement since the last LIDAR correction
         self.scale = 1.0
+        self._v, self._accel = 0.0, 0.0  # m/s, m/s^2: the tracks' (scaled) speed, its change
         self.scale_var = float(odometry.learn_scale_sigma) ** 2
         self._D_since = np.zeros(3)
 
@@ -117,7 +124,16 @@ class TrackedFusion:
             and self.prm.use_accelerometer
             and t - self.t_gravity >= 1.0 / self.prm.gravity_rate_hz
         ):
-            self.ekf.correct_gravity(a_B, self.prm.gravity_sigma)
+            a = np.asarray(a_B, float)
+            if self.odo.gravity_motion:
+                # the body's own acceleration out of the specific force: along x the tracks'
+                # speed change, across the turn's centripetal v w; while the speed changes
+                # faster than gravity_max_accel the sample is not used
+                if abs(self._accel) > self.odo.gravity_max_accel:
+                    return
+                w_z = float(np.asarray(w_B, float)[2]) - float(self.ekf.b[2])
+                a = a - np.array([self._accel, self._v * w_z, 0.0])
+            self.ekf.correct_gravity(a, self.prm.gravity_sigma)
             self.t_gravity = float(t)
 
     def on_tracks(self, t: float, v_forward: float, yaw_rate: float = 0.0) -> None:
@@ -128,6 +144,11 @@ class TrackedFusion:
         if last is None or t <= last:
             return
         dt = t - last
+        v = self.scale * float(v_forward)
+        # the speed's change, low-passed over about 0.1 s (the readings' noise is 1 cm/s)
+        alpha = min(dt / 0.1, 1.0)
+        self._accel += alpha * ((v - self._v) / dt - self._accel)
+        self._v = v
         D_raw = self.ekf.R_WB[:, 0] * float(v_forward) * dt
         D_W = self.scale * D_raw
         o = self.odo
