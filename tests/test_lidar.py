@@ -182,3 +182,35 @@ def test_a_sweep_with_no_valid_beam_is_an_empty_counted_cloud():
     cloud = d.GetOutputPort("point_cloud").Eval(ctx)
     assert len(cloud.points_W) == 0 and cloud.stamp == pytest.approx(times[-1])
     assert d.empty_sweeps == 1
+
+
+@pytest.mark.timeout(60)
+def test_interpolated_poses_are_scipys_slerp_and_clamp_at_the_ends():
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from hexdrake.localization.lidar import interpolate_poses
+
+    rng = np.random.default_rng(4)
+    times = np.array([0.0, 0.1, 0.2, 0.2, 0.5, 0.9])  # a repeated time: no interpolation there
+    R = Rotation.from_rotvec(rng.normal(0.0, 0.8, (6, 3)))
+    X = np.tile(np.eye(4), (6, 1, 1))
+    X[:, :3, :3], X[:, :3, 3] = R.as_matrix(), rng.normal(size=(6, 3))
+    q = np.array([-1.0, 0.0, 0.03, 0.1, 0.14, 0.2, 0.3, 0.5, 0.77, 0.9, 2.0])
+    out = interpolate_poses(q, times, X)
+    for t, Y in zip(q, out, strict=True):
+        k = int(np.searchsorted(times, t, side="right")) - 1
+        if k < 0 or k >= len(times) - 1 or times[k + 1] == times[k]:
+            want = X[max(min(k, len(times) - 1), 0)]
+        else:
+            a = (t - times[k]) / (times[k + 1] - times[k])
+            want = np.eye(4)
+            want[:3, :3] = Slerp(times[k : k + 2], R[k : k + 2])([t]).as_matrix()[0]
+            want[:3, 3] = (1 - a) * X[k, :3, 3] + a * X[k + 1, :3, 3]
+        np.testing.assert_allclose(Y, want, atol=1e-12)
+    # one pose: every query is it; a turn just short of a half turn keeps its sense
+    np.testing.assert_allclose(interpolate_poses([0.5, 3.0], times[:1], X[:1]), X[[0, 0]])
+    for sense in (1.0, -1.0):
+        Z = np.tile(np.eye(4), (2, 1, 1))
+        Z[1, :3, :3] = Rotation.from_rotvec([0.0, 0.0, sense * (np.pi - 3e-7)]).as_matrix()
+        mid = interpolate_poses([0.5], np.array([0.0, 1.0]), Z)[0]
+        assert np.arctan2(mid[1, 0], mid[0, 0]) == pytest.approx(sense * np.pi / 2, abs=1e-6)

@@ -213,8 +213,45 @@ def test_gravity_with_the_tracks_acceleration_taken_out_keeps_the_tilt_level():
         return tilt
 
     raw, compensated = run(False), run(True)
-    print(f"largest tilt: gravity as read {1e3 * raw:.1f} mrad, compensated {1e3 * compensated:.1f}")
+    print(
+        f"largest tilt: gravity as read {1e3 * raw:.1f}, compensated {1e3 * compensated:.1f} mrad"
+    )
     assert raw > 0.015 and compensated < 0.005
+
+
+@pytest.mark.timeout(60)
+def test_bad_track_readings_slides_and_copies_leave_the_learnt_scale_sound():
+    import copy
+
+    u = np.array([math.cos(0.3), math.sin(0.3), 0.0])
+    fz = _fusion()
+    for k in range(1, 501):  # 10 s at 0.5 m/s, the tracks exact, a sweep a second
+        t = 0.02 * k
+        fz.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+        fz.on_tracks(t, float("nan") if k == 120 else 0.5)  # one broken reading: skipped
+        if k % 50 == 0:
+            fz.on_lidar(t, pose(*(0.5 * t * u[:2]), 0.3, 0.0), 0.02, 0.005)
+    assert np.all(np.isfinite(fz.ekf.q)) and np.isfinite(fz._accel)
+    assert fz.scale == pytest.approx(1.0, abs=0.01)
+    # a copy (Drake's, around every update) and the original go on independently
+    twin = copy.deepcopy(fz)
+    for f, v in ((fz, 0.6), (twin, 0.4)):
+        for k in range(501, 526):
+            f.on_tracks(0.02 * k, v)
+    assert not np.allclose(fz._D_since, twin._D_since)
+    assert fz.kf.p @ u > twin.kf.p @ u + 0.09  # 0.2 m/s apart for 0.5 s
+    # a slide of 1 m the gate first refuses, then admits by consensus (re-anchoring): the
+    # position jumps, the scale learns nothing from it
+    slid = _fusion()
+    for k in range(1, 1001):
+        t = 0.02 * k
+        slid.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+        slid.on_tracks(t, 0.5)
+        if k % 50 == 0:
+            along = 0.5 * t + (1.0 if t > 10.0 else 0.0)
+            slid.on_lidar(t, pose(*(along * u[:2]), 0.3, 0.0), 0.02, 0.005)
+    assert (slid.estimate(20.0)[0] - 11.0 * u) @ u == pytest.approx(0.0, abs=0.05)
+    assert slid.scale == pytest.approx(1.0, abs=0.003)
 
 
 @pytest.mark.timeout(60)
@@ -224,7 +261,7 @@ def test_one_scale_update_is_the_scalar_kalman_update_in_information_form():
     fz = _fusion()
     fz.scale, fz.scale_var = 1.02, 0.03**2
     fz._D_since = np.array([0.4, 0.1, 0.0])
-    S_p = np.array([[0.01, 0.002, 0.0], [0.002, 0.0004, 0.0], [0.0, 0.0, 0.0001]]) + 1e-4 * np.eye(3)
+    S_p = np.array([[0.0101, 0.002, 0.0], [0.002, 0.0005, 0.0], [0.0, 0.0, 0.0002]])
     nu = np.array([-0.01, 0.004, 0.001])
     Si = np.linalg.inv(S_p)
     D, P = fz._D_since, fz.scale_var

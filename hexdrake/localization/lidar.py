@@ -164,7 +164,7 @@ def _R_to_rotvec_many(R: np.ndarray) -> np.ndarray:
     th = np.arccos(c)
     v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
     half_turn = math.pi - th < 1e-6
-    regular = (th >= 1e-9) & ~half_turn
+    regular = ~(th < 1e-9) & ~half_turn  # (a NaN rotation gives NaN, as _R_to_rotvec)
     out[regular] = v[regular] * (th[regular] / (2 * np.sin(th[regular])))[:, None]
     for m in np.nonzero(half_turn)[0]:  # the axis from the symmetric part (rare)
         out[m] = _R_to_rotvec(R[m])
@@ -191,9 +191,10 @@ def _R_to_rotvec(R: np.ndarray) -> np.ndarray:
     if th < 1e-9:
         return np.zeros(3)
     v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if math.pi - th < 1e-6:  # near a half turn: the axis from the symmetric part
-        w, V = np.linalg.eigh((R + R.T) / 2)
-        return V[:, -1] * th
+    if math.pi - th < 1e-6:  # near a half turn: the axis from the symmetric part, its sign
+        w, V = np.linalg.eigh((R + R.T) / 2)  # from the antisymmetric part (v) where it has one
+        axis = V[:, -1]
+        return (-axis if axis @ v < 0 else axis) * th
     return v * th / (2 * math.sin(th))
 
 

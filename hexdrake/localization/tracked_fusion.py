@@ -59,10 +59,18 @@ class TrackOdometryParams:
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"odometry.rate_hz must be > 0 Hz, got {self.rate_hz!r}")
         for name in ("scale_error_sigma", "speed_noise_sigma", "track_drift", "turn_drift",
-                     "learn_scale_sigma", "learn_scale_walk", "gravity_max_accel"):  # fmt: skip
+                     "learn_scale_sigma", "learn_scale_walk"):  # fmt: skip
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"odometry.{name} must be a finite number >= 0, got {v!r}")
+        if not (np.isfinite(self.gravity_max_accel) and self.gravity_max_accel > 0):
+            raise ValueError(
+                f"odometry.gravity_max_accel must be > 0 m/s^2, got {self.gravity_max_accel!r}"
+            )
+        if not isinstance(self.gravity_motion, bool):
+            raise ValueError(
+                f"odometry.gravity_motion must be true or false, got {self.gravity_motion!r}"
+            )
         if not (np.isfinite(self.track_sigma_floor) and self.track_sigma_floor > 0):
             raise ValueError(
                 f"odometry.track_sigma_floor must be > 0 m, got {self.track_sigma_floor!r}"
@@ -97,7 +105,8 @@ class TrackedFusion:
         # the odometry's learnt scale (the tracks' reading times it is the motion), its
         # variance, and the unscaled displacement since the last LIDAR correction
         self.scale = 1.0
-        self._v, self._accel = 0.0, 0.0  # m/s, m/s^2: the tracks' (scaled) speed, its change
+        # m/s, m/s^2: the tracks' scaled speed, its change; the last reading as read
+        self._v, self._accel, self._v_raw = 0.0, 0.0, 0.0
         self.scale_var = float(odometry.learn_scale_sigma) ** 2
         self._D_since = np.zeros(3)
 
@@ -106,6 +115,7 @@ class TrackedFusion:
         Context copies it twice around every update, at the IMU's rate."""
         new = copy.copy(self)
         new.kf, new.ekf = copy.copy(self.kf), copy.copy(self.ekf)
+        new._D_since = self._D_since.copy()
         new.kf.x, new.kf.P = self.kf.x.copy(), self.kf.P.copy()
         new.ekf.q, new.ekf.b, new.ekf.P = self.ekf.q.copy(), self.ekf.b.copy(), self.ekf.P.copy()
         for f in (new.kf, new.ekf):
@@ -129,7 +139,7 @@ class TrackedFusion:
                 # the body's own acceleration out of the specific force: along x the tracks'
                 # speed change, across the turn's centripetal v w; while the speed changes
                 # faster than gravity_max_accel the sample is not used
-                if abs(self._accel) > self.odo.gravity_max_accel:
+                if not abs(self._accel) <= self.odo.gravity_max_accel:  # (NaN: not used)
                     return
                 w_z = float(np.asarray(w_B, float)[2]) - float(self.ekf.b[2])
                 a = a - np.array([self._accel, self._v * w_z, 0.0])
@@ -140,15 +150,20 @@ class TrackedFusion:
         """The tracks' forward speed [m/s] and turn rate [rad/s] read at time t: the
         displacement since the last reading, along the fused body x axis; its 1-sigma grows
         with the distance (track_drift) and with the tracks' travel in the turn (turn_drift)."""
+        if not (np.isfinite(v_forward) and np.isfinite(yaw_rate)):
+            return  # a broken reading: skipped (the next one spans the gap)
         last, self.t_track = self.t_track, float(t)
         if last is None or t <= last:
+            self._v_raw = float(v_forward)
             return
         dt = t - last
-        v = self.scale * float(v_forward)
-        # the speed's change, low-passed over about 0.1 s (the readings' noise is 1 cm/s)
+        # the speed's change (of the readings, times the scale: a scale update is no
+        # acceleration), low-passed over about 0.1 s (the readings' noise is 1 cm/s)
         alpha = min(dt / 0.1, 1.0)
-        self._accel += alpha * ((v - self._v) / dt - self._accel)
-        self._v = v
+        dv = self.scale * (float(v_forward) - self._v_raw) / dt
+        self._accel += alpha * (dv - self._accel)
+        self._v_raw = float(v_forward)
+        self._v = self.scale * float(v_forward)
         D_raw = self.ekf.R_WB[:, 0] * float(v_forward) * dt
         D_W = self.scale * D_raw
         o = self.odo
@@ -175,12 +190,16 @@ class TrackedFusion:
         Q = np.asarray(position_sigma, float)
         Q = Q * Q * np.eye(3) if Q.ndim <= 1 else Q.reshape(3, 3)
         nu, S_p = p_W - self.kf.p, self.kf.P[:3, :3] + Q  # before the correction
-        accepted = self.kf.correct_position(self.kf.t, p_W, Q).accepted
+        res = self.kf.correct_position(self.kf.t, p_W, Q)
+        accepted = res.accepted
         self._ok = None
         if accepted:
-            self._learn_scale(nu, S_p)
-        self._D_since = np.zeros(3)
-        if not accepted:
+            # not after a re-anchoring: the filter was off by more than its scale (a slide, an
+            # outage), and S_p is the prior before the gate widened it
+            if not res.reanchored:
+                self._learn_scale(nu, S_p)
+            self._D_since = np.zeros(3)  # (after a refused one, D spans both intervals)
+        else:
             self.n_rejected += 1
         self.n_lidar += 1
         return bool(accepted)
