@@ -53,6 +53,7 @@ class TrackOdometryParams:
     # height drifted by it: docs/tracked.md)
     gravity_motion: bool = True
     gravity_max_accel: float = 0.2  # m/s^2
+    accel_filter_s: float = 0.1  # s, the speed change's low-pass (its readings' noise: 1 cm/s)
     seed: int = 15
 
     def validate(self) -> None:
@@ -63,6 +64,8 @@ class TrackOdometryParams:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"odometry.{name} must be a finite number >= 0, got {v!r}")
+        if not (np.isfinite(self.accel_filter_s) and self.accel_filter_s > 0):
+            raise ValueError(f"odometry.accel_filter_s must be > 0 s, got {self.accel_filter_s!r}")
         if not (np.isfinite(self.gravity_max_accel) and self.gravity_max_accel > 0):
             raise ValueError(
                 f"odometry.gravity_max_accel must be > 0 m/s^2, got {self.gravity_max_accel!r}"
@@ -158,8 +161,8 @@ class TrackedFusion:
             return
         dt = t - last
         # the speed's change (of the readings, times the scale: a scale update is no
-        # acceleration), low-passed over about 0.1 s (the readings' noise is 1 cm/s)
-        alpha = min(dt / 0.1, 1.0)
+        # acceleration), low-passed over accel_filter_s
+        alpha = min(dt / self.odo.accel_filter_s, 1.0)
         dv = self.scale * (float(v_forward) - self._v_raw) / dt
         self._accel += alpha * (dv - self._accel)
         self._v_raw = float(v_forward)
