@@ -198,15 +198,6 @@ def _R_to_rotvec(R: np.ndarray) -> np.ndarray:
     return v * th / (2 * math.sin(th))
 
 
-def _rotvec_to_R(r: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(r))
-    if th < 1e-12:
-        return np.eye(3)
-    k = r / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
-
-
 def simulate_scan(params: LidarParams, cast, X_WB: np.ndarray, p_BS, phi: float, max_range,
                   rng: np.random.Generator | None = None, bias: float = 0.0) -> np.ndarray:  # fmt: skip
     """(N,) ranges of one scan from pose X_WB (4x4) at servo angle phi: `cast(origins, dirs,
