@@ -1,6 +1,7 @@
 """The quadtree map as a whole: expansion (4.3.6), the cache window and its reset-area rule
 (4.3.3), waypoints, visited cells, clearing under the robot, snapshots and memory."""
 
+import copy
 import tracemalloc
 
 import numpy as np
@@ -221,7 +222,7 @@ def test_clear_untraversable_under_the_robot():
     assert m.snapshot().layers.cell_class[ij[0], ij[1]] == CellClass.UNTRAVERSABLE
 
 
-def test_snapshot_is_a_copy_with_waypoints_and_time():
+def test_snapshot_is_immutable_with_waypoints_and_time():
     m = ElevationMap(params(window_size=4.0))
     m.insert(cell_points(0.0, 0.0, 2.0, 2.0), [1.0, 1.0, 5.0])
     m.process([1.0, 1.0, 0.3], time=2.5)
@@ -232,9 +233,21 @@ def test_snapshot_is_a_copy_with_waypoints_and_time():
     assert s.layers.shape == (round((b[2] - b[0]) / RES), round((b[3] - b[1]) / RES))
     assert (b[2] - b[0]) >= 4.0 and np.allclose(np.array(b) / RES, np.round(np.array(b) / RES))
     np.testing.assert_array_equal(s.waypoints, m.waypoints)
-    s.layers.cell_class[:] = CellClass.UNTRAVERSABLE
+    # read-only (shared with the map's window and by deep copies): a write fails loudly
+    for a in (s.layers.elevation, s.layers.variance, s.layers.cell_class, s.layers.cost,
+              s.waypoints):  # fmt: skip
+        with pytest.raises(ValueError, match="read-only"):
+            a[...] = 0
+    assert copy.deepcopy(s) is s
+    # and the map's later updates do not reach it
+    before = [a.copy() for a in (s.layers.elevation, s.layers.cell_class, s.layers.cost)]
+    m.insert(cell_points(0.0, 0.0, 2.0, 2.0) + [0, 0, 0.5], [1.0, 1.0, 5.0])
+    m.process([1.2, 1.0, 0.3], time=3.0)
+    m.clear_untraversable([1.0, 1.0], 1.0)
+    for a, b0 in zip((s.layers.elevation, s.layers.cell_class, s.layers.cost), before):
+        np.testing.assert_array_equal(a, b0)
     s2 = m.snapshot([1.0, 1.0])
-    assert not np.all(s2.layers.cell_class == CellClass.UNTRAVERSABLE)
+    assert not np.array_equal(s2.layers.elevation, s.layers.elevation, equal_nan=True)
     # the cost of the cached window equals the cost of dense() in the inner part
     d = m.dense(*m.window_bounds([1.0, 1.0]))
     k = m.margin_cells + 11
@@ -426,3 +439,59 @@ def test_mark_visited_many_equals_marking_one_by_one():
     ids_b = tb.lookup_grid(-5, -5, 20, 20)
     assert np.array_equal(ta.visited[ids_a], tb.visited[ids_b])
     assert ta.visited[ids_a].sum() > 40 and va.shape == vb.shape
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reused_window_equals_reading_it_afresh(seed):
+    """process() reuses its last window's layers and frontier cells where no tile changed; the
+    same operations with that reuse switched off (the window read from the tiles every time)
+    give identical windows, tiles and waypoints: inserts, roofs, walks within one window and
+    across windows, clears, variance growth, a deep copy that goes its own way, tiles written
+    whole."""
+    rng = np.random.default_rng(seed)
+    kw = dict(window_size=4.0, variance_growth=1e-3, min_clearance=0.5, c_min=2)
+    a, b = ElevationMap(params(**kw)), ElevationMap(params(**kw))
+    p = np.array([1.0, 1.0, 0.3])
+
+    def both(op):
+        op(a)
+        b._wcache = None  # read afresh
+        op(b)
+
+    def same(x, y):
+        wx, wy = x._window, y._window
+        for name in ("elevation", "variance", "cell_class", "cost"):
+            np.testing.assert_array_equal(getattr(wx, name), getattr(wy, name), err_msg=name)
+        np.testing.assert_array_equal(x.waypoints, y.waypoints)
+        dx, dy = x.dense_all(), y.dense_all()
+        np.testing.assert_array_equal(dx.elevation, dy.elevation)
+        np.testing.assert_array_equal(dx.variance, dy.variance)
+        np.testing.assert_array_equal(dx.cell_class, dy.cell_class)
+
+    for step in range(40):
+        k = rng.integers(6)
+        if k <= 1:  # a patch of ground (and sometimes a roof over it) near the robot
+            c = p[:2] + rng.uniform(-1.5, 1.5, 2)
+            pts = cell_points(c[0], c[1], c[0] + rng.uniform(0.2, 1.0), c[1] + 0.6)
+            if rng.random() < 0.3:
+                pts = np.vstack([pts, pts[::3] + [0, 0, 1.5]])
+            both(lambda m: m.insert(pts, [c[0], c[1], 5.0], robot_position_W=p))
+        elif k == 2:  # a step within the window
+            p = p + np.r_[rng.uniform(-0.05, 0.05, 2), 0]
+        elif k == 3 and rng.random() < 0.3:  # a jump to another window
+            p = p + np.r_[rng.uniform(-3, 3, 2), 0]
+        elif k == 4 and rng.random() < 0.5:
+            both(lambda m: m.clear_untraversable(p[:2], 0.6))
+        elif k == 5 and rng.random() < 0.3:
+            both(lambda m: m.grow_variance(0.5))
+        both(lambda m: m.process(p, time=float(step)))
+        same(a, b)
+        if step == 20:  # copies: one goes on, the other keeps the old
+            a_old, b_old = copy.deepcopy(a), copy.deepcopy(b)
+    same(a_old, b_old)
+    both(lambda m: m.process(p + [0.02, 0, 0], time=99.0))
+    same(a, b)
+    a_old.process(p, time=50.0)
+    b_old._wcache = None
+    b_old.process(p, time=50.0)
+    same(a_old, b_old)

@@ -6,6 +6,7 @@ and clustering by Algorithm 2), plus clearing under the robot and map expansion 
 import copy
 import itertools
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -29,6 +30,22 @@ MAX_TILE_COORD = 2**31 - 1  # tile coordinates are stored as int32 (and so in ma
 # what was asked; the tiled form of a bigger map is its file (save()).
 MAX_DENSE_CELLS = 2**24
 _instances = itertools.count(1)  # ElevationMap.instance: a new map (a clear) gets a new number
+
+
+class _WindowCache(NamedTuple):
+    """The layers process() read for its window (read-only arrays) and the variance growth
+    it added to the tiles after reading them."""
+
+    key: tuple  # (t0i, t0j, n, with_overhead)
+    gen: int  # ElevationMap._wgen when read
+    ids: np.ndarray
+    elevation: np.ndarray
+    variance: np.ndarray
+    cell_class: np.ndarray
+    visited: np.ndarray
+    overhead: np.ndarray | None
+    grown: np.float32
+    frontier: np.ndarray | None = None  # (K, 2) window cells of the inner part, row-major
 
 
 class MapTooLargeError(ValueError):
@@ -73,6 +90,10 @@ class ElevationMap:
         self._version = 0  # bumped by every change of the stored map
         self._window: DenseLayers | None = None
         self._window_key: tuple | None = None  # (t0i, t0j, n, version) of self._window
+        # the last process()'s gathered window layers (_WindowCache), reused for its unchanged
+        # tiles; _wgen is bumped by every write that does not flag its tiles dirty
+        self._wcache: _WindowCache | None = None
+        self._wgen = 0
         self._last_p: np.ndarray | None = None  # robot position at the last process()
         self._shared = False  # storage shared with a copy: copy it before the first write
         self.bounds: np.ndarray | None = None  # (K, 2) exploration bounds polygon (mapping.bounds)
@@ -92,12 +113,7 @@ class ElevationMap:
         """Before a write: take a private copy of shared storage."""
         if not self._shared:
             return
-        self._tree = copy.deepcopy(self._tree)
-        w = self._window
-        if w is not None:  # its cost is updated in place by process()
-            self._window = DenseLayers(
-                w.elevation, w.variance, w.cell_class, w.cost.copy(), w.origin, w.resolution
-            )
+        self._tree = copy.deepcopy(self._tree)  # the window's arrays are never written: shared
         self._shared = False
 
     # -- lattice helpers ------------------------------------------------------------------------
@@ -146,6 +162,35 @@ class ElevationMap:
             pool = getattr(self._tree, name)
             out.append(pool[ids].transpose(0, 2, 1, 3).reshape(ni * T, nj * T))
         return (ids, *out)
+
+    def _gather_window(self, t0i: int, t0j: int, n: int, with_overhead: bool):
+        """(ids, elevation, variance, cell_class, visited, overhead or None) of the n x n tile
+        window at (t0i, t0j), as _gather gives them. The window of the last process() is reused
+        when it is the same one: only its tiles written since (flagged dirty, 1) or new are read
+        again, and its variances take the growth process() added after reading them (the same
+        float32 sum as in the tiles). Arrays are new when they differ, never written in place."""
+        names = ("elevation", "variance", "cell_class", "visited") + (
+            ("overhead",) if with_overhead else ()
+        )
+        c = self._wcache
+        if c is None or c.key != (t0i, t0j, n, with_overhead) or c.gen != self._wgen:
+            got = self._gather(t0i, t0j, n, n, names)
+            return got + ((None,) if not with_overhead else ())
+        ids = self._tree.lookup_grid(t0i, t0j, n, n)
+        redo = (ids != c.ids) | ((self._tree.dirty[ids] == 1) & (ids > 0))
+        layers = [c.elevation, c.variance, c.cell_class, c.visited, c.overhead]
+        fresh = [False] * 5
+        if c.grown != 0:
+            layers[1], fresh[1] = c.variance + c.grown, True
+        if redo.any():
+            T = self._tree.T
+            ri, rj = np.nonzero(redo)
+            sub = ids[ri, rj]
+            for k, name in enumerate(names):
+                a = layers[k] if fresh[k] else layers[k].copy()
+                a.reshape(n, T, n, T).transpose(0, 2, 1, 3)[ri, rj] = getattr(self._tree, name)[sub]
+                layers[k] = a
+        return (ids, *layers)
 
     def _check_extent(self, p_W: np.ndarray, name: str, reach: float = 0.0) -> None:
         """Refuse a position whose cells within `reach` lie beyond the tile coordinates the
@@ -408,6 +453,7 @@ class ElevationMap:
         for name, a in layers.items():
             getattr(self._tree, name)[ids] = a
         self._version += 1
+        self._wgen += 1  # no tile flagged: the window must be read again
 
     def set_waypoints(self, waypoints_W) -> None:
         """Replaces the map-wide frontier waypoints ((K, 2) world m; a station's map)."""
@@ -460,16 +506,15 @@ class ElevationMap:
         prm = self.params
         T, res = self._tree.T, prm.resolution
         t0i, t0j, n = self._window_tiles(p_W)
-        ids, elev, var, stored, visited = self._gather(
-            t0i, t0j, n, n, ("elevation", "variance", "cell_class", "visited")
+        with_overhead = prm.min_clearance > 0 and self._tree.overhead is not None
+        ids, elev, var, stored, visited, overhead = self._gather_window(
+            t0i, t0j, n, with_overhead
         )
         N, m = n * T, self.margin_cells
         valid = ids > 0
-        overhead = None
-        if prm.min_clearance > 0 and self._tree.overhead is not None:
-            overhead = self._gather(t0i, t0j, n, n, ("overhead",))[1]
+        grown = np.float32(0.0)
         if visit:
-            self._grow_variance(ids[valid], p_W)
+            grown = self._grow_variance(ids[valid], p_W)
         # tile flags: 1 = heights/visits changed since the last process(), 2 = only its cells in
         # the last window's margin are stale (they matter once the window has moved)
         flags = self._tree.dirty[ids]
@@ -491,6 +536,8 @@ class ElevationMap:
             if rect[0] < rect[1] and rect[2] < rect[3]:
                 changed = rect
                 origin = np.array([t0i * T * res, t0j * T * res])
+                if not stored.flags.writeable:  # the last window's, shared
+                    stored = stored.copy()
                 stored[rect[0] : rect[1], rect[2] : rect[3]] = self._classes(
                     elev, visited, rect, m, origin, overhead
                 )
@@ -503,12 +550,40 @@ class ElevationMap:
             tiles = stored.reshape(n, T, n, T).transpose(0, 2, 1, 3)
             self._tree.cell_class[ids[valid]] = tiles[valid]
         cost = self._window_cost(stored, (t0i, t0j, n), changed, full)
-        inner = (slice(m, N - m), slice(m, N - m))
-        frontier = stored == CellClass.FRONTIER
-
-        fi, fj = np.nonzero(frontier[inner])  # row-major: the deterministic order of ERRATA 6
+        for a in (elev, var, stored, visited, overhead, cost):
+            if a is not None:
+                a.flags.writeable = False  # shared by snapshots and the next process()
+        prev = self._wcache
+        same = not moved and not full and prev is not None and prev.frontier is not None
+        same = same and prev.key[:3] == (t0i, t0j, n)
+        origin = np.array([t0i * T * res, t0j * T * res])
+        if same and changed is None:  # same classes: same waypoints
+            self._wcache = prev._replace(
+                gen=self._wgen, ids=ids, elevation=elev, variance=var, visited=visited,
+                overhead=overhead, grown=grown,
+            )  # fmt: skip
+            self._version += 1
+            self._window = DenseLayers(elev, var, stored, cost, origin, res)
+            self._window_key = (t0i, t0j, n, self._version)
+            return
+        # the frontier cells of the inner part: those of the last window outside the rectangle
+        # whose classes were redone, and the rectangle's own, in row-major order (ERRATA 6)
+        if same:
+            r0, r1, c0, c1 = changed
+            f = prev.frontier
+            out = (f[:, 0] < r0) | (f[:, 0] >= r1) | (f[:, 1] < c0) | (f[:, 1] >= c1)
+            ni, nj = np.nonzero(stored[r0:r1, c0:c1] == CellClass.FRONTIER)
+            f_loc = np.concatenate([f[out], np.stack([ni + r0, nj + c0], axis=1)])
+            f_loc = f_loc[np.lexsort((f_loc[:, 1], f_loc[:, 0]))]
+        else:
+            fi, fj = np.nonzero(stored[m : N - m, m : N - m] == CellClass.FRONTIER)
+            f_loc = np.stack([fi + m, fj + m], axis=1)
+        self._wcache = _WindowCache(
+            (t0i, t0j, n, with_overhead), self._wgen, ids, elev, var, stored, visited, overhead,
+            grown, f_loc,
+        )  # fmt: skip
         base_i, base_j = t0i * T + m, t0j * T + m
-        f_ij = np.stack([fi + base_i, fj + base_j], axis=1)
+        f_ij = f_loc + np.array([t0i * T, t0j * T])
         label = cluster_frontiers(f_ij, prm.c_radius / res, prm.c_min)
         new_wp = (cluster_waypoints(f_ij, label) + 0.5) * res
         old = self._waypoints
@@ -524,7 +599,6 @@ class ElevationMap:
             old = old[~in_inner & (still == CellClass.FRONTIER)]
         self._waypoints = np.concatenate([old, new_wp], axis=0)
         self._version += 1
-        origin = np.array([t0i * T * res, t0j * T * res])
         self._window = DenseLayers(elev, var, stored, cost, origin, res)
         self._window_key = (t0i, t0j, n, self._version)
 
@@ -622,6 +696,7 @@ class ElevationMap:
             cost = self._window.cost
             if changed is None:
                 return cost
+            cost = cost.copy()  # the last window's is shared by its snapshots
             k = self._cost_pad()
             r0, r1, c0, c1 = changed
             a0, a1 = max(r0 - k, 0), min(r1 + k, stored.shape[0])  # cost that may change
@@ -652,10 +727,12 @@ class ElevationMap:
         moved = 0.0 if self._last_p is None else float(np.linalg.norm(p_W[:2] - self._last_p))
         self._last_p = np.array(p_W[:2], dtype=float)
         if q <= 0 or moved <= 0 or tiles.size == 0:
-            return
+            return np.float32(0.0)
+        d = np.float32(q * moved)
         v = self._tree.variance[tiles]
-        v += np.float32(q * moved)  # inf (unknown) stays inf
+        v += d  # inf (unknown) stays inf
         self._tree.variance[tiles] = v
+        return d
 
     def grow_variance(self, metres: float) -> None:
         """The pose-drift process noise process() adds in the window as the robot moves
@@ -667,6 +744,7 @@ class ElevationMap:
             return
         # every tile but tile 0, the unknown tile; inf (unknown) stays inf
         self._tree.variance.add_all(self._tree.n_tiles, np.float32(q * metres))
+        self._wgen += 1  # no tile flagged: the window must be read again
 
     # -- exploration helpers -------------------------------------------------------------------
     def mark_visited(self, position_W) -> None:
@@ -767,14 +845,9 @@ class ElevationMap:
         else:
             t0i, t0j, n = self._window_tiles(center_W)
         if self._window is not None and self._window_key == (t0i, t0j, n, self._version):
-            w = self._window
+            w = self._window  # read-only arrays, never written again: shared
             layers = DenseLayers(
-                w.elevation.copy(),
-                w.variance.copy(),
-                w.cell_class.copy(),
-                w.cost.copy(),
-                w.origin.copy(),
-                w.resolution,
+                w.elevation, w.variance, w.cell_class, w.cost, w.origin.copy(), w.resolution
             )
         else:
             T, res = self._tree.T, self.params.resolution
@@ -858,6 +931,7 @@ class ElevationMap:
         """Release the spare capacity of the pools."""
         self._own()
         self._tree.shrink_to_fit()
+        self._wgen += 1
 
     @property
     def tile_count(self) -> int:

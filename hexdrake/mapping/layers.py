@@ -70,6 +70,18 @@ class MapSnapshot:
     waypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (K, 2) world m
     time: float = 0.0  # s, simulated time of the map update
 
+    def __post_init__(self):
+        L = self.layers
+        for a in (L.elevation, L.variance, L.cell_class, L.cost, L.origin, self.waypoints):
+            if isinstance(a, np.ndarray):
+                a.flags.writeable = False
+
+    def __deepcopy__(self, memo):
+        """Itself: its arrays are read-only (pydrake deep-copies abstract state and port values
+        at every update; a 130 m window's layers are 13 MB)."""
+        memo[id(self)] = self
+        return self
+
 
 def empty_snapshot() -> MapSnapshot:
     """The model value of a `map` port: a snapshot with no cells (a map not yet arrived)."""
