@@ -1107,6 +1107,40 @@ def test_follower_backs_off_a_stalled_turn_and_turns_again():
     assert f.stalled_turns == 0 and yaw == 0.0 and np.all(log[:, 0] >= 0)
 
 
+def _arc(params, wedged: bool, seconds=60.0):
+    """A robot at the origin facing +x, its path ahead and 11 deg to the left: it drives an
+    arc (v > 0, w > 0). Wedged, neither its centre nor its yaw moves under a forward command
+    (a slow arc on a rail: one track runs backwards) until it has backed 0.1 m off."""
+    f = PathFollower(params)
+    f.set_path([[1.0, 0.2], [3.0, 0.6]])
+    p, yaw, dt = np.zeros(2), 0.0, params.period_s
+    log, free = [], not wedged
+    for _ in range(int(seconds / dt)):
+        v, w = f.update(p, yaw, dt)
+        free = free or np.linalg.norm(p) >= 0.1
+        if free or v < 0:
+            p = p + v * dt * np.array([np.cos(yaw), np.sin(yaw)])
+            yaw = wrap_angle(yaw + w * dt) if free else yaw
+        log.append((v, w))
+    return f, p, np.array(log)
+
+
+def test_follower_backs_off_a_wedged_arc_as_it_does_a_wedged_turn():
+    prm = FollowerParams(turn_stall_s=3.0, turn_stall_backoff=0.25, backoff_speed=0.15)
+    f, p, log = _arc(prm, wedged=True)
+    assert f.stalled_turns == 1 and f.done, (f.stalled_turns, p)
+    # pushed forward for turn_stall_s (the speed ramping up, never down), then braked to back
+    first = int(np.argmax(np.diff(log[:, 0]) < 0)) + 1
+    assert np.all(log[:first, 0] > 0) and np.any(log[first:, 0] < 0)
+    assert first * prm.period_s == pytest.approx(prm.turn_stall_s, abs=3 * prm.period_s)
+    # free, the same arc never stalls: it moves more than turn_stall_m every turn_stall_s
+    f, p, log = _arc(prm, wedged=False)
+    assert f.stalled_turns == 0 and f.done and np.all(log[:, 0] >= 0)
+    # and with the watch off (the hexapod) the wedged robot pushes for ever
+    f, p, log = _arc(FollowerParams(), wedged=True)
+    assert f.stalled_turns == 0 and not f.done and np.all(log[:, 0] >= 0)
+
+
 def test_a_waypoint_whose_relay_is_a_dead_end_is_kept_out_and_the_robot_goes_on():
     """A spur points at a waypoint beyond the window through rock: at the spur's end no relay
     is nearer, the waypoint is kept out ('relay dead end') and the robot goes to the other

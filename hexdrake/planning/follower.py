@@ -94,8 +94,9 @@ class PathFollower:
     w: float = 0.0
     backed: float = 0.0  # m backed off for the turn now wanted (turn_radius)
     cramped_turns: int = 0  # turns in place made with the circle not free (after turn_backoff)
-    stall_s: float = 0.0  # s turned in place with the yaw within turn_stall_rad of stall_yaw
+    stall_s: float = 0.0  # s asked to move with the pose within turn_stall_rad / _m of stall_*
     stall_yaw: float = float("nan")
+    stall_xy: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
     unstick: float = 0.0  # m still to back off for a stalled turn
     stalled_turns: int = 0  # stalled turns backed off from (turn_stall_s)
 
@@ -141,6 +142,7 @@ class PathFollower:
             self.path, self.index, p_W, yaw, self.v, self.w, dt, self.params, cost
         )
         turning = self.index < len(self.path) and self.v <= 0.0 and abs(self.w) > 0.0
+        moving = self.index < len(self.path) and (self.v > 0.0 or abs(self.w) > 0.0)
         if prm.turn_radius > 0 and turning and not turn_free:
             if self.backed < prm.turn_backoff and back_free:
                 self.v, self.w = limit_rates(-prm.backoff_speed, 0.0, v0, w0, dt, prm)
@@ -152,7 +154,7 @@ class PathFollower:
                 self.backed = prm.turn_backoff + 1.0  # counted once per turn
         elif not turning:
             self.backed = 0.0
-        self._watch_stall(turning, yaw, dt, back_free)
+        self._watch_stall(moving, p_W, yaw, dt, back_free)
         return self.v, self.w
 
     def reset_stall(self, unstick: bool = False) -> None:
@@ -162,17 +164,21 @@ class PathFollower:
         if unstick:
             self.unstick = 0.0
 
-    def _watch_stall(self, turning: bool, yaw: float, dt: float, back_free: bool) -> None:
-        """Counts the time a turn in place leaves the yaw where it is; past turn_stall_s the
-        next updates back off turn_stall_backoff (where the ground behind is free)."""
+    def _watch_stall(self, moving: bool, p_W, yaw: float, dt: float, back_free: bool) -> None:
+        """Counts the time a command to move (turn or drive) leaves the robot where it is (yaw
+        within turn_stall_rad, centre within turn_stall_m); past turn_stall_s the next updates
+        back off turn_stall_backoff (where the ground behind is free)."""
         prm = self.params
-        if prm.turn_stall_s <= 0.0 or not turning:
+        if prm.turn_stall_s <= 0.0 or not moving:
             self.stall_s, self.stall_yaw = 0.0, float("nan")
             return
-        if not np.isfinite(self.stall_yaw) or abs(wrap_angle(yaw - self.stall_yaw)) > (
-            prm.turn_stall_rad
+        p = np.asarray(p_W, dtype=float).reshape(-1)[:2]
+        if (
+            not np.isfinite(self.stall_yaw)
+            or abs(wrap_angle(yaw - self.stall_yaw)) > prm.turn_stall_rad
+            or not np.linalg.norm(p - self.stall_xy) <= prm.turn_stall_m
         ):
-            self.stall_s, self.stall_yaw = 0.0, float(yaw)
+            self.stall_s, self.stall_yaw, self.stall_xy = 0.0, float(yaw), p.copy()
             return
         self.stall_s += dt
         if self.stall_s >= prm.turn_stall_s and back_free:

@@ -92,12 +92,15 @@ class FollowerParams:
     # anyway, counted). 0: turns anywhere (the hexapod).
     turn_radius: float = 0.0  # m
     turn_backoff: float = 0.4  # m
-    # A stalled turn in place (not in the thesis): turning in place while the yaw moves less
-    # than turn_stall_rad for turn_stall_s, the robot backs straight off turn_stall_backoff m
-    # (backoff_speed, where the ground behind is free) and turns again: a track wedged on a
-    # rail or a rock edge. 0: off (the hexapod's default; the tracked robot's 3 s).
+    # A stalled command (not in the thesis): asked to move (a turn in place or an arc) while
+    # the yaw moves less than turn_stall_rad and the centre less than turn_stall_m for
+    # turn_stall_s, the robot backs straight off turn_stall_backoff m (backoff_speed, where the
+    # ground behind is free) and tries again: a track wedged on a rail or a rock edge (a slow
+    # arc wedges like a turn in place: one track runs backwards). 0: off (the hexapod's
+    # default; the tracked robot's 3 s).
     turn_stall_s: float = 0.0  # s
     turn_stall_rad: float = 0.05  # rad
+    turn_stall_m: float = 0.05  # m
     turn_stall_backoff: float = 0.25  # m
 
     def validate(self) -> "FollowerParams":
@@ -105,7 +108,8 @@ class FollowerParams:
         _positive(self, "period_s", "beta_reach", "v_max", "w_max", "a_max", "dw_max")
         _non_negative(self, "alpha_t_deg", "k_w", "k_v", "slow_gain", "slow_cost_ref", "slow_min")
         _non_negative(self, "tilt_stop_deg", "backoff_distance", "tilt_refuse_radius")
-        _non_negative(self, "turn_radius", "turn_backoff", "turn_stall_s", "turn_stall_rad")
+        _non_negative(self, "turn_radius", "turn_backoff", "turn_stall_s", "turn_stall_rad",
+                       "turn_stall_m")
         _non_negative(self, "turn_stall_backoff", "lookahead")
         _finite(self, "lookahead")
         _positive(self, "backoff_speed", "trail_spacing")
