@@ -214,3 +214,114 @@ def test_interpolated_poses_are_scipys_slerp_and_clamp_at_the_ends():
         Z[1, :3, :3] = Rotation.from_rotvec([0.0, 0.0, sense * (np.pi - 3e-7)]).as_matrix()
         mid = interpolate_poses([0.5], np.array([0.0, 1.0]), Z)[0]
         assert np.arctan2(mid[1, 0], mid[0, 0]) == pytest.approx(sense * np.pi / 2, abs=1e-6)
+
+
+def _rot_z(yaw):
+    return pose(0.0, 0.0, 0.0, yaw)[:3, :3]
+
+
+@pytest.mark.timeout(60)
+def test_rays_hit_other_robots_as_boxes():
+    hf, _ = box_room()
+    X = pose(4.0, 1.5, 0.2, math.pi / 2)  # 0.8 x 0.6 x 0.4 m, turned a quarter: 0.6 along x
+    boxes = (X[None], np.array([[0.4, 0.3, 0.2]]))
+    o = np.array([[2.0, 1.5, 0.2], [2.0, 1.5, 0.5], [4.0, 1.5, 0.1], [2.0, 1.9, 0.2],
+                  [2.0, 1.5, 0.2]])  # fmt: skip
+    d = np.array([[1, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0], [-1, 0, 0]], dtype=float)
+    r = cast_rays(hf, o, d, 50.0, boxes=boxes)
+    # its face at x 3.7 (its 0.3 m half-side along x); over its top (0.4 m) the wall at x 6;
+    # from inside it: 0; at y 1.9, its side's edge (0.4 m half-side along y): the face again;
+    # away from it: the wall at x 0
+    assert r == pytest.approx([1.7, 4.0, 0.0, 1.7, 2.0], abs=1e-9)
+    o2 = np.array([[2.0, 1.95, 0.2]])
+    assert cast_rays(hf, o2, d[:1], 50.0, boxes=boxes)[0] == pytest.approx(4.0)  # misses it
+    # a box behind the wall is not seen through it; none within max_range: no return
+    far = (pose(6.5, 1.5, 0.2, 0.0)[None], np.array([[0.2, 0.2, 0.2]]))
+    assert cast_rays(hf, o[:1], d[:1], 50.0, boxes=far)[0] == pytest.approx(4.0)
+    assert np.isinf(cast_rays(hf, o[:1], d[:1], 1.5, boxes=boxes)[0])
+    with pytest.raises(ValueError, match="half-sides"):
+        cast_rays(hf, o, d, 50.0, boxes=(X[None], np.array([[0.4, -0.3, 0.2]])))
+
+
+@pytest.mark.timeout(120)
+def test_box_ranges_match_marching_along_the_ray():
+    """Random rays against random turned and tilted boxes in the open: the first point inside
+    a box found by marching in 1 mm steps is the cast range (brute force)."""
+    hf = Heightfield(np.full((4, 4), -10.0), 10.0, origin=np.array([-20.0, -20.0]))
+    rng = np.random.default_rng(4)
+    K = 3
+    X = np.stack([pose(*rng.uniform(-2, 2, 3), rng.uniform(-3, 3)) for _ in range(K)])
+    for k in range(K):  # tilt them too
+        a = rng.uniform(-0.4, 0.4)
+        X[k, :3, :3] = X[k, :3, :3] @ np.array(
+            [[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]]
+        )
+    half = rng.uniform(0.2, 0.6, (K, 3))
+    o = rng.uniform(-4, 4, (200, 3))
+    aim = X[rng.integers(K, size=200), :3, 3] + rng.normal(0, 0.5, (200, 3))
+    d = aim - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = cast_rays(hf, o, d, 12.0, boxes=(X, half))
+    t = np.arange(0.0, 12.0, 1e-3)
+    for n in range(len(o)):
+        P = o[n] + t[:, None] * d[n]
+        inside = np.zeros(len(t), bool)
+        for k in range(K):
+            q = (P - X[k, :3, 3]) @ X[k, :3, :3]
+            inside |= np.all(np.abs(q) <= half[k], axis=1)
+        if inside.any():
+            assert r[n] == pytest.approx(t[np.argmax(inside)], abs=1.5e-3), n
+        else:
+            assert np.isinf(r[n]) or r[n] > 11.99, n
+
+
+@pytest.mark.timeout(120)
+def test_the_sensor_sees_the_robots_on_its_other_robots_input():
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantValueSource
+    from pydrake.common.value import AbstractValue
+    from pydrake.math import RigidTransform
+
+    from hexdrake.systems.lidar_sensor import LidarSensor, OtherRobots
+
+    hf, _ = box_room()
+    p = LidarParams(range_sigma=0.0, systematic_error=0.0)
+    X_WB = pose(2.0, 1.5, 0.4, 0.0)
+    # a robot 2 m ahead, its box 0.3 m above its body origin: 0.8 long (along x), 0.6 wide
+    other = OtherRobots(pose(4.4, 1.5, 0.1, 0.0)[None], np.array([[0.0, 0.0, 0.3]]),
+                        np.array([[0.4, 0.3, 0.25]]))  # fmt: skip
+
+    def sweep_of(others):
+        b = DiagramBuilder()
+        s = b.AddSystem(LidarSensor(p, hf, np.zeros(3), 50.0))
+        src = b.AddSystem(ConstantValueSource(AbstractValue.Make(RigidTransform(X_WB))))
+        b.Connect(src.get_output_port(), s.GetInputPort("X_WB"))
+        if others is not None:
+            o = b.AddSystem(ConstantValueSource(AbstractValue.Make(others)))
+            b.Connect(o.get_output_port(), s.GetInputPort("other_robots"))
+        b.ExportOutput(s.GetOutputPort("lidar_sweep"), "sweep")
+        d = b.Build()
+        sim = Simulator(d)
+        sim.AdvanceTo(p.scans_per_sweep() / p.scan_rate_hz + 1e-3)  # one whole sweep
+        return d.GetOutputPort("sweep").Eval(sim.get_context()), s
+
+    sweep, s = sweep_of(other)
+    sweep0, _ = sweep_of(None)
+    assert len(sweep.times) == p.scans_per_sweep() == len(sweep0.times)
+    ahead = np.argmin(abs(p.beam_angles()))
+    hits = 0
+    for phi, r, r0 in zip(sweep.servo, sweep.ranges, sweep0.ranges):
+        # every scan is the one cast against the room and the box at its servo angle
+        want = simulate_scan(p, lambda o, d, m: s.cast(o, d, m, other.boxes()), X_WB,
+                             np.zeros(3), phi, 50.0)  # fmt: skip
+        np.testing.assert_allclose(r, want, atol=1e-9)
+        np.testing.assert_allclose(
+            r0, simulate_scan(p, lambda o, d, m: s.cast(o, d, m), X_WB, np.zeros(3), phi, 50.0),
+            atol=1e-9,
+        )
+        if abs(math.sin(phi)) < 0.05:  # the scan plane level: the beam ahead meets its back
+            assert r[ahead] == pytest.approx(2.0, abs=1e-9)
+            assert r0[ahead] == pytest.approx(4.0, abs=1e-9)  # the wall, without it
+            hits += 1
+    assert hits >= 1

@@ -4,7 +4,8 @@ The floor is the piecewise-constant Heightfield (flat square tops joined by vert
 very surface of the contact and render meshes); an optional roof grid on the same lattice gives
 per sample the height of the roof's underside (NaN: open sky). A ray walks the samples its
 (x, y) projection crosses (Amanatides & Woo's grid traversal) and stops at the first face or top
-it meets, so a range is exact to rounding, not to a marching step.
+it meets, so a range is exact to rounding, not to a marching step. Other robots are oriented
+boxes (a slab test in each box's frame); a ray stops at the nearer of the grid and the boxes.
 """
 
 import math
@@ -87,10 +88,55 @@ def _cast(heights, ceiling, has_ceiling, x0, y0, res, origins, dirs, t_max, out)
                 break
 
 
-def cast_rays(heightfield, origins, dirs, max_range: float, ceiling=None) -> np.ndarray:
+@njit(cache=True)
+def _cast_boxes(origins, dirs, R, p, half, out):  # pragma: no cover - compiled
+    """out[k] = min(out[k], the distance to the first of the boxes (rotation R (K, 3, 3) and
+    centre p (K, 3) in the world, half-sides half (K, 3)) the ray enters; a ray starting inside
+    a box hits it at 0)."""
+    for k in range(origins.shape[0]):
+        for b in range(R.shape[0]):
+            t0, t1 = 0.0, out[k]
+            for a in range(3):  # the ray in the box's frame: R^T (o - p), R^T d
+                o = 0.0
+                d = 0.0
+                for c in range(3):
+                    o += R[b, c, a] * (origins[k, c] - p[b, c])
+                    d += R[b, c, a] * dirs[k, c]
+                if abs(d) < 1e-12:
+                    if o < -half[b, a] or o > half[b, a]:
+                        t0, t1 = 1.0, 0.0
+                        break
+                else:
+                    lo, hi = (-half[b, a] - o) / d, (half[b, a] - o) / d
+                    if lo > hi:
+                        lo, hi = hi, lo
+                    t0, t1 = max(t0, lo), min(t1, hi)
+                if t0 > t1:
+                    break
+            if t0 <= t1 and t0 < out[k]:
+                out[k] = t0
+
+
+def as_boxes(boxes):
+    """(R (K, 3, 3), centre (K, 3), half-sides (K, 3)) from K boxes given as (X_WO (K, 4, 4),
+    half-sides (K, 3)); raises ValueError naming what is wrong."""
+    X, half = boxes
+    X = np.asarray(X, dtype=np.float64).reshape(-1, 4, 4)
+    half = np.asarray(half, dtype=np.float64).reshape(-1, 3)
+    if len(X) != len(half):
+        raise ValueError(f"boxes: {len(X)} poses but {len(half)} half-sides")
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(half)) and np.all(half > 0)):
+        raise ValueError("boxes: poses must be finite and half-sides finite and positive")
+    return (np.ascontiguousarray(X[:, :3, :3]), np.ascontiguousarray(X[:, :3, 3]),
+            np.ascontiguousarray(half))  # fmt: skip
+
+
+def cast_rays(heightfield, origins, dirs, max_range: float, ceiling=None,
+              boxes=None) -> np.ndarray:  # fmt: skip
     """(N,) distance along each unit direction (N, 3) from its origin (N, 3) to the first floor
     or roof surface, inf where none lies within max_range (or the ray leaves the grid).
-    `ceiling`: None or an array of the heightfield's shape (roof underside heights, NaN open)."""
+    `ceiling`: None or an array of the heightfield's shape (roof underside heights, NaN open).
+    `boxes`: None or (X_WO (K, 4, 4), half-sides (K, 3)) of K oriented boxes (other robots)."""
     origins = np.ascontiguousarray(np.asarray(origins, dtype=np.float64).reshape(-1, 3))
     dirs = np.ascontiguousarray(np.asarray(dirs, dtype=np.float64).reshape(-1, 3))
     if origins.shape != dirs.shape:
@@ -107,4 +153,11 @@ def cast_rays(heightfield, origins, dirs, max_range: float, ceiling=None) -> np.
     x0, y0 = (float(v) for v in heightfield.origin)
     _cast(h, roof, has, x0, y0, float(heightfield.resolution), origins, dirs,
           float(max_range), out)  # fmt: skip
+    if boxes is not None:
+        R, p, half = as_boxes(boxes)
+        if len(R):
+            lim = np.minimum(out, float(max_range))
+            hit = lim.copy()
+            _cast_boxes(origins, dirs, R, p, half, hit)
+            out = np.where(hit < lim, hit, out)
     return out
