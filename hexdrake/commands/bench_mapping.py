@@ -91,6 +91,14 @@ def _update_figures(tile_cells: int, cloud, p_WC, R_WC, repeats: int, window: fl
     whole_ms = _median_ms(
         lambda: (m.insert(cloud, p_WC, R_WC), m.process(p_WC, full=True)), repeats
     )
+    # an update with no new cloud (the tracked robot's four of five): the robot moved 2 cm
+    step = [0]
+
+    def still():
+        step[0] += 1
+        m.process(p_WC + [0.02 * (step[0] % 2), 0.0, 0.0])
+
+    still_ms = _median_ms(still, repeats)
     t0i, t0j, n = m._window_tiles(p_WC)
     names = ("elevation", "variance", "cell_class", "visited")
     cache_ms = _median_ms(lambda: m._gather(t0i, t0j, n, n, names), repeats)
@@ -100,6 +108,7 @@ def _update_figures(tile_cells: int, cloud, p_WC, R_WC, repeats: int, window: fl
         "process_ms": process_ms,
         "full_update_ms": full_ms,
         "full_update_whole_window_ms": whole_ms,
+        "process_no_cloud_ms": still_ms,
         "cache_build_ms": cache_ms,
         "window_cells": cells,
     }
@@ -243,6 +252,7 @@ def main(args: argparse.Namespace) -> int:
         ("process_ms (five operations, after insert)", result["process_ms"], ""),
         ("full_update_ms (insert + process)", result["full_update_ms"], "<= 33"),
         ("  same, whole window recomputed", result["full_update_whole_window_ms"], ""),
+        ("process_no_cloud_ms (moved 2 cm, no cloud)", result["process_no_cloud_ms"], ""),
         ("cache_build_ms (QPTRmatrix + gather)", result["cache_build_ms"], "<= 5 (thesis ~10)"),
         ("corridor_map_mb (as built)", result["corridor_map_mb"], "<= 5 (thesis 11)"),
         ("corridor map after shrink_to_fit, MB", result["corridor_map_shrunk_mb"], ""),
