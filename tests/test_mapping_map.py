@@ -441,15 +441,17 @@ def test_mark_visited_many_equals_marking_one_by_one():
     assert ta.visited[ids_a].sum() > 40 and va.shape == vb.shape
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_reused_window_equals_reading_it_afresh(seed):
+@pytest.mark.parametrize("seed,tile", [(0, 8), (1, 8), (2, 8), (3, 4), (4, 4)])
+def test_reused_window_equals_reading_it_afresh(seed, tile):
     """process() reuses its last window's layers and frontier cells where no tile changed; the
     same operations with that reuse switched off (the window read from the tiles every time)
     give identical windows, tiles and waypoints: inserts, roofs, walks within one window and
     across windows, clears, variance growth, a deep copy that goes its own way, tiles written
-    whole."""
+    whole, waypoints set, windows processed without a visit; tiles of 4 cells (narrower than
+    the classes' margin) too."""
     rng = np.random.default_rng(seed)
-    kw = dict(window_size=4.0, variance_growth=1e-3, min_clearance=0.5, c_min=2)
+    kw = dict(window_size=4.0, variance_growth=1e-3, min_clearance=0.5, c_min=2,
+              tile_cells=tile)  # fmt: skip
     a, b = ElevationMap(params(**kw)), ElevationMap(params(**kw))
     p = np.array([1.0, 1.0, 0.3])
 
@@ -484,7 +486,17 @@ def test_reused_window_equals_reading_it_afresh(seed):
             both(lambda m: m.clear_untraversable(p[:2], 0.6))
         elif k == 5 and rng.random() < 0.3:
             both(lambda m: m.grow_variance(0.5))
-        both(lambda m: m.process(p, time=float(step)))
+        elif k == 5 and rng.random() < 0.3:  # a whole tile written, classes as given
+            T = a._tree.T
+            tij = np.floor((p[:2] + rng.uniform(-1.5, 1.5, 2)) / (T * RES)).astype(int)
+            cls = rng.choice([CellClass.TRAVERSABLE, CellClass.UNTRAVERSABLE], (1, T, T))
+            both(lambda m: m.write_tiles([tij], np.zeros((1, T, T)), np.full((1, T, T), 1e-4),
+                                         cls))  # fmt: skip
+        elif k == 4:
+            wp = rng.uniform(-2, 4, (3, 2))
+            both(lambda m: m.set_waypoints(wp))
+        visit = rng.random() < 0.7
+        both(lambda m: m.process(p, time=float(step), visit=visit))
         same(a, b)
         if step == 20:  # copies: one goes on, the other keeps the old
             a_old, b_old = copy.deepcopy(a), copy.deepcopy(b)
@@ -495,3 +507,33 @@ def test_reused_window_equals_reading_it_afresh(seed):
     b_old._wcache = None
     b_old.process(p, time=50.0)
     same(a_old, b_old)
+
+
+def test_reused_window_keeps_a_margin_tiles_new_classes():
+    """Tiles of 4 cells, the classes' margin 5: a wall's cell cleared in the window's margin
+    band changes no class of the inner part, but the window (and the next one built on it)
+    must carry the cleared class, as a window read afresh does."""
+    kw = dict(window_size=4.0, c_min=2, tile_cells=4)
+    a, b = ElevationMap(params(**kw)), ElevationMap(params(**kw))
+    assert a.margin_cells > a._tree.T
+    p = np.array([1.0, 1.0, 0.3])
+
+    def wall(x, y):
+        return np.where(np.abs(x - 2.6) < 0.15, 1.0, 0.0)
+
+    def both(op):
+        op(a)
+        b._wcache = None
+        op(b)
+
+    both(lambda m: m.insert(cell_points(-1.0, -1.0, 4.0, 3.0, height=wall), [1, 1, 5.0]))
+    both(lambda m: m.process([2.0, 1.0], time=0.0, visit=False))  # the wall's classes
+    both(lambda m: m.process(p, time=0.0))
+    q = np.array([2.65, 1.0])  # a wall cell in the window's margin band
+    ij = a._window.world_to_index(q)
+    assert a._window.cell_class[ij[0], ij[1]] in (CellClass.UNTRAVERSABLE, CellClass.GROWN)
+    both(lambda m: m.clear_untraversable(q, 0.1))
+    for t in (1.0, 2.0):
+        both(lambda m: m.process(p, time=t, visit=False))
+        np.testing.assert_array_equal(a._window.cell_class, b._window.cell_class)
+    assert a._window.cell_class[ij[0], ij[1]] == CellClass.TRAVERSABLE

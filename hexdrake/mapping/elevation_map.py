@@ -461,6 +461,7 @@ class ElevationMap:
         if not np.all(np.isfinite(w)):
             raise ValueError("waypoints must be finite (K, 2) world points")
         self._waypoints = w.copy()
+        self._wgen += 1  # the next process() recomputes the window's waypoints
 
     def replace_tiles(self, source: "ElevationMap", tiles) -> None:
         """Heights, variances and visit marks of `tiles` ((K, 2) tile coordinates) taken from
@@ -555,11 +556,11 @@ class ElevationMap:
                 a.flags.writeable = False  # shared by snapshots and the next process()
         prev = self._wcache
         same = not moved and not full and prev is not None and prev.frontier is not None
-        same = same and prev.key[:3] == (t0i, t0j, n)
+        same = same and prev.key[:3] == (t0i, t0j, n) and prev.gen == self._wgen
         origin = np.array([t0i * T * res, t0j * T * res])
         if same and changed is None:  # same classes: same waypoints
             self._wcache = prev._replace(
-                gen=self._wgen, ids=ids, elevation=elev, variance=var, visited=visited,
+                ids=ids, elevation=elev, variance=var, cell_class=stored, visited=visited,
                 overhead=overhead, grown=grown,
             )  # fmt: skip
             self._version += 1

@@ -92,7 +92,7 @@ class FollowerParams:
     # anyway, counted). 0: turns anywhere (the hexapod).
     turn_radius: float = 0.0  # m
     turn_backoff: float = 0.4  # m
-    # A stalled command (not in the thesis): asked to move (a turn in place or an arc) while
+    # A stalled command (not in the thesis): asked to move (a turn, an arc, a drive) while
     # the yaw moves less than turn_stall_rad and the centre less than turn_stall_m for
     # turn_stall_s, the robot backs straight off turn_stall_backoff m (backoff_speed, where the
     # ground behind is free) and tries again: a track wedged on a rail or a rock edge (a slow
