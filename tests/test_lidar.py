@@ -277,11 +277,11 @@ def test_box_ranges_match_marching_along_the_ray():
 
 @pytest.mark.timeout(120)
 def test_the_sensor_sees_the_robots_on_its_other_robots_input():
+    from pydrake.common.value import AbstractValue
+    from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantValueSource
-    from pydrake.common.value import AbstractValue
-    from pydrake.math import RigidTransform
 
     from hexdrake.systems.lidar_sensor import LidarSensor, OtherRobots
 
@@ -311,13 +311,14 @@ def test_the_sensor_sees_the_robots_on_its_other_robots_input():
     assert len(sweep.times) == p.scans_per_sweep() == len(sweep0.times)
     ahead = np.argmin(abs(p.beam_angles()))
     hits = 0
-    for phi, r, r0 in zip(sweep.servo, sweep.ranges, sweep0.ranges):
+    for phi, r, r0 in zip(sweep.servo, sweep.ranges, sweep0.ranges, strict=True):
         # every scan is the one cast against the room and the box at its servo angle
         want = simulate_scan(p, lambda o, d, m: s.cast(o, d, m, other.boxes()), X_WB,
                              np.zeros(3), phi, 50.0)  # fmt: skip
         np.testing.assert_allclose(r, want, atol=1e-9)
         np.testing.assert_allclose(
-            r0, simulate_scan(p, lambda o, d, m: s.cast(o, d, m), X_WB, np.zeros(3), phi, 50.0),
+            r0,
+            simulate_scan(p, lambda o, d, m: s.cast(o, d, m), X_WB, np.zeros(3), phi, 50.0),
             atol=1e-9,
         )
         if abs(math.sin(phi)) < 0.05:  # the scan plane level: the beam ahead meets its back

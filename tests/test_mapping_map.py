@@ -244,7 +244,7 @@ def test_snapshot_is_immutable_with_waypoints_and_time():
     m.insert(cell_points(0.0, 0.0, 2.0, 2.0) + [0, 0, 0.5], [1.0, 1.0, 5.0])
     m.process([1.2, 1.0, 0.3], time=3.0)
     m.clear_untraversable([1.0, 1.0], 1.0)
-    for a, b0 in zip((s.layers.elevation, s.layers.cell_class, s.layers.cost), before):
+    for a, b0 in zip((s.layers.elevation, s.layers.cell_class, s.layers.cost), before, strict=True):
         np.testing.assert_array_equal(a, b0)
     s2 = m.snapshot([1.0, 1.0])
     assert not np.array_equal(s2.layers.elevation, s.layers.elevation, equal_nan=True)
@@ -455,10 +455,10 @@ def test_reused_window_equals_reading_it_afresh(seed, tile):
     a, b = ElevationMap(params(**kw)), ElevationMap(params(**kw))
     p = np.array([1.0, 1.0, 0.3])
 
-    def both(op):
-        op(a)
+    def both(name, *args, **kw):
+        getattr(a, name)(*args, **kw)
         b._wcache = None  # read afresh
-        op(b)
+        getattr(b, name)(*args, **kw)
 
     def same(x, y):
         wx, wy = x._window, y._window
@@ -477,31 +477,30 @@ def test_reused_window_equals_reading_it_afresh(seed, tile):
             pts = cell_points(c[0], c[1], c[0] + rng.uniform(0.2, 1.0), c[1] + 0.6)
             if rng.random() < 0.3:
                 pts = np.vstack([pts, pts[::3] + [0, 0, 1.5]])
-            both(lambda m: m.insert(pts, [c[0], c[1], 5.0], robot_position_W=p))
+            both("insert", pts, [c[0], c[1], 5.0], robot_position_W=p)
         elif k == 2:  # a step within the window
             p = p + np.r_[rng.uniform(-0.05, 0.05, 2), 0]
         elif k == 3 and rng.random() < 0.3:  # a jump to another window
             p = p + np.r_[rng.uniform(-3, 3, 2), 0]
         elif k == 4 and rng.random() < 0.5:
-            both(lambda m: m.clear_untraversable(p[:2], 0.6))
+            both("clear_untraversable", p[:2], 0.6)
         elif k == 5 and rng.random() < 0.3:
-            both(lambda m: m.grow_variance(0.5))
+            both("grow_variance", 0.5)
         elif k == 5 and rng.random() < 0.3:  # a whole tile written, classes as given
             T = a._tree.T
             tij = np.floor((p[:2] + rng.uniform(-1.5, 1.5, 2)) / (T * RES)).astype(int)
             cls = rng.choice([CellClass.TRAVERSABLE, CellClass.UNTRAVERSABLE], (1, T, T))
-            both(lambda m: m.write_tiles([tij], np.zeros((1, T, T)), np.full((1, T, T), 1e-4),
-                                         cls))  # fmt: skip
+            both("write_tiles", [tij], np.zeros((1, T, T)), np.full((1, T, T), 1e-4), cls)
         elif k == 4:
             wp = rng.uniform(-2, 4, (3, 2))
-            both(lambda m: m.set_waypoints(wp))
+            both("set_waypoints", wp)
         visit = rng.random() < 0.7
-        both(lambda m: m.process(p, time=float(step), visit=visit))
+        both("process", p, time=float(step), visit=visit)
         same(a, b)
         if step == 20:  # copies: one goes on, the other keeps the old
             a_old, b_old = copy.deepcopy(a), copy.deepcopy(b)
     same(a_old, b_old)
-    both(lambda m: m.process(p + [0.02, 0, 0], time=99.0))
+    both("process", p + [0.02, 0, 0], time=99.0)
     same(a, b)
     a_old.process(p, time=50.0)
     b_old._wcache = None
@@ -521,19 +520,19 @@ def test_reused_window_keeps_a_margin_tiles_new_classes():
     def wall(x, y):
         return np.where(np.abs(x - 2.6) < 0.15, 1.0, 0.0)
 
-    def both(op):
-        op(a)
+    def both(name, *args, **kw):
+        getattr(a, name)(*args, **kw)
         b._wcache = None
-        op(b)
+        getattr(b, name)(*args, **kw)
 
-    both(lambda m: m.insert(cell_points(-1.0, -1.0, 4.0, 3.0, height=wall), [1, 1, 5.0]))
-    both(lambda m: m.process([2.0, 1.0], time=0.0, visit=False))  # the wall's classes
-    both(lambda m: m.process(p, time=0.0))
+    both("insert", cell_points(-1.0, -1.0, 4.0, 3.0, height=wall), [1, 1, 5.0])
+    both("process", [2.0, 1.0], time=0.0, visit=False)  # the wall's classes
+    both("process", p, time=0.0)
     q = np.array([2.65, 1.0])  # a wall cell in the window's margin band
     ij = a._window.world_to_index(q)
     assert a._window.cell_class[ij[0], ij[1]] in (CellClass.UNTRAVERSABLE, CellClass.GROWN)
-    both(lambda m: m.clear_untraversable(q, 0.1))
+    both("clear_untraversable", q, 0.1)
     for t in (1.0, 2.0):
-        both(lambda m: m.process(p, time=t, visit=False))
+        both("process", p, time=t, visit=False)
         np.testing.assert_array_equal(a._window.cell_class, b._window.cell_class)
     assert a._window.cell_class[ij[0], ij[1]] == CellClass.TRAVERSABLE

@@ -508,9 +508,7 @@ class ElevationMap:
         T, res = self._tree.T, prm.resolution
         t0i, t0j, n = self._window_tiles(p_W)
         with_overhead = prm.min_clearance > 0 and self._tree.overhead is not None
-        ids, elev, var, stored, visited, overhead = self._gather_window(
-            t0i, t0j, n, with_overhead
-        )
+        ids, elev, var, stored, visited, overhead = self._gather_window(t0i, t0j, n, with_overhead)
         N, m = n * T, self.margin_cells
         valid = ids > 0
         grown = np.float32(0.0)

@@ -108,8 +108,9 @@ class FollowerParams:
         _positive(self, "period_s", "beta_reach", "v_max", "w_max", "a_max", "dw_max")
         _non_negative(self, "alpha_t_deg", "k_w", "k_v", "slow_gain", "slow_cost_ref", "slow_min")
         _non_negative(self, "tilt_stop_deg", "backoff_distance", "tilt_refuse_radius")
-        _non_negative(self, "turn_radius", "turn_backoff", "turn_stall_s", "turn_stall_rad",
-                       "turn_stall_m")
+        _non_negative(
+            self, "turn_radius", "turn_backoff", "turn_stall_s", "turn_stall_rad", "turn_stall_m"
+        )
         _non_negative(self, "turn_stall_backoff", "lookahead")
         _finite(self, "lookahead")
         _positive(self, "backoff_speed", "trail_spacing")

@@ -104,6 +104,7 @@ class LidarSensor(LeafSystem):
                 boxes = others.boxes()
         phi = self.params.servo_angle(t)
         t0 = time.perf_counter()
+
         def cast(o, d, m):
             return self.cast(o, d, m, boxes)
 
