@@ -326,3 +326,17 @@ def test_the_sensor_sees_the_robots_on_its_other_robots_input():
             assert r0[ahead] == pytest.approx(4.0, abs=1e-9)  # the wall, without it
             hits += 1
     assert hits >= 1
+
+
+@pytest.mark.timeout(60)
+def test_a_ray_with_a_nan_origin_or_direction_has_no_return():
+    hf, roof = box_room(roof=1.8)
+    o = np.array([[np.nan, 1.5, 0.5], [2.0, 1.5, 0.5], [2.0, np.inf, 0.5]])
+    d = np.array([[1.0, 0.0, 0.0], [np.nan, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    boxes = (pose(3.0, 1.5, 0.5, 0.0)[None], np.array([[0.2, 0.2, 0.2]]))
+    for kw in ({}, {"ceiling": roof}, {"ceiling": roof, "boxes": boxes}):
+        r = cast_rays(hf, o, d, 50.0, **kw)
+        assert np.all(np.isinf(r)), (kw, r)
+    # the good rays beside them are untouched
+    r = cast_rays(hf, np.vstack([o, [[2.0, 1.5, 0.5]]]), np.vstack([d, [[1.0, 0, 0]]]), 50.0)
+    assert np.isinf(r[:3]).all() and r[3] == pytest.approx(4.0)

@@ -151,6 +151,13 @@ def cast_rays(heightfield, origins, dirs, max_range: float, ceiling=None,
         has = True
     out = np.empty(len(origins))
     x0, y0 = (float(v) for v in heightfield.origin)
+    # a ray with a non-finite origin or direction has no return (its grid walk would not end):
+    # cast from outside the grid, away from it, and answered inf
+    bad = ~(np.all(np.isfinite(origins), axis=1) & np.all(np.isfinite(dirs), axis=1))
+    if bad.any():
+        origins, dirs = origins.copy(), dirs.copy()
+        origins[bad] = [x0 - 1.0, y0 - 1.0, 0.0]
+        dirs[bad] = [-1.0, 0.0, 0.0]
     _cast(h, roof, has, x0, y0, float(heightfield.resolution), origins, dirs,
           float(max_range), out)  # fmt: skip
     if boxes is not None:
@@ -160,4 +167,5 @@ def cast_rays(heightfield, origins, dirs, max_range: float, ceiling=None,
             hit = lim.copy()
             _cast_boxes(origins, dirs, R, p, half, hit)
             out = np.where(hit < lim, hit, out)
+    out[bad] = np.inf
     return out
