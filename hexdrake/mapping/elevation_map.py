@@ -45,7 +45,7 @@ class _WindowCache(NamedTuple):
     visited: np.ndarray
     overhead: np.ndarray | None
     grown: np.float32
-    frontier: np.ndarray | None = None  # (K, 2) window cells of the inner part, row-major
+    frontier: np.ndarray  # (K, 2) window cells of the inner part, row-major
 
 
 class MapTooLargeError(ValueError):
@@ -510,6 +510,7 @@ class ElevationMap:
         with_overhead = prm.min_clearance > 0 and self._tree.overhead is not None
         ids, elev, var, stored, visited, overhead = self._gather_window(t0i, t0j, n, with_overhead)
         N, m = n * T, self.margin_cells
+        origin = np.array([t0i * T * res, t0j * T * res])
         valid = ids > 0
         grown = np.float32(0.0)
         if visit:
@@ -534,7 +535,6 @@ class ElevationMap:
             )
             if rect[0] < rect[1] and rect[2] < rect[3]:
                 changed = rect
-                origin = np.array([t0i * T * res, t0j * T * res])
                 if not stored.flags.writeable:  # the last window's, shared
                     stored = stored.copy()
                 stored[rect[0] : rect[1], rect[2] : rect[3]] = self._classes(
@@ -553,9 +553,8 @@ class ElevationMap:
             if a is not None:
                 a.flags.writeable = False  # shared by snapshots and the next process()
         prev = self._wcache
-        same = not moved and not full and prev is not None and prev.frontier is not None
+        same = not moved and not full and prev is not None
         same = same and prev.key[:3] == (t0i, t0j, n) and prev.gen == self._wgen
-        origin = np.array([t0i * T * res, t0j * T * res])
         if same and changed is None:  # same classes: same waypoints
             self._wcache = prev._replace(
                 ids=ids, elevation=elev, variance=var, cell_class=stored, visited=visited,
