@@ -6,6 +6,8 @@ import pytest
 
 from hexdrake.localization.params import LoopClosureParams
 from hexdrake.slam.registration import (
+    LazyNormals,
+    RegistrationJob,
     apply_delta,
     estimate_normals,
     icp_small_gicp,
@@ -83,6 +85,41 @@ def test_normals_are_the_planes_and_agree_with_numpys_eigh():
     np.testing.assert_allclose(np.abs(np.sum(n[both] * v[both, :, 0], axis=1)), 1.0, atol=1e-7)
     assert not planar[parts[4] :].all()  # clutter is mostly not planar
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+
+
+def test_lazy_normals_are_the_eager_ones_and_only_where_asked():
+    from scipy.spatial import cKDTree
+
+    pts = room()[::3] + RNG.normal(0, 2e-3, (1, 3))
+    tree = cKDTree(pts)
+    n_all, planar_all = estimate_normals(pts, tree, 10)
+    lazy = LazyNormals(pts, tree, 10)
+    seen = np.zeros(len(pts), bool)
+    for _ in range(4):  # repeated and overlapping requests, in any order
+        j = RNG.integers(0, len(pts), 500)
+        n, planar = lazy.take(j)
+        seen[j] = True
+        np.testing.assert_array_equal(n, n_all[j])  # bit for bit
+        np.testing.assert_array_equal(planar, planar_all[j])
+        assert lazy.computed == seen.sum() < len(pts)
+    n, planar = lazy.take(np.zeros(0, dtype=np.int64))
+    assert n.shape == (0, 3) and planar.shape == (0,)
+
+
+def test_a_registration_computes_the_normals_of_the_target_points_it_reaches_only():
+    """A target much larger than what the source overlaps: the fit is the same and most normals
+    are never computed (a LIDAR submap's target: 25-50 k points, a few thousand reached)."""
+    p = LoopClosureParams()
+    tgt = room()
+    far = tgt + [20.0, 0.0, 0.0]  # the same room again, out of the source's reach
+    src = apply_delta(tgt[::7], [0.02, 0.05, -0.03, 0.01], [1.5, 1.5])
+    near_fit = icp_yaw_xyz(src, tgt, [1.5, 1.5], p)
+    job = RegistrationJob(src, np.vstack([tgt, far]), [1.5, 1.5], p)
+    while not job.step():
+        pass
+    assert job.result.ok and near_fit.ok
+    np.testing.assert_allclose(job.result.delta, near_fit.delta, atol=1e-12)
+    assert job._cache.computed < len(tgt)  # not even all of the near room
 
 
 def test_voxel_downsample_keeps_the_highest_real_point_per_voxel():

@@ -153,6 +153,39 @@ def estimate_normals(points: np.ndarray, tree: cKDTree, k: int = 10):
     return _pca_normals(points, idx)
 
 
+class LazyNormals:
+    """The normals and planarity flags of a target cloud (as estimate_normals gives them, bit for
+    bit), each computed the first time a correspondence asks for it. An ICP's source pairs with a
+    few thousand of a LIDAR submap's 25-50 k target points: computing all of them was 60-130 ms
+    of a closure's first step; the points a registration never reaches are never computed."""
+
+    def __init__(self, points: np.ndarray, tree: cKDTree, k: int = 10):
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.tree = tree
+        self.k = min(int(k), len(self.points))
+        n = len(self.points)
+        self.normals = np.zeros((n, 3))
+        self.planar = np.zeros(n, bool)
+        self.known = np.zeros(n, bool)
+
+    def take(self, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(normals (M, 3), planar (M,)) of the target points j (M,) of indices."""
+        j = np.asarray(j, dtype=np.int64)
+        new = np.unique(j[~self.known[j]])
+        if len(new) and self.k:
+            _, idx = self.tree.query(self.points[new], k=self.k)
+            idx = np.ascontiguousarray(np.asarray(idx, dtype=np.int64).reshape(len(new), self.k))
+            nrm, pl = _pca_normals(self.points, idx)
+            self.normals[new], self.planar[new] = nrm, pl
+        self.known[new] = True
+        return self.normals[j], self.planar[j]
+
+    @property
+    def computed(self) -> int:
+        """How many target points have had their normal computed."""
+        return int(self.known.sum())
+
+
 @numba.njit(cache=True, nogil=True)
 def _pca_normals(points, idx):  # pragma: no cover - compiled
     n, k = idx.shape
@@ -259,7 +292,16 @@ def apply_delta(points: np.ndarray, delta, pivot) -> np.ndarray:
     return (points - c) @ _rz(delta[0]).T + c + np.asarray(delta[1:4], dtype=float)
 
 
-def _icp_core(src, tgt, tree, normals, planar, c, delta, distances, p: LoopClosureParams):
+def _pairs(s, tgt, target: LazyNormals, dmax: float):
+    """The point-plane pairs of the moved source s: (indices into s, target points, their
+    normals), nearest neighbours within dmax whose target point is planar."""
+    dist, j = target.tree.query(s, distance_upper_bound=dmax)
+    i = np.flatnonzero(np.isfinite(dist))
+    n, planar = target.take(j[i])
+    return i[planar], tgt[j[i[planar]]], n[planar]
+
+
+def _icp_core(src, tgt, target: LazyNormals, c, delta, distances, p: LoopClosureParams):
     """Gauss-Newton point-to-plane iterations from `delta` over the correspondence distances.
     Returns (delta, H, r, w, n, A) of the last iteration, or None if too few pairs."""
     delta = np.array(delta, dtype=float)
@@ -267,12 +309,10 @@ def _icp_core(src, tgt, tree, normals, planar, c, delta, distances, p: LoopClosu
     for dmax in distances:
         for _ in range(p.icp_iterations):
             s = apply_delta(src, delta, c)
-            dist, j = tree.query(s, distance_upper_bound=dmax)
-            ok = np.isfinite(dist)
-            ok[ok] &= planar[j[ok]]
-            if ok.sum() < p.min_pairs:
+            i, q, n = _pairs(s, tgt, target, dmax)
+            if len(i) < p.min_pairs:
                 return None
-            s, q, n = s[ok], tgt[j[ok]], normals[j[ok]]
+            s = s[i]
             r = np.einsum("ij,ij->i", n, s - q)
             A = np.empty((len(r), 4))
             A[:, 0] = np.einsum("ij,ij->i", n[:, :2], (s[:, :2] - c) @ _J.T)
@@ -309,10 +349,9 @@ def icp_yaw_xyz(
     if len(src) < p.min_pairs or len(tgt) < p.min_pairs:
         none.reason = f"too few points ({len(src)} source, {len(tgt)} target)"
         return none
-    tree = cKDTree(tgt)
-    normals, planar = estimate_normals(tgt, tree, p.normal_neighbours)
+    target = LazyNormals(tgt, cKDTree(tgt), p.normal_neighbours)
     c = np.asarray(pivot, dtype=float)[:2]
-    fit = _icp_core(src, tgt, tree, normals, planar, c, np.zeros(4), p.icp_distances, p)
+    fit = _icp_core(src, tgt, target, c, np.zeros(4), p.icp_distances, p)
     if fit is None:
         none.reason = f"fewer than {p.min_pairs} point-plane pairs"
         return none
@@ -320,11 +359,11 @@ def icp_yaw_xyz(
     if not res.ok:
         return res
     if p.basin_check:
-        res.basin = _basin(src, tgt, tree, normals, planar, c, res, p)
+        res.basin = _basin(src, tgt, target, c, res, p)
     return res
 
 
-def _basin(src, tgt, tree, normals, planar, c, res: IcpResult, p: LoopClosureParams):
+def _basin(src, tgt, target: LazyNormals, c, res: IcpResult, p: LoopClosureParams):
     """(3,) True where the fit comes back to its answer when started basin_step off along yaw
     and the two horizontal axes (fine stages only): a flat or many-valleyed cost does not."""
     sub = src[:: max(1, len(src) // p.basin_points)]
@@ -340,7 +379,7 @@ def _basin(src, tgt, tree, normals, planar, c, res: IcpResult, p: LoopClosurePar
         e = res.axes[:, col]
         for sign in (1.0, -1.0):
             fit = _icp_core(
-                sub, tgt, tree, normals, planar, c, res.delta + sign * step * e, fine, p
+                sub, tgt, target, c, res.delta + sign * step * e, fine, p
             )
             if fit is None or abs(float(e @ (fit[0] - res.delta))) > tol:
                 ok[col] = False
@@ -395,16 +434,13 @@ def icp_small_gicp(
     yaw = float(np.arctan2(T[1, 0], T[0, 0]))
     delta = np.r_[yaw, T[:3, 3]]
     # the pairs of the answer, reduced to yaw/x/y/z, for the residual, covariance and support
-    tree = cKDTree(tgt)
-    normals, planar = estimate_normals(tgt, tree, p.normal_neighbours)
+    target = LazyNormals(tgt, cKDTree(tgt), p.normal_neighbours)
     s = apply_delta(src, delta, c[:2])
-    dist, j = tree.query(s, distance_upper_bound=p.icp_distances[-1])
-    ok = np.isfinite(dist)
-    ok[ok] &= planar[j[ok]]
-    if ok.sum() < p.min_pairs:
+    i, q, n = _pairs(s, tgt, target, p.icp_distances[-1])
+    if len(i) < p.min_pairs:
         none.reason = f"fewer than {p.min_pairs} point-plane pairs"
         return none
-    s, q, n = s[ok], tgt[j[ok]], normals[j[ok]]
+    s = s[i]
     r = np.einsum("ij,ij->i", n, s - q)
     A = np.empty((len(r), 4))
     A[:, 0] = np.einsum("ij,ij->i", n[:, :2], (s[:, :2] - c[:2]) @ _J.T)
@@ -455,10 +491,11 @@ def _support(res: IcpResult, A, n, w, p: LoopClosureParams) -> None:
 
 class RegistrationJob:
     """icp_yaw_xyz spread over several calls of `step()`, each a bounded piece of work (the
-    k-d tree and normals; one correspondence-distance stage; one basin direction), so a map
-    update that starts a registration never stalls (docs/slam.md). Its state (the clouds, the
-    current delta, the last fit) is plain data and deep-copies; the k-d tree and normals are a
-    cache rebuilt when a copy of the job runs in another context. `result` is set when done."""
+    k-d tree; one correspondence-distance stage, with the normals of the target points its pairs
+    reach; one basin direction), so a map update that starts a registration never stalls
+    (docs/slam.md). Its state (the clouds, the current delta, the last fit) is plain data and
+    deep-copies; the k-d tree and normals are a cache of the read-only target, shared by copies
+    (built by the first that needs them). `result` is set when done."""
 
     def __init__(self, source, target, pivot, params: LoopClosureParams):
         self.src = np.ascontiguousarray(source, dtype=np.float64)
@@ -471,7 +508,9 @@ class RegistrationJob:
         self.delta = np.zeros(4)
         self.fit = None
         self.result: IcpResult | None = None
-        self._cache = None  # (tree, normals, planar) of tgt
+        # the k-d tree of tgt and its normals (LazyNormals: computed as pairs ask): a cache of
+        # the read-only target, shared by copies (what it fills in is a function of tgt alone)
+        self._cache = None
 
     def __deepcopy__(self, memo):
         new = RegistrationJob.__new__(RegistrationJob)
@@ -494,9 +533,7 @@ class RegistrationJob:
 
     def _tree(self):
         if self._cache is None:
-            tree = cKDTree(self.tgt)
-            normals, planar = estimate_normals(self.tgt, tree, self.p.normal_neighbours)
-            self._cache = (tree, normals, planar)
+            self._cache = LazyNormals(self.tgt, cKDTree(self.tgt), self.p.normal_neighbours)
         return self._cache
 
     def step(self) -> bool:
@@ -513,11 +550,11 @@ class RegistrationJob:
                 return True
             self._tree()
             return False
-        tree, normals, planar = self._tree()
+        target = self._tree()
         n_stages = len(p.icp_distances)
         if self.stage <= n_stages:
             d = p.icp_distances[self.stage - 1]
-            fit = _icp_core(self.src, self.tgt, tree, normals, planar, self.c, self.delta, [d], p)
+            fit = _icp_core(self.src, self.tgt, target, self.c, self.delta, [d], p)
             self.stage += 1
             if fit is None:
                 none.reason = f"fewer than {p.min_pairs} point-plane pairs"
@@ -538,7 +575,7 @@ class RegistrationJob:
         sub = self.src[:: max(1, len(self.src) // p.basin_points)]
         e = res.axes[:, col]
         for sign in (1.0, -1.0):
-            fit = _icp_core(sub, self.tgt, tree, normals, planar, self.c,
+            fit = _icp_core(sub, self.tgt, target, self.c,
                             res.delta + sign * step * e, p.icp_distances[-2:], p)  # fmt: skip
             if fit is None or abs(float(e @ (fit[0] - res.delta))) > tol:
                 res.basin[col] = False
