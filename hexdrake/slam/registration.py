@@ -378,9 +378,7 @@ def _basin(src, tgt, target: LazyNormals, c, res: IcpResult, p: LoopClosureParam
     ):
         e = res.axes[:, col]
         for sign in (1.0, -1.0):
-            fit = _icp_core(
-                sub, tgt, target, c, res.delta + sign * step * e, fine, p
-            )
+            fit = _icp_core(sub, tgt, target, c, res.delta + sign * step * e, fine, p)
             if fit is None or abs(float(e @ (fit[0] - res.delta))) > tol:
                 ok[col] = False
                 break
