@@ -336,6 +336,30 @@ def test_a_discarded_sweep_does_not_join_the_local_map():
     assert lo.sweeps == 1 and len(lo._local) == 1
 
 
+@pytest.mark.timeout(120)
+def test_only_keyframes_join_the_local_map_and_its_preprocessing_is_kept_between(room_sweeps):
+    # sweeps 0.4 m apart along the arc; with keyframes every 1 m, sweeps 0, 3 and 6 join
+    # (1.2 m apart; the others 0.4 or 0.8 m from the last that joined)
+    lo = LidarOdometry(LidarOdometryParams(keyframe_distance=1.0), 5.0)
+    targets = []
+    for k, (pts, X_true) in enumerate(room_sweeps):  # the first guess defines the frame
+        X = lo.register(pts, X_true @ pose(0.03, -0.02, 0.01, 0.0) if k else X_true)
+        assert X is not None and np.linalg.norm(X[:3, 3] - X_true[:3, 3]) < 0.015
+        targets.append(lo._target)
+    assert lo.sweeps == 7 and lo.keyframes == 3 and len(lo._local) == 3
+    # the local map preprocessed once per keyframe: the same object until one joins
+    assert targets[0] is None  # the first sweep had no map to register on
+    assert targets[1] is targets[2] and targets[3] is None  # sweep 3 joined: rebuilt at 4
+    assert targets[4] is targets[5] and targets[4] is not targets[1] and targets[6] is None
+    # without keyframes (the default) every sweep joins, the last local_sweeps kept
+    lo = LidarOdometry(LidarOdometryParams(local_sweeps=4), 5.0)
+    for pts, X_true in room_sweeps:
+        assert lo.register(pts, X_true) is not None
+    assert lo.keyframes == lo.sweeps == 7 and len(lo._local) == 4
+    with pytest.raises(ValueError, match="keyframe_distance"):
+        LidarOdometryParams(keyframe_distance=-1.0).validate()
+
+
 TRACKED_CORRIDOR = """
 name: tracked-lidar-odometry
 terrain:

@@ -30,7 +30,12 @@ METHODS = ("small_gicp", "kiss_icp")
 class LidarOdometryParams:
     method: str = "small_gicp"  # small_gicp (GICP) | kiss_icp (see the module docstring)
     voxel_size: float = 0.0  # m, downsampling voxel; 0: sensor range / 50, at least 0.05 m
-    local_sweeps: int = 8  # small_gicp: registered sweeps in the local map
+    local_sweeps: int = 8  # small_gicp: registered sweeps (keyframes) in the local map
+    # small_gicp: a registered sweep joins the local map only this far (m of the fused
+    # position) from the last one that joined (0: every sweep joins). A map of the last
+    # sweeps whatever the motion is rebuilt every 2-5 m at the poses that already drifted;
+    # keyframes keep content seen further back (LOAM's and LIO-SAM's key poses)
+    keyframe_distance: float = 0.0
     neighbours: int = 10  # small_gicp: points in a local covariance
     max_iterations: int = 30  # registration's iterations at most
     kiss_initial_threshold: float = 0.3  # m, KISS-ICP's adaptive threshold at the start (its
@@ -60,9 +65,10 @@ class LidarOdometryParams:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
                 raise ValueError(f"lidar_odometry.{name} must be a finite number > 0, got {v!r}")
-        v = self.voxel_size
-        if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
-            raise ValueError(f"lidar_odometry.voxel_size must be >= 0 m, got {v!r}")
+        for name in ("voxel_size", "keyframe_distance"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"lidar_odometry.{name} must be >= 0 m, got {v!r}")
         for name in ("local_sweeps", "neighbours", "min_points", "max_iterations", "deskew_passes"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
@@ -79,9 +85,12 @@ class LidarOdometry:
         self._max_range, self._min_range = float(max_range), float(min_range)
         self._icp = None  # KISS-ICP's pipeline (kiss_icp)
         self._local: list[np.ndarray] = []  # small_gicp: registered sweeps, downsampled, in W
+        self._key_xyz = None  # small_gicp: the fused position of the last sweep that joined
+        self._target = None  # small_gicp: the local map preprocessed, until it changes
         self._X_WV = None  # KISS-ICP's frame V (its first pose = I) in W
         self._last = None  # the last registration's (downsampled points in B, Hessian or None)
-        self.sweeps = 0  # registered sweeps added to the local map
+        self.sweeps = 0  # registered sweeps accepted (joined the local map, or not a keyframe)
+        self.keyframes = 0  # of them, those that joined the local map
         self.skipped = 0  # too few returns
         self.refused = 0  # registered too far from the prediction
         self.discarded = 0  # registered, but the fusion refused the pose: not in the local map
@@ -142,8 +151,13 @@ class LidarOdometry:
             icp.last_delta = np.linalg.inv(icp.last_pose) @ pose_V
             icp.last_pose = pose_V
         else:
-            self._local.append(P @ X[:3, :3].T + X[:3, 3])
-            del self._local[: -self.params.local_sweeps]
+            d = self.params.keyframe_distance
+            if self._key_xyz is None or np.linalg.norm(X[:3, 3] - self._key_xyz) >= d:
+                self._local.append(P @ X[:3, :3].T + X[:3, 3])
+                del self._local[: -self.params.local_sweeps]
+                self._key_xyz = X[:3, 3].copy()
+                self._target = None
+                self.keyframes += 1
         self._last = (None, self._last[1])  # its information stays (position_covariance)
         self.sweeps += 1
 
@@ -167,9 +181,11 @@ class LidarOdometry:
         src, _ = small_gicp.preprocess_points(pts, downsampling_resolution=v, num_neighbors=k)
         X, H = guess_WB, None
         if self._local:
-            tgt, tree = small_gicp.preprocess_points(
-                np.vstack(self._local), downsampling_resolution=v, num_neighbors=k
-            )
+            if self._target is None:  # the local map changed since the last sweep
+                self._target = small_gicp.preprocess_points(
+                    np.vstack(self._local), downsampling_resolution=v, num_neighbors=k
+                )
+            tgt, tree = self._target
             res = small_gicp.align(
                 tgt, src, tree, init_T_target_source=guess_WB, registration_type="GICP",
                 max_correspondence_distance=3 * v, num_threads=1,
