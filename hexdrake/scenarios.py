@@ -329,6 +329,8 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
         s.localization.loop_closure.search_radius = 1.0
     if "match_window" not in given_lc:
         s.localization.loop_closure.match_window = 6.0
+    if "gyro_bias_sigma" not in ((data.get("localization") or {}).get("fusion") or {}).keys():
+        s.localization.fusion.gyro_bias_sigma = t.gyro_bias_sigma  # its IMU's (skid_steer.py)
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed

@@ -219,6 +219,106 @@ def test_gravity_with_the_tracks_acceleration_taken_out_keeps_the_tilt_level():
     assert raw > 0.015 and compensated < 0.005
 
 
+def _tilt_error(tilt_sigma: float, bias_sigma: float, seed: int) -> float:
+    """RMS pitch error [rad] of the fusion over 150 s (after the first 50) at 0.3 m/s on level
+    ground: sweeps at 1 Hz whose tilt is that of a local map wandering as a random walk (6 mrad
+    per 100 s), accelerometer samples with jolts (white 0.5 m/s^2 and a part correlated over
+    5 s, 0.04 m/s^2: the dynamic mine's accelerometer tilt scattered 3.1 / 1.1 / 0.65 mrad over
+    10 / 30 / 60 s windows), the IMU's own gyro noise."""
+    from hexdrake.localization.params import FusionParams, ImuParams
+    from hexdrake.localization.tracked_fusion import TrackedFusion, tracked_fusion_params
+
+    prm = replace(
+        tracked_fusion_params(FusionParams(), 0.02, 30.0, 1.0), gyro_bias_sigma=bias_sigma
+    )
+    imu = ImuParams()
+    fz = TrackedFusion(prm, imu, TrackOdometryParams(), np.zeros(3), np.array([0, 0, 0, 1.0]))
+    rng = np.random.default_rng(seed)
+    map_pitch, slow, err = 0.0, np.zeros(3), []
+    for k in range(1, 200 * 200 + 1):
+        t = 0.005 * k
+        if k % 4 == 0:
+            fz.on_tracks(t, 0.3, 0.0)
+        slow += -slow * 0.001 + rng.normal(0.0, 0.04 * math.sqrt(0.002), 3)
+        a = np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.5, 3) + slow
+        w = rng.normal(0.0, imu.gyro_noise_density * math.sqrt(imu.rate_hz), 3)
+        fz.on_imu(t, w, a)
+        if k % 200 == 0:  # a sweep: registered on the wandering map
+            map_pitch += rng.normal(0.0, 0.0006)
+            X = np.eye(4)
+            X[:3, :3] = [[math.cos(map_pitch), 0, math.sin(map_pitch)], [0, 1, 0],
+                         [-math.sin(map_pitch), 0, math.cos(map_pitch)]]  # fmt: skip
+            X[:3, 3] = fz.kf.p
+            fz.on_lidar(t, X, 0.01, np.array([tilt_sigma, tilt_sigma, 0.005]))
+            if t > 50.0:
+                err.append(math.asin(-qt.to_rotation_matrix(fz.ekf.q)[2, 0]))
+    return float(np.sqrt(np.mean(np.square(err))))
+
+
+@pytest.mark.timeout(120)
+def test_the_fused_tilt_holds_to_gravity_not_to_a_wandering_local_map():
+    # the tracked defaults (the sweeps' tilt weighed loosely, the gyro-bias prior of its IMU)
+    # against the ones before (5 mrad, 2e-3 rad/s), with which the dynamic mine's fused tilt
+    # followed its local map 4-6 mrad off and the height drifted by it (docs/tracked.md)
+    from hexdrake.locomotion.skid_steer import TrackedParams
+
+    t = TrackedParams()
+    new = [_tilt_error(t.lidar_odometry.tilt_sigma, t.gyro_bias_sigma, s) for s in (0, 1)]
+    old = [_tilt_error(0.005, 0.002, s) for s in (0, 1)]
+    print(f"pitch RMS: defaults {np.round(np.array(new) * 1e3, 2)} mrad, "
+          f"before {np.round(np.array(old) * 1e3, 2)} mrad")  # fmt: skip
+    assert max(new) < 0.004 and min(old) > 1.8 * max(new)
+
+
+@pytest.mark.timeout(60)
+def test_the_kinematic_imu_reads_the_bodys_acceleration_on_a_curve_and_a_speed_up():
+    # the kinematic body on a 2 m circle at 0.5 m/s (0.25 rad/s), then speeding up along x at
+    # 0.4 m/s^2: the specific force in B is [0, v w, g] on the circle (0.125 m/s^2 towards its
+    # centre, body y) and [0.4, 0, g] while speeding up; the gyro the body's turn rate
+    from pydrake.common.value import AbstractValue
+    from pydrake.math import RigidTransform, RotationMatrix
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+    from hexdrake.systems.kinematic_imu import KinematicImuTruth
+
+    def circle(t):
+        th = 0.25 * t
+        return RigidTransform(RotationMatrix.MakeZRotation(th + math.pi / 2),
+                              [2.0 * math.cos(th), 2.0 * math.sin(th), 0.1])  # fmt: skip
+
+    def speed_up(t):
+        return RigidTransform([0.2 * t * t, 0.0, 0.1])
+
+    def reading(path, t_end):
+        class Source(LeafSystem):
+            def __init__(self):
+                super().__init__()
+                self.DeclareAbstractOutputPort(
+                    "X", lambda: AbstractValue.Make(RigidTransform()),
+                    lambda c, o: o.set_value(path(c.get_time())),
+                )  # fmt: skip
+
+        b = DiagramBuilder()
+        src = b.AddSystem(Source())
+        imu = b.AddSystem(KinematicImuTruth(0.02, path(0.0)))
+        b.Connect(src.get_output_port(0), imu.get_input_port(0))
+        d = b.Build()
+        sim = Simulator(d)
+        sim.AdvanceTo(t_end)
+        c = imu.GetMyContextFromRoot(sim.get_context())
+        return (imu.GetOutputPort("acceleration_true").Eval(c),
+                imu.GetOutputPort("angular_velocity_true").Eval(c))  # fmt: skip
+
+    a, w = reading(circle, 3.0)
+    # (the second difference is the acceleration one step back, seen in the body turned
+    # 5 mrad since: 0.6 mm/s^2 along x)
+    np.testing.assert_allclose(a, [0.0, 0.125, 9.81], atol=1e-3)
+    np.testing.assert_allclose(w, [0.0, 0.0, 0.25], atol=1e-9)
+    a, _ = reading(speed_up, 2.0)
+    np.testing.assert_allclose(a, [0.4, 0.0, 9.81], atol=1e-9)
+
+
 @pytest.mark.timeout(60)
 def test_bad_track_readings_slides_and_copies_leave_the_learnt_scale_sound():
     import copy
@@ -351,8 +451,8 @@ def test_only_keyframes_join_the_local_map_and_its_preprocessing_is_kept_between
     assert targets[0] is None  # the first sweep had no map to register on
     assert targets[1] is targets[2] and targets[3] is None  # sweep 3 joined: rebuilt at 4
     assert targets[4] is targets[5] and targets[4] is not targets[1] and targets[6] is None
-    # without keyframes (the default) every sweep joins, the last local_sweeps kept
-    lo = LidarOdometry(LidarOdometryParams(local_sweeps=4), 5.0)
+    # without keyframes every sweep joins, the last local_sweeps kept
+    lo = LidarOdometry(LidarOdometryParams(local_sweeps=4, keyframe_distance=0.0), 5.0)
     for pts, X_true in room_sweeps:
         assert lo.register(pts, X_true) is not None
     assert lo.keyframes == lo.sweeps == 7 and len(lo._local) == 4

@@ -48,6 +48,14 @@ def test_tracked_defaults_footprint_and_resolution():
     assert (s.follower.lookahead, s.planning.observe_radius) == (0.3, 1.5)
     h = load_scenario_text("robot: {platform: hexapod}\n")
     assert (h.follower.lookahead, h.planning.observe_radius) == (0.0, 0.0)
+    # the orientation EKF's gyro-bias prior: its IMU's (the hexapod keeps the fusion's)
+    assert s.localization.fusion.gyro_bias_sigma == 1e-4
+    assert h.localization.fusion.gyro_bias_sigma == 0.002
+    s2 = load_scenario_text("robot:\n  platform: tracked\nlocalization:\n"
+                            "  fusion: {gyro_bias_sigma: 0.001}\n")  # fmt: skip
+    assert s2.localization.fusion.gyro_bias_sigma == 0.001
+    with pytest.raises(ScenarioError, match="gyro_bias_sigma must be a finite number > 0"):
+        load_scenario_text("robot:\n  platform: tracked\n  tracked: {gyro_bias_sigma: 0}\n")
     # what the file says wins
     s = load_scenario_text("robot:\n  platform: tracked\nmapping:\n  robot_radius: 0.4\n"
                            "simulation: {time_step: 0.001}\nfollower: {lookahead: 0.0}\n"

@@ -172,7 +172,10 @@ def test_tracked_kinematic_exploration_of_the_small_corridor_completes():
     assert exp.station.parts.deskewer.empty_sweeps == 0
     lidar = m["lidar"]  # metrics.json: the ray casting's and the registration's cost per sweep
     assert lidar["sweeps"] >= int(m["exploration_time_s"]) - 1 and lidar["empty_sweeps"] == 0
-    assert lidar["registered"] == lidar["sweeps"] and lidar["cast_ms_per_sweep_mean"] > 0
+    # every sweep registered; one may be discarded by the fusion's gate (with the keyframed
+    # local map, one of 33-35 on this corridor at 8cbf245's code)
+    assert lidar["registered"] + lidar["discarded"] == lidar["sweeps"] and lidar["discarded"] <= 1
+    assert lidar["cast_ms_per_sweep_mean"] > 0
     from hexdrake.localization.metrics import MetricsParams, evaluate
     from hexdrake.localization.trajectory import Trajectory
 

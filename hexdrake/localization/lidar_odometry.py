@@ -34,8 +34,10 @@ class LidarOdometryParams:
     # small_gicp: a registered sweep joins the local map only this far (m of the fused
     # position) from the last one that joined (0: every sweep joins). A map of the last
     # sweeps whatever the motion is rebuilt every 2-5 m at the poses that already drifted;
-    # keyframes keep content seen further back (LOAM's and LIO-SAM's key poses)
-    keyframe_distance: float = 0.0
+    # keyframes keep content seen up to local_sweeps m back (LOAM's and LIO-SAM's key poses),
+    # and the local map is preprocessed once per keyframe (the dynamic mine: 43 -> 34 ms of
+    # registration a sweep; docs/tracked.md)
+    keyframe_distance: float = 1.0
     neighbours: int = 10  # small_gicp: points in a local covariance
     max_iterations: int = 30  # registration's iterations at most
     kiss_initial_threshold: float = 0.3  # m, KISS-ICP's adaptive threshold at the start (its
@@ -45,11 +47,12 @@ class LidarOdometryParams:
     position_sigma: float = 0.01  # m, 1-sigma of a registered sweep's position (fusion)
     angle_sigma: float = 0.005  # rad, 1-sigma of its heading (fusion)
     # rad, 1-sigma of its roll and pitch. The sweep's floor gives the tilt against the local
-    # map, which is only as good as the poses that built it, and gravity is the absolute
-    # reference; but the accelerometer's tilt is off by the body's own acceleration (up to
-    # 16 mrad on the dynamic mine with tilt_sigma 0.05, the height drifting faster than at
-    # 0.005, where the map and the fused tilt held each other 4-6 mrad off): docs/tracked.md
-    tilt_sigma: float = 0.005
+    # map, which is only as good as the poses that built it: at 5 mrad the map and the fused
+    # tilt held each other 4-6 mrad off on the dynamic mine and the height drifted 0.45 cm per
+    # m by it. Gravity is the absolute reference and the gyro holds the tilt between: with
+    # the tracks' acceleration taken out of the accelerometer and the gyro-bias prior of the
+    # IMU (robot.tracked.gyro_bias_sigma), the sweeps' tilt is weighed loosely (docs/tracked.md)
+    tilt_sigma: float = 0.05
     max_correction: float = 0.5  # m, a registration this far from the prediction is refused
     # small_gicp: a direction the sweep constrains weakly (along a corridor) gets the position
     # sigma scaled by sqrt(information ratio), at most this (the fusion then keeps the tracks')

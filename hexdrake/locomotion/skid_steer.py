@@ -63,6 +63,12 @@ class TrackedParams:
     # in the small mine: 2 ms 0.72, 4 ms 1.26, 8 ms 2.42 times real time, the same path within
     # 2 cm (docs/tracked.md).
     time_step: float = 0.008  # s
+    # The orientation EKF's prior 1-sigma of the gyro bias (localization.fusion.gyro_bias_sigma
+    # unless the scenario sets it). Its IMU has no turn-on bias and a bias walk of 1e-6
+    # rad/s^2/sqrt(Hz) (a few 1e-5 rad/s over a mission); the fusion's general prior (2e-3) let
+    # the dynamic mine's filter take 1e-4 rad/s of pitch rate "bias" from the jolts within 20 s,
+    # and the tilt and the height drifted with it (docs/tracked.md)
+    gyro_bias_sigma: float = 1e-4  # rad/s
     # Roofs (issue 12): mapping.min_clearance = height + clearance_margin and
     # mapping.max_height_above_robot unless the scenario sets them
     clearance_margin: float = 0.05  # m
@@ -102,6 +108,7 @@ class TrackedParams:
         positive += ("max_track_speed", "map_resolution", "cruise_speed", "cruise_turn_rate")
         positive += ("backoff_speed",)
         positive += ("max_step", "max_slope_deg", "max_height_above_robot", "time_step")
+        positive += ("gyro_bias_sigma",)
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):

@@ -6,9 +6,13 @@ The kinematic body moves in steps of `period_s` (KinematicTracked: by the comman
 the ground under its wheels, so it rolls and pitches over rails and rubble). Just after each
 step this system takes the body's rotation over it, R_prev^T R_now, and gives its rate
 log(R_prev^T R_now) / period_s in B until the next step: integrated, the gyro turns exactly as
-the body did (one step late). The specific force is gravity's reaction in B (the body's own
-accelerations are not modelled). Input `X_WB_true`; outputs `angular_velocity_true`,
-`acceleration_true` (B, rad/s, m/s^2).
+the body did (one step late). The specific force is R^T (a + g e_z) in B, with a the body's
+horizontal acceleration over the last two steps (the second difference of its position: the
+speed-ups of the commands, the centripetal v w of a curve; the seat's jumps in height over
+rails and rubble are left out). Without a, the tracked fusion's gravity, which takes the
+tracks' acceleration out of the accelerometer (TrackOdometryParams.gravity_motion), was off by
+v w in every curve. Input `X_WB_true`; outputs `angular_velocity_true`, `acceleration_true`
+(B, rad/s, m/s^2).
 """
 
 import numpy as np
@@ -28,8 +32,11 @@ class KinematicImuTruth(LeafSystem):
         self._period = float(period_s)
         self.DeclareAbstractInputPort("X_WB_true", AbstractValue.Make(RigidTransform()))
         R0 = X_WB0.rotation().matrix()
-        # [w_B (3), R_now (9, row-major)]
-        self._state = self.DeclareDiscreteState(BasicVector(np.r_[np.zeros(3), R0.ravel()]))
+        xy0 = X_WB0.translation()[:2]
+        # [w_B (3), R_now (9, row-major), xy now (2), horizontal velocity (2), acceleration (2)]
+        self._state = self.DeclareDiscreteState(
+            BasicVector(np.r_[np.zeros(3), R0.ravel(), xy0, np.zeros(4)])
+        )
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, AFTER_STEP_S, self._update)
         tick = {self.discrete_state_ticket(self._state)}
         self.DeclareVectorOutputPort(
@@ -41,15 +48,20 @@ class KinematicImuTruth(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._state).get_value()
-        R_prev = x[3:].reshape(3, 3)
-        R_now = self.get_input_port(0).Eval(context).rotation().matrix()
+        R_prev = x[3:12].reshape(3, 3)
+        X = self.get_input_port(0).Eval(context)
+        R_now = X.rotation().matrix()
         dR = R_prev.T @ R_now
         w = _R_to_rotvec(dR) / self._period
-        discrete_state.get_mutable_vector(self._state).set_value(np.r_[w, R_now.ravel()])
+        xy = X.translation()[:2]
+        v = (xy - x[12:14]) / self._period
+        a = (v - x[14:16]) / self._period
+        discrete_state.get_mutable_vector(self._state).set_value(np.r_[w, R_now.ravel(), xy, v, a])
 
     def _calc_w(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._state).get_value()[:3])
 
     def _calc_a(self, context, output):
-        R = context.get_discrete_state(self._state).get_value()[3:].reshape(3, 3)
-        output.SetFromVector(R.T @ np.array([0.0, 0.0, G]))
+        x = context.get_discrete_state(self._state).get_value()
+        R = x[3:12].reshape(3, 3)
+        output.SetFromVector(R.T @ np.array([x[16], x[17], G]))
