@@ -330,7 +330,11 @@ def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
     if "match_window" not in given_lc:
         s.localization.loop_closure.match_window = 6.0
     if "gyro_bias_sigma" not in ((data.get("localization") or {}).get("fusion") or {}).keys():
-        s.localization.fusion.gyro_bias_sigma = t.gyro_bias_sigma  # its IMU's (skid_steer.py)
+        # the prior its IMU's bias calls for: the turn-on bias the IMU model draws, at least
+        # the platform's floor for the walk over a mission (skid_steer.py)
+        s.localization.fusion.gyro_bias_sigma = max(
+            t.gyro_bias_sigma, float(s.sensors.imu.gyro_bias_initial)
+        )
     given_follow = (data.get("follower") or {}).keys()
     if "v_max" not in given_follow:
         s.follower.v_max = t.cruise_speed

@@ -290,7 +290,12 @@ def test_the_kinematic_imu_reads_the_bodys_acceleration_on_a_curve_and_a_speed_u
     def speed_up(t):
         return RigidTransform([0.2 * t * t, 0.0, 0.1])
 
-    def reading(path, t_end):
+    def rocking(t):  # 0.5 m/s straight on, pitching +-0.1 rad at 3 Hz over rails, the base
+        # origin seated 0.09 m above its ground-track point along the tilted body z
+        R = RotationMatrix.MakeYRotation(0.1 * math.sin(2 * math.pi * 3.0 * t))
+        return RigidTransform(R, np.array([0.5 * t, 0.0, 0.1]) + 0.09 * R.matrix()[:, 2])
+
+    def reading(path, t_end, wheel_radius=0.0):
         class Source(LeafSystem):
             def __init__(self):
                 super().__init__()
@@ -301,7 +306,7 @@ def test_the_kinematic_imu_reads_the_bodys_acceleration_on_a_curve_and_a_speed_u
 
         b = DiagramBuilder()
         src = b.AddSystem(Source())
-        imu = b.AddSystem(KinematicImuTruth(0.02, path(0.0)))
+        imu = b.AddSystem(KinematicImuTruth(0.02, path(0.0), wheel_radius))
         b.Connect(src.get_output_port(0), imu.get_input_port(0))
         d = b.Build()
         sim = Simulator(d)
@@ -317,6 +322,12 @@ def test_the_kinematic_imu_reads_the_bodys_acceleration_on_a_curve_and_a_speed_u
     np.testing.assert_allclose(w, [0.0, 0.0, 0.25], atol=1e-9)
     a, _ = reading(speed_up, 2.0)
     np.testing.assert_allclose(a, [0.4, 0.0, 9.81], atol=1e-9)
+    # rocking over rails at a steady speed: no horizontal acceleration, only gravity in the
+    # tilted body (the base origin's own swing, 0.09 m x the tilt's change, is not motion)
+    for t_end in (1.01, 1.07, 1.13):
+        a, _ = reading(rocking, t_end, 0.09)
+        R = rocking(t_end - 0.01 + 1e-6).rotation().matrix()  # the body at the last update
+        np.testing.assert_allclose(a, R.T @ [0.0, 0.0, 9.81], atol=1e-6)
 
 
 @pytest.mark.timeout(60)

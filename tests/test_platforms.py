@@ -54,6 +54,9 @@ def test_tracked_defaults_footprint_and_resolution():
     s2 = load_scenario_text("robot:\n  platform: tracked\nlocalization:\n"
                             "  fusion: {gyro_bias_sigma: 0.001}\n")  # fmt: skip
     assert s2.localization.fusion.gyro_bias_sigma == 0.001
+    s3 = load_scenario_text("robot:\n  platform: tracked\nsensors:\n"
+                            "  imu: {gyro_bias_initial: 0.005}\n")  # fmt: skip
+    assert s3.localization.fusion.gyro_bias_sigma == 0.005  # an IMU with a turn-on bias
     with pytest.raises(ScenarioError, match="gyro_bias_sigma must be a finite number > 0"):
         load_scenario_text("robot:\n  platform: tracked\n  tracked: {gyro_bias_sigma: 0}\n")
     # what the file says wins

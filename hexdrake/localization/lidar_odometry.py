@@ -37,7 +37,7 @@ class LidarOdometryParams:
     # keyframes keep content seen up to local_sweeps m back (LOAM's and LIO-SAM's key poses),
     # and the local map is preprocessed once per keyframe (the dynamic mine: 43 -> 34 ms of
     # registration a sweep; docs/tracked.md)
-    keyframe_distance: float = 1.0
+    keyframe_distance: float = 1.0  # m
     neighbours: int = 10  # small_gicp: points in a local covariance
     max_iterations: int = 30  # registration's iterations at most
     kiss_initial_threshold: float = 0.3  # m, KISS-ICP's adaptive threshold at the start (its
@@ -71,7 +71,7 @@ class LidarOdometryParams:
         for name in ("voxel_size", "keyframe_distance"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
-                raise ValueError(f"lidar_odometry.{name} must be >= 0 m, got {v!r}")
+                raise ValueError(f"lidar_odometry.{name} must be a finite number >= 0 m, got {v!r}")
         for name in ("local_sweeps", "neighbours", "min_points", "max_iterations", "deskew_passes"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):

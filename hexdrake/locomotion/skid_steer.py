@@ -64,10 +64,11 @@ class TrackedParams:
     # 2 cm (docs/tracked.md).
     time_step: float = 0.008  # s
     # The orientation EKF's prior 1-sigma of the gyro bias (localization.fusion.gyro_bias_sigma
-    # unless the scenario sets it). Its IMU has no turn-on bias and a bias walk of 1e-6
-    # rad/s^2/sqrt(Hz) (a few 1e-5 rad/s over a mission); the fusion's general prior (2e-3) let
-    # the dynamic mine's filter take 1e-4 rad/s of pitch rate "bias" from the jolts within 20 s,
-    # and the tilt and the height drifted with it (docs/tracked.md)
+    # unless the scenario sets it): this, or sensors.imu.gyro_bias_initial if larger. The IMU
+    # model's default has no turn-on bias and a bias walk of 1e-6 rad/s^2/sqrt(Hz) (a few
+    # 1e-5 rad/s over a mission); the fusion's general prior (2e-3) let the dynamic mine's
+    # filter take 1e-4 rad/s of pitch rate "bias" from the jolts within 20 s, and the tilt and
+    # the height drifted with it (docs/tracked.md)
     gyro_bias_sigma: float = 1e-4  # rad/s
     # Roofs (issue 12): mapping.min_clearance = height + clearance_margin and
     # mapping.max_height_above_robot unless the scenario sets them

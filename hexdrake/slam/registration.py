@@ -492,8 +492,9 @@ class RegistrationJob:
     k-d tree; one correspondence-distance stage, with the normals of the target points its pairs
     reach; one basin direction), so a map update that starts a registration never stalls
     (docs/slam.md). Its state (the clouds, the current delta, the last fit) is plain data and
-    deep-copies; the k-d tree and normals are a cache of the read-only target, shared by copies
-    (built by the first that needs them). `result` is set when done."""
+    deep-copies; the k-d tree and normals (`_tree()`: a LazyNormals) are a cache of the
+    read-only target, shared by the copies made after it was built (a copy made before builds
+    its own; what it fills in is a function of the target alone). `result` is set when done."""
 
     def __init__(self, source, target, pivot, params: LoopClosureParams):
         self.src = np.ascontiguousarray(source, dtype=np.float64)

@@ -10,8 +10,9 @@ Inputs `angular_velocity`, `linear_acceleration`, `imu_stamp` (ImuNoise), `track
 `track_stamp` (TrackOdometry), `lidar_sweep` (LidarSensor; `lidar` only), `X_WB_true` (unused:
 the ports of LocalizationSystem). Outputs as LocalizationSystem's: `pose_estimate`,
 `pose_covariance`, `localization_ok`, `estimate_time`. Updated at the IMU rate. The filter and
-its pose history are the Context's abstract state; the KISS-ICP map (a C++ object) is shared by
-the copies Drake makes of one Context around an update, and a new Context starts its own.
+its pose history are the Context's abstract state; the LIDAR odometry (its local map and the
+map's preprocessed target for small_gicp, the KISS-ICP map, a C++ object, for kiss_icp) is shared
+by the copies Drake makes of one Context around an update, and a new Context starts its own.
 """
 
 import copy

@@ -237,7 +237,7 @@ def _add_odometry_and_imu(builder, scenario: Scenario, parts: TrackedParts, X_WB
 
         odometry = builder.AddSystem(TrackOdometry(params))
         builder.Connect(command, odometry.GetInputPort("velocity_command"))
-        truth = builder.AddSystem(KinematicImuTruth(KINEMATIC_PERIOD_S, X_WB0))
+        truth = builder.AddSystem(KinematicImuTruth(KINEMATIC_PERIOD_S, X_WB0, params.wheel_radius))
         truth.set_name("imu_truth")
         builder.Connect(X_WB_true, truth.GetInputPort("X_WB_true"))
         w_true = truth.GetOutputPort("angular_velocity_true")
@@ -304,6 +304,7 @@ def lidar_stats(station: Station, root_context) -> dict:
         lo = loc.lidar_odometry(loc.GetMyContextFromRoot(root_context))
         if lo is not None:
             out.update(
-                registered=lo.sweeps, skipped=lo.skipped, refused=lo.refused, discarded=lo.discarded
-            )
+                registered=lo.sweeps, skipped=lo.skipped, refused=lo.refused,
+                discarded=lo.discarded, keyframes=lo.keyframes,
+            )  # fmt: skip
     return out
