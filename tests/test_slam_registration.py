@@ -258,3 +258,23 @@ def test_near_points_keeps_every_target_point_a_source_point_can_reach():
     assert len(near_points(target, source[:0], margin)) == 0
     with pytest.raises(ValueError, match="margin"):
         near_points(target, source, 0.0)
+
+
+def test_the_pipelines_warmup_compiles_the_normals_kernel_for_read_only_targets():
+    # a RegistrationJob's target is read-only, a signature of its own for numba: compiled (or
+    # loaded from the cache) by the warm-up, not inside the first map update that registers.
+    # In a fresh interpreter: this file's other tests compile both signatures.
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from hexdrake.mapping import MapParams\n"
+        "from hexdrake.slam.pipeline import MappingPipeline\n"
+        "from hexdrake.slam.registration import _pca_normals\n"
+        "MappingPipeline(MapParams(), np.eye(4), None, None).warmup()\n"
+        "print(sorted({sig[0].mutable for sig in _pca_normals.signatures}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[False, True]"

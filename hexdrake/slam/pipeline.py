@@ -37,6 +37,7 @@ from hexdrake.mapping.params import MapParams
 from hexdrake.slam.pose_graph import delta_transform, make_pose_graph
 from hexdrake.slam.registration import (
     IcpResult,
+    LazyNormals,
     RegistrationJob,
     estimate_normals,
     icp_small_gicp,
@@ -296,7 +297,12 @@ class MappingPipeline:
         m.insert_fused(p_C, np.full(len(p_C), 1e-4))
         m.process([0.0, 0.0])
         voxel_downsample(p_C, 0.04)
-        estimate_normals(p_C, cKDTree(p_C), 10)  # a registration's first step
+        estimate_normals(p_C, cKDTree(p_C), 10)
+        # a registration's targets are read-only (RegistrationJob): numba compiles the normals'
+        # kernel for those apart (measured: 0.6 s inside the first update that matched)
+        ro = p_C.copy()
+        ro.flags.writeable = False
+        LazyNormals(ro, cKDTree(ro), 10).take(np.arange(len(ro)))
         sm = Submap(0, 0, np.eye(4), 0.04)
         sm.add_scan(0.0, 0.0, X, self.X_BC, p_C, np.full(len(p_C), 0.01))
         sm = sm.close()
