@@ -153,6 +153,7 @@ class LidarOdometry:
             icp.local_map.update(P, pose_V)
             icp.last_delta = np.linalg.inv(icp.last_pose) @ pose_V
             icp.last_pose = pose_V
+            self.keyframes += 1  # its voxel map takes every sweep
         else:
             d = self.params.keyframe_distance
             if self._key_xyz is None or np.linalg.norm(X[:3, 3] - self._key_xyz) >= d:

@@ -12,10 +12,9 @@ point (the base origin less wheel_radius along the body's z: KinematicTracked se
 that high above the ground along its tilted z, so the origin itself swings sideways with every
 tilt over rails and rubble, 1-6 m/s^2 of jitter on the small mine's drift at a steady speed),
 i.e. the speed-ups of the commands and the centripetal v w of a curve. Without a, the tracked
-fusion's gravity, which takes the
-tracks' acceleration out of the accelerometer (TrackOdometryParams.gravity_motion), was off by
-v w in every curve. Input `X_WB_true`; outputs `angular_velocity_true`, `acceleration_true`
-(B, rad/s, m/s^2).
+fusion's gravity, which takes the tracks' acceleration out of the accelerometer
+(TrackOdometryParams.gravity_motion), was off by v w in every curve. Input `X_WB_true`;
+outputs `angular_velocity_true`, `acceleration_true` (B, rad/s, m/s^2).
 """
 
 import numpy as np
