@@ -39,7 +39,6 @@ from hexdrake.slam.registration import (
     IcpResult,
     LazyNormals,
     RegistrationJob,
-    estimate_normals,
     icp_small_gicp,
     near_mask,
     near_points,
@@ -297,12 +296,12 @@ class MappingPipeline:
         m.insert_fused(p_C, np.full(len(p_C), 1e-4))
         m.process([0.0, 0.0])
         voxel_downsample(p_C, 0.04)
-        estimate_normals(p_C, cKDTree(p_C), 10)
-        # a registration's targets are read-only (RegistrationJob): numba compiles the normals'
-        # kernel for those apart (measured: 0.6 s inside the first update that matched)
+        # a registration's normals, for a writeable target and a read-only one (RegistrationJob's:
+        # numba compiles the kernel for those apart; 0.6 s inside the first update that matched)
         ro = p_C.copy()
         ro.flags.writeable = False
-        LazyNormals(ro, cKDTree(ro), 10).take(np.arange(len(ro)))
+        for tgt in (p_C, ro):
+            LazyNormals(tgt, cKDTree(tgt), 10).take(np.arange(len(tgt)))
         sm = Submap(0, 0, np.eye(4), 0.04)
         sm.add_scan(0.0, 0.0, X, self.X_BC, p_C, np.full(len(p_C), 0.01))
         sm = sm.close()

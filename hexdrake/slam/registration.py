@@ -292,16 +292,16 @@ def apply_delta(points: np.ndarray, delta, pivot) -> np.ndarray:
     return (points - c) @ _rz(delta[0]).T + c + np.asarray(delta[1:4], dtype=float)
 
 
-def _pairs(s, tgt, target: LazyNormals, dmax: float):
+def _pairs(s, target: LazyNormals, dmax: float):
     """The point-plane pairs of the moved source s: (indices into s, target points, their
     normals), nearest neighbours within dmax whose target point is planar."""
     dist, j = target.tree.query(s, distance_upper_bound=dmax)
     i = np.flatnonzero(np.isfinite(dist))
     n, planar = target.take(j[i])
-    return i[planar], tgt[j[i[planar]]], n[planar]
+    return i[planar], target.points[j[i[planar]]], n[planar]
 
 
-def _icp_core(src, tgt, target: LazyNormals, c, delta, distances, p: LoopClosureParams):
+def _icp_core(src, target: LazyNormals, c, delta, distances, p: LoopClosureParams):
     """Gauss-Newton point-to-plane iterations from `delta` over the correspondence distances.
     Returns (delta, H, r, w, n, A) of the last iteration, or None if too few pairs."""
     delta = np.array(delta, dtype=float)
@@ -309,7 +309,7 @@ def _icp_core(src, tgt, target: LazyNormals, c, delta, distances, p: LoopClosure
     for dmax in distances:
         for _ in range(p.icp_iterations):
             s = apply_delta(src, delta, c)
-            i, q, n = _pairs(s, tgt, target, dmax)
+            i, q, n = _pairs(s, target, dmax)
             if len(i) < p.min_pairs:
                 return None
             s = s[i]
@@ -351,7 +351,7 @@ def icp_yaw_xyz(
         return none
     target = LazyNormals(tgt, cKDTree(tgt), p.normal_neighbours)
     c = np.asarray(pivot, dtype=float)[:2]
-    fit = _icp_core(src, tgt, target, c, np.zeros(4), p.icp_distances, p)
+    fit = _icp_core(src, target, c, np.zeros(4), p.icp_distances, p)
     if fit is None:
         none.reason = f"fewer than {p.min_pairs} point-plane pairs"
         return none
@@ -359,11 +359,11 @@ def icp_yaw_xyz(
     if not res.ok:
         return res
     if p.basin_check:
-        res.basin = _basin(src, tgt, target, c, res, p)
+        res.basin = _basin(src, target, c, res, p)
     return res
 
 
-def _basin(src, tgt, target: LazyNormals, c, res: IcpResult, p: LoopClosureParams):
+def _basin(src, target: LazyNormals, c, res: IcpResult, p: LoopClosureParams):
     """(3,) True where the fit comes back to its answer when started basin_step off along yaw
     and the two horizontal axes (fine stages only): a flat or many-valleyed cost does not."""
     sub = src[:: max(1, len(src) // p.basin_points)]
@@ -378,7 +378,7 @@ def _basin(src, tgt, target: LazyNormals, c, res: IcpResult, p: LoopClosureParam
     ):
         e = res.axes[:, col]
         for sign in (1.0, -1.0):
-            fit = _icp_core(sub, tgt, target, c, res.delta + sign * step * e, fine, p)
+            fit = _icp_core(sub, target, c, res.delta + sign * step * e, fine, p)
             if fit is None or abs(float(e @ (fit[0] - res.delta))) > tol:
                 ok[col] = False
                 break
@@ -434,7 +434,7 @@ def icp_small_gicp(
     # the pairs of the answer, reduced to yaw/x/y/z, for the residual, covariance and support
     target = LazyNormals(tgt, cKDTree(tgt), p.normal_neighbours)
     s = apply_delta(src, delta, c[:2])
-    i, q, n = _pairs(s, tgt, target, p.icp_distances[-1])
+    i, q, n = _pairs(s, target, p.icp_distances[-1])
     if len(i) < p.min_pairs:
         none.reason = f"fewer than {p.min_pairs} point-plane pairs"
         return none
@@ -553,7 +553,7 @@ class RegistrationJob:
         n_stages = len(p.icp_distances)
         if self.stage <= n_stages:
             d = p.icp_distances[self.stage - 1]
-            fit = _icp_core(self.src, self.tgt, target, self.c, self.delta, [d], p)
+            fit = _icp_core(self.src, target, self.c, self.delta, [d], p)
             self.stage += 1
             if fit is None:
                 none.reason = f"fewer than {p.min_pairs} point-plane pairs"
@@ -574,7 +574,7 @@ class RegistrationJob:
         sub = self.src[:: max(1, len(self.src) // p.basin_points)]
         e = res.axes[:, col]
         for sign in (1.0, -1.0):
-            fit = _icp_core(sub, self.tgt, target, self.c,
+            fit = _icp_core(sub, target, self.c,
                             res.delta + sign * step * e, p.icp_distances[-2:], p)  # fmt: skip
             if fit is None or abs(float(e @ (fit[0] - res.delta))) > tol:
                 res.basin[col] = False
