@@ -5,6 +5,7 @@ unknown or misspelled key, or a value of the wrong type, fails with the key's fu
 file it came from. Every section takes its defaults when absent.
 """
 
+import copy
 import dataclasses
 import math
 import reprlib
@@ -256,6 +257,7 @@ def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") 
     if not scenario.base_dir:
         scenario.base_dir = base_dir
     _platform_defaults(scenario, data, platform)
+    _inherit_robot_keys(scenario, data, source)
     validate(scenario, source)
     return scenario
 
@@ -279,77 +281,165 @@ def _check_platform(data: dict, source: str) -> str:
     return platform
 
 
-def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
-    """The platform's own defaults where the file leaves a key out: its localization source, and
-    for the tracked robot its footprint (mapping.robot_radius = half-width + margin, the rule
-    the metrics use too), map resolution (thesis Fig. 37: 15 cm), g_max and slope limit (what it
-    climbs), contact time step and cruise speeds."""
+def _inherit_robot_keys(s: "Scenario", data: dict, source: str) -> None:
+    """A `robots:` entry takes robot:'s platform, start, gait and tracked where it leaves them out (a
+    team of the scenario's robot by default); raises ScenarioError for an entry's key of
+    another platform than its own."""
+    entries = data.get("robots") or []
+    for k, (entry, r) in enumerate(zip(entries, s.robots, strict=False)):
+        entry = entry if isinstance(entry, dict) else {}
+        for key in ("platform", "start", "gait", "tracked"):
+            if key not in entry:
+                setattr(r, key, copy.deepcopy(getattr(s.robot, key)))
+        for other, spec in PLATFORMS.items():
+            if other != r.platform and spec["own_key"] in entry:
+                raise ScenarioError(
+                    f"{source}: key 'robots[{k}].{spec['own_key']}' is for the {other} "
+                    f"platform only; this robot's platform is {r.platform}"
+                )
+
+
+# The keys a platform sets where the scenario file leaves them out (section, key); a teammate of
+# another platform than robot.platform takes its own platform's values of every one of them
+# (robot_scenario in hexdrake.team.robots): the file's values are robot.platform's.
+PLATFORM_KEYS = (
+    ("localization", "source"),
+    ("mapping", "robot_radius"), ("mapping", "visited_radius"), ("mapping", "max_step"),
+    ("mapping", "max_slope_deg"), ("mapping", "min_clearance"),
+    ("mapping", "max_height_above_robot"), ("mapping", "floor_cut_slope"),
+    ("mapping", "noise_model"), ("mapping", "lidar_range_sigma"),
+    ("mapping", "lidar_systematic"),
+    ("loop_closure", "match_lever"), ("loop_closure", "match_scale_sigma"),
+    ("loop_closure", "search_radius"), ("loop_closure", "match_window"),
+    ("fusion", "gyro_bias_sigma"),
+    ("follower", "v_max"), ("follower", "w_max"), ("follower", "turn_radius"),
+    ("follower", "backoff_speed"), ("follower", "turn_stall_s"), ("follower", "lookahead"),
+    ("planning", "observe_radius"),
+)  # fmt: skip
+# and the ones only the scenario's first platform sets: one map lattice for a team (its robots
+# exchange tiles), one plant (its contact step)
+LATTICE_KEYS = (("mapping", "resolution"), ("simulation", "time_step"))
+
+# The hexapod under a roof (terrain.ceiling or a generated mine; a team's hexapod in a mine,
+# issue 14): its D435 sees the roof ahead, which a highest-point map draws as a wall. The
+# PhantomX stands about 0.2 m tall with its camera: clearance 0.30 m, points 1.0 m above its
+# base ignored (ETH elevation_mapping's ignore_points_above), the floor cut the tracked
+# robot's. Without a roof nothing changes.
+HEXAPOD_ROOF = {"min_clearance": 0.30, "max_height_above_robot": 1.0, "floor_cut_slope": 0.05}
+
+
+def _sections(s: "Scenario") -> dict:
+    return {
+        "localization": s.localization, "mapping": s.mapping, "follower": s.follower,
+        "planning": s.planning, "simulation": s.simulation,
+        "loop_closure": s.localization.loop_closure, "fusion": s.localization.fusion,
+    }  # fmt: skip
+
+
+def _given_keys(data: dict) -> set:
+    """The (section, key) pairs of PLATFORM_KEYS and LATTICE_KEYS the YAML data sets."""
+    loc = data.get("localization") or {}
+    given = {
+        "localization": loc, "mapping": data.get("mapping") or {},
+        "follower": data.get("follower") or {}, "planning": data.get("planning") or {},
+        "simulation": data.get("simulation") or {},
+        "loop_closure": loc.get("loop_closure") or {}, "fusion": loc.get("fusion") or {},
+    }  # fmt: skip
+    return {(sec, k) for sec, k in (*PLATFORM_KEYS, *LATTICE_KEYS) if k in given[sec]}
+
+
+def platform_values(s: "Scenario", platform: str) -> dict:
+    """(section, key) -> the value `platform` gives each of PLATFORM_KEYS and LATTICE_KEYS in
+    scenario s (the hexapod's are the schema's defaults, or HEXAPOD_ROOF's under a roof)."""
     if platform == "hexapod":
-        return
-    given_loc = (data.get("localization") or {}).keys()
-    given_map = (data.get("mapping") or {}).keys()
-    if "source" not in given_loc:
-        s.localization.source = PLATFORMS[platform]["sources"][0]
+        out = {}
+        fresh = Scenario()
+        for sec, obj in _sections(fresh).items():
+            for s_, k in (*PLATFORM_KEYS, *LATTICE_KEYS):
+                if s_ == sec:
+                    out[(sec, k)] = getattr(obj, k)
+        if s.terrain.ceiling or s.terrain.kind == "mine":
+            out.update({("mapping", k): v for k, v in HEXAPOD_ROOF.items()})
+        return out
     t = s.robot.tracked
-    if "robot_radius" not in given_map:
-        s.mapping.robot_radius = t.footprint_radius()
-    if "visited_radius" not in given_map:
-        s.mapping.visited_radius = s.mapping.robot_radius
-    if "resolution" not in given_map:
-        s.mapping.resolution = t.map_resolution
-    if "max_step" not in given_map:
-        s.mapping.max_step = t.max_step
-    if "max_slope_deg" not in given_map:
-        s.mapping.max_slope_deg = t.max_slope_deg
-    if "min_clearance" not in given_map:  # roofs: its height plus a margin (issue 12)
-        s.mapping.min_clearance = t.height + t.clearance_margin
-    if "max_height_above_robot" not in given_map:
-        s.mapping.max_height_above_robot = t.max_height_above_robot
-    if "floor_cut_slope" not in given_map:
-        s.mapping.floor_cut_slope = t.floor_cut_slope
-    if "noise_model" not in given_map:  # its LMS151's range errors, not the D435's depth model
-        s.mapping.noise_model = "lidar"
-        if "lidar_range_sigma" not in given_map:
-            s.mapping.lidar_range_sigma = t.lidar.range_sigma
-        if "lidar_systematic" not in given_map:
-            s.mapping.lidar_systematic = t.lidar.systematic_error
-    if "time_step" not in (data.get("simulation") or {}).keys():
-        s.simulation.time_step = t.time_step
-    # The scan matching learns a scale error over its lever for the T265's odometry; a LIDAR's
-    # ranges are metric and its odometry has none to learn: the filter before (on the basement,
-    # kinematic, the lever and the scale took the map from 1.81 to 4.84 cm; docs/slam.md)
-    given_lc = ((data.get("localization") or {}).get("loop_closure") or {}).keys()
-    if "match_lever" not in given_lc:
-        s.localization.loop_closure.match_lever = False
-    if "match_scale_sigma" not in given_lc:
-        s.localization.loop_closure.match_scale_sigma = 0.0
-    # the closure search and the matching window it was measured with, kept (the hexapod's
-    # wider ones were chosen on the T265's corridors and not re-measured on the LIDAR's worlds)
-    if "search_radius" not in given_lc:
-        s.localization.loop_closure.search_radius = 1.0
-    if "match_window" not in given_lc:
-        s.localization.loop_closure.match_window = 6.0
-    if "gyro_bias_sigma" not in ((data.get("localization") or {}).get("fusion") or {}).keys():
+    radius = t.footprint_radius()
+    return {
+        ("localization", "source"): PLATFORMS[platform]["sources"][0],
+        # its footprint (half-width + margin, the rule the metrics use too), map resolution
+        # (thesis Fig. 37: 15 cm), g_max and slope limit (what it climbs)
+        ("mapping", "robot_radius"): radius,
+        ("mapping", "visited_radius"): radius,
+        ("mapping", "resolution"): t.map_resolution,
+        ("mapping", "max_step"): t.max_step,
+        ("mapping", "max_slope_deg"): t.max_slope_deg,
+        # roofs: its height plus a margin (issue 12)
+        ("mapping", "min_clearance"): t.height + t.clearance_margin,
+        ("mapping", "max_height_above_robot"): t.max_height_above_robot,
+        ("mapping", "floor_cut_slope"): t.floor_cut_slope,
+        # its LMS151's range errors, not the D435's depth model
+        ("mapping", "noise_model"): "lidar",
+        ("mapping", "lidar_range_sigma"): t.lidar.range_sigma,
+        ("mapping", "lidar_systematic"): t.lidar.systematic_error,
+        ("simulation", "time_step"): t.time_step,
+        # The scan matching learns a scale error over its lever for the T265's odometry; a
+        # LIDAR's ranges are metric and its odometry has none to learn: the filter before (on
+        # the basement, kinematic, the lever and the scale took the map from 1.81 to 4.84 cm;
+        # docs/slam.md)
+        ("loop_closure", "match_lever"): False,
+        ("loop_closure", "match_scale_sigma"): 0.0,
+        # the closure search and the matching window it was measured with, kept (the
+        # hexapod's wider ones were chosen on the T265's corridors and not re-measured on the
+        # LIDAR's worlds)
+        ("loop_closure", "search_radius"): 1.0,
+        ("loop_closure", "match_window"): 6.0,
         # the prior its IMU's bias calls for: the turn-on bias the IMU model draws, at least
         # the platform's floor for the walk over a mission (skid_steer.py)
-        s.localization.fusion.gyro_bias_sigma = max(
-            t.gyro_bias_sigma, float(s.sensors.imu.gyro_bias_initial)
-        )
-    given_follow = (data.get("follower") or {}).keys()
-    if "v_max" not in given_follow:
-        s.follower.v_max = t.cruise_speed
-    if "w_max" not in given_follow:
-        s.follower.w_max = t.cruise_turn_rate
-    if "turn_radius" not in given_follow:  # turns in place only where its circle is free
-        s.follower.turn_radius = t.turning_radius()
-    if "backoff_speed" not in given_follow:  # tracks reverse as fast as they go forward
-        s.follower.backoff_speed = t.backoff_speed
-    if "turn_stall_s" not in given_follow:  # a track wedged on a rail backs off and turns again
-        s.follower.turn_stall_s = t.turn_stall_s
-    if "lookahead" not in given_follow:  # it slides when it turns: steer at a carrot
-        s.follower.lookahead = t.follow_lookahead
-    if "observe_radius" not in (data.get("planning") or {}).keys():  # its LIDAR sees far
-        s.planning.observe_radius = t.observe_radius
+        ("fusion", "gyro_bias_sigma"): max(t.gyro_bias_sigma,
+                                           float(s.sensors.imu.gyro_bias_initial)),
+        ("follower", "v_max"): t.cruise_speed,
+        ("follower", "w_max"): t.cruise_turn_rate,
+        # turns in place only where its circle is free
+        ("follower", "turn_radius"): t.turning_radius(),
+        # tracks reverse as fast as they go forward
+        ("follower", "backoff_speed"): t.backoff_speed,
+        # a track wedged on a rail backs off and turns again
+        ("follower", "turn_stall_s"): t.turn_stall_s,
+        # it slides when it turns: steer at a carrot
+        ("follower", "lookahead"): t.follow_lookahead,
+        # its LIDAR sees far
+        ("planning", "observe_radius"): t.observe_radius,
+    }  # fmt: skip
+
+
+def apply_platform(s: "Scenario", platform: str, given=frozenset(), lattice: bool = True) -> None:
+    """Sets in s (in place) `platform`'s values (platform_values) of the keys not in `given`;
+    lattice=False leaves LATTICE_KEYS as they are (a teammate: the team's lattice and plant).
+    A scenario's own robot.platform gets its values where the file leaves a key out."""
+    sections = _sections(s)
+    for (sec, k), v in platform_values(s, platform).items():
+        if (sec, k) in given or (not lattice and (sec, k) in LATTICE_KEYS):
+            continue
+        setattr(sections[sec], k, v)
+    if s.mapping.noise_model != "lidar" and ("mapping", "noise_model") not in given:
+        # the D435's model: the lidar error keys keep the schema's defaults
+        for k in ("lidar_range_sigma", "lidar_systematic"):
+            if ("mapping", k) not in given:
+                setattr(s.mapping, k, getattr(MapParams(), k))
+
+
+def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
+    """The platform's own defaults where the file leaves a key out (platform_values)."""
+    given = _given_keys(data)
+    if ("mapping", "noise_model") in given:  # the lidar error keys go with the file's model
+        given |= {("mapping", "lidar_range_sigma"), ("mapping", "lidar_systematic")}
+    if (
+        platform != "hexapod"
+        and ("mapping", "robot_radius") in given
+        and ("mapping", "visited_radius") not in given
+    ):  # the frontier rule's radius is the footprint the file gives
+        given.add(("mapping", "visited_radius"))
+        s.mapping.visited_radius = s.mapping.robot_radius
+    apply_platform(s, platform, given)
 
 
 def _clip(text: str, limit: int = 4 * QUOTE_CHARS) -> str:
@@ -434,9 +524,9 @@ def _validate_robots(s: Scenario, source: str) -> None:
         if len(r.start) != 3 or not all(math.isfinite(v) for v in r.start):
             raise ScenarioError(f"{where}.start' must be three finite numbers [x m, y m, yaw "
                                 f"rad], got {_quote(r.start)}")  # fmt: skip
-        if r.platform != s.robot.platform:
-            raise ScenarioError(f"{where}.platform' {_quote(r.platform)}: a team has the "
-                                f"platform of robot.platform ({s.robot.platform}) so far")  # fmt: skip
+        if r.platform not in PLATFORMS:
+            raise ScenarioError(f"{where}.platform' must be one of {', '.join(PLATFORMS)}, "
+                                f"got {_quote(r.platform)}")  # fmt: skip
         try:
             valid_robot_name(r.name)
         except ValueError as e:

@@ -1,10 +1,13 @@
 """A team's exploration diagram (issue 14; DESIGN.md "Platforms (hexapod, tracked) and teams"):
-one plant and one scene graph over the world (hexdrake.diagrams.world), every robot a hexapod
-model instance in it (so each robot's camera sees the others), and per robot the single
+one plant and one scene graph over the world (hexdrake.diagrams.world), every robot a model
+instance of its platform in it (hexdrake.diagrams.platforms: add_team_model, add_team_station;
+a team may mix platforms), so each robot's camera renders the others and a LIDAR casts against
+their boxes (TeammateBoxes), and per robot the single
 robot's stages (hexdrake.diagrams.exploration.add_exploration_stages: localization, mapping
 with the SLAM back end, exploration, following), its systems named "<robot>/<stage>". The team
 stages: a TeamCommsSystem per robot and one RadioLinkSystem between them, the mapper a
-TeamMapperSystem (teammates masked out of the cloud, received tiles merged), the explorer a
+TeamMapperSystem (or TeamCloudMapperSystem for a LIDAR; teammates masked out of the cloud,
+received tiles merged), the explorer a
 TeamExplorationSystem (claims, yielding). Kinematic fidelity only so far.
 
 Exported per robot: `<robot>/pose_estimate`, `<robot>/X_WB_true`, `<robot>/map`,
@@ -13,31 +16,25 @@ Exported per robot: `<robot>/pose_estimate`, `<robot>/X_WB_true`, `<robot>/map`,
 tuple of hexdrake.planning.OperatorRequest, as the single robot's explorer takes).
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import MakeRenderEngineVtk, Meshcat, RenderEngineVtkParams, SceneGraph
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from hexdrake.diagrams.exploration import RobotStages, add_exploration_stages
-from hexdrake.diagrams.hexapod import HEXAPOD_SDF, add_robot_visualizer, set_start_pose
-from hexdrake.diagrams.kinematic import KINEMATIC_PERIOD_S, KinematicStation
+from hexdrake.diagrams.hexapod import add_robot_visualizer
 from hexdrake.diagrams.platforms import Station
-from hexdrake.diagrams.platforms.hexapod import _add_kinematic_localization
-from hexdrake.diagrams.sensors import add_rgbd_camera, frame_pose_in_body, rgbd_cameras
 from hexdrake.diagrams.world import add_world
-from hexdrake.locomotion.kinematic_walker import KinematicWalker
-from hexdrake.scenarios import Scenario
-from hexdrake.systems.gait_controller import GaitController
-from hexdrake.systems.kinematic_hexapod import KinematicHexapod
+from hexdrake.scenarios import PLATFORMS, Scenario
 from hexdrake.systems.radio_link_system import RadioLinkSystem
-from hexdrake.systems.stage_timing import timed
 from hexdrake.systems.team_comms_system import TeamCommsSystem
 from hexdrake.systems.team_exploration_system import TeamExplorationSystem
-from hexdrake.systems.team_mapper_system import TeamMapperSystem
+from hexdrake.systems.team_mapper_system import team_mapper_for
+from hexdrake.systems.teammate_boxes import TeammateBoxes
 from hexdrake.team.comms import TeamComms
 from hexdrake.team.frames import Pose2
 from hexdrake.team.robots import robot_scenario, team_robots
@@ -76,8 +73,8 @@ class TeamDiagram:
 
 
 class _TeamPositions(LeafSystem):
-    """The plant's generalized positions from each robot's KinematicHexapod `q` (each sets its
-    own model instance's part)."""
+    """The plant's generalized positions from each robot's kinematic system's `q` (each sets
+    its own model instance's part)."""
 
     def __init__(self, plant: MultibodyPlant, models):
         super().__init__()
@@ -96,7 +93,8 @@ class _TeamPositions(LeafSystem):
         output.SetFromVector(q)
 
 
-def check_team_scenario(scenario: Scenario, n_robots: int | None, fidelity: str) -> list:
+def check_team_scenario(scenario: Scenario, n_robots: int | None, fidelity: str,
+                        source: str | None = None) -> list:  # fmt: skip
     """The team's robots (team_robots), or ValueError naming what a team cannot be yet (a
     fidelity other than kinematic, a platform other than the hexapod) or the robot whose start
     does not fit (check_team_starts). Called before anything is built (batch, explore)."""
@@ -105,11 +103,33 @@ def check_team_scenario(scenario: Scenario, n_robots: int | None, fidelity: str)
             f"a team runs at the kinematic fidelity only so far (got {fidelity!r}); use "
             "--fidelity kinematic"
         )
-    if scenario.robot.platform != "hexapod":
-        raise ValueError(f"a team of {scenario.robot.platform} robots is not built yet (hexapod)")
     robots = team_robots(scenario, n_robots)
+    if source is not None:
+        known = {src for r in robots for src in PLATFORMS[r.platform]["sources"]}
+        if source not in known:
+            raise ValueError(f"localization source {source!r} is none of the team's platforms' "
+                             f"({', '.join(sorted(known))})")  # fmt: skip
     check_team_starts(scenario, robots)
     return robots
+
+
+def robot_source(source: str, scenario: Scenario) -> str:
+    """The localization source of a team's robot: the team's when its platform has it (truth
+    always), else its own platform's default (a mixed team: a hexapod with tracking beside a
+    tracked robot with lidar)."""
+    if source in PLATFORMS[scenario.robot.platform]["sources"]:
+        return source
+    return scenario.localization.source
+
+
+def platform_module(platform: str):
+    """hexdrake.diagrams.platforms.<platform>: its add_team_model, set_team_start,
+    add_team_station and team_box."""
+    import importlib
+
+    if platform not in PLATFORMS:
+        raise ValueError(f"robot.platform must be one of {', '.join(PLATFORMS)}, got {platform!r}")
+    return importlib.import_module(f"hexdrake.diagrams.platforms.{platform}")
 
 
 def build_team_diagram(
@@ -124,7 +144,7 @@ def build_team_diagram(
     """The team exploration diagram of the scenario's first n_robots robots (team_robots)."""
     source = source or scenario.localization.source
     fidelity = fidelity or scenario.simulation.fidelity
-    robots = check_team_scenario(scenario, n_robots, fidelity)
+    robots = check_team_scenario(scenario, n_robots, fidelity, source)
     names = [r.name for r in robots]
     builder = DiagramBuilder()
     scene_graph = builder.AddSystem(SceneGraph())
@@ -133,12 +153,17 @@ def build_team_diagram(
     plant = MultibodyPlant(0.0)  # geometry source only (kinematic), never stepped
     plant.RegisterAsSourceForSceneGraph(scene_graph)
     terrain = add_world(plant, scenario)
-    models = [Parser(plant, name).AddModels(str(HEXAPOD_SDF))[0] for name in names]
-    plant.Finalize()
     scenarios = [robot_scenario(scenario, r, k) for k, r in enumerate(robots)]
+    sources = [robot_source(source, s) for s in scenarios]
+    for s, src in zip(scenarios, sources, strict=True):
+        s.localization.source = src
+    modules = [platform_module(r.platform) for r in robots]
+    multi = team_multi(scenario, robots)
+    models = [m.add_team_model(plant, name) for m, name in zip(modules, names, strict=True)]
+    plant.Finalize()
     bodies = [plant.GetBodyByName("body", m) for m in models]
-    for model, body, s in zip(models, bodies, scenarios, strict=True):
-        set_start_pose(plant, model, body, GaitController(s.robot.gait), s, terrain)
+    for module, model, s in zip(modules, models, scenarios, strict=True):
+        module.set_team_start(plant, model, s, terrain)
     plant_context = plant.CreateDefaultContext()
     starts = {
         n: plant.EvalBodyPoseInWorld(plant_context, b).translation()
@@ -153,50 +178,32 @@ def build_team_diagram(
         to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
     )
     link = builder.AddSystem(
-        RadioLinkSystem(names, scenario.multi.link, terrain, getattr(terrain, "roof", None))
+        RadioLinkSystem(names, multi.link, terrain, getattr(terrain, "roof", None))
     )
     link.set_name("radio_link")
     team: list[TeamRobot] = []
+    true_poses: dict = {}
     all_stages: dict[str, list] = {}
-    for k, (name, s, model, body) in enumerate(zip(names, scenarios, models, bodies, strict=True)):
+    for k, (name, s, model) in enumerate(zip(names, scenarios, models, strict=True)):
         before = {id(x) for x in builder.GetSystems()}
-        gait = GaitController(s.robot.gait)
-        walker = KinematicWalker(gait.gait, terrain.height_at)
-        robot = builder.AddSystem(
-            timed(KinematicHexapod)(walker, plant, model, body, s.robot.start, KINEMATIC_PERIOD_S)
+        station, q = modules[k].add_team_station(
+            builder, s, sources[k], plant, scene_graph, terrain, model
         )
-        robot.set_name("kinematic_hexapod")
-        builder.Connect(robot.GetOutputPort("q"), positions.get_input_port(k))
-        parts = KinematicStation(plant, scene_graph, model, body, robot, terrain, None)
-        X_WB_true = robot.GetOutputPort("X_WB_true")
-        localization, camera, vo, tracking = _add_kinematic_localization(
-            builder, parts, s, source, X_WB_true
-        )
-        if camera is None:
-            camera = add_rgbd_camera(builder, parts, s.sensors, None, "rgbd_map")
-        _, depth_camera = rgbd_cameras(s.sensors)
-        station = Station(
-            platform="hexapod", fidelity=fidelity, source=source,
-            velocity_command=robot.GetInputPort("velocity_command"), X_WB_true=X_WB_true,
-            localization=localization, map_input=camera.depth_image_32F_output_port(),
-            map_input_name="depth_image", mapper_system=TeamMapperSystem,
-            mapper_args=(depth_camera.core().intrinsics(), frame_pose_in_body(parts, "rgbd_optical")),
-            terrain=terrain, scene_graph=scene_graph,
-            stages={"localization": [vo if vo is not None else tracking, localization],
-                    "following": [robot]},
-            parts=parts,
-        )  # fmt: skip
+        builder.Connect(q, positions.get_input_port(k))
+        X_WB_true = station.X_WB_true
+        true_poses[name] = X_WB_true
+        mapper_system = team_mapper_for(station.mapper_system)
         stages = add_exploration_stages(
-            builder, s, station, source, mapper_system=TeamMapperSystem,
+            builder, s, station, sources[k], mapper_system=mapper_system,
             explorer_system=TeamExplorationSystem,
-            mapper_kwargs={"multi": scenario.multi}, explorer_kwargs={"multi": scenario.multi},
+            mapper_kwargs={"multi": multi}, explorer_kwargs={"multi": multi},
         )  # fmt: skip
         comms = builder.AddSystem(
             TeamCommsSystem(
                 TeamComms(
                     name,
                     names,
-                    scenario.multi,
+                    multi,
                     scenario.sharing,
                     s.mapping.resolution,
                     s.mapping.tile_cells,
@@ -246,6 +253,23 @@ def build_team_diagram(
             r.stages.explorer.GetInputPort("operator_command"), f"{r.name}/operator_command"
         )
     builder.ExportOutput(link.GetOutputPort("link_stats"), "link_stats")
+    for r in team:  # a LIDAR sees its teammates as boxes (their true poses)
+        lidar = getattr(r.station.parts, "lidar", None)
+        if lidar is None or len(team) < 2:
+            continue
+        mates = [m for m in team if m.name != r.name]
+        boxes = builder.AddSystem(
+            TeammateBoxes(
+                {
+                    m.name: platform_module(m.scenario.robot.platform).team_box(m.scenario.robot)
+                    for m in mates
+                }
+            )  # fmt: skip
+        )
+        boxes.set_name(f"{r.name}/teammate_boxes")
+        for m in mates:
+            builder.Connect(true_poses[m.name], boxes.GetInputPort(f"X_WB_{m.name}"))
+        builder.Connect(boxes.GetOutputPort("other_robots"), lidar.GetInputPort("other_robots"))
     faults = []
     if scenario.faults.active():  # every robot gets them (its sensors' outputs gated)
         from hexdrake.diagrams.faults import inject_faults
@@ -276,22 +300,27 @@ def build_team_diagram(
 
 def check_team_starts(scenario: Scenario, robots) -> None:
     """Raises ValueError naming the robot when a start is not on truly walkable ground with
-    the robot's radius clear around it (the scenario's map rule), or two starts are closer than
+    the robot's radius clear around it (its platform's map rule), or two starts are closer than
     two footprints."""
     from hexdrake.evaluation.exploration import reachable_cells, truth_grid
     from hexdrake.mapping.traversability import slope_rule
     from hexdrake.terrain.generators import make_terrain
 
-    m = scenario.mapping
     hf = make_terrain(scenario.terrain, scenario.base_dir)
-    truth = truth_grid(hf, m.resolution, m.max_step, rule=slope_rule(m))
     starts = np.array([r.start[:2] for r in robots], dtype=float)
+    radii = [footprint_radius(scenario, r) for r in robots]
+    truths = {}
     for k, r in enumerate(robots):
         for j in range(k):
             d = float(np.linalg.norm(starts[k] - starts[j]))
-            if d < 2 * scenario.multi.footprint_radius_m:
+            if d < radii[k] + radii[j]:
                 raise ValueError(f"robot {r.name} starts {d:.2f} m from {robots[j].name}: "
                                  "their footprints overlap; list the starts under robots:")  # fmt: skip
+        m = robot_scenario(scenario, r, k).mapping
+        key = (m.max_step, m.robot_radius, m.max_slope_deg)
+        if key not in truths:
+            truths[key] = truth_grid(hf, m.resolution, m.max_step, rule=slope_rule(m))
+        truth = truths[key]
         ij = np.floor((starts[k] - truth.origin) / truth.resolution).astype(int)
         inside = np.all(ij >= 0) and np.all(ij < truth.heights.shape)
         if not inside or not reachable_cells(truth, starts[k], m.robot_radius)[ij[0], ij[1]]:
@@ -300,3 +329,25 @@ def check_team_starts(scenario: Scenario, robots) -> None:
                 f"which is not walkable ground {m.robot_radius} m clear of obstacles; list the "
                 "team's starts under robots: (or change multi.offsets)"
             )
+
+
+def team_multi(scenario: Scenario, robots):
+    """The team's multi section as its robots use it: a teammate's footprint (planning around
+    it, the hold) the largest of the team's (footprint_radius), the mask over a teammate at
+    least that footprint and 0.1 m."""
+    m = scenario.multi
+    r = max(footprint_radius(scenario, x) for x in robots)
+    if r <= m.footprint_radius_m:
+        return m
+    return dataclasses.replace(m, footprint_radius_m=r, mask_radius_m=max(m.mask_radius_m,
+                                                                          r + 0.1))  # fmt: skip
+
+
+def footprint_radius(scenario: Scenario, robot) -> float:
+    """m, a team's robot's footprint disc (contacts, starts): multi.footprint_radius_m for the
+    hexapod; the circle a turn in place sweeps (half-diagonal) for the tracked robot, unless
+    the multi section gives a larger footprint."""
+    r = scenario.multi.footprint_radius_m
+    if robot.platform == "tracked":
+        r = max(r, robot.tracked.turning_radius())
+    return float(r)

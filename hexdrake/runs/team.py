@@ -4,7 +4,8 @@ the team: the loop behind `hexdrake explore --robots N` and `hexdrake bench mult
 The simulator advances in 0.5 s chunks until every robot's explorer is done (`complete`), a
 robot falls, no robot made 0.1 m of progress for 90 s (`stuck`) or the time limit. Every
 simulator step the true poses are sampled (20 Hz) and robot-robot contacts counted: samples in
-which two robots' footprints (discs of multi.footprint_radius_m) overlap. Every second the team
+which two robots' footprints (discs of hexdrake.diagrams.team.footprint_radius: the hexapod's
+multi.footprint_radius_m, the tracked robot's half-diagonal) overlap. Every second the team
 coverage is sampled: the union of the robots' known cells over the truly reachable area
 (time_to_95_s interpolates between samples). The run reads the diagram through its exported
 ports only.
@@ -23,7 +24,7 @@ from pydrake.systems.framework import EventStatus
 
 from hexdrake.atomic import write_text
 from hexdrake.diagrams.exploration import TRAJECTORY_RATE_HZ
-from hexdrake.diagrams.team import TeamDiagram
+from hexdrake.diagrams.team import TeamDiagram, footprint_radius
 from hexdrake.evaluation.exploration import (
     _overlap,
     reachable_cells,
@@ -61,12 +62,22 @@ class TeamRun:
         self.simulator = Simulator(d)
         self.context = self.simulator.get_mutable_context()
         s = td.scenario
-        self.truth = scenario_truth(s, td.terrain)
-        # reachable from any robot's start (they may start in different rooms)
+        # each robot's truth by its own platform's rule (a mixed team: the hexapod's step and
+        # footprint are not the tracked robot's), all on the team's map lattice
+        self.truths, by_rule = {}, {}
+        for r in td.robots:
+            m = r.scenario.mapping
+            key = (m.max_step, m.max_slope_deg, m.max_roughness, m.min_clearance, m.robot_radius)
+            if key not in by_rule:
+                by_rule[key] = scenario_truth(r.scenario, td.terrain)
+            self.truths[r.name] = by_rule[key]
+        self.truth = self.truths[td.robots[0].name]
+        # reachable from any robot's start by that robot's rule (they may start in different
+        # rooms; a tracked robot and a hexapod reach different places)
         self.reachable = np.zeros(self.truth.heights.shape, dtype=bool)
         for r in td.robots:
-            self.reachable |= reachable_cells(self.truth, r.scenario.robot.start[:2],
-                                              s.mapping.robot_radius)  # fmt: skip
+            self.reachable |= reachable_cells(self.truths[r.name], r.scenario.robot.start[:2],
+                                              r.scenario.mapping.robot_radius)  # fmt: skip
         self.names = td.names
         self.port = {(n, p): d.GetOutputPort(f"{n}/{p}") for n in self.names
                      for p in ("done", "X_WB_true", "pose_estimate", "elevation_map")}  # fmt: skip
@@ -77,7 +88,9 @@ class TeamRun:
         # simulated time each robot's localization was lost (its `localization_lost` port)
         self.lost = {n: LostClock(d.GetOutputPort(f"{n}/localization_lost")) for n in self.names
                      if d.HasOutputPort(f"{n}/localization_lost")}  # fmt: skip
-        self.contact_radius = 2.0 * s.multi.footprint_radius_m
+        # two robots touch when their centres are nearer than their footprints' radii summed
+        radii = np.array([footprint_radius(s, r.scenario.robot) for r in td.robots])
+        self.contact_distance = (radii[:, None] + radii[None])[np.triu_indices(len(radii), 1)]
         self.contacts = 0  # samples with two footprints overlapping
         self.min_separation = math.inf
         self._next_contact = 0.0
@@ -102,7 +115,7 @@ class TeamRun:
                 d = np.linalg.norm(p[:, None] - p[None], axis=2)
                 d = d[np.triu_indices(len(p), 1)]
                 self.min_separation = min(self.min_separation, float(d.min()))
-                if np.any(d < self.contact_radius):
+                if np.any(d < self.contact_distance):
                     self.contacts += 1
         except Exception as e:
             self._monitor_error = e
@@ -270,7 +283,8 @@ class TeamRun:
                     raise
                 continue
             layers[name] = L
-            sc = score_map(L, self.truth, self.reachable)
+            truth = self.truths[name]
+            sc = score_map(L, truth, self.reachable)
             known_union |= self.known_on_truth(L)
             own = self.own_on_truth(name) & self.reachable
             own_count += own
@@ -279,17 +293,20 @@ class TeamRun:
             done = bool(self.port[(name, "done")].Eval(self.context)[0] > 0.5)
             if sc.map_rmse_m == sc.map_rmse_m:
                 rmses.append(sc.map_rmse_m)
+            r_scn = next(r for r in self.td.robots if r.name == name).scenario
+            r_cfg = r_scn.robot
             robots[name] = {
                 "done": done,
-                "start": [float(v) for v in next(r for r in self.td.robots
-                                                 if r.name == name).scenario.robot.start],
+                "start": [float(v) for v in r_cfg.start],
                 "coverage": round(sc.coverage, 4),
                 "own_coverage": round(float(own.sum()) / max(int(self.reachable.sum()), 1), 4),
                 "distance_m": round(dist, 3),
                 "explored_area_m2": round(sc.explored_area_m2, 3),
                 "map_rmse_m": _r(sc.map_rmse_m, 4),
                 "misclassified_fraction": _r(sc.misclassified_fraction, 4),
-                "untraversable_entries": untraversable_entries(self.truth, p) if len(p) else 0,
+                "platform": r_cfg.platform,
+                "localization": r_scn.localization.source,
+                "untraversable_entries": untraversable_entries(truth, p) if len(p) else 0,
                 "mean_kbps": round(mean_kbps, 3),
                 "peak_kbps": round(peak_kbps, 3),
                 "messages_sent": pr["sent"],

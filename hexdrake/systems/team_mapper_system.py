@@ -122,3 +122,22 @@ class TeamMapperSystem(ElevationMapperSystem):
         sub = p_C[::4] @ R.T + t
         self._hit = np.floor(sub[:, :2] / self.params.resolution).astype(np.int64)
         return p_C, sensor
+
+
+class TeamCloudMapperSystem(TeamMapperSystem):
+    """The team's mapper fed by a deskewed LIDAR sweep (the tracked robot's; CloudMapperSystem's
+    constructor): teammates masked out of the sweep, received tiles merged."""
+
+    def __init__(self, params, X_BC, *, period_s: float = 0.2, **kwargs):
+        from pydrake.systems.sensors import CameraInfo
+
+        super().__init__(params, CameraInfo(2, 2, 1.0), X_BC, period_s=period_s, **kwargs)
+
+
+def team_mapper_for(mapper_system: type) -> type:
+    """The team's mapper class for a platform's single-robot mapper class."""
+    from hexdrake.systems.cloud_mapper_system import CloudMapperSystem
+
+    if issubclass(mapper_system, CloudMapperSystem):
+        return TeamCloudMapperSystem
+    return TeamMapperSystem

@@ -1,10 +1,11 @@
 """The robots of a team (issue 14): a scenario's `robots:` entries, or N robots at the documented
 offsets (`multi.offsets`, in the start pose's frame) from `robot.start` when it lists none."""
 
+import copy
 import dataclasses
 import math
 
-from hexdrake.scenarios import RobotConfig, Scenario
+from hexdrake.scenarios import RobotConfig, Scenario, apply_platform
 
 
 def team_robots(scenario: Scenario, n: int | None = None) -> list[RobotConfig]:
@@ -42,9 +43,18 @@ def team_robots(scenario: Scenario, n: int | None = None) -> list[RobotConfig]:
 
 
 def robot_scenario(scenario: Scenario, robot: RobotConfig, index: int) -> Scenario:
-    """The scenario as robot `index` of the team sees it: its robot section, and its own sensor
-    noise (each robot drifts on its own: seeds offset by 100 per robot after the first)."""
+    """The scenario as robot `index` of the team sees it: its robot section, its own sensor
+    noise (each robot drifts on its own: seeds offset by 100 per robot after the first), and
+    for a robot of another platform than robot.platform (a mixed team) that platform's values
+    of the platform keys (hexdrake.scenarios.PLATFORM_KEYS: its footprint, step, roof rule,
+    noise model, follower speeds and localization source; the scenario file's are
+    robot.platform's), on the team's map lattice (mapping.resolution) and plant step."""
     s = dataclasses.replace(scenario, robot=robot, robots=[])
+    if robot.platform != scenario.robot.platform:  # a mixed team: its platform's keys
+        s = copy.deepcopy(s)
+        apply_platform(s, robot.platform, lattice=False)
+        if scenario.localization.source == "truth":  # every platform has the truth
+            s.localization.source = "truth"
     if index:
         sensors = dataclasses.replace(scenario.sensors)
         for name in ("imu", "gnss", "tracking", "reference"):

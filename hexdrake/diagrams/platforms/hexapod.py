@@ -113,3 +113,76 @@ def _add_kinematic_localization(builder, station, scenario, source, X_WB_true):
         for port in ("X_WB_vo", "vo_tracked", "vo_stamp"):
             builder.Connect(vo.GetOutputPort(port), localization.GetInputPort(port))
     return localization, camera, vo, tracking
+
+
+# -- a team's robot (issue 14; hexdrake.diagrams.team) -------------------------------------------
+# Its box for a teammate's LIDAR (body frame; the legs' reach): centre, half-sides, m
+TEAM_BOX = ((0.0, 0.0, -0.03), (0.22, 0.24, 0.08))
+
+
+def team_box(robot) -> tuple:
+    """Its box for a teammate's LIDAR: (centre in B, half-sides), m."""
+    return TEAM_BOX
+
+
+def add_team_model(plant, name: str):
+    """The robot's model instance, named `name`, on a team's plant (before Finalize)."""
+    from pydrake.multibody.parsing import Parser
+
+    from hexdrake.diagrams.hexapod import HEXAPOD_SDF
+
+    return Parser(plant, name).AddModels(str(HEXAPOD_SDF))[0]
+
+
+def set_team_start(plant, model, scenario: Scenario, terrain) -> None:
+    """The model's default pose at the robot's start (on the team's finalized plant)."""
+    from hexdrake.diagrams.hexapod import set_start_pose
+    from hexdrake.systems.gait_controller import GaitController
+
+    body = plant.GetBodyByName("body", model)
+    set_start_pose(plant, model, body, GaitController(scenario.robot.gait), scenario, terrain)
+
+
+def add_team_station(builder, scenario: Scenario, source: str, plant, scene_graph, terrain,
+                     model):  # fmt: skip
+    """A team's kinematic hexapod on the shared plant: (its Station, its `q` output for the
+    plant's positions)."""
+    from hexdrake.diagrams.kinematic import KINEMATIC_PERIOD_S, KinematicStation
+    from hexdrake.locomotion.kinematic_walker import KinematicWalker
+    from hexdrake.systems.gait_controller import GaitController
+    from hexdrake.systems.kinematic_hexapod import KinematicHexapod
+
+    if source == "vo_fused":
+        raise ValueError(
+            "localization source vo_fused needs the IMU of the dynamic simulation; a team runs "
+            "kinematic: use truth / tracking / vo"
+        )
+    body = plant.GetBodyByName("body", model)
+    gait = GaitController(scenario.robot.gait)
+    walker = KinematicWalker(gait.gait, terrain.height_at)
+    robot = builder.AddSystem(
+        timed(KinematicHexapod)(
+            walker, plant, model, body, scenario.robot.start, KINEMATIC_PERIOD_S
+        )  # fmt: skip
+    )
+    robot.set_name("kinematic_hexapod")
+    parts = KinematicStation(plant, scene_graph, model, body, robot, terrain, None)
+    X_WB_true = robot.GetOutputPort("X_WB_true")
+    localization, camera, vo, tracking = _add_kinematic_localization(
+        builder, parts, scenario, source, X_WB_true
+    )
+    if camera is None:
+        camera = add_rgbd_camera(builder, parts, scenario.sensors, None, "rgbd_map")
+    _, depth_camera = rgbd_cameras(scenario.sensors)
+    station = Station(
+        platform="hexapod", fidelity="kinematic", source=source,
+        velocity_command=robot.GetInputPort("velocity_command"), X_WB_true=X_WB_true,
+        localization=localization, map_input=camera.depth_image_32F_output_port(),
+        map_input_name="depth_image", mapper_system=ElevationMapperSystem,
+        mapper_args=(depth_camera.core().intrinsics(), frame_pose_in_body(parts, "rgbd_optical")),
+        terrain=terrain, scene_graph=scene_graph,
+        stages={"localization": [vo if vo is not None else tracking, localization],
+                "following": [robot]},
+        parts=parts,
+    )  # fmt: skip
+    return station, robot.GetOutputPort("q")

@@ -308,3 +308,50 @@ def lidar_stats(station: Station, root_context) -> dict:
                 discarded=lo.discarded, keyframes=lo.keyframes,
             )  # fmt: skip
     return out
+
+
+# -- a team's robot (issue 14; hexdrake.diagrams.team) -------------------------------------------
+def team_box(robot) -> tuple:
+    """Its box for a teammate's LIDAR (a RobotConfig's): (centre in B, half-sides), m (B sits
+    wheel_radius above the ground)."""
+    params = robot.tracked
+    return ((0.0, 0.0, params.height / 2 - params.wheel_radius),
+            (params.length / 2, params.width / 2, params.height / 2))  # fmt: skip
+
+
+def add_team_model(plant, name: str):
+    """The robot's model instance, named `name`, on a team's plant (before Finalize)."""
+    return Parser(plant, name).AddModels(str(TRACKED_SDF))[0]
+
+
+def set_team_start(plant, model, scenario: Scenario, terrain) -> None:
+    """The model's default pose at the robot's start (on the team's finalized plant)."""
+    _check_start(scenario, terrain)
+    kin = KinematicTracked(scenario.robot.tracked, terrain.height_at)
+    body = plant.GetBodyByName("body", model)
+    plant.SetDefaultFloatingBaseBodyPose(body, start_pose(kin, scenario.robot.start))
+
+
+def add_team_station(builder, scenario: Scenario, source: str, plant, scene_graph, terrain,
+                     model):  # fmt: skip
+    """A team's kinematic tracked robot on the shared plant: (its Station, its `q` output for
+    the plant's positions). Its LIDAR's `other_robots` input is left for the team to connect
+    (station.parts.lidar)."""
+    params = scenario.robot.tracked
+    body = plant.GetBodyByName("body", model)
+    kin = KinematicTracked(params, terrain.height_at)
+    X_WB0 = start_pose(kin, scenario.robot.start)
+    robot = builder.AddSystem(
+        timed(KinematicTrackedSystem)(
+            kin, plant, model, body, scenario.robot.start, KINEMATIC_PERIOD_S
+        )
+    )
+    robot.set_name("kinematic_tracked")
+    parts = TrackedParts(plant, scene_graph, model, body, robot, None, None, terrain)
+    command = builder.AddSystem(PassThrough(2))
+    command.set_name("velocity_command")
+    builder.Connect(command.get_output_port(), robot.GetInputPort("velocity_command"))
+    station = _add_sensors(builder, scenario, "kinematic", source, parts, X_WB0,
+                           robot.GetOutputPort("X_WB_true"), command.get_input_port(), robot,
+                           command=command.get_output_port())  # fmt: skip
+    return station, robot.GetOutputPort("q")
