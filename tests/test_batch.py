@@ -91,12 +91,10 @@ def test_unknown_scenario_or_key_fails_before_anything_starts(tmp_path, capsys, 
     assert cli_main(["batch", "--scenarios", "tiny", "--seeds", "1", "--set",
                      "mapping.resolution=fine", "--out", str(out)]) == 2  # fmt: skip
     assert "mapping.resolution" in capsys.readouterr().err
+    # a team whose second robot would start on the first (multi.offsets: 0.1 m ahead)
     assert cli_main(["batch", "--scenarios", "tiny", "--seeds", "1", "--robots", "1,2",
-                     "--out", str(out)]) == 2  # fmt: skip
-    assert "--robots 2: tiny: a team runs at the kinematic fidelity" in capsys.readouterr().err
-    assert cli_main(["batch", "--scenarios", "mine-small", "--seeds", "1", "--robots", "2",
-                     "--fidelity", "kinematic", "--out", str(out)]) == 2  # fmt: skip
-    assert "a team of tracked robots is not built yet" in capsys.readouterr().err
+                     "--set", "multi.offsets=[[0.1, 0.0]]", "--out", str(out)]) == 2  # fmt: skip
+    assert "--robots 2: tiny: robot robot2 starts 0.10 m from robot" in capsys.readouterr().err
     assert cli_main(["batch", "--scenarios", "tiny", "--seeds", "1", "--robots", "9",
                      "--fidelity", "kinematic", "--out", str(out)]) == 2  # fmt: skip
     assert "at most 6 robots" in capsys.readouterr().err

@@ -222,8 +222,10 @@ def test_explore_robots_on_the_command_line(tmp_path, capsys):
               "robots/robot/map.npz", "robots/robot2/trajectory_true.tum"):  # fmt: skip
         assert (out / f).is_file(), f
     assert main(["explore", "--scenario", "tiny", "--robots", "9", "--quiet"]) == 2
-    assert main(["explore", "--scenario", "tiny", "--robots", "2", "--fidelity", "dynamic",
+    # a source none of the team's platforms has (the hexapods have no LIDAR)
+    assert main(["explore", "--scenario", "tiny", "--robots", "2", "--localization", "lidar",
                  "--quiet"]) == 2  # fmt: skip
+    assert "none of the team's platforms" in capsys.readouterr().err
 
 
 @pytest.mark.timeout(30)
@@ -255,7 +257,9 @@ def test_bench_multi_baseline_file(tmp_path, capsys):
     f = tmp_path / "one.txt"
     f.write_text('table\n{"scenario": "yard-small", "seeds": [1, 2], "teams": {"1": '
                  '{"time_to_95_s": 120.0, "speedup": 1.0}}}\n')  # fmt: skip
-    assert read_baseline(f, "yard-small", [1, 2]) == 120.0
+    assert read_baseline(f, "yard-small", [1, 2]) == 120.0  # no fidelity: a kinematic one
+    with pytest.raises(ValueError, match="kinematic fidelity, not dynamic"):
+        read_baseline(f, "yard-small", [1, 2], "dynamic")
     with pytest.raises(ValueError, match="not 'yard' seeds"):
         read_baseline(f, "yard", [1, 2])
     with pytest.raises(ValueError, match="No such file"):

@@ -153,3 +153,42 @@ def test_a_mixed_team_explores_the_small_mine_to_completion():
     assert m["status"] == "complete", m.get("error")
     assert m["team"]["coverage"] >= 0.95
     assert m["team"]["contacts"] == 0 and m["team"]["untraversable_entries"] == 0
+
+
+@pytest.mark.timeout(400)
+def test_a_dynamic_team_of_hexapods_completes_the_tiny_world_on_one_contact_plant():
+    """Two walking hexapods in one discrete contact plant (both model instances, stepped
+    together): the tiny world explored to `complete`, no fall, no contact, both walked."""
+    s = load_scenario("tiny")
+    td = build_team_diagram(s, 2, fidelity="dynamic")
+    plant = td.robots[0].station.parts.plant
+    assert plant is td.robots[1].station.parts.plant
+    assert plant.time_step() == s.simulation.time_step > 0
+    assert plant.num_model_instances() >= 4  # world, default, and the two robots
+    res = TeamRun(td, RunOptions(catch_signals=False)).run()
+    m = res.metrics
+    assert m["status"] == "complete", m.get("error")
+    assert m["fidelity"] == "dynamic"
+    assert m["team"]["falls"] == 0 and m["team"]["contacts"] == 0
+    assert all(r["distance_m"] > 0.05 for r in m["robots"].values())
+
+
+@pytest.mark.timeout(300)
+def test_a_mixed_dynamic_team_steps_on_the_hexapod_s_contact_step():
+    """A tracked robot and a hexapod on one contact plant: its step is the smaller of the two
+    platforms' (the hexapod's 2 ms, not the tracked robot's 8 ms); 2 s of simulation drive the
+    tracked robot's wheels and keep both upright."""
+    s = load_scenario_text(MIXED)
+    s.localization.source = "truth"
+    assert s.simulation.time_step == 0.008  # the tracked robot's, the file's platform
+    td = build_team_diagram(s, fidelity="dynamic")
+    plant = td.robots[0].station.parts.plant
+    assert plant.time_step() == 0.002
+    sim = Simulator(td.diagram)
+    sim.Initialize()
+    sim.AdvanceTo(2.0)
+    ctx = sim.get_context()
+    for n in ("t", "h"):
+        X = td.diagram.GetOutputPort(f"{n}/X_WB_true").Eval(ctx)
+        rpy = X.rotation().ToRollPitchYaw().vector()
+        assert max(abs(rpy[0]), abs(rpy[1])) < 0.2, n

@@ -1,5 +1,5 @@
 """A team's figures (issue 14): the scenario explored by teams of each size of --robots over
---seeds (kinematic; one run after another), and per team size the means over the seeds of the
+--seeds (--fidelity, kinematic unless dynamic is asked for; one run after another), and per team size the means over the seeds of the
 time to 95 % team coverage, the distance walked by all robots, the overlap (cells mapped by
 more than one robot over the cells mapped), the link use per robot (mean kbit/s sent),
 robot-robot contacts and falls, and the speedup: the mean time to 95 % of one robot over that
@@ -72,10 +72,6 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.fidelity != "kinematic":
-        print("error: --fidelity dynamic: a team runs at the kinematic fidelity only so far",
-              file=sys.stderr)  # fmt: skip
-        return 2
     from hexdrake.diagrams.team import build_team_diagram
     from hexdrake.runs.exploration import RunOptions
     from hexdrake.runs.team import TeamRun
@@ -93,7 +89,7 @@ def main(args: argparse.Namespace) -> int:
                   f"--robots (got {args.robots})", file=sys.stderr)  # fmt: skip
             return 2
         try:
-            base = read_baseline(args.baseline, args.scenario, seeds)
+            base = read_baseline(args.baseline, args.scenario, seeds, args.fidelity)
         except ValueError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
@@ -105,7 +101,7 @@ def main(args: argparse.Namespace) -> int:
             s.multi.coordination = args.coordination
             s.multi.link.seed = seed
             try:
-                td = build_team_diagram(s, n, source=args.localization, fidelity="kinematic")
+                td = build_team_diagram(s, n, source=args.localization, fidelity=args.fidelity)
             except ValueError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
@@ -124,6 +120,7 @@ def main(args: argparse.Namespace) -> int:
                       file=sys.stderr)  # fmt: skip
                 return 1
     out = summarize(args.scenario, seeds, sizes, runs, base)
+    out["fidelity"], out["coordination"] = args.fidelity, args.coordination
     if args.baseline is not None:
         out["baseline"] = {"file": str(args.baseline), "time_to_95_s": round(base, 4)}
     out["runs"] = listed
@@ -142,9 +139,10 @@ def _f(v, w: int = 8) -> str:
     return f"{'-':>{w}}" if v is None else f"{v:>{w}.3g}"
 
 
-def read_baseline(path, scenario: str, seeds: list[int]) -> float:
+def read_baseline(path, scenario: str, seeds: list[int], fidelity: str = "kinematic") -> float:
     """The one robot's mean time to 95 % from an earlier bench multi --json output (its last
-    line that is a JSON object) of the same scenario and seeds."""
+    line that is a JSON object) of the same scenario, seeds and fidelity (an output without
+    `fidelity` is a kinematic one: the bench had no other before)."""
     try:
         lines = Path(path).read_text().splitlines()
     except OSError as e:
@@ -162,6 +160,9 @@ def read_baseline(path, scenario: str, seeds: list[int]) -> float:
     if obj.get("scenario") != scenario or obj.get("seeds") != seeds:
         raise ValueError(f"--baseline {path}: it is scenario {obj.get('scenario')!r} seeds "
                          f"{obj.get('seeds')}, not {scenario!r} seeds {seeds}")  # fmt: skip
+    if obj.get("fidelity", "kinematic") != fidelity:
+        raise ValueError(f"--baseline {path}: it is the {obj.get('fidelity', 'kinematic')} "
+                         f"fidelity, not {fidelity}")  # fmt: skip
     t = (obj["teams"].get("1") or {}).get("time_to_95_s")
     if t is None:
         raise ValueError(f"--baseline {path}: no one-robot time to 95 % in it")

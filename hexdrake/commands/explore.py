@@ -90,7 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="N",
         help="a team of N robots (the scenario's first N `robots:`, or N at multi.offsets from "
-        "its start; kinematic fidelity): one diagram, a simulated radio between them "
+        "its start; --fidelity kinematic unless given): one diagram, a simulated radio between them "
         "(docs/multi.md)",
     )
     parser.add_argument(

@@ -94,7 +94,19 @@ def add_hexapod_station(
     terrain = add_world(plant, scenario)
     model = Parser(plant).AddModels(str(HEXAPOD_SDF))[0]
     plant.Finalize()
+    station = finish_hexapod(builder, plant, scene_graph, model, scenario, terrain,
+                             true_attitude=true_attitude)  # fmt: skip
+    station.meshcat = meshcat
+    station.visualizer = add_robot_visualizer(builder, scene_graph, meshcat)
+    return station
 
+
+def finish_hexapod(builder, plant, scene_graph, model, scenario: Scenario, terrain, *,
+                   true_attitude: bool = True) -> HexapodStation:  # fmt: skip
+    """The hexapod model instance `model` of a finalized discrete plant made a station: its
+    links kept from colliding with each other, its gait controller on its desired-state input
+    with the servo angles (and the true attitude) fed back, its default pose at the scenario's
+    start (add_hexapod_station; a team's plant holds several)."""
     # The robot's own links never collide with each other (the real legs do not reach).
     bodies = [plant.get_body(i) for i in plant.GetBodyIndices(model)]
     robot_geometries = plant.CollectRegisteredGeometries(bodies)
@@ -129,7 +141,6 @@ def add_hexapod_station(
     builder.Connect(servo_angles.get_output_port(), gait.GetInputPort("joint_positions"))
     set_start_pose(plant, model, body, gait, scenario, terrain)
 
-    visualizer = add_robot_visualizer(builder, scene_graph, meshcat)
     return HexapodStation(
         plant=plant,
         scene_graph=scene_graph,
@@ -137,8 +148,7 @@ def add_hexapod_station(
         body=body,
         gait=gait,
         terrain=terrain,
-        meshcat=meshcat,
-        visualizer=visualizer,
+        meshcat=None,
         body_geometries=tuple(plant.GetCollisionGeometriesForBody(body)),
     )
 

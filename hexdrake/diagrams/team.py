@@ -8,7 +8,9 @@ with the SLAM back end, exploration, following), its systems named "<robot>/<sta
 stages: a TeamCommsSystem per robot and one RadioLinkSystem between them, the mapper a
 TeamMapperSystem (or TeamCloudMapperSystem for a LIDAR; teammates masked out of the cloud,
 received tiles merged), the explorer a
-TeamExplorationSystem (claims, yielding). Kinematic fidelity only so far.
+TeamExplorationSystem (claims, yielding). At the kinematic fidelity the plant is a geometry
+source the robots' kinematic systems pose; at the dynamic one it is one contact plant that
+steps them all (they collide with each other too), on the smallest of their platforms' steps.
 
 Exported per robot: `<robot>/pose_estimate`, `<robot>/X_WB_true`, `<robot>/map`,
 `<robot>/elevation_map`, `<robot>/path`, `<robot>/goal`, `<robot>/done`, `<robot>/slam_stats`,
@@ -95,14 +97,11 @@ class _TeamPositions(LeafSystem):
 
 def check_team_scenario(scenario: Scenario, n_robots: int | None, fidelity: str,
                         source: str | None = None) -> list:  # fmt: skip
-    """The team's robots (team_robots), or ValueError naming what a team cannot be yet (a
-    fidelity other than kinematic, a platform other than the hexapod) or the robot whose start
-    does not fit (check_team_starts). Called before anything is built (batch, explore)."""
-    if fidelity != "kinematic":
-        raise ValueError(
-            f"a team runs at the kinematic fidelity only so far (got {fidelity!r}); use "
-            "--fidelity kinematic"
-        )
+    """The team's robots (team_robots), or ValueError naming an unknown fidelity, a source none
+    of the team's platforms has, or the robot whose start does not fit (check_team_starts).
+    Called before anything is built (batch, explore)."""
+    if fidelity not in ("dynamic", "kinematic"):
+        raise ValueError(f"fidelity must be dynamic or kinematic, got {fidelity!r}")
     robots = team_robots(scenario, n_robots)
     if source is not None:
         known = {src for r in robots for src in PLATFORMS[r.platform]["sources"]}
@@ -111,6 +110,19 @@ def check_team_scenario(scenario: Scenario, n_robots: int | None, fidelity: str,
                              f"({', '.join(sorted(known))})")  # fmt: skip
     check_team_starts(scenario, robots)
     return robots
+
+
+def team_time_step(scenario: Scenario, robots) -> float:
+    """s, the team's contact plant's step: the smallest of its platforms' (the scenario's
+    simulation.time_step is robot.platform's; a mixed team's hexapod needs its own 2 ms)."""
+    from hexdrake.scenarios import platform_values
+
+    step = float(scenario.simulation.time_step)
+    for r in robots:
+        if r.platform != scenario.robot.platform:
+            step = min(step, float(platform_values(scenario, r.platform)[("simulation",
+                                                                          "time_step")]))  # fmt: skip
+    return step
 
 
 def robot_source(source: str, scenario: Scenario) -> str:
@@ -147,19 +159,31 @@ def build_team_diagram(
     robots = check_team_scenario(scenario, n_robots, fidelity, source)
     names = [r.name for r in robots]
     builder = DiagramBuilder()
-    scene_graph = builder.AddSystem(SceneGraph())
-    scene_graph.set_name("scene_graph")
-    scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
-    plant = MultibodyPlant(0.0)  # geometry source only (kinematic), never stepped
-    plant.RegisterAsSourceForSceneGraph(scene_graph)
-    terrain = add_world(plant, scenario)
     scenarios = [robot_scenario(scenario, r, k) for k, r in enumerate(robots)]
     sources = [robot_source(source, s) for s in scenarios]
     for s, src in zip(scenarios, sources, strict=True):
         s.localization.source = src
     modules = [platform_module(r.platform) for r in robots]
     multi = team_multi(scenario, robots)
-    models = [m.add_team_model(plant, name) for m, name in zip(modules, names, strict=True)]
+    dynamic = fidelity == "dynamic"
+    if dynamic:  # one contact plant: the robots collide with the world and with each other
+        from pydrake.multibody.plant import AddMultibodyPlant
+
+        from hexdrake.diagrams.platforms.tracked import dynamic_plant_config
+
+        step = team_time_step(scenario, robots)
+        for s in scenarios:
+            s.simulation.time_step = step
+        plant, scene_graph = AddMultibodyPlant(dynamic_plant_config(scenarios[0]), builder)
+    else:
+        scene_graph = builder.AddSystem(SceneGraph())
+        plant = MultibodyPlant(0.0)  # geometry source only (kinematic), never stepped
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+    scene_graph.set_name("scene_graph")
+    scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
+    terrain = add_world(plant, scenario)
+    models = [m.add_team_model(plant, name, s, fidelity)
+              for m, name, s in zip(modules, names, scenarios, strict=True)]  # fmt: skip
     plant.Finalize()
     bodies = [plant.GetBodyByName("body", m) for m in models]
     for module, model, s in zip(modules, models, scenarios, strict=True):
@@ -169,17 +193,17 @@ def build_team_diagram(
         n: plant.EvalBodyPoseInWorld(plant_context, b).translation()
         for n, b in zip(names, bodies, strict=True)
     }
-    positions = builder.AddSystem(_TeamPositions(plant, models))
-    positions.set_name("team_positions")
-    to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
-    to_pose.set_name("position_to_geometry_pose")
-    builder.Connect(positions.get_output_port(), to_pose.get_input_port())
-    builder.Connect(
-        to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
-    )
-    link = builder.AddSystem(
-        RadioLinkSystem(names, multi.link, terrain, getattr(terrain, "roof", None))
-    )
+    positions = None
+    if not dynamic:  # the kinematic robots' positions drawn into the scene graph
+        positions = builder.AddSystem(_TeamPositions(plant, models))
+        positions.set_name("team_positions")
+        to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
+        to_pose.set_name("position_to_geometry_pose")
+        builder.Connect(positions.get_output_port(), to_pose.get_input_port())
+        builder.Connect(
+            to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
+        )
+    link = builder.AddSystem(RadioLinkSystem(names, multi.link, terrain, terrain.ceiling))
     link.set_name("radio_link")
     team: list[TeamRobot] = []
     true_poses: dict = {}
@@ -187,9 +211,10 @@ def build_team_diagram(
     for k, (name, s, model) in enumerate(zip(names, scenarios, models, strict=True)):
         before = {id(x) for x in builder.GetSystems()}
         station, q = modules[k].add_team_station(
-            builder, s, sources[k], plant, scene_graph, terrain, model
+            builder, s, sources[k], plant, scene_graph, terrain, model, fidelity
         )
-        builder.Connect(q, positions.get_input_port(k))
+        if positions is not None:
+            builder.Connect(q, positions.get_input_port(k))
         X_WB_true = station.X_WB_true
         true_poses[name] = X_WB_true
         mapper_system = team_mapper_for(station.mapper_system)

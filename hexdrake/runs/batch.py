@@ -413,7 +413,7 @@ def execute_run(job: dict, heightfield: bytes | None = None) -> dict:
 
 
 def _run_team(job, spec: RunSpec, scenario, out: Path, started: float) -> dict:
-    """A run of spec.robots robots (issue 14: hexdrake.runs.team; kinematic only): the team's
+    """A run of spec.robots robots (issue 14: hexdrake.runs.team, either fidelity): the team's
     metrics.json (`team`, `robots`, `link`: the summary flattens them, `team.coverage` ...) and
     outputs, no replay, no checkpoints."""
     from hexdrake.diagrams.team import build_team_diagram

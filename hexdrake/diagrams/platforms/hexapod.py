@@ -125,7 +125,7 @@ def team_box(robot) -> tuple:
     return TEAM_BOX
 
 
-def add_team_model(plant, name: str):
+def add_team_model(plant, name: str, scenario: Scenario, fidelity: str = "kinematic"):
     """The robot's model instance, named `name`, on a team's plant (before Finalize)."""
     from pydrake.multibody.parsing import Parser
 
@@ -144,9 +144,12 @@ def set_team_start(plant, model, scenario: Scenario, terrain) -> None:
 
 
 def add_team_station(builder, scenario: Scenario, source: str, plant, scene_graph, terrain,
-                     model):  # fmt: skip
-    """A team's kinematic hexapod on the shared plant: (its Station, its `q` output for the
-    plant's positions)."""
+                     model, fidelity: str = "kinematic"):  # fmt: skip
+    """A team's hexapod on the shared plant: (its Station, its `q` output for the plant's
+    positions at the kinematic fidelity, None at the dynamic one, where the plant moves it)."""
+    if fidelity == "dynamic":
+        return _dynamic_team_station(builder, scenario, source, plant, scene_graph, terrain,
+                                     model), None  # fmt: skip
     from hexdrake.diagrams.kinematic import KINEMATIC_PERIOD_S, KinematicStation
     from hexdrake.locomotion.kinematic_walker import KinematicWalker
     from hexdrake.systems.gait_controller import GaitController
@@ -154,8 +157,8 @@ def add_team_station(builder, scenario: Scenario, source: str, plant, scene_grap
 
     if source == "vo_fused":
         raise ValueError(
-            "localization source vo_fused needs the IMU of the dynamic simulation; a team runs "
-            "kinematic: use truth / tracking / vo"
+            "localization source vo_fused needs the IMU of the dynamic simulation; use "
+            "--fidelity dynamic, or truth / tracking / vo with the kinematic fidelity"
         )
     body = plant.GetBodyByName("body", model)
     gait = GaitController(scenario.robot.gait)
@@ -186,3 +189,34 @@ def add_team_station(builder, scenario: Scenario, source: str, plant, scene_grap
         parts=parts,
     )  # fmt: skip
     return station, robot.GetOutputPort("q")
+
+
+def _dynamic_team_station(builder, scenario, source, plant, scene_graph, terrain, model):
+    """The dynamic hexapod of a team's finalized contact plant (finish_hexapod) with its
+    sensors and localization, as add_station's dynamic branch."""
+    from hexdrake.diagrams.hexapod import finish_hexapod
+    from hexdrake.diagrams.sensors import add_localization, add_localization_sensors
+
+    parts = finish_hexapod(builder, plant, scene_graph, model, scenario, terrain)
+    use_vo = source in ("vo", "vo_fused")
+    loc_sensors = add_localization_sensors(
+        builder, parts, scenario, vo=use_vo, imu=source == "vo_fused"
+    )
+    localization = add_localization(builder, parts, scenario, loc_sensors, source)
+    camera = loc_sensors.camera
+    if camera is None:
+        camera = add_rgbd_camera(builder, parts, scenario.sensors, None, "rgbd_map")
+    _, depth_camera = rgbd_cameras(scenario.sensors)
+    first = {"truth": [], "tracking": [loc_sensors.tracking], "vo": [loc_sensors.vo],
+             "vo_fused": [loc_sensors.vo, loc_sensors.imu]}[source]  # fmt: skip
+    return Station(
+        platform="hexapod", fidelity="dynamic", source=source,
+        velocity_command=parts.gait.GetInputPort("velocity_command"),
+        X_WB_true=loc_sensors.true_pose.GetOutputPort("X_WB_true"),
+        localization=localization, map_input=camera.depth_image_32F_output_port(),
+        map_input_name="depth_image", mapper_system=ElevationMapperSystem,
+        mapper_args=(depth_camera.core().intrinsics(), frame_pose_in_body(parts, "rgbd_optical")),
+        terrain=terrain, scene_graph=scene_graph,
+        stages={"localization": [*first, localization], "following": [parts.gait]},
+        parts=parts,
+    )  # fmt: skip

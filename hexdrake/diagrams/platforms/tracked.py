@@ -163,28 +163,40 @@ def _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true, v
 
 
 def _add_dynamic_station(builder, scenario: Scenario, source: str) -> Station:
-    from pydrake.geometry import CollisionFilterDeclaration
-    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-    from pydrake.multibody.tree import PdControllerGains
+    from pydrake.multibody.plant import AddMultibodyPlant
+
+    plant, scene_graph = AddMultibodyPlant(dynamic_plant_config(scenario), builder)
+    terrain = add_world(plant, scenario)
+    model = add_dynamic_model(plant, scenario.robot.tracked)
+    plant.Finalize()
+    return finish_dynamic(builder, scenario, source, plant, scene_graph, terrain, model)
+
+
+def dynamic_plant_config(scenario: Scenario):
+    """The discrete contact plant's config (simulation.time_step, positive)."""
+    from pydrake.multibody.plant import MultibodyPlantConfig
 
     from hexdrake.diagrams.hexapod import CONTACT_APPROXIMATION
-    from hexdrake.systems.reference_localization import TruePose
-    from hexdrake.systems.track_drive import TrackDrive
 
-    params = scenario.robot.tracked
     if scenario.simulation.time_step <= 0:
         raise ValueError(
             "the tracked robot's dynamic fidelity needs a discrete plant: simulation.time_step "
             f"must be positive, got {scenario.simulation.time_step}"
         )
-    config = MultibodyPlantConfig(
+    return MultibodyPlantConfig(
         time_step=scenario.simulation.time_step,
         discrete_contact_approximation=CONTACT_APPROXIMATION,
         contact_model="hydroelastic_with_fallback",
     )
-    plant, scene_graph = AddMultibodyPlant(config, builder)
-    terrain = add_world(plant, scenario)
-    model = Parser(plant).AddModels(str(TRACKED_SDF))[0]
+
+
+def add_dynamic_model(plant, params, name: str | None = None):
+    """The robot's model instance (named `name`) with its wheel motors and LIDAR servo, on a
+    discrete plant before Finalize."""
+    from pydrake.multibody.tree import PdControllerGains
+
+    parser = Parser(plant, name) if name else Parser(plant)
+    model = parser.AddModels(str(TRACKED_SDF))[0]
     # actuators in TrackDrive's order: wheels left 0..n-1, right 0..n-1, then the LIDAR servo
     for side in ("left", "right"):
         for k in range(params.wheels_per_side):
@@ -195,7 +207,20 @@ def _add_dynamic_station(builder, scenario: Scenario, source: str) -> Station:
         "lidar_servo_motor", plant.GetJointByName("lidar_servo", model), SERVO_TORQUE
     )
     servo.set_controller_gains(PdControllerGains(p=SERVO_GAINS[0], d=SERVO_GAINS[1]))
-    plant.Finalize()
+    return model
+
+
+def finish_dynamic(builder, scenario: Scenario, source: str, plant, scene_graph, terrain,
+                   model) -> Station:  # fmt: skip
+    """The model instance of a finalized discrete plant made a station: its links kept from
+    colliding with each other, TrackDrive on its desired-state input, its start pose (dropped
+    DROP_HEIGHT), the sensors and localization (a team's plant holds several)."""
+    from pydrake.geometry import CollisionFilterDeclaration
+
+    from hexdrake.systems.reference_localization import TruePose
+    from hexdrake.systems.track_drive import TrackDrive
+
+    params = scenario.robot.tracked
     bodies = [plant.get_body(i) for i in plant.GetBodyIndices(model)]
     scene_graph.collision_filter_manager().Apply(
         CollisionFilterDeclaration().ExcludeWithin(plant.CollectRegisteredGeometries(bodies))
@@ -319,8 +344,11 @@ def team_box(robot) -> tuple:
             (params.length / 2, params.width / 2, params.height / 2))  # fmt: skip
 
 
-def add_team_model(plant, name: str):
-    """The robot's model instance, named `name`, on a team's plant (before Finalize)."""
+def add_team_model(plant, name: str, scenario: Scenario, fidelity: str = "kinematic"):
+    """The robot's model instance, named `name`, on a team's plant (before Finalize); with its
+    motors at the dynamic fidelity."""
+    if fidelity == "dynamic":
+        return add_dynamic_model(plant, scenario.robot.tracked, name)
     return Parser(plant, name).AddModels(str(TRACKED_SDF))[0]
 
 
@@ -333,10 +361,12 @@ def set_team_start(plant, model, scenario: Scenario, terrain) -> None:
 
 
 def add_team_station(builder, scenario: Scenario, source: str, plant, scene_graph, terrain,
-                     model):  # fmt: skip
-    """A team's kinematic tracked robot on the shared plant: (its Station, its `q` output for
-    the plant's positions). Its LIDAR's `other_robots` input is left for the team to connect
-    (station.parts.lidar)."""
+                     model, fidelity: str = "kinematic"):  # fmt: skip
+    """A team's tracked robot on the shared plant: (its Station, its `q` output for the plant's
+    positions at the kinematic fidelity, None at the dynamic one, where the plant moves it).
+    Its LIDAR's `other_robots` input is left for the team to connect (station.parts.lidar)."""
+    if fidelity == "dynamic":
+        return finish_dynamic(builder, scenario, source, plant, scene_graph, terrain, model), None
     params = scenario.robot.tracked
     body = plant.GetBodyByName("body", model)
     kin = KinematicTracked(params, terrain.height_at)
