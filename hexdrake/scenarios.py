@@ -291,6 +291,8 @@ def _inherit_robot_keys(s: "Scenario", data: dict, source: str) -> None:
         for key in ("platform", "start", "gait", "tracked"):
             if key not in entry:
                 setattr(r, key, copy.deepcopy(getattr(s.robot, key)))
+        if r.platform not in PLATFORMS:
+            continue  # _validate_robots names it
         for other, spec in PLATFORMS.items():
             if other != r.platform and spec["own_key"] in entry:
                 raise ScenarioError(
@@ -420,11 +422,6 @@ def apply_platform(s: "Scenario", platform: str, given=frozenset(), lattice: boo
         if (sec, k) in given or (not lattice and (sec, k) in LATTICE_KEYS):
             continue
         setattr(sections[sec], k, v)
-    if s.mapping.noise_model != "lidar" and ("mapping", "noise_model") not in given:
-        # the D435's model: the lidar error keys keep the schema's defaults
-        for k in ("lidar_range_sigma", "lidar_systematic"):
-            if ("mapping", k) not in given:
-                setattr(s.mapping, k, getattr(MapParams(), k))
 
 
 def _platform_defaults(s: Scenario, data: dict, platform: str) -> None:
@@ -527,6 +524,20 @@ def _validate_robots(s: Scenario, source: str) -> None:
         if r.platform not in PLATFORMS:
             raise ScenarioError(f"{where}.platform' must be one of {', '.join(PLATFORMS)}, "
                                 f"got {_quote(r.platform)}")  # fmt: skip
+        if r.platform == "tracked":  # its own tracked section, as robot.tracked's
+            try:
+                r.tracked.validate()
+            except ValueError as e:
+                raise ScenarioError(f"{where}.tracked': {e}") from e
+            # a teammate of robot.platform keeps the file's footprint; another platform's
+            # takes its own (apply_platform)
+            radius = (s.mapping.robot_radius if r.platform == s.robot.platform
+                      else r.tracked.footprint_radius())  # fmt: skip
+            if radius < r.tracked.width / 2:
+                raise ScenarioError(
+                    f"{where}.tracked.width' {r.tracked.width} m: its half-width is more than "
+                    f"mapping.robot_radius {radius} m"
+                )
         try:
             valid_robot_name(r.name)
         except ValueError as e:
@@ -610,7 +621,34 @@ def scenario_as_run_yaml(scenario, fidelity: str, source: str) -> str:
     # a single robot's file stays as it was before teams (issue 14)
     other |= {"robots"} if not s.robots else set()
     other |= {"multi"} if s.multi == MultiConfig() else set()
-    return header + _drop_removed_keys(yaml_dump_typed(s), set(REMOVED_KEYS) | other)
+    text = _drop_removed_keys(yaml_dump_typed(s), set(REMOVED_KEYS) | other)
+    return header + _drop_entry_platform_keys(text)
+
+
+def _drop_entry_platform_keys(text: str) -> str:
+    """Drops from the block-style YAML of a scenario each `robots:` entry's keys of another
+    platform than the entry's own (the loader refuses them; the dump writes every field)."""
+    own_keys = {spec["own_key"]: name for name, spec in PLATFORMS.items()}
+    out, in_robots, platform, skipping = [], False, None, False
+    for line in text.splitlines(keepends=True):
+        if line.strip() and not line.startswith((" ", "-")):
+            in_robots = line.startswith("robots:")
+            skipping = False
+        elif in_robots:
+            if line.startswith("- "):  # a new entry
+                platform, skipping = None, False
+            body = line[2:]
+            key = body.split(":", 1)[0].strip() if ":" in body else ""
+            if not body.startswith(" ") or line.startswith("- "):  # an entry's own key
+                skipping = False
+                if key == "platform":
+                    platform = body.split(":", 1)[1].strip()
+                elif key in own_keys and platform is not None and own_keys[key] != platform:
+                    skipping = True
+            if skipping:
+                continue
+        out.append(line)
+    return "".join(out)
 
 
 def _drop_removed_keys(text: str, drop=None) -> str:

@@ -6,6 +6,7 @@ explored to `complete` (slow)."""
 
 import numpy as np
 import pytest
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
 from hexdrake.diagrams.platforms.hexapod import TEAM_BOX
@@ -62,11 +63,28 @@ def test_a_mixed_team_s_robots_take_their_own_platform_s_keys_on_one_lattice():
     assert team_multi(tiny, team_robots(tiny, 2)) is tiny.multi  # a hexapod team: unchanged
 
 
+@pytest.mark.timeout(120)
+def test_building_a_team_leaves_the_caller_s_scenario_as_it_was():
+    s = load_scenario("tiny")
+    build_team_diagram(s, 2, source="truth", fidelity="kinematic")
+    assert s.localization.source == "tracking"  # the file's, not the build's override
+    mixed = load_scenario_text(MIXED)
+    build_team_diagram(mixed, source="truth", fidelity="kinematic")
+    assert mixed.localization.source == "lidar"
+
+
 @pytest.mark.timeout(60)
 def test_a_robots_entry_with_another_platform_s_key_is_refused():
     bad = MIXED.replace("platform: hexapod,", "platform: hexapod, tracked: {height: 0.5},")
     with pytest.raises(ScenarioError, match=r"robots\[1\]\.tracked' is for the tracked"):
         load_scenario_text(bad)
+    # an entry's own tracked section is checked as robot.tracked is
+    bad = MIXED.replace("  - {name: t}", "  - {name: t, tracked: {wheels_per_side: 0}}")
+    with pytest.raises(ScenarioError, match=r"robots\[0\]\.tracked'"):
+        load_scenario_text(bad)
+    wide = MIXED.replace("  - {name: t}", "  - {name: t, tracked: {width: 1.0}}")
+    with pytest.raises(ScenarioError, match=r"robots\[0\]\.tracked\.width' 1.0 m"):
+        load_scenario_text(wide)  # its half-width is more than the file's robot_radius 0.35
     with pytest.raises(ScenarioError, match=r"robots\[1\]\.platform' must be one of"):
         load_scenario_text(MIXED.replace("platform: hexapod,", "platform: wheeled,"))
     with pytest.raises(ValueError, match="none of the team's platforms"):
@@ -184,11 +202,42 @@ def test_a_mixed_dynamic_team_steps_on_the_hexapod_s_contact_step():
     td = build_team_diagram(s, fidelity="dynamic")
     plant = td.robots[0].station.parts.plant
     assert plant.time_step() == 0.002
+    assert s.simulation.time_step == 0.008  # the caller's scenario is left as it was
+    # the two robots' bodies collide with each other (only a robot's own links are filtered)
+    sg = td.scene_graph
+    inspector = sg.model_inspector()
+    geoms = [plant.GetCollisionGeometriesForBody(r.station.parts.body) for r in td.robots]
+    assert geoms[0] and geoms[1]
+    assert not inspector.CollisionFiltered(geoms[0][0], geoms[1][0])
     sim = Simulator(td.diagram)
     sim.Initialize()
-    sim.AdvanceTo(2.0)
     ctx = sim.get_context()
+    start = RigidTransform(td.diagram.GetOutputPort("t/X_WB_true").Eval(ctx))  # a copy
+    sim.AdvanceTo(2.0)
     for n in ("t", "h"):
         X = td.diagram.GetOutputPort(f"{n}/X_WB_true").Eval(ctx)
         rpy = X.rotation().ToRollPitchYaw().vector()
         assert max(abs(rpy[0]), abs(rpy[1])) < 0.2, n
+    # the tracked robot's wheels turned it (its first goal is off its heading)
+    X = td.diagram.GetOutputPort("t/X_WB_true").Eval(ctx)
+    turned = abs((X.rotation().inverse() @ start.rotation()).ToAngleAxis().angle())
+    moved = np.linalg.norm(X.translation()[:2] - start.translation()[:2])
+    assert turned > 0.03 or moved > 0.05
+
+
+@pytest.mark.timeout(60)
+def test_a_mixed_team_s_scenario_as_run_loads_again_and_a_lone_hexapod_under_a_roof():
+    from hexdrake.scenarios import scenario_as_run_yaml
+
+    s = load_scenario("mine-small-mixed")
+    again = load_scenario_text(scenario_as_run_yaml(s, "kinematic", "lidar"))
+    assert again.robots == s.robots and again.mapping == s.mapping
+    # a single hexapod in a mine keeps its roof out of the map (HEXAPOD_ROOF), without one
+    # it has no clearance layer
+    mine = "terrain: {kind: mine, size: [15.0, 12.0]}\nrobot: {start: [1.5, 6.0, 0.0]}\n"
+    h = load_scenario_text(mine)
+    assert (h.mapping.min_clearance, h.mapping.max_height_above_robot) == (0.30, 1.0)
+    given = load_scenario_text(mine + "mapping: {min_clearance: 0.5}\n")
+    assert given.mapping.min_clearance == 0.5 and given.mapping.max_height_above_robot == 1.0
+    flat = load_scenario_text("terrain: {kind: flat}\n")
+    assert (flat.mapping.min_clearance, flat.mapping.max_height_above_robot) == (0.0, 0.0)

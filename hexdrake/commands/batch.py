@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--robots", default="1", metavar="N,N",
-        help="robots per run: 1, or a team (kinematic fidelity; the team's metrics.json)",
+        help="robots per run: 1, or a team (at the run's --fidelity; the team's metrics.json)",
     )  # fmt: skip
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",

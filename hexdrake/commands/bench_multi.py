@@ -1,7 +1,8 @@
 """A team's figures (issue 14): the scenario explored by teams of each size of --robots over
---seeds (--fidelity, kinematic unless dynamic is asked for; one run after another), and per team size the means over the seeds of the
-time to 95 % team coverage, the distance walked by all robots, the overlap (cells mapped by
-more than one robot over the cells mapped), the link use per robot (mean kbit/s sent),
+--seeds (--fidelity: kinematic unless dynamic is asked for; one run after another), and per
+team size the means over the seeds of the time to 95 % team coverage, the distance walked by
+all robots, the overlap (cells mapped by more than one robot over the cells mapped), the link
+use per robot (mean kbit/s sent),
 robot-robot contacts and falls, and the speedup: the mean time to 95 % of one robot over that
 of the team (same scenario and seeds; one robot is run for it when --robots leaves it out).
 A run that never reached 95 % makes its size's time_to_95_s and speedup null.

@@ -119,9 +119,9 @@ def team_time_step(scenario: Scenario, robots) -> float:
 
     step = float(scenario.simulation.time_step)
     for r in robots:
-        if r.platform != scenario.robot.platform:
-            step = min(step, float(platform_values(scenario, r.platform)[("simulation",
-                                                                          "time_step")]))  # fmt: skip
+        if r.platform != scenario.robot.platform:  # its own platform's (its own tracked:)
+            values = platform_values(dataclasses.replace(scenario, robot=r), r.platform)
+            step = min(step, float(values[("simulation", "time_step")]))
     return step
 
 

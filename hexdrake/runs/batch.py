@@ -279,7 +279,7 @@ def plan_batch(
                         from hexdrake.diagrams.team import check_team_scenario
 
                         try:
-                            check_team_scenario(s, n, fid)
+                            check_team_scenario(s, n, fid, loc)
                         except ValueError as e:
                             raise BatchError(f"--robots {n}: {label}: {e}") from None
                     settings = {"fidelity": fid, "localization": loc, "robots": n, **overrides}

@@ -49,12 +49,11 @@ def robot_scenario(scenario: Scenario, robot: RobotConfig, index: int) -> Scenar
     of the platform keys (hexdrake.scenarios.PLATFORM_KEYS: its footprint, step, roof rule,
     noise model, follower speeds and localization source; the scenario file's are
     robot.platform's), on the team's map lattice (mapping.resolution) and plant step."""
-    s = dataclasses.replace(scenario, robot=robot, robots=[])
+    # a copy: the team's builder sets each robot's source and plant step in it, never in the
+    # caller's scenario
+    s = copy.deepcopy(dataclasses.replace(scenario, robot=robot, robots=[]))
     if robot.platform != scenario.robot.platform:  # a mixed team: its platform's keys
-        s = copy.deepcopy(s)
         apply_platform(s, robot.platform, lattice=False)
-        if scenario.localization.source == "truth":  # every platform has the truth
-            s.localization.source = "truth"
     if index:
         sensors = dataclasses.replace(scenario.sensors)
         for name in ("imu", "gnss", "tracking", "reference"):

@@ -180,8 +180,8 @@ def dynamic_plant_config(scenario: Scenario):
 
     if scenario.simulation.time_step <= 0:
         raise ValueError(
-            "the tracked robot's dynamic fidelity needs a discrete plant: simulation.time_step "
-            f"must be positive, got {scenario.simulation.time_step}"
+            "the dynamic fidelity needs a discrete plant: simulation.time_step must be "
+            f"positive, got {scenario.simulation.time_step}"
         )
     return MultibodyPlantConfig(
         time_step=scenario.simulation.time_step,
