@@ -1,7 +1,8 @@
 # The mine of mine.yaml explored by a mixed team (issue 14): the tracked robot with its rotating
-# LMS151 and LIDAR odometry, and a hexapod with its D435 and tracking camera 1.2 m ahead of it,
-# sharing one 15 cm map lattice over the simulated radio (`hexdrake explore --scenario
-# mine-mixed`; a robot's platform keys are its platform's: hexdrake.team.robots).
+# LMS151 and LIDAR odometry in the main drift, and a hexapod with its D435 and tracking camera
+# at the mouth of the drift north of it, sharing one 15 cm map lattice over the simulated radio
+# (`hexdrake explore --scenario mine-mixed`; a robot's platform keys are its platform's:
+# hexdrake.team.robots).
 name: mine-mixed
 terrain:
   kind: mine
@@ -13,7 +14,7 @@ robot:
   start: [1.5, 21.0, 0.0]
 robots:
   - {name: tracked}
-  - {name: hexapod, platform: hexapod, start: [2.7, 21.0, 0.0]}
+  - {name: hexapod, platform: hexapod, start: [2.0, 31.0, 0.0]}
 mapping:
   c_min: 3
   sensor_range: 10.0

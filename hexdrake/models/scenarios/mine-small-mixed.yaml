@@ -1,6 +1,7 @@
 # The small mine of mine-small.yaml explored by a mixed team (issue 14): the tracked robot with
-# its rotating LMS151 and LIDAR odometry, and a hexapod with its D435 and tracking camera 1.2 m
-# ahead of it, on one 15 cm map lattice (a robot's platform keys are its platform's).
+# its rotating LMS151 and LIDAR odometry in the middle drift, and a hexapod with its D435 and
+# tracking camera at the mouth of the drift north of it, on one 15 cm map lattice (a robot's
+# platform keys are its platform's: hexdrake.team.robots).
 name: mine-small-mixed
 terrain:
   kind: mine
@@ -16,7 +17,7 @@ robot:
   start: [1.5, 6.0, 0.0]
 robots:
   - {name: tracked}
-  - {name: hexapod, platform: hexapod, start: [2.7, 6.0, 0.0]}
+  - {name: hexapod, platform: hexapod, start: [2.0, 9.8, 0.0]}
 mapping:
   c_min: 3
   sensor_range: 8.0
