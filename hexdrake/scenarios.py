@@ -272,18 +272,24 @@ def _check_platform(data: dict, source: str) -> str:
             f"{source}: 'robot.platform' must be one of {', '.join(PLATFORMS)}, "
             f"got {_quote(platform)}"
         )
-    for other, spec in PLATFORMS.items():
-        if other != platform and spec["own_key"] in robot:
-            raise ScenarioError(
-                f"{source}: key 'robot.{spec['own_key']}' is for the {other} platform only; "
-                f"this scenario's robot.platform is {platform}"
-            )
+    _check_own_keys(robot, platform, "robot", "this scenario's robot.platform", source)
     return platform
 
 
+def _check_own_keys(entry: dict, platform: str, where: str, whose: str, source: str) -> None:
+    """Raises ScenarioError naming the key when a robot section (robot:, or a robots: entry
+    `where`) holds another platform's own key (PLATFORMS' own_key) than its `platform`'s."""
+    for other, spec in PLATFORMS.items():
+        if other != platform and spec["own_key"] in entry:
+            raise ScenarioError(
+                f"{source}: key '{where}.{spec['own_key']}' is for the {other} platform only; "
+                f"{whose} is {platform}"
+            )
+
+
 def _inherit_robot_keys(s: "Scenario", data: dict, source: str) -> None:
-    """A `robots:` entry takes robot:'s platform, start, gait and tracked where it leaves them out (a
-    team of the scenario's robot by default); raises ScenarioError for an entry's key of
+    """A `robots:` entry takes robot:'s platform, start, gait and tracked where it leaves them
+    out (a team of the scenario's robot by default); raises ScenarioError for an entry's key of
     another platform than its own."""
     entries = data.get("robots") or []
     for k, (entry, r) in enumerate(zip(entries, s.robots, strict=False)):
@@ -291,14 +297,8 @@ def _inherit_robot_keys(s: "Scenario", data: dict, source: str) -> None:
         for key in ("platform", "start", "gait", "tracked"):
             if key not in entry:
                 setattr(r, key, copy.deepcopy(getattr(s.robot, key)))
-        if r.platform not in PLATFORMS:
-            continue  # _validate_robots names it
-        for other, spec in PLATFORMS.items():
-            if other != r.platform and spec["own_key"] in entry:
-                raise ScenarioError(
-                    f"{source}: key 'robots[{k}].{spec['own_key']}' is for the {other} "
-                    f"platform only; this robot's platform is {r.platform}"
-                )
+        if r.platform in PLATFORMS:  # else _validate_robots names it
+            _check_own_keys(entry, r.platform, f"robots[{k}]", "this robot's platform", source)
 
 
 # The keys a platform sets where the scenario file leaves them out (section, key); a teammate of

@@ -24,13 +24,12 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
     AddMultibodyPlant,
     MultibodyPlant,
-    MultibodyPlantConfig,
 )
 from pydrake.multibody.tree import ModelInstanceIndex, RigidBody
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
-from hexdrake.diagrams.world import add_world
+from hexdrake.diagrams.world import add_world, dynamic_plant_config
 from hexdrake.locomotion.geometry import PHANTOMX, joint_names
 from hexdrake.models import HEXAPOD_SDF
 from hexdrake.scenarios import Scenario
@@ -83,12 +82,7 @@ def add_hexapod_station(
             "add_hexapod_station needs a discrete plant: simulation.time_step must be positive, "
             f"got {scenario.simulation.time_step}"
         )
-    config = MultibodyPlantConfig(
-        time_step=scenario.simulation.time_step,
-        discrete_contact_approximation=CONTACT_APPROXIMATION,
-        contact_model="hydroelastic_with_fallback",
-    )
-    plant, scene_graph = AddMultibodyPlant(config, builder)
+    plant, scene_graph = AddMultibodyPlant(dynamic_plant_config(scenario), builder)
     if renderer:
         scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
     terrain = add_world(plant, scenario)

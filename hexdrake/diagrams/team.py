@@ -169,7 +169,7 @@ def build_team_diagram(
     if dynamic:  # one contact plant: the robots collide with the world and with each other
         from pydrake.multibody.plant import AddMultibodyPlant
 
-        from hexdrake.diagrams.platforms.tracked import dynamic_plant_config
+        from hexdrake.diagrams.world import dynamic_plant_config
 
         step = team_time_step(scenario, robots)
         for s in scenarios:
@@ -342,7 +342,7 @@ def check_team_starts(scenario: Scenario, robots) -> None:
                 raise ValueError(f"robot {r.name} starts {d:.2f} m from {robots[j].name}: "
                                  "their footprints overlap; list the starts under robots:")  # fmt: skip
         m = robot_scenario(scenario, r, k).mapping
-        key = (m.max_step, m.robot_radius, m.max_slope_deg)
+        key = truth_rule_key(m)
         if key not in truths:
             truths[key] = truth_grid(hf, m.resolution, m.max_step, rule=slope_rule(m))
         truth = truths[key]
@@ -354,6 +354,13 @@ def check_team_starts(scenario: Scenario, robots) -> None:
                 f"which is not walkable ground {m.robot_radius} m clear of obstacles; list the "
                 "team's starts under robots: (or change multi.offsets)"
             )
+
+
+def truth_rule_key(m) -> tuple:
+    """The MapParams a robot's truth (truth_grid, reachable_cells) depends on: robots with the
+    same key share one."""
+    return (m.resolution, m.max_step, m.max_slope_deg, m.max_roughness, m.min_clearance,
+            m.robot_radius)  # fmt: skip
 
 
 def team_multi(scenario: Scenario, robots):

@@ -38,3 +38,23 @@ def roof_heightfield(hf: Heightfield) -> Heightfield:
     origin = np.array([hf.origin[0], -(hf.origin[1] + nj * hf.resolution)])
     surface = np.full(c.shape, Surface.ROCK, dtype=np.uint8)
     return Heightfield(-filled[:, ::-1], hf.resolution, origin, surface, None, hf.mesh_params)
+
+
+def dynamic_plant_config(scenario: Scenario):
+    """The discrete contact plant's config of every platform (and of a team's one plant):
+    simulation.time_step (positive), the SAP-family contact approximation, hydroelastic contact
+    with point contact as fallback."""
+    from pydrake.multibody.plant import MultibodyPlantConfig
+
+    from hexdrake.diagrams.hexapod import CONTACT_APPROXIMATION
+
+    if scenario.simulation.time_step <= 0:
+        raise ValueError(
+            "the dynamic fidelity needs a discrete plant: simulation.time_step must be "
+            f"positive, got {scenario.simulation.time_step}"
+        )
+    return MultibodyPlantConfig(
+        time_step=scenario.simulation.time_step,
+        discrete_contact_approximation=CONTACT_APPROXIMATION,
+        contact_model="hydroelastic_with_fallback",
+    )

@@ -24,7 +24,7 @@ from pydrake.systems.framework import EventStatus
 
 from hexdrake.atomic import write_text
 from hexdrake.diagrams.exploration import TRAJECTORY_RATE_HZ
-from hexdrake.diagrams.team import TeamDiagram, footprint_radius
+from hexdrake.diagrams.team import TeamDiagram, footprint_radius, truth_rule_key
 from hexdrake.evaluation.exploration import (
     _overlap,
     reachable_cells,
@@ -67,7 +67,7 @@ class TeamRun:
         self.truths, by_rule = {}, {}
         for r in td.robots:
             m = r.scenario.mapping
-            key = (m.max_step, m.max_slope_deg, m.max_roughness, m.min_clearance, m.robot_radius)
+            key = truth_rule_key(m)
             if key not in by_rule:
                 by_rule[key] = scenario_truth(r.scenario, td.terrain)
             self.truths[r.name] = by_rule[key]

@@ -165,29 +165,13 @@ def _add_sensors(builder, scenario, fidelity, source, parts, X_WB0, X_WB_true, v
 def _add_dynamic_station(builder, scenario: Scenario, source: str) -> Station:
     from pydrake.multibody.plant import AddMultibodyPlant
 
+    from hexdrake.diagrams.world import dynamic_plant_config
+
     plant, scene_graph = AddMultibodyPlant(dynamic_plant_config(scenario), builder)
     terrain = add_world(plant, scenario)
     model = add_dynamic_model(plant, scenario.robot.tracked)
     plant.Finalize()
     return finish_dynamic(builder, scenario, source, plant, scene_graph, terrain, model)
-
-
-def dynamic_plant_config(scenario: Scenario):
-    """The discrete contact plant's config (simulation.time_step, positive)."""
-    from pydrake.multibody.plant import MultibodyPlantConfig
-
-    from hexdrake.diagrams.hexapod import CONTACT_APPROXIMATION
-
-    if scenario.simulation.time_step <= 0:
-        raise ValueError(
-            "the dynamic fidelity needs a discrete plant: simulation.time_step must be "
-            f"positive, got {scenario.simulation.time_step}"
-        )
-    return MultibodyPlantConfig(
-        time_step=scenario.simulation.time_step,
-        discrete_contact_approximation=CONTACT_APPROXIMATION,
-        contact_model="hydroelastic_with_fallback",
-    )
 
 
 def add_dynamic_model(plant, params, name: str | None = None):
