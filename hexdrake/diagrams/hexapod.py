@@ -38,7 +38,6 @@ from hexdrake.systems.stage_timing import timed
 from hexdrake.terrain.heightfield import Heightfield
 
 DROP_HEIGHT = 0.003  # m, start above the highest foothold so no foot starts inside the ground
-CONTACT_APPROXIMATION = "lagged"  # SAP-family solver (PD servos need one; "lagged" is fastest)
 
 
 @dataclass

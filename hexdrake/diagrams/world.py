@@ -12,6 +12,8 @@ from hexdrake.scenarios import Scenario
 from hexdrake.terrain.generators import make_terrain
 from hexdrake.terrain.heightfield import Heightfield, Surface
 
+CONTACT_APPROXIMATION = "lagged"  # SAP-family solver (PD servos need one; "lagged" is fastest)
+
 
 def add_world(plant: MultibodyPlant, scenario: Scenario) -> Heightfield:
     """The scenario's terrain (and roof) on the world body; returns its Heightfield."""
@@ -45,8 +47,6 @@ def dynamic_plant_config(scenario: Scenario):
     simulation.time_step (positive), the SAP-family contact approximation, hydroelastic contact
     with point contact as fallback."""
     from pydrake.multibody.plant import MultibodyPlantConfig
-
-    from hexdrake.diagrams.hexapod import CONTACT_APPROXIMATION
 
     if scenario.simulation.time_step <= 0:
         raise ValueError(
