@@ -264,6 +264,9 @@ def test_scenario_robots_and_the_documented_offsets():
         load_scenario_text("multi: {coordination: greedy}\n")
     with pytest.raises(ScenarioError, match="multi.link.loss"):
         load_scenario_text("multi: {link: {loss: 1.5}}\n")
+    with pytest.raises(ScenarioError, match="multi.standing_wait_s"):
+        load_scenario_text("multi: {standing_wait_s: -1}\n")
+    assert load_scenario_text("multi: {standing_wait_s: 5}\n").multi.standing_wait_s == 5
 
 
 @pytest.mark.timeout(60)
@@ -307,6 +310,86 @@ def test_the_robot_listed_later_gives_up_a_goal_a_teammate_claims():
     sim2.AdvanceTo(0.3)
     assert ex.exploration_state(ctx2).conflicts == 1
     assert np.allclose(ex.GetOutputPort("goal").Eval(ctx2), wps[1])
+
+
+@pytest.mark.timeout(30)
+def test_the_direction_of_travel_is_along_the_path_ahead_not_its_stale_start():
+    """A path starts where the robot stood when it was planned; 6 cm on (it drifted, or
+    walked), its first vertex lies behind the robot. The robot going +x along it neither
+    yields to a teammate 0.8 m behind it nor holds for one 0.5 m behind: it leaves them behind
+    (taking the first vertex 5 cm away for its heading, it held for both, at the corridor's
+    start, 30 s of three robots' first minute). Ahead, it still yields and holds."""
+    from hexdrake.team.coordination import in_front
+
+    p = [0.0, 0.0]
+    path = np.array([[-0.06, 0.0], [0.3, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    assert not must_yield(p, path, [[-0.8, 0.05]], 1.2, 0.7)
+    assert not must_yield(p, path, [[-0.8, 0.05]], 1.2, 0.7, [[0.13, -0.99]])
+    assert not in_front(p, path, [[-0.5, 0.0]], 0.7)
+    assert must_yield(p, path, [[0.8, 0.05]], 1.2, 0.7)
+    assert in_front(p, path, [[0.5, 0.0]], 0.7)
+    # the robot past a vertex: the direction from there on (here: turned to +y)
+    bend = np.array([[-1.0, 0.0], [0.0, 0.0], [0.02, 0.3], [0.0, 1.0]])
+    assert in_front([0.01, 0.05], bend, [[0.0, 0.6]], 0.7)
+    assert not in_front([0.01, 0.05], bend, [[-0.6, 0.0]], 0.7)
+
+
+def _dead_end_corridor():
+    """6 x 2 m at 0.1 m: a 1.2 m wide corridor (y in [0.4, 1.6)) known and traversable for x
+    in [0, 5.5), unknown beyond (its frontier)."""
+    shape = (60, 20)
+    cls = np.full(shape, CellClass.UNTRAVERSABLE, dtype=np.uint8)
+    cls[:55, 4:16] = CellClass.TRAVERSABLE
+    cls[55:, 4:16] = CellClass.UNKNOWN
+    known = cls != CellClass.UNKNOWN
+    elev = np.where(known, 0.0, np.nan)
+    var = np.where(known, 1e-4, np.inf)
+    return DenseLayers(elev, var, cls, np.zeros(shape), np.zeros(2), 0.1)
+
+
+@pytest.mark.timeout(60)
+def test_a_teammate_standing_in_the_only_way_out_is_waited_for_then_done():
+    """The robot's only frontier lies beyond a teammate that stands with no goal in a
+    corridor too narrow to pass it (its footprint's keep-out fills the width). Before, the
+    robot was done after done_confirm_s (2 s) and stayed done after the teammate went on (on
+    the full corridor: one robot of three out of the mission at 68 s). Now it waits
+    multi.standing_wait_s, and goes the moment the teammate is out of the way; a teammate
+    that stays is waited for that long and no longer."""
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+
+    from hexdrake.mapping.layers import MapSnapshot
+    from hexdrake.planning import ExplorationMode
+    from hexdrake.systems.team_exploration_system import TeamExplorationSystem
+
+    wps = np.array([[5.45, 1.0]])
+    mate = np.array([[2.5, 1.0, 0.1, 0.0]])  # standing: its last claim has no goal
+
+    def run(wait_s):
+        ex = TeamExplorationSystem(PlannerParams(), multi=MultiConfig(standing_wait_s=wait_s))
+        ctx = ex.CreateDefaultContext()
+        ex.GetInputPort("map").FixValue(ctx, MapSnapshot(_dead_end_corridor(), wps, 0.0))
+        ex.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([0.8, 1.0, 0.0]))
+        ex.GetInputPort("teammates").FixValue(ctx, mate)
+        ex.GetInputPort("claims").FixValue(ctx, np.zeros((0, 2)))
+        ex.GetInputPort("higher").FixValue(ctx, np.zeros((0, 7)))
+        return ex, ctx, Simulator(ex, ctx)
+
+    ex, ctx, sim = run(5.0)
+    sim.AdvanceTo(4.0)  # past done_confirm_s
+    st = ex.exploration_state(ctx)
+    assert st.mode == ExplorationMode.SELECTING and st.goal is None
+    assert st.event == "teammate standing in the way"
+    sim.AdvanceTo(5.5)  # the wait over: done
+    assert ex.exploration_state(ctx).mode == ExplorationMode.DONE
+
+    ex, ctx, sim = run(60.0)
+    sim.AdvanceTo(10.0)
+    assert ex.exploration_state(ctx).mode == ExplorationMode.SELECTING
+    ex.GetInputPort("teammates").FixValue(ctx, np.zeros((0, 4)))  # it went on
+    sim.AdvanceTo(11.0)
+    st = ex.exploration_state(ctx)
+    assert st.mode == ExplorationMode.FOLLOWING and np.allclose(st.goal, wps[0])
 
 
 @pytest.mark.timeout(30)

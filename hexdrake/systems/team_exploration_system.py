@@ -8,7 +8,8 @@ the teammates' footprints, and which keeps the robot from driving into a teammat
   the teammate, so in a corridor it makes room) and holds there, its plan kept;
 - any robot holds while a teammate stands within guard distance in front of it;
 - a waypoint that only a teammate's footprint makes unreachable (a narrow passage) is neither
-  blacklisted nor reason to be done.
+  blacklisted nor reason to be done: while the teammate is going somewhere, and for
+  multi.standing_wait_s while it stands with no goal (it may be boxed in by this robot).
 
 Extra inputs `teammates` ((M, 3) positions heard over the link), `claims` ((M, 2)) and `higher`
 ((K, 3) the positions of the teammates listed before it that are going somewhere)."""
@@ -59,6 +60,7 @@ class TeamExplorer(Explorer):
         self.going = np.zeros(0, dtype=bool)  # per teammate: it is going somewhere
         self.higher_goals = np.zeros((0, 2))  # the goals claimed by the teammates listed before
         self.busy = False  # a waypoint was left out because a moving teammate is on or before it
+        self.blocked = False  # ... because a standing teammate (no goal) is on or before it
         self._raw = None  # the layers without the teammates' footprints
 
     def keep_out_radius(self) -> float:
@@ -73,7 +75,7 @@ class TeamExplorer(Explorer):
             # plans go around every teammate; the robot's own cell stays free (a teammate
             # nearer than r: the plan leaves it, yielding and the guard do the rest)
             snapshot = with_teammates(snapshot, self.teammates, r, p, 0.15)
-        self.busy = False
+        self.busy = self.blocked = False
         if (
             self.multi.coordination == "claims"
             and state.mode == ExplorationMode.FOLLOWING
@@ -113,9 +115,18 @@ class TeamExplorer(Explorer):
             new.goal, new.path, new.relay = None, np.zeros((0, 2)), None
             new.progress_time = state.progress_time if waiting else now
             new.event = _WAITING + ", waiting"
-        if new.mode == ExplorationMode.DONE and state.mode != ExplorationMode.DONE and self.busy:
-            # what is left lies under or beyond teammates: not done, they move on
-            new.mode, new.no_goal_since, new.event = ExplorationMode.SELECTING, now, "teammate"
+        if new.mode == ExplorationMode.DONE and state.mode != ExplorationMode.DONE:
+            if self.busy:
+                # what is left lies under or beyond teammates: not done, they move on
+                new.mode, new.no_goal_since, new.event = ExplorationMode.SELECTING, now, "teammate"
+            elif (
+                self.blocked
+                and new.no_goal_since is not None
+                and now - new.no_goal_since < self.multi.standing_wait_s
+            ):
+                # only a teammate with no goal is in the way: it may be choosing, boxed in by
+                # this robot (two in one passage); done only if it stays (standing_wait_s)
+                new.mode, new.event = ExplorationMode.SELECTING, "teammate standing in the way"
         return new
 
     def _blocked_by_going_teammate(self, p_WB, goal) -> bool:
@@ -155,6 +166,7 @@ class TeamExplorer(Explorer):
                 len(self.teammates), dtype=bool)  # fmt: skip
             under_going = np.any(d[:, going] <= self.keep_out_radius(), axis=1)
             self.busy = self.busy or bool(under_going.any())
+            self.blocked = self.blocked or bool(busy.any())
             exclude = busy if exclude is None else (np.asarray(exclude, bool) | busy)
         failed: list = []
         if self.multi.coordination == "claims":
@@ -176,6 +188,7 @@ class TeamExplorer(Explorer):
                     # a moving teammate will clear the way; a standing (done) one will not:
                     # then the waypoint is let go (not done for it, not blacklisted either)
                     self.busy = self.busy or blocked_by_going
+                    self.blocked = True
                 else:
                     kept.append((w, why))
             failed = kept

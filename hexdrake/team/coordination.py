@@ -153,11 +153,13 @@ def with_teammates(snapshot: MapSnapshot, teammates_W, radius: float, free_W=Non
 def must_yield(p_W, path_W, higher_W, radius: float, clearance: float, headings=None) -> bool:
     """Whether a robot at p_W (2,) following path_W (K, 2) holds for the teammates listed before
     it (M, 2): one is within `radius` and either within `clearance` of the path's part within
-    `radius`, or within 45 deg of the path's first leg (straight ahead). headings (M, 2): the
+    `radius` ahead of the robot (from its vertex nearest the robot), or within 45 deg of the
+    robot's direction of travel (_first_leg: LEAD_M ahead along that part; not the path's
+    first vertex, which can lie behind the robot). headings (M, 2): the
     unit directions the teammates are going in (zeros: unknown); a teammate is not yielded to
     while the two draw apart: it goes away from the robot (its heading within 60 deg of the
-    direction from the robot to it) or the robot's path leaves it behind (the path's first leg
-    within 60 deg of the direction from it to the robot). A column going the same way does not
+    direction from the robot to it) or the robot's path leaves it behind (its direction of
+    travel within 60 deg of the direction from it to the robot). A column going the same way does not
     stop; head on, or across, the robot yields."""
     p = np.asarray(p_W, dtype=float).reshape(2)
     h = np.asarray(higher_W, dtype=float).reshape(-1, 2)
@@ -165,7 +167,7 @@ def must_yield(p_W, path_W, higher_W, radius: float, clearance: float, headings=
     if len(h) == 0 or len(path) == 0:
         return False
     hd = np.zeros_like(h) if headings is None else np.asarray(headings, float).reshape(-1, 2)
-    pts = np.vstack([p, path])
+    pts = np.vstack([p, path_from_robot(p, path)])
     near_path = pts[np.cumsum(np.r_[0, np.linalg.norm(np.diff(pts, axis=0), axis=1)]) <= radius]
     ahead = _first_leg(p, path)
     ahead_n = float(np.linalg.norm(ahead))
@@ -190,10 +192,31 @@ def must_yield(p_W, path_W, higher_W, radius: float, clearance: float, headings=
     return False
 
 
-def _first_leg(p: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """The vector from p to the path's first vertex more than 5 cm from it (zeros: none)."""
-    far = np.linalg.norm(path - p, axis=1) > 0.05
-    return (path[np.argmax(far)] - p) if far.any() else np.zeros(2)
+LEAD_M = 0.25  # m ahead along its path where a robot's direction of travel is taken
+
+
+def path_from_robot(p: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """The part of the path still ahead of a robot at p: from its vertex nearest p on. A path
+    starts where the robot stood when it was planned; the robot has since moved along it (or
+    drifted a few cm off it), so the vertices before the nearest one lie behind it."""
+    if len(path) == 0:
+        return path
+    return path[int(np.argmin(np.linalg.norm(path - p, axis=1))) :]
+
+
+def _first_leg(p: np.ndarray, path: np.ndarray, lead: float = LEAD_M) -> np.ndarray:
+    """The vector from p to where its path goes: the first vertex more than `lead` from p
+    after the one nearest p (else the path's end when more than 5 cm away; zeros: none).
+    Not the path's first vertex more than 5 cm away: that is often behind the robot (where it
+    stood when the path was planned), and a robot would take itself to be heading back."""
+    ahead = path_from_robot(p, path)
+    if len(ahead) == 0:
+        return np.zeros(2)
+    d = np.linalg.norm(ahead - p, axis=1)
+    far = d > lead
+    if far.any():
+        return ahead[np.argmax(far)] - p
+    return (ahead[-1] - p) if d[-1] > 0.05 else np.zeros(2)
 
 
 def goal_conflicts(goal_W, higher_goals_W, radius: float) -> np.ndarray:
@@ -208,17 +231,17 @@ def goal_conflicts(goal_W, higher_goals_W, radius: float) -> np.ndarray:
 
 def in_front(p_W, path_W, teammates_W, radius: float, half_angle: float = np.pi / 3) -> bool:
     """Whether a teammate (M, 2) stands within `radius` of p_W and within half_angle of the
-    direction the path (K, 2) leaves in: driving on would run into it."""
+    robot's direction of travel on the path (K, 2) (_first_leg): driving on would run into
+    it."""
     p = np.asarray(p_W, dtype=float).reshape(2)
     t = np.asarray(teammates_W, dtype=float).reshape(-1, 2)
     path = np.asarray(path_W, dtype=float).reshape(-1, 2)
     if len(t) == 0 or len(path) == 0:
         return False
-    far = np.linalg.norm(path - p, axis=1) > 0.05
-    if not far.any():
+    a = _first_leg(p, path)
+    if not np.any(a):
         return False
-    a = path[np.argmax(far)] - p
-    a /= np.linalg.norm(a)
+    a = a / np.linalg.norm(a)
     for q in t:
         d = q - p
         n = float(np.linalg.norm(d))

@@ -62,6 +62,10 @@ class MultiConfig:
     # unknown start poses: the maps registered are each robot's cells within this of its last
     # pose (the teammate's, as it last reported it, and the robot's own)
     register_radius_m: float = 7.0
+    # a robot whose waypoints only a standing teammate's footprint puts out of reach (the
+    # teammate has no goal: choosing, or done) waits this long (s of simulated time) before
+    # it is done: the teammate may be boxed in by the robot itself and go on in a moment
+    standing_wait_s: float = 60.0
     link: LinkParams = field(default_factory=LinkParams)
     # start offsets [dx, dy] (m, in the start's frame: x ahead, y left) of robots 2, 3, ...
     # when the scenario lists no `robots:` (robot 1 starts at robot.start): in a line ahead
@@ -108,6 +112,8 @@ class MultiConfig:
                 raise ValueError(f"multi.offsets[{k}] must be [dx, dy] metres, got {o!r}")
         if not (math.isfinite(self.register_wait_s) and self.register_wait_s >= 0):
             raise ValueError(f"multi.register_wait_s must be >= 0 s, got {self.register_wait_s!r}")
+        if not (math.isfinite(self.standing_wait_s) and self.standing_wait_s >= 0):
+            raise ValueError(f"multi.standing_wait_s must be >= 0 s, got {self.standing_wait_s!r}")
         for name in ("gain_radius_m", "yield_radius_m", "footprint_radius_m", "keep_apart_m",
                      "pose_period_s",
                      "claim_period_s", "mask_height_m", "mask_radius_m",
