@@ -211,6 +211,37 @@ def test_a_claim_carries_the_path_ahead_and_the_higher_teammate_its_heading():
     assert ca.higher_now(sa, 0.1).shape == (0, 7)  # a yields to nobody
 
 
+@pytest.mark.timeout(60)
+def test_a_teammate_gets_the_tiles_mapped_far_behind_the_sender():
+    """The sender mapped a cell at the origin and walked 20 m on. Its map updates carry the
+    tiles of the window about it: with the operator's 18 m window (multi.share_window_m 18)
+    the origin's tile never goes out again, and a teammate that missed it never gets it (on
+    the full corridor one walked 14 m back to map it itself); with the team's default window
+    (the whole world: team_share_window) it does."""
+    from hexdrake.diagrams.team import team_share_window
+    from hexdrake.sharing import SharingParams
+
+    m = ElevationMap()
+    res = m.params.resolution
+    m.insert_fused(np.array([[0.5 * res, 0.5 * res, 0.1]]), np.array([1e-4]))
+    starts = {"a": np.zeros(3), "b": np.array([1.0, 0.0, 0.0])}
+    far = np.array([20.0, 0.0, 0.1])
+    got = {}
+    for w in (18.0, team_share_window(MultiConfig(), (0.0, 0.0, 24.0, 9.0), 0.6)):
+        multi = MultiConfig(share_window_m=w)
+        ca = TeamComms("a", ["a", "b"], multi, SharingParams(), res, m.params.tile_cells, starts)
+        cb = TeamComms("b", ["a", "b"], multi, SharingParams(), res, m.params.tile_cells, starts)
+        sa, sb = ca.initial_state(), cb.initial_state()
+        tiles = cb.receive(sb, ca.send(sa, 0.0, m, far, np.array([21.0, 0.0])), 0.05)
+        got[w] = {tuple(c) for r in tiles for c in r.q.coords.tolist()}
+    assert team_share_window(MultiConfig(), (0.0, 0.0, 24.0, 9.0), 0.6) == 48.0
+    assert team_share_window(MultiConfig(), (0.0, 0.0, 1000.0, 9.0), 0.6) == 512 * 0.6
+    assert team_share_window(MultiConfig(share_window_m=18.0), (0.0, 0.0, 24.0, 9.0), 0.6) == 18
+    assert got[18.0] == set() and got[48.0] == {(0, 0)}
+    assert TeamComms("a", ["a"], MultiConfig(), SharingParams(window_m=30.0), res, 8,
+                     window_m=None).sharing.window_m == 30.0  # fmt: skip
+
+
 @pytest.mark.timeout(30)
 def test_masking_removes_a_teammate_and_nothing_else():
     pts = np.array([[1.0, 1.0, 0.1], [1.2, 1.0, 0.3], [1.0, 1.0, 1.5], [2.0, 1.0, 0.1]])
@@ -267,6 +298,8 @@ def test_scenario_robots_and_the_documented_offsets():
     with pytest.raises(ScenarioError, match="multi.standing_wait_s"):
         load_scenario_text("multi: {standing_wait_s: -1}\n")
     assert load_scenario_text("multi: {standing_wait_s: 5}\n").multi.standing_wait_s == 5
+    with pytest.raises(ScenarioError, match="multi.share_window_m"):
+        load_scenario_text("multi: {share_window_m: 0}\n")
 
 
 @pytest.mark.timeout(60)

@@ -144,6 +144,17 @@ def platform_module(platform: str):
     return importlib.import_module(f"hexdrake.diagrams.platforms.{platform}")
 
 
+def team_share_window(multi, extent, tile_m: float) -> float:
+    """The side (m) of the window of the map each robot shares: multi.share_window_m, else
+    twice the world's larger side (extent (x0, y0, x1, y1)), so that the window about a robot
+    anywhere in the world holds all of it, at most 512 tiles (of tile_m) a side (a map
+    update's window: hexdrake.messages.codec.MAX_WINDOW_TILES)."""
+    if multi.share_window_m is not None:
+        return float(multi.share_window_m)
+    x0, y0, x1, y1 = (float(v) for v in extent)
+    return min(2.0 * max(x1 - x0, y1 - y0), 512 * float(tile_m))
+
+
 def build_team_diagram(
     scenario: Scenario,
     n_robots: int | None = None,
@@ -234,6 +245,9 @@ def build_team_diagram(
                     s.mapping.tile_cells,
                     starts,
                     frame=Pose2.of_start(s.robot.start, float(starts[name][2])),
+                    window_m=team_share_window(
+                        multi, terrain.extent, s.mapping.resolution * s.mapping.tile_cells
+                    ),
                 ),
                 COMMS_PERIOD_S,
             )

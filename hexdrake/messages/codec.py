@@ -36,6 +36,8 @@ COMMAND_KINDS = {
 }
 MAX_MESSAGE_BYTES = 4 << 20  # larger payloads are refused before decoding
 MAX_TILES = 4096  # tiles in one map update (an 18 m window at 7.5 cm holds 900)
+# tiles in the window a map update describes (a team shares the whole world: 512 x 512 at most)
+MAX_WINDOW_TILES = 1 << 18
 MAX_TILE_CELLS = 64
 MAX_POINTS = 100_000  # path points, waypoints
 MAX_SEQS = 4096  # seqs of one RESEND
@@ -124,9 +126,9 @@ def _check_map(m: map_update_t) -> None:
         raise MessageError(f"map: tile_cells must be in [1, {MAX_TILE_CELLS}], got {m.tile_cells}")
     _count("map: n_tiles", m.n_tiles, MAX_TILES)
     ti0, tj0, ni, nj = m.window
-    if ni < 0 or nj < 0 or ni * nj > MAX_TILES:
+    if ni < 0 or nj < 0 or ni * nj > MAX_WINDOW_TILES:
         raise MessageError(f"map: window {list(m.window)} is not a window of at most "
-                           f"{MAX_TILES} tiles")  # fmt: skip
+                           f"{MAX_WINDOW_TILES} tiles")  # fmt: skip
     for i, j in zip(m.tile_i, m.tile_j, strict=True):
         if not (ti0 <= i < ti0 + ni and tj0 <= j < tj0 + nj):
             raise MessageError(f"map: tile ({i}, {j}) lies outside the window {list(m.window)}")

@@ -69,13 +69,16 @@ class CommsState:
 class TeamComms:
     def __init__(self, name: str, teammates, multi: MultiConfig, sharing: SharingParams,
                  resolution: float, tile_cells: int, starts: dict | None = None,
-                 frame: Pose2 | None = None, search: FrameSearchParams | None = None):  # fmt: skip
+                 frame: Pose2 | None = None, search: FrameSearchParams | None = None,
+                 window_m: float | None = None):  # fmt: skip
         """starts: the teammates' known start positions (name -> (3,) body position in W),
         taken as heard at time 0 (known start poses: a teammate is masked out of the first
         clouds, before its first pose message arrives). Unknown start poses
         (multi.known_start_poses false): `frame` is this robot's own frame in W (its start
         pose, hexdrake.team.frames), everything it sends is in it, the starts are not used,
-        and a teammate's frame is found by registering its map (`search`)."""
+        and a teammate's frame is found by registering its map (`search`). window_m: the
+        side of the window of the map shared (default: multi.share_window_m, else the
+        operator's sharing.window_m)."""
         self.name = name
         self.known = multi.known_start_poses
         if not self.known and frame is None:
@@ -93,6 +96,9 @@ class TeamComms:
         self.sharing = copy.deepcopy(sharing)
         self.sharing.rate_bytes_s = min(sharing.rate_bytes_s, multi.map_share_fraction * link_rate)
         self.sharing.burst_bytes = min(sharing.burst_bytes, multi.link.burst_bytes * 0.75)
+        w = window_m if window_m is not None else multi.share_window_m
+        if w is not None:
+            self.sharing.window_m = float(w)
         self.resolution, self.tile_cells = float(resolution), int(tile_cells)
 
     def initial_state(self) -> CommsState:

@@ -99,6 +99,12 @@ class MultiConfig:
     pose_period_s: float = 0.2  # s between pose messages
     claim_period_s: float = 1.0  # s between claims (path_t: the goal)
     map_share_fraction: float = 0.75  # of the link's rate the map updates may use
+    # m, side of the robot-centred window whose tiles a robot shares (sharing.window_m for
+    # the operator); null: the whole world (twice its larger side), so a teammate that was
+    # out of range for a while gets what it missed, wherever it lies, when it asks (a RESEND
+    # or a REFRESH). With the operator's 18 m the tiles of updates missed far behind the
+    # sender were never sent again (the teammate walked back to map them itself)
+    share_window_m: float | None = None
 
     def validate(self) -> "MultiConfig":
         if self.coordination not in COORDINATIONS:
@@ -121,6 +127,9 @@ class MultiConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"multi.{name} must be a finite number > 0, got {v!r}")
+        w = self.share_window_m
+        if w is not None and not (isinstance(w, int | float) and math.isfinite(w) and w > 0):
+            raise ValueError(f"multi.share_window_m must be null or a number > 0, got {w!r}")
         for name in ("claim_discount", "closer_discount", "map_share_fraction"):
             v = getattr(self, name)
             if not (0.0 <= v <= 1.0):
