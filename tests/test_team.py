@@ -303,6 +303,45 @@ def test_scenario_robots_and_the_documented_offsets():
 
 
 @pytest.mark.timeout(60)
+def test_a_robot_that_hears_no_teammate_explores_as_one_robot():
+    """claims with no teammate heard is the single robot's rule (the nearest frontier), not
+    the utility: here the nearer frontier opens 0.15 m of unknown ground and the farther one
+    all the rest, and the utility alone takes the farther one. With a teammate heard the
+    utility is used."""
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+
+    from hexdrake.mapping.layers import MapSnapshot
+    from hexdrake.systems.team_exploration_system import TeamExplorationSystem
+
+    L = _frontier_layers()
+    cls = L.cell_class.copy()
+    cls[:10] = CellClass.UNTRAVERSABLE  # known wall beyond a 0.2 m unknown strip on the left
+    known = cls != CellClass.UNKNOWN
+    L = DenseLayers(np.where(known, 0.0, np.nan), np.where(known, 1e-4, np.inf), cls,
+                    np.zeros(cls.shape), np.zeros(2), 0.1)  # fmt: skip
+    wps = np.array([[1.25, 2.0], [2.75, 2.0]])
+    robot = [1.9, 2.0]
+    assert np.allclose(select_goal(L, robot, wps, PlannerParams()).goal, wps[0])
+    assert np.allclose(select_team_goal(L, robot, wps, PlannerParams(), MultiConfig()).goal,
+                       wps[1])  # fmt: skip
+
+    def goal(mates):
+        ex = TeamExplorationSystem(PlannerParams())
+        ctx = ex.CreateDefaultContext()
+        ex.GetInputPort("map").FixValue(ctx, MapSnapshot(L, wps, 0.0))
+        ex.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([*robot, 0.0]))
+        ex.GetInputPort("teammates").FixValue(ctx, mates)
+        ex.GetInputPort("claims").FixValue(ctx, np.zeros((0, 2)))
+        ex.GetInputPort("higher").FixValue(ctx, np.zeros((0, 7)))
+        Simulator(ex, ctx).AdvanceTo(0.1)
+        return ex.GetOutputPort("goal").Eval(ctx)
+
+    assert np.allclose(goal(np.zeros((0, 4))), wps[0])  # alone: the nearest
+    assert np.allclose(goal(np.array([[2.0, 0.5, 0.1, 1.0]])), wps[1])  # a teammate: utility
+
+
+@pytest.mark.timeout(60)
 def test_the_robot_listed_later_gives_up_a_goal_a_teammate_claims():
     """Through the explorer system's ports: alone the robot goes to the nearer frontier; once
     a teammate listed before it claims that one, it chooses again at once (not at the next

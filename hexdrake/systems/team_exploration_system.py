@@ -169,7 +169,11 @@ class TeamExplorer(Explorer):
             self.blocked = self.blocked or bool(busy.any())
             exclude = busy if exclude is None else (np.asarray(exclude, bool) | busy)
         failed: list = []
-        if self.multi.coordination == "claims":
+        heard = len(self.teammates) or len(self.claims) or np.isfinite(self.higher_goals).any()
+        if self.multi.coordination == "claims" and heard:
+            # with no teammate heard (alone, or all out of range) the robot is one robot: the
+            # single robot's rule (with the utility alone, one robot took 871.6 s to 95 % of the
+            # full corridor, seed 1, against 643.4 s)
             choice = select_team_goal(
                 layers, p, wps, self.params, self.multi, claims_W=self.claims,
                 teammates_W=self.teammates, taken_W=self.higher_goals, exclude=exclude,
