@@ -154,6 +154,13 @@ def test_bad_messages_are_refused_with_a_reason():
     m.resolution = math.nan
     with pytest.raises(MessageError, match="resolution must be finite"):
         decode("map", m.encode())
+    # a window of 512 x 512 tiles (a team's whole world) decodes, one tile more does not
+    m.resolution = 0.1
+    m.window = [-256, -256, 512, 512]
+    assert list(decode("map", m.encode()).window) == [-256, -256, 512, 512]
+    m.window = [-256, -256, 513, 512]
+    with pytest.raises(MessageError, match="at most 262144 tiles"):
+        decode("map", m.encode())
 
 
 @pytest.mark.timeout(30)

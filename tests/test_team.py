@@ -237,6 +237,8 @@ def test_a_teammate_gets_the_tiles_mapped_far_behind_the_sender():
     assert team_share_window(MultiConfig(), (0.0, 0.0, 24.0, 9.0), 0.6) == 48.0
     assert team_share_window(MultiConfig(), (0.0, 0.0, 1000.0, 9.0), 0.6) == 512 * 0.6
     assert team_share_window(MultiConfig(share_window_m=18.0), (0.0, 0.0, 24.0, 9.0), 0.6) == 18
+    with pytest.raises(ValueError, match="multi.share_window_m 310 m is more than 512 tiles"):
+        team_share_window(MultiConfig(share_window_m=310.0), (0.0, 0.0, 24.0, 9.0), 0.6)
     assert got[18.0] == set() and got[48.0] == {(0, 0)}
     assert TeamComms("a", ["a"], MultiConfig(), SharingParams(window_m=30.0), res, 8,
                      window_m=None).sharing.window_m == 30.0  # fmt: skip

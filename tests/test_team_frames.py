@@ -120,6 +120,20 @@ def test_a_framed_map_is_the_map_on_the_frame_s_lattice():
                                                          strict=True))  # fmt: skip
     assert np.allclose(fm.waypoints.reshape(-1, 2), X_WF.inverse().apply(np.asarray(
         m.waypoints, float).reshape(-1, 2)))  # fmt: skip
+    # a window of the whole world (a team shares it: 600 x 600 tiles, 23 M cells if gridded
+    # densely) reads the same tiles where it overlaps the small one, and no tile beyond the
+    # known square's (rotated) reach; an empty map reads nothing
+    big = fm.read_tiles(-300, -300, 600, 600)
+    key = {(int(i), int(j)): n for n, (i, j) in enumerate(big[0])}
+    assert len(big[0]) > len(coords)
+    for n, (i, j) in enumerate(coords):
+        b = key[(int(i), int(j))]
+        for A, B in zip((elev, var, cls, vis), big[1:], strict=True):
+            assert np.array_equal(A[n], B[b], equal_nan=A.dtype.kind == "f")
+    reach = (40 * res + 0.6 * T * res) * np.sqrt(2) + np.hypot(0.5, 0.3)  # m from F's origin
+    centres = (big[0] + 0.5) * T * res
+    assert np.all(np.linalg.norm(centres, axis=1) < reach)
+    assert len(FramedMap(ElevationMap(), X_WF).read_tiles(-300, -300, 600, 600)[0]) == 0
 
 
 def _yard_map(hf, centre, radius):

@@ -19,6 +19,7 @@ tuple of hexdrake.planning.OperatorRequest, as the single robot's explorer takes
 """
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -150,7 +151,13 @@ def team_share_window(multi, extent, tile_m: float) -> float:
     anywhere in the world holds all of it, at most 512 tiles (of tile_m) a side (a map
     update's window: hexdrake.messages.codec.MAX_WINDOW_TILES)."""
     if multi.share_window_m is not None:
-        return float(multi.share_window_m)
+        w = float(multi.share_window_m)
+        if math.ceil(w / float(tile_m) - 1e-9) > 512:
+            raise ValueError(
+                f"multi.share_window_m {w:g} m is more than 512 tiles of {float(tile_m):g} m a "
+                f"side (at most {512 * float(tile_m):g} m: a map update's window)"
+            )
+        return w
     x0, y0, x1, y1 = (float(v) for v in extent)
     return min(2.0 * max(x1 - x0, y1 - y0), 512 * float(tile_m))
 

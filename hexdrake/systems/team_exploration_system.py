@@ -1,6 +1,6 @@
 """TeamExplorationSystem: the exploration stage of a team's robot (issue 14): the single robot's
-ExplorationSystem whose goal choice, with `multi.coordination: claims`, weighs the teammates'
-claims and positions (hexdrake.team.coordination.select_team_goal), whose plans keep clear of
+ExplorationSystem whose goal choice, with `multi.coordination: claims` and a teammate heard
+(else the single robot's rule), weighs the teammates' claims and positions (hexdrake.team.coordination.select_team_goal), whose plans keep clear of
 the teammates' footprints, and which keeps the robot from driving into a teammate:
 
 - a robot yields to a teammate listed before it that is going somewhere and is near and in its
@@ -166,7 +166,9 @@ class TeamExplorer(Explorer):
                 len(self.teammates), dtype=bool)  # fmt: skip
             under_going = np.any(d[:, going] <= self.keep_out_radius(), axis=1)
             self.busy = self.busy or bool(under_going.any())
-            self.blocked = self.blocked or bool(busy.any())
+            # (a blacklisted waypoint under a standing teammate is no reason to wait)
+            left = busy if exclude is None else busy & ~np.asarray(exclude, bool).reshape(-1)
+            self.blocked = self.blocked or bool(left.any())
             exclude = busy if exclude is None else (np.asarray(exclude, bool) | busy)
         failed: list = []
         heard = len(self.teammates) or len(self.claims) or np.isfinite(self.higher_goals).any()

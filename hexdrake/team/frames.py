@@ -100,6 +100,24 @@ class FramedMap:
         """(coords (K, 2), elev, var, cls, visited (K, T, T)) of F's tiles [i0, i0+ni) x
         [j0, j0+nj) that hold a known cell."""
         res, T = self.params.resolution, self.params.tile_cells
+        empty = (np.zeros((0, 2), np.int64), np.zeros((0, T, T), np.float32),
+                 np.zeros((0, T, T), np.float32), np.zeros((0, T, T), np.uint8),
+                 np.zeros((0, T, T), np.uint8))  # fmt: skip
+        # only the F tiles over the W map's known tiles (the window may be the whole world:
+        # its cells are gridded densely below, so a 48 m window of an empty map cost 0.25 s)
+        box = self.m.known_bounds() if hasattr(self.m, "known_bounds") else None
+        if box is None:
+            return empty
+        x0, y0, x1, y1 = box
+        corners_F = self.X_WF.inverse().apply(np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]))
+        tile_m = T * res
+        lo = np.floor(corners_F.min(axis=0) / tile_m).astype(np.int64)
+        hi = np.floor(corners_F.max(axis=0) / tile_m).astype(np.int64) + 1
+        a_i, a_j = max(int(i0), int(lo[0])), max(int(j0), int(lo[1]))
+        b_i, b_j = min(int(i0 + ni), int(hi[0])), min(int(j0 + nj), int(hi[1]))
+        if b_i <= a_i or b_j <= a_j:
+            return empty
+        i0, j0, ni, nj = a_i, a_j, b_i - a_i, b_j - a_j
         ii, jj = np.meshgrid(np.arange(i0 * T, (i0 + ni) * T), np.arange(j0 * T, (j0 + nj) * T),
                              indexing="ij")  # fmt: skip
         c_F = np.stack([(ii + 0.5) * res, (jj + 0.5) * res], axis=-1).reshape(-1, 2)
