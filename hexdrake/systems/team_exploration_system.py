@@ -1,7 +1,8 @@
 """TeamExplorationSystem: the exploration stage of a team's robot (issue 14): the single robot's
 ExplorationSystem whose goal choice, with `multi.coordination: claims` and a teammate heard
-(else the single robot's rule), weighs the teammates' claims and positions (hexdrake.team.coordination.select_team_goal), whose plans keep clear of
-the teammates' footprints, and which keeps the robot from driving into a teammate:
+(else the single robot's rule), weighs the teammates' claims and positions
+(hexdrake.team.coordination.select_team_goal), whose plans keep clear of the teammates'
+footprints, and which keeps the robot from driving into a teammate:
 
 - a robot yields to a teammate listed before it that is going somewhere and is near and in its
   way (coordination.must_yield): it steps aside (give_way_spot: a free cell beside the line to
