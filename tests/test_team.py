@@ -218,8 +218,8 @@ def test_a_teammate_gets_the_tiles_mapped_far_behind_the_sender():
     the origin's tile never goes out again, and a teammate that missed it never gets it (on
     the full corridor one walked 14 m back to map it itself); with the team's default window
     (the whole world: team_share_window) it does."""
-    from hexdrake.diagrams.team import team_share_window
     from hexdrake.sharing import SharingParams
+    from hexdrake.team.comms import team_share_window
 
     m = ElevationMap()
     res = m.params.resolution

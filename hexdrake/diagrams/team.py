@@ -19,7 +19,6 @@ tuple of hexdrake.planning.OperatorRequest, as the single robot's explorer takes
 """
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,7 +37,7 @@ from hexdrake.systems.team_comms_system import TeamCommsSystem
 from hexdrake.systems.team_exploration_system import TeamExplorationSystem
 from hexdrake.systems.team_mapper_system import team_mapper_for
 from hexdrake.systems.teammate_boxes import TeammateBoxes
-from hexdrake.team.comms import TeamComms
+from hexdrake.team.comms import TeamComms, team_share_window
 from hexdrake.team.frames import Pose2
 from hexdrake.team.robots import robot_scenario, team_robots
 
@@ -143,23 +142,6 @@ def platform_module(platform: str):
     if platform not in PLATFORMS:
         raise ValueError(f"robot.platform must be one of {', '.join(PLATFORMS)}, got {platform!r}")
     return importlib.import_module(f"hexdrake.diagrams.platforms.{platform}")
-
-
-def team_share_window(multi, extent, tile_m: float) -> float:
-    """The side (m) of the window of the map each robot shares: multi.share_window_m, else
-    twice the world's larger side (extent (x0, y0, x1, y1)), so that the window about a robot
-    anywhere in the world holds all of it, at most 512 tiles (of tile_m) a side (a map
-    update's window: hexdrake.messages.codec.MAX_WINDOW_TILES)."""
-    if multi.share_window_m is not None:
-        w = float(multi.share_window_m)
-        if math.ceil(w / float(tile_m) - 1e-9) > 512:
-            raise ValueError(
-                f"multi.share_window_m {w:g} m is more than 512 tiles of {float(tile_m):g} m a "
-                f"side (at most {512 * float(tile_m):g} m: a map update's window)"
-            )
-        return w
-    x0, y0, x1, y1 = (float(v) for v in extent)
-    return min(2.0 * max(x1 - x0, y1 - y0), 512 * float(tile_m))
 
 
 def build_team_diagram(

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hexdrake.messages import command_t, path_t, pose_t
-from hexdrake.messages.codec import MessageError, channel, decode
+from hexdrake.messages.codec import MAX_WINDOW_TILES, MessageError, channel, decode
 from hexdrake.sharing import MapSender, SharingParams
 from hexdrake.sharing.receiver import MapReceiver
 from hexdrake.sharing.tiles import unpack
@@ -64,6 +64,27 @@ class CommsState:
         new.frames = copy.deepcopy(self.frames, memo)
         new.waiting = {k: dict(v) for k, v in self.waiting.items()}
         return new
+
+
+WINDOW_SIDE_TILES = math.isqrt(MAX_WINDOW_TILES)  # tiles a side of the largest shared window
+
+
+def team_share_window(multi, extent, tile_m: float) -> float:
+    """The side (m) of the window of the map each robot shares: multi.share_window_m, else
+    twice the world's larger side (extent (x0, y0, x1, y1)), so that the window about a robot
+    anywhere in the world holds all of it, at most WINDOW_SIDE_TILES tiles (of tile_m) a side
+    (a map update's window: hexdrake.messages.codec.MAX_WINDOW_TILES)."""
+    side = WINDOW_SIDE_TILES
+    if multi.share_window_m is not None:
+        w = float(multi.share_window_m)
+        if math.ceil(w / float(tile_m) - 1e-9) > side:
+            raise ValueError(
+                f"multi.share_window_m {w:g} m is more than {side} tiles of {float(tile_m):g} m "
+                f"a side (at most {side * float(tile_m):g} m: a map update's window)"
+            )
+        return w
+    x0, y0, x1, y1 = (float(v) for v in extent)
+    return min(2.0 * max(x1 - x0, y1 - y0), side * float(tile_m))
 
 
 class TeamComms:
