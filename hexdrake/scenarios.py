@@ -313,7 +313,7 @@ PLATFORM_KEYS = (
     ("mapping", "lidar_systematic"),
     ("loop_closure", "match_lever"), ("loop_closure", "match_scale_sigma"),
     ("loop_closure", "search_radius"), ("loop_closure", "match_window"),
-    ("fusion", "gyro_bias_sigma"),
+    ("fusion", "gyro_bias_sigma"), ("fusion", "gravity_sigma"),
     ("follower", "v_max"), ("follower", "w_max"), ("follower", "turn_radius"),
     ("follower", "backoff_speed"), ("follower", "turn_stall_s"), ("follower", "lookahead"),
     ("planning", "observe_radius"),
@@ -398,6 +398,9 @@ def platform_values(s: "Scenario", platform: str) -> dict:
         # the platform's floor for the walk over a mission (skid_steer.py)
         ("fusion", "gyro_bias_sigma"): max(t.gyro_bias_sigma,
                                            float(s.sensors.imu.gyro_bias_initial)),
+        # the mean of the accelerometer's samples between corrections weighed as such
+        # (its odometry.gravity_average)
+        ("fusion", "gravity_sigma"): t.gravity_sigma,
         ("follower", "v_max"): t.cruise_speed,
         ("follower", "w_max"): t.cruise_turn_rate,
         # turns in place only where its circle is free

@@ -197,7 +197,8 @@ def test_gravity_with_the_tracks_acceleration_taken_out_keeps_the_tilt_level():
     # gravity, the speed-up pulls the estimate towards a pitch of atan(0.5 / g) (51 mrad; 22
     # reached) and the curve towards a roll of v w / g (25 mrad); with the tracks' acceleration
     # out (the speed-up's samples skipped, the low-passed speed change's lag left) it stays
-    # within 3 mrad of level.
+    # within 5 mrad of level (4.3 with the samples between corrections averaged, the default;
+    # 3.4 from one sample a correction: the mean takes the lag of every sample in).
     def run(motion):
         fz = _fusion()
         fz.odo = replace(fz.odo, gravity_motion=motion)
@@ -217,6 +218,37 @@ def test_gravity_with_the_tracks_acceleration_taken_out_keeps_the_tilt_level():
         f"largest tilt: gravity as read {1e3 * raw:.1f}, compensated {1e3 * compensated:.1f} mrad"
     )
     assert raw > 0.015 and compensated < 0.005
+
+
+@pytest.mark.timeout(60)
+def test_gravity_averaged_between_corrections_tilts_less_with_jolts():
+    # the body level and at rest, the hull's jolts white (0.5 m/s^2 on each axis, drawn at the
+    # IMU's 200 Hz), the gyro exact: a correction every 1 / gravity_rate_hz (20 Hz) from one
+    # sample sees the jolt of that sample; from the mean of the samples since (about 10) the
+    # jolts' spread is sqrt(10) times smaller, and so is the tilt error they leave (1 / sqrt(10)
+    # of the RMS expected; at most half asserted). Seeded; RMS over the last 40 of 60 s.
+    def run(average: bool, seed: int) -> float:
+        fz = _fusion()
+        fz.odo = replace(fz.odo, gravity_average=average)
+        rng = np.random.default_rng(seed)
+        err = []
+        for k in range(1, 200 * 60 + 1):
+            t = 0.005 * k
+            if k % 4 == 0:
+                fz.on_tracks(t, 0.0, 0.0)
+            fz.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.5, 3))
+            if t > 20.0 and k % 20 == 0:
+                R = qt.to_rotation_matrix(fz.ekf.q)
+                err.append(math.acos(min(1.0, R[2, 2])))
+        return float(np.sqrt(np.mean(np.square(err))))
+
+    one = [run(False, seed) for seed in (0, 1)]
+    mean = [run(True, seed) for seed in (0, 1)]
+    print(
+        f"tilt RMS: one sample a correction {np.round(np.array(one) * 1e3, 2)}, averaged "
+        f"{np.round(np.array(mean) * 1e3, 2)} mrad"
+    )
+    assert sum(mean) < 0.5 * sum(one)
 
 
 def _tilt_error(tilt_sigma: float, bias_sigma: float, seed: int) -> float:
@@ -629,3 +661,11 @@ def test_the_tracked_localization_keeps_a_refused_sweep_out_of_the_local_map():
     TrackedLocalizationSystem._on_sweep(fake, holder, sweep_at(1), 2.0)
     assert fz.n_rejected >= 1
     assert lo.discarded == 1 and lo.sweeps == 1 and len(lo._local) == 1
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("key", ["gravity_motion", "gravity_average"])
+def test_the_gravity_switches_must_be_booleans(key):
+    # a YAML "yes" or 1 is no switch: refused naming the key (not taken as true by accident)
+    with pytest.raises(ValueError, match=f"odometry.{key} must be true or false, got 'yes'"):
+        replace(TrackOdometryParams(), **{key: "yes"}).validate()

@@ -53,6 +53,13 @@ class TrackOdometryParams:
     # height drifted by it: docs/tracked.md)
     gravity_motion: bool = True
     gravity_max_accel: float = 0.2  # m/s^2
+    # true: the accelerometer's samples between two gravity corrections (1 / gravity_rate_hz)
+    # are averaged, each turned into the body frame at the correction by the gyro's rotation
+    # since, and the mean corrects the tilt (a decimating low-pass); false: one sample each
+    # time, the others dropped (the tracks' jolts at the IMU's 200 Hz then alias into the 20 Hz
+    # it uses). With the platform's gravity_sigma (0.025, TrackedParams) the small mine's tilt
+    # error halved, dynamic (docs/tracked.md "Gravity averaged")
+    gravity_average: bool = True
     accel_filter_s: float = 0.1  # s, the speed change's low-pass (its readings' noise: 1 cm/s)
     seed: int = 15
 
@@ -70,10 +77,11 @@ class TrackOdometryParams:
             raise ValueError(
                 f"odometry.gravity_max_accel must be > 0 m/s^2, got {self.gravity_max_accel!r}"
             )
-        if not isinstance(self.gravity_motion, bool):
-            raise ValueError(
-                f"odometry.gravity_motion must be true or false, got {self.gravity_motion!r}"
-            )
+        for name in ("gravity_motion", "gravity_average"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"odometry.{name} must be true or false, got {getattr(self, name)!r}"
+                )
         if not (np.isfinite(self.track_sigma_floor) and self.track_sigma_floor > 0):
             raise ValueError(
                 f"odometry.track_sigma_floor must be > 0 m, got {self.track_sigma_floor!r}"
@@ -112,6 +120,9 @@ class TrackedFusion:
         self._v, self._accel, self._v_raw = 0.0, 0.0, 0.0
         self.scale_var = float(odometry.learn_scale_sigma) ** 2
         self._D_since = np.zeros(3)
+        # gravity_average: the sum (in the fused world frame) and count of the samples since
+        # the last gravity correction
+        self._g_sum, self._g_n = np.zeros(3), 0
 
     def __deepcopy__(self, memo):
         """The filter's numbers copied, its parameter sets shared (they never change): the
@@ -119,6 +130,7 @@ class TrackedFusion:
         new = copy.copy(self)
         new.kf, new.ekf = copy.copy(self.kf), copy.copy(self.ekf)
         new._D_since = self._D_since.copy()
+        new._g_sum = self._g_sum.copy()
         new.kf.x, new.kf.P = self.kf.x.copy(), self.kf.P.copy()
         new.ekf.q, new.ekf.b, new.ekf.P = self.ekf.q.copy(), self.ekf.b.copy(), self.ekf.P.copy()
         for f in (new.kf, new.ekf):
@@ -132,22 +144,35 @@ class TrackedFusion:
         if dt > 0:
             self.ekf.predict(w_B, dt)
             self.t_imu = float(t)
-        if (
-            a_B is not None
-            and self.prm.use_accelerometer
-            and t - self.t_gravity >= 1.0 / self.prm.gravity_rate_hz
-        ):
-            a = np.asarray(a_B, float)
-            if self.odo.gravity_motion:
-                # the body's own acceleration out of the specific force: along x the tracks'
-                # speed change, across the turn's centripetal v w; while the speed changes
-                # faster than gravity_max_accel the sample is not used
-                if not abs(self._accel) <= self.odo.gravity_max_accel:  # (NaN: not used)
-                    return
-                w_z = float(np.asarray(w_B, float)[2]) - float(self.ekf.b[2])
-                a = a - np.array([self._accel, self._v * w_z, 0.0])
-            self.ekf.correct_gravity(a, self.prm.gravity_sigma)
-            self.t_gravity = float(t)
+        if a_B is None or not self.prm.use_accelerometer:
+            return
+        due = t - self.t_gravity >= 1.0 / self.prm.gravity_rate_hz
+        if not (due or self.odo.gravity_average):
+            return
+        a = np.asarray(a_B, float)
+        if self.odo.gravity_motion:
+            # the body's own acceleration out of the specific force: along x the tracks'
+            # speed change, across the turn's centripetal v w; while the speed changes
+            # faster than gravity_max_accel the sample is not used
+            if not abs(self._accel) <= self.odo.gravity_max_accel:  # (NaN: not used)
+                return
+            w_z = float(np.asarray(w_B, float)[2]) - float(self.ekf.b[2])
+            a = a - np.array([self._accel, self._v * w_z, 0.0])
+        if self.odo.gravity_average:
+            # a jolt's sample (its norm off g as correct_gravity's gate says) stays out of the
+            # mean; the others are summed in the fused world frame, so the mean is the body's
+            # specific force at the correction whatever the body turned in between
+            if not abs(float(np.linalg.norm(a)) - 9.81) <= self.prm.gravity_max_deviation:
+                return
+            self._g_sum += self.ekf.R_WB @ a
+            self._g_n += 1
+            if not due:
+                return
+            a = self.ekf.R_WB.T @ (self._g_sum / self._g_n)
+            self._g_sum[:] = 0.0
+            self._g_n = 0
+        self.ekf.correct_gravity(a, self.prm.gravity_sigma)
+        self.t_gravity = float(t)
 
     def on_tracks(self, t: float, v_forward: float, yaw_rate: float = 0.0) -> None:
         """The tracks' forward speed [m/s] and turn rate [rad/s] read at time t: the

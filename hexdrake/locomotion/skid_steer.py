@@ -70,6 +70,12 @@ class TrackedParams:
     # filter take 1e-4 rad/s of pitch rate "bias" from the jolts within 20 s, and the tilt and
     # the height drifted with it (docs/tracked.md)
     gyro_bias_sigma: float = 1e-4  # rad/s
+    # The tilt one gravity correction sees (localization.fusion.gravity_sigma unless the
+    # scenario sets it): its odometry.gravity_average corrects by the mean of the samples since
+    # the last correction (about ten at 20 Hz), whose jolts are about sqrt(10) smaller than
+    # one sample's, so it is weighed more than the fusion's general 0.05 rad (the dynamic full
+    # mine: 4.12 cm against 6.66 with one sample at 0.05, docs/tracked.md)
+    gravity_sigma: float = 0.025  # rad
     # Roofs (issue 12): mapping.min_clearance = height + clearance_margin and
     # mapping.max_height_above_robot unless the scenario sets them
     clearance_margin: float = 0.05  # m
@@ -109,7 +115,7 @@ class TrackedParams:
         positive += ("max_track_speed", "map_resolution", "cruise_speed", "cruise_turn_rate")
         positive += ("backoff_speed",)
         positive += ("max_step", "max_slope_deg", "max_height_above_robot", "time_step")
-        positive += ("gyro_bias_sigma",)
+        positive += ("gyro_bias_sigma", "gravity_sigma")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
