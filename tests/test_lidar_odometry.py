@@ -251,6 +251,48 @@ def test_gravity_averaged_between_corrections_tilts_less_with_jolts():
     assert sum(mean) < 0.5 * sum(one)
 
 
+@pytest.mark.timeout(60)
+def test_averaged_gravity_follows_a_rolling_body_and_leaves_spikes_out():
+    # the body rolls +-0.3 rad at 0.5 Hz (about its x axis, heading 0.3 rad), the gyro and the
+    # accelerometer exact: each sample of the mean must be turned by the orientation at its
+    # time (summed in the body frame as read, the mean of 10 samples over 45 ms of a roll at up
+    # to 0.94 rad/s would tilt it by milliradians), so the estimate stays on the truth. Then at
+    # rest, level, a jolt of 5 m/s^2 along x every 7th sample: each fails the norm gate and
+    # stays out of the mean (summed in, 0.7 m/s^2 of them would pull the tilt towards 70 mrad).
+    def R_true(roll):
+        c, s_ = math.cos(roll), math.sin(roll)
+        R_roll = np.array([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]])
+        return qt.to_rotation_matrix(np.array([0.0, 0.0, math.sin(0.15), math.cos(0.15)])) @ R_roll
+
+    fz = _fusion()
+    assert fz.odo.gravity_average  # the default
+    A, f = 0.3, 0.5
+    worst = 0.0
+    for k in range(1, 200 * 20 + 1):
+        t = 0.005 * k
+        Rt = R_true(A * math.sin(2 * math.pi * f * t))
+        w_mid = A * 2 * math.pi * f * math.cos(2 * math.pi * f * (t - 0.0025))  # over the step
+        if k % 4 == 0:
+            fz.on_tracks(t, 0.0, 0.0)
+        fz.on_imu(t, np.array([w_mid, 0.0, 0.0]), Rt.T @ np.array([0.0, 0.0, 9.81]))
+        if t > 5.0:
+            e = qt.to_rotation_matrix(fz.ekf.q).T @ Rt
+            worst = max(worst, math.acos(min(1.0, (np.trace(e) - 1.0) / 2.0)))
+    print(f"rolling: worst orientation error {1e3 * worst:.3f} mrad")
+    assert worst < 1e-3
+
+    fz = _fusion()
+    for k in range(1, 200 * 30 + 1):
+        t = 0.005 * k
+        if k % 4 == 0:
+            fz.on_tracks(t, 0.0, 0.0)
+        a = np.array([5.0 if k % 7 == 0 else 0.0, 0.0, 9.81])
+        fz.on_imu(t, np.zeros(3), a)
+    tilt = math.acos(min(1.0, qt.to_rotation_matrix(fz.ekf.q)[2, 2]))
+    print(f"spikes: tilt {1e3 * tilt:.3f} mrad")
+    assert tilt < 1e-3
+
+
 def _tilt_error(tilt_sigma: float, bias_sigma: float, seed: int) -> float:
     """RMS pitch error [rad] of the fusion over 150 s (after the first 50) at 0.3 m/s on level
     ground: sweeps at 1 Hz whose tilt is that of a local map wandering as a random walk (6 mrad
@@ -383,6 +425,14 @@ def test_bad_track_readings_slides_and_copies_leave_the_learnt_scale_sound():
             f.on_tracks(0.02 * k, v)
     assert not np.allclose(fz._D_since, twin._D_since)
     assert fz.kf.p @ u > twin.kf.p @ u + 0.09  # 0.2 m/s apart for 0.5 s
+    # (the gravity samples summed between corrections too: the twin's sum is its own)
+    g = _fusion()
+    for t in (0.005, 0.01):  # the first is a correction, the second is summed (not yet due)
+        g.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+    g_twin = copy.deepcopy(g)
+    g.on_imu(0.015, np.zeros(3), np.array([0.3, 0.0, 9.8]))
+    assert (g._g_n, g_twin._g_n) == (2, 1)
+    np.testing.assert_allclose(g_twin._g_sum, [0.0, 0.0, 9.81])
     # a slide of 1 m the gate first refuses, then admits by consensus (re-anchoring): the
     # position jumps, the scale learns nothing from it
     slid = _fusion()

@@ -59,6 +59,14 @@ def test_tracked_defaults_footprint_and_resolution():
     assert s3.localization.fusion.gyro_bias_sigma == 0.005  # an IMU with a turn-on bias
     with pytest.raises(ScenarioError, match="gyro_bias_sigma must be a finite number > 0"):
         load_scenario_text("robot:\n  platform: tracked\n  tracked: {gyro_bias_sigma: 0}\n")
+    # the tilt one gravity correction sees: the tracked robot's averaged samples weigh more
+    assert s.localization.fusion.gravity_sigma == 0.025 and s.robot.tracked.odometry.gravity_average
+    assert h.localization.fusion.gravity_sigma == 0.05
+    s4 = load_scenario_text("robot:\n  platform: tracked\nlocalization:\n"
+                            "  fusion: {gravity_sigma: 0.07}\n")  # fmt: skip
+    assert s4.localization.fusion.gravity_sigma == 0.07  # what the file says wins
+    with pytest.raises(ScenarioError, match="gravity_sigma must be a finite number > 0"):
+        load_scenario_text("robot:\n  platform: tracked\n  tracked: {gravity_sigma: 0}\n")
     # what the file says wins
     s = load_scenario_text("robot:\n  platform: tracked\nmapping:\n  robot_radius: 0.4\n"
                            "simulation: {time_step: 0.001}\nfollower: {lookahead: 0.0}\n"

@@ -54,8 +54,8 @@ class TrackOdometryParams:
     gravity_motion: bool = True
     gravity_max_accel: float = 0.2  # m/s^2
     # true: the accelerometer's samples between two gravity corrections (1 / gravity_rate_hz)
-    # are averaged, each turned into the body frame at the correction by the gyro's rotation
-    # since, and the mean corrects the tilt (a decimating low-pass); false: one sample each
+    # are averaged (summed in the world frame with the fused orientation at each one's time,
+    # the mean turned into the body frame at the correction), and the mean corrects the tilt (a decimating low-pass); false: one sample each
     # time, the others dropped (the tracks' jolts at the IMU's 200 Hz then alias into the 20 Hz
     # it uses). With the platform's gravity_sigma (0.025, TrackedParams) the small mine's tilt
     # error halved, dynamic (docs/tracked.md "Gravity averaged")

@@ -72,9 +72,10 @@ class TrackedParams:
     gyro_bias_sigma: float = 1e-4  # rad/s
     # The tilt one gravity correction sees (localization.fusion.gravity_sigma unless the
     # scenario sets it): its odometry.gravity_average corrects by the mean of the samples since
-    # the last correction (about ten at 20 Hz), whose jolts are about sqrt(10) smaller than
-    # one sample's, so it is weighed more than the fusion's general 0.05 rad (the dynamic full
-    # mine: 4.12 cm against 6.66 with one sample at 0.05, docs/tracked.md)
+    # the last correction (about ten at 20 Hz), whose white jolts are about sqrt(10) smaller
+    # than one sample's, so it is weighed more than the fusion's general 0.05 rad; 0.025 by
+    # measurement (the dynamic full mine: 4.12 cm, 6.66 with one sample at 0.05 and 7.07 with
+    # the mean at 0.05; docs/tracked.md)
     gravity_sigma: float = 0.025  # rad
     # Roofs (issue 12): mapping.min_clearance = height + clearance_margin and
     # mapping.max_height_above_robot unless the scenario sets them
