@@ -23,6 +23,8 @@ import numpy as np
 from hexdrake.localization import quaternion as qt
 from hexdrake.localization.params import FusionParams
 
+GRAVITY = 9.81  # m/s^2, the specific force an accelerometer at rest reads
+
 
 def skew(v) -> np.ndarray:
     x, y, z = v
@@ -288,7 +290,7 @@ class OrientationEKF:
         sig = np.broadcast_to(np.asarray(sigma, float), (3,))
         return self._correct(H, r, np.diag(sig**2), gate)
 
-    def correct_gravity(self, a_B, sigma: float, g: float = 9.81) -> GateResult | None:
+    def correct_gravity(self, a_B, sigma: float, g: float = GRAVITY) -> GateResult | None:
         """AHRS correction: the accelerometer's specific force at rest is R_WB^T [0, 0, g].
 
         Skipped (None) when |a| differs from g by more than gravity_max_deviation (the body is

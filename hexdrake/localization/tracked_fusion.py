@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hexdrake.localization import quaternion as qt
-from hexdrake.localization.kalman import OrientationEKF, PositionKF
+from hexdrake.localization.kalman import GRAVITY, OrientationEKF, PositionKF
 from hexdrake.localization.params import FusionParams, ImuParams
 
 
@@ -55,9 +55,9 @@ class TrackOdometryParams:
     gravity_max_accel: float = 0.2  # m/s^2
     # true: the accelerometer's samples between two gravity corrections (1 / gravity_rate_hz)
     # are averaged (summed in the world frame with the fused orientation at each one's time,
-    # the mean turned into the body frame at the correction), and the mean corrects the tilt (a decimating low-pass); false: one sample each
-    # time, the others dropped (the tracks' jolts at the IMU's 200 Hz then alias into the 20 Hz
-    # it uses). With the platform's gravity_sigma (0.025, TrackedParams) the small mine's tilt
+    # the mean turned into the body frame at the correction), and the mean corrects the tilt
+    # (a decimating low-pass); false: one sample each time, the others dropped (the tracks'
+    # jolts at the IMU's 200 Hz then alias into the 20 Hz it uses). With the platform's gravity_sigma (0.025, TrackedParams) the small mine's tilt
     # error halved, dynamic (docs/tracked.md "Gravity averaged")
     gravity_average: bool = True
     accel_filter_s: float = 0.1  # s, the speed change's low-pass (its readings' noise: 1 cm/s)
@@ -162,13 +162,14 @@ class TrackedFusion:
             # a jolt's sample (its norm off g as correct_gravity's gate says) stays out of the
             # mean; the others are summed in the fused world frame, so the mean is the body's
             # specific force at the correction whatever the body turned in between
-            if not abs(float(np.linalg.norm(a)) - 9.81) <= self.prm.gravity_max_deviation:
+            if not abs(float(np.linalg.norm(a)) - GRAVITY) <= self.prm.gravity_max_deviation:
                 return
-            self._g_sum += self.ekf.R_WB @ a
+            R_WB = self.ekf.R_WB  # (a property: the quaternion's matrix, made once)
+            self._g_sum += R_WB @ a
             self._g_n += 1
             if not due:
                 return
-            a = self.ekf.R_WB.T @ (self._g_sum / self._g_n)
+            a = R_WB.T @ (self._g_sum / self._g_n)
             self._g_sum[:] = 0.0
             self._g_n = 0
         self.ekf.correct_gravity(a, self.prm.gravity_sigma)
