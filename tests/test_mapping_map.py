@@ -51,6 +51,67 @@ def test_quadtree_lookup_matches_a_dictionary():
     assert np.array_equal(tree.tile_coords[ids], coords)
 
 
+def test_lookup_grid_is_kept_until_the_tree_gains_a_tile():
+    """lookup_grid keeps the last rectangle's ids (read-only) and gives the fresh lookup again
+    after any new tile, inside the rectangle or beyond the root (a new root)."""
+    rng = np.random.default_rng(3)
+    tree = TileQuadtree(4)
+    tree.ensure_tiles(rng.integers(-20, 20, 30), rng.integers(-20, 20, 30))
+
+    def fresh(i0, j0, ni, nj):
+        i, j = np.meshgrid(np.arange(i0, i0 + ni), np.arange(j0, j0 + nj), indexing="ij")
+        return tree.lookup(i, j)
+
+    g = tree.lookup_grid(-10, -8, 25, 21)
+    np.testing.assert_array_equal(g, fresh(-10, -8, 25, 21))
+    assert not g.flags.writeable
+    assert tree.lookup_grid(-10, -8, 25, 21) is g  # kept
+    for ti, tj in ([3, 4], [500, -700], [-9, 12]):  # inside; a new root; inside again
+        if tree.lookup(np.array([ti]), np.array([tj]))[0]:
+            continue
+        tree.ensure_tiles([ti], [tj])
+        got = tree.lookup_grid(-10, -8, 25, 21)
+        np.testing.assert_array_equal(got, fresh(-10, -8, 25, 21))
+        if -10 <= ti < 15 and -8 <= tj < 13:
+            assert got[ti + 10, tj + 8] > 0
+    t = TileQuadtree(4)  # a tile beside another in its 2 x 2 block: a new tile, no new node
+    t.ensure_tiles([0], [0])
+    assert t.lookup_grid(0, 0, 2, 2)[0, 1] == 0
+    nodes = t.n_nodes
+    t.ensure_tiles([0], [1])
+    assert t.n_nodes == nodes and t.lookup_grid(0, 0, 2, 2)[0, 1] > 0
+    other = tree.lookup_grid(-11, -8, 25, 21)  # another rectangle
+    np.testing.assert_array_equal(other, fresh(-11, -8, 25, 21))
+    c = copy.deepcopy(tree)  # a copy goes its own way
+    c.ensure_tiles([14], [12])
+    np.testing.assert_array_equal(tree.lookup_grid(-11, -8, 25, 21), fresh(-11, -8, 25, 21))
+    assert c.lookup_grid(-10, -8, 25, 21)[24, 20] > 0
+    assert tree.lookup_grid(-10, -8, 25, 21)[24, 20] == fresh(-10, -8, 25, 21)[24, 20]
+
+
+def test_a_visit_alone_copies_no_height_layer_of_the_window():
+    """A process() whose only change is the visit (the robot stood still, no insert) keeps the
+    window's heights, variances and distance cost (the same arrays: a window's copy is all of
+    it), and the window still equals one read afresh."""
+    kw = dict(window_size=4.0, variance_growth=0.0, c_min=2)
+    m = ElevationMap(params(**kw))
+    m.insert(cell_points(-1.0, -1.0, 3.0, 3.0), [1.0, 1.0, 2.0])
+    m.process([1.0, 1.0, 0.3], time=0.0)
+    w0 = m._window
+    m.process([1.3, 1.1, 0.3], time=1.0)  # a visit 0.3 m on: new visited cells, same heights
+    w1 = m._window
+    assert w1.elevation is w0.elevation and w1.variance is w0.variance
+    assert w1.cost is w0.cost
+    ref = copy.deepcopy(m)
+    ref._wcache = None
+    ref.process([1.3, 1.1, 0.3], time=1.0)
+    for name in ("elevation", "variance", "cell_class", "cost"):
+        np.testing.assert_array_equal(getattr(w1, name), getattr(ref._window, name))
+    m.insert(cell_points(1.0, 1.0, 1.5, 1.5, height=lambda x, y: 0.5 + 0 * x), [1, 1, 2.0])
+    m.process([1.3, 1.1, 0.3], time=2.0)  # a height changed: a new array
+    assert m._window.elevation is not w1.elevation
+
+
 def test_expansion_keeps_content():
     m = ElevationMap(params())
     m.insert(cell_points(0.0, 0.0, 2.0, 2.0), [1.0, 1.0, 2.0])

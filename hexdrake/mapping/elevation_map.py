@@ -64,6 +64,11 @@ def _as_point(value, name: str, sizes=(2, 3)) -> np.ndarray:
     return p
 
 
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two arrays of one shape and dtype hold the same bytes (NaN and -0.0 included)."""
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
 def _sizes_text(sizes) -> str:
     return " or ".join(f"({s},)" for s in sizes)
 
@@ -187,8 +192,15 @@ class ElevationMap:
             ri, rj = np.nonzero(redo)
             sub = ids[ri, rj]
             for k, name in enumerate(names):
+                new = getattr(self._tree, name)[sub]
+                view = layers[k].reshape(n, T, n, T).transpose(0, 2, 1, 3)
+                # a layer whose redone tiles hold the same bits is kept, not copied: a visit
+                # (mark_visited, every update) flags its tiles dirty but changes only `visited`,
+                # and each copy is the whole window (the full mine's 130 m: 0.8 M cells a layer)
+                if not fresh[k] and _same_bits(view[ri, rj], new):
+                    continue
                 a = layers[k] if fresh[k] else layers[k].copy()
-                a.reshape(n, T, n, T).transpose(0, 2, 1, 3)[ri, rj] = getattr(self._tree, name)[sub]
+                a.reshape(n, T, n, T).transpose(0, 2, 1, 3)[ri, rj] = new
                 layers[k] = a
         return (ids, *layers)
 
@@ -694,7 +706,6 @@ class ElevationMap:
             cost = self._window.cost
             if changed is None:
                 return cost
-            cost = cost.copy()  # the last window's is shared by its snapshots
             k = self._cost_pad()
             r0, r1, c0, c1 = changed
             a0, a1 = max(r0 - k, 0), min(r1 + k, stored.shape[0])  # cost that may change
@@ -702,7 +713,11 @@ class ElevationMap:
             s0, s1 = max(a0 - k, 0), min(a1 + k, stored.shape[0])  # classes it depends on
             q0, q1 = max(b0 - k, 0), min(b1 + k, stored.shape[1])
             sub = traversability.distance_cost(stored[s0:s1, q0:q1], prm.d, prm.d_obs)
-            cost[a0:a1, b0:b1] = sub[a0 - s0 : a1 - s0, b0 - q0 : b1 - q0]
+            sub = sub[a0 - s0 : a1 - s0, b0 - q0 : b1 - q0]
+            if _same_bits(np.ascontiguousarray(cost[a0:a1, b0:b1]), np.ascontiguousarray(sub)):
+                return cost  # (a visit's redone classes, as a rule: the copy is the window's)
+            cost = cost.copy()  # the last window's is shared by its snapshots
+            cost[a0:a1, b0:b1] = sub
             return cost
         cost = np.full(stored.shape, prm.d_obs, dtype=np.float32)
         known = stored != CellClass.UNKNOWN

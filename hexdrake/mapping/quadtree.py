@@ -187,11 +187,21 @@ class TileQuadtree:
         return node
 
     def lookup_grid(self, ti0: int, tj0: int, ni: int, nj: int) -> np.ndarray:
-        """(ni, nj) tile ids of the rectangle of tiles starting at (ti0, tj0): the QPTRmatrix."""
+        """(ni, nj) tile ids of the rectangle of tiles starting at (ti0, tj0): the QPTRmatrix.
+        Read-only: the last rectangle's ids are kept until the tree gains a tile or a node (it
+        never loses one), so the map's window, looked up at every update, costs one descent per
+        change (the full mine's 109 x 109 tiles: 0.8 ms a descent)."""
+        key = (int(ti0), int(tj0), int(ni), int(nj), self.n_tiles, self.n_nodes, self.root)
+        got = getattr(self, "_grid", None)
+        if got is not None and got[0] == key:
+            return got[1]
         ti = np.arange(ti0, ti0 + ni, dtype=np.int64)[:, None]
         tj = np.arange(tj0, tj0 + nj, dtype=np.int64)[None, :]
         ti, tj = np.broadcast_arrays(ti, tj)
-        return self.lookup(ti, tj)
+        ids = self.lookup(ti, tj)
+        ids.flags.writeable = False
+        self._grid = (key, ids)  # (a tuple: copies of the tree share it)
+        return ids
 
     # ---------------------------------------------------------------------------------------
     def mark_dirty(self, ids: np.ndarray, ring: int = 0) -> None:
