@@ -453,6 +453,13 @@ def validate(s: Scenario, source: str) -> None:
             f"{source}: 'robot.start' must be three finite numbers [x m, y m, yaw rad], got "
             f"{_quote(s.robot.start)}"
         )
+    from hexdrake.localization.params import IMU_SAMPLING
+
+    if s.sensors.imu.sampling not in IMU_SAMPLING:
+        raise ScenarioError(
+            f"{source}: 'sensors.imu.sampling' must be one of {', '.join(IMU_SAMPLING)}, "
+            f"got {_quote(s.sensors.imu.sampling)}"
+        )
     if s.simulation.fidelity not in ("dynamic", "kinematic"):
         raise ScenarioError(
             f"{source}: 'simulation.fidelity' must be dynamic or kinematic, "

@@ -80,14 +80,40 @@ def add_rgbd_camera(builder, station, params: SensorsConfig, rate_hz: float | No
     return sensor
 
 
+def add_mean_imu_truth(builder, plant, body, X_BS, rate_hz: float, X_WB0, name: str = "imu_truth"):
+    """MeanImuTruth on frame X_BS of `body`, fed by the plant's body poses and velocities:
+    (angular_velocity_true, acceleration_true) output ports for ImuNoise."""
+    from hexdrake.systems.imu import MeanImuTruth
+
+    g = plant.gravity_field().gravity_vector()
+    truth = builder.AddSystem(MeanImuTruth(int(body.index()), X_BS, rate_hz, g, X_WB0))
+    truth.set_name(name)
+    builder.Connect(plant.get_body_poses_output_port(), truth.GetInputPort("body_poses"))
+    builder.Connect(
+        plant.get_body_spatial_velocities_output_port(),
+        truth.GetInputPort("body_spatial_velocities"),
+    )
+    return truth.GetOutputPort("angular_velocity_true"), truth.GetOutputPort("acceleration_true")
+
+
 def add_imu(builder, station, params, name: str = "imu"):
-    """Drake's Gyroscope and Accelerometer on the `imu` frame, sampled with noise by ImuNoise."""
+    """The true rate and specific force of the `imu` frame (MeanImuTruth with params.sampling
+    "mean", Drake's Gyroscope and Accelerometer with "instant"), sampled with noise by ImuNoise."""
     from pydrake.systems.sensors import Accelerometer, Gyroscope
 
     from hexdrake.systems.imu import ImuNoise
+    from hexdrake.systems.stage_timing import timed
 
     plant, body = station.plant, station.body
     X_BS = frame_pose_in_body(station, "imu")
+    if params.sampling == "mean":
+        w_true, a_true = add_mean_imu_truth(builder, plant, body, X_BS, params.rate_hz,
+                                            start_pose(station), f"{name}_truth")  # fmt: skip
+        noise = builder.AddSystem(timed(ImuNoise)(params))
+        noise.set_name(name)
+        builder.Connect(w_true, noise.GetInputPort("angular_velocity_true"))
+        builder.Connect(a_true, noise.GetInputPort("acceleration_true"))
+        return noise
     g = plant.gravity_field().gravity_vector()
     gyro = builder.AddSystem(Gyroscope(body, X_BS))
     accel = builder.AddSystem(Accelerometer(body, X_BS, g))

@@ -19,6 +19,15 @@ class ImuParams:
     accel_bias_walk: float = 1e-5  # m/s^3/sqrt(Hz)
     accel_bias_initial: float = 0.0  # m/s^2, 1-sigma turn-on bias per axis
     seed: int = 11
+    # what a sample holds at the dynamic fidelity: "mean", the rate and specific force averaged
+    # over the sample period (a MEMS IMU filters and decimates inside; a strapdown IMU gives
+    # delta-angles and delta-velocities: hexdrake.systems.imu.MeanImuTruth), or "instant",
+    # Drake's Gyroscope and Accelerometer read at the sample's instant (the contact plant's
+    # vibrations then alias into the gyro's integral: docs/tracked.md "The IMU's samples")
+    sampling: str = "mean"
+
+
+IMU_SAMPLING = ("mean", "instant")
 
 
 @dataclass

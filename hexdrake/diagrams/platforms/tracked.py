@@ -257,6 +257,15 @@ def _add_odometry_and_imu(builder, scenario: Scenario, parts: TrackedParts, X_WB
         plant, body = parts.plant, parts.body
         odometry = builder.AddSystem(TrackOdometry(params, plant, parts.model))
         builder.Connect(plant.get_state_output_port(), odometry.GetInputPort("plant_state"))
+        if scenario.sensors.imu.sampling == "mean":
+            from hexdrake.diagrams.sensors import add_mean_imu_truth
+
+            w_true, a_true = add_mean_imu_truth(builder, plant, body, RigidTransform(),
+                                                scenario.sensors.imu.rate_hz, X_WB0)  # fmt: skip
+            odometry.set_name("track_odometry")
+            builder.Connect(w_true, imu.GetInputPort("angular_velocity_true"))
+            builder.Connect(a_true, imu.GetInputPort("acceleration_true"))
+            return odometry, imu
         gyro = builder.AddSystem(Gyroscope(body, RigidTransform()))
         accel = builder.AddSystem(
             Accelerometer(body, RigidTransform(), plant.gravity_field().gravity_vector())
