@@ -85,7 +85,10 @@ class MeanImuTruth(LeafSystem):
     log(R_prev^T R_now) / dt (a strapdown IMU's delta-angle; integrated, the gyro turns exactly
     as the body did) and the specific force R_mid^T ((v_now - v_prev) / dt - g) (its
     delta-velocity; R_mid: halfway through the turn), from the plant's body poses and velocities
-    sampled just before each of ImuNoise's samples.
+    sampled just before each of ImuNoise's samples. A discrete plant holds its state between
+    its steps, so each sample holds the plant steps that fell within its period (on the tracked
+    robot's 8 ms plant none or one of them in 5 ms: a steady spin reads 0 or 1.6 times itself),
+    and the samples add up to the plant's own turn and change of velocity exactly.
 
     Drake's Gyroscope and Accelerometer give the instantaneous values, which ImuNoise sampled
     at 200 Hz: the tracked robot's contact plant steps at 8 ms and its hull vibrates at tens of
