@@ -1,4 +1,5 @@
-"""ImuNoise (Drake Gyroscope/Accelerometer + noise) through its ports: noise vs densities."""
+"""ImuNoise (over Drake's Gyroscope/Accelerometer or MeanImuTruth) through its ports: noise vs
+densities; MeanImuTruth's means against closed forms."""
 
 import numpy as np
 import pytest
@@ -184,3 +185,102 @@ def test_imu_sampling_is_checked():
 
     with pytest.raises(ScenarioError, match="sensors.imu.sampling"):
         load_scenario_text("sensors: {imu: {sampling: averaged}}\n")
+
+
+def test_mean_imu_on_an_offset_and_turned_sensor_frame():
+    """A sensor frame S turned 90 deg about x and 0.1 m / 0.05 m off the body's origin, the
+    body spinning about the vertical: its rate is R_BS^T w_B and its specific force the mean
+    acceleration of its point over the period less g, in S halfway through the turn (closed
+    forms)."""
+    from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+    from hexdrake.systems.imu import MeanImuTruth
+
+    dt, wz = 0.005, 0.7
+    g = np.array([0.0, 0.0, -9.81])
+    R_BS = RotationMatrix(RollPitchYaw(np.pi / 2, 0.0, 0.0)).matrix()
+    p_BS = np.array([0.1, 0.0, 0.05])
+    truth = MeanImuTruth(0, RigidTransform(RotationMatrix(R_BS), p_BS), 1.0 / dt, g,
+                         RigidTransform())  # fmt: skip
+
+    def Rz(a):
+        return RollPitchYaw(0.0, 0.0, a).ToRotationMatrix().matrix()
+
+    w_W = np.array([0.0, 0.0, wz])
+
+    def at(t):  # the body's pose and origin velocity (it spins in place)
+        X = np.eye(4)
+        X[:3, :3] = Rz(wz * t)
+        return X
+
+    def v_S(t):
+        return np.cross(w_W, Rz(wz * t) @ p_BS)
+
+    t0, t1 = 0.3, 0.3 + dt
+    R0 = Rz(wz * t0) @ R_BS
+    x = np.r_[np.zeros(6), R0.ravel(), v_S(t0), t0]
+    y = truth.sample(x, t1, at(t1), w_W, np.zeros(3))
+    np.testing.assert_allclose(y[:3], R_BS.T @ [0.0, 0.0, wz], atol=1e-12)
+    R_mid = Rz(wz * (t0 + t1) / 2) @ R_BS
+    f = R_mid.T @ ((v_S(t1) - v_S(t0)) / dt - g)
+    np.testing.assert_allclose(y[3:6], f, atol=1e-12)
+    # the centripetal acceleration of the point 0.1 m out, and g, in the turned frame
+    assert np.linalg.norm((v_S(t1) - v_S(t0)) / dt) == pytest.approx(wz**2 * 0.1, rel=1e-4)
+
+
+def test_a_mean_imu_sample_covers_the_period_before_its_stamp():
+    """A continuous plant's free body, started tilted and turned, spins at W; at t = 1 s its
+    spin is doubled. ImuNoise's sample stamped t holds the mean over [t - dt, t]: W at 1 s, 2 W
+    at 1 s + dt (a sample late: W again), and the first sample reads W, not the start pose's
+    turn."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+    from pydrake.multibody.math import SpatialVelocity
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+    from pydrake.multibody.tree import SpatialInertia, UnitInertia
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from hexdrake.diagrams.sensors import add_mean_imu_truth
+    from hexdrake.systems.imu import ImuNoise
+
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
+    inertia = SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1))
+    body = plant.AddRigidBody("ball", inertia)
+    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+    plant.Finalize()
+    X0 = RigidTransform(RollPitchYaw(0.2, -0.1, 1.5), [1.0, 2.0, 0.5])
+    w_true, a_true = add_mean_imu_truth(builder, plant, body, RigidTransform(), 200.0, X0)
+    p = ImuParams(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_walk=0.0,
+                  accel_bias_walk=0.0)  # fmt: skip
+    imu = builder.AddSystem(ImuNoise(p))
+    builder.Connect(w_true, imu.GetInputPort("angular_velocity_true"))
+    builder.Connect(a_true, imu.GetInputPort("acceleration_true"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.get_mutable_integrator().set_target_accuracy(1e-10)
+    ctx = sim.get_mutable_context()
+    pctx = plant.GetMyMutableContextFromRoot(ctx)
+    ictx = imu.GetMyContextFromRoot(ctx)
+    plant.SetFreeBodyPose(pctx, body, X0)
+    w_W = X0.rotation().matrix() @ W  # W in the start frame: the body's rate W throughout
+    plant.SetFreeBodySpatialVelocity(pctx, body, SpatialVelocity(w_W, np.zeros(3)))
+    dt = 1.0 / p.rate_hz
+
+    def sample_at(t):
+        sim.AdvanceTo(t)
+        stamp = imu.GetOutputPort("imu_stamp").Eval(ictx)[0]
+        return stamp, imu.GetOutputPort("angular_velocity").Eval(ictx)
+
+    stamp, w = sample_at(1.5 * dt)
+    assert stamp == pytest.approx(dt)
+    np.testing.assert_allclose(w, W, atol=1e-3)  # (the first period is 1 us short)
+    sample_at(1.0)
+    R = plant.EvalBodyPoseInWorld(pctx, body).rotation().matrix()
+    plant.SetFreeBodySpatialVelocity(pctx, body, SpatialVelocity(2 * R @ W, np.zeros(3)))
+    stamp, w = sample_at(1.0 + 0.5 * dt)
+    assert stamp == pytest.approx(1.0)
+    np.testing.assert_allclose(w, W, atol=1e-6)
+    stamp, w = sample_at(1.0 + 1.5 * dt)
+    assert stamp == pytest.approx(1.0 + dt)
+    np.testing.assert_allclose(w, 2 * W, atol=1e-3)

@@ -17,7 +17,7 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
-from hexdrake.localization.params import SensorsConfig
+from hexdrake.localization.params import SensorsConfig, check_sampling
 
 RENDERER = "vtk"
 
@@ -106,6 +106,7 @@ def add_imu(builder, station, params, name: str = "imu"):
 
     plant, body = station.plant, station.body
     X_BS = frame_pose_in_body(station, "imu")
+    check_sampling(params)
     if params.sampling == "mean":
         w_true, a_true = add_mean_imu_truth(builder, plant, body, X_BS, params.rate_hz,
                                             start_pose(station), f"{name}_truth")  # fmt: skip

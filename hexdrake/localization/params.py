@@ -30,6 +30,15 @@ class ImuParams:
 IMU_SAMPLING = ("mean", "instant")
 
 
+def check_sampling(imu: ImuParams) -> None:
+    """A ValueError naming sensors.imu.sampling unless it is one of IMU_SAMPLING (the scenario
+    loader checks it too; parameters made in code come here)."""
+    if imu.sampling not in IMU_SAMPLING:
+        raise ValueError(
+            f"sensors.imu.sampling must be one of {', '.join(IMU_SAMPLING)}, got {imu.sampling!r}"
+        )
+
+
 @dataclass
 class GnssParams:
     """GNSS receiver (2.2): white noise, a first-order Gauss-Markov bias, dropouts, outliers."""

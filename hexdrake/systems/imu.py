@@ -1,6 +1,8 @@
-"""BMI055-class IMU noise (thesis 4.2.2, 5.3.1): Drake's Gyroscope and Accelerometer give the true
-body rate and specific force; this system samples them at 200 Hz and adds white noise and a bias
-random walk (sensor_models.imu_step). Wired by hexdrake.diagrams.sensors.add_imu.
+"""BMI055-class IMU (thesis 4.2.2, 5.3.1): the true body rate and specific force (MeanImuTruth's
+means over each sample period, `sensors.imu.sampling: mean`; Drake's Gyroscope and Accelerometer
+at the sample's instant with `instant`; KinematicImuTruth at the kinematic fidelity) sampled by
+ImuNoise at 200 Hz with white noise and a bias random walk added (sensor_models.imu_step). Wired
+by hexdrake.diagrams.sensors.add_imu and the tracked platform's station.
 """
 
 import math
@@ -93,7 +95,7 @@ class MeanImuTruth(LeafSystem):
     Drake's Gyroscope and Accelerometer give the instantaneous values, which ImuNoise sampled
     at 200 Hz: the tracked robot's contact plant steps at 8 ms and its hull vibrates at tens of
     Hz (0.06-0.11 rad/s), so five plant steps were read eight times, some twice and some once,
-    and the integrated gyro missed the body's turn by 0.8 mrad/s of yaw and 0.08 mrad/s of
+    and the integrated gyro missed the body's turn by 0.9 mrad/s of yaw and 0.08 mrad/s of
     tilt in the basement, which the fusion's gravity held against as a standing 2-4 mrad tilt
     error (docs/tracked.md "The IMU's samples"). A real MEMS IMU filters and decimates inside.
     Inputs `body_poses`, `body_spatial_velocities` (the plant's); outputs

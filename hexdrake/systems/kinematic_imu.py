@@ -1,6 +1,6 @@
 """KinematicImuTruth: the true rate and specific force of the kinematic tracked robot (issue 12),
-for ImuNoise, which samples them like Drake's Gyroscope and Accelerometer at the dynamic
-fidelity.
+for ImuNoise, which samples them as it samples MeanImuTruth's (or Drake's Gyroscope and
+Accelerometer's) at the dynamic fidelity.
 
 The kinematic body moves in steps of `period_s` (KinematicTracked: by the command, seated on
 the ground under its wheels, so it rolls and pitches over rails and rubble). Just after each

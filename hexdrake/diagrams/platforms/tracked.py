@@ -20,6 +20,7 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from hexdrake.diagrams.platforms import Station
 from hexdrake.diagrams.world import add_world
+from hexdrake.localization.params import check_sampling
 from hexdrake.locomotion.skid_steer import KinematicTracked, TrackedState
 from hexdrake.models import TRACKED_SDF
 from hexdrake.scenarios import Scenario
@@ -232,9 +233,10 @@ def finish_dynamic(builder, scenario: Scenario, source: str, plant, scene_graph,
 
 def _add_odometry_and_imu(builder, scenario: Scenario, parts: TrackedParts, X_WB_true, command,
                           X_WB0):  # fmt: skip
-    """The tracks' odometry and the IMU (ImuNoise over the true rate and specific force: Drake's
-    Gyroscope and Accelerometer on the hull at the dynamic fidelity, KinematicImuTruth at the
-    kinematic one)."""
+    """The tracks' odometry and the IMU (ImuNoise over the true rate and specific force: at the
+    dynamic fidelity MeanImuTruth's means over each sample on the hull, or Drake's Gyroscope and
+    Accelerometer with `sensors.imu.sampling: instant`; KinematicImuTruth at the kinematic
+    one)."""
     from hexdrake.systems.imu import ImuNoise
     from hexdrake.systems.track_odometry import TrackOdometry
 
@@ -257,6 +259,7 @@ def _add_odometry_and_imu(builder, scenario: Scenario, parts: TrackedParts, X_WB
         plant, body = parts.plant, parts.body
         odometry = builder.AddSystem(TrackOdometry(params, plant, parts.model))
         builder.Connect(plant.get_state_output_port(), odometry.GetInputPort("plant_state"))
+        check_sampling(scenario.sensors.imu)
         if scenario.sensors.imu.sampling == "mean":
             from hexdrake.diagrams.sensors import add_mean_imu_truth
 
