@@ -221,6 +221,30 @@ def test_gravity_with_the_tracks_acceleration_taken_out_keeps_the_tilt_level():
 
 
 @pytest.mark.timeout(60)
+def test_gravity_waits_out_a_turn_about_a_point_behind_the_imu():
+    # level, turning in place at 0.6 rad/s for 20 s about a point 0.1 m behind the IMU (where a
+    # skid-steer robot's slip puts its centre of turn): the IMU's point circles it, and the
+    # accelerometer reads [-w^2 d, 0, g] (3.7 mrad of pitch if taken as gravity). Samples while
+    # the body turns faster than gravity_max_turn_rate are skipped: the gyro holds the level;
+    # with the gate opened the tilt follows the centripetal pull.
+    def run(max_turn_rate):
+        fz = _fusion()
+        fz.odo = replace(fz.odo, gravity_max_turn_rate=max_turn_rate)
+        w, d = 0.6, 0.1
+        for k in range(1, 200 * 20 + 1):
+            t = 0.005 * k
+            if k % 4 == 0:
+                fz.on_tracks(t, 0.0, w)
+            fz.on_imu(t, np.array([0.0, 0.0, w]), np.array([-w * w * d, 0.0, 9.81]))
+        R = qt.to_rotation_matrix(fz.ekf.q)
+        return math.acos(min(1.0, R[2, 2]))
+
+    gated, open_ = run(TrackOdometryParams().gravity_max_turn_rate), run(10.0)
+    print(f"tilt after 20 s of turning: gated {1e3 * gated:.2f}, open {1e3 * open_:.2f} mrad")
+    assert gated < 0.5e-3 and open_ > 1.5e-3
+
+
+@pytest.mark.timeout(60)
 def test_gravity_averaged_between_corrections_tilts_less_with_jolts():
     # the body level and at rest, the hull's jolts white (0.5 m/s^2 on each axis, drawn at the
     # IMU's 200 Hz), the gyro exact: a correction every 1 / gravity_rate_hz (20 Hz) from one

@@ -53,6 +53,13 @@ class TrackOdometryParams:
     # height drifted by it: docs/tracked.md)
     gravity_motion: bool = True
     gravity_max_accel: float = 0.2  # m/s^2
+    # rad/s: samples while the body turns faster are skipped too. A skid-steer robot turns
+    # about a point off its IMU (where the tracks' slip puts it), whose centripetal and
+    # tangential accelerations the motion model does not know: on the dynamic basement the
+    # accelerometer's gravity read 2-4 mrad off along the body's x while turning at 0.2-1
+    # rad/s, 22 mrad while a turn started or stopped (0.05-0.2 rad/s), 0.3 mrad below 0.05
+    # (docs/tracked.md "Turning samples")
+    gravity_max_turn_rate: float = 0.05
     # true: the accelerometer's samples between two gravity corrections (1 / gravity_rate_hz)
     # are averaged (summed in the world frame with the fused orientation at each one's time,
     # the mean turned into the body frame at the correction), and the mean corrects the tilt
@@ -73,6 +80,11 @@ class TrackOdometryParams:
                 raise ValueError(f"odometry.{name} must be a finite number >= 0, got {v!r}")
         if not (np.isfinite(self.accel_filter_s) and self.accel_filter_s > 0):
             raise ValueError(f"odometry.accel_filter_s must be > 0 s, got {self.accel_filter_s!r}")
+        if not (np.isfinite(self.gravity_max_turn_rate) and self.gravity_max_turn_rate > 0):
+            raise ValueError(
+                "odometry.gravity_max_turn_rate must be > 0 rad/s, got "
+                f"{self.gravity_max_turn_rate!r}"
+            )
         if not (np.isfinite(self.gravity_max_accel) and self.gravity_max_accel > 0):
             raise ValueError(
                 f"odometry.gravity_max_accel must be > 0 m/s^2, got {self.gravity_max_accel!r}"
@@ -157,6 +169,8 @@ class TrackedFusion:
             if not abs(self._accel) <= self.odo.gravity_max_accel:  # (NaN: not used)
                 return
             w_z = float(np.asarray(w_B, float)[2]) - float(self.ekf.b[2])
+            if not abs(w_z) <= self.odo.gravity_max_turn_rate:
+                return
             a = a - np.array([self._accel, self._v * w_z, 0.0])
         if self.odo.gravity_average:
             # a jolt's sample (its norm off g as correct_gravity's gate says) stays out of the
