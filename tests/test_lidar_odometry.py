@@ -225,8 +225,8 @@ def test_gravity_waits_out_a_turn_about_a_point_behind_the_imu():
     # level, turning in place at 0.6 rad/s for 20 s about a point 0.1 m behind the IMU (where a
     # skid-steer robot's slip puts its centre of turn): the IMU's point circles it, and the
     # accelerometer reads [-w^2 d, 0, g] (3.7 mrad of pitch if taken as gravity). Samples while
-    # the body turns faster than gravity_max_turn_rate are skipped: the gyro holds the level;
-    # with the gate opened the tilt follows the centripetal pull.
+    # the body turns faster than gravity_max_turn_rate (0.05 rad/s here) are skipped: the gyro
+    # holds the level; with the gate open (the default) the tilt follows the centripetal pull.
     def run(max_turn_rate):
         fz = _fusion()
         fz.odo = replace(fz.odo, gravity_max_turn_rate=max_turn_rate)
@@ -239,7 +239,7 @@ def test_gravity_waits_out_a_turn_about_a_point_behind_the_imu():
         R = qt.to_rotation_matrix(fz.ekf.q)
         return math.acos(min(1.0, R[2, 2]))
 
-    gated, open_ = run(TrackOdometryParams().gravity_max_turn_rate), run(10.0)
+    gated, open_ = run(0.05), run(TrackOdometryParams().gravity_max_turn_rate)
     print(f"tilt after 20 s of turning: gated {1e3 * gated:.2f}, open {1e3 * open_:.2f} mrad")
     assert gated < 0.5e-3 and open_ > 1.5e-3
 

@@ -58,8 +58,10 @@ class TrackOdometryParams:
     # tangential accelerations the motion model does not know: on the dynamic basement the
     # accelerometer's gravity read 2-4 mrad off along the body's x while turning at 0.2-1
     # rad/s, 22 mrad while a turn started or stopped (0.05-0.2 rad/s), 0.3 mrad below 0.05
-    # (docs/tracked.md "Turning samples")
-    gravity_max_turn_rate: float = 0.05
+    # (docs/tracked.md "Turning samples"). 0.05 took the basement's map from 3.71 to 2.22 cm
+    # and the full mine's --seed 2 from 7.13 to 3.56, but its own seed from 1.90 to 10.09 (and
+    # --seed 3 wedged on a rail): not the default; 100 (the default) waits out no turn
+    gravity_max_turn_rate: float = 100.0
     # true: the accelerometer's samples between two gravity corrections (1 / gravity_rate_hz)
     # are averaged (summed in the world frame with the fused orientation at each one's time,
     # the mean turned into the body frame at the correction), and the mean corrects the tilt
