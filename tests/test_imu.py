@@ -124,6 +124,30 @@ def test_mean_imu_specific_force_is_the_mean_acceleration_less_gravity():
     assert not np.allclose(R_prev, X2[:3, :3])
 
 
+def _ball_with_mean_imu(builder, time_step: float, X0):
+    """A free 1 kg ball without gravity on a plant of `time_step`, MeanImuTruth on it feeding a
+    noiseless ImuNoise: (plant, body, imu, its ImuParams). The caller sets X0 in the context."""
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+    from pydrake.multibody.tree import SpatialInertia, UnitInertia
+
+    from hexdrake.diagrams.sensors import add_mean_imu_truth
+    from hexdrake.systems.imu import ImuNoise
+
+    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=time_step), builder)
+    inertia = SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1))
+    body = plant.AddRigidBody("ball", inertia)
+    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+    plant.Finalize()
+    w_true, a_true = add_mean_imu_truth(builder, plant, body, RigidTransform(), 200.0, X0)
+    p = ImuParams(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_walk=0.0,
+                  accel_bias_walk=0.0)  # fmt: skip
+    imu = builder.AddSystem(ImuNoise(p))
+    builder.Connect(w_true, imu.GetInputPort("angular_velocity_true"))
+    builder.Connect(a_true, imu.GetInputPort("acceleration_true"))
+    return plant, body, imu, p
+
+
 def test_mean_imu_through_its_ports_on_a_spinning_body():
     """MeanImuTruth wired to a discrete plant (8 ms steps; a free body without gravity
     translating and spinning at constant rates) and ImuNoise without noise: each sample holds
@@ -132,29 +156,14 @@ def test_mean_imu_through_its_ports_on_a_spinning_body():
     and the accelerometer at the centre reads nothing."""
     from pydrake.math import RigidTransform
     from pydrake.multibody.math import SpatialVelocity
-    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-    from pydrake.multibody.tree import SpatialInertia, UnitInertia
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import VectorLogSink
 
-    from hexdrake.diagrams.sensors import add_mean_imu_truth
-    from hexdrake.systems.imu import ImuNoise
-
     h = 0.008
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=h), builder)
-    inertia = SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1))
-    body = plant.AddRigidBody("ball", inertia)
-    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
-    plant.Finalize()
     X0 = RigidTransform([1.0, 2.0, 0.5])
-    w_true, a_true = add_mean_imu_truth(builder, plant, body, RigidTransform(), 200.0, X0)
-    p = ImuParams(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_walk=0.0,
-                  accel_bias_walk=0.0)  # fmt: skip
-    imu = builder.AddSystem(ImuNoise(p))
-    builder.Connect(w_true, imu.GetInputPort("angular_velocity_true"))
-    builder.Connect(a_true, imu.GetInputPort("acceleration_true"))
+    plant, body, imu, p = _ball_with_mean_imu(builder, h, X0)
     logs = [builder.AddSystem(VectorLogSink(3, 1.0 / p.rate_hz)) for _ in range(2)]
     builder.Connect(imu.GetOutputPort("angular_velocity"), logs[0].get_input_port())
     builder.Connect(imu.GetOutputPort("linear_acceleration"), logs[1].get_input_port())
@@ -235,27 +244,12 @@ def test_a_mean_imu_sample_covers_the_period_before_its_stamp():
     turn."""
     from pydrake.math import RigidTransform, RollPitchYaw
     from pydrake.multibody.math import SpatialVelocity
-    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-    from pydrake.multibody.tree import SpatialInertia, UnitInertia
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
-    from hexdrake.diagrams.sensors import add_mean_imu_truth
-    from hexdrake.systems.imu import ImuNoise
-
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
-    inertia = SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1))
-    body = plant.AddRigidBody("ball", inertia)
-    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
-    plant.Finalize()
     X0 = RigidTransform(RollPitchYaw(0.2, -0.1, 1.5), [1.0, 2.0, 0.5])
-    w_true, a_true = add_mean_imu_truth(builder, plant, body, RigidTransform(), 200.0, X0)
-    p = ImuParams(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_walk=0.0,
-                  accel_bias_walk=0.0)  # fmt: skip
-    imu = builder.AddSystem(ImuNoise(p))
-    builder.Connect(w_true, imu.GetInputPort("angular_velocity_true"))
-    builder.Connect(a_true, imu.GetInputPort("acceleration_true"))
+    plant, body, imu, p = _ball_with_mean_imu(builder, 0.0, X0)
     diagram = builder.Build()
     sim = Simulator(diagram)
     sim.get_mutable_integrator().set_target_accuracy(1e-10)
