@@ -278,3 +278,16 @@ def test_a_mean_imu_sample_covers_the_period_before_its_stamp():
     stamp, w = sample_at(1.0 + 1.5 * dt)
     assert stamp == pytest.approx(1.0 + dt)
     np.testing.assert_allclose(w, 2 * W, atol=1e-3)
+
+
+def test_cross_is_numpy_s_bit_for_bit():
+    """MeanImuTruth's cross product (np.cross costs 90 us a call at the IMU's rate) gives
+    np.cross's floats exactly, and the right-handed basis."""
+    from hexdrake.systems.imu import _cross
+
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        a, b = rng.normal(size=3) * 10.0, rng.normal(size=3)
+        assert np.array_equal(_cross(a, b), np.cross(a, b))
+    np.testing.assert_array_equal(_cross(np.array([1.0, 0, 0]), np.array([0, 1.0, 0])), [0, 0, 1])
+    np.testing.assert_array_equal(_cross(np.array([0, 1.0, 0]), np.array([1.0, 0, 0])), [0, 0, -1])

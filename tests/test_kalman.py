@@ -421,3 +421,18 @@ def test_fusion_each_odometry_frame_is_one_kalman_correction():
     kf.correct_position(5 * ts, p_last + D, sig + 0.02 * np.linalg.norm(D), f=f)
     np.testing.assert_allclose(fusion.kf.x, kf.x, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(fusion.kf.P, kf.P, rtol=1e-12, atol=1e-18)
+
+
+def test_ekf_rotation_matrix_is_the_quaternion_s_bit_for_bit():
+    """R_WB's scalar form (at the IMU's rate) is quaternion.to_rotation_matrix's arithmetic:
+    equal to the last bit, also for quaternions of other norms, and a rotation about z by a
+    known angle gives its closed form."""
+    ekf = OrientationEKF(FusionParams(), [0, 0, 0, 1], 1e-3, 1e-4)
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        ekf.q = rng.normal(size=4) * rng.uniform(0.5, 2.0)
+        assert np.array_equal(ekf.R_WB, qt.to_rotation_matrix(ekf.q))
+    a = 0.7
+    ekf.q = np.array([0.0, 0.0, np.sin(a / 2), np.cos(a / 2)]) * 3.0
+    c, s = np.cos(a), np.sin(a)
+    np.testing.assert_allclose(ekf.R_WB, [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-15)

@@ -264,7 +264,15 @@ class OrientationEKF:
 
     @property
     def R_WB(self) -> np.ndarray:
-        return qt.to_rotation_matrix(self.q)
+        # quaternion.to_rotation_matrix's arithmetic on one quaternion (called at the IMU's rate,
+        # where the vectorised form's array overhead was 50-70 us a call)
+        q = self.q / np.linalg.norm(self.q, axis=-1, keepdims=True)
+        x, y, z, w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])  # fmt: skip
 
     def _correct(self, H, r, Qm, gate: bool = True) -> GateResult:
         HPHt = H @ self.P @ H.T

@@ -14,7 +14,6 @@ Source `odometry` uses the first two only. All in the world frame; the LIDAR odo
 the world at its first sweep.
 """
 
-import copy
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -114,6 +113,14 @@ def tracked_fusion_params(fusion: FusionParams, step_s: float, mass: float, top_
     )
 
 
+def _shallow(obj):
+    """copy.copy of a plain object (its attribute dict copied) without copy's protocol lookups:
+    40 us -> 2 us a call, four calls per copy, two copies per update at the IMU's rate."""
+    new = object.__new__(type(obj))
+    new.__dict__.update(obj.__dict__)
+    return new
+
+
 class TrackedFusion:
     def __init__(self, params: FusionParams, imu: ImuParams, odometry: TrackOdometryParams, p0, q0,
                  t0: float = 0.0, gauge: float = 0.48):  # fmt: skip
@@ -141,14 +148,14 @@ class TrackedFusion:
     def __deepcopy__(self, memo):
         """The filter's numbers copied, its parameter sets shared (they never change): the
         Context copies it twice around every update, at the IMU's rate."""
-        new = copy.copy(self)
-        new.kf, new.ekf = copy.copy(self.kf), copy.copy(self.ekf)
+        new = _shallow(self)
+        new.kf, new.ekf = _shallow(self.kf), _shallow(self.ekf)
         new._D_since = self._D_since.copy()
         new._g_sum = self._g_sum.copy()
         new.kf.x, new.kf.P = self.kf.x.copy(), self.kf.P.copy()
         new.ekf.q, new.ekf.b, new.ekf.P = self.ekf.q.copy(), self.ekf.b.copy(), self.ekf.P.copy()
         for f in (new.kf, new.ekf):
-            f.gate = copy.copy(f.gate)
+            f.gate = _shallow(f.gate)
             f.gate._rejected = list(f.gate._rejected)
         memo[id(self)] = new
         return new

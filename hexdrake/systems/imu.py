@@ -58,6 +58,14 @@ class ImuNoise(LeafSystem):
         discrete_state.get_mutable_vector(self._state).set_value(x_new)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors, the same floating-point operations as np.cross (which costs
+    about 90 us a call on small arrays)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _rotvec(R: np.ndarray) -> np.ndarray:
     """The rotation vector of a rotation matrix, accurate for small angles (atan2 form)."""
     v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
@@ -143,7 +151,7 @@ class MeanImuTruth(LeafSystem):
         w_WB and origin velocity v_WBo (world frame) at time t."""
         R_WB = X_WB[:3, :3]
         R = R_WB @ self._R_BS
-        v = np.asarray(v_WBo, float) + np.cross(np.asarray(w_WB, float), R_WB @ self._p_BS)
+        v = np.asarray(v_WBo, float) + _cross(np.asarray(w_WB, float), R_WB @ self._p_BS)
         R_prev, v_prev, t_prev = x[6:15].reshape(3, 3), x[15:18], float(x[18])
         dt = t - t_prev
         if not dt > 0:
@@ -151,7 +159,9 @@ class MeanImuTruth(LeafSystem):
         r = _rotvec(R_prev.T @ R)
         R_mid = R_prev @ _exp(0.5 * r)
         f = R_mid.T @ ((v - v_prev) / dt - self._g)
-        return np.r_[r / dt, f, R.ravel(), v, t]
+        out = np.empty(19)  # at the IMU's rate: np.r_ and np.cross cost 25 and 90 us a call
+        out[0:3], out[3:6], out[6:15], out[15:18], out[18] = r / dt, f, R.ravel(), v, t
+        return out
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._state).get_value()

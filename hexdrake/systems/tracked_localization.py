@@ -56,10 +56,11 @@ class TrackedLocalizationSystem(LeafSystem):
         )
         self.register_ms: list[float] = []  # wall time of each sweep's registration (figures)
         self.DeclareAbstractInputPort("X_WB_true", AbstractValue.Make(RigidTransform()))
+        self._in = {}  # the ports the update reads (by name: 30-45 us a lookup at 200 Hz)
         for name, n in (("angular_velocity", 3), ("linear_acceleration", 3), ("imu_stamp", 1),
                         ("track_twist", 2), ("track_stamp", 1), ("velocity_command", 2)):  # fmt: skip
-            self.DeclareVectorInputPort(name, n)
-        self.DeclareAbstractInputPort(
+            self._in[name] = self.DeclareVectorInputPort(name, n)
+        self._in["lidar_sweep"] = self.DeclareAbstractInputPort(
             "lidar_sweep",
             AbstractValue.Make(empty_sweep(params.lidar, np.asarray(params.lidar_mount, float))),
         )
@@ -109,21 +110,21 @@ class TrackedLocalizationSystem(LeafSystem):
         t = context.get_time()
         holder = state.get_mutable_abstract_state(self._filter).get_mutable_value()
         fz = holder.fusion
-        imu_stamp = float(self.GetInputPort("imu_stamp").Eval(context)[0])
+        imu_stamp = float(self._in["imu_stamp"].Eval(context)[0])
         if imu_stamp > x[45]:
             x[45] = imu_stamp
-            fz.on_imu(t, self.GetInputPort("angular_velocity").Eval(context),
-                      self.GetInputPort("linear_acceleration").Eval(context))  # fmt: skip
-        track_stamp = float(self.GetInputPort("track_stamp").Eval(context)[0])
+            fz.on_imu(t, self._in["angular_velocity"].Eval(context),
+                      self._in["linear_acceleration"].Eval(context))  # fmt: skip
+        track_stamp = float(self._in["track_stamp"].Eval(context)[0])
         if track_stamp > x[46]:
             x[46] = track_stamp
-            v, w = self.GetInputPort("track_twist").Eval(context)
+            v, w = self._in["track_twist"].Eval(context)
             fz.on_tracks(t, float(v), float(w))
         p, q, cov = fz.estimate(t)
         holder.remember(t, p, q)
         n_lidar = fz.n_lidar
         if self.source == "lidar":
-            sweep = self.GetInputPort("lidar_sweep").Eval(context)
+            sweep = self._in["lidar_sweep"].Eval(context)
             if sweep.stamp > x[47]:
                 x[47] = sweep.stamp
                 self._on_sweep(holder, sweep, t)
