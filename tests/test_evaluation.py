@@ -166,3 +166,45 @@ def test_reachable_area_matches_an_independent_scoring_from_the_readme_definitio
     layers = DenseLayers(z, z, cls, z, origin, m.resolution)
     expected = (ind.known_on_lattice(cls, origin, origin, h.shape, m.resolution) & theirs).sum()
     assert score_map(layers, truth, ours).coverage == pytest.approx(expected / theirs.sum())
+
+
+def test_geodesic_distance_is_the_octile_distance_in_the_open_and_goes_around_a_wall():
+    from hexdrake.evaluation.exploration import geodesic_distance
+
+    open_ = np.ones((6, 9), bool)
+    g = geodesic_distance(open_, (0, 0), 0.5)
+    i, j = np.mgrid[0:6, 0:9]
+    octile = 0.5 * (np.maximum(i, j) - np.minimum(i, j) + np.sqrt(2.0) * np.minimum(i, j))
+    np.testing.assert_allclose(g, octile, atol=1e-12)
+    wall = np.ones((5, 5), bool)
+    wall[0:4, 2] = False  # a wall with a gap in the last row
+    g = geodesic_distance(wall, (0, 0), 1.0)
+    assert np.isinf(g[0, 2]) and np.isinf(g[3, 2])
+    # (0, 0) -> (4, 2) -> (0, 4): a diagonal, down 3 beside the wall, into the gap (the
+    # diagonal past the wall's end would cut its corner), and back up the other side
+    np.testing.assert_allclose(g[4, 2], 4 + np.sqrt(2.0))
+    np.testing.assert_allclose(g[0, 4], 2 * (4 + np.sqrt(2.0)))
+    assert np.all(np.isinf(geodesic_distance(wall, (0, 2), 1.0)))  # starting in the wall
+
+
+def test_coverage_time_bound_of_a_corridor_from_one_end_and_from_both():
+    """A 20 m x 1 m corridor: from one end at 0.1 m/s with a 2.5 m range the cell x m along it
+    is first seen at (x - 2.5) / 0.1 s, so 95 % of it at (19 - 2.5) / 0.1 = 165 s; a second
+    robot at the other end halves the distance: (9.5 - 2.5) / 0.1 = 70 s; twice the speed
+    halves the time; all of it at the far end's (20 - 2.5) / 0.1."""
+    from hexdrake.evaluation.exploration import coverage_time_bound
+
+    res = 0.05
+    reach = np.ones((400, 20), bool)
+    one = [((0.025, 0.5), reach, 0.1, 2.5)]
+    both = one + [((19.975, 0.5), reach, 0.1, 2.5)]
+    assert coverage_time_bound(reach, res, (0, 0), one) == pytest.approx(165.0, abs=0.5)
+    assert coverage_time_bound(reach, res, (0, 0), both) == pytest.approx(70.0, abs=0.5)
+    fast = [((0.025, 0.5), reach, 0.2, 2.5)]
+    assert coverage_time_bound(reach, res, (0, 0), fast) == pytest.approx(82.5, abs=0.3)
+    assert coverage_time_bound(reach, res, (0, 0), one, 1.0) == pytest.approx(175.0, abs=0.5)
+    # a range past 60 cells takes the block minima: still a bound (never later than exact)
+    far = [((0.025, 0.5), reach, 0.1, 6.0)]
+    assert 130.0 - 2.5 <= coverage_time_bound(reach, res, (0, 0), far) <= 130.0 + 0.5
+    with pytest.raises(ValueError, match="top speed"):
+        coverage_time_bound(reach, res, (0, 0), [((0.025, 0.5), reach, 0.0, 2.5)])

@@ -217,6 +217,10 @@ def test_explore_robots_on_the_command_line(tmp_path, capsys):
                 "peak_kbps", "messages_lost", "contacts", "falls", "untraversable_entries",
                 "map_rmse_mean_m", "map_rmse_worst_m"):  # fmt: skip
         assert key in m["team"], key
+    # the team can have known 95 % no sooner than the bound (0 here: tiny's 95 % lies within
+    # the sensor's range of the starts)
+    bound, t95 = m["team"]["time_to_95_bound_s"], m["team"]["time_to_95_s"]
+    assert bound >= 0 and (t95 is None or t95 >= bound)
     assert m["team"]["mean_kbps"] <= 100.0 and m["team"]["peak_kbps"] <= 100.0 + 32.0
     for f in ("metrics.json", "map.png", "coverage.csv", "robots/robot2/metrics.json",
               "robots/robot/map.npz", "robots/robot2/trajectory_true.tum"):  # fmt: skip
@@ -238,11 +242,14 @@ def test_bench_multi_summary_keys_and_speedup():
                            "mean_kbps": 20.0, "contacts": 0, "falls": 0}  # fmt: skip
         runs[(2, seed)] = {"time_to_95_s": 50.0 + seed, "distance_m": 12.0,
                            "overlap_fraction": 0.3, "mean_kbps": 30.0, "contacts": 0,
-                           "falls": 0}  # fmt: skip
+                           "falls": 0, "time_to_95_bound_s": 20.0 + seed}  # fmt: skip
     out = summarize("yard-small", [1, 2], [1, 2], runs)
     assert set(out) == {"scenario", "seeds", "teams"} and set(out["teams"]) == {"1", "2"}
-    assert set(out["teams"]["2"]) == {"time_to_95_s", "distance_m", "overlap_fraction",
-                                      "mean_kbps", "contacts", "falls", "speedup"}  # fmt: skip
+    assert set(out["teams"]["2"]) == {"time_to_95_s", "time_to_95_bound_s", "distance_m",
+                                      "overlap_fraction", "mean_kbps", "contacts", "falls",
+                                      "speedup"}  # fmt: skip
+    assert out["teams"]["2"]["time_to_95_bound_s"] == pytest.approx(21.5)
+    assert out["teams"]["1"]["time_to_95_bound_s"] is None  # runs written before the key
     assert out["teams"]["2"]["speedup"] == pytest.approx(101.5 / 51.5, abs=1e-4)
     assert out["teams"]["1"]["speedup"] == 1.0
     runs[(2, 2)]["time_to_95_s"] = None  # a run that never reached 95 %

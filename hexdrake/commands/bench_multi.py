@@ -17,8 +17,16 @@ import json
 import sys
 from pathlib import Path
 
-KEYS = ("time_to_95_s", "distance_m", "overlap_fraction", "mean_kbps", "contacts", "falls")
-RUN_KEYS = ("time_to_95_s", "coverage", "distance_m", "overlap_fraction", "mean_kbps",
+KEYS = (
+    "time_to_95_s",
+    "time_to_95_bound_s",
+    "distance_m",
+    "overlap_fraction",
+    "mean_kbps",
+    "contacts",
+    "falls",
+)
+RUN_KEYS = ("time_to_95_s", "time_to_95_bound_s", "coverage", "distance_m", "overlap_fraction", "mean_kbps",
             "peak_kbps", "messages_dropped_cap", "contacts", "min_separation_m", "falls")  # fmt: skip
 
 
@@ -59,7 +67,7 @@ def summarize(scenario: str, seeds: list[int], sizes: list[int], runs: dict,
     if base is None:
         base = mean_or_none([runs[(1, s)]["time_to_95_s"] for s in seeds])
     for n in sizes:
-        row = {k: mean_or_none([runs[(n, s)][k] for s in seeds]) for k in KEYS}
+        row = {k: mean_or_none([runs[(n, s)].get(k) for s in seeds]) for k in KEYS}
         t = row["time_to_95_s"]
         row["speedup"] = None if base is None or t is None or t <= 0 else base / t
         teams[str(n)] = {k: (None if v is None else round(float(v), 4)) for k, v in row.items()}
@@ -111,7 +119,7 @@ def main(args: argparse.Namespace) -> int:
             runs[(n, seed)] = m["team"]
             listed.append({"robots": n, "seed": seed, "status": m["status"],
                            "exploration_time_s": m["exploration_time_s"],
-                           **{k: m["team"][k] for k in RUN_KEYS}})  # fmt: skip
+                           **{k: m["team"].get(k) for k in RUN_KEYS}})  # fmt: skip
             print(f"{args.scenario} robots {n} seed {seed}: {m['status']} in "
                   f"{m['exploration_time_s']:.0f} s, coverage {m['team']['coverage']:.3f}, "
                   f"95 % at {m['team']['time_to_95_s']} s, contacts {m['team']['contacts']}, "

@@ -287,3 +287,83 @@ def untraversable_entries(truth: TruthGrid, p_W: np.ndarray) -> int:
     bad = np.zeros(len(p), dtype=bool)
     bad[inside] = ~truth.traversable[ij[inside, 0], ij[inside, 1]]
     return int(np.count_nonzero(bad[1:] & ~bad[:-1]) + (1 if len(bad) and bad[0] else 0))
+
+
+def geodesic_distance(mask: np.ndarray, start_ij, resolution: float) -> np.ndarray:
+    """(ni, nj) m, the shortest 8-connected path length from cell start_ij through the cells of
+    mask (steps of one cell or one diagonal; a diagonal needs both side cells in mask, so no
+    corner is cut); inf where mask is False or unconnected (Dijkstra, scipy.sparse.csgraph)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    m = np.asarray(mask, dtype=bool)
+    out = np.full(m.shape, np.inf)
+    i0, j0 = (int(v) for v in start_ij)
+    if not (0 <= i0 < m.shape[0] and 0 <= j0 < m.shape[1]) or not m[i0, j0]:
+        return out
+    n = int(m.sum())
+    ids = np.full(m.shape, -1, dtype=np.int64)
+    ids[m] = np.arange(n)
+    ni, nj = m.shape
+    rows, cols, w = [], [], []
+    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):  # cell (i, j) and (i + di, j + dj)
+        j0a, j1a = max(0, -dj), nj - max(0, dj)
+        here, there = (
+            (slice(0, ni - di), slice(j0a, j1a)),
+            (slice(di, ni), slice(j0a + dj, j1a + dj)),
+        )
+        ok = m[here] & m[there]
+        if di and dj:  # a diagonal step: both side cells free
+            ok &= m[di:ni, j0a:j1a] & m[0 : ni - di, j0a + dj : j1a + dj]
+        rows.append(ids[here][ok])
+        cols.append(ids[there][ok])
+        w.append(np.full(int(ok.sum()), resolution * (np.sqrt(2.0) if di and dj else 1.0)))
+    g = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), (n, n))
+    out[m] = dijkstra(g.tocsr(), directed=False, indices=int(ids[i0, j0]))
+    return out
+
+
+def _disc_min(values: np.ndarray, radius_cells: float) -> np.ndarray:
+    """The least value within radius_cells (a disc) of each cell, or a lower bound of it: past
+    60 cells the grid is reduced by block minima first and the disc grown by a block, so the
+    region searched only grows (what is returned never exceeds the exact disc minimum)."""
+    f = max(1, int(np.ceil(radius_cells / 60.0)))
+    v = values
+    if f > 1:
+        ni, nj = v.shape
+        pad = np.full((-(-ni // f) * f, -(-nj // f) * f), np.inf)
+        pad[:ni, :nj] = v
+        v = pad.reshape(pad.shape[0] // f, f, pad.shape[1] // f, f).min(axis=(1, 3))
+    r = radius_cells / f + (np.sqrt(2.0) if f > 1 else 0.0)
+    k = int(np.ceil(r))
+    yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+    out = ndimage.minimum_filter(v, footprint=xx * xx + yy * yy <= r * r + 1e-9, mode="constant",
+                                 cval=np.inf)  # fmt: skip
+    if f > 1:
+        out = np.repeat(np.repeat(out, f, axis=0), f, axis=1)[: values.shape[0], : values.shape[1]]
+    return out
+
+
+def coverage_time_bound(reachable: np.ndarray, resolution: float, origin, robots,
+                        fraction: float = 0.95) -> float:  # fmt: skip
+    """s, a lower bound on the time any exploration of these robots takes to know `fraction` of
+    the reachable cells: a cell is first seen when some robot stands within its sensor range
+    of it, and a robot (start (x, y), reach (ni, nj) bool: the cells its centre can truly reach,
+    top speed v m/s, sensor range R m) stands at q no earlier than geodesic(start, q) / v. So a
+    cell can be known at t(c) = min over robots and reached q within R of c of that time, and
+    `fraction` of them no earlier than that share's quantile of t. Turning, the sensor's field
+    of view, line of sight and planning all make real runs slower. robots: iterable of
+    (start_xy, reach, speed, sensor_range)."""
+    cells = np.asarray(reachable, dtype=bool)
+    if not cells.any():
+        return 0.0
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    t = np.full(cells.shape, np.inf)
+    for start, reach, speed, rng in robots:
+        if not speed > 0:
+            raise ValueError(f"a robot's top speed must be positive, got {speed}")
+        ij = np.floor((np.asarray(start, float)[:2] - np.asarray(origin, float)) / resolution)
+        geo = geodesic_distance(reach, ij.astype(int), resolution)
+        t = np.minimum(t, _disc_min(geo, float(rng) / resolution) / float(speed))
+    return float(np.quantile(t[cells], fraction))

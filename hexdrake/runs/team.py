@@ -27,6 +27,7 @@ from hexdrake.diagrams.exploration import TRAJECTORY_RATE_HZ
 from hexdrake.diagrams.team import TeamDiagram, footprint_radius, truth_rule_key
 from hexdrake.evaluation.exploration import (
     _overlap,
+    coverage_time_bound,
     reachable_cells,
     score_map,
     untraversable_entries,
@@ -78,6 +79,7 @@ class TeamRun:
         for r in td.robots:
             self.reachable |= reachable_cells(self.truths[r.name], r.scenario.robot.start[:2],
                                               r.scenario.mapping.robot_radius)  # fmt: skip
+        self._bound = None  # time_to_95_bound_s, made once
         self.names = td.names
         self.port = {(n, p): d.GetOutputPort(f"{n}/{p}") for n in self.names
                      for p in ("done", "X_WB_true", "pose_estimate", "elevation_map")}  # fmt: skip
@@ -248,6 +250,22 @@ class TeamRun:
             "explored_area_m2": cov * float(self.reachable.sum()) * self.truth.resolution**2,
         }
 
+    def time_to_95_bound(self) -> float:
+        """s, the least time in which any exploration by these robots from their starts could
+        know 95 % of the reachable area (evaluation.exploration.coverage_time_bound: each robot
+        at its top speed, follower.v_max, along the shortest true path, sees within
+        mapping.sensor_range all round)."""
+        if self._bound is None:
+            robots = []
+            for r in self.td.robots:
+                sc, truth = r.scenario, self.truths[r.name]
+                reach = reachable_cells(truth, sc.robot.start[:2], sc.mapping.robot_radius)
+                robots.append((sc.robot.start[:2], reach, sc.follower.v_max,
+                               sc.mapping.sensor_range))  # fmt: skip
+            self._bound = round(coverage_time_bound(self.reachable, self.truth.resolution,
+                                                    self.truth.origin, robots, COVERAGE_GOAL), 1)  # fmt: skip
+        return self._bound
+
     def time_to(self, goal: float = COVERAGE_GOAL) -> float | None:
         """Simulated s at which team coverage first reached `goal` (linear between samples)."""
         prev = None
@@ -322,6 +340,7 @@ class TeamRun:
             "robots": len(self.names),
             "coverage": round(float((known_union & self.reachable).sum()) / n_reach, 4),
             "time_to_95_s": self.time_to(COVERAGE_GOAL),
+            "time_to_95_bound_s": self.time_to_95_bound(),
             "distance_m": round(sum(r["distance_m"] for r in robots.values()), 3),
             "overlap_fraction": round(float((own_count > 1).sum()) / max(int(seen.sum()), 1), 4),
             "overlap_area_m2": round(float((own_count > 1).sum()) * res2, 3),
