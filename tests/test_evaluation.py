@@ -188,23 +188,131 @@ def test_geodesic_distance_is_the_octile_distance_in_the_open_and_goes_around_a_
 
 
 def test_coverage_time_bound_of_a_corridor_from_one_end_and_from_both():
-    """A 20 m x 1 m corridor: from one end at 0.1 m/s with a 2.5 m range the cell x m along it
-    is first seen at (x - 2.5) / 0.1 s, so 95 % of it at (19 - 2.5) / 0.1 = 165 s; a second
-    robot at the other end halves the distance: (9.5 - 2.5) / 0.1 = 70 s; twice the speed
-    halves the time; all of it at the far end's (20 - 2.5) / 0.1."""
-    from hexdrake.evaluation.exploration import coverage_time_bound
+    """A 20 m x 1 m corridor: from one end at 0.1 m/s with a 2.5 m range (grown by a cell
+    diagonal, 7 cm) the cell x m along it is first seen once the robot made x - 2.57 m, charged
+    at 1 / 1.0275 of its length (the 16-connected grid's most over a straight line), so 95 %
+    of it (the cell at 18.975 m) at (18.95 - 2.57) / 1.0275 / 0.1 = 159.4 s; a second robot at
+    the other end halves the distance; twice the speed halves the time; all of it at the far
+    cell's; a sensor 0.3 m off the centre sees 0.3 m farther."""
+    from hexdrake.evaluation.exploration import GRID_OVER_EUCLIDEAN, coverage_time_bound
 
-    res = 0.05
+    res, k = 0.05, GRID_OVER_EUCLIDEAN[16]
     reach = np.ones((400, 20), bool)
     one = [((0.025, 0.5), reach, 0.1, 2.5)]
     both = one + [((19.975, 0.5), reach, 0.1, 2.5)]
-    assert coverage_time_bound(reach, res, (0, 0), one) == pytest.approx(165.0, abs=0.5)
-    assert coverage_time_bound(reach, res, (0, 0), both) == pytest.approx(70.0, abs=0.5)
+    margin = 2.5 + np.sqrt(2.0) * res
+
+    def t(x, r=margin, v=0.1):
+        return (x - 0.025 - r) / k / v
+
+    # (the disc holds whole cells: the robot's place is up to a cell nearer, 0.5 s later)
+    assert coverage_time_bound(reach, res, (0, 0), one) == pytest.approx(t(18.975) + 0.4, abs=0.5)
+    assert coverage_time_bound(reach, res, (0, 0), both) == pytest.approx(
+        t(9.475 + 0.025) + 0.4, abs=0.5
+    )
     fast = [((0.025, 0.5), reach, 0.2, 2.5)]
-    assert coverage_time_bound(reach, res, (0, 0), fast) == pytest.approx(82.5, abs=0.3)
-    assert coverage_time_bound(reach, res, (0, 0), one, 1.0) == pytest.approx(175.0, abs=0.5)
+    assert coverage_time_bound(reach, res, (0, 0), fast) == pytest.approx(
+        t(18.975, v=0.2) + 0.2, abs=0.3
+    )
+    assert coverage_time_bound(reach, res, (0, 0), one, 1.0) == pytest.approx(
+        t(19.975) + 0.4, abs=0.5
+    )
+    offset = [((0.025, 0.5), reach, 0.1, 2.5, 0.3)]
+    assert coverage_time_bound(reach, res, (0, 0), offset) == pytest.approx(
+        t(18.975, margin + 0.3) + 0.4, abs=0.5
+    )
     # a range past 60 cells takes the block minima: still a bound (never later than exact)
     far = [((0.025, 0.5), reach, 0.1, 6.0)]
-    assert 130.0 - 2.5 <= coverage_time_bound(reach, res, (0, 0), far) <= 130.0 + 0.5
+    exact = t(18.975, 6.0 + np.sqrt(2.0) * res)
+    assert exact - 2.5 <= coverage_time_bound(reach, res, (0, 0), far) <= exact + 0.5
     with pytest.raises(ValueError, match="top speed"):
         coverage_time_bound(reach, res, (0, 0), [((0.025, 0.5), reach, 0.0, 2.5)])
+    with pytest.raises(ValueError, match="sensor range"):
+        coverage_time_bound(reach, res, (0, 0), [((0.025, 0.5), reach, 0.1, -1.0)])
+
+
+def test_geodesic_distance_with_knight_moves_and_its_most_over_the_straight_line():
+    """16-connected: to (i, j) with i >= 2 j, i - 2 j steps and j knight's moves; the path over
+    an open grid is never shorter than the straight line and at most GRID_OVER_EUCLIDEAN[16]
+    longer (the 8-connected one at most [8])."""
+    from hexdrake.evaluation.exploration import GRID_OVER_EUCLIDEAN, geodesic_distance
+
+    open_ = np.ones((70, 90), bool)
+    g = geodesic_distance(open_, (0, 0), 0.5, 16)
+    i, j = 40, 13
+    assert g[i, j] == pytest.approx(0.5 * ((i - 2 * j) + np.sqrt(5.0) * j))
+    ii, jj = np.mgrid[0:70, 0:90]
+    e = 0.5 * np.hypot(ii, jj)
+    for conn in (8, 16):
+        g = geodesic_distance(open_, (0, 0), 0.5, conn)
+        ratio = g[e > 0] / e[e > 0]
+        assert ratio.min() >= 1.0 - 1e-12
+        assert ratio.max() <= GRID_OVER_EUCLIDEAN[conn] + 1e-12
+        assert ratio.max() >= GRID_OVER_EUCLIDEAN[conn] - 0.005  # and that is how far it goes
+    # a knight's move needs the cells its line crosses: a wall beside the start blocks it
+    wall = np.ones((3, 3), bool)
+    wall[0, 1] = False
+    g = geodesic_distance(wall, (0, 0), 1.0, 16)
+    assert g[1, 2] == pytest.approx(3.0)  # down, then along: no diagonal past the wall either
+    assert geodesic_distance(np.ones((3, 3), bool), (0, 0), 1.0, 16)[1, 2] == pytest.approx(
+        np.sqrt(5.0)
+    )
+    with pytest.raises(ValueError, match="connectivity"):
+        geodesic_distance(open_, (0, 0), 0.5, 4)
+
+
+def test_coverage_time_bound_is_never_later_than_driving_straight_in_the_open():
+    """In an open field every cell can be seen once the robot drove straight to within its
+    range of it: the bound for any share is no later than that share of the straight-line
+    times (brute force; the 8-connected grid would charge up to 8 % more at 22.5 deg)."""
+    from hexdrake.evaluation.exploration import coverage_time_bound
+
+    res, v, rng = 0.1, 0.5, 1.0
+    reach = np.ones((120, 90), bool)
+    start = (3.05, 2.05)  # a cell centre
+    ii, jj = np.mgrid[0:120, 0:90]
+    d = np.hypot((ii + 0.5) * res - start[0], (jj + 0.5) * res - start[1])
+    straight = np.maximum(d - rng, 0.0) / v
+    for f in (0.3, 0.5, 0.8, 0.95, 1.0):
+        b = coverage_time_bound(reach, res, (0, 0), [(start, reach, v, rng)], f)
+        assert b <= np.quantile(straight, f, method="inverted_cdf") + 1e-9
+        assert b >= 0.9 * np.quantile(straight, f, method="inverted_cdf")
+
+
+def test_coverage_time_bound_is_the_k_th_time_and_walks_a_start_off_its_reach_in():
+    """A 10 x 1 corridor of 1 m cells, range 0 (grown by a cell diagonal: the next cell), from
+    the first cell's centre: cell c is seen at (c - 1) / 1.0275 s; 95 % of 10 cells is all 10,
+    so the last one's 8 / 1.0275 s, not an interpolation between the 9th and the 10th. A start
+    half a metre outside the reach walks in first."""
+    from hexdrake.evaluation.exploration import GRID_OVER_EUCLIDEAN, coverage_time_bound
+
+    reach = np.ones((10, 1), bool)
+    k = GRID_OVER_EUCLIDEAN[16]
+    assert coverage_time_bound(reach, 1.0, (0, 0), [((0.5, 0.5), reach, 1.0, 0.0)]) == (
+        pytest.approx(8.0 / k)
+    )
+    big = np.zeros((12, 1), bool)
+    big[2:, 0] = True  # the start's cell and the one after it are off the reach
+    b = coverage_time_bound(big, 1.0, (0, 0), [((0.5, 0.5), big, 1.0, 0.0)])
+    lead = 2.0 - 1.0 / np.sqrt(2.0)  # to the first reached cell's centre, less half a diagonal
+    assert b == pytest.approx(lead + 8.0 / k)
+
+
+def test_disc_min_past_60_cells_never_exceeds_the_exact_disc_minimum():
+    from scipy import ndimage
+
+    from hexdrake.evaluation.exploration import _disc_min
+
+    rng = np.random.default_rng(4)
+    v = rng.uniform(0.0, 100.0, (160, 150))
+    for r in (20.0, 70.0, 130.0):
+        k = int(np.ceil(r))
+        yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+        exact = ndimage.minimum_filter(v, footprint=xx * xx + yy * yy <= r * r + 1e-9,
+                                       mode="constant", cval=np.inf)  # fmt: skip
+        got = _disc_min(v, r)
+        assert np.all(got <= exact)
+        if r <= 60:
+            np.testing.assert_array_equal(got, exact)
+        else:
+            assert np.mean(got < exact) < 0.9  # a bound, not the field's minimum everywhere

@@ -217,10 +217,10 @@ def test_explore_robots_on_the_command_line(tmp_path, capsys):
                 "peak_kbps", "messages_lost", "contacts", "falls", "untraversable_entries",
                 "map_rmse_mean_m", "map_rmse_worst_m"):  # fmt: skip
         assert key in m["team"], key
-    # the team can have known 95 % no sooner than the bound (0 here: tiny's 95 % lies within
-    # the sensor's range of the starts)
+    # the team can have known 95 % no sooner than the bound: 0 here, tiny's 95 % lies within
+    # the sensor's range of the starts (the corridor's, tests/test_evaluation.py)
     bound, t95 = m["team"]["time_to_95_bound_s"], m["team"]["time_to_95_s"]
-    assert bound >= 0 and (t95 is None or t95 >= bound)
+    assert bound == 0.0 and (t95 is None or t95 >= bound)
     assert m["team"]["mean_kbps"] <= 100.0 and m["team"]["peak_kbps"] <= 100.0 + 32.0
     for f in ("metrics.json", "map.png", "coverage.csv", "robots/robot2/metrics.json",
               "robots/robot/map.npz", "robots/robot2/trajectory_true.tum"):  # fmt: skip

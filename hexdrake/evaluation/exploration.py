@@ -289,13 +289,36 @@ def untraversable_entries(truth: TruthGrid, p_W: np.ndarray) -> int:
     return int(np.count_nonzero(bad[1:] & ~bad[:-1]) + (1 if len(bad) and bad[0] else 0))
 
 
-def geodesic_distance(mask: np.ndarray, start_ij, resolution: float) -> np.ndarray:
-    """(ni, nj) m, the shortest 8-connected path length from cell start_ij through the cells of
-    mask (steps of one cell or one diagonal; a diagonal needs both side cells in mask, so no
-    corner is cut); inf where mask is False or unconnected (Dijkstra, scipy.sparse.csgraph)."""
+# (step, the cells beside the straight line between the two centres that must be in the mask)
+_STEPS = {
+    8: (((0, 1), ()), ((1, 0), ()), ((1, 1), ((1, 0), (0, 1))), ((1, -1), ((1, 0), (0, -1)))),
+}
+_STEPS[16] = _STEPS[8] + (
+    ((1, 2), ((0, 1), (1, 1))),
+    ((2, 1), ((1, 0), (1, 1))),
+    ((1, -2), ((0, -1), (1, -1))),
+    ((2, -1), ((1, 0), (1, -1))),
+)
+# The most a connectivity's shortest path over an open grid is longer than the straight line:
+# 8 (one cell or a diagonal) at 22.5 deg to the grid, sqrt(1 + (sqrt 2 - 1)^2) = 1.0824; 16
+# (and the knight's moves) at atan(1/2) / 2, sqrt(1 + (sqrt 5 - 2)^2) = 1.0275.
+GRID_OVER_EUCLIDEAN = {
+    8: float(np.sqrt(1.0 + (np.sqrt(2.0) - 1.0) ** 2)),
+    16: float(np.sqrt(1.0 + (np.sqrt(5.0) - 2.0) ** 2)),
+}
+
+
+def geodesic_distance(mask: np.ndarray, start_ij, resolution: float,
+                      connectivity: int = 8) -> np.ndarray:  # fmt: skip
+    """(ni, nj) m, the shortest path length from cell start_ij through the cells of mask, from
+    centre to centre in steps of one cell or one diagonal (connectivity 8) or also a knight's
+    move (16); a step needs the cells its straight line crosses in mask too, so no corner is
+    cut; inf where mask is False or unconnected (Dijkstra, scipy.sparse.csgraph)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
+    if connectivity not in _STEPS:
+        raise ValueError(f"connectivity must be 8 or 16, got {connectivity}")
     m = np.asarray(mask, dtype=bool)
     out = np.full(m.shape, np.inf)
     i0, j0 = (int(v) for v in start_ij)
@@ -305,19 +328,21 @@ def geodesic_distance(mask: np.ndarray, start_ij, resolution: float) -> np.ndarr
     ids = np.full(m.shape, -1, dtype=np.int64)
     ids[m] = np.arange(n)
     ni, nj = m.shape
+    pad = 2
+    mp = np.pad(m, pad, constant_values=False)
+    idp = np.pad(ids, pad, constant_values=-1)
+
+    def at(a, di, dj):  # a[i + di, j + dj] for every cell (i, j)
+        return a[pad + di : pad + di + ni, pad + dj : pad + dj + nj]
+
     rows, cols, w = [], [], []
-    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):  # cell (i, j) and (i + di, j + dj)
-        j0a, j1a = max(0, -dj), nj - max(0, dj)
-        here, there = (
-            (slice(0, ni - di), slice(j0a, j1a)),
-            (slice(di, ni), slice(j0a + dj, j1a + dj)),
-        )
-        ok = m[here] & m[there]
-        if di and dj:  # a diagonal step: both side cells free
-            ok &= m[di:ni, j0a:j1a] & m[0 : ni - di, j0a + dj : j1a + dj]
-        rows.append(ids[here][ok])
-        cols.append(ids[there][ok])
-        w.append(np.full(int(ok.sum()), resolution * (np.sqrt(2.0) if di and dj else 1.0)))
+    for (di, dj), via in _STEPS[connectivity]:
+        ok = m & at(mp, di, dj)
+        for vi, vj in via:
+            ok &= at(mp, vi, vj)
+        rows.append(ids[ok])
+        cols.append(at(idp, di, dj)[ok])
+        w.append(np.full(int(ok.sum()), resolution * float(np.hypot(di, dj))))
     g = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), (n, n))
     out[m] = dijkstra(g.tocsr(), directed=False, indices=int(ids[i0, j0]))
     return out
@@ -347,23 +372,50 @@ def _disc_min(values: np.ndarray, radius_cells: float) -> np.ndarray:
 def coverage_time_bound(reachable: np.ndarray, resolution: float, origin, robots,
                         fraction: float = 0.95) -> float:  # fmt: skip
     """s, a lower bound on the time any exploration of these robots takes to know `fraction` of
-    the reachable cells: a cell is first seen when some robot stands within its sensor range
-    of it, and a robot (start (x, y), reach (ni, nj) bool: the cells its centre can truly reach,
-    top speed v m/s, sensor range R m) stands at q no earlier than geodesic(start, q) / v. So a
-    cell can be known at t(c) = min over robots and reached q within R of c of that time, and
-    `fraction` of them no earlier than that share's quantile of t. Turning, the sensor's field
-    of view, line of sight and planning all make real runs slower. robots: iterable of
-    (start_xy, reach, speed, sensor_range)."""
+    the reachable cells, under this model: a cell is first seen when some robot's sensor comes
+    within its range of it, and a robot (start (x, y), reach (ni, nj) bool: the cells its centre
+    can truly reach, top speed v m/s, sensor range R m, and optionally the sensor's horizontal
+    offset from the robot's centre, m) stands at q no earlier than geodesic(start, q) / v. So a
+    cell can be known at t(c) = min over robots and reached q within R (grown by the sensor's
+    offset and a cell diagonal: the robot's and the hit's places within their cells) of c of
+    that time, and `fraction` of them no earlier than the k-th smallest t, k = ceil(fraction n).
+    The geodesic is the 16-connected one (geodesic_distance) divided by its most over the
+    straight line (GRID_OVER_EUCLIDEAN, 1.0275), so a straight run is never charged more than
+    its length (and a run along the grid 2.7 % less). Turning, the sensor's field of
+    view, line of sight and planning all make real runs slower; what the model leaves out can
+    make one faster: a map drawn at a drifted pose, a robot crossing a cell the truth calls
+    untraversable, a follower past its commanded top speed. robots: iterable of (start_xy,
+    reach, speed, sensor_range[, sensor_offset])."""
     cells = np.asarray(reachable, dtype=bool)
     if not cells.any():
         return 0.0
     if not 0.0 < fraction <= 1.0:
         raise ValueError(f"fraction must be in (0, 1], got {fraction}")
     t = np.full(cells.shape, np.inf)
-    for start, reach, speed, rng in robots:
+    for robot in robots:
+        start, reach, speed, rng = robot[:4]
+        offset = float(robot[4]) if len(robot) > 4 else 0.0
         if not speed > 0:
             raise ValueError(f"a robot's top speed must be positive, got {speed}")
-        ij = np.floor((np.asarray(start, float)[:2] - np.asarray(origin, float)) / resolution)
-        geo = geodesic_distance(reach, ij.astype(int), resolution)
-        t = np.minimum(t, _disc_min(geo, float(rng) / resolution) / float(speed))
-    return float(np.quantile(t[cells], fraction))
+        if not (np.isfinite(rng) and rng >= 0 and np.isfinite(offset) and offset >= 0):
+            raise ValueError(f"a robot's sensor range and offset must be >= 0, got {rng}, {offset}")
+        reach = np.asarray(reach, dtype=bool)
+        if not reach.any():
+            continue
+        xy = np.asarray(start, float)[:2]
+        ij = np.floor((xy - np.asarray(origin, float)) / resolution).astype(int)
+        # a start off its reach (beside a wall: reachable_cells took the nearest component) walks
+        # to the nearest reached cell first
+        lead = 0.0
+        inside = 0 <= ij[0] < reach.shape[0] and 0 <= ij[1] < reach.shape[1]
+        if not (inside and reach[ij[0], ij[1]]):
+            cand = np.argwhere(reach)
+            centres = (cand + 0.5) * resolution + np.asarray(origin, float)
+            k = int(np.argmin(np.hypot(*(centres - xy).T)))
+            lead = max(float(np.hypot(*(centres[k] - xy))) - resolution / np.sqrt(2.0), 0.0)
+            ij = cand[k]
+        geo = lead + geodesic_distance(reach, ij, resolution, 16) / GRID_OVER_EUCLIDEAN[16]
+        radius = float(rng) + offset + np.sqrt(2.0) * resolution
+        t = np.minimum(t, _disc_min(geo, radius / resolution) / float(speed))
+    # the k-th smallest: the first moment `fraction` of the cells can be known (no interpolation)
+    return float(np.quantile(t[cells], fraction, method="inverted_cdf"))

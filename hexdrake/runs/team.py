@@ -254,14 +254,14 @@ class TeamRun:
         """s, the least time in which any exploration by these robots from their starts could
         know 95 % of the reachable area (evaluation.exploration.coverage_time_bound: each robot
         at its top speed, follower.v_max, along the shortest true path, sees within
-        mapping.sensor_range all round)."""
+        mapping.sensor_range of its sensor all round)."""
         if self._bound is None:
             robots = []
             for r in self.td.robots:
                 sc, truth = r.scenario, self.truths[r.name]
                 reach = reachable_cells(truth, sc.robot.start[:2], sc.mapping.robot_radius)
                 robots.append((sc.robot.start[:2], reach, sc.follower.v_max,
-                               sc.mapping.sensor_range))  # fmt: skip
+                               sc.mapping.sensor_range, _sensor_offset(r)))  # fmt: skip
             self._bound = round(coverage_time_bound(self.reachable, self.truth.resolution,
                                                     self.truth.origin, robots, COVERAGE_GOAL), 1)  # fmt: skip
         return self._bound
@@ -480,3 +480,15 @@ def team_replay_html(run: TeamRun) -> str:
     if snap is not None and td.visualizers:
         td.visualizers[0].draw_map(snap)
     return with_path_legend(td.meshcat.StaticHtml())
+
+
+def _sensor_offset(robot) -> float:
+    """m, how far the robot's mapping sensor sits from its body origin in the horizontal: the
+    tracked robot's LIDAR mount, the hexapod's RGB-D camera frame."""
+    if robot.scenario.robot.platform == "tracked":
+        p = robot.scenario.robot.tracked.lidar_mount
+    else:
+        from hexdrake.diagrams.sensors import frame_pose_in_body
+
+        p = frame_pose_in_body(robot.station.parts, "rgbd_optical").translation()
+    return float(np.hypot(p[0], p[1]))
