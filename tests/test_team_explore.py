@@ -203,6 +203,62 @@ def test_the_explorer_keeps_clear_of_a_moving_teammate_in_its_way():
     assert len(after) >= 2 and np.linalg.norm(after[-1] - [5.3, 1.5]) < 0.1
 
 
+def _corridor_snapshot():
+    """A 6 x 3 m map: a 1.2 m corridor along x (y 0.9-2.1) between walls, unknown beyond
+    both ends, one waypoint at each (x 0.3 and 5.3)."""
+    shape = (80, 40)
+    cls = np.full(shape, CellClass.UNTRAVERSABLE, dtype=np.uint8)
+    cls[:, 12:28] = CellClass.TRAVERSABLE
+    cls[:4, 12:28] = CellClass.UNKNOWN
+    cls[4, 12:28] = CellClass.FRONTIER
+    cls[70, 12:28] = CellClass.FRONTIER
+    cls[71:, 12:28] = CellClass.UNKNOWN
+    elev = np.where(cls == CellClass.UNKNOWN, np.nan, np.where(cls == CellClass.UNTRAVERSABLE,
+                                                              1.0, 0.0))  # fmt: skip
+    var = np.where(cls == CellClass.UNKNOWN, np.inf, 1e-4)
+    L = DenseLayers(elev, var, cls, np.zeros(shape), np.zeros(2), 0.075)
+    return MapSnapshot(L, np.array([[0.3, 1.5], [5.3, 1.5]]), 0.0)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("coordination", ["claims", "none"])
+def test_a_waypoint_behind_a_standing_teammate_is_kept_out_for_a_while_not_for_good(
+    coordination,
+):
+    """The east end (nearer) lies beyond a teammate standing in the corridor (no goal: done or
+    choosing): the robot takes the west end, and the east one is out for a while with that
+    reason (so a gap that opens and closes beside the teammate on the map does not turn the
+    robot to and fro), never for good however often it fails so."""
+    from hexdrake.planning.goals import Blacklist
+    from hexdrake.planning.params import PlannerParams
+    from hexdrake.systems.team_exploration_system import STANDING_IN_THE_WAY, TeamExplorationSystem
+    from hexdrake.team.params import MultiConfig
+
+    ex = TeamExplorationSystem(PlannerParams(), multi=MultiConfig(coordination=coordination))
+    ctx = ex.CreateDefaultContext()
+    sim = Simulator(ex, ctx)
+    ex.GetInputPort("map").FixValue(ctx, _corridor_snapshot())
+    ex.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([3.2, 1.5, 0.0]))
+    ex.GetInputPort("teammates").FixValue(ctx, np.zeros((0, 4)))
+    ex.GetInputPort("claims").FixValue(ctx, np.zeros((0, 2)))
+    ex.GetInputPort("higher").FixValue(ctx, np.zeros((0, 3)))
+    sim.AdvanceTo(0.1)  # alone: the nearer end
+    assert np.linalg.norm(ex.GetOutputPort("path").Eval(ctx)[-1] - [5.3, 1.5]) < 0.1
+    # a teammate standing (last column 0: no goal) at x 4.2: the east end only through it
+    ex.GetInputPort("teammates").FixValue(ctx, np.array([[4.2, 1.5, 0.1, 0.0]]))
+    sim.AdvanceTo(0.6)
+    st = ex.exploration_state(ctx)
+    assert st.goal is not None and np.linalg.norm(st.goal - [0.3, 1.5]) < 0.1
+    out = [e for e in st.blacklist.entries if np.linalg.norm(e.p_W - [5.3, 1.5]) < 0.1]
+    assert len(out) == 1 and out[0].reason == STANDING_IN_THE_WAY
+    assert np.isfinite(out[0].expires)
+    bl = Blacklist(radius=0.3, expiry_s=10.0, max_failures=2)
+    for k in range(5):
+        e = bl.add([5.3, 1.5], STANDING_IN_THE_WAY, now=100.0 * k)
+    assert e.failures == 5 and np.isfinite(e.expires)
+    assert not bl.mask(np.array([[5.3, 1.5]]), 1e9, permanent_only=True).any()
+
+
 @pytest.mark.timeout(300)
 def test_explore_robots_on_the_command_line(tmp_path, capsys):
     from hexdrake.cli import main

@@ -22,6 +22,10 @@ from hexdrake.planning.enterable import BLOCKED, KNOWN
 from hexdrake.planning.params import PlannerParams
 from hexdrake.planning.smoothing import smooth_path
 
+# Failures that say nothing of the waypoint itself (a team's robot standing in the way,
+# hexdrake.systems.team_exploration_system): kept out for a while, never for good.
+TEMPORARY_REASONS = frozenset({"a teammate standing in the way"})
+
 
 @dataclass
 class BlacklistEntry:
@@ -46,6 +50,8 @@ class Blacklist:
         return cls(params.blacklist_radius, params.blacklist_expiry_s, params.max_failures)
 
     def add(self, p_W, reason: str, now: float) -> BlacklistEntry:
+        """Counts a failure of the waypoint at p_W: out for expiry_s, doubled with each further
+        failure, and for good after max_failures (never for a reason in TEMPORARY_REASONS)."""
         p = np.asarray(p_W, dtype=float).reshape(2)
         for e in self.entries:
             if np.hypot(*(e.p_W - p)) <= self.radius:
@@ -55,7 +61,7 @@ class Blacklist:
         else:
             e = BlacklistEntry(p.copy(), reason, now, now)
             self.entries.append(e)
-        if e.failures >= self.max_failures:
+        if e.failures >= self.max_failures and reason not in TEMPORARY_REASONS:
             e.expires = float("inf")
         else:
             e.expires = now + self.expiry_s * 2.0 ** (e.failures - 1)

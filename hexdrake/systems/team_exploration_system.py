@@ -23,6 +23,7 @@ from pydrake.common.value import AbstractValue
 from hexdrake.mapping.layers import MapSnapshot
 from hexdrake.planning import ExplorationMode, Explorer
 from hexdrake.planning.astar import GridPlanner
+from hexdrake.planning.goals import TEMPORARY_REASONS
 from hexdrake.systems.exploration_system import ExplorationSystem
 from hexdrake.team.coordination import (
     give_way_spot,
@@ -34,6 +35,8 @@ from hexdrake.team.coordination import (
 )
 
 _WAITING = "operator goal: a teammate in the way"
+STANDING_IN_THE_WAY = "a teammate standing in the way"  # a temporary blacklist reason
+assert STANDING_IN_THE_WAY in TEMPORARY_REASONS
 
 
 def _pursued_goal(before, after, operator):
@@ -193,9 +196,14 @@ class TeamExplorer(Explorer):
             for w, why in failed:
                 if planner.plan(p, w, smooth=False).ok:
                     # a moving teammate will clear the way; a standing (done) one will not:
-                    # then the waypoint is let go (not done for it, not blacklisted either)
+                    # then the waypoint is let go (not done for it) and kept out for a while
+                    # (never for good: TEMPORARY_REASONS), or the robot turns back to it as
+                    # soon as a gap beside the teammate opens on its map and away when it
+                    # closes again (mine-small-mixed, seed 3: 700 s at one passage)
                     self.busy = self.busy or blocked_by_going
                     self.blocked = True
+                    if not blocked_by_going:
+                        kept.append((w, STANDING_IN_THE_WAY))
                 else:
                     kept.append((w, why))
             failed = kept
