@@ -257,6 +257,14 @@ def test_geodesic_distance_with_knight_moves_and_its_most_over_the_straight_line
     assert geodesic_distance(np.ones((3, 3), bool), (0, 0), 1.0, 16)[1, 2] == pytest.approx(
         np.sqrt(5.0)
     )
+    # from the middle every knight's move is there (each of the eight)
+    g = geodesic_distance(np.ones((7, 7), bool), (3, 3), 1.0, 16)
+    for di, dj in ((1, 2), (2, 1), (1, -2), (2, -1), (-1, 2), (-2, 1), (-1, -2), (-2, -1)):
+        assert g[3 + di, 3 + dj] == pytest.approx(np.sqrt(5.0))
+    # (2, 2) -> (3, 4) crosses (2, 3) and (3, 3): with (3, 3) out, along the row and down
+    m = np.ones((5, 5), bool)
+    m[3, 3] = False
+    assert geodesic_distance(m, (2, 2), 1.0, 16)[3, 4] == pytest.approx(3.0)
     with pytest.raises(ValueError, match="connectivity"):
         geodesic_distance(open_, (0, 0), 0.5, 4)
 
@@ -283,7 +291,7 @@ def test_coverage_time_bound_is_the_k_th_time_and_walks_a_start_off_its_reach_in
     """A 10 x 1 corridor of 1 m cells, range 0 (grown by a cell diagonal: the next cell), from
     the first cell's centre: cell c is seen at (c - 1) / 1.0275 s; 95 % of 10 cells is all 10,
     so the last one's 8 / 1.0275 s, not an interpolation between the 9th and the 10th. A start
-    half a metre outside the reach walks in first."""
+    1.5 m outside the reach walks in first; one off its cell's centre is that much nearer."""
     from hexdrake.evaluation.exploration import GRID_OVER_EUCLIDEAN, coverage_time_bound
 
     reach = np.ones((10, 1), bool)
@@ -296,6 +304,8 @@ def test_coverage_time_bound_is_the_k_th_time_and_walks_a_start_off_its_reach_in
     b = coverage_time_bound(big, 1.0, (0, 0), [((0.5, 0.5), big, 1.0, 0.0)])
     lead = 2.0 - 1.0 / np.sqrt(2.0)  # to the first reached cell's centre, less half a diagonal
     assert b == pytest.approx(lead + 8.0 / k)
+    off = coverage_time_bound(reach, 1.0, (0, 0), [((0.8, 0.5), reach, 1.0, 0.0)])
+    assert off == pytest.approx(8.0 / k - 0.3)
 
 
 def test_disc_min_past_60_cells_never_exceeds_the_exact_disc_minimum():

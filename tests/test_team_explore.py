@@ -252,11 +252,34 @@ def test_a_waypoint_behind_a_standing_teammate_is_kept_out_for_a_while_not_for_g
     out = [e for e in st.blacklist.entries if np.linalg.norm(e.p_W - [5.3, 1.5]) < 0.1]
     assert len(out) == 1 and out[0].reason == STANDING_IN_THE_WAY
     assert np.isfinite(out[0].expires)
+
+    def blacklisted_east(teammates):
+        ex2 = TeamExplorationSystem(PlannerParams(), multi=MultiConfig(coordination=coordination))
+        c = ex2.CreateDefaultContext()
+        for name, v in (("map", _corridor_snapshot()), ("pose_estimate", RigidTransform(
+                [3.2, 1.5, 0.0])), ("teammates", np.asarray(teammates, float)),
+                ("claims", np.zeros((0, 2))), ("higher", np.zeros((0, 3)))):  # fmt: skip
+            ex2.GetInputPort(name).FixValue(c, v)
+        Simulator(ex2, c).AdvanceTo(0.6)
+        return [e.reason for e in ex2.exploration_state(c).blacklist.entries
+                if np.linalg.norm(e.p_W - [5.3, 1.5]) < 0.1]  # fmt: skip
+
+    # a third robot going somewhere elsewhere (west, behind this one) changes nothing; the
+    # same robot going in the way is one that clears it: not kept out
+    assert blacklisted_east([[4.2, 1.5, 0.1, 0.0], [0.8, 1.5, 0.1, 1.0]]) == [STANDING_IN_THE_WAY]
+    assert blacklisted_east([[4.2, 1.5, 0.1, 1.0]]) == []
+    # never for good, and not counted against the waypoint: two such, then one real failure
     bl = Blacklist(radius=0.3, expiry_s=10.0, max_failures=2)
     for k in range(5):
         e = bl.add([5.3, 1.5], STANDING_IN_THE_WAY, now=100.0 * k)
-    assert e.failures == 5 and np.isfinite(e.expires)
+    assert e.failures == 0 and e.expires == 410.0
     assert not bl.mask(np.array([[5.3, 1.5]]), 1e9, permanent_only=True).any()
+    e = bl.add([5.3, 1.5], "no progress", now=500.0)
+    assert e.failures == 1 and e.expires == 510.0
+    e = bl.add([5.3, 1.5], STANDING_IN_THE_WAY, now=505.0)
+    assert e.failures == 1 and e.expires == 515.0
+    e = bl.add([5.3, 1.5], "unreachable", now=600.0)
+    assert e.failures == 2 and e.expires == np.inf  # the second real one: out for good
 
 
 @pytest.mark.timeout(300)

@@ -414,7 +414,10 @@ def coverage_time_bound(reachable: np.ndarray, resolution: float, origin, robots
             k = int(np.argmin(np.hypot(*(centres - xy).T)))
             lead = max(float(np.hypot(*(centres[k] - xy))) - resolution / np.sqrt(2.0), 0.0)
             ij = cand[k]
+        else:  # the geodesic runs from the start cell's centre: the start may be that much nearer
+            lead = -float(np.hypot(*((ij + 0.5) * resolution + np.asarray(origin, float) - xy)))
         geo = lead + geodesic_distance(reach, ij, resolution, 16) / GRID_OVER_EUCLIDEAN[16]
+        geo = np.maximum(geo, 0.0)
         radius = float(rng) + offset + np.sqrt(2.0) * resolution
         t = np.minimum(t, _disc_min(geo, radius / resolution) / float(speed))
     # the k-th smallest: the first moment `fraction` of the cells can be known (no interpolation)

@@ -49,7 +49,7 @@ def imu_step(p: ImuParams, bias: np.ndarray, w_true, a_true, k: int):
     dt = 1.0 / p.rate_hz
     n = rng.standard_normal(12)
     gw, aw = float(p.gyro_bias_walk), float(p.accel_bias_walk)
-    walk = np.array([gw, gw, gw, aw, aw, aw])  # (np.repeat costs more a call)
+    walk = np.array([gw, gw, gw, aw, aw, aw])  # (np.array of six: cheaper than np.repeat)
     bias = bias + walk * np.sqrt(dt) * n[:6]
     w = np.asarray(w_true, float) + bias[:3] + p.gyro_noise_density * np.sqrt(p.rate_hz) * n[6:9]
     a = np.asarray(a_true, float) + bias[3:] + p.accel_noise_density * np.sqrt(p.rate_hz) * n[9:]

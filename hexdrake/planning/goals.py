@@ -33,7 +33,7 @@ class BlacklistEntry:
     reason: str  # 'unreachable', 'expansion limit', 'goal blocked', 'no progress', ...
     time_added: float  # s, when it (last) failed
     expires: float  # s, when it may be tried again (inf: never)
-    failures: int = 1  # how many times it failed
+    failures: int = 1  # how many times it failed (TEMPORARY_REASONS not counted)
 
 
 @dataclass
@@ -51,17 +51,22 @@ class Blacklist:
 
     def add(self, p_W, reason: str, now: float) -> BlacklistEntry:
         """Counts a failure of the waypoint at p_W: out for expiry_s, doubled with each further
-        failure, and for good after max_failures (never for a reason in TEMPORARY_REASONS)."""
+        failure, and for good after max_failures. A reason in TEMPORARY_REASONS is not the
+        waypoint's failure: it keeps it out for expiry_s from now (or longer, if it was out
+        longer already) and counts towards neither the doubling nor max_failures."""
         p = np.asarray(p_W, dtype=float).reshape(2)
+        temporary = reason in TEMPORARY_REASONS
         for e in self.entries:
             if np.hypot(*(e.p_W - p)) <= self.radius:
-                e.failures += 1
+                e.failures += 0 if temporary else 1
                 e.reason, e.time_added = reason, now
                 break
         else:
-            e = BlacklistEntry(p.copy(), reason, now, now)
+            e = BlacklistEntry(p.copy(), reason, now, now, failures=0 if temporary else 1)
             self.entries.append(e)
-        if e.failures >= self.max_failures and reason not in TEMPORARY_REASONS:
+        if temporary:
+            e.expires = max(e.expires, now + self.expiry_s)
+        elif e.failures >= self.max_failures:
             e.expires = float("inf")
         else:
             e.expires = now + self.expiry_s * 2.0 ** (e.failures - 1)

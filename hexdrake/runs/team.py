@@ -262,8 +262,9 @@ class TeamRun:
                 reach = reachable_cells(truth, sc.robot.start[:2], sc.mapping.robot_radius)
                 robots.append((sc.robot.start[:2], reach, sc.follower.v_max,
                                sc.mapping.sensor_range, _sensor_offset(r)))  # fmt: skip
-            self._bound = round(coverage_time_bound(self.reachable, self.truth.resolution,
-                                                    self.truth.origin, robots, COVERAGE_GOAL), 1)  # fmt: skip
+            b = coverage_time_bound(self.reachable, self.truth.resolution, self.truth.origin,
+                                    robots, COVERAGE_GOAL)  # fmt: skip
+            self._bound = math.floor(b * 10.0) / 10.0  # a bound: rounded down
         return self._bound
 
     def time_to(self, goal: float = COVERAGE_GOAL) -> float | None:

@@ -8,9 +8,10 @@ footprints, and which keeps the robot from driving into a teammate:
   way (coordination.must_yield): it steps aside (give_way_spot: a free cell beside the line to
   the teammate, so in a corridor it makes room) and holds there, its plan kept;
 - any robot holds while a teammate stands within guard distance in front of it;
-- a waypoint that only a teammate's footprint makes unreachable (a narrow passage) is neither
-  blacklisted nor reason to be done: while the teammate is going somewhere, and for
-  multi.standing_wait_s while it stands with no goal (it may be boxed in by this robot).
+- a waypoint that only a teammate's footprint makes unreachable (a narrow passage) is no
+  reason to be done: while the teammate is going somewhere, and for multi.standing_wait_s
+  while it stands with no goal (it may be boxed in by this robot); one that only standing
+  teammates block is kept out of the choice for a while (blacklisted, never for good).
 
 Extra inputs `teammates` ((M, 3) positions heard over the link), `claims` ((M, 2)) and `higher`
 ((K, 3) the positions of the teammates listed before it that are going somewhere)."""
@@ -191,18 +192,27 @@ class TeamExplorer(Explorer):
             # unreachable only because of a teammate's footprint (a narrow passage): not a
             # failure of the waypoint
             planner = GridPlanner(self._raw, self.params)
+            going = self.going if len(self.going) == len(self.teammates) else np.ones(
+                len(self.teammates), dtype=bool)  # fmt: skip
+            standing = None  # the map with only the standing teammates' footprints
+            if len(self.teammates) and (~going).any():
+                standing = GridPlanner(with_teammates(MapSnapshot(self._raw),
+                                                      self.teammates[~going],
+                                                      self.keep_out_radius(), p, 0.15).layers,
+                                       self.params)  # fmt: skip
             kept = []
-            blocked_by_going = bool(np.any(self.going)) if len(self.going) else True
             for w, why in failed:
                 if planner.plan(p, w, smooth=False).ok:
-                    # a moving teammate will clear the way; a standing (done) one will not:
-                    # then the waypoint is let go (not done for it) and kept out for a while
-                    # (never for good: TEMPORARY_REASONS), or the robot turns back to it as
-                    # soon as a gap beside the teammate opens on its map and away when it
-                    # closes again (mine-small-mixed, seed 3: 700 s at one passage)
-                    self.busy = self.busy or blocked_by_going
                     self.blocked = True
-                    if not blocked_by_going:
+                    if standing is None or standing.plan(p, w, smooth=False).ok:
+                        # a moving teammate is in the way: it will clear it
+                        self.busy = True
+                    else:
+                        # a standing (done) one is, and will not: the waypoint is let go (not
+                        # done for it) and kept out for a while (never for good:
+                        # TEMPORARY_REASONS), or the robot turns back to it as soon as a gap
+                        # beside the teammate opens on its map and away when it closes again
+                        # (mine-small-mixed, seed 3: 700 s at one passage)
                         kept.append((w, STANDING_IN_THE_WAY))
                 else:
                     kept.append((w, why))
