@@ -773,15 +773,19 @@ def run_batch(
             if owned:
                 shutdown_ray()
     paths = write_summaries(plan, out, command=command)
+    wall = time.perf_counter() - wall0
+    # the workers stamp their runs with the wall clock (time.time: they may be other hosts),
+    # the command times itself on its monotonic clock: a step of the wall clock while the
+    # batch runs (a VM paused and set right after) can put the runs' span past the command's
+    # own time (measured: 112.7 against 93.6 s), which it cannot be
+    span = max(e for _, e in spans) - min(s for s, _ in spans) if spans else 0.0
     return BatchResult(
         runs=len(plan.runs),
         completed=counts["completed"],
         failed=counts["failed"],
         skipped=skipped,
-        wall_time_s=round(time.perf_counter() - wall0, 2),
-        runs_wall_time_s=round(max(e for _, e in spans) - min(s for s, _ in spans), 2)
-        if spans
-        else 0.0,
+        wall_time_s=round(wall, 2),
+        runs_wall_time_s=round(min(span, wall), 2),
         summary_csv=str(paths["summary_csv"]),
         report_html=str(paths["report_html"]),
         summary_json=str(paths["summary_json"]),
