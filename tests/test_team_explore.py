@@ -169,19 +169,23 @@ def _open_snapshot():
     return MapSnapshot(L, np.array([[5.3, 1.5]]), 0.0)
 
 
-@pytest.mark.timeout(120)
-def test_the_explorer_keeps_clear_of_a_moving_teammate_in_its_way():
+def _explorer_at(snapshot, xy, teammates=(), multi=None):
+    """A TeamExplorationSystem on a fixed map at xy: (system, context, simulator)."""
     from hexdrake.planning.params import PlannerParams
     from hexdrake.systems.team_exploration_system import TeamExplorationSystem
 
-    ex = TeamExplorationSystem(PlannerParams())
+    ex = TeamExplorationSystem(PlannerParams(), multi=multi)
     ctx = ex.CreateDefaultContext()
-    sim = Simulator(ex, ctx)
-    ex.GetInputPort("map").FixValue(ctx, _open_snapshot())
-    ex.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([1.0, 1.5, 0.0]))
-    ex.GetInputPort("teammates").FixValue(ctx, np.zeros((0, 4)))
-    ex.GetInputPort("claims").FixValue(ctx, np.zeros((0, 2)))
-    ex.GetInputPort("higher").FixValue(ctx, np.zeros((0, 3)))
+    for name, v in (("map", snapshot), ("pose_estimate", RigidTransform([xy[0], xy[1], 0.0])),
+                    ("teammates", np.asarray(teammates, float).reshape(-1, 4)), ("claims", np.zeros((0, 2))),
+                    ("higher", np.zeros((0, 3)))):  # fmt: skip
+        ex.GetInputPort(name).FixValue(ctx, v)
+    return ex, ctx, Simulator(ex, ctx)
+
+
+@pytest.mark.timeout(120)
+def test_the_explorer_keeps_clear_of_a_moving_teammate_in_its_way():
+    ex, ctx, sim = _explorer_at(_open_snapshot(), (1.0, 1.5))
     sim.AdvanceTo(0.1)  # no teammate: a path to the frontier
     path = ex.GetOutputPort("path").Eval(ctx)
     assert len(path) >= 2 and np.linalg.norm(path[-1] - [5.3, 1.5]) < 0.1
@@ -230,18 +234,11 @@ def test_a_waypoint_behind_a_standing_teammate_is_kept_out_for_a_while_not_for_g
     reason (so a gap that opens and closes beside the teammate on the map does not turn the
     robot to and fro), never for good however often it fails so."""
     from hexdrake.planning.goals import Blacklist
-    from hexdrake.planning.params import PlannerParams
-    from hexdrake.systems.team_exploration_system import STANDING_IN_THE_WAY, TeamExplorationSystem
+    from hexdrake.systems.team_exploration_system import STANDING_IN_THE_WAY
     from hexdrake.team.params import MultiConfig
 
-    ex = TeamExplorationSystem(PlannerParams(), multi=MultiConfig(coordination=coordination))
-    ctx = ex.CreateDefaultContext()
-    sim = Simulator(ex, ctx)
-    ex.GetInputPort("map").FixValue(ctx, _corridor_snapshot())
-    ex.GetInputPort("pose_estimate").FixValue(ctx, RigidTransform([3.2, 1.5, 0.0]))
-    ex.GetInputPort("teammates").FixValue(ctx, np.zeros((0, 4)))
-    ex.GetInputPort("claims").FixValue(ctx, np.zeros((0, 2)))
-    ex.GetInputPort("higher").FixValue(ctx, np.zeros((0, 3)))
+    multi = MultiConfig(coordination=coordination)
+    ex, ctx, sim = _explorer_at(_corridor_snapshot(), (3.2, 1.5), multi=multi)
     sim.AdvanceTo(0.1)  # alone: the nearer end
     assert np.linalg.norm(ex.GetOutputPort("path").Eval(ctx)[-1] - [5.3, 1.5]) < 0.1
     # a teammate standing (last column 0: no goal) at x 4.2: the east end only through it
@@ -254,13 +251,8 @@ def test_a_waypoint_behind_a_standing_teammate_is_kept_out_for_a_while_not_for_g
     assert np.isfinite(out[0].expires)
 
     def blacklisted_east(teammates):
-        ex2 = TeamExplorationSystem(PlannerParams(), multi=MultiConfig(coordination=coordination))
-        c = ex2.CreateDefaultContext()
-        for name, v in (("map", _corridor_snapshot()), ("pose_estimate", RigidTransform(
-                [3.2, 1.5, 0.0])), ("teammates", np.asarray(teammates, float)),
-                ("claims", np.zeros((0, 2))), ("higher", np.zeros((0, 3)))):  # fmt: skip
-            ex2.GetInputPort(name).FixValue(c, v)
-        Simulator(ex2, c).AdvanceTo(0.6)
+        ex2, c, sim2 = _explorer_at(_corridor_snapshot(), (3.2, 1.5), teammates, multi)
+        sim2.AdvanceTo(0.6)
         return [e.reason for e in ex2.exploration_state(c).blacklist.entries
                 if np.linalg.norm(e.p_W - [5.3, 1.5]) < 0.1]  # fmt: skip
 

@@ -24,7 +24,8 @@ from hexdrake.planning.smoothing import smooth_path
 
 # Failures that say nothing of the waypoint itself (a team's robot standing in the way,
 # hexdrake.systems.team_exploration_system): kept out for a while, never for good.
-TEMPORARY_REASONS = frozenset({"a teammate standing in the way"})
+STANDING_IN_THE_WAY = "a teammate standing in the way"
+TEMPORARY_REASONS = frozenset({STANDING_IN_THE_WAY})
 
 
 @dataclass

@@ -76,9 +76,11 @@ class TeamRun:
         # reachable from any robot's start by that robot's rule (they may start in different
         # rooms; a tracked robot and a hexapod reach different places)
         self.reachable = np.zeros(self.truth.heights.shape, dtype=bool)
+        self._reach = {}  # each robot's truly reachable cells from its start
         for r in td.robots:
-            self.reachable |= reachable_cells(self.truths[r.name], r.scenario.robot.start[:2],
-                                              r.scenario.mapping.robot_radius)  # fmt: skip
+            self._reach[r.name] = reachable_cells(self.truths[r.name], r.scenario.robot.start[:2],
+                                                  r.scenario.mapping.robot_radius)  # fmt: skip
+            self.reachable |= self._reach[r.name]
         self._bound = None  # time_to_95_bound_s, made once
         self.names = td.names
         self.port = {(n, p): d.GetOutputPort(f"{n}/{p}") for n in self.names
@@ -258,9 +260,8 @@ class TeamRun:
         if self._bound is None:
             robots = []
             for r in self.td.robots:
-                sc, truth = r.scenario, self.truths[r.name]
-                reach = reachable_cells(truth, sc.robot.start[:2], sc.mapping.robot_radius)
-                robots.append((sc.robot.start[:2], reach, sc.follower.v_max,
+                sc = r.scenario
+                robots.append((sc.robot.start[:2], self._reach[r.name], sc.follower.v_max,
                                sc.mapping.sensor_range, _sensor_offset(r)))  # fmt: skip
             b = coverage_time_bound(self.reachable, self.truth.resolution, self.truth.origin,
                                     robots, COVERAGE_GOAL)  # fmt: skip

@@ -24,7 +24,7 @@ from pydrake.common.value import AbstractValue
 from hexdrake.mapping.layers import MapSnapshot
 from hexdrake.planning import ExplorationMode, Explorer
 from hexdrake.planning.astar import GridPlanner
-from hexdrake.planning.goals import TEMPORARY_REASONS
+from hexdrake.planning.goals import STANDING_IN_THE_WAY  # a temporary blacklist reason
 from hexdrake.systems.exploration_system import ExplorationSystem
 from hexdrake.team.coordination import (
     give_way_spot,
@@ -36,8 +36,6 @@ from hexdrake.team.coordination import (
 )
 
 _WAITING = "operator goal: a teammate in the way"
-STANDING_IN_THE_WAY = "a teammate standing in the way"  # a temporary blacklist reason
-assert STANDING_IN_THE_WAY in TEMPORARY_REASONS
 
 
 def _pursued_goal(before, after, operator):
