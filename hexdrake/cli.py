@@ -68,7 +68,10 @@ def _add(sub: argparse._SubParsersAction, name: str, module: str, help_: str) ->
         if e.name != module:
             raise
         return
-    p = sub.add_parser(name, help=help_, description=(mod.__doc__ or help_).strip())
+    # argparse %-formats a help string (not a description): a literal "%" must be doubled
+    p = sub.add_parser(
+        name, help=help_.replace("%", "%%"), description=(mod.__doc__ or help_).strip()
+    )
     mod.add_arguments(p)
     p.set_defaults(_main=mod.main)
 

@@ -1,0 +1,37 @@
+"""Every command's and every benchmark's --help prints its usage and exits 0 (a help string with
+a bare "%" once made `hexdrake bench --help` raise a TypeError)."""
+
+import contextlib
+import io
+
+import pytest
+
+from hexdrake.cli import BENCHES, COMMANDS, main
+
+
+def _help(argv):
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as e:
+        main(argv)
+    return e.value.code, out.getvalue()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--help"], ["bench", "--help"]]
+    + [[name, "--help"] for name in COMMANDS]
+    + [["bench", name, "--help"] for name in BENCHES],
+    ids=lambda argv: " ".join(argv),
+)
+def test_help_prints_usage(argv):
+    code, text = _help(argv)
+    assert code == 0
+    assert text.startswith("usage: hexdrake")
+
+
+def test_bench_help_lists_every_benchmark_with_its_percent_sign():
+    code, text = _help(["bench", "--help"])
+    assert code == 0
+    for name in BENCHES:
+        assert name in text
+    assert "time to 95 % coverage" in text
