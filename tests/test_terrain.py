@@ -177,6 +177,76 @@ def test_corridor_is_one_connected_maze_passable_at_min_passage():
     assert labels[i, j] == 1
 
 
+def _free_width_across(floor: np.ndarray, i: int, j: int, axis: int) -> int:
+    """Samples of floor in one run through (i, j), across the corridor (along `axis`)."""
+    line = floor[i, :] if axis == 1 else floor[:, j]
+    k = j if axis == 1 else i
+    a = b = k
+    while a > 0 and line[a - 1]:
+        a -= 1
+    while b < len(line) and line[b]:
+        b += 1
+    return b - a
+
+
+def test_corridor_narrowings_leave_exactly_min_passage_and_keep_the_seed_s_maze():
+    cfg = TerrainConfig(kind="corridor", size=[12.0, 9.0], seed=2)
+    cfg.corridor.width, cfg.corridor.pitch = 1.8, 3.0
+    before = make_terrain(cfg)
+    cfg.corridor.narrowings = 2
+    hf = make_terrain(cfg)
+    res, p = cfg.resolution, cfg.corridor
+    changed = hf.heights != before.heights
+    # only the two pairs are new: what was floor became obstacle, nothing else moved
+    assert changed.any() and np.all(before.heights[changed] == 0.0)
+    assert np.all(hf.heights[changed] >= p.obstacle_height[0])
+    labels, n = ndimage.label(changed)
+    assert n == 4  # two pairs, one block on each wall
+    floor = hf.heights == 0.0
+    gaps = []
+    for k in range(1, n + 1):
+        cells = np.argwhere(labels == k)
+        (i0, j0), (i1, j1) = cells.min(0), cells.max(0)
+        # a block stands against a wall: the corridor runs along its longer side's axis...
+        axis = 1 if (i1 - i0) <= (j1 - j0) else 0
+        i, j = (i0 + i1) // 2, (j0 + j1) // 2
+        # ...and the floor across the corridor beside the block is min_passage wide
+        if axis == 1:
+            jj = j1 + 1 if floor[i, min(j1 + 1, floor.shape[1] - 1)] else j0 - 1
+            gaps.append(_free_width_across(floor, i, jj, 1) * res)
+        else:
+            ii = i1 + 1 if floor[min(i1 + 1, floor.shape[0] - 1), j] else i0 - 1
+            gaps.append(_free_width_across(floor, ii, j, 0) * res)
+    assert gaps == pytest.approx([p.min_passage] * 4, abs=1e-9)
+    # a disc of min_passage still reaches the whole maze from the start
+    r = int(np.floor((p.min_passage / 2) / res)) - 1
+    lab, m = ndimage.label(ndimage.binary_erosion(floor, structure=_disk(r)))
+    assert m == 1
+    # reproducible, and a maze without room for them says so
+    assert np.array_equal(make_terrain(cfg).heights, hf.heights)
+    cfg.corridor.narrowings = 50
+    with pytest.raises(ValueError, match="narrowings 50: the maze has room for"):
+        make_terrain(cfg)
+    cfg.corridor.narrowings = -1
+    with pytest.raises(ValueError, match="whole number"):
+        make_terrain(cfg)
+
+
+def test_the_basement_holds_the_thesis_s_narrowing():
+    from hexdrake.scenarios import load_scenario
+
+    s = load_scenario("basement")
+    hf = make_terrain(s.terrain)
+    floor = hf.heights == 0.0
+    res = hf.resolution
+    widths = set()
+    for f in (floor, floor.T):  # the floor's runs across every row and column
+        edges = np.diff(np.pad(f, ((0, 0), (1, 1))).astype(int), axis=1)
+        widths |= set(np.round((np.nonzero(edges == -1)[1] - np.nonzero(edges == 1)[1]) * res, 6))
+    assert 0.85 in widths  # the pair's gap
+    assert min(w for w in widths if w > 0.5) == pytest.approx(0.85)
+
+
 def _disk(r):
     y, x = np.mgrid[-r : r + 1, -r : r + 1]
     return x * x + y * y <= r * r

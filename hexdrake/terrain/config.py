@@ -37,6 +37,10 @@ class CorridorParams:
     obstacle_size: list[float] = field(default_factory=lambda: [0.2, 0.5])  # m, side range
     obstacle_height: list[float] = field(default_factory=lambda: [0.15, 0.45])  # m, range
     min_passage: float = 0.85  # m, free width every obstacle leaves (thesis 5.6: < 90 cm)
+    # pairs of obstacles, one on each wall of a corridor piece, that leave exactly min_passage
+    # (the thesis's 5.6 narrowing): drawn after the random ones from a stream of their own, so
+    # 0 leaves a seed's maze as it was
+    narrowings: int = 0
 
 
 @dataclass

@@ -204,6 +204,10 @@ def _corridor(cfg: TerrainConfig, shape, rng):
         raise ValueError(f"terrain.corridor needs 0 < width < pitch, got {p.width}, {p.pitch}")
     if p.min_passage > p.width:
         raise ValueError(f"terrain.corridor.min_passage {p.min_passage} exceeds width {p.width}")
+    if isinstance(p.narrowings, bool) or not isinstance(p.narrowings, int) or p.narrowings < 0:
+        raise ValueError(
+            f"terrain.corridor.narrowings must be a whole number >= 0, got {p.narrowings!r}"
+        )
     ext = np.array(shape) * res
     n = np.maximum(1, np.floor((ext - 2 * cfg.border_wall) / p.pitch).astype(int))
     off = (ext - n * p.pitch) / 2
@@ -254,32 +258,61 @@ def _corridor(cfg: TerrainConfig, shape, rng):
     s_lo, s_hi = p.obstacle_size
     budget = p.width - p.min_passage  # m of the corridor width obstacles may take
     start = (*centre((0, 0)), 0.0)
+    length = p.pitch - p.width
+    n_slots = int(length // slot)
+    free_slots = []  # (piece, slot) with no obstacle: where the narrowings may go
+
+    def place(rng, ca, axis, s_idx, sides, depths):
+        along0 = ca[axis] + half + (length - n_slots * slot) / 2 + s_idx * slot
+        ln = rng.uniform(s_lo, min(s_hi, slot - 0.05))
+        a0 = along0 + rng.uniform(0, slot - ln)
+        if sides is None:
+            sides = [rng.integers(2)] if rng.random() < 0.7 else [0, 1]  # pair = narrowing
+        for side in sides:
+            depth = (
+                rng.uniform(min(s_lo, budget / len(sides)), budget / len(sides))
+                if depths is None
+                else depths
+            )
+            other = 1 - axis
+            w0 = ca[other] - half if side == 0 else ca[other] + half - depth
+            lo, hi = np.zeros(2), np.zeros(2)
+            lo[axis], hi[axis] = a0, a0 + ln
+            lo[other], hi[other] = w0, w0 + depth
+            i_lo = np.clip(np.floor(lo / res + 0.5).astype(int), 0, shape)
+            i_hi = np.clip(np.floor(hi / res + 0.5).astype(int), 0, shape)
+            win = (slice(i_lo[0], i_hi[0]), slice(i_lo[1], i_hi[1]))
+            heights[win] = rng.uniform(h_lo, h_hi)
+            surface[win] = Surface.WOOD if rng.random() < 0.6 else Surface.CONCRETE
+
     for a, b in chosen:
-        ca, cb = centre(a), centre(b)
+        ca = centre(a)
         axis = 0 if a[0] != b[0] else 1
-        length = p.pitch - p.width
-        n_slots = int(length // slot)
         if n_slots <= 0 or budget <= 0.05:
             continue
         k = min(n_slots, rng.poisson(p.obstacles_per_m * p.pitch))
-        for s_idx in rng.choice(n_slots, size=k, replace=False):
-            along0 = ca[axis] + half + (length - n_slots * slot) / 2 + s_idx * slot
-            ln = rng.uniform(s_lo, min(s_hi, slot - 0.05))
-            a0 = along0 + rng.uniform(0, slot - ln)
-            sides = [rng.integers(2)] if rng.random() < 0.7 else [0, 1]  # pair = narrowing
-            for side in sides:
-                depth = rng.uniform(min(s_lo, budget / len(sides)), budget / len(sides))
-                other = 1 - axis
-                w0 = ca[other] - half if side == 0 else ca[other] + half - depth
-                lo, hi = np.zeros(2), np.zeros(2)
-                lo[axis], hi[axis] = a0, a0 + ln
-                lo[other], hi[other] = w0, w0 + depth
-                i_lo = np.clip(np.floor(lo / res + 0.5).astype(int), 0, shape)
-                i_hi = np.clip(np.floor(hi / res + 0.5).astype(int), 0, shape)
-                win = (slice(i_lo[0], i_hi[0]), slice(i_lo[1], i_hi[1]))
-                heights[win] = rng.uniform(h_lo, h_hi)
-                surface[win] = Surface.WOOD if rng.random() < 0.6 else Surface.CONCRETE
-        del cb
+        taken = rng.choice(n_slots, size=k, replace=False)
+        for s_idx in taken:
+            place(rng, ca, axis, s_idx, None, None)
+        # a free slot between two taken ones would make a pair next to an obstacle: only
+        # slots whose neighbours are free too
+        busy = np.zeros(n_slots + 2, bool)
+        busy[np.asarray(taken, int) + 1] = True
+        free_slots += [(ca, axis, s) for s in range(n_slots) if not busy[s : s + 3].any()]
+    if p.narrowings:
+        if budget <= 0.05 or len(free_slots) < p.narrowings:
+            raise ValueError(
+                f"terrain.corridor.narrowings {p.narrowings}: the maze has room for "
+                f"{len(free_slots) if budget > 0.05 else 0} (free obstacle slots with free "
+                "neighbours)"
+            )
+        # a stream of their own: the random obstacles above are the seed's, with or without
+        rng_n = np.random.default_rng([int(cfg.seed), 0x6E61])
+        for k in rng_n.choice(len(free_slots), size=p.narrowings, replace=False):
+            ca, axis, s_idx = free_slots[k]
+            # each wall's obstacle a whole number of samples deep, so the gap is min_passage
+            depth = np.floor(budget / 2 / res + 1e-9) * res
+            place(rng_n, ca, axis, s_idx, [0, 1], depth)
     _border_wall(heights, surface, cfg)
     return heights, surface, start
 

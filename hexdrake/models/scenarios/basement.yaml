@@ -1,7 +1,7 @@
 # The basement (issue 12, thesis 5.6): indoor corridors with obstacles standing against the walls,
-# some in pairs leaving a 0.85 m narrowing; the LIDAR's range cut to 3 m (a tiled floor's low
-# remission, as in the thesis). The tracked robot at 5 cm cells: at 15 cm the wall's neighbour
-# cell and the 0.32 m growth close a 0.85 m passage (docs/tracked.md).
+# and a pair of them leaving a 0.85 m narrowing (narrowings, below); the LIDAR's range cut to 3 m
+# (a tiled floor's low remission, as in the thesis). The tracked robot at 5 cm cells: at 15 cm the
+# wall's neighbour cell and the 0.32 m growth close a 0.85 m passage (docs/tracked.md).
 name: basement
 terrain:
   kind: corridor
@@ -12,6 +12,9 @@ terrain:
     pitch: 3.0
     obstacles_per_m: 0.3
     min_passage: 0.85
+    # one pair of obstacles leaving exactly 0.85 m (the thesis's narrowing under 90 cm; this
+    # seed's random obstacles are all single, the narrowest leaving 1.08 m)
+    narrowings: 1
 robot:
   platform: tracked
   start: [3.0, 3.0, 0.0]
