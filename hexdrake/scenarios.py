@@ -164,7 +164,8 @@ def _expanded_nodes(text: str, source: str, limit: int = MAX_YAML_NODES) -> int:
                     "aliases (*name); a scenario needs far fewer: write the values out"
                 )
     except yaml.YAMLError as e:
-        raise ScenarioError(f"{source}: not valid YAML: {e}") from None
+        where = str(e).replace('"<unicode string>"', source)
+        raise ScenarioError(f"{source}: not valid YAML: {where}") from None
     return stack[0][1]
 
 
@@ -231,6 +232,35 @@ def _is_number(value) -> bool:
     return value.strip().lower() not in ("nan", "inf", "-inf", "+inf", "infinity")
 
 
+def _no_duplicate_keys(node, source: str, path: str = "", walked: set | None = None) -> None:
+    """A mapping that gives a key twice is refused: YAML loaders keep the last one, so the
+    first block's settings would silently vanish (a second `mapping:` replacing the first).
+    An aliased node is walked once (a recursive alias makes a cycle)."""
+    import yaml
+
+    walked = set() if walked is None else walked
+    if id(node) in walked:
+        return
+    walked.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        seen: dict = {}
+        for key_node, value_node in node.value:
+            key = key_node.value if isinstance(key_node, yaml.ScalarNode) else None
+            name = f"{path}.{key}" if path else str(key)
+            if key is not None:
+                if key in seen:
+                    raise ScenarioError(
+                        f"{source}: {name} is given twice (lines {seen[key] + 1} and "
+                        f"{key_node.start_mark.line + 1}); YAML would keep only the last one: "
+                        "merge them into one"
+                    )
+                seen[key] = key_node.start_mark.line
+            _no_duplicate_keys(value_node, source, name, walked)
+    elif isinstance(node, yaml.SequenceNode):
+        for k, item in enumerate(node.value):
+            _no_duplicate_keys(item, source, f"{path}[{k}]", walked)
+
+
 def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") -> Scenario:
     import yaml  # PyYAML ships with drake's dependencies
 
@@ -238,9 +268,11 @@ def load_scenario_text(text: str, source: str = "<string>", base_dir: str = "") 
         raise ScenarioError(f"{source}: not a YAML text file (it holds NUL bytes: binary data?)")
     _expanded_nodes(text, source)
     try:
+        _no_duplicate_keys(yaml.compose(text, Loader=yaml.SafeLoader), source)
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise ScenarioError(f"{source}: not valid YAML: {e}") from None
+        where = str(e).replace('"<unicode string>"', source)
+        raise ScenarioError(f"{source}: not valid YAML: {where}") from None
     if data is None:
         raise ScenarioError(
             f"{source}: the scenario is empty; give at least its name and terrain (or '{{}}' for "

@@ -104,6 +104,26 @@ def test_aliases_within_the_bound_still_load():
     assert s.terrain.size == [4.0, 3.0] and s.terrain.corridor.obstacle_size == [4.0, 3.0]
 
 
+def test_a_key_given_twice_is_refused_not_silently_replaced():
+    # two `mapping:` blocks: a YAML loader keeps the second and drops the resolution
+    text = "name: x\nmapping: {resolution: 0.1}\ntime_limit_s: 5\nmapping: {max_step: 0.05}\n"
+    with pytest.raises(ScenarioError, match=r"d.yaml: mapping is given twice \(lines 2 and 4\)"):
+        load_scenario_text(text, source="d.yaml")
+    with pytest.raises(ScenarioError, match=r"terrain\.size is given twice"):
+        load_scenario_text("terrain:\n  size: [4, 3]\n  size: [5, 3]\n", source="d.yaml")
+    with pytest.raises(ScenarioError, match=r"robots\[1\]\.name is given twice"):
+        load_scenario_text("robots:\n  - {name: a}\n  - {name: b, name: c}\n", source="d.yaml")
+    # the same key in two different mappings is not a duplicate; merged, it loads
+    s = load_scenario_text("name: x\nmapping: {resolution: 0.1, max_step: 0.05}\n")
+    assert s.mapping.resolution == pytest.approx(0.1) and s.mapping.max_step == pytest.approx(0.05)
+
+
+def test_a_yaml_syntax_error_names_the_file_not_the_parser_s_string():
+    with pytest.raises(ScenarioError, match="bad.yaml: not valid YAML") as e:
+        load_scenario_text("name: x\nmapping: [1\n", source="bad.yaml")
+    assert "<unicode string>" not in str(e.value) and "in bad.yaml, line" in str(e.value)
+
+
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("name", ["tiny", "corridor-tracked-small"])
 def test_a_runs_scenario_yaml_loads_again_on_either_platform(name):
