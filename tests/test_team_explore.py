@@ -296,6 +296,11 @@ def test_explore_robots_on_the_command_line(tmp_path, capsys):
     for f in ("metrics.json", "map.png", "coverage.csv", "robots/robot2/metrics.json",
               "robots/robot/map.npz", "robots/robot2/trajectory_true.tum"):  # fmt: skip
         assert (out / f).is_file(), f
+    # the Meshcat recording (the README and docs/multi.md promise it): one self-contained page
+    # with the scene and its animation (a page without the recording is the viewer alone)
+    page = (out / "replay.html").read_text()
+    assert page.startswith("<!DOCTYPE html>") and "meshcat" in page
+    assert len(page) > 1_000_000
     assert main(["explore", "--scenario", "tiny", "--robots", "9", "--quiet"]) == 2
     # a source none of the team's platforms has (the hexapods have no LIDAR)
     assert main(["explore", "--scenario", "tiny", "--robots", "2", "--localization", "lidar",

@@ -55,8 +55,17 @@ def main_team(args, scenario) -> int:
               "link (metrics.json link)", file=sys.stderr)  # fmt: skip
         return 2
     fidelity = args.fidelity or "kinematic"
+    show = bool(args.meshcat or args.meshcat_host is not None or args.keep_serving)
+    meshcat = None
+    if show or args.out:  # without a live view only to record replay.html: loopback, quiet
+        from hexdrake.runs.meshcat import open_meshcat
+
+        meshcat = open_meshcat(show=show, host=args.meshcat_host)
+        if show:
+            print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
     try:
-        td = build_team_diagram(scenario, args.robots, source=args.localization, fidelity=fidelity)
+        td = build_team_diagram(scenario, args.robots, source=args.localization, fidelity=fidelity,
+                                meshcat=meshcat)  # fmt: skip
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -69,6 +78,10 @@ def main_team(args, scenario) -> int:
                                  catch_signals=True))  # fmt: skip
     if args.out:
         remove_previous_run(args.out)
+    if meshcat is not None:
+        from hexdrake.runs.team import start_team_replay
+
+        start_team_replay(td)
     result = run.run()
     if progress is not None:
         progress.close()
@@ -76,6 +89,11 @@ def main_team(args, scenario) -> int:
     m["seed"] = args.seed
     if args.out:
         written = write_team_outputs(run, result, Path(args.out))
+        if meshcat is not None:
+            from hexdrake.atomic import write_text
+            from hexdrake.runs.team import team_replay_html
+
+            written.append(write_text(Path(args.out) / "replay.html", team_replay_html(run)))
         print(f"wrote {len(written)} files to {args.out}", file=sys.stderr)
     print(team_table(m))
     if args.json:
