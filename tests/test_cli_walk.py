@@ -72,6 +72,19 @@ def test_diagram_svg(tmp_path, capsys):
         assert f">{stage}</text>" in svg, stage
 
 
+@pytest.mark.timeout(30)
+def test_diagram_refuses_a_bad_out_or_depth_before_building(tmp_path, capsys):
+    cases = (
+        (["--out", str(tmp_path / "no-folder" / "d.svg")], "does not exist"),
+        (["--out", str(tmp_path / "d.txt")], "give a .svg, .png or .dot file"),
+        (["--out", str(tmp_path / "d.svg"), "--depth", "-1"], "--depth must be 0 or more"),
+    )
+    for argv, message in cases:
+        assert main(["diagram", *argv]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "no-folder").exists()
+
+
 @pytest.mark.timeout(60)
 def test_group_systems_moves_named_nodes_into_labelled_clusters():
     import pydot

@@ -166,6 +166,18 @@ def tiny_run(tmp_path_factory):
 
 
 @pytest.mark.timeout(420)
+@pytest.mark.timeout(30)
+def test_report_refuses_metrics_that_are_not_a_run_s(tmp_path, capsys):
+    from hexdrake.cli import main
+
+    for text, message in (("[1, 2]", "not a run's metrics (a JSON object), but a list"),
+                          ("{", "not valid JSON")):  # fmt: skip
+        (tmp_path / "metrics.json").write_text(text)
+        assert main(["report", str(tmp_path)]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "report.html").exists()
+
+
 def test_tiny_run_writes_the_report_and_pictures(tiny_run):
     from matplotlib import image
 

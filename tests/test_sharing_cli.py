@@ -31,3 +31,13 @@ def test_refusals(tmp_path, capsys):
     assert "not an LCM event log" in capsys.readouterr().err
     assert main(["operator", "--log", str(junk)]) == 2
     assert "not an LCM event log" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(30)
+def test_explore_log_into_a_missing_folder_is_refused_and_creates_nothing(tmp_path, capsys):
+    missing = tmp_path / "no" / "such" / "run.lcmlog"
+    assert main(["explore", "--scenario", "tiny", "--log", str(missing), "--quiet"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
+    assert main(["explore", "--scenario", "tiny", "--log", str(tmp_path), "--quiet"]) == 2
+    assert "a folder; give a file name" in capsys.readouterr().err

@@ -21,8 +21,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from hexdrake.scenarios import ScenarioError, load_scenario
 
+    if args.depth < 0:
+        print(f"hexdrake diagram: --depth must be 0 or more, got {args.depth}", file=sys.stderr)
+        return 2
+    out_path = Path(args.out)
+    if out_path.suffix.lower() not in (".svg", ".png", ".dot"):
+        print(f"hexdrake diagram: --out {args.out}: give a .svg, .png or .dot file",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if not out_path.parent.is_dir():
+        print(f"hexdrake diagram: --out {args.out}: the folder {out_path.parent} does not exist",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if out_path.is_dir():
+        print(f"hexdrake diagram: --out {args.out} is a folder; give a file name",
+              file=sys.stderr)  # fmt: skip
+        return 2
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as e:
@@ -46,8 +64,6 @@ def main(args: argparse.Namespace) -> int:
     try:
         out = write_diagram(diagram, args.out, args.depth, groups)
     except RuntimeError as e:  # no Graphviz: the source beside, which any Graphviz renders later
-        from pathlib import Path
-
         dot = write_diagram(diagram, Path(args.out).with_suffix(".dot"), args.depth, groups)
         print(f"hexdrake diagram: {e}", file=sys.stderr)
         print(f"wrote {dot} instead (render it with: dot -Tsvg {dot} -o {args.out})")

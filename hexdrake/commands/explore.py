@@ -184,6 +184,13 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if args.seed is not None:
         apply_seed(scenario, args.seed)
+    if args.log is not None:
+        log = Path(args.log)
+        if not log.parent.is_dir() or log.is_dir():
+            print(f"error: --log {args.log}: "
+                  + ("a folder; give a file name" if log.is_dir() else
+                     f"the folder {log.parent} does not exist"), file=sys.stderr)  # fmt: skip
+            return 2
     if args.robots is not None or scenario.robots:  # a team (issue 14)
         from hexdrake.commands.team_explore import main_team
 

@@ -266,9 +266,18 @@ def build_report(out_dir, replay: bool | None = None, metrics: dict | None = Non
             m = json.loads(mpath.read_text())
         except json.JSONDecodeError as e:
             raise ValueError(f"{mpath}: not valid JSON ({e})") from e
+        if not isinstance(m, dict):
+            raise ValueError(
+                f"{mpath}: not a run's metrics (a JSON object), but a {type(m).__name__}"
+            )
     info = {}
     if (out / "run_info.json").is_file():
-        info = json.loads((out / "run_info.json").read_text())
+        try:
+            info = json.loads((out / "run_info.json").read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{out / 'run_info.json'}: not valid JSON ({e})") from e
+        if not isinstance(info, dict):
+            info = {}  # the run's facts are optional: the report goes on without them
     status = str(m.get("status", "?"))
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
