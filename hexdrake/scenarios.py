@@ -607,10 +607,15 @@ def _validate_faults(f: FaultsConfig, source: str) -> None:
 
 def apply_seed(s: Scenario, seed: int) -> None:
     """`--seed S` (explore, batch): every sensor's noise seed becomes 1000 S + k (IMU, GNSS,
-    tracking camera, reference), so one number reseeds all the noise of a run."""
+    tracking camera, reference; the tracked robot's LIDAR and its tracks' odometry, of
+    `robot:` and of every `robots:` entry), so one number reseeds all the noise of a run.
+    (Before 2026-12-18 the tracked robot's LIDAR and tracks kept their scenario seeds.)"""
     sensors = s.sensors
     for k, sensor in enumerate((sensors.imu, sensors.gnss, sensors.tracking, sensors.reference)):
         sensor.seed = 1000 * seed + k
+    for robot in (s.robot, *s.robots):
+        robot.tracked.lidar.seed = 1000 * seed + 4
+        robot.tracked.odometry.seed = 1000 * seed + 5
 
 
 def builtin_scenarios() -> list[str]:

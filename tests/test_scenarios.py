@@ -134,3 +134,29 @@ def test_a_runs_scenario_yaml_loads_again_on_either_platform(name):
     s = load_scenario(name)
     again = load_scenario_text(scenario_as_run_yaml(s, "kinematic", "truth"), source=name)
     assert again.robot.platform == s.robot.platform
+
+
+def test_seed_reseeds_every_sensor_s_noise_the_tracked_robot_s_too():
+    from hexdrake.scenarios import apply_seed
+    from hexdrake.team.robots import robot_scenario
+
+    s = load_scenario("mine-small")
+    before = (s.robot.tracked.lidar.seed, s.robot.tracked.odometry.seed)
+    apply_seed(s, 2)
+    seeds = [
+        s.sensors.imu.seed,
+        s.sensors.gnss.seed,
+        s.sensors.tracking.seed,
+        s.sensors.reference.seed,
+        s.robot.tracked.lidar.seed,
+        s.robot.tracked.odometry.seed,
+    ]
+    assert seeds == [2000, 2001, 2002, 2003, 2004, 2005] and seeds[4:] != list(before)
+    apply_seed(s, 3)  # another seed, other noise for all of them
+    assert s.robot.tracked.lidar.seed == 3004 and s.robot.tracked.odometry.seed == 3005
+    # a team: each robot its own noise, the LIDAR and the tracks included
+    t = load_scenario("mine-small-mixed")
+    apply_seed(t, 1)
+    first, second = (robot_scenario(t, r, k) for k, r in enumerate(t.robots))
+    assert first.robot.tracked.lidar.seed == 1004 and second.robot.tracked.lidar.seed == 1104
+    assert second.robot.tracked.odometry.seed == 1105 and second.sensors.imu.seed == 1100

@@ -60,4 +60,7 @@ def robot_scenario(scenario: Scenario, robot: RobotConfig, index: int) -> Scenar
             sub = getattr(sensors, name)
             setattr(sensors, name, dataclasses.replace(sub, seed=sub.seed + 100 * index))
         s.sensors = sensors
+        # a tracked robot's own LIDAR and tracks too (s.robot is the copy's)
+        s.robot.tracked.lidar.seed += 100 * index
+        s.robot.tracked.odometry.seed += 100 * index
     return s
