@@ -35,3 +35,18 @@ def test_bench_help_lists_every_benchmark_with_its_percent_sign():
     for name in BENCHES:
         assert name in text
     assert "time to 95 % coverage" in text
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["bench", "explore", "--scenario", "nosuch"], "no scenario named 'nosuch'"),
+        (["bench", "sharing", "--scenario", "nosuch"], "no scenario named 'nosuch'"),
+        (["bench", "explore", "--scenario", "tiny", "--time-limit", "-5"], "--time-limit"),
+        (["bench", "sharing", "--scenario", "tiny", "--time-limit", "-1"], "--time-limit"),
+    ],
+)
+def test_benchmarks_refuse_a_bad_scenario_or_time_limit_with_one_line(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

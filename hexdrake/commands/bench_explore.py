@@ -5,6 +5,8 @@ following + locomotion; the rest is the contact simulation and the other sensors
 
 import argparse
 import json
+import math
+import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,11 +23,18 @@ def main(args: argparse.Namespace) -> int:
     from hexdrake.commands.progress import ProgressPrinter
     from hexdrake.diagrams.exploration import build_exploration_diagram
     from hexdrake.runs.exploration import ExplorationRun, RunOptions
-    from hexdrake.scenarios import load_scenario
+    from hexdrake.scenarios import ScenarioError, load_scenario
 
-    exp = build_exploration_diagram(
-        load_scenario(args.scenario), source=args.localization, fidelity=args.fidelity
-    )
+    if args.time_limit is not None and not (args.time_limit > 0 and math.isfinite(args.time_limit)):
+        print(f"error: --time-limit must be positive, got {args.time_limit}", file=sys.stderr)
+        return 2
+    try:
+        exp = build_exploration_diagram(
+            load_scenario(args.scenario), source=args.localization, fidelity=args.fidelity
+        )
+    except (ScenarioError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     progress = ProgressPrinter()  # stderr: a bar on a terminal, else a line every 10 s
     m = ExplorationRun(exp, RunOptions(time_limit_s=args.time_limit, progress=progress)).run()
     m = m.metrics

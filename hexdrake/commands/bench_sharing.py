@@ -37,14 +37,21 @@ def main(args: argparse.Namespace) -> int:
     from hexdrake.commands.progress import ProgressPrinter
     from hexdrake.diagrams.exploration import build_exploration_diagram
     from hexdrake.runs.exploration import ExplorationRun, RunOptions
-    from hexdrake.scenarios import load_scenario
+    from hexdrake.scenarios import ScenarioError, load_scenario
     from hexdrake.sharing.stream import Frame, play
 
     if not (0 <= args.loss < 1) or not (args.resolution > 0 and math.isfinite(args.resolution)):
         print(f"error: --loss must be in [0, 1) and --resolution > 0, got {args.loss}, "
               f"{args.resolution}", file=sys.stderr)  # fmt: skip
         return 2
-    s = load_scenario(args.scenario)
+    if args.time_limit is not None and not (args.time_limit > 0 and math.isfinite(args.time_limit)):
+        print(f"error: --time-limit must be positive, got {args.time_limit}", file=sys.stderr)
+        return 2
+    try:
+        s = load_scenario(args.scenario)
+    except ScenarioError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     s.mapping.resolution = args.resolution
     s.mapping.c_min = args.c_min
     s.sharing.window_m = args.window
