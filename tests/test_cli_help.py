@@ -50,3 +50,28 @@ def test_benchmarks_refuse_a_bad_scenario_or_time_limit_with_one_line(argv, mess
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["bench", "planning", "--size", "5"], "argument --size: must be at least 50, got 5"),
+        (["bench", "planning", "--repeats", "0"], "argument --repeats: must be at least 1"),
+        (["bench", "mapping", "--points", "0"], "argument --points: must be at least 1000"),
+        (["bench", "mapping", "--tiles", "4,x"], "argument --tiles: must be a whole number"),
+        (["walk", "--seed", "-1"], "argument --seed: must be at least 0, got -1"),
+        (["walk", "--realtime", "-1"], "argument --realtime: must be a finite number >= 0"),
+        (["explore", "--scenario", "tiny", "--realtime-rate", "nan"], "--realtime-rate: must be"),
+    ],
+)
+def test_a_bad_number_is_refused_by_the_parser_naming_its_flag(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_tile_sizes_parse():
+    from hexdrake.commands import tile_sizes
+
+    assert tile_sizes("4, 8,16") == [4, 8, 16] and tile_sizes("") == [] and tile_sizes(" ") == []

@@ -1,0 +1,42 @@
+"""The command-line commands (hexdrake.cli adds each module's arguments and main).
+
+Argument types shared by the commands: a value argparse refuses names its flag
+("argument --size: ...") and exits 2, instead of a traceback deep in a run."""
+
+import argparse
+import math
+
+
+def int_at_least(low: int):
+    """An argparse type: a whole number >= low."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    parse.__name__ = f"int >= {low}"
+    return parse
+
+
+def nonnegative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def tile_sizes(text: str) -> list[int]:
+    """An argparse type: comma-separated whole numbers >= 1 ('' for none)."""
+    if not text.strip():
+        return []
+    parse = int_at_least(1)
+    return [parse(part.strip()) for part in text.split(",")]

@@ -11,15 +11,22 @@ import tracemalloc
 
 import numpy as np
 
+from hexdrake.commands import int_at_least, tile_sizes
+
 MIB = 2.0**20  # the thesis's "MB" (430 MB = 7070^2 cells x 9 B in MiB)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON line last")
-    parser.add_argument("--repeats", type=int, default=15, help="timed runs per figure (median)")
-    parser.add_argument("--points", type=int, default=280_000, help="points in the cloud")
+    parser.add_argument(
+        "--repeats", type=int_at_least(1), default=15, help="timed runs per figure (median)"
+    )
+    parser.add_argument(
+        "--points", type=int_at_least(1000), default=280_000, help="points in the cloud"
+    )
     parser.add_argument(
         "--tiles",
+        type=tile_sizes,
         default="4,8,16,32",
         help="comma-separated tile sizes (cells) for the tile-size table; '' to skip it",
     )
@@ -235,7 +242,7 @@ def main(args: argparse.Namespace) -> int:
     if oct_err:
         result["octomap_error"] = oct_err
 
-    tiles = [int(t) for t in args.tiles.split(",") if t.strip()] if args.tiles else []
+    tiles = list(args.tiles)
     table_tiles = []
     for t in tiles:
         row = {"tile_cells": t}

@@ -9,11 +9,17 @@ import time
 
 import numpy as np
 
+from hexdrake.commands import int_at_least
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--size", type=int, default=400, help="window side in cells (400)")
+    parser.add_argument(
+        "--size", type=int_at_least(50), default=400, help="window side in cells (400)"
+    )
     parser.add_argument("--resolution", type=float, default=0.075, help="cell size, m (0.075)")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs per case (5)")
+    parser.add_argument(
+        "--repeats", type=int_at_least(1), default=5, help="timed runs per case (5)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed of the maps (0)")
     parser.add_argument("--waypoints", type=int, default=50, help="waypoints for select_goal")
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")

@@ -14,6 +14,8 @@ import signal
 import sys
 from pathlib import Path
 
+from hexdrake.commands import nonnegative_float
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -52,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--realtime-rate",
-        type=float,
+        type=nonnegative_float,
         default=0.0,
         help="pace the simulation at this multiple of real time (0: as fast as possible)",
     )

@@ -9,6 +9,8 @@ import argparse
 import json
 import sys
 
+from hexdrake.commands import int_at_least, nonnegative_float
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -24,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vx", type=float, default=0.1, help="forward speed command, m/s")
     parser.add_argument("--wz", type=float, default=0.0, help="yaw rate command, rad/s")
     parser.add_argument("--duration", type=float, default=30.0, help="simulated time, s")
-    parser.add_argument("--seed", type=int, default=None, help="terrain generator seed")
+    parser.add_argument("--seed", type=int_at_least(0), default=None, help="terrain generator seed")
     parser.add_argument(
         "--meshcat", action="store_true", help="serve Meshcat on localhost, print its URL"
     )
@@ -37,7 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--record", metavar="FILE.html", help="save a Meshcat HTML replay")
     parser.add_argument(
-        "--realtime", type=float, default=None, help="target real-time rate (default: scenario's)"
+        "--realtime",
+        type=nonnegative_float,
+        default=None,
+        help="target real-time rate (default: scenario's)",
     )
     parser.add_argument(
         "--open-loop",
