@@ -59,6 +59,17 @@ def test_map_convert_round_trips_and_draws(saved_map, tmp_path, capsys):
     assert "holds dense layers, not a map" in capsys.readouterr().err
     assert main(["map", "convert", str(path), str(tmp_path / "m.png")]) == 0
     assert image.imread(tmp_path / "m.png").shape[1] > 600
+    # never onto its own input (--dense would have replaced the map by its layers), nor into
+    # a folder or a missing one
+    copy = tmp_path / "copy.hxmap"
+    before = copy.read_bytes()
+    capsys.readouterr()
+    assert main(["map", "convert", "--dense", str(copy), str(copy)]) == 2
+    assert "is the input map" in capsys.readouterr().err and copy.read_bytes() == before
+    assert main(["map", "convert", str(copy), str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert main(["map", "show", str(copy), "--png", str(tmp_path / "no" / "x.png")]) == 2
+    assert "does not exist" in capsys.readouterr().err
 
 
 @pytest.mark.timeout(60)

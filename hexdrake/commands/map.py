@@ -123,9 +123,16 @@ def main(args: argparse.Namespace) -> int:
         if args.map_command == "show":
             print(describe(m))
             if args.png:
-                print(f"wrote {_write_png(m, Path(args.png))}")
+                png = Path(args.png)
+                if not png.parent.is_dir():
+                    raise ValueError(f"--png {png}: the folder {png.parent} does not exist")
+                print(f"wrote {_write_png(m, png)}")
             return 0
         out = Path(args.out)
+        if out.exists() and out.resolve() == Path(args.file).resolve():
+            raise ValueError(f"{out} is the input map: give another output file")
+        if out.is_dir():
+            raise ValueError(f"{out} is a folder: give an output file")
         if not out.parent.is_dir():
             raise ValueError(f"output folder does not exist: {out.parent}")
         if args.dense:
