@@ -69,8 +69,13 @@ def _add(sub: argparse._SubParsersAction, name: str, module: str, help_: str) ->
             raise
         return
     # argparse %-formats a help string (not a description): a literal "%" must be doubled
+    # the description is the module's docstring as written (its lists and command tables keep
+    # their lines; the default formatter ran them into one paragraph)
     p = sub.add_parser(
-        name, help=help_.replace("%", "%%"), description=(mod.__doc__ or help_).strip()
+        name,
+        help=help_.replace("%", "%%"),
+        description=(mod.__doc__ or help_).strip(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     mod.add_arguments(p)
     p.set_defaults(_main=mod.main)

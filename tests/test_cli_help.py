@@ -75,3 +75,11 @@ def test_tile_sizes_parse():
     from hexdrake.commands import tile_sizes
 
     assert tile_sizes("4, 8,16") == [4, 8, 16] and tile_sizes("") == [] and tile_sizes(" ") == []
+
+
+def test_a_command_s_description_keeps_its_lines():
+    code, text = _help(["operator", "--help"])
+    assert code == 0
+    # the command table of the docstring, one command form a line (argparse's default
+    # formatter ran it into the paragraph after it)
+    assert "\n  pause | resume | save | clear | return [wait] | quit\n" in text

@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--localization", default=None, metavar="L,L",
-        help="pose sources to compare: truth, tracking, vo, vo_fused (default: the scenario's)",
+        help="pose sources to compare: truth, tracking, vo, vo_fused; a tracked robot: lidar, "
+        "odometry (default: the scenario's)",
     )  # fmt: skip
     parser.add_argument(
         "--fidelity", default=None, metavar="F,F",
