@@ -40,3 +40,10 @@ def tile_sizes(text: str) -> list[int]:
         return []
     parse = int_at_least(1)
     return [parse(part.strip()) for part in text.split(",")]
+
+
+def positive_seconds(flag: str, value: float | None) -> str | None:
+    """An error line for a flag that must be a positive, finite number of seconds, else None."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        return f"{flag} must be a positive number of simulated seconds, got {value}"
+    return None

@@ -5,8 +5,9 @@ following + locomotion; the rest is the contact simulation and the other sensors
 
 import argparse
 import json
-import math
 import sys
+
+from hexdrake.commands import positive_seconds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,8 +26,9 @@ def main(args: argparse.Namespace) -> int:
     from hexdrake.runs.exploration import ExplorationRun, RunOptions
     from hexdrake.scenarios import ScenarioError, load_scenario
 
-    if args.time_limit is not None and not (args.time_limit > 0 and math.isfinite(args.time_limit)):
-        print(f"error: --time-limit must be positive, got {args.time_limit}", file=sys.stderr)
+    problem = positive_seconds("--time-limit", args.time_limit)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
     try:
         exp = build_exploration_diagram(

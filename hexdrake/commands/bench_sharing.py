@@ -10,6 +10,8 @@ import argparse
 import json
 import sys
 
+from hexdrake.commands import positive_seconds
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="corridor", help="scenario name or YAML")
@@ -44,8 +46,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: --loss must be in [0, 1) and --resolution > 0, got {args.loss}, "
               f"{args.resolution}", file=sys.stderr)  # fmt: skip
         return 2
-    if args.time_limit is not None and not (args.time_limit > 0 and math.isfinite(args.time_limit)):
-        print(f"error: --time-limit must be positive, got {args.time_limit}", file=sys.stderr)
+    problem = positive_seconds("--time-limit", args.time_limit)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
     try:
         s = load_scenario(args.scenario)

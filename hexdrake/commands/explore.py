@@ -14,7 +14,7 @@ import signal
 import sys
 from pathlib import Path
 
-from hexdrake.commands import nonnegative_float
+from hexdrake.commands import nonnegative_float, positive_seconds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -136,17 +136,10 @@ def summary_table(m: dict) -> str:
     return "\n".join(lines)
 
 
-def _positive_seconds(flag: str, value: float | None) -> str | None:
-    """An error line for a flag that must be a positive, finite number of seconds, else None."""
-    if value is not None and not (math.isfinite(value) and value > 0):
-        return f"{flag} must be a positive number of simulated seconds, got {value}"
-    return None
-
-
 def main(args: argparse.Namespace) -> int:
     from hexdrake.runs.outputs import OutputDirError, check_out_dir
 
-    problem = _positive_seconds("--time-limit", args.time_limit)
+    problem = positive_seconds("--time-limit", args.time_limit)
     if problem is None and not (math.isfinite(args.checkpoint_s) and args.checkpoint_s >= 0):
         problem = (
             f"--checkpoint-s must be >= 0 simulated seconds (0: none), got {args.checkpoint_s}"
