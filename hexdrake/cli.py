@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from hexdrake import __version__
+
 # name -> (module, one-line help). Order is the order shown by --help.
 COMMANDS: dict[str, tuple[str, str]] = {
     "walk": ("hexdrake.commands.walk", "walk the hexapod with a constant velocity command"),
@@ -84,8 +86,10 @@ def _add(sub: argparse._SubParsersAction, name: str, module: str, help_: str) ->
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hexdrake",
-        description="Hexapod autonomous exploration of rough terrain, simulated in Drake.",
+        description="Autonomous exploration of rough terrain by a hexapod or a tracked robot, "
+        "simulated in Drake.",
     )
+    parser.add_argument("--version", action="version", version=f"hexdrake {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():
         _add(sub, name, module, help_)

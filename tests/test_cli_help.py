@@ -83,3 +83,15 @@ def test_a_command_s_description_keeps_its_lines():
     # the command table of the docstring, one command form a line (argparse's default
     # formatter ran it into the paragraph after it)
     assert "\n  pause | resume | save | clear | return [wait] | quit\n" in text
+
+
+def test_version_is_the_package_s_version(capsys):
+    import tomllib
+    from pathlib import Path
+
+    with open(Path(__file__).parents[1] / "pyproject.toml", "rb") as f:
+        version = tomllib.load(f)["project"]["version"]
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"hexdrake {version}"

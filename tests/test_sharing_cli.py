@@ -41,3 +41,18 @@ def test_explore_log_into_a_missing_folder_is_refused_and_creates_nothing(tmp_pa
     assert not (tmp_path / "no").exists()
     assert main(["explore", "--scenario", "tiny", "--log", str(tmp_path), "--quiet"]) == 2
     assert "a folder; give a file name" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(30)
+def test_replay_of_a_robot_the_log_does_not_have_names_the_robots_it_has(tmp_path, capsys):
+    import lcm
+
+    path = tmp_path / "team.lcmlog"
+    log = lcm.EventLog(str(path), "w", overwrite=True)
+    for k, ch in enumerate(("alpha/pose", "beta/pose", "alpha/status")):
+        log.write_event(1000 * k, ch, b"\x00" * 8)
+    log.close()
+    assert main(["replay", str(path), "--robot", "gamma"]) == 2
+    err = capsys.readouterr().err
+    assert "no channel of robot 'gamma'" in err and "robots: alpha, beta" in err
+    assert len(err.strip().splitlines()) == 1  # one line, not one per message

@@ -20,13 +20,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hexdrake.runs.station import Station, read_log
+    from hexdrake.runs.station import Station, log_robots, read_log
 
     if not Path(args.log).is_file():
         print(f"error: {args.log}: no such file", file=sys.stderr)
         return 2
     if not (args.speed > 0):
         print(f"error: --speed must be > 0, got {args.speed}", file=sys.stderr)
+        return 2
+    try:
+        robots = log_robots(args.log)
+    except OSError as e:
+        print(f"error: {args.log}: {e}", file=sys.stderr)
+        return 2
+    if robots and args.robot not in robots:
+        print(f"error: {args.log}: no channel of robot {args.robot!r} (--robot); the log's "
+              f"robots: {', '.join(robots)}", file=sys.stderr)  # fmt: skip
         return 2
     station = Station(robot=args.robot, answer=False)
     on_event = None

@@ -161,6 +161,21 @@ class Station:
         }
 
 
+def log_robots(path) -> list[str]:
+    """The robot names (channel prefixes `NAME/...`) in an LCM log, sorted."""
+    import lcm as lcm_py
+
+    names = set()
+    log_file = lcm_py.EventLog(str(path), "r")
+    try:
+        for ev in log_file:
+            if "/" in ev.channel:
+                names.add(ev.channel.split("/", 1)[0])
+    finally:
+        log_file.close()
+    return sorted(names)
+
+
 def read_log(path, station: Station, on_event=None) -> int:
     """Feeds every event of an LCM log to the station (event time as its clock); returns the
     number of events. on_event(event) is called after each (a replay's pacing and drawing)."""
