@@ -13,6 +13,7 @@ import copy
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 
@@ -145,10 +146,16 @@ def main(args: argparse.Namespace) -> int:
     print(f"{'trial':<22}{'source':<10}{'ATE_t [cm]':>11}{'RPE_t [cm]':>11}"
           f"{'track lost':>11}{'loc. failed':>12}")  # fmt: skip
     for k, n in enumerate(trails, start=1):
+        tty, last = sys.stderr.isatty(), [-1e9]
 
-        def progress(t, d, k=k):
-            if not args.quiet:
+        def progress(t, d, k=k, tty=tty, last=last):
+            if args.quiet:
+                return
+            if tty:  # one line redrawn in place
                 print(f"\rtrial {k}: {t:6.0f} / {d:.0f} s simulated", end="", file=sys.stderr)
+            elif time.monotonic() - last[0] >= 10.0:  # a pipe or a file: a plain line now and then
+                last[0] = time.monotonic()
+                print(f"trial {k}: {t:6.0f} / {d:.0f} s simulated", file=sys.stderr, flush=True)
 
         if parallel is not None:
             run = parallel[k - 1]
@@ -158,7 +165,7 @@ def main(args: argparse.Namespace) -> int:
             except ValueError as e:
                 print(f"\nerror: {e}", file=sys.stderr)
                 return 2
-            if not args.quiet:
+            if not args.quiet and tty:
                 print("", file=sys.stderr)
         sources = {}
         for name in TRIAL_SOURCES:
