@@ -47,3 +47,20 @@ def positive_seconds(flag: str, value: float | None) -> str | None:
     if value is not None and not (math.isfinite(value) and value > 0):
         return f"{flag} must be a positive number of simulated seconds, got {value}"
     return None
+
+
+def explore_meshcat(args: argparse.Namespace):
+    """The Meshcat of an `explore` run (one robot or a team): a live view with --meshcat,
+    --meshcat-host or --keep-serving (its URL printed), else with --out one on loopback, quiet,
+    only to record replay.html; None without either."""
+    import sys
+
+    show = bool(args.meshcat or args.meshcat_host is not None or args.keep_serving)
+    if not (show or args.out):
+        return None
+    from hexdrake.runs.meshcat import open_meshcat
+
+    meshcat = open_meshcat(show=show, host=args.meshcat_host)
+    if show:
+        print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    return meshcat

@@ -14,7 +14,7 @@ import signal
 import sys
 from pathlib import Path
 
-from hexdrake.commands import nonnegative_float, positive_seconds
+from hexdrake.commands import explore_meshcat, nonnegative_float, positive_seconds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -167,7 +167,6 @@ def main(args: argparse.Namespace) -> int:
     from hexdrake.evaluation.exploration import StartNotClearError
     from hexdrake.runs.exploration import ExplorationRun, RunOptions
     from hexdrake.runs.interrupt import stop_on_signals
-    from hexdrake.runs.meshcat import open_meshcat
     from hexdrake.runs.outputs import remove_previous_run
     from hexdrake.runs.replay import start_replay
     from hexdrake.scenarios import ScenarioError, apply_seed, load_scenario
@@ -195,12 +194,7 @@ def main(args: argparse.Namespace) -> int:
             return 2
 
         return main_team(args, scenario)
-    show = args.meshcat or args.meshcat_host is not None or args.keep_serving
-    meshcat = None
-    if show or args.out:  # without a live view only to record the replay: loopback, quiet
-        meshcat = open_meshcat(show=show, host=args.meshcat_host)
-        if show:
-            print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    meshcat = explore_meshcat(args)
     sharing_lcm = bridge = None
     if args.share or args.log:
         from pydrake.lcm import DrakeLcm

@@ -4,6 +4,8 @@ import json
 import sys
 from pathlib import Path
 
+from hexdrake.commands import explore_meshcat
+
 
 def team_table(m: dict) -> str:
     t = m["team"]
@@ -55,14 +57,7 @@ def main_team(args, scenario) -> int:
               "link (metrics.json link)", file=sys.stderr)  # fmt: skip
         return 2
     fidelity = args.fidelity or "kinematic"
-    show = bool(args.meshcat or args.meshcat_host is not None or args.keep_serving)
-    meshcat = None
-    if show or args.out:  # without a live view only to record replay.html: loopback, quiet
-        from hexdrake.runs.meshcat import open_meshcat
-
-        meshcat = open_meshcat(show=show, host=args.meshcat_host)
-        if show:
-            print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    meshcat = explore_meshcat(args)
     try:
         td = build_team_diagram(scenario, args.robots, source=args.localization, fidelity=fidelity,
                                 meshcat=meshcat)  # fmt: skip
