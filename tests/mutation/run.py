@@ -36,6 +36,15 @@ MODULES = {
     "pose_fusion": ("hexdrake/localization/fusion.py", "tests/test_kalman.py -k fusion"),
     "kalman": ("hexdrake/localization/kalman.py", "tests/test_kalman.py"),
     "quaternion": ("hexdrake/localization/quaternion.py", "tests/test_localization_quaternion.py"),
+    # the tracked robot's fusion (issue 12): its fast tests (not the 16 s tilt run or the
+    # 4 s drive through the system)
+    "tracked_fusion": (
+        "hexdrake/localization/tracked_fusion.py",
+        "tests/test_lidar_odometry.py -k '(fused or fusion or scale or gravity or turn or "
+        "kinematic_imu) and not wandering and not drifts_by'",
+    ),
+    # the team's coordinated goals and yielding (issue 14)
+    "coordination": ("hexdrake/team/coordination.py", "tests/test_team.py"),
 }
 
 KEEP = [
