@@ -743,3 +743,69 @@ def test_the_gravity_switches_must_be_booleans(key):
     # a YAML "yes" or 1 is no switch: refused naming the key (not taken as true by accident)
     with pytest.raises(ValueError, match=f"odometry.{key} must be true or false, got 'yes'"):
         replace(TrackOdometryParams(), **{key: "yes"}).validate()
+
+
+@pytest.mark.timeout(30)
+def test_fusion_low_passes_the_tracks_speed_change_in_closed_form():
+    """The tracks' acceleration (taken out of the accelerometer's gravity) is the readings'
+    speed change low-passed over accel_filter_s: speeds rising at 0.2 m/s^2 read every 20 ms
+    give a_n = 0.2 (1 - (1 - 0.2)^n) after n changes (alpha = dt / 0.1 s); a reading 1 s later
+    (dt past the filter's time: alpha = 1) sets it to that interval's change alone."""
+    f = _fusion()
+    assert f.odo.accel_filter_s == pytest.approx(0.1) and f.scale == 1.0
+    f.on_tracks(0.0, 0.0)
+    for n in range(1, 51):
+        f.on_tracks(0.02 * n, 0.2 * 0.02 * n)
+        assert f._accel == pytest.approx(0.2 * (1 - 0.8**n), rel=1e-9)
+    v = 0.2 * 0.02 * 50
+    f.on_tracks(2.0, v - 0.3)  # 1 s on: -0.3 m/s in 1 s
+    assert f._accel == pytest.approx(-0.3, rel=1e-9)
+
+
+@pytest.mark.timeout(30)
+def test_fusion_ok_follows_the_position_sigma_and_copies_keep_their_own_gates():
+    """ok(): the position's largest 1-sigma under ok_position_sigma (a fresh filter is; one
+    that dead-reckons long enough is not). A deep copy (the Context's) has gates of its own:
+    a position the copy's gate refuses is not in the original's refusal history."""
+    import copy
+
+    f = _fusion()
+    f.prm = replace(f.prm, ok_position_sigma=0.2)
+    assert f.ok() is True
+    c = copy.deepcopy(f)
+    before = (len(f.kf.gate._rejected), len(f.ekf.gate._rejected))
+    assert c.kf.correct_position(c.kf.t, c.kf.p + [50.0, 0.0, 0.0], 0.01).accepted is False
+    assert len(c.kf.gate._rejected) == before[0] + 1
+    assert (len(f.kf.gate._rejected), len(f.ekf.gate._rejected)) == before
+    assert c.ekf.gate is not f.ekf.gate and c.ekf.gate._rejected is not f.ekf.gate._rejected
+    t = 0.0
+    f.on_tracks(t, 0.5)
+    while f.ok() and t < 100:
+        t += 0.02
+        f.on_tracks(t, 0.5)
+        sigma = math.sqrt(np.max(np.linalg.eigvalsh(f.kf.P[:3, :3])))
+        assert f.ok() == (sigma < 0.2)
+    assert not f.ok() and 20 < t < 100  # 0.05 m/sqrt(m) x sqrt(16 m) = 0.2 m: about 32 s
+
+
+@pytest.mark.timeout(30)
+def test_fusion_scale_variance_walks_with_the_distance_and_pose_is_the_estimate():
+    """Between LIDAR corrections the learnt scale's variance grows by learn_scale_walk^2 per
+    metre the tracks report (its random walk): 10 m at 0.5 m/s from learn_scale_sigma^2. pose()
+    is the 4 x 4 of estimate(): the fused position and orientation."""
+    from hexdrake.localization import quaternion as qt_
+
+    f = _fusion()
+    o = f.odo
+    assert f.scale_var == pytest.approx(o.learn_scale_sigma**2)
+    f.on_tracks(0.0, 0.5)
+    for k in range(1, 1001):
+        f.on_tracks(0.02 * k, 0.5)
+    dist = 0.5 * 0.02 * 1000
+    assert f.scale_var == pytest.approx(o.learn_scale_sigma**2 + o.learn_scale_walk**2 * dist,
+                                        rel=1e-9)  # fmt: skip
+    X = f.pose(20.0)
+    p, q, _ = f.estimate(20.0)
+    assert X.shape == (4, 4) and np.allclose(X[3], [0, 0, 0, 1])
+    assert np.allclose(X[:3, 3], p) and np.allclose(X[:3, :3], qt_.to_rotation_matrix(q))
+    assert np.linalg.norm(p[:2]) == pytest.approx(dist, rel=1e-6)  # along the start's heading
