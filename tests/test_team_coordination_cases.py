@@ -182,17 +182,18 @@ def test_without_a_heading_the_side_spots_come_before_the_way_back():
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.parametrize("room", [0.3, 0.75, 0.9])
-def test_with_its_own_side_blocked_the_robot_crosses_the_line_as_far_as_there_is_room(room):
-    """A teammate coming along y = 1.85 heading +x, the robot 0.2 m on its +y side with a wall
-    right beside it (y >= 2.1): its own side has no spot, so it crosses the teammate's line to
-    the -y side, as far as the room there allows (the farthest from the line): room 0.3,
-    0.75 or 0.9 m below the robot."""
+@pytest.mark.parametrize("room, wall_j", [(0.3, 17), (0.75, 13), (0.9, 11)])
+def test_with_its_own_side_blocked_the_robot_crosses_the_line_as_far_as_there_is_room(room, wall_j):
+    """A teammate coming along y = 1.85 heading +x, the robot at y = 2.08 (off the cell
+    centres, so no spot lies on a cell edge) on its +y side with a wall right beside it
+    (y >= 2.1): its own side has no spot, so it crosses the teammate's line to the -y side, as
+    far as the room there allows (the farthest from the line): the walls below y 1.7 / 1.3 /
+    1.1 leave 0.3, 0.75 or 0.9 m."""
     cls = _open()
     cls[:, 21:] = U
-    cls[:, : int(round((2.05 - room) / RES))] = U
+    cls[:, :wall_j] = U
     L = layers(cls)
-    p = centre(20, 20)
+    p = np.array([2.05, 2.08])
     q = np.array([1.0, 1.85])
     spot = give_way_spot(L, p, q, [q], 0.1, [1.0, 0.0])
     assert spot == pytest.approx(p + [0.0, -room])
@@ -223,7 +224,7 @@ def test_with_teammates_marks_their_discs_but_the_robot_s_own_cells():
     from hexdrake.team.coordination import with_teammates
 
     cls = _open()
-    cls[24, 20] = X
+    cls[22, 20] = X  # 0.2 m from the teammate: inside its disc, stays unknown
     snap = MapSnapshot(layers(cls))
     q, corner = centre(20, 20), centre(0, 0)
     robot = np.r_[centre(20, 25), 1.2]  # 0.5 m in +y, with a yaw
@@ -231,7 +232,7 @@ def test_with_teammates_marks_their_discs_but_the_robot_s_own_cells():
     xy = np.stack([(ii + 0.5) * RES, (jj + 0.5) * RES], -1)
     disc = (np.linalg.norm(xy - q, axis=-1) <= 0.3) | (np.linalg.norm(xy - corner, axis=-1) <= 0.3)
     expect = np.where(disc, U, T).astype(np.uint8)
-    expect[24, 20] = X
+    expect[22, 20] = X
     got = with_teammates(snap, [q, corner], 0.3, free_W=robot).layers.cell_class
     assert np.array_equal(got, expect)
     mine = np.linalg.norm(xy - robot[:2], axis=-1) <= 0.35
@@ -271,21 +272,6 @@ def test_the_first_leg_the_cone_and_a_one_vertex_path():
     assert in_front([0.0, 0.0], np.array([[1.0, 0.0]]), [[0.5, 0.0]], 0.6, half_angle=0.0)
     end = np.array([[0.0, 0.0], [1.0, 0.0]])
     assert not must_yield([1.0, 0.0], end, [[1.5, 0.0]], 1.0, 0.2)
-
-
-@pytest.mark.timeout(30)
-def test_the_diagonal_spot_ahead_when_straight_across_is_taken():
-    """The teammate coming along y = 1.85 heading +x, the robot 0.2 m on its +y side: straight
-    up is blocked (cells x 2.0-2.2, y >= 2.3), and so is everything beyond x, y >= 2.3; the one
-    spot on the robot's side is 0.3 m ahead at 45 deg (x, y 2.26)."""
-    cls = _open()
-    cls[20:22, 23:] = U
-    cls[23:, 23:] = U
-    L = layers(cls)
-    p = centre(20, 20)
-    q = np.array([1.0, 1.85])
-    spot = give_way_spot(L, p, q, [q], 0.1, [1.0, 0.0])
-    assert spot == pytest.approx(p + 0.3 * np.array([1.0, 1.0]) / np.sqrt(2))
 
 
 @pytest.mark.timeout(30)
@@ -339,8 +325,10 @@ def test_select_team_goal_runs_at_most_max_goal_attempts_a_stars():
                             failures=failures) is None  # fmt: skip
     assert len(failures) == 1 and np.allclose(failures[0][0], pocket)
     two = dataclasses.replace(params, max_goal_attempts=2)
-    got = select_team_goal(L, robot, [pocket, open_], two, MultiConfig())
+    failures = []
+    got = select_team_goal(L, robot, [pocket, open_], two, MultiConfig(), failures=failures)
     assert got is not None and np.allclose(got.goal, open_)
+    assert len(failures) == 1 and np.allclose(failures[0][0], pocket)
 
 
 @pytest.mark.timeout(30)

@@ -153,7 +153,7 @@ def main(args: argparse.Namespace) -> int:
                 return
             if tty:  # one line redrawn in place
                 print(f"\rtrial {k}: {t:6.0f} / {d:.0f} s simulated", end="", file=sys.stderr)
-            elif time.monotonic() - last[0] >= 10.0:  # a pipe or a file: a plain line now and then
+            elif t >= d or time.monotonic() - last[0] >= 10.0:  # a pipe or a file: now and then
                 last[0] = time.monotonic()
                 print(f"trial {k}: {t:6.0f} / {d:.0f} s simulated", file=sys.stderr, flush=True)
 

@@ -29,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: --speed must be > 0, got {args.speed}", file=sys.stderr)
         return 2
     try:
-        robots = log_robots(args.log)
+        robots = log_robots(args.log, want=args.robot)
     except OSError as e:
         print(f"error: {args.log}: {e}", file=sys.stderr)
         return 2

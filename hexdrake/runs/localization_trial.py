@@ -102,6 +102,8 @@ def run_localization_trial(scenario: Scenario, n_trails: int, trail: TrailParams
                 vo_lost += 1
         if progress is not None and k % 60 == 0:
             progress(t, h["duration"])
+    if progress is not None:  # the end reached
+        progress(max(float(sim.get_context().get_time()), h["duration"]), h["duration"])
     return TrialRun(
         reference=rec["reference"].trajectory(),
         truth=rec["truth"].trajectory(),

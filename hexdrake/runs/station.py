@@ -161,8 +161,9 @@ class Station:
         }
 
 
-def log_robots(path) -> list[str]:
-    """The robot names (channel prefixes `NAME/...`) in an LCM log, sorted."""
+def log_robots(path, want: str | None = None) -> list[str]:
+    """The robot names (channel prefixes `NAME/...`) in an LCM log, sorted; with `want`, the
+    scan stops at that robot's first message ([want]: a replay's normal case reads one event)."""
     import lcm as lcm_py
 
     names = set()
@@ -170,7 +171,10 @@ def log_robots(path) -> list[str]:
     try:
         for ev in log_file:
             if "/" in ev.channel:
-                names.add(ev.channel.split("/", 1)[0])
+                name = ev.channel.rpartition("/")[0]
+                if name == want:
+                    return [want]
+                names.add(name)
     finally:
         log_file.close()
     return sorted(names)
